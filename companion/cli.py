@@ -1,0 +1,54 @@
+"""The `lqgo` command line: one entry point, one subcommand family per module.
+
+Each module listed in ``COMMAND_MODULES`` exposes ``register(subparsers)``, which adds its
+subcommands and sets ``func`` (called with the parsed namespace, returns an exit code).
+Modules are imported only when the parser is built, so a broken optional part reports itself
+clearly instead of hiding the rest.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMAND_MODULES: tuple[str, ...] = (
+    "companion.planar_demo",   # lqgo planar, lqgo montecarlo
+    "sim_vehicle.cli",         # lqgo sim
+    "mission.cli",             # lqgo mission ..., lqgo monitor
+    "companion.daemon_cli",    # lqgo companion, lqgo fly, lqgo sweep, lqgo batch
+    "companion.bench",         # lqgo bench
+    "companion.signing_cli",   # lqgo keygen
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="lqgo",
+        description="LQG-Obstacles companion computer: simulate, fly and monitor a quadrotor.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # that part is not built yet
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,200 @@
+"""Configuration-space obstacles: spheres/discs, boxes (axis-aligned or rotated), unions.
+
+Every obstacle here lives in the robot's configuration space C (2-D or 3-D, by the length of
+its coordinates): the robot's radius has already been added (see :func:`inflate`). A box is
+the intersection of 2c half-spaces ``n_i . x <= b_i`` (outward unit normals), which is the form
+the LQG-Obstacle selector works with (Eq. 25 with per-face support offsets).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence, Union
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+
+def _vector(value: ArrayLike, name: str) -> Array:
+    v = np.asarray(value, dtype=float).reshape(-1)
+    if v.size not in (2, 3):
+        raise ValueError(f"{name} must have 2 or 3 coordinates, got {v.size}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {v.tolist()}")
+    return v
+
+
+@dataclass(frozen=True)
+class Sphere:
+    """A ball (3-D) or disc (2-D) with ``center`` (m) and ``radius`` (m)."""
+
+    center: Array
+    radius: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _vector(self.center, "Sphere.center"))
+        r = float(self.radius)
+        if not np.isfinite(r) or r <= 0:
+            raise ValueError(f"Sphere.radius must be finite and > 0, got {self.radius}")
+        object.__setattr__(self, "radius", r)
+
+    @property
+    def dim(self) -> int:
+        return self.center.size
+
+    def signed_distance(self, points: ArrayLike) -> Array:
+        """Distance (m) from each point to the surface; negative inside."""
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        return np.linalg.norm(p - self.center, axis=1) - self.radius
+
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        return self.signed_distance(points) < 0.0
+
+    def bounds(self) -> tuple[Array, Array]:
+        """Axis-aligned bounding box (lo, hi)."""
+        return self.center - self.radius, self.center + self.radius
+
+    def inflated(self, margin: float) -> "Sphere":
+        return Sphere(self.center, self.radius + margin)
+
+
+@dataclass(frozen=True)
+class Box:
+    """A box with corners ``lo``, ``hi`` in its own frame, rotated by ``rotation`` about its centre.
+
+    ``rotation`` is a proper c x c rotation matrix (None for axis-aligned). A point x is inside
+    when ``lo <= R^T (x - m) + m <= hi`` with m the centre.
+    """
+
+    lo: Array
+    hi: Array
+    rotation: Array | None = field(default=None)
+
+    def __post_init__(self) -> None:
+        lo, hi = _vector(self.lo, "Box.lo"), _vector(self.hi, "Box.hi")
+        if lo.size != hi.size:
+            raise ValueError(f"Box.lo and Box.hi differ in length ({lo.size} vs {hi.size})")
+        if np.any(lo >= hi):
+            raise ValueError(f"Box needs lo < hi on every axis, got lo={lo.tolist()} hi={hi.tolist()}")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        if self.rotation is not None:
+            R = np.asarray(self.rotation, dtype=float)
+            if R.shape != (lo.size, lo.size):
+                raise ValueError(f"Box.rotation must be {lo.size}x{lo.size}, got {R.shape}")
+            if not np.allclose(R @ R.T, np.eye(lo.size), atol=1e-9) or np.linalg.det(R) < 0:
+                raise ValueError("Box.rotation must be a proper rotation matrix")
+            object.__setattr__(self, "rotation", R)
+
+    @property
+    def dim(self) -> int:
+        return self.lo.size
+
+    @property
+    def center(self) -> Array:
+        return 0.5 * (self.lo + self.hi)
+
+    @property
+    def R(self) -> Array:
+        return np.eye(self.dim) if self.rotation is None else self.rotation
+
+    def halfspaces(self) -> tuple[Array, Array]:
+        """Outward unit normals (2c, c) and offsets (2c,): inside iff all ``n_i . x < b_i``."""
+        R, m = self.R, self.center
+        half = 0.5 * (self.hi - self.lo)
+        normals = np.concatenate([R.T, -R.T])  # rows: +axis_j, then -axis_j, in world frame
+        offsets = np.concatenate([normals[: self.dim] @ m + half, normals[self.dim :] @ m + half])
+        return normals, offsets
+
+    def signed_distance(self, points: ArrayLike) -> Array:
+        """Euclidean distance (m) from each point to the box surface; negative inside."""
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        local = (p - self.center) @ self.R  # coordinates along the box axes
+        q = np.abs(local) - 0.5 * (self.hi - self.lo)
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        inside = np.minimum(q.max(axis=1), 0.0)
+        return outside + inside
+
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        return self.signed_distance(points) < 0.0
+
+    def bounds(self) -> tuple[Array, Array]:
+        """Axis-aligned bounding box (lo, hi) of the (possibly rotated) box."""
+        half = 0.5 * (self.hi - self.lo)
+        extent = np.abs(self.R) @ half
+        return self.center - extent, self.center + extent
+
+    def inflated(self, margin: float) -> "Box":
+        """The box grown by ``margin`` on every face: a superset of the box (+) ball(margin)."""
+        return Box(self.lo - margin, self.hi + margin, self.rotation)
+
+
+Obstacle = Union[Sphere, Box]
+
+
+@dataclass(frozen=True)
+class ObstacleUnion:
+    """A union of spheres and boxes of one dimension, packed into arrays for vectorized tests.
+
+    ``box_normals`` (nb, 2c, c), ``box_offsets`` (nb, 2c), ``sphere_centers`` (ns, c),
+    ``sphere_radii`` (ns,).
+    """
+
+    obstacles: tuple[Obstacle, ...]
+    dim: int
+    box_normals: Array
+    box_offsets: Array
+    sphere_centers: Array
+    sphere_radii: Array
+
+    @classmethod
+    def of(cls, obstacles: "Iterable[Obstacle] | ObstacleUnion", dim: int | None = None) -> "ObstacleUnion":
+        if isinstance(obstacles, ObstacleUnion):
+            return obstacles
+        obs = tuple(obstacles)
+        for i, o in enumerate(obs):
+            if not isinstance(o, (Sphere, Box)):
+                raise ValueError(f"obstacles[{i}] must be a Sphere or Box, got {type(o).__name__}")
+        dims = {o.dim for o in obs}
+        if dim is None:
+            if len(dims) > 1:
+                raise ValueError(f"obstacles mix dimensions {sorted(dims)}")
+            dim = dims.pop() if dims else 3
+        elif dims - {dim}:
+            raise ValueError(f"obstacles must all be {dim}-D, got dimensions {sorted(dims)}")
+        boxes = [o for o in obs if isinstance(o, Box)]
+        spheres = [o for o in obs if isinstance(o, Sphere)]
+        hs = [b.halfspaces() for b in boxes]
+        return cls(
+            obstacles=obs,
+            dim=dim,
+            box_normals=np.array([h[0] for h in hs]).reshape(len(boxes), 2 * dim, dim),
+            box_offsets=np.array([h[1] for h in hs]).reshape(len(boxes), 2 * dim),
+            sphere_centers=np.array([s.center for s in spheres]).reshape(len(spheres), dim),
+            sphere_radii=np.array([s.radius for s in spheres]).reshape(len(spheres)),
+        )
+
+    def __len__(self) -> int:
+        return len(self.obstacles)
+
+    def signed_distance(self, points: ArrayLike) -> Array:
+        """Distance (m) from each point to the nearest obstacle surface (negative inside one)."""
+        p = np.atleast_2d(np.asarray(points, dtype=float))
+        if not self.obstacles:
+            return np.full(len(p), np.inf)
+        return np.min([o.signed_distance(p) for o in self.obstacles], axis=0)
+
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        return self.signed_distance(points) < 0.0
+
+
+def inflate(obstacles: Sequence[Obstacle], robot_radius: float) -> list[Obstacle]:
+    """Workspace obstacles to configuration-space obstacles for a spherical robot.
+
+    Spheres grow exactly; boxes grow by the radius on every face, a conservative superset of
+    the exact Minkowski sum (which has rounded edges).
+    """
+    if robot_radius < 0 or not np.isfinite(robot_radius):
+        raise ValueError(f"robot_radius must be finite and >= 0, got {robot_radius}")
+    return [o.inflated(robot_radius) if robot_radius > 0 else o for o in obstacles]
