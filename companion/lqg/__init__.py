@@ -1,0 +1,30 @@
+"""The generic linear-Gaussian LQR / LQG-Obstacle core (Sections III-IV, V-A of the paper).
+
+Nothing in here knows a robot: any (A, B, C, Q, R, H, M, N) works. Public API (stable,
+documented in docs/api.md): :func:`lqr_gains`, :func:`kalman_gain`, :class:`LinearGaussianModel`,
+:func:`predict`, :func:`select_target`, :class:`Selection`.
+"""
+from companion.lqg.closed_loop import (
+    ClosedLoopPrediction,
+    LinearGaussianModel,
+    horizon_from_eigenvalues,
+    predict,
+)
+from companion.lqg.gains import kalman_gain, lqr_gains
+from companion.lqg.selector import (
+    CONSTRAINTS,
+    MODES,
+    ChanceInputs,
+    GuidingPath,
+    Selection,
+    furthest_free,
+    kappa,
+    select_target,
+    time_grid,
+)
+
+__all__ = [
+    "CONSTRAINTS", "MODES", "ChanceInputs", "ClosedLoopPrediction", "GuidingPath",
+    "LinearGaussianModel", "Selection", "furthest_free", "horizon_from_eigenvalues",
+    "kalman_gain", "kappa", "lqr_gains", "predict", "select_target", "time_grid",
+]

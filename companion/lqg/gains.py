@@ -1,0 +1,142 @@
+"""LQR gains L, E (Eq. 6-7) and the steady-state Kalman gain K, P (Eq. 17-18).
+
+Both Riccati equations are solved with scipy's continuous-time ARE solver. Errors name the
+argument or the mode that is at fault, so a model author can fix the weights.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import ArrayLike, NDArray
+
+Array = NDArray[np.float64]
+
+# An eigenvalue with real part above -UNDAMPED_TOL is treated as undamped.
+UNDAMPED_TOL = 1e-9
+
+
+def as_matrix(value: ArrayLike, name: str, shape: tuple[int | None, int | None]) -> Array:
+    """``value`` as a finite 2-D float array of ``shape`` (None: any size), else ValueError."""
+    M = np.atleast_2d(np.asarray(value, dtype=float))
+    if M.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got {M.ndim} dimensions")
+    for axis, want in enumerate(shape):
+        if want is not None and M.shape[axis] != want:
+            raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"{name} must be finite (no NaN or inf)")
+    return M
+
+
+def _shape_text(shape: tuple[int | None, int | None]) -> str:
+    return "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+
+
+def _check_symmetric(M: Array, name: str, definite: bool) -> None:
+    if not np.allclose(M, M.T, atol=1e-10 * max(1.0, np.abs(M).max())):
+        raise ValueError(f"{name} must be symmetric")
+    low = np.linalg.eigvalsh(M).min()
+    if definite and low <= 0:
+        raise ValueError(f"{name} must be positive definite (smallest eigenvalue {low:.3g})")
+    if not definite and low < -1e-10 * max(1.0, np.abs(M).max()):
+        raise ValueError(f"{name} must be positive semi-definite (smallest eigenvalue {low:.3g})")
+
+
+def _hidden_mode(A: Array, other: Array, transpose: bool) -> tuple[complex, Array] | None:
+    """A mode of A with Re(lambda) >= 0 that ``other`` cannot see (PBH test).
+
+    ``transpose=False``: rank [A - lambda I; other] < n (unobservable through ``other``).
+    ``transpose=True``: rank [A - lambda I, other] < n (unreachable through ``other``).
+    Returns (lambda, mode direction) or None.
+    """
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -UNDAMPED_TOL:
+            continue
+        shifted = A - lam * np.eye(n)
+        stacked = np.hstack([shifted, other]).conj().T if transpose else np.vstack([shifted, other])
+        _, sv, vh = np.linalg.svd(stacked)
+        if sv.size < n or sv[n - 1] <= 1e-9 * max(1.0, sv[0]):
+            return lam, np.abs(vh[n - 1])
+    return None
+
+
+def _states_of(direction: Array) -> list[int]:
+    return [int(s) for s in np.flatnonzero(direction > 0.3 * direction.max())]
+
+
+def lqr_gains(A: ArrayLike, B: ArrayLike, C: ArrayLike, Q: ArrayLike, R: ArrayLike,
+              Q_x: ArrayLike | None = None) -> tuple[Array, Array]:
+    """LQR feedback L and feed-forward E of u = -L x + E c (Eq. 5-7).
+
+    S solves A^T S + S A - S B R^-1 B^T S + C^T Q C + Q_x = 0 (Eq. 7, with an optional extra
+    state weight Q_x >= 0 for modes the configuration cost ignores, e.g. a quadrotor's yaw),
+    L = R^-1 B^T S and E = R^-1 B^T (B L - A)^-T C^T Q (Eq. 6).
+    """
+    A = as_matrix(A, "A", (None, None))
+    n = A.shape[0]
+    A = as_matrix(A, "A", (n, n))
+    B = as_matrix(B, "B", (n, None))
+    C = as_matrix(C, "C", (None, n))
+    c, m = C.shape[0], B.shape[1]
+    Q = as_matrix(Q, "Q", (c, c))
+    R = as_matrix(R, "R", (m, m))
+    _check_symmetric(Q, "Q", definite=False)
+    _check_symmetric(R, "R", definite=True)
+    state_cost = C.T @ Q @ C
+    if Q_x is not None:
+        Qx = as_matrix(Q_x, "Q_x", (n, n))
+        _check_symmetric(Qx, "Q_x", definite=False)
+        state_cost = state_cost + Qx
+    unreachable = _hidden_mode(A, B, transpose=True)
+    if unreachable:
+        lam, v = unreachable
+        raise ValueError(f"(A, B) is not stabilizable: the mode with eigenvalue {lam:.3g} in state "
+                         f"component(s) {_states_of(v)} cannot be influenced by u")
+    blind = _hidden_mode(A, state_cost, transpose=False)
+    if blind:
+        lam, v = blind
+        states = _states_of(v)
+        raise ValueError(
+            f"the LQR would leave an undamped mode (eigenvalue {lam:.3g}) in state component(s) "
+            f"{states}: the cost C^T Q C does not see it, so (BL - A) is singular and E of Eq. 6 "
+            f"does not exist. Weight that mode: pass Q_x with Q_x[{states[0]}, {states[0]}] > 0 "
+            f"(an extra state cost x^T Q_x x), or include it in C and Q.")
+    try:
+        S = sla.solve_continuous_are(A, B, state_cost, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"no stabilizing LQR solution for this (A, B, Q, R): {exc}") from exc
+    L = np.linalg.solve(R, B.T @ S)
+    E = np.linalg.solve(R, B.T @ np.linalg.solve((B @ L - A).T, C.T @ Q))
+    return L, E
+
+
+def kalman_gain(A: ArrayLike, H: ArrayLike, M: ArrayLike, N: ArrayLike) -> tuple[Array, Array]:
+    """Steady-state Kalman gain K = P H^T N^-1 (Eq. 17), P solving Eq. 18.
+
+    A P + P A^T + M - P H^T N^-1 H P = 0. With no motion noise (M = 0) the state is known
+    exactly once known: P = 0 and K = 0, the LQR case of Section III.
+    """
+    A = as_matrix(A, "A", (None, None))
+    n = A.shape[0]
+    A = as_matrix(A, "A", (n, n))
+    H = as_matrix(H, "H", (None, n))
+    z = H.shape[0]
+    M = as_matrix(M, "M", (n, n))
+    N = as_matrix(N, "N", (z, z))
+    _check_symmetric(M, "M", definite=False)
+    _check_symmetric(N, "N", definite=True)
+    if not np.any(M):
+        return np.zeros((n, z)), np.zeros((n, n))
+    unseen = _hidden_mode(A, H, transpose=False)
+    if unseen:
+        lam, v = unseen
+        raise ValueError(f"(A, H) is not detectable: the mode with eigenvalue {lam:.3g} in state "
+                         f"component(s) {_states_of(v)} is not seen by the measurements")
+    try:
+        P = sla.solve_continuous_are(A.T, H.T, M, N)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"no stabilizing Kalman solution: (A, H) must be detectable ({exc})") from exc
+    P = 0.5 * (P + P.T)
+    K = P @ H.T @ np.linalg.inv(N)
+    return K, P
