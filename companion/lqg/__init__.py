@@ -7,8 +7,11 @@ documented in docs/api.md): :func:`lqr_gains`, :func:`kalman_gain`, :class:`Line
 from companion.lqg.closed_loop import (
     ClosedLoopPrediction,
     LinearGaussianModel,
+    discretize,
     horizon_from_eigenvalues,
     predict,
+    psd_factor,
+    van_loan,
 )
 from companion.lqg.gains import kalman_gain, lqr_gains
 from companion.lqg.selector import (
@@ -25,6 +28,6 @@ from companion.lqg.selector import (
 
 __all__ = [
     "CONSTRAINTS", "MODES", "ChanceInputs", "ClosedLoopPrediction", "GuidingPath",
-    "LinearGaussianModel", "Selection", "furthest_free", "horizon_from_eigenvalues",
-    "kalman_gain", "kappa", "lqr_gains", "predict", "select_target", "time_grid",
+    "LinearGaussianModel", "Selection", "discretize", "furthest_free", "horizon_from_eigenvalues",
+    "kalman_gain", "kappa", "lqr_gains", "predict", "psd_factor", "select_target", "time_grid", "van_loan",
 ]

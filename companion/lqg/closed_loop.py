@@ -123,8 +123,10 @@ def _time_grid(times: ArrayLike) -> Array:
     return t
 
 
-def _van_loan_step(A_t: Array, B_t: Array, M_t: Array, dt: float) -> tuple[Array, Array, Array]:
-    """F(dt), G(dt) and W(dt) = int_0^dt F M~ F^T exactly, from two block exponentials."""
+def van_loan(A_t: Array, B_t: Array, M_t: Array, dt: float) -> tuple[Array, Array, Array]:
+    """Exact discretization of x' = A x + B u + m, m ~ N(0, M) over dt (zero-order hold):
+    F = exp(A dt), G = int_0^dt exp(A s) ds B and W = int_0^dt F(s) M F(s)^T ds, from two block
+    matrix exponentials (Van Loan, 1978)."""
     k, c = A_t.shape[0], B_t.shape[1]
     AB = np.zeros((k + c, k + c))
     AB[:k, :k], AB[:k, k:] = A_t, B_t
@@ -135,6 +137,13 @@ def _van_loan_step(A_t: Array, B_t: Array, M_t: Array, dt: float) -> tuple[Array
     E2 = sla.expm(VL * dt)
     W = E2[k:, k:].T @ E2[:k, k:]
     return F, G, 0.5 * (W + W.T)
+
+
+def discretize(model: LinearGaussianModel, dt: float) -> tuple[Array, Array, Array]:
+    """The exact one-step map of Eq. 20 over ``dt``: y+ = F y + G c + w, w ~ N(0, W)."""
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be > 0 s, got {dt!r}")
+    return van_loan(model.A_tilde, model.B_tilde, model.M_tilde, float(dt))
 
 
 def _propagate(model: LinearGaussianModel, times: Array) -> tuple[Array, Array, Array]:
@@ -150,7 +159,7 @@ def _propagate(model: LinearGaussianModel, times: Array) -> tuple[Array, Array, 
     for i, dt in enumerate(steps):
         key = round(float(dt), 12)
         if key not in cache:
-            cache[key] = _van_loan_step(A_t, B_t, M_t, dt) if dt > 0 else (np.eye(k), np.zeros((k, c)), np.zeros((k, k)))
+            cache[key] = van_loan(A_t, B_t, M_t, dt) if dt > 0 else (np.eye(k), np.zeros((k, c)), np.zeros((k, k)))
         Fd, Gd, Wd = cache[key]
         F_prev, G_prev, W_prev = Fd @ F_prev, Fd @ G_prev + Gd, Fd @ W_prev @ Fd.T + Wd
         F[i], G[i], W[i] = F_prev, G_prev, 0.5 * (W_prev + W_prev.T)
@@ -212,6 +221,14 @@ class ClosedLoopPrediction:
         inv = np.linalg.inv(self.CG)
         S = inv @ self.position_cov(P0) @ inv.transpose(0, 2, 1)
         return 0.5 * (S + S.transpose(0, 2, 1))
+
+
+def psd_factor(S: Array) -> Array:
+    """A (k, r) matrix L with L L^T = S for a symmetric positive semi-definite S of rank r,
+    for sampling N(0, S) from r standard normals."""
+    w, V = np.linalg.eigh(0.5 * (S + S.T))
+    keep = w > 1e-12 * max(1.0, float(w.max()))
+    return V[:, keep] * np.sqrt(w[keep])
 
 
 def horizon_from_eigenvalues(model: LinearGaussianModel, settle_fraction: float = 0.01) -> float:

@@ -1,0 +1,506 @@
+"""The companion's MAVLink 2 UDP link to the vehicle (wire contract: /work/shared/conventions.md).
+
+The companion is system 1, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER); it sends first and keeps
+sending (HEARTBEAT at 1 Hz, TIMESYNC requests), because the vehicle streams only to addresses
+heard from in the last 5 s. Accepted: the autopilot (system 1, component 1: HEARTBEAT, ATTITUDE,
+HIGHRES_IMU, COMMAND_ACK, STATUSTEXT, SYS_STATUS, TIMESYNC) and the overhead camera (system 1,
+component 100: LANDING_TARGET). Everything else (other systems, other components such as a
+ground-truth monitor stream, malformed bytes, bad CRCs, NaN/inf fields) is dropped and counted.
+
+Measurements are delivered in the paper's frames (world ENU, body FLU, SI units, field in gauss),
+converted only by ``companion.frames``; each has ``observation()`` -> (z values, component
+indices) for ``EKF.update``. Every datagram sent and received is appended to an optional tlog
+(8-byte big-endian microseconds since the epoch, then the raw bytes), which mavlogdump.py reads.
+
+Signing (later issue): all outgoing frames are packed by the one ``pymavlink`` encoder
+``VehicleLink._mav`` and all incoming bytes go through ``VehicleLink._new_parser``; MAVLink 2
+signing is enabled by setting up ``.signing`` (secret_key, link_id, sign_outgoing) on both.
+"""
+from __future__ import annotations
+
+import math
+import select
+import socket
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import BinaryIO, Callable, Union
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion import frames
+from companion.ekf import CAMERA_COMPONENTS, IMU_COMPONENTS
+from companion.models.quadrotor import axis_angle, yaw_of
+
+Array = NDArray[np.float64]
+
+VEHICLE_SYSTEM_ID = 1
+AUTOPILOT_COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
+CAMERA_COMPONENT_ID = mavlink2.MAV_COMP_ID_CAMERA  # 100
+COMPANION_SYSTEM_ID = 1
+COMPANION_COMPONENT_ID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+TYPE_MASK_ATTITUDE_IGNORED = 128  # SET_ATTITUDE_TARGET: body rates + thrust only
+PX4_MAIN_MODE_OFFBOARD = 6
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+                  7: "STABILIZED", 8: "RATTITUDE"}
+PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+
+
+class LinkTimeout(TimeoutError):
+    """The vehicle did not answer in time; the message names the endpoint and what was missing."""
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    vehicle_host: str = "127.0.0.1"
+    vehicle_port: int = 14560
+    local_host: str = "127.0.0.1"
+    local_port: int = 0  # 0: any free port
+    heartbeat_period_s: float = 1.0
+    timesync_period_s: float = 1.0
+    timesync_gain: float = 0.1  # exponential filter gain of the clock offset
+    timesync_max_rtt_s: float = 0.05  # round trips slower than this are not used
+    command_timeout_s: float = 0.5  # per attempt
+    command_retries: int = 3  # attempts after the first
+    tlog_path: Path | None = None
+
+
+# ----- what the link delivers (paper frames, SI) --------------------------------------------
+@dataclass(frozen=True)
+class CameraMeasurement:
+    """LANDING_TARGET: the ball's normalized image position b (world x east, y north) and radius rho."""
+
+    time_usec: int  # vehicle time of the frame
+    b: Array  # (2,) = tan(angle_x), tan(angle_y)
+    rho_rad: float  # = size_x / 2
+
+    @property
+    def time_s(self) -> float:
+        return self.time_usec * 1e-6
+
+    @property
+    def time_boot_ms(self) -> int:
+        """This frame's vehicle time for a setpoint answering it, rounded up to whole ms."""
+        return -(-self.time_usec // 1000)
+
+    def observation(self) -> tuple[Array, NDArray[np.int_]]:
+        return np.array([self.b[0], self.b[1], self.rho_rad]), CAMERA_COMPONENTS
+
+
+@dataclass(frozen=True)
+class ImuMeasurement:
+    """HIGHRES_IMU: specific force a, magnetic field d, rates g (body FLU) and altimeter eta = p_z."""
+
+    time_usec: int
+    accel_flu_mps2: Array
+    mag_flu_gauss: Array
+    gyro_flu_radps: Array
+    altitude_m: float
+
+    @property
+    def time_s(self) -> float:
+        return self.time_usec * 1e-6
+
+    def observation(self) -> tuple[Array, NDArray[np.int_]]:
+        z = np.concatenate([self.accel_flu_mps2, self.mag_flu_gauss, self.gyro_flu_radps, [self.altitude_m]])
+        return z, IMU_COMPONENTS
+
+
+@dataclass(frozen=True)
+class AttitudeReport:
+    """ATTITUDE: the vehicle's own attitude estimate, as body (FLU) -> world (ENU) rotation."""
+
+    time_boot_ms: int
+    R_enu_flu: Array  # (3, 3)
+    rates_flu_radps: Array
+
+    @property
+    def r(self) -> Array:
+        """The paper's axis-angle attitude."""
+        return axis_angle(self.R_enu_flu)
+
+    @property
+    def yaw_rad(self) -> float:
+        """Heading about world z (up), counter-clockwise from east."""
+        return yaw_of(self.r)
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    armed: bool
+    mode: str  # PX4 name, e.g. "OFFBOARD", "AUTO.LAND"
+    custom_mode: int
+    base_mode: int
+    system_status: int
+    received_s: float  # local monotonic clock
+
+
+@dataclass(frozen=True)
+class CommandAck:
+    command: int
+    result: int  # MAV_RESULT
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mavlink2.MAV_RESULT_ACCEPTED
+
+
+@dataclass(frozen=True)
+class StatusText:
+    severity: int
+    text: str
+
+
+Item = Union[CameraMeasurement, ImuMeasurement, AttitudeReport, VehicleStatus, CommandAck, StatusText]
+
+
+@dataclass(frozen=True)
+class Streams:
+    """The newest message of each stream seen by ``VehicleLink.connect``."""
+
+    status: VehicleStatus
+    attitude: AttitudeReport
+    imu: ImuMeasurement
+    camera: CameraMeasurement
+
+
+@dataclass
+class LinkCounters:
+    datagrams_received: int = 0
+    datagrams_sent: int = 0
+    messages_accepted: int = 0
+    malformed: int = 0  # bad prefix, bad CRC, unknown id, truncated frame
+    non_finite: int = 0  # NaN or inf in a field the companion uses
+    ignored: int = 0  # other system or component, or a message type not used
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4's name of a HEARTBEAT custom_mode (main mode bits 16-23, sub mode bits 24-31)."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main, f"MODE{main}")
+    if main == 4 and sub:
+        return f"{name}.{PX4_AUTO_SUB_MODES.get(sub, sub)}"
+    return name
+
+
+def _finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+# ----- transport ----------------------------------------------------------------------------
+class _UdpTransport:
+    """A non-blocking UDP socket to one peer, and the tlog of every datagram both ways."""
+
+    def __init__(self, config: LinkConfig, counters: LinkCounters) -> None:
+        self.peer = (config.vehicle_host, config.vehicle_port)
+        self._counters = counters
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind((config.local_host, config.local_port))
+        self._sock.setblocking(False)
+        self._tlog: BinaryIO | None = open(config.tlog_path, "wb") if config.tlog_path else None
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self._sock.getsockname()
+
+    def write(self, frame: bytes) -> None:
+        """Send one datagram (pymavlink's encoder calls this as its file)."""
+        self._sock.sendto(frame, self.peer)
+        self._counters.datagrams_sent += 1
+        self._record(frame)
+
+    def receive(self, timeout_s: float) -> list[bytes]:
+        """Wait up to ``timeout_s`` for a datagram, then return all that are queued."""
+        if not select.select([self._sock], [], [], max(timeout_s, 0.0))[0]:
+            return []
+        datagrams = []
+        while True:
+            try:
+                data, _ = self._sock.recvfrom(65535)
+            except (BlockingIOError, ConnectionRefusedError):
+                break
+            datagrams.append(data)
+            self._record(data)
+        self._counters.datagrams_received += len(datagrams)
+        return datagrams
+
+    def _record(self, data: bytes) -> None:
+        if self._tlog is not None:
+            self._tlog.write(struct.pack(">Q", time.time_ns() // 1000) + data)
+
+    def flush(self) -> None:
+        if self._tlog is not None:
+            self._tlog.flush()
+
+    def close(self) -> None:
+        self._sock.close()
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+
+
+# ----- the link -----------------------------------------------------------------------------
+@dataclass
+class _ClockSync:
+    """TIMESYNC (111): offset = vehicle clock - local monotonic clock, exponentially filtered."""
+
+    gain: float
+    max_rtt_s: float
+    offset_s: float | None = None
+    rtt_s: float | None = None
+
+    def add(self, local_sent_ns: int, vehicle_ns: int, local_received_ns: int) -> None:
+        rtt_s = (local_received_ns - local_sent_ns) * 1e-9
+        if not 0.0 <= rtt_s <= self.max_rtt_s:
+            return
+        sample_s = (vehicle_ns - (local_sent_ns + local_received_ns) / 2) * 1e-9
+        self.rtt_s = rtt_s
+        self.offset_s = sample_s if self.offset_s is None else self.offset_s + self.gain * (sample_s - self.offset_s)
+
+
+class VehicleLink:
+    """MAVLink 2 over UDP to the vehicle. Use as a context manager, or call ``close``.
+
+    ``connect`` once, then call ``poll`` in the loop (it also sends the heartbeat and TIMESYNC
+    requests when due); answer each camera frame with ``send_setpoint`` / ``send_input``.
+    """
+
+    def __init__(self, config: LinkConfig = LinkConfig(), clock_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self.config = config
+        self.counters = LinkCounters()
+        self.status: VehicleStatus | None = None
+        self._clock_ns = clock_ns
+        self._transport = _UdpTransport(config, self.counters)
+        self._mav = mavlink2.MAVLink(self._transport, srcSystem=COMPANION_SYSTEM_ID, srcComponent=COMPANION_COMPONENT_ID)
+        self._parser = self._new_parser()
+        self._pending: deque[Item] = deque()
+        self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
+        self._next_heartbeat_ns = 0
+        self._next_timesync_ns = 0
+
+    @property
+    def endpoint(self) -> str:
+        host, port = self._transport.peer
+        return f"udp:{host}:{port}"
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self._transport.local_address
+
+    @property
+    def clock_offset_s(self) -> float | None:
+        """Filtered vehicle time minus local monotonic time (s); None before the first TIMESYNC."""
+        return self._clock.offset_s
+
+    def close(self) -> None:
+        self._transport.close()
+
+    def __enter__(self) -> VehicleLink:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----- receiving ------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 5.0) -> Streams:
+        """Wait for the vehicle's HEARTBEAT and its ATTITUDE, HIGHRES_IMU and LANDING_TARGET streams.
+
+        Raises LinkTimeout naming the endpoint and the missing streams. Messages seen while
+        waiting are not returned by later ``poll`` calls; the newest of each is in the result.
+        """
+        deadline_ns = self._clock_ns() + int(timeout_s * 1e9)
+        latest: dict[type, Item] = {}
+        wanted = {VehicleStatus: "HEARTBEAT (sys 1 comp 1)", AttitudeReport: "ATTITUDE (sys 1 comp 1)",
+                  ImuMeasurement: "HIGHRES_IMU (sys 1 comp 1)", CameraMeasurement: "LANDING_TARGET (sys 1 comp 100)"}
+        while len(latest) < len(wanted):
+            remaining_s = (deadline_ns - self._clock_ns()) * 1e-9
+            if remaining_s <= 0:
+                missing = ", ".join(name for kind, name in wanted.items() if kind not in latest)
+                heard = "nothing at all" if self.counters.datagrams_received == 0 else (
+                    f"{self.counters.datagrams_received} datagrams but not all streams")
+                raise LinkTimeout(f"no {missing} from the vehicle at {self.endpoint} within {timeout_s:g} s "
+                                  f"(received {heard}; is the simulator running on that port?)")
+            for item in self._receive(remaining_s):
+                if type(item) in wanted:
+                    latest[type(item)] = item
+        return Streams(latest[VehicleStatus], latest[AttitudeReport], latest[ImuMeasurement], latest[CameraMeasurement])
+
+    def poll(self, timeout_s: float = 0.0) -> list[Item]:
+        """Everything received, in arrival order; waits up to ``timeout_s`` if nothing is queued."""
+        items = list(self._pending)
+        self._pending.clear()
+        items += self._receive(0.0 if items else timeout_s)
+        return items
+
+    def _receive(self, timeout_s: float) -> list[Item]:
+        self._send_periodic()
+        wait_s = min(timeout_s, max((self._next_heartbeat_ns - self._clock_ns()) * 1e-9, 0.0))
+        items: list[Item] = []
+        for datagram in self._transport.receive(wait_s):
+            items += self._decode(datagram)
+        self._send_periodic()
+        return items
+
+    def _new_parser(self) -> mavlink2.MAVLink:
+        parser = mavlink2.MAVLink(None)
+        parser.robust_parsing = True  # bad bytes come back as MAVLink_bad_data, never raise
+        return parser
+
+    def _decode(self, datagram: bytes) -> list[Item]:
+        items = []
+        for msg in self._parser.parse_buffer(datagram) or []:
+            if isinstance(msg, mavlink2.MAVLink_bad_data):
+                self.counters.malformed += 1
+                continue
+            item = self._convert(msg)
+            if item is not None:
+                self.counters.messages_accepted += 1
+                items.append(item)
+        if self._parser.buf_len():  # a truncated frame: start the next datagram afresh
+            self.counters.malformed += 1
+            self._parser = self._new_parser()
+        return items
+
+    def _convert(self, msg: mavlink2.MAVLink_message) -> Item | None:
+        """One accepted message to its paper-frame item; None if dropped (counted) or internal."""
+        source, kind = (msg.get_srcSystem(), msg.get_srcComponent()), msg.get_type()
+        if source == (VEHICLE_SYSTEM_ID, CAMERA_COMPONENT_ID) and kind == "LANDING_TARGET":
+            return self._non_finite_guard(self._camera(msg))
+        handler = self._AUTOPILOT_HANDLERS.get(kind) if source == (VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID) else None
+        if handler is None:
+            self.counters.ignored += 1
+            return None
+        return self._non_finite_guard(handler(self, msg))
+
+    def _non_finite_guard(self, item: Item | None | bool) -> Item | None:
+        """Handlers return False for a message with NaN/inf in a used field, None for internal ones."""
+        if item is False:
+            self.counters.non_finite += 1
+            return None
+        return item  # type: ignore[return-value]
+
+    @staticmethod
+    def _camera(msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement | bool:
+        if not _finite(msg.angle_x, msg.angle_y, msg.size_x):
+            return False
+        b = np.array([math.tan(msg.angle_x), math.tan(msg.angle_y)])
+        return CameraMeasurement(msg.time_usec, b, msg.size_x / 2.0)
+
+    def _imu(self, msg: mavlink2.MAVLink_highres_imu_message) -> ImuMeasurement | bool:
+        values = (msg.xacc, msg.yacc, msg.zacc, msg.xmag, msg.ymag, msg.zmag, msg.xgyro, msg.ygyro, msg.zgyro)
+        if not _finite(*values, msg.pressure_alt):
+            return False
+        accel, mag, gyro = (frames.frd_to_flu(np.array(values[i:i + 3])) for i in (0, 3, 6))
+        return ImuMeasurement(msg.time_usec, accel, mag, gyro, float(msg.pressure_alt))
+
+    def _attitude(self, msg: mavlink2.MAVLink_attitude_message) -> AttitudeReport | bool:
+        if not _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+            return False
+        R_ned_frd = frames.matrix_from_euler(msg.roll, msg.pitch, msg.yaw)
+        rates = frames.frd_to_flu(np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
+        return AttitudeReport(msg.time_boot_ms, frames.attitude_ned_frd_to_enu_flu(R_ned_frd), rates)
+
+    def _heartbeat(self, msg: mavlink2.MAVLink_heartbeat_message) -> VehicleStatus:
+        self.status = VehicleStatus(
+            armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            mode=px4_mode_name(msg.custom_mode),
+            custom_mode=msg.custom_mode,
+            base_mode=msg.base_mode,
+            system_status=msg.system_status,
+            received_s=self._clock_ns() * 1e-9,
+        )
+        return self.status
+
+    def _command_ack(self, msg: mavlink2.MAVLink_command_ack_message) -> CommandAck | None:
+        if msg.target_system not in (0, COMPANION_SYSTEM_ID) or msg.target_component not in (0, COMPANION_COMPONENT_ID):
+            return None  # an answer to someone else (a ground station)
+        return CommandAck(msg.command, msg.result)
+
+    def _statustext(self, msg: mavlink2.MAVLink_statustext_message) -> StatusText:
+        return StatusText(msg.severity, msg.text)
+
+    def _timesync(self, msg: mavlink2.MAVLink_timesync_message) -> None:
+        now_ns = self._clock_ns()
+        if msg.tc1 == 0:  # the vehicle's request: answer with our clock
+            self._mav.timesync_send(now_ns, msg.ts1)
+        else:
+            self._clock.add(msg.ts1, msg.tc1, now_ns)
+
+    def _sys_status(self, msg: mavlink2.MAVLink_sys_status_message) -> None:
+        return None  # accepted from the vehicle, not used yet
+
+    _AUTOPILOT_HANDLERS: dict[str, Callable[..., Item | None | bool]] = {
+        "HEARTBEAT": _heartbeat,
+        "ATTITUDE": _attitude,
+        "HIGHRES_IMU": _imu,
+        "COMMAND_ACK": _command_ack,
+        "STATUSTEXT": _statustext,
+        "TIMESYNC": _timesync,
+        "SYS_STATUS": _sys_status,
+    }
+
+    # ----- sending --------------------------------------------------------------------------
+    def _send_periodic(self) -> None:
+        now_ns = self._clock_ns()
+        if now_ns >= self._next_heartbeat_ns:
+            self._mav.heartbeat_send(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
+                                     0, 0, mavlink2.MAV_STATE_ACTIVE)
+            self._next_heartbeat_ns = now_ns + int(self.config.heartbeat_period_s * 1e9)
+            self._transport.flush()
+        if now_ns >= self._next_timesync_ns:
+            self._mav.timesync_send(0, now_ns)
+            self._next_timesync_ns = now_ns + int(self.config.timesync_period_s * 1e9)
+
+    def send_setpoint(self, rates_frd_radps: Array, thrust_norm: float, time_boot_ms: int) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 128: body rates (FRD, rad/s) and thrust 0..1.
+
+        ``time_boot_ms`` is the vehicle time of the camera frame this setpoint answers
+        (``CameraMeasurement.time_boot_ms``); a lock-step simulator advances on it.
+        """
+        roll, pitch, yaw = (float(w) for w in rates_frd_radps)
+        if not _finite(roll, pitch, yaw, thrust_norm) or not 0.0 <= thrust_norm <= 1.0:
+            raise ValueError(f"setpoint must be finite with thrust in 0..1: rates {rates_frd_radps}, thrust {thrust_norm}")
+        self._mav.set_attitude_target_send(int(time_boot_ms), VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID,
+                                           TYPE_MASK_ATTITUDE_IGNORED, [1.0, 0.0, 0.0, 0.0],
+                                           roll, pitch, yaw, float(thrust_norm))
+
+    def send_input(self, u: Array, time_boot_ms: int, max_thrust_n: float) -> None:
+        """The paper's u = [w* (FLU, rad/s), phi* (N)] as a setpoint (thrust clamped to 0..1)."""
+        self.send_setpoint(frames.flu_to_frd(np.asarray(u[:3], dtype=float)),
+                           frames.thrust_to_normalized(float(u[3]), max_thrust_n), time_boot_ms)
+
+    def arm(self) -> CommandAck:
+        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+
+    def disarm(self) -> CommandAck:
+        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
+    def set_offboard(self) -> CommandAck:
+        """PX4 OFFBOARD (the vehicle accepts it only while a setpoint stream is live)."""
+        return self.command_long(mavlink2.MAV_CMD_DO_SET_MODE, float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                                 float(PX4_MAIN_MODE_OFFBOARD))
+
+    def command_long(self, command: int, *params: float) -> CommandAck:
+        """COMMAND_LONG to the autopilot; wait for its COMMAND_ACK, resending up to ``command_retries`` times.
+
+        Returns the ACK (check ``.accepted``); raises LinkTimeout if none comes. Other messages
+        received while waiting are kept for the next ``poll``.
+        """
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        attempts = self.config.command_retries + 1
+        for confirmation in range(attempts):
+            self._mav.command_long_send(VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, command, confirmation, *p)
+            deadline_ns = self._clock_ns() + int(self.config.command_timeout_s * 1e9)
+            while (remaining_s := (deadline_ns - self._clock_ns()) * 1e-9) > 0:
+                for item in self._receive(remaining_s):
+                    if isinstance(item, CommandAck) and item.command == command and (
+                            item.result != mavlink2.MAV_RESULT_IN_PROGRESS):
+                        return item
+                    self._pending.append(item)
+        name = mavlink2.enums["MAV_CMD"][command].name if command in mavlink2.enums["MAV_CMD"] else str(command)
+        raise LinkTimeout(f"no COMMAND_ACK for {name} from the vehicle at {self.endpoint} after {attempts} attempts "
+                          f"of {self.config.command_timeout_s:g} s")
