@@ -1,0 +1,102 @@
+"""The quadrotor as a linear Gaussian model: relinearization about the nearest hover (IV-C).
+
+The nearest steady state of an estimate x_hat is the hover x-bar = (p, 0, (0, 0, psi), 0, m g):
+level, still, at the estimate's heading psi (rounded to ``yaw_step_rad``). f does not depend
+on p, so A, B (Eq. 28) are the same for every position, and the model is written in absolute
+position: the state deviation is x - x-bar(p = 0), its configuration C (x - x-bar) is the
+position itself, and targets and obstacles stay in world coordinates. H (Eq. 29) depends on
+the position relative to the overhead camera, so the Kalman gain, and with it the closed-loop
+prediction, is cached per cell of ``position_step_m``.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.lqg import LinearGaussianModel
+from companion.models import quadrotor as quad
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class QuadrotorLqgConfig:
+    """LQR weights (Eq. 4) and relinearization grid for the quadrotor."""
+
+    q_position: float = 1.0  # Q = q I on the position error (1/m^2)
+    r_rate: float = 1.0  # R on commanded body rates (1/(rad/s)^2)
+    r_thrust: float = 0.5  # R on commanded thrust (1/N^2)
+    q_yaw: float = 1.0  # Q_x on the heading deviation: keeps yaw from drifting (E needs it damped)
+    yaw_step_rad: float = np.deg2rad(5.0)
+    position_step_m: float = 0.5
+    cache_size: int = 512
+
+
+class QuadrotorLqg:
+    """Builds and caches the linearized LinearGaussianModel for a given estimate."""
+
+    def __init__(self, params: quad.QuadrotorParams, noise_scale: float, cfg: QuadrotorLqgConfig | None = None):
+        if not np.isfinite(noise_scale) or noise_scale < 0:
+            raise ValueError(f"noise_scale must be >= 0, got {noise_scale}")
+        self.params = params
+        self.noise_scale = float(noise_scale)
+        self.cfg = cfg or QuadrotorLqgConfig()
+        self._cache: OrderedDict[tuple[int, int, int, int], LinearGaussianModel] = OrderedDict()
+        self.hits = 0
+        self.misses = 0
+        c = self.cfg
+        self.C = np.hstack([np.eye(3), np.zeros((3, quad.N_STATE - 3))])
+        self.Q = c.q_position * np.eye(3)
+        self.R = np.diag([c.r_rate] * 3 + [c.r_thrust])
+        Q_x = np.zeros((quad.N_STATE, quad.N_STATE))
+        Q_x[8, 8] = c.q_yaw
+        self.Q_x = Q_x
+        self.M = params.M(self.noise_scale)
+        # With no motion noise the estimate is exact (P = 0, K = 0) and N only needs to be valid.
+        self.N = params.N(self.noise_scale if self.noise_scale > 0 else 1.0)
+        self.u_bar = quad.hover_input(params)
+
+    def steady_state(self, x_hat: Array) -> tuple[Array, tuple[int, int, int, int]]:
+        """x-bar(p = 0) at the binned heading of x_hat, and the cache key of x_hat's cell."""
+        c = self.cfg
+        yaw_bin = int(np.round(quad.yaw_of(x_hat[quad.R]) / c.yaw_step_rad))
+        cell = tuple(int(v) for v in np.floor(x_hat[quad.P] / c.position_step_m))
+        x_bar = quad.hover_state(np.zeros(3), yaw_bin * c.yaw_step_rad, self.params)
+        return x_bar, (yaw_bin, *cell)
+
+    def model_for(self, x_hat: Array) -> tuple[LinearGaussianModel, Array]:
+        """The linearized model at the nearest steady state of x_hat, and x-bar(p = 0)."""
+        x_bar, key = self.steady_state(x_hat)
+        model = self._cache.get(key)
+        if model is not None:
+            self.hits += 1
+            self._cache.move_to_end(key)
+            return model, x_bar
+        self.misses += 1
+        centre = (np.array(key[1:]) + 0.5) * self.cfg.position_step_m
+        x_lin = x_bar.copy()
+        x_lin[quad.P] = centre
+        A, B = quad.dynamics_jacobians(x_lin, self.u_bar, self.params)
+        H = quad.observation_jacobian(x_lin, self.params)
+        model = LinearGaussianModel(A, B, self.C, self.Q, self.R, H, self.M, self.N, Q_x=self.Q_x)
+        self._cache[key] = model
+        if len(self._cache) > self.cfg.cache_size:
+            self._cache.popitem(last=False)
+        return model, x_bar
+
+    def deviation(self, x_hat: Array, x_bar: Array) -> Array:
+        """x_hat - x-bar, with the heading deviation wrapped to (-pi, pi]."""
+        dx = x_hat - x_bar
+        dx[8] = (dx[8] + np.pi) % (2 * np.pi) - np.pi
+        return dx
+
+    def control(self, model: LinearGaussianModel, dx: Array, target: Array) -> Array:
+        """u = u-bar - L dx + E c (Eq. 19 about the steady state), clamped to the vehicle's limits."""
+        u = self.u_bar + model.control(dx, target)
+        prm = self.params
+        u[:3] = np.clip(u[:3], -prm.max_rate_radps, prm.max_rate_radps)
+        u[3] = np.clip(u[3], 0.0, prm.max_thrust_n)
+        return u
