@@ -7,9 +7,15 @@ clearly instead of hiding the rest.
 """
 from __future__ import annotations
 
-import argparse
-import importlib
-import sys
+import os
+
+# The control cycle multiplies many small matrices; BLAS threads only add contention on a
+# 2-core companion computer that also runs the simulator. Set before numpy is imported.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import sys  # noqa: E402
 
 COMMAND_MODULES: tuple[str, ...] = (
     "companion.planar_demo",   # lqgo planar, lqgo montecarlo
