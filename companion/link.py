@@ -24,7 +24,7 @@ import socket
 import struct
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, Callable, Union
 
@@ -187,8 +187,13 @@ def px4_mode_name(custom_mode: int) -> str:
     return name
 
 
-def _finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+class _NonFiniteField(ValueError):
+    """A used field of a received message is NaN or inf."""
+
+
+def _require_finite(*values: float) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise _NonFiniteField(values)
 
 
 # ----- transport ----------------------------------------------------------------------------
@@ -337,13 +342,16 @@ class VehicleLink:
         return items
 
     def _receive(self, timeout_s: float) -> list[Item]:
-        self._send_periodic()
-        wait_s = min(timeout_s, max((self._next_heartbeat_ns - self._clock_ns()) * 1e-9, 0.0))
-        items: list[Item] = []
-        for datagram in self._transport.receive(wait_s):
-            items += self._decode(datagram)
-        self._send_periodic()
-        return items
+        """Wait up to ``timeout_s`` for datagrams (sending periodic messages when due); decode them."""
+        deadline_ns = self._clock_ns() + int(max(timeout_s, 0.0) * 1e9)
+        while True:
+            self._send_periodic()
+            now_ns = self._clock_ns()
+            wait_ns = max(min(deadline_ns, self._next_heartbeat_ns, self._next_timesync_ns) - now_ns, 0)
+            datagrams = self._transport.receive(wait_ns * 1e-9)
+            if datagrams or now_ns + wait_ns >= deadline_ns:
+                break
+        return [item for datagram in datagrams for item in self._decode(datagram)]
 
     def _new_parser(self) -> mavlink2.MAVLink:
         parser = mavlink2.MAVLink(None)
@@ -368,38 +376,34 @@ class VehicleLink:
     def _convert(self, msg: mavlink2.MAVLink_message) -> Item | None:
         """One accepted message to its paper-frame item; None if dropped (counted) or internal."""
         source, kind = (msg.get_srcSystem(), msg.get_srcComponent()), msg.get_type()
-        if source == (VEHICLE_SYSTEM_ID, CAMERA_COMPONENT_ID) and kind == "LANDING_TARGET":
-            return self._non_finite_guard(self._camera(msg))
-        handler = self._AUTOPILOT_HANDLERS.get(kind) if source == (VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID) else None
+        if source == (VEHICLE_SYSTEM_ID, CAMERA_COMPONENT_ID):
+            handler = self._CAMERA_HANDLERS.get(kind)
+        elif source == (VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID):
+            handler = self._AUTOPILOT_HANDLERS.get(kind)
+        else:
+            handler = None
         if handler is None:
             self.counters.ignored += 1
             return None
-        return self._non_finite_guard(handler(self, msg))
-
-    def _non_finite_guard(self, item: Item | None | bool) -> Item | None:
-        """Handlers return False for a message with NaN/inf in a used field, None for internal ones."""
-        if item is False:
+        try:
+            return handler(self, msg)
+        except _NonFiniteField:
             self.counters.non_finite += 1
             return None
-        return item  # type: ignore[return-value]
 
-    @staticmethod
-    def _camera(msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement | bool:
-        if not _finite(msg.angle_x, msg.angle_y, msg.size_x):
-            return False
+    def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
+        _require_finite(msg.angle_x, msg.angle_y, msg.size_x)
         b = np.array([math.tan(msg.angle_x), math.tan(msg.angle_y)])
         return CameraMeasurement(msg.time_usec, b, msg.size_x / 2.0)
 
-    def _imu(self, msg: mavlink2.MAVLink_highres_imu_message) -> ImuMeasurement | bool:
+    def _imu(self, msg: mavlink2.MAVLink_highres_imu_message) -> ImuMeasurement:
         values = (msg.xacc, msg.yacc, msg.zacc, msg.xmag, msg.ymag, msg.zmag, msg.xgyro, msg.ygyro, msg.zgyro)
-        if not _finite(*values, msg.pressure_alt):
-            return False
+        _require_finite(*values, msg.pressure_alt)
         accel, mag, gyro = (frames.frd_to_flu(np.array(values[i:i + 3])) for i in (0, 3, 6))
         return ImuMeasurement(msg.time_usec, accel, mag, gyro, float(msg.pressure_alt))
 
-    def _attitude(self, msg: mavlink2.MAVLink_attitude_message) -> AttitudeReport | bool:
-        if not _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
-            return False
+    def _attitude(self, msg: mavlink2.MAVLink_attitude_message) -> AttitudeReport:
+        _require_finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
         R_ned_frd = frames.matrix_from_euler(msg.roll, msg.pitch, msg.yaw)
         rates = frames.frd_to_flu(np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
         return AttitudeReport(msg.time_boot_ms, frames.attitude_ned_frd_to_enu_flu(R_ned_frd), rates)
@@ -430,17 +434,18 @@ class VehicleLink:
         else:
             self._clock.add(msg.ts1, msg.tc1, now_ns)
 
-    def _sys_status(self, msg: mavlink2.MAVLink_sys_status_message) -> None:
-        return None  # accepted from the vehicle, not used yet
+    def _unused(self, msg: mavlink2.MAVLink_message) -> None:
+        return None  # accepted from the vehicle, not used yet (SYS_STATUS)
 
-    _AUTOPILOT_HANDLERS: dict[str, Callable[..., Item | None | bool]] = {
+    _CAMERA_HANDLERS: dict[str, Callable[..., Item | None]] = {"LANDING_TARGET": _camera}
+    _AUTOPILOT_HANDLERS: dict[str, Callable[..., Item | None]] = {
         "HEARTBEAT": _heartbeat,
         "ATTITUDE": _attitude,
         "HIGHRES_IMU": _imu,
         "COMMAND_ACK": _command_ack,
         "STATUSTEXT": _statustext,
         "TIMESYNC": _timesync,
-        "SYS_STATUS": _sys_status,
+        "SYS_STATUS": _unused,
     }
 
     # ----- sending --------------------------------------------------------------------------
@@ -462,7 +467,7 @@ class VehicleLink:
         (``CameraMeasurement.time_boot_ms``); a lock-step simulator advances on it.
         """
         roll, pitch, yaw = (float(w) for w in rates_frd_radps)
-        if not _finite(roll, pitch, yaw, thrust_norm) or not 0.0 <= thrust_norm <= 1.0:
+        if not all(math.isfinite(v) for v in (roll, pitch, yaw)) or not 0.0 <= thrust_norm <= 1.0:
             raise ValueError(f"setpoint must be finite with thrust in 0..1: rates {rates_frd_radps}, thrust {thrust_norm}")
         self._mav.set_attitude_target_send(int(time_boot_ms), VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID,
                                            TYPE_MASK_ATTITUDE_IGNORED, [1.0, 0.0, 0.0, 0.0],

@@ -1,0 +1,298 @@
+"""The companion's MAVLink link against a tiny fake vehicle: real UDP datagrams on 127.0.0.1.
+
+The fake vehicle is a pymavlink encoder per source (autopilot sys 1 comp 1, camera sys 1 comp 100,
+and the ones the companion must ignore) behind one real UDP socket on a free port; a thread
+streams frames (ATTITUDE, HIGHRES_IMU x2, LANDING_TARGET), answers COMMAND_LONG and TIMESYNC,
+and records what the companion sent.
+"""
+from __future__ import annotations
+
+import math
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion import frames
+from companion import link as L
+from companion.ekf import CAMERA_COMPONENTS, IMU_COMPONENTS
+
+# The known vehicle state of every streamed frame (wire frames: NED / FRD).
+ROLL, PITCH, YAW = 0.1, -0.2, 0.7
+RATES_FRD = (0.05, -0.1, 0.3)
+ACCEL_FRD = (0.3, -0.4, -9.7)
+MAG_FRD = (0.2, 0.05, 0.43)
+GYRO_FRD = (0.01, 0.02, -0.03)
+ALTITUDE_M = 1.25
+B = (0.25, -0.4)
+RHO_RAD = 0.0125
+FRAME_PERIOD_S = 0.01  # faster than 30 Hz: tests stay short
+
+
+class _Sink:
+    """pymavlink's file: collects one packed frame."""
+
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.frames.append(bytes(data))
+
+
+class FakeVehicle:
+    def __init__(self, ack_result: int = mavlink2.MAV_RESULT_ACCEPTED, answer_commands: bool = True) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.002)
+        self.port = self.sock.getsockname()[1]
+        self.ack_result, self.answer_commands = ack_result, answer_commands
+        self.sink = _Sink()
+        self.autopilot = self._encoder(1, 1)
+        self.camera = self._encoder(1, 100)
+        self.received: list[mavlink2.MAVLink_message] = []
+        self.extra: list[bytes] = []  # raw datagrams to send once, before the next frame
+        self.peer: tuple[str, int] | None = None
+        self.frame = 0
+        self._stop = threading.Event()
+        self._parser = mavlink2.MAVLink(None)
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _encoder(self, system: int, component: int) -> mavlink2.MAVLink:
+        return mavlink2.MAVLink(self.sink, srcSystem=system, srcComponent=component)
+
+    def pack(self, mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
+        mav.send(msg)
+        return self.sink.frames.pop()
+
+    def __enter__(self) -> FakeVehicle:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sock.close()
+
+    def _run(self) -> None:
+        next_frame = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                data, self.peer = self.sock.recvfrom(65535)
+                for msg in self._parser.parse_buffer(data) or []:
+                    self.received.append(msg)
+                    self._answer(msg)
+            except socket.timeout:
+                pass
+            if self.peer is not None and time.monotonic() >= next_frame:
+                next_frame += FRAME_PERIOD_S
+                self._stream_frame()
+
+    def _answer(self, msg: mavlink2.MAVLink_message) -> None:
+        if msg.get_type() == "COMMAND_LONG" and self.answer_commands:
+            self._send(self.autopilot.command_ack_encode(msg.command, self.ack_result, 0, 0,
+                                                         msg.get_srcSystem(), msg.get_srcComponent()))
+        elif msg.get_type() == "TIMESYNC" and msg.tc1 == 0:
+            self._send(self.autopilot.timesync_encode(time.monotonic_ns() + 2_000_000_000, msg.ts1))
+
+    def _send(self, msg: mavlink2.MAVLink_message, mav: mavlink2.MAVLink | None = None) -> None:
+        self.sock.sendto(self.pack(mav or self.autopilot, msg), self.peer)
+
+    def _stream_frame(self) -> None:
+        while self.extra:
+            self.sock.sendto(self.extra.pop(0), self.peer)
+        t_us = 1_000_000 + self.frame * 33_333
+        self.frame += 1
+        ap = self.autopilot
+        self._send(ap.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4,
+                                       mavlink2.MAV_MODE_FLAG_SAFETY_ARMED | mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                       6 << 16, mavlink2.MAV_STATE_ACTIVE))
+        self._send(ap.attitude_encode(t_us // 1000, ROLL, PITCH, YAW, *RATES_FRD))
+        for dt_us in (-16_667, 0):
+            self._send(ap.highres_imu_encode(t_us + dt_us, *ACCEL_FRD, *GYRO_FRD, *MAG_FRD,
+                                             0.0, 0.0, ALTITUDE_M, 20.0, 0x1FFF))
+        self._send(self.camera.landing_target_encode(t_us, 0, mavlink2.MAV_FRAME_LOCAL_NED, math.atan(B[0]),
+                                                     math.atan(B[1]), 0.0, 2 * RHO_RAD, 2 * RHO_RAD), self.camera)
+
+    def received_of(self, kind: str) -> list[mavlink2.MAVLink_message]:
+        return [m for m in list(self.received) if m.get_type() == kind]
+
+
+def _link(vehicle_port: int, **kw: object) -> L.VehicleLink:
+    return L.VehicleLink(L.LinkConfig(vehicle_port=vehicle_port, **kw))
+
+
+def _poll_until(link: L.VehicleLink, predicate, timeout_s: float = 2.0) -> list:
+    items, deadline = [], time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        items += link.poll(0.02)
+        if predicate(items):
+            return items
+    raise AssertionError(f"condition not met within {timeout_s} s; got {len(items)} items")
+
+
+def test_connect_succeeds_and_reports_the_streams() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        streams = link.connect(timeout_s=2.0)
+        assert streams.status.armed and streams.status.mode == "OFFBOARD"
+        assert link.status == streams.status
+        hb = vehicle.received_of("HEARTBEAT")[0]
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+        assert (hb.type, hb.autopilot) == (mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID)
+        assert all(m.get_msgbuf()[0] == 0xFD for m in vehicle.received)  # MAVLink 2 framing
+
+
+def test_connect_times_out_with_a_clear_message() -> None:
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    port = silent.getsockname()[1]
+    with silent, _link(port) as link:
+        start = time.monotonic()
+        with pytest.raises(L.LinkTimeout, match=rf"HEARTBEAT.*udp:127\.0\.0\.1:{port}.*nothing at all"):
+            link.connect(timeout_s=0.3)
+        assert time.monotonic() - start < 1.0
+        assert silent.recv(1024)[0] == 0xFD  # the companion spoke first
+
+
+def test_measurements_arrive_in_paper_frames() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        s = link.connect(timeout_s=2.0)
+    R_expected = frames.attitude_ned_frd_to_enu_flu(frames.matrix_from_euler(ROLL, PITCH, YAW))
+    np.testing.assert_allclose(s.attitude.R_enu_flu, R_expected)
+    # Heading: NED yaw 0.7 from north clockwise is ENU pi/2 - 0.7 from east counter-clockwise.
+    assert s.attitude.yaw_rad == pytest.approx(math.pi / 2 - YAW, abs=0.05)
+    np.testing.assert_allclose(s.attitude.rates_flu_radps, [RATES_FRD[0], -RATES_FRD[1], -RATES_FRD[2]])
+    np.testing.assert_allclose(s.imu.accel_flu_mps2, [ACCEL_FRD[0], -ACCEL_FRD[1], -ACCEL_FRD[2]], rtol=1e-6)
+    np.testing.assert_allclose(s.imu.mag_flu_gauss, [MAG_FRD[0], -MAG_FRD[1], -MAG_FRD[2]], rtol=1e-6)
+    np.testing.assert_allclose(s.imu.gyro_flu_radps, [GYRO_FRD[0], -GYRO_FRD[1], -GYRO_FRD[2]], rtol=1e-6)
+    assert s.imu.altitude_m == pytest.approx(ALTITUDE_M)
+    np.testing.assert_allclose(s.camera.b, B, rtol=1e-6)
+    assert s.camera.rho_rad == pytest.approx(RHO_RAD)
+    assert s.camera.time_usec % 33_333 == 1_000_000 % 33_333
+    assert s.camera.time_boot_ms * 1000 >= s.camera.time_usec > (s.camera.time_boot_ms - 1) * 1000
+    z, idx = s.camera.observation()
+    np.testing.assert_array_equal(idx, CAMERA_COMPONENTS)
+    np.testing.assert_allclose(z, [*B, RHO_RAD], rtol=1e-6)
+    z, idx = s.imu.observation()
+    np.testing.assert_array_equal(idx, IMU_COMPONENTS)
+    assert z[-1] == pytest.approx(ALTITUDE_M) and z.shape == (10,)
+
+
+def test_frame_order_imu_before_camera() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        items = _poll_until(link, lambda it: sum(isinstance(i, L.CameraMeasurement) for i in it) >= 3)
+    kinds = [type(i) for i in items if isinstance(i, (L.ImuMeasurement, L.CameraMeasurement))]
+    cam = kinds.index(L.CameraMeasurement, kinds.index(L.CameraMeasurement) + 1)  # a whole frame before it
+    assert kinds[cam - 2:cam] == [L.ImuMeasurement, L.ImuMeasurement]
+
+
+def test_setpoint_on_the_wire() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        link.send_setpoint(np.array([0.1, -0.2, 0.3]), 0.55, time_boot_ms=1234)
+        u_paper = np.array([0.4, 0.5, -0.6, 4.9])  # w* FLU, phi* N
+        link.send_input(u_paper, time_boot_ms=1267, max_thrust_n=9.8)
+        _poll_until(link, lambda _: len(vehicle.received_of("SET_ATTITUDE_TARGET")) >= 2)
+        first, second = vehicle.received_of("SET_ATTITUDE_TARGET")[:2]
+        with pytest.raises(ValueError, match="thrust in 0..1"):
+            link.send_setpoint(np.zeros(3), math.nan, 0)
+    assert (first.target_system, first.target_component, first.type_mask) == (1, 1, 128)
+    assert (first.get_srcSystem(), first.get_srcComponent(), first.time_boot_ms) == (1, 191, 1234)
+    np.testing.assert_allclose([first.body_roll_rate, first.body_pitch_rate, first.body_yaw_rate], [0.1, -0.2, 0.3],
+                               rtol=1e-6)
+    assert first.thrust == pytest.approx(0.55)
+    np.testing.assert_allclose([second.body_roll_rate, second.body_pitch_rate, second.body_yaw_rate],
+                               [0.4, -0.5, 0.6], rtol=1e-6)
+    assert second.thrust == pytest.approx(0.5) and second.time_boot_ms == 1267
+
+
+@pytest.mark.parametrize("result", [mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_DENIED])
+def test_arm_and_offboard_return_the_ack(result: int) -> None:
+    with FakeVehicle(ack_result=result) as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        time.sleep(5 * FRAME_PERIOD_S)  # frames queue up in the socket ahead of the ACK
+        ack = link.arm()
+        assert ack == L.CommandAck(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, result)
+        assert ack.accepted == (result == mavlink2.MAV_RESULT_ACCEPTED)
+        assert link.set_offboard().command == mavlink2.MAV_CMD_DO_SET_MODE
+        assert any(isinstance(i, L.CameraMeasurement) for i in link.poll())  # kept while waiting
+    arm_cmd, mode_cmd = vehicle.received_of("COMMAND_LONG")[:2]
+    assert (arm_cmd.command, arm_cmd.param1, arm_cmd.target_system, arm_cmd.target_component) == (400, 1.0, 1, 1)
+    assert (mode_cmd.command, mode_cmd.param1, mode_cmd.param2) == (176, 1.0, 6.0)
+
+
+def test_command_without_ack_retries_then_times_out() -> None:
+    with FakeVehicle(answer_commands=False) as vehicle, _link(vehicle.port, command_timeout_s=0.05,
+                                                              command_retries=2) as link:
+        link.connect(timeout_s=2.0)
+        with pytest.raises(L.LinkTimeout, match="COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM.*3 attempts"):
+            link.arm()
+    assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 1, 2]
+
+
+def test_garbage_and_non_finite_fields_are_counted_and_ignored() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        good = vehicle.pack(vehicle.camera, vehicle.camera.landing_target_encode(
+            5, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0.0, 0.02, 0.02))
+        bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
+        nan_imu = vehicle.pack(vehicle.autopilot, vehicle.autopilot.highres_imu_encode(
+            7, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1.0, 20.0, 0))
+        inf_camera = vehicle.pack(vehicle.camera, vehicle.camera.landing_target_encode(
+            9, 0, mavlink2.MAV_FRAME_LOCAL_NED, math.inf, 0.1, 0.0, 0.02, 0.02))
+        vehicle.extra += [b"\x00garbage\x01\x02", bad_crc, good[:10], nan_imu, inf_camera, good]
+        items = _poll_until(link, lambda it: any(getattr(i, "time_usec", None) == 5 for i in it))
+    assert link.counters.malformed >= 3 and link.counters.non_finite == 2
+    assert not any(getattr(i, "time_usec", None) in (7, 9) for i in items)
+    assert all(np.all(np.isfinite(i.observation()[0])) for i in items if hasattr(i, "observation"))
+
+
+def test_other_systems_and_components_are_ignored() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        other_system = vehicle._encoder(2, 1)
+        truth = vehicle._encoder(1, 42)  # a ground-truth monitor stream
+        for mav in (other_system, truth):
+            vehicle.extra.append(vehicle.pack(mav, mav.highres_imu_encode(
+                11, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 99.0, 20.0, 0)))
+            vehicle.extra.append(vehicle.pack(mav, mav.landing_target_encode(
+                11, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0.0, 0.02, 0.02)))
+            vehicle.extra.append(vehicle.pack(mav, mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 4 << 16, 0)))
+        ignored_before = link.counters.ignored
+        items = _poll_until(link, lambda it: sum(isinstance(i, L.CameraMeasurement) for i in it) >= 3)
+    assert link.counters.ignored - ignored_before >= 6
+    assert not any(getattr(i, "time_usec", None) == 11 for i in items)
+    assert all(s.mode == "OFFBOARD" for s in items if isinstance(s, L.VehicleStatus))
+
+
+def test_timesync_estimates_the_clock_offset() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port, timesync_period_s=0.02) as link:
+        link.connect(timeout_s=2.0)
+        _poll_until(link, lambda _: link.clock_offset_s is not None)
+    assert link.clock_offset_s == pytest.approx(2.0, abs=0.01)  # the fake vehicle runs 2 s ahead
+
+
+def test_px4_mode_names() -> None:
+    assert L.px4_mode_name(6 << 16) == "OFFBOARD"
+    assert L.px4_mode_name((4 << 16) | (6 << 24)) == "AUTO.LAND"
+    assert L.px4_mode_name(3 << 16) == "POSCTL"
+
+
+def test_tlog_is_readable_by_mavlogdump(tmp_path: Path) -> None:
+    tlog = tmp_path / "link.tlog"
+    with FakeVehicle() as vehicle, _link(vehicle.port, tlog_path=tlog) as link:
+        streams = link.connect(timeout_s=2.0)
+        link.send_setpoint(np.array([0.1, 0.0, 0.0]), 0.5, streams.camera.time_boot_ms)
+        _poll_until(link, lambda _: bool(vehicle.received_of("SET_ATTITUDE_TARGET")))
+    mavlogdump = Path(sys.executable).parent / "mavlogdump.py"
+    out = subprocess.run([sys.executable, str(mavlogdump), "--types", "HEARTBEAT,SET_ATTITUDE_TARGET,LANDING_TARGET",
+                          str(tlog)], capture_output=True, text=True, timeout=30, check=True).stdout
+    assert "SET_ATTITUDE_TARGET" in out and "LANDING_TARGET" in out
+    assert f"HEARTBEAT {{type : {mavlink2.MAV_TYPE_ONBOARD_CONTROLLER}," in out  # our own, sent
