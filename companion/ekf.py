@@ -37,7 +37,10 @@ from companion.models.quadrotor import (
     N_OBS,
     N_STATE,
     P,
+    PHI,
     R,
+    V,
+    W,
     QuadrotorParams,
     dynamics,
     dynamics_jacobians,
@@ -45,6 +48,8 @@ from companion.models.quadrotor import (
     hover_state,
     observation_jacobian,
     observe,
+    rotation,
+    yaw_of,
 )
 
 Array = NDArray[np.float64]
@@ -69,6 +74,12 @@ class EkfConfig:
     prior_yaw_std_rad: float = 0.5
     prior_rate_std_radps: float = 0.05
     prior_thrust_std_n: float = 5.0  # covers idle (0 N) to hover (m g) on the floor
+    floor_contact: bool = True  # model the floor at p_z = 0 as the vehicle meets it
+    resting_std: float = 1e-4  # std left on the states a resting vehicle pins (m, m/s, rad, rad/s)
+
+
+# p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
+_RESTING_PINNED = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11])
 
 
 class UpdateOutcome(enum.Enum):
@@ -224,6 +235,8 @@ class EKF:
         dt = total_s / steps
         for _ in range(steps):
             self._predict_step(u, dt)
+            if self.config.floor_contact:
+                self._apply_floor()
         self.time_s = float(time_s)
         self._renormalize_attitude()
 
@@ -236,6 +249,28 @@ class EKF:
         self.x = self.x + dt * (xdot + A_dt @ (xdot / 2.0 + A_dt @ (xdot / 6.0 + A_dt @ xdot / 24.0)))
         P_new = Phi @ self.P @ Phi.T + (G * self._M_diag) @ G.T * dt
         self.P = 0.5 * (P_new + P_new.T)
+
+    def _apply_floor(self) -> None:
+        """The floor (p_z = 0), which the paper's f does not know: as the vehicle meets it.
+
+        Below the floor with net lift, only the downward motion stops. Without lift the vehicle
+        rests: still, level at its heading, on the floor; those states are pinned in P (a
+        resting vehicle neither slides nor tips), so only x, y, heading and thrust are estimated.
+        """
+        x = self.x
+        if x[2] > 0.0:
+            return
+        lift_n = rotation(x[R])[2, 2] * x[PHI] - self.prm.hover_thrust_n
+        x[2] = 0.0
+        if lift_n > 0.0:
+            x[5] = max(x[5], 0.0)
+            return
+        x[V], x[W] = 0.0, 0.0
+        x[R] = [0.0, 0.0, yaw_of(x[R])]
+        pinned = _RESTING_PINNED
+        self.P[pinned, :] = 0.0
+        self.P[:, pinned] = 0.0
+        self.P[pinned, pinned] = self.config.resting_std**2
 
     # ----- update ---------------------------------------------------------------------------
     def update(self, z: Array, components: Components) -> UpdateOutcome:

@@ -1,0 +1,310 @@
+"""The companion daemon: vehicle link + EKF + LQG-Obstacle control + Zenoh missions and telemetry.
+
+One control cycle per camera frame (30 Hz): the frame's IMU and camera messages update the
+EKF, the controller (:mod:`companion.controller`) picks the target and u, and the setpoint
+that answers the frame goes out with the frame's vehicle time. Only the newest frame is acted
+on: frames that queued up behind a slow cycle are skipped (counted), so no setpoint is computed
+from data older than one cycle, and a cycle that took longer than a frame is counted as an
+overrun and its stale setpoint is not sent.
+
+Flight sequence: an accepted mission (Zenoh queryable ``lqgo/<id>/mission``) -> stream
+setpoints -> OFFBOARD -> arm -> fly the guiding path -> hover at the goal ("goal_reached").
+A new mission replaces the flying one only after it validates. No camera frame for
+``camera_timeout_s``: the companion holds where it is on IMU dead reckoning and publishes a
+``failsafe`` event; the vehicle's own offboard-loss failsafe covers a dead companion.
+"""
+from __future__ import annotations
+
+import enum
+import json
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.controller import ControllerConfig, ControlStep, LqgObstacleController
+from companion.ekf import EKF
+from companion.link import (
+    CameraMeasurement, ImuMeasurement, LinkConfig, LinkTimeout, StatusText, VehicleLink, VehicleStatus,
+)
+from companion.models import quadrotor as quad
+from mission.schema import Mission
+from mission.zenoh_io import MissionServer, TelemetryPublisher, ZenohSettings, open_session
+
+Array = NDArray[np.float64]
+FRAME_PERIOD_S = 1.0 / 30.0
+EKF_MIN_NOISE_SCALE = 0.1  # the filter keeps some assumed noise even when planning for none
+
+
+class Phase(enum.Enum):
+    IDLE = "idle"  # no mission: nothing is commanded
+    STARTING = "starting"  # streaming setpoints before OFFBOARD + arm
+    FLYING = "flying"
+    AT_GOAL = "at_goal"  # hovering at the goal
+    HOLDING = "holding"  # camera lost: holding position on IMU dead reckoning
+    LANDED = "landed"  # the vehicle left OFFBOARD or disarmed (its failsafe); waits for a mission
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    link: LinkConfig = field(default_factory=LinkConfig)
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings.server)
+    vehicle_id: int = 1
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    connect_timeout_s: float = 10.0
+    camera_timeout_s: float = 1.0
+    telemetry_hz: float = 10.0
+    start_frames: int = 10  # setpoint frames streamed before asking for OFFBOARD
+    ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
+    summary_path: Path | None = None
+
+
+@dataclass
+class CycleStats:
+    """Timing of the control cycles (ms) and the deadline counters."""
+
+    durations_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))
+    ekf_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))
+    overruns: int = 0  # cycles longer than one frame (their setpoint was not sent)
+    skipped_frames: int = 0  # camera frames superseded by a newer one before they were acted on
+
+    def add(self, ekf_ms: float, cycle_ms: float) -> None:
+        self.ekf_ms.append(ekf_ms)
+        self.durations_ms.append(cycle_ms)
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self.durations_ms, q)) if self.durations_ms else float("nan")
+
+
+@dataclass
+class FlightLog:
+    """What happened, for the summary."""
+
+    mission_id: str | None = None
+    armed_time_s: float | None = None
+    goal_time_s: float | None = None
+    failsafes: int = 0
+    collisions_reported: int = 0
+    status_texts: list[str] = field(default_factory=list)
+
+
+class Companion:
+    """The daemon. ``run(stop)`` blocks until ``stop`` is set; returns the summary dict."""
+
+    def __init__(self, cfg: CompanionConfig, params: quad.QuadrotorParams | None = None):
+        self.cfg = cfg
+        self.params = params or quad.QuadrotorParams()
+        self.link = VehicleLink(cfg.link)
+        self.session = open_session(cfg.zenoh)
+        self.telemetry = TelemetryPublisher(self.session, cfg.vehicle_id)
+        self._lock = threading.Lock()
+        self._pending: LqgObstacleController | None = None
+        self._controller: LqgObstacleController | None = None
+        self.server = MissionServer(self.session, cfg.vehicle_id, self._accept, self._current, self.telemetry)
+        self.phase = Phase.IDLE
+        self.stats = CycleStats()
+        self.log = FlightLog()
+        self.ekf: EKF | None = None
+        self.status: VehicleStatus | None = None
+        self._u = np.zeros(quad.N_INPUT)  # the input in force (what the vehicle was last sent)
+        self._last_step: ControlStep | None = None
+        self._frames_streamed = 0
+        self._last_camera_wall = time.monotonic()
+        self._next_telemetry = 0.0
+
+    # ----- missions (called on Zenoh's threads) ---------------------------------------------
+    def _accept(self, mission: Mission) -> None:
+        """Validate a mission for this vehicle by building its controller; the loop takes it."""
+        controller = LqgObstacleController(mission, self.params, self.cfg.controller)
+        with self._lock:
+            self._pending = controller
+
+    def _current(self) -> Mission | None:
+        controller = self._controller
+        return controller.mission if controller else None
+
+    def _take_pending(self) -> None:
+        with self._lock:
+            controller, self._pending = self._pending, None
+        if controller is None:
+            return
+        self._controller = controller
+        self.log.mission_id = controller.mission.mission_id
+        self.log.goal_time_s = None
+        if self.ekf is not None:
+            self.ekf = EKF(self.ekf.x, self.ekf.P, self.ekf.time_s, self.params,
+                           max(controller.mission.noise_scale, EKF_MIN_NOISE_SCALE))
+        if self.phase in (Phase.IDLE, Phase.LANDED):
+            self.phase, self._frames_streamed = Phase.STARTING, 0
+        elif self.phase == Phase.AT_GOAL:
+            self.phase = Phase.FLYING
+
+    # ----- the loop -------------------------------------------------------------------------
+    def run(self, stop: threading.Event) -> dict[str, Any]:
+        streams = self.link.connect(self.cfg.connect_timeout_s)
+        cam = streams.camera
+        self.status = streams.status
+        self.ekf = EKF.from_camera(cam.b, cam.rho_rad, streams.attitude.yaw_rad, self.params,
+                                   max(self.cfg.ekf_noise_scale, EKF_MIN_NOISE_SCALE), time_s=cam.time_s)
+        self._last_camera_wall = time.monotonic()
+        try:
+            while not stop.is_set():
+                self._iterate()
+        finally:
+            summary = self.summary()
+            if self.cfg.summary_path:
+                Path(self.cfg.summary_path).write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def _iterate(self) -> None:
+        newest: CameraMeasurement | None = None
+        ekf_start = time.perf_counter()
+        for item in self.link.poll(0.05):
+            if isinstance(item, (ImuMeasurement, CameraMeasurement)):
+                self.ekf.process(item.time_s, *item.observation(), self._u)
+                if isinstance(item, CameraMeasurement):
+                    self.stats.skipped_frames += newest is not None
+                    newest = item
+            elif isinstance(item, VehicleStatus):
+                self._on_status(item)
+            elif isinstance(item, StatusText):
+                self._on_statustext(item)
+        ekf_ms = 1e3 * (time.perf_counter() - ekf_start)
+        self._take_pending()
+        now = time.monotonic()
+        if newest is not None:
+            self._last_camera_wall = now
+            if self.phase == Phase.HOLDING:
+                self.phase = Phase.FLYING
+            self._cycle(newest.time_boot_ms, ekf_ms, received_wall=now)
+        elif now - self._last_camera_wall > self.cfg.camera_timeout_s and self.phase in (Phase.FLYING, Phase.AT_GOAL):
+            self.phase = Phase.HOLDING
+            self.log.failsafes += 1
+            self.telemetry.event("failsafe", reason="camera lost", after_s=round(now - self._last_camera_wall, 2))
+        if self.phase == Phase.HOLDING and newest is None and now - self._last_camera_wall > self.cfg.camera_timeout_s:
+            self._cycle(int(self.ekf.time_s * 1000) + 1, ekf_ms, received_wall=now)
+        if now >= self._next_telemetry:
+            self._next_telemetry = now + 1.0 / self.cfg.telemetry_hz
+            self._publish_state()
+
+    def _cycle(self, time_boot_ms: int, ekf_ms: float, received_wall: float) -> None:
+        """One control cycle answering the frame at ``time_boot_ms``."""
+        controller = self._controller
+        if controller is None or self.phase in (Phase.IDLE, Phase.LANDED):
+            return
+        start = time.perf_counter()
+        if self.phase == Phase.STARTING:
+            u = self._start_sequence()
+        else:
+            step = controller.step(self.ekf.x, self.ekf.P)
+            self._last_step = step
+            u = step.u
+            if self.phase == Phase.FLYING and controller.at_goal(self.ekf.x):
+                self.phase = Phase.AT_GOAL
+                self.log.goal_time_s = self.ekf.time_s
+                self.telemetry.event("goal_reached", mission_id=self.log.mission_id,
+                                     time_to_goal_s=self._time_to_goal(), position_m=self.ekf.x[quad.P])
+        cycle_ms = ekf_ms + 1e3 * (time.perf_counter() - start)
+        self.stats.add(ekf_ms, cycle_ms)
+        if time.monotonic() - received_wall > FRAME_PERIOD_S:
+            self.stats.overruns += 1  # computed from data older than one frame: do not send it
+            return
+        self.link.send_input(u, time_boot_ms, self.params.max_thrust_n)
+        self._u = u
+
+    def _start_sequence(self) -> Array:
+        """Stream idle setpoints, then OFFBOARD and arm (the vehicle needs a live stream first)."""
+        idle = np.zeros(quad.N_INPUT)
+        self._frames_streamed += 1
+        if self._frames_streamed < self.cfg.start_frames:
+            return idle
+        for name, command in (("OFFBOARD", self.link.set_offboard), ("arm", self.link.arm)):
+            try:
+                ack = command()
+            except LinkTimeout as exc:
+                self.telemetry.event("command_failed", command=name, reason=str(exc))
+                return idle
+            if not ack.accepted:
+                self.telemetry.event("command_failed", command=name, result=ack.result)
+                self._frames_streamed = 0
+                return idle
+        self.phase = Phase.FLYING
+        self.log.armed_time_s = self.ekf.time_s
+        self.telemetry.event("armed", mission_id=self.log.mission_id)
+        return idle
+
+    def _on_status(self, status: VehicleStatus) -> None:
+        was = self.status
+        self.status = status
+        flying = self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING)
+        if flying and (not status.armed or status.mode != "OFFBOARD"):
+            self.phase = Phase.LANDED
+            self.log.failsafes += 1
+            self.telemetry.event("failsafe", reason=f"vehicle in {status.mode}, armed={status.armed}",
+                                 previous_mode=was.mode if was else None)
+
+    def _on_statustext(self, text: StatusText) -> None:
+        self.log.status_texts.append(text.text)
+        del self.log.status_texts[:-50]
+        if "collision" in text.text.lower():
+            self.log.collisions_reported += 1
+        self.telemetry.event("vehicle_text", severity=text.severity, text=text.text)
+
+    def _time_to_goal(self) -> float | None:
+        log = self.log
+        if log.goal_time_s is None or log.armed_time_s is None:
+            return None
+        return round(log.goal_time_s - log.armed_time_s, 3)
+
+    # ----- reporting ------------------------------------------------------------------------
+    def _publish_state(self) -> None:
+        if self.ekf is None:
+            return
+        x, step, controller = self.ekf.x, self._last_step, self._controller
+        state: dict[str, Any] = {
+            "schema": 1, "time": self.ekf.time_s, "phase": self.phase.value,
+            "mode": self.status.mode if self.status else None, "armed": self.status.armed if self.status else None,
+            "position_m": x[quad.P], "velocity_mps": x[quad.V], "yaw_rad": quad.yaw_of(x[quad.R]),
+            "cov_trace": float(np.trace(self.ekf.position_cov())),
+            "cycle_ms": self.stats.durations_ms[-1] if self.stats.durations_ms else None,
+            "cycle_ms_median": self.stats.percentile(50), "cycle_ms_p99": self.stats.percentile(99),
+            "overruns": self.stats.overruns, "skipped_frames": self.stats.skipped_frames,
+            "failsafes": self.log.failsafes, "collisions": self.log.collisions_reported,
+            "goal_reached": self.log.goal_time_s is not None, "mission_id": self.log.mission_id,
+        }
+        if controller is not None:
+            state["path_length_m"] = controller.guide.length
+            state["clearance_m"] = controller.clearance_m(x[quad.P])
+        if step is not None:
+            state.update(target_m=step.target, path_param_m=step.selection.path_param,
+                         target_safe=step.selection.safe, progress_m=step.progress_m)
+        self.telemetry.state(state)
+
+    def summary(self) -> dict[str, Any]:
+        s = self.stats
+        ekf = self.ekf
+        return {
+            "schema": 1, "phase": self.phase.value, "mission_id": self.log.mission_id,
+            "goal_reached": self.log.goal_time_s is not None, "time_to_goal_s": self._time_to_goal(),
+            "cycles": len(s.durations_ms), "cycle_ms_median": s.percentile(50), "cycle_ms_p99": s.percentile(99),
+            "cycle_ms_max": float(max(s.durations_ms)) if s.durations_ms else float("nan"),
+            "ekf_ms_median": float(np.median(s.ekf_ms)) if s.ekf_ms else float("nan"),
+            "overruns": s.overruns, "skipped_frames": s.skipped_frames, "failsafes": self.log.failsafes,
+            "collisions_reported": self.log.collisions_reported,
+            "missions_accepted": self.server.accepted, "missions_rejected": self.server.rejected,
+            "ekf": asdict(ekf.counters) if ekf else None, "link": asdict(self.link.counters),
+            "model_cache": self._cache_stats(),
+        }
+
+    def _cache_stats(self) -> dict[str, int] | None:
+        controller = self._controller
+        return {"hits": controller.lqg.hits, "misses": controller.lqg.misses} if controller else None
+
+    def close(self) -> None:
+        self.link.close()
+        self.session.close()

@@ -1,0 +1,299 @@
+"""`lqgo fly NAME`: the end-to-end demo, as a user would run it by hand.
+
+Starts ``lqgo sim`` and ``lqgo companion`` as separate processes on free loopback ports,
+records the simulator's ground truth like a ground station would (LOCAL_POSITION_NED from the
+truth component, never seen by the companion), uploads the mission over Zenoh, shows progress,
+stops both at the goal, and summarizes the flight with figures like the paper's Figs. 1, 7, 8.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion import frames
+from mission.examples import example_names, example_mission
+from mission.schema import Mission, MissionError, load_mission, parse_mission
+from mission.zenoh_io import ZenohSettings, open_session, subscribe_events, subscribe_telemetry, upload_mission
+
+TRUTH_COMPONENT = 25  # sim_vehicle's ground-truth source (docs/wire-protocol.md)
+
+
+@dataclass(frozen=True)
+class FlyConfig:
+    noise_scale: float | None = None  # None: the mission's
+    seed: int = 0
+    lockstep: bool = True
+    timeout_s: float = 180.0  # wall clock
+    hover_after_goal_s: float = 1.0  # vehicle time hovering at the goal before stopping
+    out_dir: Path = Path("runs")
+    constraint: str = "halfspace"
+    quiet: bool = False
+
+
+@dataclass
+class TruthRecorder:
+    """A ground-station-style listener: the simulator's truth stream over MAVLink/UDP."""
+
+    address: tuple[str, int]
+    times_s: list[float] = field(default_factory=list)
+    positions_m: list[list[float]] = field(default_factory=list)
+    collisions: int = 0
+    _stop: threading.Event = field(default_factory=threading.Event)
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="truth", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(0.2)
+        mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        mav.robust_parsing = True
+        next_beat = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_beat:  # the simulator streams to whoever spoke lately
+                sock.sendto(mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav),
+                            self.address)
+                next_beat = time.monotonic() + 1.0
+            try:
+                data = sock.recv(65536)
+            except socket.timeout:
+                continue
+            for msg in mav.parse_buffer(data) or []:
+                if msg.get_srcComponent() != TRUTH_COMPONENT:
+                    continue
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    self.times_s.append(msg.time_boot_ms * 1e-3)
+                    self.positions_m.append(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z])).tolist())
+                elif msg.get_type() == "NAMED_VALUE_INT":
+                    self.collisions = max(self.collisions, int(msg.value))
+        sock.close()
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def resolve_mission(name_or_file: str) -> tuple[Mission, dict[str, Any]]:
+    """A shipped example by name, or a mission file."""
+    if name_or_file in example_names():
+        data = example_mission(name_or_file)
+        mission, problems = parse_mission(data)
+        if mission is None:
+            raise MissionError(problems, name_or_file)
+        return mission, data
+    path = Path(name_or_file)
+    if not path.exists():
+        raise MissionError([f"no shipped mission called {name_or_file!r} (shipped: {', '.join(example_names())}) "
+                            "and no such file"], name_or_file)
+    mission = load_mission(path)
+    return mission, mission.to_dict()
+
+
+def _lqgo(*args: str) -> list[str]:
+    return [sys.executable, "-m", "companion.cli", *args]
+
+
+def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+    handle = log.open("w")
+    return subprocess.Popen(cmd, stdout=handle, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+
+def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+class Progress:
+    """Telemetry and events from the companion, gathered on Zenoh threads."""
+
+    def __init__(self) -> None:
+        self.state: dict[str, Any] = {}
+        self.events: list[dict[str, Any]] = []
+        self.goal = threading.Event()
+        self.landed = threading.Event()
+
+    def on_state(self, state: dict[str, Any]) -> None:
+        self.state = state
+
+    def on_event(self, event: dict[str, Any]) -> None:
+        self.events.append(event)
+        if event.get("event") == "goal_reached":
+            self.goal.set()
+        if event.get("event") == "failsafe" and "vehicle in" in str(event.get("reason", "")):
+            self.landed.set()
+
+    def line(self) -> str:
+        s = self.state
+        if not s:
+            return "waiting for the companion's telemetry..."
+        pos = s.get("position_m") or [float("nan")] * 3
+        prog, length = s.get("progress_m"), s.get("path_length_m")
+        clear = s.get("clearance_m")
+        return (f"t={s.get('time', 0):6.2f}s {str(s.get('phase')):9} {str(s.get('mode')):10} "
+                f"pos=({pos[0]:5.2f},{pos[1]:5.2f},{pos[2]:5.2f}) "
+                f"path {prog if prog is None else round(prog, 2)}/{length if length is None else round(length, 2)} m "
+                f"clear={'-' if clear is None else f'{clear:.2f}'} m cycle={s.get('cycle_ms_median') or 0:.2f} ms")
+
+
+def fly(name_or_file: str, cfg: FlyConfig) -> dict[str, Any]:
+    mission, data = resolve_mission(name_or_file)
+    noise = mission.noise_scale if cfg.noise_scale is None else cfg.noise_scale
+    data = {**data, "noise_scale": noise}
+    run_dir = cfg.out_dir / f"{mission.name}-noise{noise:g}-seed{cfg.seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    mission_file = run_dir / "mission.json"
+    mission_file.write_text(json.dumps(data, indent=2))
+    udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+    endpoint = f"tcp/127.0.0.1:{tcp}"
+    sim_cmd = _lqgo("sim", "--world", str(mission_file), "--port", str(udp), "--noise-scale", f"{noise:g}",
+                    "--seed", str(cfg.seed), "--start", f"{mission.start[0]:g}", f"{mission.start[1]:g}",
+                    "--summary-json", str(run_dir / "sim-summary.json"), *(["--lockstep"] if cfg.lockstep else []))
+    comp_cmd = _lqgo("companion", "--vehicle-port", str(udp), "--listen", endpoint, "--constraint", cfg.constraint,
+                     "--summary-json", str(run_dir / "companion-summary.json"), "--tlog", str(run_dir / "flight.tlog"))
+    say = (lambda *a: None) if cfg.quiet else (lambda *a: print(*a, flush=True))
+    say(f"lqgo fly {mission.name}: noise x{noise:g}, seed {cfg.seed}, {'lock-step' if cfg.lockstep else 'real time'}; "
+        f"logs and figures in {run_dir}/")
+    sim = _start(sim_cmd, run_dir / "sim.log")
+    truth = TruthRecorder(("127.0.0.1", udp))
+    truth.start()
+    comp = _start(comp_cmd, run_dir / "companion.log")
+    progress = Progress()
+    session = open_session(ZenohSettings.client(endpoint))
+    subs = [subscribe_telemetry(session, mission.vehicle, progress.on_state),
+            subscribe_events(session, mission.vehicle, progress.on_event)]
+    started = time.monotonic()
+    reply = _upload(session, mission.vehicle, data, comp, started + 30.0)
+    say(f"mission upload: {'accepted ' + str(reply.get('mission_id')) if reply.get('accepted') else 'REJECTED'}"
+        + ("" if reply.get("accepted") else f" {reply.get('problems')}"))
+    goal_seen_at: float | None = None
+    last_line = 0.0
+    while reply.get("accepted") and time.monotonic() - started < cfg.timeout_s:
+        if comp.poll() is not None or sim.poll() is not None or progress.landed.is_set():
+            break
+        if progress.goal.is_set():
+            goal_seen_at = goal_seen_at or float(progress.state.get("time") or 0.0)
+            if float(progress.state.get("time") or 0.0) - goal_seen_at >= cfg.hover_after_goal_s:
+                break
+        if time.monotonic() - last_line > 1.0:
+            say("  " + progress.line())
+            last_line = time.monotonic()
+        time.sleep(0.05)
+    for sub in subs:
+        sub.undeclare()
+    session.close()
+    comp_rc, sim_rc = _stop(comp), _stop(sim)
+    truth.stop()
+    summary = _summarize(mission, run_dir, truth, progress, reply, noise, cfg, comp_rc, sim_rc)
+    if truth.positions_m:
+        summary["figures"] = [str(p) for p in flight_figures(mission, truth, run_dir)]
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _upload(session, vehicle: int, data: dict[str, Any], comp: subprocess.Popen, deadline: float) -> dict[str, Any]:
+    """Upload, retrying while the companion starts up."""
+    while True:
+        try:
+            return upload_mission(session, vehicle, data, timeout_s=2.0)
+        except TimeoutError as exc:
+            if comp.poll() is not None or time.monotonic() > deadline:
+                return {"accepted": False, "problems": [f"no companion answered: {exc}"]}
+
+
+def _summarize(mission: Mission, run_dir: Path, truth: TruthRecorder, progress: Progress, reply: dict[str, Any],
+               noise: float, cfg: FlyConfig, comp_rc: int, sim_rc: int) -> dict[str, Any]:
+    sim_s = _read_json(run_dir / "sim-summary.json")
+    comp_s = _read_json(run_dir / "companion-summary.json")
+    final = np.array(truth.positions_m[-1]) if truth.positions_m else None
+    at_goal = bool(final is not None and np.linalg.norm(final - mission.goal) < mission.goal_tolerance_m)
+    return {
+        "mission": mission.name, "noise_scale": noise, "seed": cfg.seed, "lockstep": cfg.lockstep,
+        "constraint": cfg.constraint, "mission_accepted": bool(reply.get("accepted")),
+        "goal_reached": bool(comp_s.get("goal_reached")) and at_goal,
+        "final_distance_to_goal_m": None if final is None else round(float(np.linalg.norm(final - mission.goal)), 3),
+        "time_to_goal_s": comp_s.get("time_to_goal_s"),
+        "collisions": sim_s.get("collisions", truth.collisions),
+        "min_clearance_m": sim_s.get("min_clearance_m"),
+        "cycle_ms_median": comp_s.get("cycle_ms_median"), "cycle_ms_p99": comp_s.get("cycle_ms_p99"),
+        "cycle_ms_max": comp_s.get("cycle_ms_max"), "overruns": comp_s.get("overruns"),
+        "skipped_frames": comp_s.get("skipped_frames"), "failsafes": comp_s.get("failsafes"),
+        "vehicle_failsafes": sim_s.get("failsafes"), "sim_time_s": sim_s.get("sim_time_s"),
+        "wall_time_s": sim_s.get("wall_time_s"), "companion_exit": comp_rc, "sim_exit": sim_rc,
+        "events": [e.get("event") for e in progress.events], "run_dir": str(run_dir),
+    }
+
+
+def flight_figures(mission: Mission, truth: TruthRecorder, out: Path) -> list[Path]:
+    """Top view with walls and path (Figs. 1, 7) and x/y/z over time (Fig. 8a)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from companion.planar_demo import _draw_obstacles, _save
+
+    P = np.array(truth.positions_m)
+    t = np.array(truth.times_s)
+    top, ax = plt.subplots(figsize=(9, 5))
+    _draw_obstacles(ax, [_flat(o) for o in mission.world.obstacles], facecolor="#777777", edgecolor="k", alpha=0.6)
+    ax.plot(*mission.path[:, :2].T, "r-", lw=1, label="guiding path")
+    ax.plot(*P[:, :2].T, "b-", lw=1.5, label="true trace")
+    step = max(1, int(round(len(t) / max(t[-1] - t[0], 1e-9) / 4)))  # 4 Hz markers, as Fig. 1
+    ax.plot(*P[::step, :2].T, "bo", ms=3)
+    lo, hi = mission.world.bounds_lo, mission.world.bounds_hi
+    ax.set(aspect="equal", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), xlabel="x east (m)", ylabel="y north (m)",
+           title=f"{mission.name}: top view (walls grey; markers at 4 Hz)")
+    ax.legend(loc="upper right", fontsize=8)
+    paths = [_save(top, out / "top_view.png")]
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for k, label in enumerate(("x", "y", "z")):
+        ax.plot(t - t[0], P[:, k], label=label)
+    ax.set(xlabel="time (s)", ylabel="position (m)", title=f"{mission.name}: position over time (Fig. 8a)")
+    ax.legend()
+    paths.append(_save(fig, out / "xyz_over_time.png"))
+    plt.close("all")
+    return paths
+
+
+def _flat(o):
+    """The top-view footprint of a 3-D obstacle (2-D Box/Sphere)."""
+    from companion.geometry import Box, Sphere
+
+    if isinstance(o, Sphere):
+        return Sphere(o.center[:2], o.radius)
+    R = None if o.rotation is None else np.asarray(o.rotation)[:2, :2]
+    return Box(o.lo[:2], o.hi[:2], R)
