@@ -1,0 +1,126 @@
+"""`lqgo sim` / `sim-vehicle`: run the software-in-the-loop quadrotor until Ctrl-C."""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+from typing import Any
+
+from companion.models.quadrotor import QuadrotorParams
+from mission.world import World, load_world
+from sim_vehicle.autopilot import Autopilot
+from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
+from sim_vehicle.server import AUTOPILOT_COMPONENT, CAMERA_COMPONENT, TRUTH_COMPONENT, ServerConfig, SimVehicleServer
+
+DESCRIPTION = """Simulated quadrotor (the paper's model, Section V-B-2) behind a MAVLink 2 UDP
+interface: fly the companion, MAVProxy or a pymavlink script against it. It listens on
+--host:--port and streams to every address that sent it a datagram in the last 5 s."""
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _non_negative(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--world", metavar="FILE", help="world or mission JSON (default: empty world)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default %(default)s)")
+    parser.add_argument("--port", type=int, default=14560, help="UDP port, 0 picks a free one (default %(default)s)")
+    parser.add_argument("--noise-scale", type=_non_negative, default=1.0,
+                        help="motion and sensor noise, times the realistic level: 0, 1, 2, 5... (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=0, help="noise seed; same seed, same run (default %(default)s)")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="advance one 1/30 s frame per answering SET_ATTITUDE_TARGET instead of real time")
+    parser.add_argument("--lockstep-wait", type=_positive, default=0.25, metavar="S",
+                        help="lock-step: advance anyway after this much wall time (default %(default)s s)")
+    parser.add_argument("--loss-timeout", type=_positive, default=0.5, metavar="S",
+                        help="offboard loss failsafe timeout, PX4 COM_OF_LOSS_T (default %(default)s s)")
+    parser.add_argument("--start", type=float, nargs=2, default=(1.0, 1.0), metavar=("X", "Y"),
+                        help="landed start position, paper frame x east / y north in m (default 1 1)")
+    parser.add_argument("--start-yaw", type=float, default=0.0, metavar="DEG",
+                        help="start heading, counter-clockwise from east (default 0)")
+    parser.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds of simulated time")
+    parser.add_argument("--summary-json", metavar="FILE", help="write the run summary (collisions, clearance...) here")
+
+
+def build_server(args: argparse.Namespace) -> SimVehicleServer:
+    world = load_world(args.world) if args.world else World()
+    params = QuadrotorParams(robot_radius_m=world.robot_radius_m)
+    physics = PhysicsConfig(noise_scale=args.noise_scale, seed=args.seed, start_enu_m=tuple(args.start),
+                            start_yaw_rad=math.radians(args.start_yaw))
+    config = ServerConfig(host=args.host, port=args.port, lockstep=args.lockstep,
+                          lockstep_wait_s=args.lockstep_wait, duration_s=args.duration)
+    sim = QuadrotorSim(params, world, physics)
+    return SimVehicleServer(sim, config, Autopilot(params, loss_timeout_s=args.loss_timeout))
+
+
+def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
+    host, port = server.address
+    sim = server.sim
+    clock = (f"lock-step (advance on setpoint, else after {args.lockstep_wait:g} s)" if args.lockstep
+             else "real time")
+    world = f"{args.world} ({len(sim.world.obstacles)} obstacles)" if args.world else "empty"
+    return "\n".join([
+        f"sim_vehicle: MAVLink 2 on udp {host}:{port}  (system 1: autopilot {AUTOPILOT_COMPONENT}, "
+        f"camera {CAMERA_COMPONENT}, ground truth {TRUTH_COMPONENT})",
+        f"  clock {clock}; physics {1 / sim.substep_s:.0f} Hz RK4, {sim.config.substeps_per_frame} "
+        f"sub-steps per {1 / sim.frame_period_s:.0f} Hz frame",
+        f"  noise scale {sim.noise_scale:g}, seed {sim.config.seed}; world {world}; "
+        f"landed at ({args.start[0]:g}, {args.start[1]:g}) m",
+        f"  connect: mavproxy.py --master=udpout:{host}:{port}    Ctrl-C stops",
+    ])
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        server = build_server(args)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"sim_vehicle: cannot start: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(_banner(server, args), flush=True)
+    try:
+        summary = server.run(stop)
+    finally:
+        server.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    clearance = "n/a" if summary.min_clearance_m is None else f"{summary.min_clearance_m:.3f} m"
+    print(f"sim_vehicle: stopped at t={summary.sim_time_s:.2f} s sim ({summary.wall_time_s:.2f} s wall, "
+          f"{summary.frames} frames): {summary.collisions} collisions, min clearance {clearance}, "
+          f"{summary.failsafes} failsafes, {summary.packets['dropped']} packets dropped", flush=True)
+    if args.summary_json:
+        summary.write(args.summary_json)
+        print(f"sim_vehicle: summary written to {args.summary_json}", flush=True)
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    """Add `lqgo sim` to the lqgo dispatcher."""
+    parser = subparsers.add_parser("sim", help="run the simulated quadrotor (MAVLink 2 over UDP)",
+                                   description=DESCRIPTION)
+    add_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The `sim-vehicle` console script."""
+    parser = argparse.ArgumentParser(prog="sim-vehicle", description=DESCRIPTION)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

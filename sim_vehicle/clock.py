@@ -1,0 +1,93 @@
+"""When the next control frame is simulated: paced to the wall clock, or in lock-step.
+
+Physics time is kept apart from wall time: the simulator steps a frame whenever its frame clock
+says ``ready``; the clocks below only decide when.
+
+- :class:`RealTimePacer`: frame k is due at wall time start + k / frame rate. If the process
+  falls more than ``max_lag_s`` behind (stopped in a debugger, overloaded), it resynchronises
+  instead of racing to catch up, and counts the slip.
+- :class:`LockstepGate`: the next frame is due as soon as a SET_ATTITUDE_TARGET answers the
+  current frame (its time_boot_ms >= the frame's time_boot_ms), or after ``wait_s`` of wall time
+  without one, so a dead companion still triggers the failsafe.
+"""
+from __future__ import annotations
+
+from typing import Protocol
+
+
+class FrameClock(Protocol):
+    def deadline(self) -> float:
+        """Wall time (time.monotonic) by which the next frame is due at the latest."""
+
+    def ready(self, now: float) -> bool: ...
+
+    def frame_stepped(self, now: float, frame_time_boot_ms: int) -> None:
+        """A frame was simulated; its last messages carry ``frame_time_boot_ms``."""
+
+    def on_setpoint(self, time_boot_ms: int) -> None: ...
+
+    def stats(self) -> dict[str, object]:
+        """Counters for the run summary."""
+
+
+class RealTimePacer:
+    """Frames paced to the wall clock at ``period_s``."""
+
+    def __init__(self, period_s: float, start: float, max_lag_s: float = 0.5) -> None:
+        self.period_s = period_s
+        self.max_lag_s = max_lag_s
+        self.slips = 0
+        self._next = start + period_s
+
+    def deadline(self) -> float:
+        return self._next
+
+    def ready(self, now: float) -> bool:
+        return now >= self._next
+
+    def frame_stepped(self, now: float, frame_time_boot_ms: int) -> None:
+        self._next += self.period_s
+        if now - self._next > self.max_lag_s:
+            self.slips += 1
+            self._next = now + self.period_s
+
+    def on_setpoint(self, time_boot_ms: int) -> None:
+        """Setpoints do not pace a real-time vehicle."""
+
+    def stats(self) -> dict[str, object]:
+        return {"clock": "realtime", "slips": self.slips}
+
+
+class LockstepGate:
+    """Frames advanced by the companion's answers, or by ``wait_s`` of silence."""
+
+    def __init__(self, wait_s: float, start: float) -> None:
+        self.wait_s = wait_s
+        self.frames_answered = 0
+        self.frames_waited_out = 0
+        self._frame_ms = 0
+        self._answered = False
+        self._last_step = start
+
+    def deadline(self) -> float:
+        return self._last_step + self.wait_s
+
+    def ready(self, now: float) -> bool:
+        return self._answered or now >= self.deadline()
+
+    def frame_stepped(self, now: float, frame_time_boot_ms: int) -> None:
+        if self._answered:
+            self.frames_answered += 1
+        else:
+            self.frames_waited_out += 1
+        self._frame_ms = frame_time_boot_ms
+        self._answered = False
+        self._last_step = now
+
+    def on_setpoint(self, time_boot_ms: int) -> None:
+        if time_boot_ms >= self._frame_ms:
+            self._answered = True
+
+    def stats(self) -> dict[str, object]:
+        return {"clock": "lockstep", "frames_answered": self.frames_answered,
+                "frames_waited_out": self.frames_waited_out}

@@ -1,0 +1,139 @@
+"""The UDP MAVLink 2 link: one socket, every peer heard from recently, robust parsing.
+
+As ArduPilot SITL's UDP serving: the vehicle listens on one address and sends every message to
+every peer that sent it a datagram within ``peer_timeout_s`` (a companion and a ground station at
+once). Each datagram is parsed on its own (MAVLink over UDP never splits a packet across
+datagrams), with one parser per peer; bytes that do not parse are dropped and counted, never
+raised. Outgoing packets are MAVLink 2, one encoder per source component.
+
+MAVLink 2 signing (a later issue) plugs in at :func:`new_mavlink`: set ``signing`` on every
+encoder and parser it returns.
+"""
+from __future__ import annotations
+
+import errno
+import socket
+from dataclasses import asdict, dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+Address = tuple[str, int]
+MAX_DATAGRAM = 65535
+
+
+def new_mavlink(system: int, component: int) -> mavlink2.MAVLink:
+    """A MAVLink 2 encoder/parser for one source (or one peer), robust (never raises on bad bytes)."""
+    mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
+    mav.robust_parsing = True
+    return mav
+
+
+@dataclass
+class PacketCounters:
+    """Packets received and, by reason, dropped (a packet is dropped for at most one reason)."""
+
+    received: int = 0
+    bad_crc: int = 0
+    malformed: int = 0
+    unknown_msgid: int = 0
+    wrong_target: int = 0
+    invalid_field: int = 0
+    unhandled: int = 0  # valid, but nothing the sim acts on (a peer's HEARTBEAT...): not an error
+
+    @property
+    def dropped(self) -> int:
+        return self.bad_crc + self.malformed + self.unknown_msgid + self.wrong_target + self.invalid_field
+
+    def as_dict(self) -> dict[str, int]:
+        return {**asdict(self), "dropped": self.dropped}
+
+
+class Source:
+    """Encodes messages from one component (its own sequence numbers) to MAVLink 2 bytes."""
+
+    def __init__(self, system: int, component: int) -> None:
+        self.mav = new_mavlink(system, component)
+
+    def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return bytes(data)
+
+
+class UdpLink:
+    """The vehicle's UDP socket, its peers and their parsers."""
+
+    def __init__(self, host: str, port: int, system: int, component: int, peer_timeout_s: float = 5.0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.peer_timeout_s = peer_timeout_s
+        self.counters = PacketCounters()
+        self._system, self._component = system, component
+        self._peers: dict[Address, float] = {}
+        self._parsers: dict[Address, mavlink2.MAVLink] = {}
+
+    @property
+    def address(self) -> Address:
+        host, port = self.sock.getsockname()
+        return host, port
+
+    @property
+    def peers(self) -> list[Address]:
+        return list(self._peers)
+
+    def receive(self, now: float) -> list[tuple[mavlink2.MAVLink_message, Address]]:
+        """Every valid message waiting on the socket; bad bytes are counted and dropped."""
+        messages = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                return messages
+            except OSError as exc:  # e.g. ECONNREFUSED: ICMP from a peer that went away
+                if exc.errno in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                    continue
+                raise
+            self._peers[addr] = now
+            messages.extend((m, addr) for m in self._parse(addr, data))
+
+    def _parse(self, addr: Address, data: bytes) -> list[mavlink2.MAVLink_message]:
+        parser = self._parsers.get(addr)
+        if parser is None:
+            parser = self._parsers[addr] = new_mavlink(self._system, self._component)
+        try:
+            parsed = parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - whatever pymavlink raises on garbage, drop the datagram
+            parsed = [mavlink2.MAVLink_bad_data(data, "parser error")]
+        if parser.buf_len() > 0:  # a truncated packet: never completed by a later datagram
+            parsed.append(mavlink2.MAVLink_bad_data(parser.buf[parser.buf_index:], "truncated"))
+            parser.buf, parser.buf_index = bytearray(), 0
+            parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        good = []
+        for msg in parsed:
+            self.counters.received += 1
+            if isinstance(msg, mavlink2.MAVLink_bad_data):
+                if "CRC" in msg.reason:
+                    self.counters.bad_crc += 1
+                else:
+                    self.counters.malformed += 1
+            elif isinstance(msg, mavlink2.MAVLink_unknown):
+                self.counters.unknown_msgid += 1
+            else:
+                good.append(msg)
+        return good
+
+    def send(self, data: bytes, now: float) -> None:
+        """Send one packet to every live peer, forgetting peers silent for ``peer_timeout_s``."""
+        for addr, last_heard in list(self._peers.items()):
+            if now - last_heard > self.peer_timeout_s:
+                del self._peers[addr]
+                self._parsers.pop(addr, None)
+                continue
+            try:
+                self.sock.sendto(data, addr)
+            except OSError:  # peer gone or buffer full: UDP is best effort
+                pass
+
+    def close(self) -> None:
+        self.sock.close()

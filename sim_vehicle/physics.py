@@ -1,0 +1,314 @@
+"""The simulated quadrotor: true state, RK4 integration of the paper's f, floor, noise, sensors.
+
+Everything here is in the paper's frames (world x east, y north, z up; body x forward, y left,
+z up; SI units) and needs no sockets, so a batch runner can step it in-process:
+
+    sim = QuadrotorSim(QuadrotorParams(), World(), PhysicsConfig(noise_scale=1.0, seed=7))
+    frame = sim.step_frame(u)   # u = [w* (3, FLU rad/s), phi* (N)], held for one control frame
+    frame.imu, frame.camera     # noisy measurements of Section V-B-2 taken during that frame
+
+One control frame is one camera period (1/30 s) made of ``substeps_per_frame`` RK4 sub-steps
+(8 -> 240 Hz). Per sub-step (Section V-B-2 dynamics, Eq. 14 noise model):
+
+    x <- RK4(f, x, u, dt)                     f = companion.models.quadrotor.dynamics
+    x <- x + sqrt(M dt) n,  n ~ N(0, I)       motion noise, M = prm.M(noise_scale)
+    floor contact                             p_z >= 0; a landed vehicle neither slides nor tips
+    collision query                           fcl, counted on entry into contact
+
+Sensors sample z = h(x) + sensor_sigma * n (h = companion.models.quadrotor.observe): the IMU
+part (a, d, g, eta) at prm.imu_rate_hz, the camera part (b, rho) at prm.camera_rate_hz.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.models import quadrotor as quad
+from companion.models.quadrotor import QuadrotorParams
+from mission.world import World
+from sim_vehicle.collision import CollisionWorld
+
+Array = np.ndarray
+
+_CAMERA_COMPONENTS = slice(quad.Z_B.start, quad.Z_RHO + 1)  # b, rho
+_IMU_COMPONENTS = slice(quad.Z_A.start, quad.Z_ETA + 1)  # a, d, g, eta
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """Integration, noise and start configuration of one simulated run.
+
+    ``substeps_per_frame`` RK4 sub-steps make one control frame (1 / camera_rate_hz); the
+    default 8 gives 240 Hz physics. The vehicle starts landed at ``start_enu_m`` (z = 0) with
+    heading ``start_yaw_rad`` (counter-clockwise from east) unless ``initial_state`` (13,) is given.
+    """
+
+    substeps_per_frame: int = 8
+    noise_scale: float = 1.0
+    seed: int = 0
+    start_enu_m: tuple[float, float] = (1.0, 1.0)
+    start_yaw_rad: float = 0.0
+    initial_state: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One on-board sample (body FLU): specific force (m/s^2), rates (rad/s), field (gauss), eta (m)."""
+
+    time_s: float
+    accel_flu_mps2: Array
+    gyro_flu_radps: Array
+    mag_flu_gauss: Array
+    altitude_m: float
+
+
+@dataclass(frozen=True)
+class CameraSample:
+    """One overhead-camera sample: normalized image position b (x east, y north) and radius rho (rad)."""
+
+    time_s: float
+    b: Array
+    rho_rad: float
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """The true 13-D state at an IMU sample time: for monitoring only, never for the companion."""
+
+    time_s: float
+    state: Array
+
+
+@dataclass(frozen=True)
+class CollisionEvent:
+    """An entry into contact with an obstacle: the n-th collision, when and where (paper frame)."""
+
+    number: int
+    time_s: float
+    position_enu_m: Array
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """What one control frame produced, in time order within each field."""
+
+    imu: tuple[ImuSample, ...]
+    camera: CameraSample
+    truth: tuple[TruthSample, ...]
+    collisions: tuple[CollisionEvent, ...] = ()
+
+
+class FastDynamics:
+    """f(x, u) of Section V-B-2 in scalar arithmetic: the equations of ``quadrotor.dynamics``.
+
+    The simulator evaluates f 960 times per simulated second; the vectorised reference costs
+    ~40 us per call on the target machine (too slow for 20x faster than real time), this one
+    ~5 us. ``tests/test_sim_physics.py`` pins it to ``quadrotor.dynamics`` to 1e-12.
+    exp([r]) e3 = e3 + a [r] e3 + b [r]^2 e3, a = sin|r| / |r|, b = (1 - cos|r|) / |r|^2.
+    """
+
+    def __init__(self, prm: QuadrotorParams) -> None:
+        self._g = prm.gravity_mps2
+        self._inv_m = 1.0 / prm.mass_kg
+        self._k_v, self._k_w, self._k_phi = prm.k_v, prm.k_w, prm.k_phi
+
+    def __call__(self, x: Array, u: Array) -> Array:
+        _, _, _, vx, vy, vz, rx, ry, rz, wx, wy, wz, phi = x.tolist()
+        ux, uy, uz, uphi = u.tolist()
+        th2 = rx * rx + ry * ry + rz * rz
+        if th2 < 1e-16:  # |r| < 1e-8: the same series as quadrotor.rotation
+            a, b = 1.0, 0.5
+        else:
+            th = math.sqrt(th2)
+            a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+        thrust_x = (a * ry + b * rx * rz) * phi
+        thrust_y = (-a * rx + b * ry * rz) * phi
+        thrust_z = (1.0 + b * (rz * rz - th2)) * phi
+        k_v, inv_m, k_w = self._k_v, self._inv_m, self._k_w
+        return np.array([
+            vx, vy, vz,
+            (thrust_x - k_v * vx) * inv_m,
+            (thrust_y - k_v * vy) * inv_m,
+            (thrust_z - k_v * vz) * inv_m - self._g,
+            wx + 0.5 * (ry * wz - rz * wy),
+            wy + 0.5 * (rz * wx - rx * wz),
+            wz + 0.5 * (rx * wy - ry * wx),
+            k_w * (ux - wx), k_w * (uy - wy), k_w * (uz - wz),
+            self._k_phi * (uphi - phi),
+        ])
+
+
+def rk4_step(f: FastDynamics, x: Array, u: Array, dt_s: float) -> Array:
+    """One classical Runge-Kutta step of x' = f(x, u) with u held constant."""
+    k1 = f(x, u)
+    k2 = f(x + 0.5 * dt_s * k1, u)
+    k3 = f(x + 0.5 * dt_s * k2, u)
+    k4 = f(x + dt_s * k3, u)
+    return x + dt_s / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def level_attitude(r: Array) -> Array:
+    """The axis-angle of the level attitude with the heading of r (rotation about world z)."""
+    return np.array([0.0, 0.0, quad.yaw_of(r)])
+
+
+def _period_in_substeps(rate_hz: float, substep_hz: float, name: str) -> int:
+    ratio = substep_hz / rate_hz
+    if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        raise ValueError(f"{name} ({rate_hz} Hz) must divide the physics rate ({substep_hz} Hz)")
+    return int(round(ratio))
+
+
+@dataclass
+class _Floor:
+    """Floor contact state: landed, and the spot (x, y) and level attitude a landed vehicle keeps."""
+
+    landed: bool = True
+    spot_xy: Array = field(default_factory=lambda: np.zeros(2))
+    rest_r: Array = field(default_factory=lambda: np.zeros(3))
+
+
+class QuadrotorSim:
+    """The paper's quadrotor with motion and sensor noise, a floor and true collision detection."""
+
+    def __init__(self, params: QuadrotorParams | None = None, world: World | None = None,
+                 config: PhysicsConfig | None = None) -> None:
+        self.params = params or QuadrotorParams()
+        self.world = world or World()
+        self.config = config or PhysicsConfig()
+        if self.config.substeps_per_frame < 1:
+            raise ValueError(f"substeps_per_frame must be >= 1, got {self.config.substeps_per_frame}")
+        prm = self.params
+        self.frame_period_s = 1.0 / prm.camera_rate_hz
+        self.substep_s = self.frame_period_s / self.config.substeps_per_frame
+        substep_hz = prm.camera_rate_hz * self.config.substeps_per_frame
+        self._imu_every = _period_in_substeps(prm.imu_rate_hz, substep_hz, "imu_rate_hz")
+        self._f = FastDynamics(prm)
+        self._collisions = CollisionWorld(self.world)
+        motion_seed, sensor_seed = np.random.SeedSequence(self.config.seed).spawn(2)
+        self._motion_rng = np.random.default_rng(motion_seed)
+        self._sensor_rng = np.random.default_rng(sensor_seed)
+        self.noise_scale = self.config.noise_scale
+        self.substep_index = 0
+        self.collision_count = 0
+        self.min_clearance_m = float("inf")
+        self.in_collision = False
+        self._x = self._initial_state()
+        self._floor = _Floor(self._x[2] <= 0.0, self._x[0:2].copy(), level_attitude(self._x[quad.R]))
+
+    def _initial_state(self) -> Array:
+        if self.config.initial_state is not None:
+            x = np.array(self.config.initial_state, dtype=float)
+            if x.shape != (quad.N_STATE,) or not np.all(np.isfinite(x)) or x[2] < 0:
+                raise ValueError("initial_state must be 13 finite numbers with p_z >= 0")
+            return x
+        x = np.zeros(quad.N_STATE)
+        x[0:2] = self.config.start_enu_m
+        x[quad.R] = [0.0, 0.0, self.config.start_yaw_rad]
+        return x
+
+    @property
+    def noise_scale(self) -> float:
+        return self._noise_scale
+
+    @noise_scale.setter
+    def noise_scale(self, value: float) -> None:
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"noise_scale must be finite and >= 0, got {value}")
+        self._noise_scale = float(value)
+        self._motion_std = np.sqrt(np.diag(self.params.M(value)) * self.substep_s)
+        self._sensor_std = self.params.sensor_sigma(value)
+
+    @property
+    def state(self) -> Array:
+        """A copy of the true 13-D state x = [p, v, r, w, phi] (paper frame)."""
+        return self._x.copy()
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since boot (s)."""
+        return self.substep_index * self.substep_s
+
+    @property
+    def time_boot_ms(self) -> int:
+        """Sim time in whole milliseconds, as MAVLink's time_boot_ms: floor(round(t us) / 1000)."""
+        return int(round(self.time_s * 1e6)) // 1000
+
+    @property
+    def landed(self) -> bool:
+        """True while the vehicle rests on the floor (z = 0, thrust not lifting it)."""
+        return self._floor.landed
+
+    def step_frame(self, u: Array) -> FrameResult:
+        """Advance one control frame with the input u = [w* (FLU rad/s), phi* (N)] held constant."""
+        u = np.asarray(u, dtype=float)
+        if u.shape != (quad.N_INPUT,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"u must be 4 finite numbers [w*, phi*], got {u!r}")
+        imu: list[ImuSample] = []
+        truth: list[TruthSample] = []
+        collisions: list[CollisionEvent] = []
+        for _ in range(self.config.substeps_per_frame):
+            event = self._substep(u)
+            if event is not None:
+                collisions.append(event)
+            if self.substep_index % self._imu_every == 0:
+                imu.append(self._sample_imu())
+                truth.append(TruthSample(self.time_s, self.state))
+        return FrameResult(tuple(imu), self._sample_camera(), tuple(truth), tuple(collisions))
+
+    def _substep(self, u: Array) -> CollisionEvent | None:
+        x = rk4_step(self._f, self._x, u, self.substep_s)
+        x += self._motion_std * self._motion_rng.standard_normal(quad.N_STATE)
+        self._x = self._apply_floor(x)
+        self.substep_index += 1
+        return self._check_collision()
+
+    def _apply_floor(self, x: Array) -> Array:
+        """Keep p_z >= 0. On the floor with no net lift, the vehicle rests: level, still, in place.
+
+        A resting vehicle stays put whatever the motion noise; it lifts off only when its thrust's
+        vertical component exceeds its weight.
+        """
+        if x[2] > 0.0 and not self._floor.landed:
+            return x
+        lift_n = quad.rotation(x[quad.R])[2, 2] * x[quad.PHI] - self.params.hover_thrust_n
+        if lift_n > 0.0:  # taking off: only the downward motion is stopped
+            x[2], x[5] = max(x[2], 0.0), max(x[5], 0.0)
+            self._floor.landed = False
+            return x
+        if not self._floor.landed:
+            self._floor = _Floor(True, x[0:2].copy(), level_attitude(x[quad.R]))
+        x[0:2] = self._floor.spot_xy
+        x[2] = 0.0
+        x[quad.V] = 0.0
+        x[quad.R] = self._floor.rest_r
+        x[quad.W] = 0.0
+        return x
+
+    def _check_collision(self) -> CollisionEvent | None:
+        contact = self._collisions.query(self._x[quad.P])
+        self.min_clearance_m = min(self.min_clearance_m, contact.clearance_m)
+        entered = contact.in_collision and not self.in_collision
+        self.in_collision = contact.in_collision
+        if not entered:
+            return None
+        self.collision_count += 1
+        return CollisionEvent(self.collision_count, self.time_s, self._x[quad.P].copy())
+
+    def _noisy_observation(self, components: slice) -> Array:
+        """h(x) (13,) with sensor noise drawn for, and added to, ``components`` only."""
+        z = quad.observe(self._x, self.params)
+        z[components] += self._sensor_std[components] * self._sensor_rng.standard_normal(
+            components.stop - components.start)
+        return z
+
+    def _sample_imu(self) -> ImuSample:
+        z = self._noisy_observation(_IMU_COMPONENTS)
+        return ImuSample(self.time_s, accel_flu_mps2=z[quad.Z_A], gyro_flu_radps=z[quad.Z_G],
+                         mag_flu_gauss=z[quad.Z_D], altitude_m=float(z[quad.Z_ETA]))
+
+    def _sample_camera(self) -> CameraSample:
+        z = self._noisy_observation(_CAMERA_COMPONENTS)
+        return CameraSample(self.time_s, b=z[quad.Z_B], rho_rad=float(z[quad.Z_RHO]))

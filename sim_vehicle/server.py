@@ -1,0 +1,365 @@
+"""The MAVLink 2 face of the simulated vehicle: one loop of receive, step, stream.
+
+The server owns a :class:`~sim_vehicle.physics.QuadrotorSim` (physics), an
+:class:`~sim_vehicle.autopilot.Autopilot` (arming, modes, failsafe) and a
+:class:`~sim_vehicle.link.UdpLink` (socket, peers, parsing). Its loop
+
+1. waits (select) until a datagram arrives or the frame clock / a wall-time stream is due,
+2. handles every received message (invalid ones are counted and dropped, never acted on),
+3. when the frame clock is ready: asks the autopilot for u, steps one frame of physics and sends
+   that frame's messages in order: HIGHRES_IMU and ATTITUDE per IMU sample, the truth source's
+   LOCAL_POSITION_NED / collision reports / COLLIDE, and last LANDING_TARGET (camera component),
+   which closes the frame (the companion runs one control cycle per camera frame),
+4. sends HEARTBEAT and SYS_STATUS when their wall-time interval has passed.
+
+The wire contract is in docs/wire-protocol.md.
+"""
+from __future__ import annotations
+
+import json
+import math
+import select
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sim_vehicle import telemetry
+from sim_vehicle.autopilot import ACCEPTED, FORCE_DISARM_MAGIC, Autopilot, FlightMode, Notice, Outcome, Severity
+from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
+from sim_vehicle.link import Address, Source, UdpLink
+from sim_vehicle.params import Param, ParamTable
+from sim_vehicle.physics import FrameResult, QuadrotorSim
+from sim_vehicle.streams import Stream, StreamClock, default_streams
+
+VEHICLE_SYSTEM = 1
+AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
+CAMERA_COMPONENT = 100  # MAV_COMP_ID_CAMERA
+TRUTH_COMPONENT = 25  # MAV_COMP_ID_USER1: ground truth for monitoring; the companion ignores it
+COLLISION_VALUE_NAME = "COLLIDE"
+# SET_ATTITUDE_TARGET type_mask bits that must be clear: roll/pitch/yaw rate and thrust ignore.
+_RATE_AND_THRUST_IGNORE = 0b0100_0111
+_ATTITUDE_IGNORE = 0b1000_0000
+_MAX_SELECT_S = 0.1  # wake at least this often to notice a stop request
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """Where the vehicle listens and how its frames are clocked.
+
+    ``duration_s`` stops the run after that much simulated time (None: until stopped).
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 14560
+    lockstep: bool = False
+    lockstep_wait_s: float = 0.25
+    peer_timeout_s: float = 5.0
+    duration_s: float | None = None
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """The outcome of a run, written by ``--summary-json`` (schema_version 1)."""
+
+    sim_time_s: float
+    wall_time_s: float
+    frames: int
+    collisions: int
+    collision_events: list[dict[str, object]]
+    min_clearance_m: float | None  # robot surface to nearest obstacle surface; None: no obstacles
+    failsafes: int
+    packets: dict[str, int]
+    clock: dict[str, object]
+    noise_scale: float
+    seed: int
+    schema_version: int = 1
+
+    def write(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+
+
+@dataclass
+class _Sources:
+    """The three MAVLink sources of system 1."""
+
+    vehicle: Source = field(default_factory=lambda: Source(VEHICLE_SYSTEM, AUTOPILOT_COMPONENT))
+    camera: Source = field(default_factory=lambda: Source(VEHICLE_SYSTEM, CAMERA_COMPONENT))
+    truth: Source = field(default_factory=lambda: Source(VEHICLE_SYSTEM, TRUTH_COMPONENT))
+
+
+class SimVehicleServer:
+    """A simulated quadrotor behind a MAVLink 2 UDP interface (see the module docstring)."""
+
+    def __init__(self, sim: QuadrotorSim, config: ServerConfig | None = None,
+                 autopilot: Autopilot | None = None) -> None:
+        self.sim = sim
+        self.config = config or ServerConfig()
+        self.autopilot = autopilot or Autopilot(sim.params)
+        self.link = UdpLink(self.config.host, self.config.port, VEHICLE_SYSTEM, AUTOPILOT_COMPONENT,
+                            self.config.peer_timeout_s)
+        self.streams: dict[int, Stream] = default_streams(sim.params.imu_rate_hz, sim.params.camera_rate_hz)
+        self.params = ParamTable([
+            Param("COM_OF_LOSS_T", lambda: self.autopilot.loss_timeout_s,
+                  lambda v: setattr(self.autopilot, "loss_timeout_s", v), 0.05, 60.0),
+            Param("SIM_NOISE_SCALE", lambda: self.sim.noise_scale,
+                  lambda v: setattr(self.sim, "noise_scale", v), 0.0, 100.0),
+        ])
+        self.frames = 0
+        self._src = _Sources()
+        self._collision_events: list[dict[str, object]] = []
+        self._wall_start = time.monotonic()
+        self._clock: FrameClock = self._new_clock(self._wall_start)
+        self._cpu_mark = (time.monotonic(), time.process_time())
+        self._load = 0.0
+        self._handlers: dict[str, Callable[[mavlink2.MAVLink_message], None]] = {
+            "SET_ATTITUDE_TARGET": self._on_setpoint,
+            "COMMAND_LONG": self._on_command,
+            "TIMESYNC": self._on_timesync,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+        }
+
+    def _new_clock(self, now: float) -> FrameClock:
+        if self.config.lockstep:
+            return LockstepGate(self.config.lockstep_wait_s, now)
+        return RealTimePacer(self.sim.frame_period_s, now)
+
+    @property
+    def address(self) -> Address:
+        """The bound (host, port): port 0 in the config picks a free one."""
+        return self.link.address
+
+    # ------------------------------------------------------------------ loop
+    def run(self, stop: threading.Event | None = None) -> RunSummary:
+        """Serve until ``stop`` is set or ``duration_s`` of simulated time has passed."""
+        stop = stop or threading.Event()
+        self._wall_start = now = time.monotonic()
+        self._clock = self._new_clock(now)
+        duration = self.config.duration_s
+        while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
+            wake = min(self._clock.deadline(), self._next_wall_stream())
+            timeout = min(max(wake - time.monotonic(), 0.0), _MAX_SELECT_S)
+            select.select([self.link.sock], [], [], timeout)
+            self.poll()
+        return self.summary()
+
+    def poll(self) -> None:
+        """One pass: handle what arrived, step a frame if the clock is ready, send wall streams."""
+        now = time.monotonic()
+        for msg, _addr in self.link.receive(now):
+            self._handle(msg)
+        if self._clock.ready(now):
+            self._step_frame()
+            self._clock.frame_stepped(time.monotonic(), self.sim.time_boot_ms)
+        self._send_wall_streams(time.monotonic())
+
+    def _next_wall_stream(self) -> float:
+        due = [s.next_due_s for s in self.streams.values() if s.clock is StreamClock.WALL and s.interval_s]
+        return self._wall_start + min(due, default=math.inf)
+
+    def close(self) -> None:
+        self.link.close()
+
+    # ------------------------------------------------------------------ sending
+    def _send(self, source: Source, msg: mavlink2.MAVLink_message) -> None:
+        self.link.send(source.pack(msg), time.monotonic())
+
+    def _announce(self, notice: Notice, source: Source | None = None) -> None:
+        """A STATUSTEXT, from the autopilot unless another source is given."""
+        source = source or self._src.vehicle
+        self._send(source, telemetry.statustext(source.mav, notice.severity, notice.text))
+
+    def _stream_due(self, msg_id: int, time_s: float) -> bool:
+        return self.streams[msg_id].due(time_s, tolerance_s=0.5 * self.sim.substep_s)
+
+    def _step_frame(self) -> None:
+        u, notices = self.autopilot.update(self.sim.state, self.sim.time_s, self.sim.landed)
+        for notice in notices:
+            self._announce(notice)
+        result = self.sim.step_frame(u)
+        self.frames += 1
+        self._send_frame(result)
+
+    def _send_frame(self, result: FrameResult) -> None:
+        vehicle, camera, truth = self._src.vehicle, self._src.camera, self._src.truth
+        for imu, state in zip(result.imu, result.truth):
+            if self._stream_due(mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu.time_s):
+                self._send(vehicle, telemetry.highres_imu(vehicle.mav, imu))
+            if self._stream_due(mavlink2.MAVLINK_MSG_ID_ATTITUDE, state.time_s):
+                self._send(vehicle, telemetry.attitude(vehicle.mav, state))
+        for state in result.truth:
+            if self._stream_due(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, state.time_s):
+                self._send(truth, telemetry.local_position_ned(truth.mav, state))
+        for event in result.collisions:
+            p = event.position_enu_m
+            self._collision_events.append({"time_s": event.time_s, "position_enu_m": p.tolist()})
+            self._announce(Notice(Severity.CRITICAL, f"COLLISION {event.number} t={event.time_s:.2f}s "
+                                  f"p=({p[0]:.2f},{p[1]:.2f},{p[2]:.2f})"), truth)
+        now_s = self.sim.time_s
+        if self._stream_due(mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, now_s) or result.collisions:
+            self._send(truth, telemetry.named_value_int(truth.mav, now_s, COLLISION_VALUE_NAME,
+                                                        self.sim.collision_count))
+        if self._stream_due(mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, result.camera.time_s):
+            self._send(camera, telemetry.landing_target(camera.mav, result.camera))
+
+    def _send_wall_streams(self, now: float) -> None:
+        wall_s = now - self._wall_start
+        if self.streams[mavlink2.MAVLINK_MSG_ID_HEARTBEAT].due(wall_s):
+            self._send(self._src.vehicle, telemetry.heartbeat(self._src.vehicle.mav, self.autopilot))
+        if self.streams[mavlink2.MAVLINK_MSG_ID_SYS_STATUS].due(wall_s):
+            self._update_load(now)
+            c = self.link.counters
+            self._send(self._src.vehicle, telemetry.sys_status(
+                self._src.vehicle.mav, self._load, c.received, c.dropped,
+                (c.bad_crc, c.malformed, c.unknown_msgid, c.wrong_target + c.invalid_field)))
+
+    def _update_load(self, now: float) -> None:
+        """CPU use of this process since the last SYS_STATUS, as a fraction of one core."""
+        cpu = time.process_time()
+        wall0, cpu0 = self._cpu_mark
+        if now > wall0:
+            self._load = (cpu - cpu0) / (now - wall0)
+        self._cpu_mark = (now, cpu)
+
+    # ------------------------------------------------------------------ receiving
+    def _handle(self, msg: mavlink2.MAVLink_message) -> None:
+        counters = self.link.counters
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        if target_system not in (0, VEHICLE_SYSTEM) or target_component not in (0, AUTOPILOT_COMPONENT):
+            counters.wrong_target += 1
+            return
+        handler = self._handlers.get(msg.get_type())
+        if handler is None:
+            counters.unhandled += 1
+            return
+        handler(msg)
+
+    def _on_setpoint(self, msg: mavlink2.MAVLink_message) -> None:
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        usable_mask = msg.type_mask & _ATTITUDE_IGNORE and not msg.type_mask & _RATE_AND_THRUST_IGNORE
+        if not (usable_mask and np.all(np.isfinite(rates)) and 0.0 <= msg.thrust <= 1.0):
+            self.link.counters.invalid_field += 1  # NaN fails the thrust range test too
+            return
+        self.autopilot.on_setpoint(np.array(rates), msg.thrust, self.sim.time_s)
+        self._clock.on_setpoint(msg.time_boot_ms)
+
+    def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
+        commands: dict[int, Callable[[mavlink2.MAVLink_message], Outcome]] = {
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            mavlink2.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+        }
+        command = commands.get(msg.command)
+        outcome = None if command is None else command(msg)
+        if outcome is None:  # ground stations probe many commands: answer UNSUPPORTED, quietly
+            self.link.counters.unhandled += 1
+            result = mavlink2.MAV_RESULT_UNSUPPORTED
+        else:
+            result = mavlink2.MAV_RESULT_ACCEPTED if outcome.accepted else mavlink2.MAV_RESULT_DENIED
+        ack = self._src.vehicle.mav.command_ack_encode(msg.command, result, target_system=msg.get_srcSystem(),
+                                                       target_component=msg.get_srcComponent())
+        self._send(self._src.vehicle, ack)
+        if outcome is not None and not outcome.accepted:  # the reason follows its ACK
+            self._announce(Notice(Severity.WARNING, outcome.reason))
+
+    def _invalid(self, reason: str) -> Outcome:
+        self.link.counters.invalid_field += 1
+        return Outcome(False, reason)
+
+    def _cmd_arm_disarm(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        if msg.param1 == 1.0:
+            return self.autopilot.arm(self.sim.time_s)
+        if msg.param1 == 0.0:
+            return self.autopilot.disarm(self.sim.landed, force=msg.param2 == FORCE_DISARM_MAGIC)
+        return self._invalid("ARM_DISARM: param1 must be 1 or 0")
+
+    def _cmd_set_mode(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        if not (math.isfinite(msg.param1) and int(msg.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+            return self._invalid("DO_SET_MODE: param1 needs the custom-mode flag (1)")
+        main = msg.param2 if math.isfinite(msg.param2) else -1
+        sub = msg.param3 if math.isfinite(msg.param3) else 0
+        mode = FlightMode.from_px4(int(main), int(sub))
+        if mode is None:
+            return Outcome(False, f"mode {msg.param2:g}/{msg.param3:g} unsupported: 6/0, 4/6, 1/0")
+        return self.autopilot.set_mode(mode, self.sim.time_s, self.sim.landed)
+
+    def _stream_of(self, msg_id: float) -> Stream | None:
+        return self.streams.get(int(msg_id)) if math.isfinite(msg_id) else None
+
+    def _stream_now(self, stream: Stream) -> float:
+        return self.sim.time_s if stream.clock is StreamClock.SIM else time.monotonic() - self._wall_start
+
+    def _cmd_set_message_interval(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        stream = self._stream_of(msg.param1)
+        if stream is None:
+            return Outcome(False, f"SET_MESSAGE_INTERVAL: {msg.param1:g} not streamed")
+        if not math.isfinite(msg.param2):
+            return self._invalid("SET_MESSAGE_INTERVAL: bad interval")
+        return stream.set_interval(msg.param2, self._stream_now(stream))
+
+    def _cmd_get_message_interval(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        stream = self._stream_of(msg.param1)
+        if stream is None:
+            return Outcome(False, f"GET_MESSAGE_INTERVAL: {msg.param1:g} not streamed")
+        vehicle = self._src.vehicle
+        self._send(vehicle, vehicle.mav.message_interval_encode(stream.msg_id, stream.interval_us))
+        return ACCEPTED
+
+    def _on_timesync(self, msg: mavlink2.MAVLink_message) -> None:
+        if msg.tc1 != 0:  # someone else's answer
+            self.link.counters.unhandled += 1
+            return
+        vehicle = self._src.vehicle
+        self._send(vehicle, vehicle.mav.timesync_encode(int(round(self.sim.time_s * 1e9)), msg.ts1))
+
+    def _send_param(self, index: int, param: Param) -> None:
+        vehicle = self._src.vehicle
+        self._send(vehicle, vehicle.mav.param_value_encode(
+            param.name.encode("ascii"), float(param.get()), mavlink2.MAV_PARAM_TYPE_REAL32, len(self.params), index))
+
+    def _on_param_request_list(self, msg: mavlink2.MAVLink_message) -> None:
+        for index, param in enumerate(self.params.params):
+            self._send_param(index, param)
+
+    def _on_param_request_read(self, msg: mavlink2.MAVLink_message) -> None:
+        found = self.params.lookup(msg.param_id, msg.param_index)
+        if found is None:
+            self._announce(Notice(Severity.WARNING, f"no parameter {msg.param_id!r} / index {msg.param_index}"))
+            return
+        self._send_param(*found)
+
+    def _on_param_set(self, msg: mavlink2.MAVLink_message) -> None:
+        found = self.params.lookup(msg.param_id, -1)
+        if found is None:
+            self._announce(Notice(Severity.WARNING, f"PARAM_SET: no parameter {msg.param_id!r}"))
+            return
+        outcome = found[1].set(msg.param_value)
+        if not outcome.accepted:
+            self.link.counters.invalid_field += 1
+            self._announce(Notice(Severity.WARNING, outcome.reason))
+        self._send_param(*found)  # the value now in force, as the parameter protocol acknowledges
+
+    # ------------------------------------------------------------------ summary
+    def summary(self) -> RunSummary:
+        clearance = self.sim.min_clearance_m
+        return RunSummary(
+            sim_time_s=self.sim.time_s,
+            wall_time_s=time.monotonic() - self._wall_start,
+            frames=self.frames,
+            collisions=self.sim.collision_count,
+            collision_events=list(self._collision_events),
+            min_clearance_m=None if math.isinf(clearance) else clearance,
+            failsafes=self.autopilot.failsafe_count,
+            packets=self.link.counters.as_dict(),
+            clock=self._clock.stats(),
+            noise_scale=self.sim.noise_scale,
+            seed=self.sim.config.seed,
+        )

@@ -1,0 +1,79 @@
+"""Telemetry streams and their rates, changed at run time with MAV_CMD_SET_MESSAGE_INTERVAL.
+
+A stream is due when its clock reaches ``next_due_s``. Sensor and truth streams run on simulated
+time and are offered at the instants their data exist (IMU samples at 60 Hz, camera frames at
+30 Hz), so the fastest rate of each is the rate its data are produced at. HEARTBEAT and
+SYS_STATUS carry no timestamp and run on wall time, so a lock-step vehicle that waits for a
+companion still shows up ~1 Hz in a ground station.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sim_vehicle.autopilot import ACCEPTED, Outcome
+
+
+class StreamClock(enum.Enum):
+    SIM = "sim"
+    WALL = "wall"
+
+
+@dataclass
+class Stream:
+    """One periodic message: its default and fastest interval (s), and the clock it runs on."""
+
+    name: str
+    msg_id: int
+    default_interval_s: float
+    min_interval_s: float
+    clock: StreamClock
+    interval_s: float | None = field(init=False)  # None: disabled
+    next_due_s: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.interval_s = self.default_interval_s
+        self.next_due_s = self.default_interval_s  # first message one interval after boot
+
+    def due(self, now_s: float, tolerance_s: float = 0.0) -> bool:
+        """True (and the next send scheduled) when the stream should send at ``now_s``."""
+        if self.interval_s is None or now_s < self.next_due_s - tolerance_s:
+            return False
+        self.next_due_s += self.interval_s
+        if self.next_due_s <= now_s:  # fell behind (idle clock, changed rate): restart from now
+            self.next_due_s = now_s + self.interval_s
+        return True
+
+    def set_interval(self, interval_us: float, now_s: float) -> Outcome:
+        """MAV_CMD_SET_MESSAGE_INTERVAL param2: -1 disables, 0 restores the default, else microseconds."""
+        if interval_us == -1:
+            self.interval_s = None
+            return ACCEPTED
+        interval_s = self.default_interval_s if interval_us == 0 else interval_us * 1e-6
+        if interval_s < self.min_interval_s * (1 - 1e-6):
+            return Outcome(False, f"{self.name}: fastest is {1 / self.min_interval_s:.0f} Hz")
+        self.interval_s = interval_s
+        self.next_due_s = now_s + interval_s
+        return ACCEPTED
+
+    @property
+    def interval_us(self) -> int:
+        """MESSAGE_INTERVAL's interval_us: -1 when disabled."""
+        return -1 if self.interval_s is None else int(round(self.interval_s * 1e6))
+
+
+def default_streams(imu_rate_hz: float, camera_rate_hz: float) -> dict[int, Stream]:
+    """The streams of docs/wire-protocol.md at their default rates, keyed by message id."""
+    imu, frame = 1.0 / imu_rate_hz, 1.0 / camera_rate_hz
+    streams = [
+        Stream("HEARTBEAT", mavlink2.MAVLINK_MSG_ID_HEARTBEAT, 1.0, 0.1, StreamClock.WALL),
+        Stream("SYS_STATUS", mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 1.0, 0.1, StreamClock.WALL),
+        Stream("HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu, imu, StreamClock.SIM),
+        Stream("ATTITUDE", mavlink2.MAVLINK_MSG_ID_ATTITUDE, frame, imu, StreamClock.SIM),
+        Stream("LANDING_TARGET", mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, frame, frame, StreamClock.SIM),
+        Stream("LOCAL_POSITION_NED", mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, frame, imu, StreamClock.SIM),
+        Stream("NAMED_VALUE_INT", mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, 1.0, frame, StreamClock.SIM),
+    ]
+    return {s.msg_id: s for s in streams}

@@ -1,0 +1,47 @@
+"""`sim-vehicle` / `lqgo sim` as a user runs it: banner with the address, Ctrl-C, summary JSON."""
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+
+from companion.cli import build_parser
+from sim_vehicle.client import SimClient
+
+
+def test_lqgo_has_the_sim_subcommand():
+    args = build_parser().parse_args(["sim", "--lockstep", "--noise-scale", "2", "--seed", "4"])
+    assert args.func.__module__ == "sim_vehicle.cli" and args.lockstep and args.noise_scale == 2.0
+
+
+def test_prints_where_it_listens_and_stops_cleanly_on_ctrl_c(tmp_path):
+    summary = tmp_path / "summary.json"
+    world = tmp_path / "world.json"
+    world.write_text(json.dumps({"world": {"obstacles": [{"type": "sphere", "center": [5, 2.5, 1], "radius": 0.5}]}}))
+    proc = subprocess.Popen([sys.executable, "-m", "sim_vehicle.cli", "--port", "0", "--world", str(world),
+                             "--summary-json", str(summary)], stdout=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        match = re.search(r"udp 127\.0\.0\.1:(\d+)", first)
+        assert match, first
+        with SimClient(("127.0.0.1", int(match.group(1)))) as client:
+            assert client.wait("HEARTBEAT", 5.0).type == 2  # MAV_TYPE_QUADROTOR
+            client.send_bytes(b"not mavlink")
+            client.wait("ATTITUDE", 2.0)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0
+    assert "stopped at t=" in out and "summary written" in out
+    data = json.loads(summary.read_text())
+    assert data["schema_version"] == 1 and data["collisions"] == 0 and data["packets"]["malformed"] == 1
+    # landed at the default start (1, 1, 0): centre distance |(4, 1.5, 1)|, minus both radii
+    assert abs(data["min_clearance_m"] - (math.dist((5, 2.5, 1), (1, 1, 0)) - 0.5 - 0.25)) < 1e-6
+
+
+def test_bad_world_file_is_reported(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "sim_vehicle.cli", "--port", "0", "--world",
+                           str(tmp_path / "missing.json")], capture_output=True, text=True, timeout=20)
+    assert proc.returncode == 2 and "cannot start" in proc.stderr

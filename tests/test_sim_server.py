@@ -1,0 +1,256 @@
+"""The simulated vehicle over a real UDP socket: streams, commands, flight, failsafe, robustness.
+
+Each test runs its own server on a free port in a thread. Flights use lock-step and no noise,
+so they are deterministic and run faster than real time.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.geometry import Box
+from companion.models import quadrotor as quad
+from mission.world import World
+from sim_vehicle.client import Frame, SimClient
+from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
+from sim_vehicle.server import CAMERA_COMPONENT, TRUTH_COMPONENT, ServerConfig, SimVehicleServer
+
+PRM = quad.QuadrotorParams()
+HOVER = PRM.hover_thrust_n / PRM.max_thrust_n  # normalized hover thrust (0.5)
+OFFBOARD, AUTO, LAND = 6, 4, 6
+
+
+@contextlib.contextmanager
+def vehicle(world: World | None = None, lockstep: bool = True, wait_s: float = 0.05, noise: float = 0.0):
+    sim = QuadrotorSim(PRM, world, PhysicsConfig(noise_scale=noise, seed=1))
+    server = SimVehicleServer(sim, ServerConfig(port=0, lockstep=lockstep, lockstep_wait_s=wait_s))
+    stop = threading.Event()
+    thread = threading.Thread(target=server.run, args=(stop,), daemon=True)
+    thread.start()
+    client = SimClient(server.address)
+    try:
+        yield server, client
+    finally:
+        stop.set()
+        thread.join(5.0)
+        client.close()
+        server.close()
+    assert not thread.is_alive()
+
+
+def truth_altitude(frame: Frame) -> tuple[float, float]:
+    """(height m, climb rate m/s) from the frame's ground-truth LOCAL_POSITION_NED."""
+    pos = frame.of_type("LOCAL_POSITION_NED")[-1]
+    return -pos.z, -pos.vz
+
+
+def altitude_hold(target_m: float):
+    """A PD on truth altitude, level: for tests only (the companion flies on estimates)."""
+    def control(frame: Frame) -> tuple[tuple[float, float, float], float]:
+        h, climb = truth_altitude(frame)
+        return (0.0, 0.0, 0.0), float(np.clip(HOVER + 0.1 * (target_m - h) - 0.1 * climb, 0.0, 1.0))
+    return control
+
+
+def fly(client: SimClient, frames: int, control) -> list[Frame]:
+    """Answer ``frames`` lock-step frames with control(frame) -> (rates FRD, thrust)."""
+    flown = []
+    for _ in range(frames):
+        frame = client.next_frame()
+        rates, thrust = control(frame)
+        client.send_rates(frame.time_boot_ms, rates, thrust)
+        flown.append(frame)
+    return flown
+
+
+def take_off(client: SimClient, height_m: float = 1.0, seconds: float = 6.0) -> list[Frame]:
+    fly(client, 3, lambda f: ((0, 0, 0), 0.0))  # a live setpoint stream first, as PX4 requires
+    assert client.set_mode(OFFBOARD).result == mavlink2.MAV_RESULT_ACCEPTED
+    assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED
+    return fly(client, round(seconds * 30), altitude_hold(height_m))
+
+
+def test_pymavlink_sees_a_px4_quadrotor_heartbeat():
+    with vehicle(lockstep=False) as (server, _):
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{server.address[1]}", source_system=255)
+        try:
+            conn.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = conn.wait_heartbeat(timeout=5)
+            assert hb is not None and hb.type == mavlink2.MAV_TYPE_QUADROTOR
+            assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+            assert hb.autopilot == mavlink2.MAV_AUTOPILOT_PX4 and conn.flightmode == "MANUAL"
+            assert hb.get_header().mlen and conn.WIRE_PROTOCOL_VERSION == "2.0"
+        finally:
+            conn.close()
+
+
+def test_streams_at_their_rates_in_real_time():
+    expected = {("HEARTBEAT", 1): 1.0, ("SYS_STATUS", 1): 1.0, ("ATTITUDE", 1): 30.0, ("HIGHRES_IMU", 1): 60.0,
+                ("LANDING_TARGET", CAMERA_COMPONENT): 30.0, ("LOCAL_POSITION_NED", TRUTH_COMPONENT): 30.0,
+                ("NAMED_VALUE_INT", TRUTH_COMPONENT): 1.0}
+    arrivals: dict[tuple[str, int], list[float]] = {k: [] for k in expected}
+    with vehicle(lockstep=False) as (_, client):
+        end = time.monotonic() + 4.5
+        while (left := end - time.monotonic()) > 0:
+            msg = client.receive(left)
+            if msg is not None and (key := (msg.get_type(), msg.get_srcComponent())) in arrivals:
+                arrivals[key].append(time.monotonic())
+                assert key != ("LANDING_TARGET", 1)
+    for key, rate_hz in expected.items():
+        t = arrivals[key]
+        assert len(t) >= 3, key
+        measured = (len(t) - 1) / (t[-1] - t[0])
+        assert measured == pytest.approx(rate_hz, rel=0.2), key
+
+
+def test_arm_disarm_and_offboard_needs_a_setpoint_stream():
+    with vehicle() as (_, client):
+        denied = client.set_mode(OFFBOARD)
+        assert denied.result == mavlink2.MAV_RESULT_DENIED
+        reason = client.wait(lambda m: m.get_type() == "STATUSTEXT" and "OFFBOARD" in m.text)
+        assert "setpoint" in reason.text.lower() or "SET_ATTITUDE_TARGET" in reason.text
+        assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED
+        hb = client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 3.0)
+        assert hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        assert client.arm(False).result == mavlink2.MAV_RESULT_ACCEPTED
+        assert client.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == mavlink2.MAV_RESULT_DENIED
+        assert client.command(mavlink2.MAV_CMD_NAV_TAKEOFF).result == mavlink2.MAV_RESULT_UNSUPPORTED
+
+
+def test_hover_thrust_holds_altitude_for_10_s():
+    with vehicle() as (_, client):
+        take_off(client, 1.0, seconds=8.0)
+        frames = fly(client, 300, lambda f: ((0, 0, 0), HOVER))
+        heights = np.array([truth_altitude(f)[0] for f in frames])
+        assert heights[0] == pytest.approx(1.0, abs=0.05)
+        assert np.ptp(heights) < 0.05
+        assert frames[-1].time_boot_ms - frames[0].time_boot_ms == pytest.approx(299 / 30 * 1000, abs=1)
+        hb = client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 3.0)
+        assert (hb.custom_mode >> 16) & 0xFF == OFFBOARD and hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_rate_step_follows_the_first_order_response():
+    step = (0.5, -0.3, 0.2)  # FRD rad/s
+    with vehicle() as (_, client):
+        take_off(client, 1.0, seconds=4.0)
+        frames = fly(client, 6, lambda f: (step, HOVER))  # the step holds from the first answered frame
+        frames.append(client.next_frame())
+    start = frames[0].time_boot_ms
+    attitudes = [a for f in frames[1:] for a in f.of_type("ATTITUDE")]
+    assert len(attitudes) == 6
+    for att in attitudes:
+        t = round((att.time_boot_ms - start) / 1000.0 * 240) / 240  # back onto the 240 Hz grid
+        expected = np.array(step) * (1 - math.exp(-PRM.k_w * t))
+        np.testing.assert_allclose([att.rollspeed, att.pitchspeed, att.yawspeed], expected, atol=2e-3)
+
+
+def test_stopping_setpoints_triggers_the_failsafe_then_lands_and_disarms():
+    with vehicle(wait_s=0.01) as (server, client):
+        last_setpoint_ms = take_off(client, 1.0, seconds=3.0)[-1].time_boot_ms
+        failsafe_ms = None
+        for _ in range(200):  # no more setpoints: frames advance on the lock-step wait
+            msg = client.receive(1.0)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT" and "Failsafe" in msg.text:
+                failsafe_ms = client.wait("HIGHRES_IMU").time_usec / 1000 - 1000 / 60
+                break
+        assert failsafe_ms is not None
+        assert failsafe_ms - last_setpoint_ms <= (0.5 + 0.1) * 1000
+        client.wait(lambda m: m.get_type() == "STATUSTEXT" and "disarmed" in m.text, 20.0)
+        hb = client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 3.0)
+        assert not hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        assert (hb.custom_mode >> 16) & 0xFF == AUTO and hb.custom_mode >> 24 == LAND
+        pos = client.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED")
+        assert pos.z == 0.0
+        summary = server.summary()
+    assert summary.failsafes == 1 and summary.collisions == 0
+
+
+def test_a_box_in_the_path_is_a_counted_collision():
+    box = Box([0.5, 0.5, 0.8], [1.5, 1.5, 1.0])  # right above the start point (1, 1)
+    with vehicle(World(obstacles=(box,))) as (server, client):
+        take_off(client, 1.0, seconds=3.0)
+        report = client.wait(lambda m: m.get_type() == "NAMED_VALUE_INT" and m.name == "COLLIDE", 5.0)
+        assert report.get_srcComponent() == TRUTH_COMPONENT
+        summary = server.summary()
+    assert report.value == 1 == summary.collisions
+    assert summary.min_clearance_m < 0
+    assert summary.collision_events[0]["position_enu_m"][2] == pytest.approx(0.8 - PRM.robot_radius_m, abs=0.02)
+
+
+def test_garbage_and_invalid_setpoints_are_dropped_and_counted():
+    rogue = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
+
+    def packet(msg) -> bytes:
+        return bytes(msg.pack(rogue))
+
+    valid = packet(rogue.heartbeat_encode(6, 8, 0, 0, 0))
+    bad_crc = valid[:-1] + bytes([valid[-1] ^ 0xFF])
+    unknown = bytes([0xFD, 1, 0, 0, 0, 1, 191, 0xDE, 0xBC, 0x0A, 0x42, 0x00, 0x00])
+    with vehicle() as (server, client):
+        take_off(client, 1.0, seconds=6.0)
+
+        def hover_amid_garbage(frame: Frame):
+            t = frame.time_boot_ms
+            for data in (b"\x00garbage\xff" * 5, bad_crc, unknown, valid[:7], bytes(range(256)),
+                         packet(rogue.set_attitude_target_encode(t, 7, 1, 128, [1, 0, 0, 0], 0, 0, 0, 1.0)),
+                         packet(rogue.set_attitude_target_encode(t, 1, 1, 128, [1, 0, 0, 0], math.nan, 0, 0, 0.5)),
+                         packet(rogue.set_attitude_target_encode(t, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, math.nan)),
+                         packet(rogue.set_attitude_target_encode(t, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 1.5)),
+                         packet(rogue.set_attitude_target_encode(t, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 1.0)),
+                         packet(rogue.command_long_encode(1, 1, 400, 0, math.nan, 0, 0, 0, 0, 0, 0))):
+                client.send_bytes(data)
+            return (0, 0, 0), HOVER
+
+        before = truth_altitude(fly(client, 1, lambda f: ((0, 0, 0), HOVER))[0])[0]
+        frames = fly(client, 60, hover_amid_garbage)
+        after = truth_altitude(client.next_frame())[0]
+        c = server.link.counters
+        assert after == pytest.approx(before, abs=0.01)
+        assert all(a.rollspeed == a.pitchspeed == a.yawspeed == 0.0 for f in frames for a in f.of_type("ATTITUDE"))
+        assert c.bad_crc >= 60 and c.unknown_msgid >= 60 and c.malformed >= 120
+        assert c.wrong_target >= 60 and c.invalid_field >= 5 * 60
+        sys_status = client.wait("SYS_STATUS", 3.0)
+        assert sys_status.errors_comm == min(c.dropped, 0xFFFF) or sys_status.errors_comm > 0
+        assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED  # still answering
+
+
+def test_set_message_interval_changes_a_stream_rate():
+    with vehicle() as (_, client):
+        ack = client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 100_000)
+        assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
+        assert client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                              -1).result == mavlink2.MAV_RESULT_ACCEPTED
+        too_fast = client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, 1000)
+        assert too_fast.result == mavlink2.MAV_RESULT_DENIED
+        client.command(mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE)
+        frames = fly(client, 61, lambda f: ((0, 0, 0), 0.0))[1:]
+    times = [a.time_boot_ms for f in frames for a in f.of_type("ATTITUDE")]
+    assert len(times) == 20 and set(np.diff(times)) <= {100}
+    assert not any(f.of_type("LOCAL_POSITION_NED") for f in frames)
+    assert len([m for f in frames for m in f.of_type("HIGHRES_IMU")]) == 120
+
+
+def test_params_and_timesync():
+    with vehicle() as (server, client):
+        client.send(client.mav.param_request_list_encode(1, 1))
+        names = {client.wait("PARAM_VALUE").param_id for _ in range(2)}
+        assert names == {"COM_OF_LOSS_T", "SIM_NOISE_SCALE"}
+        client.send(client.mav.param_set_encode(1, 1, b"SIM_NOISE_SCALE", 2.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        assert client.wait("PARAM_VALUE").param_value == 2.0
+        client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", -1.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        assert client.wait("PARAM_VALUE").param_value == pytest.approx(0.5)
+        client.send(client.mav.param_request_read_encode(1, 1, b"COM_OF_LOSS_T", -1))
+        assert client.wait("PARAM_VALUE").param_index == 0
+        client.send(client.mav.timesync_encode(0, 123456))
+        sync = client.wait("TIMESYNC")
+        assert sync.ts1 == 123456 and sync.tc1 >= 0
+        assert server.sim.noise_scale == 2.0 and server.autopilot.loss_timeout_s == 0.5
