@@ -78,9 +78,11 @@ class LqgObstacleController:
                            progress_m=self.guide.project(x_hat[quad.P]),
                            relinearize_ms=1e3 * (t1 - t0), select_ms=1e3 * (t2 - t1))
 
-    def at_goal(self, x_hat: Array) -> bool:
-        """Within the goal tolerance and nearly still."""
-        near = np.linalg.norm(x_hat[quad.P] - self.mission.goal) < self.mission.goal_tolerance_m
+    def at_goal(self, x_hat: Array, P: Array) -> bool:
+        """Nearly still, and within the goal tolerance even 3 standard deviations off the estimate."""
+        sigma_m = float(np.sqrt(np.linalg.eigvalsh(P[quad.P, quad.P])[-1]))
+        distance_m = float(np.linalg.norm(x_hat[quad.P] - self.mission.goal))
+        near = distance_m + 3.0 * sigma_m < self.mission.goal_tolerance_m
         return bool(near and np.linalg.norm(x_hat[quad.V]) < self.cfg.goal_speed_mps)
 
     def clearance_m(self, position: Array) -> float:

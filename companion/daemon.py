@@ -125,7 +125,9 @@ class Companion:
             self._pending = controller
 
     def _current(self) -> Mission | None:
-        controller = self._controller
+        """The newest accepted mission (about to fly, or flying)."""
+        with self._lock:
+            controller = self._pending or self._controller
         return controller.mission if controller else None
 
     def _take_pending(self) -> None:
@@ -204,10 +206,10 @@ class Companion:
             step = controller.step(self.ekf.x, self.ekf.P)
             self._last_step = step
             u = step.u
-            if self.phase == Phase.FLYING and controller.at_goal(self.ekf.x):
+            if self.phase == Phase.FLYING and controller.at_goal(self.ekf.x, self.ekf.P):
                 self.phase = Phase.AT_GOAL
                 self.log.goal_time_s = self.ekf.time_s
-                self.telemetry.event("goal_reached", mission_id=self.log.mission_id,
+                self.telemetry.event("goal_reached", mission_id=self.log.mission_id, vehicle_time_s=self.ekf.time_s,
                                      time_to_goal_s=self._time_to_goal(), position_m=self.ekf.x[quad.P])
         cycle_ms = ekf_ms + 1e3 * (time.perf_counter() - start)
         self.stats.add(ekf_ms, cycle_ms)

@@ -169,82 +169,114 @@ class Progress:
                 f"clear={'-' if clear is None else f'{clear:.2f}'} m cycle={s.get('cycle_ms_median') or 0:.2f} ms")
 
 
+class FlightHarness:
+    """The simulator and the companion as separate processes, plus a Zenoh client and a truth
+    recorder: what ``lqgo fly`` drives, and what the end-to-end tests drive step by step."""
+
+    def __init__(self, mission: Mission, data: dict[str, Any], cfg: FlyConfig):
+        self.mission, self.cfg = mission, cfg
+        self.noise = float(data["noise_scale"])
+        self.data = data
+        self.run_dir = cfg.out_dir / f"{mission.name}-noise{self.noise:g}-seed{cfg.seed}"
+        self.progress = Progress()
+
+    def __enter__(self) -> "FlightHarness":
+        run_dir, mission, cfg = self.run_dir, self.mission, self.cfg
+        run_dir.mkdir(parents=True, exist_ok=True)
+        world_file = run_dir / "mission.json"
+        world_file.write_text(json.dumps(self.data, indent=2))
+        udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+        self.endpoint = f"tcp/127.0.0.1:{tcp}"
+        sim_cmd = _lqgo("sim", "--world", str(world_file), "--port", str(udp), "--noise-scale", f"{self.noise:g}",
+                        "--seed", str(cfg.seed), "--start", f"{mission.start[0]:g}", f"{mission.start[1]:g}",
+                        "--summary-json", str(run_dir / "sim-summary.json"), *(["--lockstep"] if cfg.lockstep else []))
+        comp_cmd = _lqgo("companion", "--vehicle-port", str(udp), "--listen", self.endpoint,
+                         "--constraint", cfg.constraint, "--summary-json", str(run_dir / "companion-summary.json"),
+                         "--tlog", str(run_dir / "flight.tlog"))
+        self.sim = _start(sim_cmd, run_dir / "sim.log")
+        self.truth = TruthRecorder(("127.0.0.1", udp))
+        self.truth.start()
+        self.companion = _start(comp_cmd, run_dir / "companion.log")
+        self.session = open_session(ZenohSettings.client(self.endpoint))
+        self._subs = [subscribe_telemetry(self.session, mission.vehicle, self.progress.on_state),
+                      subscribe_events(self.session, mission.vehicle, self.progress.on_event)]
+        self.started = time.monotonic()
+        return self
+
+    def upload(self, data: dict[str, Any] | bytes, wait_s: float = 30.0) -> dict[str, Any]:
+        """Upload a mission, retrying while the companion starts up."""
+        deadline = time.monotonic() + wait_s
+        while True:
+            try:
+                return upload_mission(self.session, self.mission.vehicle, data, timeout_s=2.0)
+            except TimeoutError as exc:
+                if self.companion.poll() is not None or time.monotonic() > deadline:
+                    return {"accepted": False, "problems": [f"no companion answered: {exc}"]}
+
+    def alive(self) -> bool:
+        return self.companion.poll() is None and self.sim.poll() is None and not self.progress.landed.is_set()
+
+    def wait_for_goal(self, timeout_s: float, hover_s: float = 1.0, report=None) -> bool:
+        """Wait for ``goal_reached`` and ``hover_s`` of vehicle time after it; False on timeout."""
+        goal_at: float | None = None
+        last_line = 0.0
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and self.alive():
+            now_s = float(self.progress.state.get("time") or 0.0)
+            if self.progress.goal.is_set():
+                goal_at = now_s if goal_at is None else goal_at
+                if now_s - goal_at >= hover_s:
+                    return True
+            if report and time.monotonic() - last_line > 1.0:
+                report("  " + self.progress.line())
+                last_line = time.monotonic()
+            time.sleep(0.05)
+        return self.progress.goal.is_set()
+
+    def __exit__(self, *exc: object) -> None:
+        for sub in self._subs:
+            sub.undeclare()
+        self.session.close()
+        self.companion_exit, self.sim_exit = _stop(self.companion), _stop(self.sim)
+        self.truth.stop()
+
+    def summary(self, reply: dict[str, Any]) -> dict[str, Any]:
+        s = _summarize(self, reply)
+        if self.truth.positions_m:
+            s["figures"] = [str(p) for p in flight_figures(self.mission, self.truth, self.run_dir)]
+        (self.run_dir / "summary.json").write_text(json.dumps(s, indent=2))
+        return s
+
+
 def fly(name_or_file: str, cfg: FlyConfig) -> dict[str, Any]:
+    """Fly a shipped or file mission end to end; the summary dict (also in run_dir/summary.json)."""
     mission, data = resolve_mission(name_or_file)
     noise = mission.noise_scale if cfg.noise_scale is None else cfg.noise_scale
     data = {**data, "noise_scale": noise}
-    run_dir = cfg.out_dir / f"{mission.name}-noise{noise:g}-seed{cfg.seed}"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    mission_file = run_dir / "mission.json"
-    mission_file.write_text(json.dumps(data, indent=2))
-    udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
-    endpoint = f"tcp/127.0.0.1:{tcp}"
-    sim_cmd = _lqgo("sim", "--world", str(mission_file), "--port", str(udp), "--noise-scale", f"{noise:g}",
-                    "--seed", str(cfg.seed), "--start", f"{mission.start[0]:g}", f"{mission.start[1]:g}",
-                    "--summary-json", str(run_dir / "sim-summary.json"), *(["--lockstep"] if cfg.lockstep else []))
-    comp_cmd = _lqgo("companion", "--vehicle-port", str(udp), "--listen", endpoint, "--constraint", cfg.constraint,
-                     "--summary-json", str(run_dir / "companion-summary.json"), "--tlog", str(run_dir / "flight.tlog"))
     say = (lambda *a: None) if cfg.quiet else (lambda *a: print(*a, flush=True))
+    harness = FlightHarness(mission, data, cfg)
     say(f"lqgo fly {mission.name}: noise x{noise:g}, seed {cfg.seed}, {'lock-step' if cfg.lockstep else 'real time'}; "
-        f"logs and figures in {run_dir}/")
-    sim = _start(sim_cmd, run_dir / "sim.log")
-    truth = TruthRecorder(("127.0.0.1", udp))
-    truth.start()
-    comp = _start(comp_cmd, run_dir / "companion.log")
-    progress = Progress()
-    session = open_session(ZenohSettings.client(endpoint))
-    subs = [subscribe_telemetry(session, mission.vehicle, progress.on_state),
-            subscribe_events(session, mission.vehicle, progress.on_event)]
-    started = time.monotonic()
-    reply = _upload(session, mission.vehicle, data, comp, started + 30.0)
-    say(f"mission upload: {'accepted ' + str(reply.get('mission_id')) if reply.get('accepted') else 'REJECTED'}"
-        + ("" if reply.get("accepted") else f" {reply.get('problems')}"))
-    goal_seen_at: float | None = None
-    last_line = 0.0
-    while reply.get("accepted") and time.monotonic() - started < cfg.timeout_s:
-        if comp.poll() is not None or sim.poll() is not None or progress.landed.is_set():
-            break
-        if progress.goal.is_set():
-            goal_seen_at = goal_seen_at or float(progress.state.get("time") or 0.0)
-            if float(progress.state.get("time") or 0.0) - goal_seen_at >= cfg.hover_after_goal_s:
-                break
-        if time.monotonic() - last_line > 1.0:
-            say("  " + progress.line())
-            last_line = time.monotonic()
-        time.sleep(0.05)
-    for sub in subs:
-        sub.undeclare()
-    session.close()
-    comp_rc, sim_rc = _stop(comp), _stop(sim)
-    truth.stop()
-    summary = _summarize(mission, run_dir, truth, progress, reply, noise, cfg, comp_rc, sim_rc)
-    if truth.positions_m:
-        summary["figures"] = [str(p) for p in flight_figures(mission, truth, run_dir)]
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
+        f"logs and figures in {harness.run_dir}/")
+    with harness:
+        reply = harness.upload(data)
+        say(f"mission upload: {'accepted ' + str(reply.get('mission_id')) if reply.get('accepted') else 'REJECTED'}"
+            + ("" if reply.get("accepted") else f" {reply.get('problems')}"))
+        if reply.get("accepted"):
+            harness.wait_for_goal(cfg.timeout_s, cfg.hover_after_goal_s, report=say)
+    return harness.summary(reply)
 
 
-def _upload(session, vehicle: int, data: dict[str, Any], comp: subprocess.Popen, deadline: float) -> dict[str, Any]:
-    """Upload, retrying while the companion starts up."""
-    while True:
-        try:
-            return upload_mission(session, vehicle, data, timeout_s=2.0)
-        except TimeoutError as exc:
-            if comp.poll() is not None or time.monotonic() > deadline:
-                return {"accepted": False, "problems": [f"no companion answered: {exc}"]}
-
-
-def _summarize(mission: Mission, run_dir: Path, truth: TruthRecorder, progress: Progress, reply: dict[str, Any],
-               noise: float, cfg: FlyConfig, comp_rc: int, sim_rc: int) -> dict[str, Any]:
-    sim_s = _read_json(run_dir / "sim-summary.json")
-    comp_s = _read_json(run_dir / "companion-summary.json")
-    final = np.array(truth.positions_m[-1]) if truth.positions_m else None
-    at_goal = bool(final is not None and np.linalg.norm(final - mission.goal) < mission.goal_tolerance_m)
+def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
+    mission, truth = h.mission, h.truth
+    sim_s = _read_json(h.run_dir / "sim-summary.json")
+    comp_s = _read_json(h.run_dir / "companion-summary.json")
+    goal_truth_m = _truth_distance_at_goal(h)
     return {
-        "mission": mission.name, "noise_scale": noise, "seed": cfg.seed, "lockstep": cfg.lockstep,
-        "constraint": cfg.constraint, "mission_accepted": bool(reply.get("accepted")),
-        "goal_reached": bool(comp_s.get("goal_reached")) and at_goal,
-        "final_distance_to_goal_m": None if final is None else round(float(np.linalg.norm(final - mission.goal)), 3),
+        "mission": mission.name, "noise_scale": h.noise, "seed": h.cfg.seed, "lockstep": h.cfg.lockstep,
+        "constraint": h.cfg.constraint, "mission_accepted": bool(reply.get("accepted")),
+        "goal_reached": bool(comp_s.get("goal_reached")) and goal_truth_m is not None
+        and goal_truth_m < mission.goal_tolerance_m,
+        "true_distance_at_goal_m": goal_truth_m,
         "time_to_goal_s": comp_s.get("time_to_goal_s"),
         "collisions": sim_s.get("collisions", truth.collisions),
         "min_clearance_m": sim_s.get("min_clearance_m"),
@@ -252,9 +284,19 @@ def _summarize(mission: Mission, run_dir: Path, truth: TruthRecorder, progress: 
         "cycle_ms_max": comp_s.get("cycle_ms_max"), "overruns": comp_s.get("overruns"),
         "skipped_frames": comp_s.get("skipped_frames"), "failsafes": comp_s.get("failsafes"),
         "vehicle_failsafes": sim_s.get("failsafes"), "sim_time_s": sim_s.get("sim_time_s"),
-        "wall_time_s": sim_s.get("wall_time_s"), "companion_exit": comp_rc, "sim_exit": sim_rc,
-        "events": [e.get("event") for e in progress.events], "run_dir": str(run_dir),
+        "wall_time_s": sim_s.get("wall_time_s"), "companion_exit": h.companion_exit, "sim_exit": h.sim_exit,
+        "events": [e.get("event") for e in h.progress.events], "run_dir": str(h.run_dir),
     }
+
+
+def _truth_distance_at_goal(h: FlightHarness) -> float | None:
+    """True distance to the goal when the companion declared it reached (m)."""
+    event = next((e for e in h.progress.events if e.get("event") == "goal_reached"), None)
+    if event is None or not h.truth.positions_m:
+        return None
+    t_goal = float(event.get("vehicle_time_s") or 0.0)
+    k = int(np.argmin(np.abs(np.array(h.truth.times_s) - t_goal)))
+    return round(float(np.linalg.norm(np.array(h.truth.positions_m[k]) - h.mission.goal)), 3)
 
 
 def flight_figures(mission: Mission, truth: TruthRecorder, out: Path) -> list[Path]:

@@ -1,0 +1,57 @@
+"""End to end: the simulator and the companion as separate processes, real MAVLink 2 over UDP,
+real Zenoh sessions, missions uploaded as a user would. The simulator runs in lock-step except
+in the one real-time flight."""
+import json
+
+import pytest
+
+from companion.fly import FlightHarness, FlyConfig, fly, resolve_mission
+from mission.zenoh_io import current_mission
+
+pytestmark = pytest.mark.slow
+
+
+def _assert_safe_arrival(summary):
+    assert summary["mission_accepted"], summary
+    assert summary["collisions"] == 0, summary
+    assert summary["goal_reached"], summary
+    assert summary["true_distance_at_goal_m"] < 0.3
+    assert summary["min_clearance_m"] > 0.0
+
+
+def test_3window_reaches_the_goal_without_collision(tmp_path):
+    summary = fly("3-window", FlyConfig(out_dir=tmp_path, quiet=True))
+    _assert_safe_arrival(summary)
+    assert summary["overruns"] == 0
+    assert {"top_view.png", "xyz_over_time.png"} <= {p.split("/")[-1] for p in summary["figures"]}
+
+
+@pytest.mark.parametrize("noise", [0.0, 1.0, 2.0, 5.0])
+def test_smaze_at_every_noise_level(tmp_path, noise):
+    _assert_safe_arrival(fly("s-maze", FlyConfig(out_dir=tmp_path, noise_scale=noise, seed=1, quiet=True)))
+
+
+def test_3window_in_real_time(tmp_path):
+    summary = fly("3-window", FlyConfig(out_dir=tmp_path, lockstep=False, quiet=True))
+    _assert_safe_arrival(summary)
+    assert summary["wall_time_s"] >= 0.9 * summary["sim_time_s"]  # it really ran at wall-clock pace
+
+
+def test_rejected_mission_leaves_the_flying_one(tmp_path):
+    mission, data = resolve_mission("3-window")
+    with FlightHarness(mission, data, FlyConfig(out_dir=tmp_path, quiet=True)) as h:
+        reply = h.upload(data)
+        assert reply["accepted"]
+        flying_id = reply["mission_id"]
+        bad = json.loads(json.dumps(data))
+        bad["path"][3] = [5.0, 1.0, 1.0]  # into the middle wall
+        bad["p_bar"] = 2.0
+        rejected = h.upload(bad)
+        assert not rejected["accepted"]
+        assert any("p_bar" in p for p in rejected["problems"]) and any("path" in p for p in rejected["problems"])
+        assert h.upload(b"{not json")["accepted"] is False
+        assert current_mission(h.session, mission.vehicle)["mission_id"] == flying_id
+        assert h.wait_for_goal(timeout_s=120)
+    summary = h.summary(reply)
+    _assert_safe_arrival(summary)
+    assert "mission_rejected" in summary["events"]
