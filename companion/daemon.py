@@ -3,9 +3,10 @@
 One control cycle per camera frame (30 Hz): the frame's IMU and camera messages update the
 EKF, the controller (:mod:`companion.controller`) picks the target and u, and the setpoint
 that answers the frame goes out with the frame's vehicle time. Only the newest frame is acted
-on: frames that queued up behind a slow cycle are skipped (counted), so no setpoint is computed
-from data older than one cycle, and a cycle that took longer than a frame is counted as an
-overrun and its stale setpoint is not sent.
+on: frames that queued up behind a slow cycle are skipped (counted), and a cycle still running
+when the next frame arrives is an overrun: its setpoint, computed from data a frame old, is not
+sent (the vehicle keeps the previous one). This works for both clocks: in real time the next
+frame comes 33 ms later; a lock-step vehicle waits for the answer.
 
 Flight sequence: an accepted mission (Zenoh queryable ``lqgo/<id>/mission``) -> stream
 setpoints -> OFFBOARD -> arm -> fly the guiding path -> hover at the goal ("goal_reached").
@@ -115,6 +116,10 @@ class Companion:
         self._last_step: ControlStep | None = None
         self._frames_streamed = 0
         self._last_camera_wall = time.monotonic()
+        self._last_frame_ms: int | None = None  # vehicle time of the newest camera frame
+        self._answered_ms = -1  # vehicle time of the newest frame a setpoint answered
+        self._backlog: list = []  # received while finishing a cycle, processed next
+        self._last_send_wall = 0.0
         self._next_telemetry = 0.0
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
@@ -154,6 +159,7 @@ class Companion:
         self.ekf = EKF.from_camera(cam.b, cam.rho_rad, streams.attitude.yaw_rad, self.params,
                                    max(self.cfg.ekf_noise_scale, EKF_MIN_NOISE_SCALE), time_s=cam.time_s)
         self._last_camera_wall = time.monotonic()
+        self._last_frame_ms = cam.time_boot_ms
         try:
             while not stop.is_set():
                 self._iterate()
@@ -165,8 +171,9 @@ class Companion:
 
     def _iterate(self) -> None:
         newest: CameraMeasurement | None = None
+        items, self._backlog = self._backlog + self.link.poll(0.0 if self._backlog else 0.05), []
         ekf_start = time.perf_counter()
-        for item in self.link.poll(0.05):
+        for item in items:
             if isinstance(item, (ImuMeasurement, CameraMeasurement)):
                 self.ekf.process(item.time_s, *item.observation(), self._u)
                 if isinstance(item, CameraMeasurement):
@@ -180,28 +187,32 @@ class Companion:
         self._take_pending()
         now = time.monotonic()
         if newest is not None:
-            self._last_camera_wall = now
+            self._last_camera_wall, self._last_frame_ms = now, newest.time_boot_ms
             if self.phase == Phase.HOLDING:
                 self.phase = Phase.FLYING
-            self._cycle(newest.time_boot_ms, ekf_ms, received_wall=now)
+            self._cycle(newest.time_boot_ms, ekf_ms)
+        elif self.phase == Phase.STARTING and self._last_frame_ms is not None and (
+                self._answered_ms < self._last_frame_ms or now - self._last_send_wall > 0.5):
+            # A lock-step vehicle holds time until a setpoint answers its current frame.
+            self._cycle(self._last_frame_ms, ekf_ms)
         elif now - self._last_camera_wall > self.cfg.camera_timeout_s and self.phase in (Phase.FLYING, Phase.AT_GOAL):
             self.phase = Phase.HOLDING
             self.log.failsafes += 1
             self.telemetry.event("failsafe", reason="camera lost", after_s=round(now - self._last_camera_wall, 2))
         if self.phase == Phase.HOLDING and newest is None and now - self._last_camera_wall > self.cfg.camera_timeout_s:
-            self._cycle(int(self.ekf.time_s * 1000) + 1, ekf_ms, received_wall=now)
+            self._cycle(int(self.ekf.time_s * 1000) + 1, ekf_ms)
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.cfg.telemetry_hz
             self._publish_state()
 
-    def _cycle(self, time_boot_ms: int, ekf_ms: float, received_wall: float) -> None:
+    def _cycle(self, time_boot_ms: int, ekf_ms: float) -> None:
         """One control cycle answering the frame at ``time_boot_ms``."""
         controller = self._controller
         if controller is None or self.phase in (Phase.IDLE, Phase.LANDED):
             return
         start = time.perf_counter()
         if self.phase == Phase.STARTING:
-            u = self._start_sequence()
+            u = self._start_sequence(time_boot_ms)
         else:
             step = controller.step(self.ekf.x, self.ekf.P)
             self._last_step = step
@@ -213,16 +224,19 @@ class Companion:
                                      time_to_goal_s=self._time_to_goal(), position_m=self.ekf.x[quad.P])
         cycle_ms = ekf_ms + 1e3 * (time.perf_counter() - start)
         self.stats.add(ekf_ms, cycle_ms)
-        if time.monotonic() - received_wall > FRAME_PERIOD_S:
-            self.stats.overruns += 1  # computed from data older than one frame: do not send it
+        self._backlog = self.link.poll(0.0)
+        if any(isinstance(item, CameraMeasurement) for item in self._backlog):
+            self.stats.overruns += 1  # a newer frame is already here: this setpoint is stale, drop it
             return
         self.link.send_input(u, time_boot_ms, self.params.max_thrust_n)
         self._u = u
+        self._answered_ms = max(self._answered_ms, time_boot_ms)
+        self._last_send_wall = time.monotonic()
 
-    def _start_sequence(self) -> Array:
+    def _start_sequence(self, time_boot_ms: int) -> Array:
         """Stream idle setpoints, then OFFBOARD and arm (the vehicle needs a live stream first)."""
         idle = np.zeros(quad.N_INPUT)
-        self._frames_streamed += 1
+        self._frames_streamed += time_boot_ms > self._answered_ms  # count frames, not repeats
         if self._frames_streamed < self.cfg.start_frames:
             return idle
         for name, command in (("OFFBOARD", self.link.set_offboard), ("arm", self.link.arm)):

@@ -176,6 +176,7 @@ class LinkCounters:
     malformed: int = 0  # bad prefix, bad CRC, unknown id, truncated frame
     non_finite: int = 0  # NaN or inf in a field the companion uses
     ignored: int = 0  # other system or component, or a message type not used
+    stale: int = 0  # a measurement not newer than the last of its stream (repeated or replayed)
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -283,6 +284,7 @@ class VehicleLink:
         self._mav = mavlink2.MAVLink(self._transport, srcSystem=COMPANION_SYSTEM_ID, srcComponent=COMPANION_COMPONENT_ID)
         self._parser = self._new_parser()
         self._pending: deque[Item] = deque()
+        self._last_stamp: dict[type, int] = {}  # newest vehicle time per measurement stream
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
         self._next_timesync_ns = 0
@@ -386,10 +388,24 @@ class VehicleLink:
             self.counters.ignored += 1
             return None
         try:
-            return handler(self, msg)
+            item = handler(self, msg)
         except _NonFiniteField:
             self.counters.non_finite += 1
             return None
+        return self._fresh(item)
+
+    def _fresh(self, item: Item | None) -> Item | None:
+        """Drop a measurement whose vehicle time is not after the last one of its stream."""
+        stamp = getattr(item, "time_usec", None)
+        if stamp is None:
+            stamp = getattr(item, "time_boot_ms", None)
+        if stamp is None:
+            return item
+        if stamp <= self._last_stamp.get(type(item), -1):
+            self.counters.stale += 1
+            return None
+        self._last_stamp[type(item)] = stamp
+        return item
 
     def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
         _require_finite(msg.angle_x, msg.angle_y, msg.size_x)

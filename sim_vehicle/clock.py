@@ -8,7 +8,10 @@ says ``ready``; the clocks below only decide when.
   instead of racing to catch up, and counts the slip.
 - :class:`LockstepGate`: the next frame is due as soon as a SET_ATTITUDE_TARGET answers the
   current frame (its time_boot_ms >= the frame's time_boot_ms), or after ``wait_s`` of wall time
-  without one, so a dead companion still triggers the failsafe.
+  without one, so a dead companion still triggers the failsafe. Until the first setpoint ever
+  arrives, time does not advance at all: the current frame's messages are sent again every
+  ``wait_s`` (same timestamps) so a client can connect, and a flight then starts at the same
+  simulated time, with the same noise, however long the client took: runs are reproducible.
 """
 from __future__ import annotations
 
@@ -25,6 +28,11 @@ class FrameClock(Protocol):
         """A frame was simulated; its last messages carry ``frame_time_boot_ms``."""
 
     def on_setpoint(self, time_boot_ms: int) -> None: ...
+
+    def resend_due(self, now: float) -> bool:
+        """True when the current frame should be sent again instead of stepping a new one."""
+
+    def frame_resent(self, now: float) -> None: ...
 
     def stats(self) -> dict[str, object]:
         """Counters for the run summary."""
@@ -54,6 +62,12 @@ class RealTimePacer:
     def on_setpoint(self, time_boot_ms: int) -> None:
         """Setpoints do not pace a real-time vehicle."""
 
+    def resend_due(self, now: float) -> bool:
+        return False
+
+    def frame_resent(self, now: float) -> None:
+        """A real-time vehicle never repeats a frame."""
+
     def stats(self) -> dict[str, object]:
         return {"clock": "realtime", "slips": self.slips}
 
@@ -67,13 +81,22 @@ class LockstepGate:
         self.frames_waited_out = 0
         self._frame_ms = 0
         self._answered = False
+        self._started = False  # no setpoint yet: hold time, repeat the current frame
         self._last_step = start
+        self.frames_resent = 0
 
     def deadline(self) -> float:
         return self._last_step + self.wait_s
 
     def ready(self, now: float) -> bool:
-        return self._answered or now >= self.deadline()
+        return self._answered or (self._started and now >= self.deadline())
+
+    def resend_due(self, now: float) -> bool:
+        return not self._started and now >= self.deadline()
+
+    def frame_resent(self, now: float) -> None:
+        self.frames_resent += 1
+        self._last_step = now
 
     def frame_stepped(self, now: float, frame_time_boot_ms: int) -> None:
         if self._answered:
@@ -85,9 +108,10 @@ class LockstepGate:
         self._last_step = now
 
     def on_setpoint(self, time_boot_ms: int) -> None:
+        self._started = True
         if time_boot_ms >= self._frame_ms:
             self._answered = True
 
     def stats(self) -> dict[str, object]:
         return {"clock": "lockstep", "frames_answered": self.frames_answered,
-                "frames_waited_out": self.frames_waited_out}
+                "frames_waited_out": self.frames_waited_out, "frames_resent": self.frames_resent}

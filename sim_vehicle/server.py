@@ -112,6 +112,7 @@ class SimVehicleServer:
         self.frames = 0
         self._src = _Sources()
         self._collision_events: list[dict[str, object]] = []
+        self._last_frame: list[tuple[Source, mavlink2.MAVLink_message]] = []  # messages of the newest frame
         self._wall_start = time.monotonic()
         self._clock: FrameClock = self._new_clock(self._wall_start)
         self._cpu_mark = (time.monotonic(), time.process_time())
@@ -154,9 +155,13 @@ class SimVehicleServer:
         now = time.monotonic()
         for msg, _addr in self.link.receive(now):
             self._handle(msg)
-        if self._clock.ready(now):
+        if self._clock.ready(now) or (self._clock.resend_due(now) and not self._last_frame):
             self._step_frame()
             self._clock.frame_stepped(time.monotonic(), self.sim.time_boot_ms)
+        elif self._clock.resend_due(now):
+            for source, msg in self._last_frame:
+                self._send(source, msg)
+            self._clock.frame_resent(time.monotonic())
         self._send_wall_streams(time.monotonic())
 
     def _next_wall_stream(self) -> float:
@@ -169,6 +174,11 @@ class SimVehicleServer:
     # ------------------------------------------------------------------ sending
     def _send(self, source: Source, msg: mavlink2.MAVLink_message) -> None:
         self.link.send(source.pack(msg), time.monotonic())
+
+    def _send_frame_message(self, source: Source, msg: mavlink2.MAVLink_message) -> None:
+        """Send one message of the current frame and keep it, in case the frame is repeated."""
+        self._last_frame.append((source, msg))
+        self._send(source, msg)
 
     def _announce(self, notice: Notice, source: Source | None = None) -> None:
         """A STATUSTEXT, from the autopilot unless another source is given."""
@@ -188,14 +198,15 @@ class SimVehicleServer:
 
     def _send_frame(self, result: FrameResult) -> None:
         vehicle, camera, truth = self._src.vehicle, self._src.camera, self._src.truth
+        self._last_frame = []
         for imu, state in zip(result.imu, result.truth):
             if self._stream_due(mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu.time_s):
-                self._send(vehicle, telemetry.highres_imu(vehicle.mav, imu))
+                self._send_frame_message(vehicle, telemetry.highres_imu(vehicle.mav, imu))
             if self._stream_due(mavlink2.MAVLINK_MSG_ID_ATTITUDE, state.time_s):
-                self._send(vehicle, telemetry.attitude(vehicle.mav, state))
+                self._send_frame_message(vehicle, telemetry.attitude(vehicle.mav, state))
         for state in result.truth:
             if self._stream_due(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, state.time_s):
-                self._send(truth, telemetry.local_position_ned(truth.mav, state))
+                self._send_frame_message(truth, telemetry.local_position_ned(truth.mav, state))
         for event in result.collisions:
             p = event.position_enu_m
             self._collision_events.append({"time_s": event.time_s, "position_enu_m": p.tolist()})
@@ -203,10 +214,10 @@ class SimVehicleServer:
                                   f"p=({p[0]:.2f},{p[1]:.2f},{p[2]:.2f})"), truth)
         now_s = self.sim.time_s
         if self._stream_due(mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, now_s) or result.collisions:
-            self._send(truth, telemetry.named_value_int(truth.mav, now_s, COLLISION_VALUE_NAME,
+            self._send_frame_message(truth, telemetry.named_value_int(truth.mav, now_s, COLLISION_VALUE_NAME,
                                                         self.sim.collision_count))
         if self._stream_due(mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, result.camera.time_s):
-            self._send(camera, telemetry.landing_target(camera.mav, result.camera))
+            self._send_frame_message(camera, telemetry.landing_target(camera.mav, result.camera))
 
     def _send_wall_streams(self, now: float) -> None:
         wall_s = now - self._wall_start

@@ -239,18 +239,29 @@ def test_command_without_ack_retries_then_times_out() -> None:
 def test_garbage_and_non_finite_fields_are_counted_and_ignored() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
+        future_us = 10**12  # newer than any streamed frame, so not dropped as stale
         good = vehicle.pack(vehicle.camera, vehicle.camera.landing_target_encode(
-            5, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0.0, 0.02, 0.02))
+            future_us, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0.0, 0.02, 0.02))
         bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
         nan_imu = vehicle.pack(vehicle.autopilot, vehicle.autopilot.highres_imu_encode(
             7, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1.0, 20.0, 0))
         inf_camera = vehicle.pack(vehicle.camera, vehicle.camera.landing_target_encode(
             9, 0, mavlink2.MAV_FRAME_LOCAL_NED, math.inf, 0.1, 0.0, 0.02, 0.02))
         vehicle.extra += [b"\x00garbage\x01\x02", bad_crc, good[:10], nan_imu, inf_camera, good]
-        items = _poll_until(link, lambda it: any(getattr(i, "time_usec", None) == 5 for i in it))
+        items = _poll_until(link, lambda it: any(getattr(i, "time_usec", None) == future_us for i in it))
     assert link.counters.malformed >= 3 and link.counters.non_finite == 2
     assert not any(getattr(i, "time_usec", None) in (7, 9) for i in items)
     assert all(np.all(np.isfinite(i.observation()[0])) for i in items if hasattr(i, "observation"))
+
+
+def test_repeated_and_replayed_measurements_are_dropped() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        old = vehicle.pack(vehicle.camera, vehicle.camera.landing_target_encode(
+            1_000_000, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.3, 0.3, 0.0, 0.02, 0.02))
+        vehicle.extra += [old, old]
+        items = _poll_until(link, lambda it: link.counters.stale >= 2)
+    assert not any(isinstance(i, L.CameraMeasurement) and i.time_usec == 1_000_000 for i in items)
 
 
 def test_other_systems_and_components_are_ignored() -> None:

@@ -1,0 +1,42 @@
+"""The shipped missions of the paper's experiments (Section V-C-2) and the planar L-Corridor.
+
+Each lives in ``mission/data/NAME.json``; the JSON file is the source of truth and passes
+:func:`mission.schema.parse_mission`. Layouts are described in ``docs/missions.md``.
+"""
+from __future__ import annotations
+
+import json
+from importlib import resources
+from typing import Any
+
+from mission.schema import Mission, MissionError, parse_mission
+
+EXAMPLES: dict[str, str] = {
+    "3-window": "east to west through three small windows at different heights (Fig. 1)",
+    "s-maze": "floor in the south-east corner to the air in the north-west, through an S corridor (Fig. 7)",
+    "l-corridor": "the planar disc robot of V-B-1 along an L-shaped corridor (2-D)",
+}
+
+
+def example_names() -> list[str]:
+    return list(EXAMPLES)
+
+
+def example_text(name: str) -> str:
+    """The shipped JSON text of mission ``name``; raises KeyError naming the known missions."""
+    if name not in EXAMPLES:
+        raise KeyError(f"no shipped mission {name!r}; known: {', '.join(EXAMPLES)}")
+    return resources.files("mission").joinpath("data", f"{name}.json").read_text(encoding="utf-8")
+
+
+def example_mission(name: str) -> dict[str, Any]:
+    """Shipped mission ``name`` as a JSON-ready dict."""
+    return json.loads(example_text(name))
+
+
+def load_example(name: str) -> Mission:
+    """Shipped mission ``name``, parsed and checked (raises MissionError if it ever stops validating)."""
+    mission, problems = parse_mission(example_text(name))
+    if mission is None:
+        raise MissionError(problems, f"shipped mission {name}")
+    return mission
