@@ -21,7 +21,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "companion.planar_demo",   # lqgo planar, lqgo montecarlo
     "sim_vehicle.cli",         # lqgo sim
     "mission.cli",             # lqgo mission ..., lqgo monitor
-    "companion.daemon_cli",    # lqgo companion, lqgo fly, lqgo sweep, lqgo batch
+    "companion.daemon_cli",    # lqgo companion, lqgo fly, lqgo sweep
+    "companion.batch",         # lqgo batch
     "companion.bench",         # lqgo bench
     "companion.signing_cli",   # lqgo keygen
 )

@@ -50,6 +50,7 @@ from companion.models.quadrotor import (
     observe,
     rotation,
     yaw_of,
+    Z_ETA,
 )
 
 Array = NDArray[np.float64]
@@ -75,6 +76,10 @@ class EkfConfig:
     prior_rate_std_radps: float = 0.05
     prior_thrust_std_n: float = 5.0  # covers idle (0 N) to hover (m g) on the floor
     floor_contact: bool = True  # model the floor at p_z = 0 as the vehicle meets it
+    # This many gated updates in a row of one sensor group mean the filter, not the sensor, is
+    # wrong (over-confident): position and velocity covariance go back to the prior and the
+    # next update is applied (as PX4 EKF2 resets after persistent innovation-check failures).
+    reset_after_gated: int = 15
     resting_std: float = 1e-4  # std left on the states a resting vehicle pins (m, m/s, rad, rad/s)
 
 
@@ -95,6 +100,7 @@ class EkfCounters:
     gated: int = 0
     rejected: int = 0
     late: int = 0
+    resets: int = 0  # covariance re-inflated after a run of gated updates (the filter was inconsistent)
 
 
 @dataclass(frozen=True)
@@ -105,6 +111,10 @@ class _Group:
     noise_var: Array
     noise_cov: Array  # diag(noise_var)
     gate_chi2: float
+
+    @property
+    def key(self) -> bytes:
+        return self.index.tobytes()
 
 
 def wrap_axis_angle(r: Array) -> tuple[Array, Array]:
@@ -166,6 +176,7 @@ class EKF:
         self._eye = np.eye(N_STATE)
         self._gate_chi2 = chi2.ppf(config.gate_probability, np.arange(N_OBS + 1))
         self._groups: dict[bytes, _Group] = {}
+        self._gated_run: dict[bytes, int] = {}  # consecutive gated updates per sensor group
         self._renormalize_attitude()
 
     # ----- initialization -------------------------------------------------------------------
@@ -211,17 +222,25 @@ class EKF:
         *,
         time_s: float = 0.0,
         config: EkfConfig = EkfConfig(),
+        altitude_m: float | None = None,
     ) -> EKF:
         """At rest at the position of the first camera fix (b, rho), with that fix's covariance.
 
-        The position covariance is the camera noise mapped through the inverse of the 3x3
-        position block of H (Eq. 29) at the fix.
+        The apparent radius rho fixes the range only roughly (~0.2 m at 4 m at 1x noise); with
+        the altimeter's ``altitude_m`` the height comes from it instead and b places x, y along
+        the camera ray. The position covariance is the measurement noise mapped through the
+        inverse of the 3x3 position block of H (Eq. 29) of the measurements used.
         """
-        x0 = hover_state(position_from_camera(b, rho_rad, prm), yaw_rad, prm)
+        rows = np.r_[CAMERA_COMPONENTS[:2], Z_ETA] if altitude_m is not None else CAMERA_COMPONENTS
+        p0 = position_from_camera(b, rho_rad, prm)
+        if altitude_m is not None:
+            depth = prm.camera[2] - altitude_m
+            p0 = np.array([prm.camera[0] + b[0] * depth, prm.camera[1] + b[1] * depth, altitude_m])
+        x0 = hover_state(p0, yaw_rad, prm)
         P0 = cls._prior_cov(config)
-        H_cam_inv = np.linalg.inv(observation_jacobian(x0, prm)[CAMERA_COMPONENTS][:, P])
-        cam_var = prm.sensor_sigma(noise_scale)[CAMERA_COMPONENTS] ** 2
-        P0[P, P] = H_cam_inv @ np.diag(cam_var) @ H_cam_inv.T
+        H_inv = np.linalg.inv(observation_jacobian(x0, prm)[rows][:, P])
+        var = prm.sensor_sigma(noise_scale)[rows] ** 2
+        P0[P, P] = H_inv @ np.diag(var) @ H_inv.T
         return cls(x0, P0, time_s, prm, noise_scale, config)
 
     # ----- prediction -----------------------------------------------------------------------
@@ -291,8 +310,14 @@ class EKF:
         PHt = self.P @ H.T
         S_inv = np.linalg.inv(H @ PHt + group.noise_cov)
         if float(innovation @ S_inv @ innovation) > group.gate_chi2:
-            self.counters.gated += 1
-            return UpdateOutcome.GATED
+            run = self._gated_run[group.key] = self._gated_run.get(group.key, 0) + 1
+            if run < self.config.reset_after_gated:
+                self.counters.gated += 1
+                return UpdateOutcome.GATED
+            self._reinflate()
+            PHt = self.P @ H.T
+            S_inv = np.linalg.inv(H @ PHt + group.noise_cov)
+        self._gated_run[group.key] = 0
         K = PHt @ S_inv
         I_KH = self._eye - K @ H
         P_new = I_KH @ self.P @ I_KH.T + (K * group.noise_var) @ K.T  # Joseph form
@@ -301,6 +326,15 @@ class EKF:
         self._renormalize_attitude()
         self.counters.updates += 1
         return UpdateOutcome.APPLIED
+
+    def _reinflate(self) -> None:
+        """Position and velocity back to their prior uncertainty, correlations dropped."""
+        prior = self._prior_cov(self.config)
+        moving = np.r_[P, V]
+        self.P[moving, :] = 0.0
+        self.P[:, moving] = 0.0
+        self.P[np.ix_(moving, moving)] = prior[np.ix_(moving, moving)]
+        self.counters.resets += 1
 
     def process(self, time_s: float, z: Array, components: Components, u: Array) -> UpdateOutcome:
         """``predict`` to the measurement's ``time_s`` under u, then ``update``.

@@ -6,7 +6,9 @@ on p, so A, B (Eq. 28) are the same for every position, and the model is written
 position: the state deviation is x - x-bar(p = 0), its configuration C (x - x-bar) is the
 position itself, and targets and obstacles stay in world coordinates. H (Eq. 29) depends on
 the position relative to the overhead camera, so the Kalman gain, and with it the closed-loop
-prediction, is cached per cell of ``position_step_m``.
+prediction, is cached per cell of ``position_step_m``; the LQR gains (A, B only) per heading bin.
+A new cell's Kalman gain is refined from the last one built (Newton-Kleinman, a few Lyapunov
+solves), which is exact and several times cheaper than a fresh Riccati solve.
 """
 from __future__ import annotations
 
@@ -16,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.lqg import LinearGaussianModel
+from companion.lqg import LinearGaussianModel, lqr_gains
+from companion.lqg.gains import kalman_gain_near
 from companion.models import quadrotor as quad
 
 Array = NDArray[np.float64]
@@ -45,6 +48,8 @@ class QuadrotorLqg:
         self.noise_scale = float(noise_scale)
         self.cfg = cfg or QuadrotorLqgConfig()
         self._cache: OrderedDict[tuple[int, int, int, int], LinearGaussianModel] = OrderedDict()
+        self._lqr: dict[int, tuple[Array, Array]] = {}  # per heading bin: (L, E)
+        self._last_kalman: tuple[Array, Array] | None = None  # (K, P) of the last cell built
         self.hits = 0
         self.misses = 0
         c = self.cfg
@@ -81,7 +86,16 @@ class QuadrotorLqg:
         x_lin[quad.P] = centre
         A, B = quad.dynamics_jacobians(x_lin, self.u_bar, self.params)
         H = quad.observation_jacobian(x_lin, self.params)
-        model = LinearGaussianModel(A, B, self.C, self.Q, self.R, H, self.M, self.N, Q_x=self.Q_x)
+        lqr = self._lqr.get(key[0])
+        if lqr is None:
+            lqr = self._lqr[key[0]] = lqr_gains(A, B, self.C, self.Q, self.R, self.Q_x)
+        if self._last_kalman is None:
+            model = LinearGaussianModel(A, B, self.C, self.Q, self.R, H, self.M, self.N, Q_x=self.Q_x, known_lqr=lqr)
+        else:
+            kalman = kalman_gain_near(A, H, self.M, self.N, self._last_kalman[1])
+            model = LinearGaussianModel(A, B, self.C, self.Q, self.R, H, self.M, self.N, Q_x=self.Q_x,
+                                        known_lqr=lqr, known_kalman=kalman)
+        self._last_kalman = model.kalman
         self._cache[key] = model
         if len(self._cache) > self.cfg.cache_size:
             self._cache.popitem(last=False)

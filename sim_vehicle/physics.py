@@ -20,8 +20,10 @@ part (a, d, g, eta) at prm.imu_rate_hz, the camera part (b, rho) at prm.camera_r
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -100,47 +102,7 @@ class FrameResult:
     collisions: tuple[CollisionEvent, ...] = ()
 
 
-class FastDynamics:
-    """f(x, u) of Section V-B-2 in scalar arithmetic: the equations of ``quadrotor.dynamics``.
-
-    The simulator evaluates f 960 times per simulated second; the vectorised reference costs
-    ~40 us per call on the target machine (too slow for 20x faster than real time), this one
-    ~5 us. ``tests/test_sim_physics.py`` pins it to ``quadrotor.dynamics`` to 1e-12.
-    exp([r]) e3 = e3 + a [r] e3 + b [r]^2 e3, a = sin|r| / |r|, b = (1 - cos|r|) / |r|^2.
-    """
-
-    def __init__(self, prm: QuadrotorParams) -> None:
-        self._g = prm.gravity_mps2
-        self._inv_m = 1.0 / prm.mass_kg
-        self._k_v, self._k_w, self._k_phi = prm.k_v, prm.k_w, prm.k_phi
-
-    def __call__(self, x: Array, u: Array) -> Array:
-        _, _, _, vx, vy, vz, rx, ry, rz, wx, wy, wz, phi = x.tolist()
-        ux, uy, uz, uphi = u.tolist()
-        th2 = rx * rx + ry * ry + rz * rz
-        if th2 < 1e-16:  # |r| < 1e-8: the same series as quadrotor.rotation
-            a, b = 1.0, 0.5
-        else:
-            th = math.sqrt(th2)
-            a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-        thrust_x = (a * ry + b * rx * rz) * phi
-        thrust_y = (-a * rx + b * ry * rz) * phi
-        thrust_z = (1.0 + b * (rz * rz - th2)) * phi
-        k_v, inv_m, k_w = self._k_v, self._inv_m, self._k_w
-        return np.array([
-            vx, vy, vz,
-            (thrust_x - k_v * vx) * inv_m,
-            (thrust_y - k_v * vy) * inv_m,
-            (thrust_z - k_v * vz) * inv_m - self._g,
-            wx + 0.5 * (ry * wz - rz * wy),
-            wy + 0.5 * (rz * wx - rx * wz),
-            wz + 0.5 * (rx * wy - ry * wx),
-            k_w * (ux - wx), k_w * (uy - wy), k_w * (uz - wz),
-            self._k_phi * (uphi - phi),
-        ])
-
-
-def rk4_step(f: FastDynamics, x: Array, u: Array, dt_s: float) -> Array:
+def rk4_step(f: Callable[[Array, Array], Array], x: Array, u: Array, dt_s: float) -> Array:
     """One classical Runge-Kutta step of x' = f(x, u) with u held constant."""
     k1 = f(x, u)
     k2 = f(x + 0.5 * dt_s * k1, u)
@@ -185,7 +147,7 @@ class QuadrotorSim:
         self.substep_s = self.frame_period_s / self.config.substeps_per_frame
         substep_hz = prm.camera_rate_hz * self.config.substeps_per_frame
         self._imu_every = _period_in_substeps(prm.imu_rate_hz, substep_hz, "imu_rate_hz")
-        self._f = FastDynamics(prm)
+        self._f = functools.partial(quad.dynamics, prm=prm)  # the model itself (scalar, ~3 us a call)
         self._collisions = CollisionWorld(self.world)
         motion_seed, sensor_seed = np.random.SeedSequence(self.config.seed).spawn(2)
         self._motion_rng = np.random.default_rng(motion_seed)

@@ -240,3 +240,27 @@ def test_continuous_reaches_at_least_as_far_as_bruteforce_when_both_safe(constra
     brute = select_target(model, x, PATH, CORRIDOR, 0.05, constraint=constraint, mode="bruteforce", spacing=0.01)
     assert cont.safe and brute.safe
     assert brute.path_param - 1e-9 <= cont.path_param <= brute.path_param + 0.01 + 1e-9
+
+
+def test_cached_prediction_rows_equal_the_full_prediction():
+    """ClosedLoopPrediction recurses only the C~ rows; they must equal C~ F, C~ G, C~ Y C~^T."""
+    model = planar_model()
+    for times in (np.arange(1, 81) * 0.05, np.array([0.1, 0.5, 1.3, 2.0])):
+        F, G, Y = predict(model, times)
+        pred = model.prediction(times)
+        Ct = model.C_tilde
+        np.testing.assert_allclose(pred.CF, Ct @ F, atol=1e-12)
+        np.testing.assert_allclose(pred.CG, Ct @ G, atol=1e-12)
+        np.testing.assert_allclose(pred.position_cov(), Ct @ Y @ Ct.T, atol=1e-12)
+
+
+def test_kalman_gain_near_equals_kalman_gain():
+    from companion.lqg.gains import kalman_gain_near
+
+    K, P = kalman_gain(A1, C1, np.diag([0.01, 0.02]), [[0.01]])
+    K2, P2 = kalman_gain_near(A1, C1, np.diag([0.011, 0.021]), [[0.01]], P)  # warm start from a neighbour
+    K3, P3 = kalman_gain(A1, C1, np.diag([0.011, 0.021]), [[0.01]])
+    np.testing.assert_allclose(P2, P3, rtol=1e-9)
+    np.testing.assert_allclose(K2, K3, rtol=1e-9)
+    K4, P4 = kalman_gain_near(A1, C1, np.diag([0.011, 0.021]), [[0.01]], -100 * np.eye(2))  # useless guess: falls back
+    np.testing.assert_allclose(P4, P3, rtol=1e-12)

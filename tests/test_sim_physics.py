@@ -10,7 +10,9 @@ from companion.geometry import Box, Sphere
 from companion.models import quadrotor as quad
 from mission.world import World
 from sim_vehicle.collision import CollisionWorld
-from sim_vehicle.physics import FastDynamics, PhysicsConfig, QuadrotorSim
+from scipy.spatial.transform import Rotation
+
+from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
 
 PRM = quad.QuadrotorParams()
 G, M, KV = PRM.gravity_mps2, PRM.mass_kg, PRM.k_v
@@ -25,17 +27,27 @@ def run(sim, u, seconds):
     return frames
 
 
+def _vector_form(x, u):
+    """f of Section V-B-2 in vector form, with scipy's rotation: what the scalar model must equal."""
+    v, r, w, phi = x[3:6], x[6:9], x[9:12], x[12]
+    e3 = np.array([0.0, 0.0, 1.0])
+    return np.concatenate([
+        v, -G * e3 + (Rotation.from_rotvec(r).as_matrix() @ (e3 * phi) - KV * v) / M,
+        w + 0.5 * np.cross(r, w), PRM.k_w * (u[:3] - w), [PRM.k_phi * (u[3] - phi)]])
+
+
 @settings(max_examples=300)
 @given(st.lists(st.floats(-5, 5, allow_nan=False), min_size=17, max_size=17))
-def test_fast_dynamics_is_the_paper_model(values):
+def test_simulated_dynamics_is_the_paper_model(values):
+    """The simulator integrates companion.models.quadrotor.dynamics (one implementation, scalar)."""
     x, u = np.array(values[:13]), np.array(values[13:])
-    np.testing.assert_allclose(FastDynamics(PRM)(x, u), quad.dynamics(x, u, PRM), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(quad.dynamics(x, u, PRM), _vector_form(x, u), rtol=0, atol=1e-12)
 
 
-def test_fast_dynamics_near_zero_rotation():
+def test_dynamics_near_zero_rotation():
     x = quad.hover_state(np.zeros(3), 0.0, PRM)
     x[quad.R] = [1e-9, -2e-9, 5e-10]
-    np.testing.assert_allclose(FastDynamics(PRM)(x, np.ones(4)), quad.dynamics(x, np.ones(4), PRM), atol=1e-15)
+    np.testing.assert_allclose(quad.dynamics(x, np.ones(4), PRM), _vector_form(x, np.ones(4)), atol=1e-15)
 
 
 @pytest.mark.parametrize("yaw", [0.0, 1.0])

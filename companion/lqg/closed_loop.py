@@ -26,7 +26,9 @@ class LinearGaussianModel:
 
     x' = A x + B u + m, m ~ N(0, M);  z = H x + n, n ~ N(0, N);  configuration C x.
     ``Q_x`` (optional) adds x^T Q_x x to the cost for modes C^T Q C ignores.
-    Gains and closed-loop matrices are computed once, on first use.
+    Gains and closed-loop matrices are computed once, on first use. ``known_lqr`` (L, E) and
+    ``known_kalman`` (K, P), when given, are gains already solved for the same (A, B, C, Q, R,
+    Q_x) and (A, H, M, N) (e.g. by another model of the same robot): they are used as they are.
     """
 
     A: Array
@@ -38,6 +40,8 @@ class LinearGaussianModel:
     M: Array
     N: Array
     Q_x: Array | None = None
+    known_lqr: tuple[Array, Array] | None = None
+    known_kalman: tuple[Array, Array] | None = None
     _predictions: dict = field(default_factory=dict, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -69,11 +73,15 @@ class LinearGaussianModel:
     @cached_property
     def lqr(self) -> tuple[Array, Array]:
         """(L, E) of Eq. 6."""
+        if self.known_lqr is not None:
+            return self.known_lqr
         return lqr_gains(self.A, self.B, self.C, self.Q, self.R, self.Q_x)
 
     @cached_property
     def kalman(self) -> tuple[Array, Array]:
         """(K, P) of Eq. 17-18."""
+        if self.known_kalman is not None:
+            return self.known_kalman
         return kalman_gain(self.A, self.H, self.M, self.N)
 
     @cached_property
@@ -199,10 +207,29 @@ class ClosedLoopPrediction:
 
     @classmethod
     def of(cls, model: LinearGaussianModel, times: Array) -> "ClosedLoopPrediction":
-        F, G, W = _propagate(model, times)
-        Ct = model.C_tilde
-        CW = Ct @ W @ Ct.T
-        return cls(times=times, n=model.n, CF=Ct @ F, CG=Ct @ G,
+        """Only the configuration rows are recursed. The F(d) of all steps commute (they are
+        exponentials of the same A~), so F(t+d) = F(t) F(d) and, with CF = C~ F,
+        CF(t+d) = CF(t) F(d),  CG(t+d) = CG(t) + CF(t) G(d),  CW(t+d) = CW(t) + CF(t) W(d) CF(t)^T:
+        exact, and (c x 2n) products instead of (2n x 2n) ones."""
+        A_t, B_t, M_t = model.A_tilde, model.B_tilde, model.M_tilde
+        k, c = A_t.shape[0], B_t.shape[1]
+        steps = np.round(np.diff(np.concatenate([[0.0], times])), 12)
+        distinct, which = np.unique(steps, return_inverse=True)
+        exact = [van_loan(A_t, B_t, M_t, float(dt)) if dt > 0 else
+                 (np.eye(k), np.zeros((k, c)), np.zeros((k, k))) for dt in distinct]
+        CF_before = np.empty((times.size, c, k))  # CF at the start of each step
+        CF_prev = model.C_tilde
+        for i, j in enumerate(which):
+            CF_before[i] = CF_prev
+            CF_prev = CF_prev @ exact[j][0]
+        CF = np.concatenate([CF_before[1:], CF_prev[None]])
+        if len(distinct) == 1:
+            Gd, Wd = exact[0][1], exact[0][2]
+        else:
+            Gd, Wd = np.stack([e[1] for e in exact])[which], np.stack([e[2] for e in exact])[which]
+        CG = np.cumsum(CF_before @ Gd, axis=0)
+        CW = np.cumsum(CF_before @ Wd @ CF_before.transpose(0, 2, 1), axis=0)
+        return cls(times=times, n=model.n, CF=CF, CG=CG,
                    CW=0.5 * (CW + CW.transpose(0, 2, 1)), P_steady=model.kalman[1])
 
     def mean_offset(self, x_hat: Array) -> Array:

@@ -140,3 +140,40 @@ def kalman_gain(A: ArrayLike, H: ArrayLike, M: ArrayLike, N: ArrayLike) -> tuple
     P = 0.5 * (P + P.T)
     K = P @ H.T @ np.linalg.inv(N)
     return K, P
+
+
+def kalman_gain_near(A: ArrayLike, H: ArrayLike, M: ArrayLike, N: ArrayLike, P_guess: ArrayLike,
+                     max_iterations: int = 8, tol: float = 1e-11) -> tuple[Array, Array]:
+    """:func:`kalman_gain` warm-started from ``P_guess``, the P of a nearby (A, H, M, N).
+
+    Newton-Kleinman: with A_k = A - P_k H^T N^-1 H stable, P_k+1 solves the Lyapunov equation
+    A_k P + P A_k^T + M + P_k H^T N^-1 H P_k = 0; the iterates converge quadratically to the
+    stabilizing solution of Eq. 18. The result is accepted only as that solution: Eq. 18's
+    residual below ``tol`` (relative), P symmetric positive semi-definite and A - P H^T N^-1 H
+    stable, which also certifies what kalman_gain's detectability check would. Otherwise (a
+    guess too far off, a model kalman_gain would reject) this falls back to kalman_gain itself,
+    errors included. A few 13x13 Lyapunov solves instead of a CARE and its checks.
+    """
+    A = as_matrix(A, "A", (None, None))
+    n = A.shape[0]
+    A = as_matrix(A, "A", (n, n))
+    H = as_matrix(H, "H", (None, n))
+    M = as_matrix(M, "M", (n, n))
+    N = as_matrix(N, "N", (H.shape[0], H.shape[0]))
+    P = as_matrix(P_guess, "P_guess", (n, n))
+    if np.any(M) and np.any(P):
+        N_inv = np.linalg.inv(N)
+        S = H.T @ N_inv @ H
+        scale = max(1.0, float(np.abs(M).max()), float(np.abs(A @ P).max()))
+        # Kleinman: once A_0 is stable, every later A_k is too (checked again at the end).
+        stable = np.max(np.linalg.eigvals(A - P @ S).real) < 0
+        for _ in range(max_iterations if stable else 0):
+            P = sla.solve_continuous_lyapunov(A - P @ S, -(M + P @ S @ P))
+            P = 0.5 * (P + P.T)
+            residual = A @ P + P @ A.T + M - P @ S @ P
+            if float(np.abs(residual).max()) <= tol * scale:
+                if (np.max(np.linalg.eigvals(A - P @ S).real) < 0
+                        and np.linalg.eigvalsh(P).min() >= -1e-12 * max(1.0, float(np.abs(P).max()))):
+                    return P @ H.T @ N_inv, P
+                break
+    return kalman_gain(A, H, M, N)

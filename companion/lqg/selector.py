@@ -23,7 +23,9 @@ the paper's reference: a discrete candidate list, tested time step by time step.
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
+from functools import cached_property, lru_cache
 from typing import Iterable, Literal
 
 import numpy as np
@@ -43,6 +45,7 @@ MODES: tuple[str, ...] = ("continuous", "bruteforce")
 _SEAM = 1e-9
 
 
+@lru_cache(maxsize=64)
 def kappa(p_bar: float, constraint: str, dim: int) -> float:
     """The number of standard deviations an obstacle is inflated by for ``p_bar``."""
     if constraint == "ellipsoid":
@@ -125,36 +128,98 @@ class Selection:
 
 
 @dataclass(frozen=True)
+class BroadPhase:
+    """Axis-aligned bounds of a union's obstacles, for skipping those far from the predicted means.
+
+    A box of half-sizes h about its centre m, its faces pushed out by at most r, lies within
+    m +- |R| (h + r) (R: its axes as columns); a sphere within centre +- (radius + r).
+    """
+
+    box_center: Array  # (nb, c)
+    box_extent: Array  # (nb, c): |R| h
+    box_growth: Array  # (nb, c): |R| 1, the extent added per metre of face offset
+    sphere_center: Array  # (ns, c)
+    sphere_extent: Array  # (ns,)
+
+    @classmethod
+    def of(cls, obstacles: ObstacleUnion) -> "BroadPhase":
+        c = obstacles.dim
+        axes = obstacles.box_normals[:, :c, :]  # (nb, c, c): rows are the box's axes
+        b = obstacles.box_offsets
+        half, along = 0.5 * (b[:, :c] + b[:, c:]), 0.5 * (b[:, :c] - b[:, c:])
+        absR = np.abs(axes).transpose(0, 2, 1)
+        return cls(np.einsum("bic,bi->bc", axes, along), np.einsum("bci,bi->bc", absR, half), absR.sum(axis=2),
+                   obstacles.sphere_centers, obstacles.sphere_radii)
+
+
+# One BroadPhase per ObstacleUnion (unions are immutable; a caller reuses its union every cycle).
+_BROAD_PHASES: dict[int, tuple[weakref.ref, BroadPhase]] = {}
+
+
+def broad_phase(obstacles: ObstacleUnion) -> BroadPhase:
+    """The cached :class:`BroadPhase` of ``obstacles``."""
+    entry = _BROAD_PHASES.get(id(obstacles))
+    if entry is not None and entry[0]() is obstacles:
+        return entry[1]
+    bp = BroadPhase.of(obstacles)
+    key = id(obstacles)
+    _BROAD_PHASES[key] = (weakref.ref(obstacles, lambda _ref: _BROAD_PHASES.pop(key, None)), bp)
+    return bp
+
+
+# Grid times per broad-phase chunk: obstacles are pruned per (chunk of times, path segment).
+_CHUNK = 10
+# Slack (m) on the broad-phase overlap tests, so round-off never prunes a touching pair.
+_BROAD_SLACK = 1e-6
+
+
+@dataclass(frozen=True)
 class ChanceInputs:
     """Everything the selection tests need, for one estimate: mean offset a(t), CG(t), the
-    per-face and per-sphere inflation kappa * sigma, and the packed obstacles."""
+    configuration covariance S(t), kappa and the packed obstacles. The per-face and per-sphere
+    inflations kappa * sigma (``box_margin``, ``sphere_radius``) are computed when used, and in
+    ``blocked_intervals`` only for obstacles the broad phase keeps."""
 
     a: Array  # (T, c)
     CG: Array  # (T, c, c)
-    box_margin: Array  # (T, nb, 2c)
-    sphere_radius: Array  # (T, ns)
+    S: Array  # (T, c, c)
+    k: float
     obstacles: ObstacleUnion
 
     @classmethod
     def of(cls, prediction: ClosedLoopPrediction, x_hat: Array, obstacles: ObstacleUnion,
            k: float, P0: Array | None) -> "ChanceInputs":
-        S = prediction.position_cov(P0)
-        Nrm = obstacles.box_normals
-        face_var = np.einsum("bfc,tcd,bfd->tbf", Nrm, S, Nrm)
-        top_var = np.linalg.eigvalsh(S)[:, -1]
-        return cls(
-            a=prediction.mean_offset(x_hat),
-            CG=prediction.CG,
-            box_margin=obstacles.box_offsets[None] + k * np.sqrt(np.maximum(face_var, 0.0)),
-            sphere_radius=obstacles.sphere_radii[None] + k * np.sqrt(np.maximum(top_var, 0.0))[:, None],
-            obstacles=obstacles,
-        )
+        return cls(a=prediction.mean_offset(x_hat), CG=prediction.CG, S=prediction.position_cov(P0),
+                   k=float(k), obstacles=obstacles)
+
+    def face_margin(self, boxes: NDArray[np.int_] | slice) -> Array:
+        """b_i + kappa sqrt(n_i^T S(t) n_i) for the faces of ``boxes`` (T, len(boxes), 2c)."""
+        Nrm = self.obstacles.box_normals[boxes]  # (nb, f, c)
+        face_var = np.einsum("tbfc,bfc->tbf", np.einsum("bfc,tcd->tbfd", Nrm, self.S), Nrm)
+        return self.obstacles.box_offsets[boxes][None] + self.k * np.sqrt(np.maximum(face_var, 0.0))
+
+    @cached_property
+    def box_margin(self) -> Array:
+        """Inflated face offsets of every box (T, nb, 2c)."""
+        return self.face_margin(slice(None))
+
+    @cached_property
+    def sphere_inflation(self) -> Array:
+        """kappa sqrt(lambda_max(S(t))) (T,)."""
+        return self.k * np.sqrt(np.maximum(np.linalg.eigvalsh(self.S)[:, -1], 0.0))
+
+    @cached_property
+    def sphere_radius(self) -> Array:
+        """Inflated radius of every sphere (T, ns)."""
+        return self.obstacles.sphere_radii[None] + self.sphere_inflation[:, None]
 
     def blocked_points(self, points: Array) -> NDArray[np.bool_]:
         """Which target points lie inside the LQG-Obstacle: the paper's loop over time steps,
         dropping candidates as soon as one time step puts them in collision."""
         alive = np.ones(len(points), dtype=bool)
         Nrm, centers = self.obstacles.box_normals, self.obstacles.sphere_centers
+        box_margin = self.box_margin if len(Nrm) else None
+        sphere_radius = self.sphere_radius if len(centers) else None
         for t in range(len(self.a)):
             idx = np.flatnonzero(alive)
             if idx.size == 0:
@@ -162,59 +227,98 @@ class ChanceInputs:
             mu = self.a[t] + points[idx] @ self.CG[t].T  # (n, c) predicted means
             hit = np.zeros(idx.size, dtype=bool)
             if len(Nrm):
-                hit |= np.any(np.all(np.einsum("bfc,nc->nbf", Nrm, mu) < self.box_margin[t], axis=2), axis=1)
+                hit |= np.any(np.all(np.einsum("bfc,nc->nbf", Nrm, mu) < box_margin[t], axis=2), axis=1)
             if len(centers):
                 d = np.linalg.norm(mu[:, None, :] - centers[None], axis=2)
-                hit |= np.any(d < self.sphere_radius[t][None], axis=1)
+                hit |= np.any(d < sphere_radius[t][None], axis=1)
             alive[idx[hit]] = False
         return ~alive
 
     def blocked_intervals(self, path: GuidingPath) -> Array:
         """Open arc-length intervals (k, 2) of the path inside the LQG-Obstacle, exactly per
-        (time, obstacle, segment)."""
-        lo_parts, hi_parts = [], []
-        if len(self.obstacles.box_normals):
-            lo, hi = self._box_intervals(path)
-            lo_parts.append(lo.reshape(-1, lo.shape[-1]))
-            hi_parts.append(hi.reshape(-1, hi.shape[-1]))
-        if len(self.obstacles.sphere_centers):
-            lo, hi = self._sphere_intervals(path)
-            lo_parts.append(lo.reshape(-1, lo.shape[-1]))
-            hi_parts.append(hi.reshape(-1, hi.shape[-1]))
-        if not lo_parts:
+        (time, obstacle, segment).
+
+        Broad phase: along segment j at time t the mean runs between the means of its two
+        ends, so it stays in their bounding box; over a chunk of ``_CHUNK`` grid times, in the
+        union of those. An obstacle whose bounds, grown by the chunk's largest inflation
+        kappa sqrt(trace S) (>= every face's and sphere's kappa sigma), miss that box blocks
+        nothing on segment j in that chunk and is skipped. The narrow phase is exact."""
+        T, c = self.a.shape
+        K = -(-T // _CHUNK)
+        pad = np.minimum(np.arange(K * _CHUNK), T - 1)  # repeat the last time to fill the last chunk
+        CGt = self.CG.transpose(0, 2, 1)
+        start = (self.a[:, None, :] + path.starts @ CGt)[pad].reshape(K, _CHUNK, -1, c)  # (K, Tc, m, c)
+        step = (path.directions @ CGt)[pad].reshape(K, _CHUNK, -1, c)
+        end = start + path.lengths[None, None, :, None] * step
+        tube_lo = np.minimum(start, end).min(axis=1)  # (K, m, c)
+        tube_hi = np.maximum(start, end).max(axis=1)
+        trace = np.trace(self.S, axis1=1, axis2=2)[pad].reshape(K, _CHUNK)
+        grow = self.k * np.sqrt(np.maximum(trace.max(axis=1), 0.0)) + _BROAD_SLACK  # (K,)
+        bp = broad_phase(self.obstacles)
+        parts = []
+        if len(bp.box_center):
+            ext = bp.box_extent[:, None] + grow[None, :, None] * bp.box_growth[:, None]  # (nb, K, c)
+            b, k, j = self._overlaps(bp.box_center, ext, tube_lo, tube_hi)
+            if b.size:
+                parts.append((self._box_intervals(b, k, j, start, step, pad), j))
+        if len(bp.sphere_center):
+            ext = (bp.sphere_extent[:, None] + grow[None, :])[:, :, None]  # (ns, K, 1)
+            b, k, j = self._overlaps(bp.sphere_center, ext, tube_lo, tube_hi)
+            if b.size:
+                parts.append((self._sphere_intervals(b, k, j, start, step, pad), j))
+        if not parts:
             return np.zeros((0, 2))
-        lo, hi = np.concatenate(lo_parts), np.concatenate(hi_parts)  # (k, m) per segment
-        ell = path.lengths[None]
+        lo = np.concatenate([p[0][0] for p in parts])  # (P, Tc)
+        hi = np.concatenate([p[0][1] for p in parts])
+        seg = np.concatenate([p[1] for p in parts])
+        ell = path.lengths[seg][:, None]
         hit = (lo < hi) & (lo < ell) & (hi > 0)
         lo = np.where(lo <= 0, -_SEAM, lo)
         hi = np.where(hi >= ell, ell + _SEAM, hi)
-        seg = np.broadcast_to(path.offsets[None], lo.shape)
-        return np.stack([(seg + lo)[hit], (seg + hi)[hit]], axis=1)
+        off = np.broadcast_to(path.offsets[seg][:, None], lo.shape)
+        return np.stack([(off + lo)[hit], (off + hi)[hit]], axis=1)
 
-    def _box_intervals(self, path: GuidingPath) -> tuple[Array, Array]:
+    @staticmethod
+    def _overlaps(center: Array, ext: Array, tube_lo: Array, tube_hi: Array) -> tuple[Array, Array, Array]:
+        """(obstacle, chunk, segment) triples whose bounds center +- ext (n, K, c) meet the tube boxes (K, m, c)."""
+        lo, hi = center[:, None, :] - ext, center[:, None, :] + ext  # (n, K, c)
+        # First against the box around the whole tube (O(n)), then per chunk and segment.
+        near = np.flatnonzero(np.all((lo.min(axis=1) < tube_hi.max(axis=(0, 1)))
+                                     & (hi.max(axis=1) > tube_lo.min(axis=(0, 1))), axis=1))
+        lo, hi = lo[near], hi[near]
+        meet = np.all((lo[:, :, None] < tube_hi[None]) & (hi[:, :, None] > tube_lo[None]), axis=3)
+        b, k, j = np.nonzero(meet)  # over (near, K, m)
+        return near[b], k, j
+
+    def _box_intervals(self, b: Array, k: Array, j: Array, start: Array, step: Array,
+                       pad: Array) -> tuple[Array, Array]:
         """Slab test: mean(s) = alpha + s beta is inside the inflated box iff n_i . mean < b_i
-        for every face i; each face bounds s from one side."""
-        Nrm = self.obstacles.box_normals  # (nb, f, c)
-        nG = np.einsum("bfc,tcd->tbfd", Nrm, self.CG)  # (T, nb, f, c)
-        n_alpha = np.einsum("bfc,tc->tbf", Nrm, self.a)[..., None] + nG @ path.starts.T  # (T, nb, f, m)
-        p = nG @ path.directions.T
-        q = self.box_margin[..., None] - n_alpha
+        for every face i; each face bounds s from one side. Per triple and time (P, Tc)."""
+        used, which = np.unique(b, return_inverse=True)
+        K = start.shape[0]
+        margin = self.face_margin(used)[pad].reshape(K, _CHUNK, len(used), -1)  # (K, Tc, nu, f)
+        margin = margin[k, :, which]  # (P, Tc, f)
+        NrmT = self.obstacles.box_normals[b].transpose(0, 2, 1)  # (P, c, f)
+        n_alpha = start[k, :, j] @ NrmT  # (P, Tc, f)
+        p = step[k, :, j] @ NrmT
+        q = margin - n_alpha
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = q / p
         lo = np.max(np.where(p < 0, ratio, -np.inf), axis=2)
         hi = np.min(np.where(p > 0, ratio, np.inf), axis=2)
         never = np.any((p == 0) & (q <= 0), axis=2)
-        return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)  # (T, nb, m)
+        return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)
 
-    def _sphere_intervals(self, path: GuidingPath) -> tuple[Array, Array]:
+    def _sphere_intervals(self, b: Array, k: Array, j: Array, start: Array, step: Array,
+                          pad: Array) -> tuple[Array, Array]:
         """|alpha + s beta - center| < radius: the open interval between the quadratic's roots."""
-        centers = self.obstacles.sphere_centers  # (ns, c)
-        alpha = self.a[:, None, :] + path.starts @ self.CG.transpose(0, 2, 1)  # (T, m, c)
-        beta = path.directions @ self.CG.transpose(0, 2, 1)  # (T, m, c)
-        rel = alpha[:, None] - centers[None, :, None]  # (T, ns, m, c)
-        qa = np.einsum("tmc,tmc->tm", beta, beta)[:, None]  # (T, 1, m)
-        qb = 2.0 * np.einsum("tsmc,tmc->tsm", rel, beta)
-        qc = np.einsum("tsmc,tsmc->tsm", rel, rel) - self.sphere_radius[..., None] ** 2
+        K = start.shape[0]
+        radius = self.obstacles.sphere_radii[b][:, None] + self.sphere_inflation[pad].reshape(K, _CHUNK)[k]  # (P, Tc)
+        rel = start[k, :, j] - self.obstacles.sphere_centers[b][:, None, :]  # (P, Tc, c)
+        beta = step[k, :, j]
+        qa = np.einsum("ptc,ptc->pt", beta, beta)
+        qb = 2.0 * np.einsum("ptc,ptc->pt", rel, beta)
+        qc = np.einsum("ptc,ptc->pt", rel, rel) - radius**2
         disc = qb**2 - 4.0 * qa * qc
         root = np.sqrt(np.maximum(disc, 0.0))
         flat = qa < 1e-18  # the mean does not move with s: blocked everywhere or nowhere

@@ -27,6 +27,7 @@ known model; the simulator adds the noise.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,28 +106,52 @@ class QuadrotorParams:
         return np.diag(self.sensor_sigma(noise_scale) ** 2 / rates)
 
 
+_I3 = np.eye(3)
+
+
+def _so3_coefficients(r: Array) -> tuple[float, float, float, float, float]:
+    """(rx, ry, rz, a, b) with exp([r]) = I + a [r] + b [r]^2: a = sin|r| / |r|, b = (1 - cos|r|) / |r|^2
+    (the series I + [r] + [r]^2 / 2 below |r| = 1e-8)."""
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
+    th2 = rx * rx + ry * ry + rz * rz
+    if th2 < 1e-16:
+        return rx, ry, rz, 1.0, 0.5
+    th = math.sqrt(th2)
+    return rx, ry, rz, math.sin(th) / th, (1.0 - math.cos(th)) / th2
+
+
+def _i_plus(rx: float, ry: float, rz: float, a: float, b: float) -> Array:
+    """I + a [r] + b [r]^2, using [r]^2 = r r^T - |r|^2 I."""
+    th2 = rx * rx + ry * ry + rz * rz
+    return np.array([
+        [1.0 + b * (rx * rx - th2), -a * rz + b * rx * ry, a * ry + b * rx * rz],
+        [a * rz + b * rx * ry, 1.0 + b * (ry * ry - th2), -a * rx + b * ry * rz],
+        [-a * ry + b * rx * rz, a * rx + b * ry * rz, 1.0 + b * (rz * rz - th2)],
+    ])
+
+
 def skew(v: Array) -> Array:
     """[v]: the cross-product matrix, skew(a) @ b == cross(a, b)."""
-    x, y, z = v
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def rotation(r: Array) -> Array:
     """exp([r]): rotation matrix of the axis-angle vector r (Rodrigues)."""
-    theta = float(np.linalg.norm(r))
-    K = skew(r)
-    if theta < 1e-8:
-        return np.eye(3) + K + 0.5 * K @ K
-    return np.eye(3) + np.sin(theta) / theta * K + (1 - np.cos(theta)) / theta**2 * K @ K
+    return _i_plus(*_so3_coefficients(r))
 
 
 def right_jacobian(r: Array) -> Array:
-    """J_r(r) of SO(3): exp([r + d]) ~= exp([r]) exp([J_r(r) d]) for small d."""
-    theta = float(np.linalg.norm(r))
-    K = skew(r)
-    if theta < 1e-6:
-        return np.eye(3) - 0.5 * K + K @ K / 6.0
-    return np.eye(3) - (1 - np.cos(theta)) / theta**2 * K + (theta - np.sin(theta)) / theta**3 * K @ K
+    """J_r(r) of SO(3): exp([r + d]) ~= exp([r]) exp([J_r(r) d]) for small d.
+
+    J_r = I - (1 - cos|r|) / |r|^2 [r] + (|r| - sin|r|) / |r|^3 [r]^2 (I - [r]/2 + [r]^2/6 below |r| = 1e-6).
+    """
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
+    th2 = rx * rx + ry * ry + rz * rz
+    if th2 < 1e-12:
+        return _i_plus(rx, ry, rz, -0.5, 1.0 / 6.0)
+    th = math.sqrt(th2)
+    return _i_plus(rx, ry, rz, -(1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th))
 
 
 def axis_angle(Rm: Array) -> Array:
@@ -144,74 +169,101 @@ def axis_angle(Rm: Array) -> Array:
 
 
 def dynamics(x: Array, u: Array, prm: QuadrotorParams) -> Array:
-    """f(x, u): the noise-free state derivative of Section V-B-2."""
-    v, r, w, phi = x[V], x[R], x[W], x[PHI]
-    e3 = np.array([0.0, 0.0, 1.0])
-    xdot = np.empty(N_STATE)
-    xdot[P] = v
-    xdot[V] = -prm.gravity_mps2 * e3 + (rotation(r) @ (e3 * phi) - prm.k_v * v) / prm.mass_kg
-    xdot[R] = w + 0.5 * np.cross(r, w)
-    xdot[W] = prm.k_w * (u[:3] - w)
-    xdot[PHI] = prm.k_phi * (u[3] - phi)
-    return xdot
+    """f(x, u): the noise-free state derivative of Section V-B-2.
+
+    Scalar arithmetic (the simulator calls it four times per RK4 sub-step and the EKF once per
+    prediction step): the thrust direction is exp([r]) e3 = e3 + a [r] e3 + b [r]^2 e3, and
+    [r] w / 2 is written out. ``tests/test_quadrotor_model.py`` pins it to the vector form.
+    """
+    _, _, _, vx, vy, vz, rx, ry, rz, wx, wy, wz, phi = x.tolist()
+    ux, uy, uz, uphi = u.tolist()
+    th2 = rx * rx + ry * ry + rz * rz
+    if th2 < 1e-16:  # |r| < 1e-8: the same series as rotation()
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    k_v, inv_m, k_w = prm.k_v, 1.0 / prm.mass_kg, prm.k_w
+    return np.array([
+        vx, vy, vz,
+        ((a * ry + b * rx * rz) * phi - k_v * vx) * inv_m,
+        ((-a * rx + b * ry * rz) * phi - k_v * vy) * inv_m,
+        ((1.0 + b * (rz * rz - th2)) * phi - k_v * vz) * inv_m - prm.gravity_mps2,
+        wx + 0.5 * (ry * wz - rz * wy),
+        wy + 0.5 * (rz * wx - rx * wz),
+        wz + 0.5 * (rx * wy - ry * wx),
+        k_w * (ux - wx), k_w * (uy - wy), k_w * (uz - wz),
+        prm.k_phi * (uphi - phi),
+    ])
 
 
 def dynamics_jacobians(x: Array, u: Array, prm: QuadrotorParams) -> tuple[Array, Array]:
     """A = df/dx (13x13) and B = df/du (13x4) at (x, u) (Section IV-C, Eq. 28)."""
-    v, r, w, phi = x[V], x[R], x[W], x[PHI]
+    r, phi = x[R], float(x[PHI])
     m = prm.mass_kg
-    e3 = np.array([0.0, 0.0, 1.0])
     Rm = rotation(r)
+    # Rm [e3 phi] = phi [Rm[:, 1], -Rm[:, 0], 0] (columns)
+    Rm_skew = np.zeros((3, 3))
+    Rm_skew[:, 0], Rm_skew[:, 1] = Rm[:, 1], -Rm[:, 0]
+    wx, wy, wz = float(x[9]), float(x[10]), float(x[11])
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
     A = np.zeros((N_STATE, N_STATE))
-    A[P, V] = np.eye(3)
-    A[V, V] = -prm.k_v / m * np.eye(3)
-    A[V, R] = -Rm @ skew(e3 * phi) @ right_jacobian(r) / m
-    A[V, PHI] = Rm @ e3 / m
-    A[R, R] = -0.5 * skew(w)
-    A[R, W] = np.eye(3) + 0.5 * skew(r)
-    A[W, W] = -prm.k_w * np.eye(3)
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    A[3, 3] = A[4, 4] = A[5, 5] = -prm.k_v / m
+    A[V, R] = (-phi / m) * (Rm_skew @ right_jacobian(r))
+    A[V, PHI] = Rm[:, 2] / m
+    A[R, R] = [[0.0, 0.5 * wz, -0.5 * wy], [-0.5 * wz, 0.0, 0.5 * wx], [0.5 * wy, -0.5 * wx, 0.0]]  # -[w]/2
+    A[R, W] = [[1.0, -0.5 * rz, 0.5 * ry], [0.5 * rz, 1.0, -0.5 * rx], [-0.5 * ry, 0.5 * rx, 1.0]]  # I + [r]/2
+    A[9, 9] = A[10, 10] = A[11, 11] = -prm.k_w
     A[PHI, PHI] = -prm.k_phi
     B = np.zeros((N_STATE, N_INPUT))
-    B[W, :3] = prm.k_w * np.eye(3)
+    B[9, 0] = B[10, 1] = B[11, 2] = prm.k_w
     B[PHI, 3] = prm.k_phi
     return A, B
 
 
 def observe(x: Array, prm: QuadrotorParams) -> Array:
     """h(x): the noise-free measurement vector of Section V-B-2."""
-    p, v, r, w, phi = x[P], x[V], x[R], x[W], x[PHI]
-    cam = prm.camera
-    Rt = rotation(r).T
+    px, py, pz, vx, vy, vz = x[:6].tolist()
+    cx, cy, cz = prm.camera_position_m
+    Rt = rotation(x[R]).T
+    k_v, inv_m = prm.k_v, 1.0 / prm.mass_kg
+    depth = cz - pz
+    dist = math.sqrt((px - cx) ** 2 + (py - cy) ** 2 + depth * depth)
     z = np.empty(N_OBS)
-    z[Z_B] = (p[:2] - cam[:2]) / (cam[2] - p[2])
-    z[Z_RHO] = np.arcsin(prm.ball_radius_m / np.linalg.norm(p - cam))
-    z[Z_A] = (np.array([0.0, 0.0, phi]) - Rt @ (prm.k_v * v)) / prm.mass_kg
-    z[Z_D] = Rt @ prm.k_d
-    z[Z_G] = w
-    z[Z_ETA] = p[2]
+    z[0], z[1] = (px - cx) / depth, (py - cy) / depth
+    z[Z_RHO] = math.asin(prm.ball_radius_m / dist)
+    z[Z_A] = Rt @ np.array([-k_v * vx * inv_m, -k_v * vy * inv_m, -k_v * vz * inv_m])
+    z[5] += float(x[PHI]) * inv_m
+    z[Z_D] = Rt @ np.asarray(prm.k_d_gauss, dtype=float)
+    z[Z_G] = x[W]
+    z[Z_ETA] = pz
     return z
 
 
 def observation_jacobian(x: Array, prm: QuadrotorParams) -> Array:
     """H = dh/dx (13x13) at x (Section IV-C, Eq. 29)."""
-    p, v, r = x[P], x[V], x[R]
-    cam = prm.camera
+    px, py, pz = float(x[0]), float(x[1]), float(x[2])
+    r = x[R]
+    cx, cy, cz = prm.camera_position_m
     m = prm.mass_kg
     Rt = rotation(r).T
     Jl = right_jacobian(-r)  # d(exp([r])^T y)/dr = exp([r])^T [y] J_r(-r)
     H = np.zeros((N_OBS, N_STATE))
-    depth = cam[2] - p[2]
-    H[Z_B, 0:2] = np.eye(2) / depth
-    H[Z_B, 2] = (p[:2] - cam[:2]) / depth**2
-    d = p - cam
-    q = np.linalg.norm(d)
+    depth = cz - pz
+    H[0, 0] = H[1, 1] = 1.0 / depth
+    H[0, 2], H[1, 2] = (px - cx) / depth**2, (py - cy) / depth**2
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    q2 = dx * dx + dy * dy + dz * dz
+    q = math.sqrt(q2)
     ratio = prm.ball_radius_m / q
-    H[Z_RHO, P] = -ratio / (q * np.sqrt(1.0 - ratio**2)) * d / q
-    H[Z_A, V] = -prm.k_v / m * Rt
-    H[Z_A, R] = -prm.k_v / m * Rt @ skew(v) @ Jl
-    H[Z_A, PHI] = np.array([0.0, 0.0, 1.0 / m])
-    H[Z_D, R] = Rt @ skew(prm.k_d) @ Jl
-    H[Z_G, W] = np.eye(3)
+    g = -ratio / (q2 * math.sqrt(1.0 - ratio * ratio))
+    H[Z_RHO, 0], H[Z_RHO, 1], H[Z_RHO, 2] = g * dx, g * dy, g * dz
+    H[Z_A, V] = (-prm.k_v / m) * Rt
+    H[Z_A, R] = (-prm.k_v / m) * (Rt @ skew(x[V]) @ Jl)
+    H[5, PHI] = 1.0 / m
+    H[Z_D, R] = Rt @ skew(prm.k_d_gauss) @ Jl
+    H[9, 9] = H[10, 10] = H[11, 11] = 1.0
     H[Z_ETA, 2] = 1.0
     return H
 
@@ -232,5 +284,5 @@ def hover_input(prm: QuadrotorParams) -> Array:
 
 def yaw_of(r: Array) -> float:
     """Heading (rad, about world z, counter-clockwise from east) of the attitude r."""
-    Rm = rotation(r)
-    return float(np.arctan2(Rm[1, 0], Rm[0, 0]))
+    rx, ry, rz, a, b = _so3_coefficients(r)
+    return math.atan2(a * rz + b * rx * ry, 1.0 - b * (ry * ry + rz * rz))
