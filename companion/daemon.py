@@ -157,7 +157,8 @@ class Companion:
         cam = streams.camera
         self.status = streams.status
         self.ekf = EKF.from_camera(cam.b, cam.rho_rad, streams.attitude.yaw_rad, self.params,
-                                   max(self.cfg.ekf_noise_scale, EKF_MIN_NOISE_SCALE), time_s=cam.time_s)
+                                   max(self.cfg.ekf_noise_scale, EKF_MIN_NOISE_SCALE), time_s=cam.time_s,
+                                   altitude_m=streams.imu.altitude_m)
         self._last_camera_wall = time.monotonic()
         self._last_frame_ms = cam.time_boot_ms
         try:
@@ -214,7 +215,7 @@ class Companion:
         if self.phase == Phase.STARTING:
             u = self._start_sequence(time_boot_ms)
         else:
-            step = controller.step(self.ekf.x, self.ekf.P)
+            step = controller.step(self.ekf.x, self.ekf.P, self.ekf.time_s)
             self._last_step = step
             u = step.u
             if self.phase == Phase.FLYING and controller.at_goal(self.ekf.x, self.ekf.P):
