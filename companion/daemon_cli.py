@@ -12,6 +12,7 @@ from typing import Any
 
 from companion.controller import ControllerConfig
 from companion.lqg import CONSTRAINTS
+from companion.signing import SigningKeyError, add_signing_argument, load_key_file
 from mission.zenoh_io import add_zenoh_arguments, settings_from_args, zenoh_reason
 
 
@@ -33,8 +34,13 @@ def run_companion(args: argparse.Namespace) -> int:
     from companion.daemon import Companion, CompanionConfig
     from companion.link import LinkConfig, LinkTimeout
 
+    try:
+        signing_key = load_key_file(args.signing_key) if args.signing_key else None
+    except SigningKeyError as exc:
+        print(f"companion: cannot start: {exc}", file=sys.stderr)
+        return 2
     link = LinkConfig(vehicle_host=args.vehicle_host, vehicle_port=args.vehicle_port,
-                      tlog_path=Path(args.tlog) if args.tlog else None)
+                      tlog_path=Path(args.tlog) if args.tlog else None, signing_key=signing_key)
     cfg = CompanionConfig(link=link, zenoh=settings_from_args(args), vehicle_id=args.vehicle_id,
                           controller=ControllerConfig(constraint=args.constraint, horizon_s=args.horizon),
                           connect_timeout_s=args.connect_timeout, camera_timeout_s=args.camera_timeout,
@@ -48,7 +54,8 @@ def run_companion(args: argparse.Namespace) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     print(f"companion: vehicle {args.vehicle_id} at udp:{args.vehicle_host}:{args.vehicle_port}; "
-          f"Zenoh {cfg.zenoh.describe()}; missions on lqgo/{args.vehicle_id}/mission", flush=True)
+          f"Zenoh {cfg.zenoh.describe()}; missions on lqgo/{args.vehicle_id}/mission; "
+          f"MAVLink 2 signing {'on' if signing_key else 'off'}", flush=True)
     try:
         summary = companion.run(stop)
     except LinkTimeout as exc:
@@ -68,10 +75,11 @@ def run_fly(args: argparse.Namespace) -> int:
     from mission.schema import MissionError
 
     cfg = FlyConfig(noise_scale=args.noise_scale, seed=args.seed, lockstep=not args.realtime,
-                    timeout_s=args.timeout, out_dir=Path(args.out), constraint=args.constraint, quiet=args.json)
+                    timeout_s=args.timeout, out_dir=Path(args.out), constraint=args.constraint, quiet=args.json,
+                    signing_key=Path(args.signing_key) if args.signing_key else None)
     try:
         summary = fly(args.mission, cfg)
-    except MissionError as exc:
+    except (MissionError, SigningKeyError) as exc:
         print(f"lqgo fly: {exc}", file=sys.stderr)
         return 2
     if args.json:
@@ -132,6 +140,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--connect-timeout", type=float, default=10.0, help="wait this long for the vehicle's streams (s)")
     c.add_argument("--tlog", metavar="FILE", help="record both directions of MAVLink here (mavlogdump.py reads it)")
     c.add_argument("--summary-json", metavar="FILE", help="write the run summary here on exit")
+    add_signing_argument(c)
     add_zenoh_arguments(c, "server")
     c.set_defaults(func=run_companion)
 
@@ -143,6 +152,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     clock.add_argument("--realtime", action="store_true", help="simulator in real time")
     f.add_argument("--timeout", type=float, default=180.0, help="give up after this many wall seconds")
     f.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    add_signing_argument(f)
     f.set_defaults(func=run_fly)
 
     s = sub.add_parser("sweep", help="fly a mission at several noise levels; Fig. 8b")

@@ -23,6 +23,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.signing import load_key_file
 from mission.examples import example_names, example_mission
 from mission.schema import Mission, MissionError, load_mission, parse_mission
 from mission.zenoh_io import ZenohSettings, open_session, subscribe_events, subscribe_telemetry, upload_mission
@@ -40,6 +41,7 @@ class FlyConfig:
     out_dir: Path = Path("runs")
     constraint: str = "halfspace"
     quiet: bool = False
+    signing_key: Path | None = None  # key file: the simulator and the companion sign and verify MAVLink 2
 
 
 @dataclass
@@ -59,6 +61,11 @@ class TruthRecorder:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=2.0)
+
+    def write_csv(self, path: Path) -> None:
+        """The recorded truth: time_s, x, y, z (paper frame, m)."""
+        rows = [f"{t:.4f},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" for t, p in zip(self.times_s, self.positions_m)]
+        path.write_text("time_s,x_m,y_m,z_m\n" + "\n".join(rows) + "\n")
 
     def _run(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -193,6 +200,9 @@ class FlightHarness:
         comp_cmd = _lqgo("companion", "--vehicle-port", str(udp), "--listen", self.endpoint,
                          "--constraint", cfg.constraint, "--summary-json", str(run_dir / "companion-summary.json"),
                          "--tlog", str(run_dir / "flight.tlog"))
+        if cfg.signing_key is not None:
+            sim_cmd += ["--signing-key", str(cfg.signing_key)]
+            comp_cmd += ["--signing-key", str(cfg.signing_key)]
         self.sim = _start(sim_cmd, run_dir / "sim.log")
         self.truth = TruthRecorder(("127.0.0.1", udp))
         self.truth.start()
@@ -242,6 +252,8 @@ class FlightHarness:
 
     def summary(self, reply: dict[str, Any]) -> dict[str, Any]:
         s = _summarize(self, reply)
+        self.truth.write_csv(self.run_dir / "truth.csv")
+        s["truth_csv"] = str(self.run_dir / "truth.csv")
         if self.truth.positions_m:
             s["figures"] = [str(p) for p in flight_figures(self.mission, self.truth, self.run_dir)]
         (self.run_dir / "summary.json").write_text(json.dumps(s, indent=2))
@@ -251,6 +263,8 @@ class FlightHarness:
 def fly(name_or_file: str, cfg: FlyConfig) -> dict[str, Any]:
     """Fly a shipped or file mission end to end; the summary dict (also in run_dir/summary.json)."""
     mission, data = resolve_mission(name_or_file)
+    if cfg.signing_key is not None:
+        load_key_file(cfg.signing_key)  # a bad key file fails here, with its reason, not in a subprocess
     noise = mission.noise_scale if cfg.noise_scale is None else cfg.noise_scale
     data = {**data, "noise_scale": noise}
     say = (lambda *a: None) if cfg.quiet else (lambda *a: print(*a, flush=True))

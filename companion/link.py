@@ -12,9 +12,13 @@ converted only by ``companion.frames``; each has ``observation()`` -> (z values,
 indices) for ``EKF.update``. Every datagram sent and received is appended to an optional tlog
 (8-byte big-endian microseconds since the epoch, then the raw bytes), which mavlogdump.py reads.
 
-Signing (later issue): all outgoing frames are packed by the one ``pymavlink`` encoder
-``VehicleLink._mav`` and all incoming bytes go through ``VehicleLink._new_parser``; MAVLink 2
-signing is enabled by setting up ``.signing`` (secret_key, link_id, sign_outgoing) on both.
+MAVLink 2 signing (``LinkConfig.signing_key``, :mod:`companion.signing`): all outgoing frames
+are packed by the one encoder ``VehicleLink._mav`` and all incoming bytes go through the parser
+from ``VehicleLink._new_parser``; both share one ``SigningState``. With a key the companion signs
+everything it sends and accepts only frames from the vehicle signed with that key, with
+timestamps increasing per stream: unsigned, badly signed and replayed frames are dropped and
+counted (``LinkCounters.unsigned`` / ``bad_signature`` / ``replayed``), so a forged HEARTBEAT or
+camera frame cannot steer the companion either.
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ import socket
 import struct
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO, Callable, Union
 
@@ -33,6 +37,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.signing import SigningMAVLink, SigningState, count_rejection
 from companion.ekf import CAMERA_COMPONENTS, IMU_COMPONENTS
 from companion.models.quadrotor import axis_angle, yaw_of
 
@@ -67,6 +72,7 @@ class LinkConfig:
     command_timeout_s: float = 0.5  # per attempt
     command_retries: int = 3  # attempts after the first
     tlog_path: Path | None = None
+    signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
 
 
 # ----- what the link delivers (paper frames, SI) --------------------------------------------
@@ -177,6 +183,9 @@ class LinkCounters:
     non_finite: int = 0  # NaN or inf in a field the companion uses
     ignored: int = 0  # other system or component, or a message type not used
     stale: int = 0  # a measurement not newer than the last of its stream (repeated or replayed)
+    unsigned: int = 0  # signing on: a frame without a signature
+    bad_signature: int = 0  # signing on: a signature that does not verify (wrong key, altered frame)
+    replayed: int = 0  # signing on: a verified frame whose signing timestamp is not after its stream's last
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -281,7 +290,9 @@ class VehicleLink:
         self.status: VehicleStatus | None = None
         self._clock_ns = clock_ns
         self._transport = _UdpTransport(config, self.counters)
-        self._mav = mavlink2.MAVLink(self._transport, srcSystem=COMPANION_SYSTEM_ID, srcComponent=COMPANION_COMPONENT_ID)
+        self._signing = SigningState(config.signing_key) if config.signing_key is not None else None
+        self._mav = SigningMAVLink(self._transport, srcSystem=COMPANION_SYSTEM_ID, srcComponent=COMPANION_COMPONENT_ID,
+                                   signing=self._signing)
         self._parser = self._new_parser()
         self._pending: deque[Item] = deque()
         self._last_stamp: dict[type, int] = {}  # newest vehicle time per measurement stream
@@ -356,7 +367,7 @@ class VehicleLink:
         return [item for datagram in datagrams for item in self._decode(datagram)]
 
     def _new_parser(self) -> mavlink2.MAVLink:
-        parser = mavlink2.MAVLink(None)
+        parser = SigningMAVLink(None, signing=self._signing)
         parser.robust_parsing = True  # bad bytes come back as MAVLink_bad_data, never raise
         return parser
 
@@ -364,7 +375,8 @@ class VehicleLink:
         items = []
         for msg in self._parser.parse_buffer(datagram) or []:
             if isinstance(msg, mavlink2.MAVLink_bad_data):
-                self.counters.malformed += 1
+                if not count_rejection(self.counters, msg):
+                    self.counters.malformed += 1
                 continue
             item = self._convert(msg)
             if item is not None:

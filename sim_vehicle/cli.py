@@ -9,6 +9,7 @@ import threading
 from typing import Any
 
 from companion.models.quadrotor import QuadrotorParams
+from companion.signing import add_signing_argument, load_key_file
 from mission.world import World, load_world
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
@@ -52,6 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start heading, counter-clockwise from east (default 0)")
     parser.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds of simulated time")
     parser.add_argument("--summary-json", metavar="FILE", help="write the run summary (collisions, clearance...) here")
+    add_signing_argument(parser)
 
 
 def build_server(args: argparse.Namespace) -> SimVehicleServer:
@@ -60,7 +62,8 @@ def build_server(args: argparse.Namespace) -> SimVehicleServer:
     physics = PhysicsConfig(noise_scale=args.noise_scale, seed=args.seed, start_enu_m=tuple(args.start),
                             start_yaw_rad=math.radians(args.start_yaw))
     config = ServerConfig(host=args.host, port=args.port, lockstep=args.lockstep,
-                          lockstep_wait_s=args.lockstep_wait, duration_s=args.duration)
+                          lockstep_wait_s=args.lockstep_wait, duration_s=args.duration,
+                          signing_key=load_key_file(args.signing_key) if args.signing_key else None)
     sim = QuadrotorSim(params, world, physics)
     return SimVehicleServer(sim, config, Autopilot(params, loss_timeout_s=args.loss_timeout))
 
@@ -78,6 +81,7 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
         f"sub-steps per {1 / sim.frame_period_s:.0f} Hz frame",
         f"  noise scale {sim.noise_scale:g}, seed {sim.config.seed}; world {world}; "
         f"landed at ({args.start[0]:g}, {args.start[1]:g}) m",
+        f"  MAVLink 2 signing: {'on, key ' + args.signing_key if args.signing_key else 'off'}",
         f"  connect: mavproxy.py --master=udpout:{host}:{port}    Ctrl-C stops",
     ])
 
@@ -100,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
     clearance = "n/a" if summary.min_clearance_m is None else f"{summary.min_clearance_m:.3f} m"
     print(f"sim_vehicle: stopped at t={summary.sim_time_s:.2f} s sim ({summary.wall_time_s:.2f} s wall, "
           f"{summary.frames} frames): {summary.collisions} collisions, min clearance {clearance}, "
-          f"{summary.failsafes} failsafes, {summary.packets['dropped']} packets dropped", flush=True)
+          f"{summary.failsafes} failsafes, {summary.packets['dropped']} packets dropped "
+          f"({summary.packets['unsigned']} unsigned, {summary.packets['bad_signature']} badly signed, "
+          f"{summary.packets['replayed']} replayed)", flush=True)
     if args.summary_json:
         summary.write(args.summary_json)
         print(f"sim_vehicle: summary written to {args.summary_json}", flush=True)

@@ -6,8 +6,10 @@ once). Each datagram is parsed on its own (MAVLink over UDP never splits a packe
 datagrams), with one parser per peer; bytes that do not parse are dropped and counted, never
 raised. Outgoing packets are MAVLink 2, one encoder per source component.
 
-MAVLink 2 signing (a later issue) plugs in at :func:`new_mavlink`: set ``signing`` on every
-encoder and parser it returns.
+MAVLink 2 signing: every encoder and parser is built by :func:`new_mavlink`; with a
+:class:`~companion.signing.SigningState` (one per vehicle, shared by all of them, so the replay
+table spans every peer) outgoing frames are signed and incoming frames must verify. Rejected
+frames are counted as ``unsigned``, ``bad_signature`` or ``replayed``.
 """
 from __future__ import annotations
 
@@ -17,13 +19,16 @@ from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion import signing as mavsign
+
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
 
 
-def new_mavlink(system: int, component: int) -> mavlink2.MAVLink:
-    """A MAVLink 2 encoder/parser for one source (or one peer), robust (never raises on bad bytes)."""
-    mav = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
+def new_mavlink(system: int, component: int, signing: mavsign.SigningState | None = None) -> mavlink2.MAVLink:
+    """A MAVLink 2 encoder/parser for one source (or one peer), robust (never raises on bad bytes),
+    signing and verifying with ``signing`` when given."""
+    mav = mavsign.SigningMAVLink(None, srcSystem=system, srcComponent=component, signing=signing)
     mav.robust_parsing = True
     return mav
 
@@ -38,11 +43,19 @@ class PacketCounters:
     unknown_msgid: int = 0
     wrong_target: int = 0
     invalid_field: int = 0
+    unsigned: int = 0  # signing on: no signature (and not an allowed unsigned message)
+    bad_signature: int = 0  # signing on: the signature does not verify (wrong key, altered frame)
+    replayed: int = 0  # signing on: a verified frame whose timestamp is not after its stream's last
     unhandled: int = 0  # valid, but nothing the sim acts on (a peer's HEARTBEAT...): not an error
 
     @property
+    def signing_rejected(self) -> int:
+        return self.unsigned + self.bad_signature + self.replayed
+
+    @property
     def dropped(self) -> int:
-        return self.bad_crc + self.malformed + self.unknown_msgid + self.wrong_target + self.invalid_field
+        return (self.bad_crc + self.malformed + self.unknown_msgid + self.wrong_target + self.invalid_field
+                + self.signing_rejected)
 
     def as_dict(self) -> dict[str, int]:
         return {**asdict(self), "dropped": self.dropped}
@@ -51,8 +64,8 @@ class PacketCounters:
 class Source:
     """Encodes messages from one component (its own sequence numbers) to MAVLink 2 bytes."""
 
-    def __init__(self, system: int, component: int) -> None:
-        self.mav = new_mavlink(system, component)
+    def __init__(self, system: int, component: int, signing: mavsign.SigningState | None = None) -> None:
+        self.mav = new_mavlink(system, component, signing)
 
     def pack(self, msg: mavlink2.MAVLink_message) -> bytes:
         data = msg.pack(self.mav)
@@ -63,13 +76,15 @@ class Source:
 class UdpLink:
     """The vehicle's UDP socket, its peers and their parsers."""
 
-    def __init__(self, host: str, port: int, system: int, component: int, peer_timeout_s: float = 5.0) -> None:
+    def __init__(self, host: str, port: int, system: int, component: int, peer_timeout_s: float = 5.0,
+                 signing: mavsign.SigningState | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.peer_timeout_s = peer_timeout_s
         self.counters = PacketCounters()
         self._system, self._component = system, component
+        self._signing = signing
         self._peers: dict[Address, float] = {}
         self._parsers: dict[Address, mavlink2.MAVLink] = {}
 
@@ -100,7 +115,7 @@ class UdpLink:
     def _parse(self, addr: Address, data: bytes) -> list[mavlink2.MAVLink_message]:
         parser = self._parsers.get(addr)
         if parser is None:
-            parser = self._parsers[addr] = new_mavlink(self._system, self._component)
+            parser = self._parsers[addr] = new_mavlink(self._system, self._component, self._signing)
         try:
             parsed = parser.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - whatever pymavlink raises on garbage, drop the datagram
@@ -113,10 +128,11 @@ class UdpLink:
         for msg in parsed:
             self.counters.received += 1
             if isinstance(msg, mavlink2.MAVLink_bad_data):
-                if "CRC" in msg.reason:
-                    self.counters.bad_crc += 1
-                else:
-                    self.counters.malformed += 1
+                if not mavsign.count_rejection(self.counters, msg):
+                    if "CRC" in msg.reason:
+                        self.counters.bad_crc += 1
+                    else:
+                        self.counters.malformed += 1
             elif isinstance(msg, mavlink2.MAVLink_unknown):
                 self.counters.unknown_msgid += 1
             else:

@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.signing import SigningState
 from sim_vehicle import telemetry
 from sim_vehicle.autopilot import ACCEPTED, FORCE_DISARM_MAGIC, Autopilot, FlightMode, Notice, Outcome, Severity
 from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
@@ -45,6 +46,9 @@ COLLISION_VALUE_NAME = "COLLIDE"
 _RATE_AND_THRUST_IGNORE = 0b0100_0111
 _ATTITUDE_IGNORE = 0b1000_0000
 _MAX_SELECT_S = 0.1  # wake at least this often to notice a stop request
+# With a signing key, the one message accepted unsigned: a ground station without the key may
+# announce itself (the vehicle streams to it, signed) but cannot command anything.
+UNSIGNED_ALLOWED = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT})
 
 
 @dataclass(frozen=True)
@@ -52,6 +56,8 @@ class ServerConfig:
     """Where the vehicle listens and how its frames are clocked.
 
     ``duration_s`` stops the run after that much simulated time (None: until stopped).
+    ``signing_key`` (32 bytes): sign every frame sent, accept only frames signed with it
+    (unsigned HEARTBEATs excepted, see :data:`UNSIGNED_ALLOWED`).
     """
 
     host: str = "127.0.0.1"
@@ -60,6 +66,7 @@ class ServerConfig:
     lockstep_wait_s: float = 0.25
     peer_timeout_s: float = 5.0
     duration_s: float | None = None
+    signing_key: bytes | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -83,13 +90,17 @@ class RunSummary:
         Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Sources:
     """The three MAVLink sources of system 1."""
 
-    vehicle: Source = field(default_factory=lambda: Source(VEHICLE_SYSTEM, AUTOPILOT_COMPONENT))
-    camera: Source = field(default_factory=lambda: Source(VEHICLE_SYSTEM, CAMERA_COMPONENT))
-    truth: Source = field(default_factory=lambda: Source(VEHICLE_SYSTEM, TRUTH_COMPONENT))
+    vehicle: Source
+    camera: Source
+    truth: Source
+
+    @classmethod
+    def of_vehicle(cls, signing: SigningState | None) -> "_Sources":
+        return cls(*(Source(VEHICLE_SYSTEM, c, signing) for c in (AUTOPILOT_COMPONENT, CAMERA_COMPONENT, TRUTH_COMPONENT)))
 
 
 class SimVehicleServer:
@@ -100,8 +111,10 @@ class SimVehicleServer:
         self.sim = sim
         self.config = config or ServerConfig()
         self.autopilot = autopilot or Autopilot(sim.params)
+        key = self.config.signing_key
+        signing = SigningState(key, allow_unsigned=UNSIGNED_ALLOWED) if key is not None else None
         self.link = UdpLink(self.config.host, self.config.port, VEHICLE_SYSTEM, AUTOPILOT_COMPONENT,
-                            self.config.peer_timeout_s)
+                            self.config.peer_timeout_s, signing)
         self.streams: dict[int, Stream] = default_streams(sim.params.imu_rate_hz, sim.params.camera_rate_hz)
         self.params = ParamTable([
             Param("COM_OF_LOSS_T", lambda: self.autopilot.loss_timeout_s,
@@ -110,7 +123,7 @@ class SimVehicleServer:
                   lambda v: setattr(self.sim, "noise_scale", v), 0.0, 100.0),
         ])
         self.frames = 0
-        self._src = _Sources()
+        self._src = _Sources.of_vehicle(signing)
         self._collision_events: list[dict[str, object]] = []
         self._last_frame: list[tuple[Source, mavlink2.MAVLink_message]] = []  # messages of the newest frame
         self._wall_start = time.monotonic()
@@ -228,7 +241,7 @@ class SimVehicleServer:
             c = self.link.counters
             self._send(self._src.vehicle, telemetry.sys_status(
                 self._src.vehicle.mav, self._load, c.received, c.dropped,
-                (c.bad_crc, c.malformed, c.unknown_msgid, c.wrong_target + c.invalid_field)))
+                (c.bad_crc, c.malformed, c.unknown_msgid, c.wrong_target + c.invalid_field + c.signing_rejected)))
 
     def _update_load(self, now: float) -> None:
         """CPU use of this process since the last SYS_STATUS, as a fraction of one core."""
