@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 STAMP = VENV / ".lqgo-installed"
 BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
-DEMO = ["planar"]  # becomes ["fly", "3-window"] once the companion flies (issue 4)
+DEMO = ["fly", "3-window"]
 
 
 def ensure_venv() -> None:

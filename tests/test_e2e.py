@@ -2,8 +2,13 @@
 real Zenoh sessions, missions uploaded as a user would. The simulator runs in lock-step except
 in the one real-time flight."""
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+
+from companion.cli import main
 
 from companion.fly import FlightHarness, FlyConfig, fly, resolve_mission
 from mission.zenoh_io import current_mission
@@ -24,6 +29,17 @@ def test_3window_reaches_the_goal_without_collision(tmp_path):
     _assert_safe_arrival(summary)
     assert summary["overruns"] == 0
     assert {"top_view.png", "xyz_over_time.png"} <= {p.split("/")[-1] for p in summary["figures"]}
+    # The companion's tlog holds both directions and pymavlink's own tool reads it.
+    tlog = Path(summary["run_dir"]) / "flight.tlog"
+    dump = subprocess.run([sys.executable, str(Path(sys.executable).parent / "mavlogdump.py"), "--types",
+                           "SET_ATTITUDE_TARGET,LANDING_TARGET", str(tlog)], capture_output=True, text=True, check=True)
+    assert "SET_ATTITUDE_TARGET" in dump.stdout and "LANDING_TARGET" in dump.stdout
+
+
+def test_the_same_seed_flies_the_same_flight(tmp_path):
+    runs = [fly("s-maze", FlyConfig(out_dir=tmp_path / str(k), seed=4, quiet=True)) for k in range(2)]
+    assert runs[0]["min_clearance_m"] == runs[1]["min_clearance_m"]
+    assert runs[0]["time_to_goal_s"] == runs[1]["time_to_goal_s"]
 
 
 @pytest.mark.parametrize("noise", [0.0, 1.0, 2.0, 5.0])
@@ -51,6 +67,7 @@ def test_rejected_mission_leaves_the_flying_one(tmp_path):
         assert any("p_bar" in p for p in rejected["problems"]) and any("path" in p for p in rejected["problems"])
         assert h.upload(b"{not json")["accepted"] is False
         assert current_mission(h.session, mission.vehicle)["mission_id"] == flying_id
+        assert main(["monitor", "--once", "--connect", h.endpoint, "--timeout", "10"]) == 0
         assert h.wait_for_goal(timeout_s=120)
     summary = h.summary(reply)
     _assert_safe_arrival(summary)
