@@ -27,9 +27,15 @@ from sim_vehicle.physics import CameraSample, ImuSample, PhysicsConfig, Quadroto
 EKF_MIN_NOISE_SCALE = 0.1
 
 
+# The paper's selector as published: no safety margin, the whole path, hold as soon as no
+# target is safe. ``lqgo batch --paper`` flies it for comparison (docs/results.md).
+PAPER_SELECTOR = dict(safety_margin_m=0.0, lookahead_m=None, last_target_s=0.0)
+
+
 @dataclass(frozen=True)
 class BatchFlightConfig:
     constraint: str = "halfspace"
+    paper_selector: bool = False
     max_time_s: float = 60.0  # simulated
     hover_after_goal_s: float = 1.0
     start_frames: int = 10  # idle frames on the floor before take-off, as the daemon streams them
@@ -57,7 +63,8 @@ def fly_in_process(mission: Mission, noise_scale: float, seed: int,
     prm = quad.QuadrotorParams(robot_radius_m=mission.world.robot_radius_m)
     sim = QuadrotorSim(prm, mission.world, PhysicsConfig(noise_scale=noise_scale, seed=seed,
                                                          start_enu_m=tuple(mission.start[:2])))
-    controller = LqgObstacleController(mission, prm, ControllerConfig(constraint=cfg.constraint))
+    options = PAPER_SELECTOR if cfg.paper_selector else {}
+    controller = LqgObstacleController(mission, prm, ControllerConfig(constraint=cfg.constraint, **options))
     u = np.zeros(quad.N_INPUT)
     frame = sim.step_frame(u)
     ekf = EKF.from_camera(frame.camera.b, frame.camera.rho_rad, 0.0, prm,
@@ -115,7 +122,7 @@ def run_batch(mission_data: dict, runs: int, noise_scale: float, first_seed: int
     times = [r["time_to_goal_s"] for r in results if r["goal_reached"]]
     stats = {
         "mission": results[0]["mission"], "runs": runs, "noise_scale": noise_scale, "first_seed": first_seed,
-        "constraint": cfg.constraint,
+        "constraint": cfg.constraint, "selector": "paper" if cfg.paper_selector else "product",
         "success_rate": float(np.mean([r["goal_reached"] and r["collisions"] == 0 for r in results])),
         "goal_rate": float(np.mean([r["goal_reached"] for r in results])),
         "collision_rate": float(np.mean([r["collisions"] > 0 for r in results])),
@@ -141,7 +148,7 @@ def run_cli(args: argparse.Namespace) -> int:
         return 2
     noise = mission.noise_scale if args.noise_scale is None else args.noise_scale
     results, stats = run_batch(data, args.runs, noise, args.seed, args.workers,
-                               BatchFlightConfig(constraint=args.constraint))
+                               BatchFlightConfig(constraint=args.constraint, paper_selector=args.paper))
     if args.json:
         print(json.dumps(stats))
         return 0
@@ -163,5 +170,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise-scale", type=float, help="noise level (default: the mission's)")
     p.add_argument("--constraint", choices=("halfspace", "ellipsoid"), default="halfspace")
     p.add_argument("--workers", type=int, default=max(1, multiprocessing.cpu_count()))
+    p.add_argument("--paper", action="store_true",
+                   help="the paper's selector: no safety margin, whole path, hold at once (for comparison)")
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     p.set_defaults(func=run_cli)

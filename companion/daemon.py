@@ -10,18 +10,22 @@ frame comes 33 ms later; a lock-step vehicle waits for the answer.
 
 Flight sequence: an accepted mission (Zenoh queryable ``lqgo/<id>/mission``) -> stream
 setpoints -> OFFBOARD -> arm -> fly the guiding path -> hover at the goal ("goal_reached").
-A new mission replaces the flying one only after it validates. No camera frame for
-``camera_timeout_s``: the companion holds where it is on IMU dead reckoning and publishes a
-``failsafe`` event; the vehicle's own offboard-loss failsafe covers a dead companion.
+A new mission replaces the flying one only after it validates. A frame whose camera message
+is missing is answered at its IMU time with the EKF coasting (P grows, so the LQG-Obstacle
+grows and the vehicle slows); no camera frame for ``camera_timeout_s`` of vehicle time: the
+companion holds where it is on IMU dead reckoning and publishes a ``failsafe`` event, and after
+``camera_descend_s`` more descends straight down (if that column is clear) and disarms on the
+floor (docs/faults.md). The vehicle's own offboard-loss failsafe covers a dead companion.
 """
 from __future__ import annotations
 
 import enum
 import json
+import math
 import threading
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +34,7 @@ from numpy.typing import NDArray
 
 from companion.controller import ControllerConfig, ControlStep, LqgObstacleController
 from companion.ekf import EKF
+from companion.lqg import GuidingPath, select_target
 from companion.link import (
     CameraMeasurement, ImuMeasurement, LinkConfig, LinkTimeout, StatusText, VehicleLink, VehicleStatus,
 )
@@ -47,7 +52,7 @@ class Phase(enum.Enum):
     STARTING = "starting"  # streaming setpoints before OFFBOARD + arm
     FLYING = "flying"
     AT_GOAL = "at_goal"  # hovering at the goal
-    HOLDING = "holding"  # camera lost: holding position on IMU dead reckoning
+    HOLDING = "holding"  # camera lost: holding position on IMU dead reckoning, then descending
     LANDED = "landed"  # the vehicle left OFFBOARD or disarmed (its failsafe); waits for a mission
 
 
@@ -58,7 +63,10 @@ class CompanionConfig:
     vehicle_id: int = 1
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     connect_timeout_s: float = 10.0
-    camera_timeout_s: float = 1.0
+    camera_timeout_s: float = 1.0  # vehicle time without a camera frame before HOLDING (+ a failsafe event)
+    camera_descend_s: float = 3.0  # vehicle time HOLDING without the camera before descending to the floor
+    descent_mps: float = 0.3
+    camera_grace_s: float = 0.015  # wall time a frame's camera message may trail its IMU before dead reckoning
     telemetry_hz: float = 10.0
     start_frames: int = 10  # setpoint frames streamed before asking for OFFBOARD
     ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
@@ -121,6 +129,13 @@ class Companion:
         self._backlog: list = []  # received while finishing a cycle, processed next
         self._last_send_wall = 0.0
         self._next_telemetry = 0.0
+        self._last_imu_ms: int | None = None  # vehicle time of the newest IMU sample (rounded up, as frames)
+        self._last_imu_wall = 0.0
+        self._hold: tuple[Array, float] | None = None  # (position, vehicle time) where HOLDING began
+        self._disarm_tried_s = -math.inf
+        self._descent: Array | None = None  # the descent's guiding path (camera lost)
+        self._fallback_safe: Array | None = None  # the last safe target on a fallback path
+        self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
     def _accept(self, mission: Mission) -> None:
@@ -160,7 +175,7 @@ class Companion:
                                    max(self.cfg.ekf_noise_scale, EKF_MIN_NOISE_SCALE), time_s=cam.time_s,
                                    altitude_m=streams.imu.altitude_m)
         self._last_camera_wall = time.monotonic()
-        self._last_frame_ms = cam.time_boot_ms
+        self._last_frame_ms, self._last_camera_s = cam.time_boot_ms, cam.time_s
         try:
             while not stop.is_set():
                 self._iterate()
@@ -172,14 +187,18 @@ class Companion:
 
     def _iterate(self) -> None:
         newest: CameraMeasurement | None = None
-        items, self._backlog = self._backlog + self.link.poll(0.0 if self._backlog else 0.05), []
+        items, self._backlog = self._backlog + self.link.poll(0.0 if self._backlog else self._poll_timeout_s()), []
         ekf_start = time.perf_counter()
         for item in items:
             if isinstance(item, (ImuMeasurement, CameraMeasurement)):
                 self.ekf.process(item.time_s, *item.observation(), self._u)
                 if isinstance(item, CameraMeasurement):
+                    if -(-item.time_usec // 1000) <= self._answered_ms:
+                        continue  # its frame was already answered by dead reckoning (the camera came late)
                     self.stats.skipped_frames += newest is not None
                     newest = item
+                else:
+                    self._last_imu_ms, self._last_imu_wall = -(-item.time_usec // 1000), time.monotonic()
             elif isinstance(item, VehicleStatus):
                 self._on_status(item)
             elif isinstance(item, StatusText):
@@ -189,31 +208,143 @@ class Companion:
         now = time.monotonic()
         if newest is not None:
             self._last_camera_wall, self._last_frame_ms = now, newest.time_boot_ms
+            self._last_camera_s = newest.time_s
             if self.phase == Phase.HOLDING:
-                self.phase = Phase.FLYING
+                self.phase, self._hold, self._descent = Phase.FLYING, None, None
+                self.telemetry.event("camera_restored", mission_id=self.log.mission_id, vehicle_time_s=newest.time_s)
             self._cycle(newest.time_boot_ms, ekf_ms)
         elif self.phase == Phase.STARTING and self._last_frame_ms is not None and (
                 self._answered_ms < self._last_frame_ms or now - self._last_send_wall > 0.5):
             # A lock-step vehicle holds time until a setpoint answers its current frame.
             self._cycle(self._last_frame_ms, ekf_ms)
-        elif now - self._last_camera_wall > self.cfg.camera_timeout_s and self.phase in (Phase.FLYING, Phase.AT_GOAL):
-            self.phase = Phase.HOLDING
-            self.log.failsafes += 1
-            self.telemetry.event("failsafe", reason="camera lost", after_s=round(now - self._last_camera_wall, 2))
-        if self.phase == Phase.HOLDING and newest is None and now - self._last_camera_wall > self.cfg.camera_timeout_s:
-            self._cycle(int(self.ekf.time_s * 1000) + 1, ekf_ms)
+        elif self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING) and self._camera_overdue(now):
+            self._dead_reckoning_cycle(ekf_ms)
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.cfg.telemetry_hz
             self._publish_state()
 
-    def _cycle(self, time_boot_ms: int, ekf_ms: float) -> None:
-        """One control cycle answering the frame at ``time_boot_ms``."""
+    # ----- camera loss (docs/faults.md) -----------------------------------------------------
+    def _poll_timeout_s(self) -> float:
+        """Wait for messages, but wake when a frame's camera message is overdue."""
+        if self._last_imu_ms is None or self._last_imu_ms <= self._answered_ms:
+            return 0.05
+        return min(0.05, max(self._last_imu_wall + self.cfg.camera_grace_s - time.monotonic(), 0.0))
+
+    def _camera_overdue(self, now: float) -> bool:
+        """An IMU sample a whole frame newer than the last camera frame, unanswered, and its
+        frame's camera message has not followed within the grace: that frame has no camera."""
+        imu_ms, frame_ms = self._last_imu_ms, self._last_frame_ms
+        return (imu_ms is not None and frame_ms is not None and imu_ms > self._answered_ms
+                and imu_ms - frame_ms >= 1e3 * FRAME_PERIOD_S - 1 and now - self._last_imu_wall >= self.cfg.camera_grace_s)
+
+    def _dead_reckoning_cycle(self, ekf_ms: float) -> None:
+        """Answer the newest IMU sample with the EKF coasting on the IMU (its P grows, and so does
+        the LQG-Obstacle); HOLDING once the camera has been gone for ``camera_timeout_s``."""
+        gap_s = self.ekf.time_s - self._last_camera_s
+        if self.phase != Phase.HOLDING and gap_s > self.cfg.camera_timeout_s:
+            self.phase, self._hold, self._descent = Phase.HOLDING, (self.ekf.x[quad.P].copy(), self.ekf.time_s), None
+            self._fallback_safe = None
+            self.log.failsafes += 1
+            self.telemetry.event("failsafe", reason="camera lost", after_s=round(gap_s, 3),
+                                 action="hold, then descend", position_m=self.ekf.x[quad.P])
+        self._cycle(self._last_imu_ms, ekf_ms, dead_reckoning=True)
+
+    def _hold_input(self, controller: LqgObstacleController) -> Array:
+        """The camera is lost: fly a fallback guiding path with the same LQG-Obstacle selector,
+        so the growing covariance P keeps the targets safe (or the vehicle holds).
+
+        First the path flown so far, ending where the camera was lost (the vehicle stops there);
+        after ``camera_descend_s`` more, from there back along the flown path to the nearest point
+        whose column down to the floor is clear of the grown obstacles (with a margin), then down
+        to the floor; the target moves at most ``descent_mps`` ahead of the estimate's progress.
+        On the floor, disarm.
+        """
+        x = self.ekf.x
+        if self._hold is None:
+            self._hold = (x[quad.P].copy(), self.ekf.time_s)
+        point, since_s = self._hold
+        guide = controller.guide
+        s_hold = guide.project(point)
+        if self._descent is None and self.ekf.time_s - since_s > self.cfg.camera_descend_s:
+            self._descent = self._descent_path(controller, s_hold)
+            self.telemetry.event("failsafe", reason="camera lost", action="descend", position_m=x[quad.P],
+                                 from_m=self._descent[-2])
+        if self._descent is None:
+            vertices = np.vstack([guide.vertices[:1], guide.vertices[1:][guide.offsets + guide.lengths < s_hold],
+                                  guide.point_at(s_hold)[None]])
+            lookahead_m = math.inf
+        else:
+            vertices, lookahead_m = self._descent, self.cfg.descent_mps
+        if self._descent is not None and x[quad.P][2] < 0.05 and abs(float(x[quad.V][2])) < 0.2:
+            # on the floor (the altimeter sees it): motors to idle, as a land detector does, then disarm
+            if self.ekf.time_s - self._disarm_tried_s > 0.3:
+                self._disarm_tried_s = self.ekf.time_s
+                self._try_disarm()
+            return np.zeros(quad.N_INPUT)
+        target = self._fallback_target(controller, vertices, lookahead_m)
+        model, x_bar = controller.lqg.model_for(x)
+        return controller.lqg.control(model, controller.lqg.deviation(x, x_bar), target)
+
+    def _fallback_target(self, controller: LqgObstacleController, vertices: Array, lookahead_m: float) -> Array:
+        """The furthest safe target along ``vertices`` (at most ``lookahead_m`` past the estimate's
+        progress), else the last safe one, else where the estimate is."""
+        x, P, cfg = self.ekf.x, self.ekf.P, controller.cfg
+        path = GuidingPath.of(vertices, 3)
+        end = path.project(x[quad.P]) + lookahead_m
+        if end < path.length:
+            vertices = np.vstack([path.vertices[:1], path.vertices[1:][path.offsets + path.lengths < end],
+                                  path.point_at(end)[None]])
+        model, x_bar = controller.lqg.model_for(x)
+        sel = select_target(model, controller.lqg.deviation(x, x_bar), vertices, controller.obstacles,
+                            controller.mission.p_bar, cfg.horizon_s, cfg.constraint, dt=cfg.prediction_dt_s, P0=P)
+        if sel.safe:
+            self._fallback_safe = np.asarray(sel.target, dtype=float)
+        elif self._fallback_safe is None:
+            self._fallback_safe = x[quad.P].copy()
+        return self._fallback_safe
+
+    def _descent_path(self, controller: LqgObstacleController, s_hold: float) -> Array:
+        """From the hold point back along the flown path to the nearest clear column, then down."""
+        guide = controller.guide
+        s_clear = 0.0
+        for s_back in np.arange(s_hold, -1e-9, -0.05):
+            if self._column_clear(controller, guide.point_at(s_back)):
+                s_clear = float(s_back)
+                break
+        back = [guide.point_at(s_hold)]
+        back += [v for v, off in zip(guide.vertices[1:][::-1], (guide.offsets + guide.lengths)[::-1])
+                 if s_clear < off < s_hold]
+        top = guide.point_at(s_clear)
+        return np.vstack([*back, top, [top[0], top[1], 0.0]])
+
+    @staticmethod
+    def _column_clear(controller: LqgObstacleController, point: Array, margin_m: float = 0.2) -> bool:
+        zs = np.arange(point[2], -1e-9, -0.05)
+        return all(controller.clearance_m(np.array([point[0], point[1], z])) > margin_m for z in zs
+                   if z > controller.mission.world.robot_radius_m)
+
+    def _try_disarm(self) -> None:
+        try:
+            ack = self.link.disarm()
+        except LinkTimeout:
+            return
+        if ack.accepted:
+            self.phase, self._hold, self._descent = Phase.LANDED, None, None
+            self.telemetry.event("failsafe", reason="camera lost", action="landed and disarmed",
+                                 mission_id=self.log.mission_id)
+
+    def _cycle(self, time_boot_ms: int, ekf_ms: float, dead_reckoning: bool = False) -> None:
+        """One control cycle answering the frame at ``time_boot_ms`` (dead reckoning: a frame
+        without a camera message, answered at its newest IMU sample)."""
         controller = self._controller
         if controller is None or self.phase in (Phase.IDLE, Phase.LANDED):
             return
         start = time.perf_counter()
         if self.phase == Phase.STARTING:
             u = self._start_sequence(time_boot_ms)
+        elif self.phase == Phase.HOLDING:
+            u = self._hold_input(controller)
+            self._last_step = None
         else:
             step = controller.step(self.ekf.x, self.ekf.P, self.ekf.time_s)
             self._last_step = step
@@ -227,6 +358,8 @@ class Companion:
         self.stats.add(ekf_ms, cycle_ms)
         self._backlog = self.link.poll(0.0)
         if any(isinstance(item, CameraMeasurement) for item in self._backlog):
+            if dead_reckoning:
+                return  # the camera came after all: answer its frame instead
             self.stats.overruns += 1  # a newer frame is already here: this setpoint is stale, drop it
             return
         self.link.send_input(u, time_boot_ms, self.params.max_thrust_n)
@@ -251,6 +384,8 @@ class Companion:
                 self._frames_streamed = 0
                 return idle
         self.phase = Phase.FLYING
+        if self.status is not None:  # both ACKs accepted: known before the next 1 Hz HEARTBEAT says so
+            self.status = replace(self.status, armed=True, mode="OFFBOARD")
         self.log.armed_time_s = self.ekf.time_s
         self.telemetry.event("armed", mission_id=self.log.mission_id)
         return idle
