@@ -8,6 +8,7 @@ from contextlib import closing
 
 import numpy as np
 import pytest
+from waiting import wait_until
 
 from mission.examples import example_mission
 from mission.schema import MAX_PAYLOAD_BYTES, Mission
@@ -63,14 +64,6 @@ def client(endpoint):
     yield s
     s.close()
 
-
-def wait_for(predicate, timeout_s: float = 3.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_upload_is_accepted_and_becomes_current(companion, client):
@@ -135,7 +128,7 @@ def test_events_and_telemetry(companion, client):
     upload_mission(client, 1, b"{}", 3.0)
     companion.publisher.state({"mode": "OFFBOARD", "position_m": np.array([1.0, 2.0, 0.5]),
                                "clearance_m": math.inf, "cycle_ms": np.float32(12.5)})
-    assert wait_for(lambda: len(events) == 2 and states)
+    assert wait_until(lambda: len(events) == 2 and states)
     assert events[0]["event"] == "mission_accepted" and events[0]["name"] == "3-window"
     assert events[1]["event"] == "mission_rejected" and events[1]["problems"][0].startswith("version: missing")
     assert all(e["schema"] == 1 and isinstance(e["time"], float) for e in events)

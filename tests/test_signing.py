@@ -16,6 +16,7 @@ from typing import Iterator
 
 import numpy as np
 import pytest
+from waiting import wait_until
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import cli
@@ -153,14 +154,6 @@ class Intruder:
     def close(self) -> None:
         self.sock.close()
 
-
-def wait_until(predicate, timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def climb(link: VehicleLink, seconds: float) -> None:
