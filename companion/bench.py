@@ -157,7 +157,6 @@ def _bruteforce_frames(n: int) -> set[int]:
 def replay_quadrotor(rec: Recording, repeat: int) -> Timings:
     from companion.controller import LqgObstacleController
     from companion.ekf import EKF
-    from companion.lqg import select_target
     from companion.models import quadrotor as quad
     from mission.examples import load_example
 

@@ -107,8 +107,8 @@ def _print_summary(s: dict[str, Any]) -> None:
 
 
 def run_sweep(args: argparse.Namespace) -> int:
-    from companion.fly import FlyConfig, fly
-    from companion.sweep import sweep_figure
+    from companion.fly import FlyConfig, fly, resolve_mission
+    from companion.plots import sweep_figure
 
     runs = []
     for noise in args.noise_scales:
@@ -117,7 +117,7 @@ def run_sweep(args: argparse.Namespace) -> int:
         summary = fly(args.mission, cfg)
         runs.append(summary)
         print(json.dumps(summary), flush=True)
-    path = sweep_figure(runs, Path(args.out))
+    path = sweep_figure(resolve_mission(args.mission)[0], runs, Path(args.out))
     print(f"figure: {path}", file=sys.stderr)
     return 0 if all(r["collisions"] == 0 for r in runs) else 1
 

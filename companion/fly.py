@@ -17,12 +17,13 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.plots import flight_figures
 from companion.signing import load_key_file
 from mission.examples import example_names, example_mission
 from mission.schema import Mission, MissionError, load_mission, parse_mission
@@ -42,6 +43,8 @@ class FlyConfig:
     constraint: str = "halfspace"
     quiet: bool = False
     signing_key: Path | None = None  # key file: the simulator and the companion sign and verify MAVLink 2
+    sim_args: tuple[str, ...] = ()  # extra `lqgo sim` options (fault tests: --loss-timeout, ...)
+    companion_args: tuple[str, ...] = ()  # extra `lqgo companion` options (--camera-timeout, ...)
 
 
 @dataclass
@@ -180,7 +183,11 @@ class FlightHarness:
     """The simulator and the companion as separate processes, plus a Zenoh client and a truth
     recorder: what ``lqgo fly`` drives, and what the end-to-end tests drive step by step."""
 
-    def __init__(self, mission: Mission, data: dict[str, Any], cfg: FlyConfig):
+    def __init__(self, mission: Mission, data: dict[str, Any], cfg: FlyConfig,
+                 vehicle_proxy: Callable[[tuple[str, int]], int] | None = None):
+        """``vehicle_proxy(vehicle_address) -> port``: the companion connects to that loopback port
+        instead of the vehicle's (a fault-injecting relay in the tests)."""
+        self.vehicle_proxy = vehicle_proxy
         self.mission, self.cfg = mission, cfg
         self.noise = float(data["noise_scale"])
         self.data = data
@@ -203,10 +210,16 @@ class FlightHarness:
         if cfg.signing_key is not None:
             sim_cmd += ["--signing-key", str(cfg.signing_key)]
             comp_cmd += ["--signing-key", str(cfg.signing_key)]
-        self.sim = _start(sim_cmd, run_dir / "sim.log")
+        comp_cmd += list(cfg.companion_args)
+        self.sim = _start(sim_cmd + list(cfg.sim_args), run_dir / "sim.log")
+        self.vehicle_port = udp
+        if self.vehicle_proxy is not None:
+            comp_cmd[comp_cmd.index("--vehicle-port") + 1] = str(self.vehicle_proxy(("127.0.0.1", udp)))
+        self._companion_cmd = comp_cmd
         self.truth = TruthRecorder(("127.0.0.1", udp))
         self.truth.start()
         self.companion = _start(comp_cmd, run_dir / "companion.log")
+        self.companions = [self.companion]
         self.session = open_session(ZenohSettings.client(self.endpoint))
         self._subs = [subscribe_telemetry(self.session, mission.vehicle, self.progress.on_state),
                       subscribe_events(self.session, mission.vehicle, self.progress.on_event)]
@@ -222,6 +235,15 @@ class FlightHarness:
             except TimeoutError as exc:
                 if self.companion.poll() is not None or time.monotonic() > deadline:
                     return {"accepted": False, "problems": [f"no companion answered: {exc}"]}
+
+    def restart_companion(self) -> subprocess.Popen:
+        """Start another companion process against the same vehicle (after the last one died)."""
+        n = len(self.companions)
+        cmd = [a.replace("companion-summary.json", f"companion-summary-{n}.json").replace("flight.tlog", f"flight-{n}.tlog")
+               for a in self._companion_cmd]
+        self.companion = _start(cmd, self.run_dir / f"companion-{n}.log")
+        self.companions.append(self.companion)
+        return self.companion
 
     def alive(self) -> bool:
         return self.companion.poll() is None and self.sim.poll() is None and not self.progress.landed.is_set()
@@ -255,7 +277,8 @@ class FlightHarness:
         self.truth.write_csv(self.run_dir / "truth.csv")
         s["truth_csv"] = str(self.run_dir / "truth.csv")
         if self.truth.positions_m:
-            s["figures"] = [str(p) for p in flight_figures(self.mission, self.truth, self.run_dir)]
+            s["figures"] = [str(p) for p in flight_figures(self.mission, self.truth.times_s, self.truth.positions_m,
+                                                           self.run_dir)]
         (self.run_dir / "summary.json").write_text(json.dumps(s, indent=2))
         return s
 
@@ -311,45 +334,3 @@ def _truth_distance_at_goal(h: FlightHarness) -> float | None:
     t_goal = float(event.get("vehicle_time_s") or 0.0)
     k = int(np.argmin(np.abs(np.array(h.truth.times_s) - t_goal)))
     return round(float(np.linalg.norm(np.array(h.truth.positions_m[k]) - h.mission.goal)), 3)
-
-
-def flight_figures(mission: Mission, truth: TruthRecorder, out: Path) -> list[Path]:
-    """Top view with walls and path (Figs. 1, 7) and x/y/z over time (Fig. 8a)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from companion.planar_demo import _draw_obstacles, _save
-
-    P = np.array(truth.positions_m)
-    t = np.array(truth.times_s)
-    top, ax = plt.subplots(figsize=(9, 5))
-    _draw_obstacles(ax, [_flat(o) for o in mission.world.obstacles], facecolor="#777777", edgecolor="k", alpha=0.6)
-    ax.plot(*mission.path[:, :2].T, "r-", lw=1, label="guiding path")
-    ax.plot(*P[:, :2].T, "b-", lw=1.5, label="true trace")
-    step = max(1, int(round(len(t) / max(t[-1] - t[0], 1e-9) / 4)))  # 4 Hz markers, as Fig. 1
-    ax.plot(*P[::step, :2].T, "bo", ms=3)
-    lo, hi = mission.world.bounds_lo, mission.world.bounds_hi
-    ax.set(aspect="equal", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), xlabel="x east (m)", ylabel="y north (m)",
-           title=f"{mission.name}: top view (walls grey; markers at 4 Hz)")
-    ax.legend(loc="upper right", fontsize=8)
-    paths = [_save(top, out / "top_view.png")]
-    fig, ax = plt.subplots(figsize=(9, 4))
-    for k, label in enumerate(("x", "y", "z")):
-        ax.plot(t - t[0], P[:, k], label=label)
-    ax.set(xlabel="time (s)", ylabel="position (m)", title=f"{mission.name}: position over time (Fig. 8a)")
-    ax.legend()
-    paths.append(_save(fig, out / "xyz_over_time.png"))
-    plt.close("all")
-    return paths
-
-
-def _flat(o):
-    """The top-view footprint of a 3-D obstacle (2-D Box/Sphere)."""
-    from companion.geometry import Box, Sphere
-
-    if isinstance(o, Sphere):
-        return Sphere(o.center[:2], o.radius)
-    R = None if o.rotation is None else np.asarray(o.rotation)[:2, :2]
-    return Box(o.lo[:2], o.hi[:2], R)

@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.geometry import Box, Obstacle, ObstacleUnion, Sphere
+from companion.geometry import Obstacle, ObstacleUnion, Sphere
+from companion.plots import draw_obstacles, pyplot, save
 from companion.lqg import ChanceInputs, kappa, select_target, time_grid
 from companion.models.planar import planar_model
 from companion.montecarlo import MonteCarloConfig, MonteCarloResult, run_trials
@@ -66,46 +67,25 @@ def obstacle_mask(x_hat: Array, obstacles: list[Obstacle], p_bar: float, constra
     return inputs.blocked_points(np.column_stack([gx.ravel(), gy.ravel()])).reshape(gx.shape)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _draw_obstacles(ax, obstacles: list[Obstacle], **style) -> None:
-    import matplotlib.patches as mpatches
-
-    for o in obstacles:
-        if isinstance(o, Sphere):
-            ax.add_patch(mpatches.Circle(o.center, o.radius, fill=False, **style))
-        elif isinstance(o, Box):
-            corners = np.array([[o.lo[0], o.lo[1]], [o.hi[0], o.lo[1]], [o.hi[0], o.hi[1]], [o.lo[0], o.hi[1]]])
-            corners = (corners - o.center) @ o.R.T + o.center
-            ax.add_patch(mpatches.Polygon(corners, closed=True, **style))
-
-
 def figure_lqr_obstacle(out: Path) -> Path:
     """Fig. 2: the LQR-Obstacle (p_bar = 1) of one disc for the state FIG4_STATE."""
-    plt = _plt()
+    plt = pyplot()
     xs, ys = np.linspace(-2, 6, 260), np.linspace(-3, 5, 260)
     mask = obstacle_mask(FIG4_STATE, [FIG4_DISC], 1.0, "ellipsoid", xs, ys)
     fig, ax = plt.subplots(figsize=(5.5, 5))
     ax.contourf(xs, ys, mask, levels=[0.5, 1.5], colors=["#f4a6a6"])
     ax.contour(xs, ys, mask, levels=[0.5], colors=["#b22222"])
-    _draw_obstacles(ax, [FIG4_DISC], linestyle="--", edgecolor="k")
+    draw_obstacles(ax, [FIG4_DISC], linestyle="--", edgecolor="k")
     ax.plot(*FIG4_STATE[:2], "ko")
     ax.annotate("", FIG4_STATE[:2] + FIG4_STATE[2:], FIG4_STATE[:2], arrowprops=dict(arrowstyle="->"))
     ax.set(aspect="equal", xlabel="target c_x (m)", ylabel="target c_y (m)",
            title="Fig. 2: LQR-Obstacle (shaded) of a disc (dashed)\nrobot at the dot, velocity arrow")
-    return _save(fig, out / "fig2_lqr_obstacle.png")
+    return save(fig, out / "fig2_lqr_obstacle.png")
 
 
 def figure_lqg_obstacle(out: Path) -> Path:
     """Fig. 4: the LQG-Obstacle for several p_bar, both chance constraints side by side."""
-    plt = _plt()
+    plt = pyplot()
     xs, ys = np.linspace(-2, 6, 220), np.linspace(-3, 5, 220)
     fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharey=True)
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(P_BARS)))
@@ -114,18 +94,18 @@ def figure_lqg_obstacle(out: Path) -> Path:
             mask = obstacle_mask(FIG4_STATE, [FIG4_DISC], p, constraint, xs, ys)
             ax.contour(xs, ys, mask, levels=[0.5], colors=[color])
             ax.plot([], [], color=color, label=f"p_bar = {p:g}")
-        _draw_obstacles(ax, [FIG4_DISC], linestyle="--", edgecolor="k")
+        draw_obstacles(ax, [FIG4_DISC], linestyle="--", edgecolor="k")
         ax.plot(*FIG4_STATE[:2], "ko")
         ax.set(aspect="equal", xlabel="target c_x (m)", title=f"{constraint} constraint")
         ax.legend(loc="lower right", fontsize=8)
     axes[0].set_ylabel("target c_y (m)")
     fig.suptitle("Fig. 4: LQG-Obstacle boundaries (M = N = 0.01 I); p_bar = 1 is the LQR-Obstacle")
-    return _save(fig, out / "fig4_lqg_obstacle.png")
+    return save(fig, out / "fig4_lqg_obstacle.png")
 
 
 def figure_corridor_lqr(scn: PlanarScenario, trace: FlightTrace, out: Path) -> Path:
     """Fig. 3: the LQR-Obstacle along a noise-free flight through the L-Corridor."""
-    plt = _plt()
+    plt = pyplot()
     lo, hi = _extent(scn)
     xs, ys = np.linspace(lo[0], hi[0], 200), np.linspace(lo[1], hi[1], 200)
     picks = np.linspace(0, len(trace.times_s) - 1, 4).astype(int)
@@ -133,20 +113,20 @@ def figure_corridor_lqr(scn: PlanarScenario, trace: FlightTrace, out: Path) -> P
     for ax, i in zip(axes, picks):
         mask = obstacle_mask(trace.x_hat[i], scn.obstacles, 1.0, "ellipsoid", xs, ys)
         ax.contourf(xs, ys, mask, levels=[0.5, 1.5], colors=["#f4a6a6"])
-        _draw_obstacles(ax, scn.walls, facecolor="#555555")
+        draw_obstacles(ax, scn.walls, facecolor="#555555")
         ax.plot(*scn.path.T, "k--", lw=1)
         ax.plot(*trace.x[: i + 1, :2].T, "b-", lw=1.5)
         ax.plot(*trace.x[i, :2], "bo")
         ax.plot(*trace.targets[i], "r*", ms=12)
         ax.set(aspect="equal", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), title=f"t = {trace.times_s[i]:.1f} s")
     fig.suptitle("Fig. 3: LQR-Obstacle (shaded) at four moments; red star = target furthest along the path")
-    return _save(fig, out / "fig3_lcorridor_lqr.png")
+    return save(fig, out / "fig3_lcorridor_lqr.png")
 
 
 def figure_corridor_lqg(scn: PlanarScenario, ml: dict[float, FlightTrace], noisy: list[FlightTrace],
                         out: Path) -> Path:
     """Fig. 5: (a) maximum-likelihood traces per p_bar, (b) five noisy executions."""
-    plt = _plt()
+    plt = pyplot()
     lo, hi = _extent(scn)
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 5.4))
     colors = plt.cm.viridis(np.linspace(0, 0.9, len(ml)))
@@ -155,17 +135,17 @@ def figure_corridor_lqg(scn: PlanarScenario, ml: dict[float, FlightTrace], noisy
     for k, tr in enumerate(noisy):
         b.plot(*tr.x[:, :2].T, lw=1, label=f"seed {k}" + ("" if tr.goal_reached else " (held)"))
     for ax, title in ((a, "(a) maximum-likelihood traces"), (b, f"(b) five noisy executions, p_bar = {scn.p_bar:g}")):
-        _draw_obstacles(ax, scn.walls, facecolor="#555555")
+        draw_obstacles(ax, scn.walls, facecolor="#555555")
         ax.plot(*scn.path.T, "k--", lw=1)
         ax.set(aspect="equal", xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), title=title, xlabel="x (m)", ylabel="y (m)")
         ax.legend(fontsize=7, loc="upper left")
     fig.suptitle("Fig. 5: LQG-Obstacle navigation through the L-Corridor (M = N = 0.01 I)")
-    return _save(fig, out / "fig5_lcorridor_lqg.png")
+    return save(fig, out / "fig5_lcorridor_lqg.png")
 
 
 def figure_montecarlo(results: list[MonteCarloResult], out: Path) -> Path:
     """Fig. 6: per-time and cumulative collision probability of the Monte-Carlo trials."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 4.4))
     for r, color in zip(results, ("tab:blue", "tab:green")):
         ax.plot(r.times_s, r.collision_prob_per_time, color=color,
@@ -176,20 +156,12 @@ def figure_montecarlo(results: list[MonteCarloResult], out: Path) -> Path:
            title=f"Fig. 6: {results[0].trials:,} noisy trials towards one target\non the boundary of the initial LQG-Obstacle")
     ax.legend(fontsize=8)
     name = "fig6_montecarlo.png" if len(results) > 1 else f"fig6_montecarlo_{results[0].constraint}.png"
-    return _save(fig, out / name)
+    return save(fig, out / name)
 
 
 def _extent(scn: PlanarScenario) -> tuple[Array, Array]:
     bounds = [o.bounds() for o in scn.walls]
     return np.min([b[0] for b in bounds], axis=0), np.max([b[1] for b in bounds], axis=0)
-
-
-def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    fig.clf()
-    return path
 
 
 def fig6_target(p_bar: float, constraint: str) -> Array:

@@ -58,7 +58,7 @@ def fly(model: LinearGaussianModel, x0: Array, path: Array, obstacles: list[Obst
     dt = cfg.control_dt_s
     Ad, Bd, Qd = van_loan(model.A, model.B, model.M, dt)
     Rz = model.N / dt
-    n, z_dim = model.n, model.H.shape[0]
+    n = model.n
     union = ObstacleUnion.of(obstacles, dim=model.c)
     goal = GuidingPath.of(path, model.c).vertices[-1]
     x, x_hat = np.array(x0, dtype=float), np.array(x0, dtype=float)

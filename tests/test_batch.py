@@ -2,7 +2,6 @@
 import json
 
 import numpy as np
-import pytest
 
 from companion.batch import BatchFlightConfig, fly_in_process
 from companion.cli import main
