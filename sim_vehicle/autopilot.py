@@ -89,20 +89,28 @@ class RateSetpoint:
 
 @dataclass(frozen=True)
 class LandController:
-    """The failsafe descent: level the vehicle, descend at ``descent_rate_mps``, keep the heading.
+    """The failsafe descent: brake to a stop, descend at ``descent_rate_mps``, keep the heading.
 
-    Rates w* = k_level (e3 x up_b) with up_b = exp([r])^T e3 (world up seen in the body), so the
-    body z axis turns toward world up; thrust phi* solves the vertical row of the paper's v' for
-    the commanded climb acceleration k_vz (v_z* - v_z).
+    As PX4's land mode, it stops the horizontal motion rather than coast: the commanded
+    acceleration a* = (-k_vh v_xy, k_vz (v_z* - v_z)), its horizontal part limited to
+    ``max_brake_mps2``, sets the wanted thrust direction n* = (a* + g e3) / |a* + g e3|. Rates
+    w* = k_level (e3 x n*_b), n*_b = exp([r])^T n* (n* seen in the body), turn the body z axis
+    onto n* (level once stopped); thrust phi* solves the vertical row of the paper's v' for the
+    commanded climb acceleration.
     """
 
     descent_rate_mps: float = 0.5
     k_level_per_s: float = 4.0
     k_vz_per_s: float = 2.0
+    k_vh_per_s: float = 1.5
+    max_brake_mps2: float = 3.0
 
     def __call__(self, x: Array, prm: QuadrotorParams) -> Array:
         Rm = quad.rotation(x[quad.R])
-        up_b = Rm[2, :]  # = Rm.T @ e3
+        brake = -self.k_vh_per_s * x[3:5]
+        brake *= min(1.0, self.max_brake_mps2 / max(float(np.linalg.norm(brake)), 1e-9))
+        wanted = np.array([brake[0], brake[1], prm.gravity_mps2])
+        up_b = Rm.T @ (wanted / np.linalg.norm(wanted))
         rates = self.k_level_per_s * np.array([-up_b[1], up_b[0], 0.0])
         rates = np.clip(rates, -prm.max_rate_radps, prm.max_rate_radps)
         v_z = x[5]
