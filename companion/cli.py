@@ -25,6 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "companion.batch",         # lqgo batch
     "companion.bench",         # lqgo bench
     "companion.signing_cli",   # lqgo keygen
+    "companion.soak",          # lqgo soak
 )
 
 

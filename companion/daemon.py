@@ -24,7 +24,6 @@ import json
 import math
 import threading
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,7 @@ from mission.zenoh_io import MissionServer, TelemetryPublisher, ZenohSettings, o
 
 Array = NDArray[np.float64]
 FRAME_PERIOD_S = 1.0 / 30.0
+_EDGES_MS = np.geomspace(1e-3, 1e4, 1401)  # cycle-time histogram bin edges (ms)
 EKF_MIN_NOISE_SCALE = 0.1  # the filter keeps some assumed noise even when planning for none
 
 
@@ -75,19 +75,34 @@ class CompanionConfig:
 
 @dataclass
 class CycleStats:
-    """Timing of the control cycles (ms) and the deadline counters."""
+    """Timing of the control cycles (ms) and the deadline counters, in constant memory and time:
+    whole-run percentiles come from log-spaced histograms (bins 1.2 % wide), so a long flight
+    neither grows the daemon nor slows its statistics (docs/faults.md, soak)."""
 
-    durations_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))
-    ekf_ms: deque = field(default_factory=lambda: deque(maxlen=100_000))
     overruns: int = 0  # cycles longer than one frame (their setpoint was not sent)
     skipped_frames: int = 0  # camera frames superseded by a newer one before they were acted on
+    count: int = 0
+    last_ms: float | None = None
+    max_ms: float = float("nan")
+    _cycle_hist: np.ndarray = field(default_factory=lambda: np.zeros(len(_EDGES_MS) + 1, dtype=np.int64))
+    _ekf_hist: np.ndarray = field(default_factory=lambda: np.zeros(len(_EDGES_MS) + 1, dtype=np.int64))
 
     def add(self, ekf_ms: float, cycle_ms: float) -> None:
-        self.ekf_ms.append(ekf_ms)
-        self.durations_ms.append(cycle_ms)
+        self.count += 1
+        self.last_ms = cycle_ms
+        self.max_ms = cycle_ms if self.count == 1 else max(self.max_ms, cycle_ms)
+        self._cycle_hist[np.searchsorted(_EDGES_MS, cycle_ms)] += 1
+        self._ekf_hist[np.searchsorted(_EDGES_MS, ekf_ms)] += 1
 
-    def percentile(self, q: float) -> float:
-        return float(np.percentile(self.durations_ms, q)) if self.durations_ms else float("nan")
+    def percentile(self, q: float, of_ekf: bool = False) -> float:
+        """The q-th percentile of the cycle (or EKF) times so far: its bin's geometric centre."""
+        if not self.count:
+            return float("nan")
+        hist = self._ekf_hist if of_ekf else self._cycle_hist
+        k = int(np.searchsorted(np.cumsum(hist), q / 100.0 * self.count))
+        value = float(_EDGES_MS[0] if k == 0 else _EDGES_MS[-1] if k >= len(_EDGES_MS) else
+                      np.sqrt(_EDGES_MS[k - 1] * _EDGES_MS[k]))
+        return value if of_ekf else min(value, self.max_ms)
 
 
 @dataclass
@@ -135,6 +150,7 @@ class Companion:
         self._disarm_tried_s = -math.inf
         self._descent: Array | None = None  # the descent's guiding path (camera lost)
         self._fallback_safe: Array | None = None  # the last safe target on a fallback path
+        self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
@@ -217,7 +233,7 @@ class Companion:
                 self._answered_ms < self._last_frame_ms or now - self._last_send_wall > 0.5):
             # A lock-step vehicle holds time until a setpoint answers its current frame.
             self._cycle(self._last_frame_ms, ekf_ms)
-        elif self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING) and self._camera_overdue(now):
+        elif self._camera_overdue(now):
             self._dead_reckoning_cycle(ekf_ms)
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.cfg.telemetry_hz
@@ -226,16 +242,19 @@ class Companion:
     # ----- camera loss (docs/faults.md) -----------------------------------------------------
     def _poll_timeout_s(self) -> float:
         """Wait for messages, but wake when a frame's camera message is overdue."""
-        if self._last_imu_ms is None or self._last_imu_ms <= self._answered_ms:
+        if not self._camera_less_frame():
             return 0.05
         return min(0.05, max(self._last_imu_wall + self.cfg.camera_grace_s - time.monotonic(), 0.0))
 
-    def _camera_overdue(self, now: float) -> bool:
-        """An IMU sample a whole frame newer than the last camera frame, unanswered, and its
-        frame's camera message has not followed within the grace: that frame has no camera."""
+    def _camera_less_frame(self) -> bool:
+        """Flying, and an unanswered IMU sample a whole frame newer than the last camera frame."""
         imu_ms, frame_ms = self._last_imu_ms, self._last_frame_ms
-        return (imu_ms is not None and frame_ms is not None and imu_ms > self._answered_ms
-                and imu_ms - frame_ms >= 1e3 * FRAME_PERIOD_S - 1 and now - self._last_imu_wall >= self.cfg.camera_grace_s)
+        return (self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING) and imu_ms is not None
+                and frame_ms is not None and imu_ms > self._answered_ms and imu_ms - frame_ms >= 1e3 * FRAME_PERIOD_S - 1)
+
+    def _camera_overdue(self, now: float) -> bool:
+        """A camera-less frame whose camera message has not followed its IMU within the grace."""
+        return self._camera_less_frame() and now - self._last_imu_wall >= self.cfg.camera_grace_s
 
     def _dead_reckoning_cycle(self, ekf_ms: float) -> None:
         """Answer the newest IMU sample with the EKF coasting on the IMU (its P grows, and so does
@@ -394,7 +413,11 @@ class Companion:
         was = self.status
         self.status = status
         flying = self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING)
-        if flying and (not status.armed or status.mode != "OFFBOARD"):
+        out_of_offboard = not status.armed or status.mode != "OFFBOARD"
+        # HEARTBEATs carry no time: one sent before OFFBOARD + arm may arrive after them (a
+        # reordering link), so the vehicle leaving OFFBOARD counts once two in a row say so.
+        suspect, self._status_suspect = self._status_suspect, flying and out_of_offboard
+        if flying and out_of_offboard and suspect:
             self.phase = Phase.LANDED
             self.log.failsafes += 1
             self.telemetry.event("failsafe", reason=f"vehicle in {status.mode}, armed={status.armed}",
@@ -423,7 +446,7 @@ class Companion:
             "mode": self.status.mode if self.status else None, "armed": self.status.armed if self.status else None,
             "position_m": x[quad.P], "velocity_mps": x[quad.V], "yaw_rad": quad.yaw_of(x[quad.R]),
             "cov_trace": float(np.trace(self.ekf.position_cov())),
-            "cycle_ms": self.stats.durations_ms[-1] if self.stats.durations_ms else None,
+            "cycle_ms": self.stats.last_ms,
             "cycle_ms_median": self.stats.percentile(50), "cycle_ms_p99": self.stats.percentile(99),
             "overruns": self.stats.overruns, "skipped_frames": self.stats.skipped_frames,
             "failsafes": self.log.failsafes, "collisions": self.log.collisions_reported,
@@ -443,9 +466,8 @@ class Companion:
         return {
             "schema": 1, "phase": self.phase.value, "mission_id": self.log.mission_id,
             "goal_reached": self.log.goal_time_s is not None, "time_to_goal_s": self._time_to_goal(),
-            "cycles": len(s.durations_ms), "cycle_ms_median": s.percentile(50), "cycle_ms_p99": s.percentile(99),
-            "cycle_ms_max": float(max(s.durations_ms)) if s.durations_ms else float("nan"),
-            "ekf_ms_median": float(np.median(s.ekf_ms)) if s.ekf_ms else float("nan"),
+            "cycles": s.count, "cycle_ms_median": s.percentile(50), "cycle_ms_p99": s.percentile(99),
+            "cycle_ms_max": s.max_ms, "ekf_ms_median": s.percentile(50, of_ekf=True),
             "overruns": s.overruns, "skipped_frames": s.skipped_frames, "failsafes": self.log.failsafes,
             "collisions_reported": self.log.collisions_reported,
             "missions_accepted": self.server.accepted, "missions_rejected": self.server.rejected,
