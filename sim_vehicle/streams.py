@@ -52,7 +52,7 @@ class Stream:
             self.interval_s = None
             return ACCEPTED
         interval_s = self.default_interval_s if interval_us == 0 else interval_us * 1e-6
-        if interval_s < self.min_interval_s * (1 - 1e-6):
+        if interval_s < self.min_interval_s - 1e-6:  # whole microseconds: 33333 us means 30 Hz
             return Outcome(False, f"{self.name}: fastest is {1 / self.min_interval_s:.0f} Hz")
         self.interval_s = interval_s
         self.next_due_s = now_s + interval_s
