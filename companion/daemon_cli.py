@@ -44,6 +44,7 @@ def run_companion(args: argparse.Namespace) -> int:
     cfg = CompanionConfig(link=link, zenoh=settings_from_args(args), vehicle_id=args.vehicle_id,
                           controller=ControllerConfig(constraint=args.constraint, horizon_s=args.horizon),
                           connect_timeout_s=args.connect_timeout, camera_timeout_s=args.camera_timeout,
+                          camera_descend_s=args.camera_descend,
                           summary_path=Path(args.summary_json) if args.summary_json else None)
     try:
         companion = Companion(cfg)
@@ -136,7 +137,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--vehicle-id", type=int, default=1, help="MAVLink system id and Zenoh key prefix id")
     c.add_argument("--constraint", choices=CONSTRAINTS, default="halfspace")
     c.add_argument("--horizon", type=float, default=4.0, help="LQG-Obstacle prediction horizon (s)")
-    c.add_argument("--camera-timeout", type=float, default=1.0, help="hold after this long without a camera frame (s)")
+    c.add_argument("--camera-timeout", type=float, default=1.0,
+                   help="hold after this long without a camera frame (s of vehicle time)")
+    c.add_argument("--camera-descend", type=float, default=3.0,
+                   help="then, still without the camera, descend and disarm after this much longer (s)")
     c.add_argument("--connect-timeout", type=float, default=10.0, help="wait this long for the vehicle's streams (s)")
     c.add_argument("--tlog", metavar="FILE", help="record both directions of MAVLink here (mavlogdump.py reads it)")
     c.add_argument("--summary-json", metavar="FILE", help="write the run summary here on exit")
