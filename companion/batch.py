@@ -18,13 +18,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.controller import ControllerConfig, LqgObstacleController
-from companion.ekf import EKF
+from companion.ekf import EKF, noise_scale_for
 from companion.link import CameraMeasurement, ImuMeasurement
 from companion.models import quadrotor as quad
 from mission.schema import Mission
 from sim_vehicle.physics import CameraSample, ImuSample, PhysicsConfig, QuadrotorSim
 
-EKF_MIN_NOISE_SCALE = 0.1
 
 
 # The paper's selector as published: no safety margin, the whole path, hold as soon as no
@@ -68,7 +67,7 @@ def fly_in_process(mission: Mission, noise_scale: float, seed: int,
     u = np.zeros(quad.N_INPUT)
     frame = sim.step_frame(u)
     ekf = EKF.from_camera(frame.camera.b, frame.camera.rho_rad, 0.0, prm,
-                          max(noise_scale, EKF_MIN_NOISE_SCALE), time_s=frame.camera.time_s,
+                          noise_scale_for(noise_scale), time_s=frame.camera.time_s,
                           altitude_m=frame.imu[-1].altitude_m)
     for _ in range(cfg.start_frames):
         _update(ekf, sim.step_frame(u), u)

@@ -36,6 +36,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.argtypes import positive_int
+
 Array = NDArray[np.float64]
 
 SCENARIOS: tuple[str, ...] = ("l-corridor", "s-maze", "3-window")
@@ -472,12 +474,6 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="time the control cycle per phase against the paper's Table I",
@@ -485,10 +481,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per scenario on stdout")
     p.add_argument("--scenario", nargs="+", choices=SCENARIOS, default=list(SCENARIOS), metavar="NAME",
                    help=f"scenarios to replay (default all: {', '.join(SCENARIOS)})")
-    p.add_argument("--repeat", type=_positive_int, default=5, metavar="N", help="replays of each flight (default 5)")
+    p.add_argument("--repeat", type=positive_int, default=5, metavar="N", help="replays of each flight (default 5)")
     p.add_argument("--scaling", action="store_true",
                    help="also time selection against obstacle count and path length, and plot it")
-    p.add_argument("--scaling-repeat", type=_positive_int, default=5, metavar="N",
+    p.add_argument("--scaling-repeat", type=positive_int, default=5, metavar="N",
                    help="timed selections per scaling point (default 5)")
     p.add_argument("--figures", default="docs/figures", metavar="DIR", help="where the scaling plots go")
     p.set_defaults(func=run_bench)

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.controller import ControllerConfig, ControlStep, LqgObstacleController
-from companion.ekf import EKF
+from companion.ekf import EKF, noise_scale_for
 from companion.lqg import GuidingPath, select_target
 from companion.link import (
     CameraMeasurement, ImuMeasurement, LinkConfig, LinkTimeout, StatusText, VehicleLink, VehicleStatus,
@@ -44,7 +44,6 @@ from mission.zenoh_io import MissionServer, TelemetryPublisher, ZenohSettings, o
 Array = NDArray[np.float64]
 FRAME_PERIOD_S = 1.0 / 30.0
 _EDGES_MS = np.geomspace(1e-3, 1e4, 1401)  # cycle-time histogram bin edges (ms)
-EKF_MIN_NOISE_SCALE = 0.1  # the filter keeps some assumed noise even when planning for none
 
 
 class Phase(enum.Enum):
@@ -176,7 +175,7 @@ class Companion:
         self.log.goal_time_s = None
         if self.ekf is not None:
             self.ekf = EKF(self.ekf.x, self.ekf.P, self.ekf.time_s, self.params,
-                           max(controller.mission.noise_scale, EKF_MIN_NOISE_SCALE))
+                           noise_scale_for(controller.mission.noise_scale))
         if self.phase in (Phase.IDLE, Phase.LANDED):
             self.phase, self._frames_streamed = Phase.STARTING, 0
         elif self.phase == Phase.AT_GOAL:
@@ -188,7 +187,7 @@ class Companion:
         cam = streams.camera
         self.status = streams.status
         self.ekf = EKF.from_camera(cam.b, cam.rho_rad, streams.attitude.yaw_rad, self.params,
-                                   max(self.cfg.ekf_noise_scale, EKF_MIN_NOISE_SCALE), time_s=cam.time_s,
+                                   noise_scale_for(self.cfg.ekf_noise_scale), time_s=cam.time_s,
                                    altitude_m=streams.imu.altitude_m)
         self._last_camera_wall = time.monotonic()
         self._last_frame_ms, self._last_camera_s = cam.time_boot_ms, cam.time_s

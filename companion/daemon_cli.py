@@ -3,13 +3,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
 import threading
 from pathlib import Path
 from typing import Any
 
+from companion.argtypes import non_negative
 from companion.controller import ControllerConfig
 from companion.lqg import CONSTRAINTS
 from companion.signing import SigningKeyError, add_signing_argument, load_key_file
@@ -22,12 +22,6 @@ def _endpoint(text: str) -> tuple[str, int]:
         raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
     return host, int(port)
 
-
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
 
 
 def run_companion(args: argparse.Namespace) -> int:
@@ -150,7 +144,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     f = sub.add_parser("fly", help="end to end: start the simulator and the companion, fly a mission, summarize")
     _add_flight_arguments(f)
-    f.add_argument("--noise-scale", type=_non_negative, help="noise level (default: the mission's)")
+    f.add_argument("--noise-scale", type=non_negative, help="noise level (default: the mission's)")
     clock = f.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="simulator in lock-step (the default)")
     clock.add_argument("--realtime", action="store_true", help="simulator in real time")
@@ -161,5 +155,5 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     s = sub.add_parser("sweep", help="fly a mission at several noise levels; Fig. 8b")
     _add_flight_arguments(s)
-    s.add_argument("--noise-scales", type=_non_negative, nargs="+", default=[0.0, 1.0, 2.0, 5.0])
+    s.add_argument("--noise-scales", type=non_negative, nargs="+", default=[0.0, 1.0, 2.0, 5.0])
     s.set_defaults(func=run_sweep)

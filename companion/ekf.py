@@ -56,6 +56,16 @@ from companion.models.quadrotor import (
 Array = NDArray[np.float64]
 Components = Sequence[int] | NDArray[np.bool_] | NDArray[np.int_]
 
+# The filter keeps at least this much assumed noise, even when a mission plans for none (a
+# noise-free model would make it infinitely confident); see :func:`noise_scale_for`.
+MIN_NOISE_SCALE = 0.1
+
+
+def noise_scale_for(planned: float) -> float:
+    """The noise scale the EKF assumes for a mission planning for ``planned``."""
+    return max(planned, MIN_NOISE_SCALE)
+
+
 # Observation components of the two measurement groups (indices into z, Section V-B-2).
 CAMERA_COMPONENTS = np.arange(0, 3)  # b (2), rho
 IMU_COMPONENTS = np.arange(3, 13)  # a (3), d (3), g (3), eta

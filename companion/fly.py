@@ -28,8 +28,8 @@ from companion.signing import load_key_file
 from mission.examples import example_names, example_mission
 from mission.schema import Mission, MissionError, load_mission, parse_mission
 from mission.zenoh_io import ZenohSettings, open_session, subscribe_events, subscribe_telemetry, upload_mission
+from sim_vehicle.server import TRUTH_COMPONENT  # the ground-truth source (docs/wire-protocol.md)
 
-TRUTH_COMPONENT = 25  # sim_vehicle's ground-truth source (docs/wire-protocol.md)
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.argtypes import positive_int, probability
 from companion.geometry import Obstacle, ObstacleUnion, Sphere
 from companion.plots import draw_obstacles, pyplot, save
 from companion.lqg import ChanceInputs, kappa, select_target, time_grid
@@ -223,18 +224,6 @@ def run_montecarlo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _probability(text: str) -> float:
-    value = float(text)
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -246,8 +235,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="one JSON line per run")
     p.set_defaults(func=run_planar)
     m = sub.add_parser("montecarlo", help="Fig. 6: collision probability of many noisy trials vs p_bar")
-    m.add_argument("--trials", type=_positive_int, default=100_000)
-    m.add_argument("--p-bar", type=_probability, default=0.01)
+    m.add_argument("--trials", type=positive_int, default=100_000)
+    m.add_argument("--p-bar", type=probability, default=0.01)
     m.add_argument("--constraint", choices=("ellipsoid", "halfspace", "both"), default="ellipsoid")
     m.add_argument("--duration", type=float, default=8.0, help="seconds simulated per trial")
     m.add_argument("--dt", type=float, default=0.02, help="collision sampling step (s); the dynamics are exact")

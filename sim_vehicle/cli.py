@@ -8,6 +8,7 @@ import sys
 import threading
 from typing import Any
 
+from companion.argtypes import non_negative, positive
 from companion.models.quadrotor import QuadrotorParams
 from companion.signing import add_signing_argument, load_key_file
 from mission.world import World, load_world
@@ -20,38 +21,26 @@ interface: fly the companion, MAVProxy or a pymavlink script against it. It list
 --host:--port and streams to every address that sent it a datagram in the last 5 s."""
 
 
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
-def _positive(text: str) -> float:
-    value = _non_negative(text)
-    if value == 0:
-        raise argparse.ArgumentTypeError("must be > 0")
-    return value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--world", metavar="FILE", help="world or mission JSON (default: empty world)")
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default %(default)s)")
     parser.add_argument("--port", type=int, default=14560, help="UDP port, 0 picks a free one (default %(default)s)")
-    parser.add_argument("--noise-scale", type=_non_negative, default=1.0,
+    parser.add_argument("--noise-scale", type=non_negative, default=1.0,
                         help="motion and sensor noise, times the realistic level: 0, 1, 2, 5... (default %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed; same seed, same run (default %(default)s)")
     parser.add_argument("--lockstep", action="store_true",
                         help="advance one 1/30 s frame per answering SET_ATTITUDE_TARGET instead of real time")
-    parser.add_argument("--lockstep-wait", type=_positive, default=0.25, metavar="S",
+    parser.add_argument("--lockstep-wait", type=positive, default=0.25, metavar="S",
                         help="lock-step: advance anyway after this much wall time (default %(default)s s)")
-    parser.add_argument("--loss-timeout", type=_positive, default=0.5, metavar="S",
+    parser.add_argument("--loss-timeout", type=positive, default=0.5, metavar="S",
                         help="offboard loss failsafe timeout, PX4 COM_OF_LOSS_T (default %(default)s s)")
     parser.add_argument("--start", type=float, nargs=2, default=(1.0, 1.0), metavar=("X", "Y"),
                         help="landed start position, paper frame x east / y north in m (default 1 1)")
     parser.add_argument("--start-yaw", type=float, default=0.0, metavar="DEG",
                         help="start heading, counter-clockwise from east (default 0)")
-    parser.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds of simulated time")
+    parser.add_argument("--duration", type=positive, metavar="S", help="stop after S seconds of simulated time")
     parser.add_argument("--summary-json", metavar="FILE", help="write the run summary (collisions, clearance...) here")
     add_signing_argument(parser)
 

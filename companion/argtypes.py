@@ -1,0 +1,37 @@
+"""argparse value types shared by every `lqgo` subcommand: one rule, one message each."""
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def non_negative(text: str) -> float:
+    """A finite float >= 0."""
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def positive(text: str) -> float:
+    """A finite float > 0."""
+    value = non_negative(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def probability(text: str) -> float:
+    """A probability bound in (0, 1]."""
+    value = float(text)
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {text}")
+    return value
