@@ -57,6 +57,7 @@ from companion.link import (
     VehicleStatus,
 )
 from companion.models import quadrotor as quad
+from companion.models.wind import WIND
 from mission.schema import Mission
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import MissionServer, TelemetryPublisher, open_session
@@ -71,6 +72,14 @@ _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconf
 def _kind_of(reason: str) -> str:
     """The exception type a ``describe_fault`` reason starts with."""
     return reason.split(":", 1)[0]
+
+
+def _wind_fields(ekf: EKF) -> dict[str, Array | None]:
+    """Telemetry's wind: the EKF's estimate (world ENU, m/s) and the square roots of its variances
+    (m/s); both None without a wind state."""
+    wind_enu_mps = ekf.wind_enu_mps()
+    sigma_mps = None if wind_enu_mps is None else np.sqrt(np.diag(ekf.P)[WIND])
+    return {"wind_enu_mps": wind_enu_mps, "wind_sigma_mps": sigma_mps}
 
 
 class Phase(enum.Enum):
@@ -647,6 +656,7 @@ class Companion:
             "collisions": self.log.collisions_reported,
             "goal_reached": self.log.goal_time_s is not None,
             "mission_id": self.log.mission_id,
+            **_wind_fields(self.ekf),
         }
         if controller is not None:
             state["path_length_m"] = controller.path_length_m

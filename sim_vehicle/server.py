@@ -8,7 +8,7 @@ The server owns a :class:`~sim_vehicle.physics.Physics` backend, an
 2. handles every received message (invalid ones are counted and dropped, never acted on),
 3. when the frame clock is ready: asks the autopilot for u, steps one frame of physics and sends
    that frame's messages in order: HIGHRES_IMU and ATTITUDE per IMU sample, the truth source's
-   LOCAL_POSITION_NED / collision reports / COLLIDE, and last LANDING_TARGET (camera component),
+   LOCAL_POSITION_NED + WIND_COV / collision reports / COLLIDE, and last LANDING_TARGET (camera component),
    which closes the frame (the companion runs one control cycle per camera frame),
 4. sends HEARTBEAT and SYS_STATUS when their wall-time interval has passed.
 
@@ -231,6 +231,7 @@ class SimVehicleServer:
         for state in result.truth:
             if self._stream_due(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, state.time_s):
                 self._send_frame_message(truth, telemetry.local_position_ned(truth.mav, state))
+                self._send_frame_message(truth, telemetry.wind_cov(truth.mav, state))
         for event in result.collisions:
             p = event.position_enu_m
             self._collision_events.append({"time_s": event.time_s, "position_enu_m": p.tolist()})

@@ -83,6 +83,16 @@ def local_position_ned(mav: mavlink2.MAVLink, t: TruthSample) -> mavlink2.MAVLin
     return mav.local_position_ned_encode(msec(t.time_s), *p, *v)
 
 
+def wind_cov(mav: mavlink2.MAVLink, t: TruthSample) -> mavlink2.MAVLink_message:
+    """The true wind at the vehicle (NED, m/s), as PX4 publishes its estimate: for monitoring only.
+
+    Truth has no spread and the simulator no MSL altitude: variabilities and altitude NaN, accuracies 0.
+    """
+    north, east, down = frames.enu_to_ned(t.wind_enu_mps)
+    nan = math.nan
+    return mav.wind_cov_encode(usec(t.time_s), north, east, down, nan, nan, nan, 0.0, 0.0)
+
+
 def heartbeat(mav: mavlink2.MAVLink, autopilot: Autopilot) -> mavlink2.MAVLink_message:
     base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     if autopilot.armed:

@@ -13,6 +13,7 @@ from companion.cli import main
 from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end
 from mission.examples import resolve_mission
 from mission.zenoh_io import current_mission
+from sim_vehicle.config import WindConfig
 
 pytestmark = pytest.mark.slow
 
@@ -90,21 +91,29 @@ def test_rejected_mission_leaves_the_flying_one(tmp_path):
     assert "mission_rejected" in summary["events"]
 
 
+@pytest.mark.parametrize(
+    "wind",
+    [
+        pytest.param(WindConfig(), id="still-air"),
+        pytest.param(WindConfig((1.0, 0.0, 0.0), "light"), id="1mps-light"),
+    ],
+)
 @pytest.mark.parametrize("mission", ["3-window", "s-maze"])
-def test_rotorpy_hummingbird_in_1mps_wind_with_the_wind_state(tmp_path, mission):
-    """An independent physics model (rotorpy's Hummingbird, aerodynamics on) in a 1 m/s east wind
-    with light gusts: the daemon estimates the wind (--estimate-wind) and flies to the goal
-    clean; the companion process is the one a user runs."""
-    from sim_vehicle.config import WindConfig
-
+def test_rotorpy_hummingbird_with_the_wind_state(tmp_path, mission, wind):
+    """An independent physics model (rotorpy's Hummingbird, aerodynamics on), in still air and in
+    a 1 m/s east wind with light gusts: the daemon estimates the wind (--estimate-wind) and flies
+    both missions to the goal clean; the companion process is the one a user runs. In still air
+    the wind state, with no wind to find, must not cost the flight its goal or its clearance."""
     config = HarnessConfig(
         out_dir=tmp_path,
         quiet=True,
         physics="rotorpy",
         airframe="hummingbird",
-        wind=WindConfig((1.0, 0.0, 0.0), "light"),
+        wind=wind,
         companion_args=("--estimate-wind",),
     )
     summary = fly_end_to_end(mission, config)
     _assert_safe_arrival(summary)
-    assert summary["physics"] == "rotorpy" and summary["wind_enu_mps"] == [1.0, 0.0, 0.0]
+    assert summary["physics"] == "rotorpy" and summary["airframe"] == "hummingbird"
+    assert summary["wind_enu_mps"] == list(wind.mean_enu_mps)
+    assert summary["turbulence"] == wind.turbulence

@@ -1,9 +1,10 @@
 """`lqgo fly NAME`: the end-to-end demo, as a user would run it by hand.
 
 Starts ``lqgo sim`` and ``lqgo companion`` as separate processes on free loopback ports,
-records the simulator's ground truth like a ground station would (LOCAL_POSITION_NED from the
-truth component, never seen by the companion), uploads the mission over Zenoh, shows progress,
-stops both at the goal, and summarizes the flight with figures like the paper's Figs. 1, 7, 8.
+records the simulator's ground truth like a ground station would (LOCAL_POSITION_NED and WIND_COV
+from the truth component, never seen by the companion), uploads the mission over Zenoh, shows
+progress, stops both at the goal, and summarizes the flight with figures like the paper's Figs. 1,
+7, 8, and with the companion's wind estimate (``--estimate-wind``) against the true wind.
 """
 
 from __future__ import annotations
@@ -24,10 +25,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.daemon import Phase
 from companion.mavlink.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TRUTH_COMPONENT_ID
 from companion.mavlink.signing import load_key_file
 from companion.models.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
-from companion.tools.plots import flight_figures
+from companion.tools.plots import flight_figures, wind_figure
 from mission.examples import resolve_mission
 from mission.schema import Mission
 from mission.zenoh_config import ZenohSettings
@@ -71,6 +73,8 @@ class TruthRecorder:
     address: tuple[str, int]
     times_s: list[float] = field(default_factory=list)
     positions_m: list[list[float]] = field(default_factory=list)
+    wind_times_s: list[float] = field(default_factory=list)
+    winds_enu_mps: list[list[float]] = field(default_factory=list)  # the true wind at the vehicle
     collisions: int = 0
     _stop: threading.Event = field(default_factory=threading.Event)
 
@@ -86,6 +90,12 @@ class TruthRecorder:
         """The recorded truth: time_s, x, y, z (paper frame, m)."""
         rows = [f"{t:.4f},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" for t, p in zip(self.times_s, self.positions_m)]
         path.write_text("time_s,x_m,y_m,z_m\n" + "\n".join(rows) + "\n")
+
+    def wind_series(self) -> tuple[np.ndarray, np.ndarray]:
+        """The true wind: (times_s (n,), winds_enu_mps (n, 3)) in time order."""
+        times_s = np.array(self.wind_times_s)
+        order = np.argsort(times_s, kind="stable")
+        return times_s[order], np.array(self.winds_enu_mps).reshape(-1, 3)[order]
 
     def _run(self) -> None:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -109,6 +119,10 @@ class TruthRecorder:
                 if msg.get_type() == "LOCAL_POSITION_NED":
                     self.times_s.append(msg.time_boot_ms * 1e-3)
                     self.positions_m.append(frames.ned_to_enu(np.array([msg.x, msg.y, msg.z])).tolist())
+                elif msg.get_type() == "WIND_COV":
+                    self.wind_times_s.append(msg.time_usec * 1e-6)
+                    wind_ned = np.array([msg.wind_x, msg.wind_y, msg.wind_z])
+                    self.winds_enu_mps.append(frames.ned_to_enu(wind_ned).tolist())
                 elif msg.get_type() == "NAMED_VALUE_INT":
                     self.collisions = max(self.collisions, int(msg.value))
         sock.close()
@@ -188,6 +202,28 @@ class Progress:
         )
 
 
+FLIGHT_PHASES = frozenset(p.value for p in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING))
+
+
+@dataclass
+class WindEstimates:
+    """The companion's wind estimate from its telemetry while it flies (``FLIGHT_PHASES``): vehicle
+    time (s), wind (world ENU, m/s) and its standard deviations (m/s), one row per state sample."""
+
+    rows: list[tuple[float, list[float], list[float]]] = field(default_factory=list)
+
+    def on_state(self, state: dict[str, Any]) -> None:
+        wind, sigma = state.get("wind_enu_mps"), state.get("wind_sigma_mps")
+        if state.get("phase") in FLIGHT_PHASES and wind is not None and sigma is not None:
+            self.rows.append((float(state["time"]), wind, sigma))  # one append: safe on Zenoh's thread
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(times_s (n,), winds_enu_mps (n, 3), sigmas_mps (n, 3)); NaN for a component sent as null."""
+        times_s = np.array([r[0] for r in self.rows], dtype=float)
+        winds, sigmas = (np.array([r[k] for r in self.rows], dtype=float).reshape(-1, 3) for k in (1, 2))
+        return times_s, winds, sigmas
+
+
 class FlightHarness:
     """The simulator and the companion as separate processes, plus a Zenoh client and a truth
     recorder: what ``lqgo fly`` drives, and what the end-to-end tests drive step by step."""
@@ -212,7 +248,11 @@ class FlightHarness:
             config.out_dir / f"{mission.name}-noise{self.noise:g}-seed{config.seed}{_conditions(self)}"
         )
         self.progress = Progress()
-        self._state_listeners: list[Callable[[dict[str, Any]], None]] = [self.progress.on_state]
+        self.wind_estimates = WindEstimates()
+        self._state_listeners: list[Callable[[dict[str, Any]], None]] = [
+            self.progress.on_state,
+            self.wind_estimates.on_state,
+        ]
         self._subs: list[Any] = []
         self.session: Any = None
 
@@ -359,9 +399,17 @@ class FlightHarness:
         s["truth_csv"] = str(self.run_dir / "truth.csv")
         if self.truth.positions_m:
             figures = flight_figures(self.mission, self.truth.times_s, self.truth.positions_m, self.run_dir)
-            s["figures"] = [str(p) for p in figures]
+            s["figures"] = [str(p) for p in figures + self._wind_figures()]
         (self.run_dir / "summary.json").write_text(json.dumps(s, indent=2))
         return s
+
+    def _wind_figures(self) -> list[Path]:
+        """wind.png when the companion estimated the wind or the air moved (none in still air)."""
+        estimated, windy = bool(self.wind_estimates.rows), not self.config.wind.calm
+        if not self.truth.winds_enu_mps or not (estimated or windy):
+            return []
+        truth = self.truth.wind_series()
+        return [wind_figure(self.mission.name, self.wind_estimates.arrays(), truth, self.run_dir)]
 
 
 def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
@@ -421,6 +469,7 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "companion_exit": h.companion_exit,
         "sim_exit": h.sim_exit,
         "events": [e.get("event") for e in h.progress.events],
+        "wind_estimate_error_mps": _wind_estimate_error_mps(h),
         "run_dir": str(h.run_dir),
         **run_conditions(h.config.physics, h.airframe.name, h.config.wind),
     }
@@ -452,3 +501,17 @@ def _truth_distance_at_goal(h: FlightHarness) -> float | None:
     t_goal = float(event.get("vehicle_time_s") or 0.0)
     k = int(np.argmin(np.abs(np.array(h.truth.times_s) - t_goal)))
     return round(float(np.linalg.norm(np.array(h.truth.positions_m[k]) - h.mission.goal)), 3)
+
+
+def _wind_estimate_error_mps(h: FlightHarness) -> float | None:
+    """RMS (m/s) of the estimated minus the true horizontal wind over the last half of the flight
+    (the vehicle-time span of the estimates), the truth interpolated to each estimate's time;
+    None when the companion did not estimate the wind."""
+    times_s, winds, _ = h.wind_estimates.arrays()
+    if times_s.size == 0 or not h.truth.winds_enu_mps:
+        return None
+    truth_t, truth_w = h.truth.wind_series()
+    late = times_s >= 0.5 * (times_s[0] + times_s[-1])
+    true_xy = np.column_stack([np.interp(times_s[late], truth_t, truth_w[:, k]) for k in (0, 1)])
+    error = winds[late, :2] - true_xy
+    return round(float(np.sqrt(np.mean(np.sum(error**2, axis=1)))), 3)

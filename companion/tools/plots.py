@@ -1,7 +1,7 @@
 """Figures: the obstacle drawing, top views of missions and flights, saving (matplotlib, Agg).
 
-Used by ``lqgo planar`` / ``montecarlo`` (Figs. 2-6), ``lqgo fly`` (Figs. 1, 7, 8a) and
-``lqgo sweep`` (Fig. 8b). Everything is drawn in the paper's world frame (x east, y north, m).
+Used by ``lqgo planar`` / ``montecarlo`` (Figs. 2-6), ``lqgo fly`` (Figs. 1, 7, 8a and the wind)
+and ``lqgo sweep`` (Fig. 8b). Everything is drawn in the paper's world frame (x east, y north, m).
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from companion.geometry import Box, Obstacle, Sphere
+
+WIND_PANEL_MARGIN_MPS = 1.5  # wind.png: each panel spans the true wind +- this
 
 
 def pyplot():
@@ -92,6 +94,59 @@ def flight_figures(
     paths.append(save(fig, out / "xyz_over_time.png"))
     plt.close("all")
     return paths
+
+
+def wind_figure(
+    name: str,
+    estimate: tuple[np.ndarray, np.ndarray, np.ndarray],
+    truth: tuple[np.ndarray, np.ndarray],
+    out: Path,
+) -> Path:
+    """The companion's wind estimate with its +-2 sigma band against the true wind at the vehicle,
+    east, north and up (m/s) over vehicle time, one panel each: ``out/wind.png``.
+
+    ``estimate`` = (times_s (n,), winds_enu_mps (n, 3), sigmas_mps (n, 3)), n = 0 when the companion
+    does not estimate the wind; ``truth`` = (times_s (m,), winds_enu_mps (m, 3)). Each panel spans
+    the true wind +- ``WIND_PANEL_MARGIN_MPS``; estimates beyond it are marked on the panel's edge."""
+    plt = pyplot()
+    (t_est, w_est, s_est), (t_true, w_true) = estimate, truth
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    for k, (ax, axis) in enumerate(zip(axes, ("east", "north", "up"))):
+        ax.plot(t_true, w_true[:, k], color="k", lw=0.8, label="true wind at the vehicle (simulator)")
+        lo, hi = w_est[:, k] - 2.0 * s_est[:, k], w_est[:, k] + 2.0 * s_est[:, k]
+        ax.fill_between(t_est, lo, hi, color="C0", alpha=0.25, lw=0, label="estimate +-2 sigma")
+        ax.plot(t_est, w_est[:, k], color="C0", lw=1.8, label="companion's estimate (EKF)")
+        bottom, top = w_true[:, k].min() - WIND_PANEL_MARGIN_MPS, w_true[:, k].max() + WIND_PANEL_MARGIN_MPS
+        _mark_off_scale(ax, t_est, w_est[:, k], bottom, top)
+        ax.set(ylim=(bottom, top), ylabel=f"wind {axis} (m/s)")
+        ax.grid(alpha=0.3)
+    legend = {
+        label: h for ax in axes for h, label in zip(*ax.get_legend_handles_labels())
+    }  # one legend, 3 panels
+    axes[0].legend(legend.values(), legend.keys(), loc="upper right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("vehicle time (s)")
+    if t_est.size:
+        axes[-1].set_xlim(t_est[0], t_est[-1])
+    what = "estimated vs true" if t_est.size else "true (the companion does not estimate it)"
+    axes[0].set_title(f"{name}: wind at the vehicle, {what}; world ENU")
+    path = save(fig, out / "wind.png")
+    plt.close("all")
+    return path
+
+
+def _mark_off_scale(ax, t: np.ndarray, values: np.ndarray, bottom: float, top: float) -> None:
+    """Triangles on the panel's edge where ``values`` leave [bottom, top]."""
+    for beyond, edge, marker in ((values > top, top, "^"), (values < bottom, bottom, "v")):
+        if beyond.any():
+            ax.plot(
+                t[beyond],
+                np.full(beyond.sum(), edge),
+                marker,
+                color="C0",
+                ms=6,
+                clip_on=False,
+                label="estimate off the scale",
+            )
 
 
 def sweep_figure(mission, runs: list[dict[str, Any]], out: Path) -> Path:

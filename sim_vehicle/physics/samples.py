@@ -35,10 +35,12 @@ class CameraSample:
 
 @dataclass(frozen=True)
 class TruthSample:
-    """The true 13-D state at an IMU sample time: for monitoring only, never for the companion."""
+    """The true 13-D state at an IMU sample time and the wind (world ENU, m/s) that acted on the
+    vehicle over the sub-step ending then: for monitoring only, never for the companion."""
 
     time_s: float
     state: Array
+    wind_enu_mps: Array
 
 
 @dataclass(frozen=True)

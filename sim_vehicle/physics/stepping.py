@@ -2,9 +2,10 @@
 noise streams, the floor's contact state and the true collision count.
 
 A backend subclasses :class:`SteppedPhysics` and supplies ``state`` (the paper's 13-D x),
-``_substep(command)`` (one integration sub-step, ending with ``_check_collision``),
-``_noisy_observation(x, components)`` and ``_set_motion_noise(noise_scale)``; ``_command(u)``
-turns the input into what its integrator takes (u itself unless overridden).
+``wind_enu_mps`` (the true wind of the last sub-step), ``_substep(command)`` (one integration
+sub-step, ending with ``_check_collision``), ``_noisy_observation(x, components)`` and
+``_set_motion_noise(noise_scale)``; ``_command(u)`` turns the input into what its integrator
+takes (u itself unless overridden).
 """
 
 from __future__ import annotations
@@ -105,6 +106,11 @@ class SteppedPhysics(ABC):
         """The true state as the paper's 13-D x = [p, v, r, w, phi] (world ENU, body FLU)."""
 
     @property
+    @abstractmethod
+    def wind_enu_mps(self) -> Array:
+        """The true wind at the vehicle during the last sub-step (world ENU, m/s)."""
+
+    @property
     def noise_scale(self) -> float:
         return self._noise_scale
 
@@ -133,7 +139,7 @@ class SteppedPhysics(ABC):
             if self.substep_index % self._imu_every == 0:
                 x = self.state
                 imu.append(self._sample_imu(x))
-                truth.append(TruthSample(self.time_s, x))
+                truth.append(TruthSample(self.time_s, x, self.wind_enu_mps))
         return PeriodResult(tuple(imu), self._sample_camera(self.state), tuple(truth), tuple(collisions))
 
     def _check_collision(self, position: Array) -> CollisionEvent | None:
