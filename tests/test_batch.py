@@ -5,15 +5,18 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from companion.cli import main
 from companion.geometry import Box
+from companion.tools import inprocess
 from companion.tools.inprocess import CycleRecord, FlightStatus, InProcessConfig, fly_in_process
 from mission.examples import load_example
 from mission.schema import Mission
 from mission.world import World
 
-# The per-run summary's keys as `lqgo batch` has always written them; FlightResult adds "status".
+# The per-run summary's keys as `lqgo batch` has always written them; FlightResult adds "status"
+# and the estimator's (ESTIMATOR_RUN_KEYS).
 RUN_KEYS = (
     "mission",
     "noise_scale",
@@ -29,6 +32,7 @@ RUN_KEYS = (
     "cycle_ms_median",
     "cycle_ms_p99",
 )
+ESTIMATOR_RUN_KEYS = ("ekf_resets", "nees_samples", "nees_mean")
 STATISTICS_KEYS = (
     "mission",
     "runs",
@@ -44,6 +48,8 @@ STATISTICS_KEYS = (
     "time_to_goal_s_median",
     "cycle_ms_median",
     "cycle_ms_p99_max",
+    "ekf_resets_per_flight",
+    "nees",
     "wall_time_s",
     "workers",
     "physics",
@@ -54,12 +60,28 @@ STATISTICS_KEYS = (
 )
 
 
-def test_batch_cli_reports_success_and_clearance(capsys):
+def test_batch_cli_reports_success_clearance_resets_and_nees(capsys):
     assert main(["batch", "3-window", "--runs", "4", "--workers", "2", "--json"]) == 0
     stats = json.loads(capsys.readouterr().out)
     assert tuple(stats) == STATISTICS_KEYS
     assert stats["runs"] == 4 and stats["success_rate"] == 1.0 and stats["collision_rate"] == 0.0
     assert stats["min_clearance_m"]["min"] > 0.0
+    resets = stats["ekf_resets_per_flight"]
+    assert tuple(resets) == ("mean", "max") and 0 <= resets["mean"] <= resets["max"]
+    nees = stats["nees"]
+    assert tuple(nees) == ("dof", "samples", "mean", "band_95", "in_band", "time_fraction_in_band")
+    # one sample per whole second flown: 3-Window takes a few seconds, never the 60 s timeout
+    assert nees["dof"] == 6 and 4 * 3 <= nees["samples"] <= 4 * 60
+    lo, hi = nees["band_95"]
+    assert 0.0 < lo < 6.0 < hi and nees["mean"] > 0.0 and nees["in_band"] == (lo <= nees["mean"] <= hi)
+    assert 0.0 <= nees["time_fraction_in_band"] <= 1.0
+
+
+def test_batch_cli_prints_resets_and_the_nees_test(capsys):
+    assert main(["batch", "3-window", "--runs", "1", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "EKF resets" in out and "NEES (6 DOF" in out and "95% band [" in out
+    assert "of sample times in their band" in out
 
 
 def test_same_seed_same_flight():
@@ -73,14 +95,57 @@ def test_a_flight_reaching_its_goal_scores_and_serializes():
     cycles: list[CycleRecord] = []
     result = fly_in_process(load_example("3-window"), seed=0, observer=cycles.append)
     assert result.status is FlightStatus.GOAL_REACHED and result.goal_reached and result.collisions == 0
-    body = json.loads(json.dumps(result.to_dict()))
-    assert tuple(body) == RUN_KEYS + ("status",) and body["status"] == "goal_reached"
+    body = json.loads(json.dumps(result.to_dict(), allow_nan=False))
+    assert tuple(body) == RUN_KEYS + ("status",) + ESTIMATOR_RUN_KEYS and body["status"] == "goal_reached"
+    assert body["nees_samples"] == list(result.nees_samples) and body["ekf_resets"] == result.ekf_resets
     assert len(body["final_position_m"]) == 3 and body["hold_cycles"] == result.hold_cycles
     # the observer sees every cycle: the EKF before, this period's measurements (2 IMU, 1 camera), after
     assert [c.index for c in cycles] == list(range(len(cycles))) and len(cycles) > 100
     last = cycles[-1]
     assert len(last.measurements) == 3 and last.time_before_s < last.time_s == last.measurements[-1].time_s
     assert last.step.u.shape == (4,) and last.x_hat.shape == (13,) and last.P.shape == (13, 13)
+    # NEES: at the end of every 30th cycle (t = 1, 2, ... s flown), against the truth at that instant
+    take_off_s, once_a_second = cycles[0].time_before_s, cycles[29::30]
+    assert len(result.nees_samples) == len(once_a_second) == len(cycles) // 30 > 5
+    for k, (c, sample) in enumerate(zip(once_a_second, result.nees_samples, strict=True), start=1):
+        truth = c.period.truth[-1]
+        assert truth.time_s == c.time_s == pytest.approx(take_off_s + k)
+        e = c.x_hat[:6] - truth.state[:6]
+        assert sample == pytest.approx(e @ np.linalg.inv(c.P[:6, :6]) @ e)
+    assert result.nees_mean == pytest.approx(np.mean(result.nees_samples))
+
+
+def test_a_flight_counts_its_ekf_resets(monkeypatch):
+    """Whatever resets the EKF (here: from outside, on three camera periods) is counted per flight."""
+    update, calls = inprocess._update, []
+
+    def update_and_reset(ekf, samples, u):
+        update(ekf, samples, u)
+        calls.append(None)
+        if len(calls) in (20, 40, 60):
+            ekf.reset("test")
+
+    monkeypatch.setattr(inprocess, "_update", update_and_reset)
+    result = fly_in_process(load_example("3-window"), seed=0, config=InProcessConfig(max_time_s=3.0))
+    assert result.ekf_resets == 3 and len(result.nees_samples) == 3
+
+
+def test_the_controller_plans_for_the_noise_flown(monkeypatch):
+    """``noise_scale`` (lqgo batch --noise-scale) replaces the mission's (1x) for the plan, as for
+    the simulator and the EKF."""
+    planned: list[float] = []
+
+    class Spy(inprocess.LqgObstacleController):
+        def __init__(self, mission, *args, **kwargs):
+            planned.append(mission.noise_scale)
+            super().__init__(mission, *args, **kwargs)
+
+    monkeypatch.setattr(inprocess, "LqgObstacleController", Spy)
+    mission = load_example("s-maze")
+    config = InProcessConfig(max_time_s=0.5)
+    assert fly_in_process(mission, seed=2, noise_scale=3.0, config=config).noise_scale == 3.0
+    assert fly_in_process(mission, seed=2, config=config).noise_scale == 1.0
+    assert planned == [3.0, 1.0] and mission.noise_scale == 1.0
 
 
 def test_a_path_through_a_wall_makes_the_vehicle_hold_not_crash():

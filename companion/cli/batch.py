@@ -39,11 +39,14 @@ def run_batch(args: argparse.Namespace) -> int:
         print(json.dumps(stats))
         return 0
     for r in results:
+        nees = "-" if r.nees_mean is None else f"{r.nees_mean:.2f}"
         print(
             f"seed {r.seed:4d}: {'goal' if r.goal_reached else 'NO GOAL'}  collisions {r.collisions}  "
-            f"clearance {r.min_clearance_m:.3f} m  t_goal {r.time_to_goal_s}"
+            f"clearance {r.min_clearance_m:.3f} m  t_goal {r.time_to_goal_s}  "
+            f"EKF resets {r.ekf_resets}  NEES mean {nees}"
         )
     print(_summary_line(stats))
+    print(_estimator_line(stats))
     return 0
 
 
@@ -57,6 +60,20 @@ def _summary_line(stats: dict[str, Any]) -> str:
         f"{stats['runs']} runs, collision rate {100 * stats['collision_rate']:.0f}%, "
         f"clearance min/p5/median {c['min']:.3f}/{c['p5']:.3f}/{c['median']:.3f} m, "
         f"{stats['wall_time_s']} s on {stats['workers']} workers"
+    )
+
+
+def _estimator_line(stats: dict[str, Any]) -> str:
+    """EKF resets and the Monte-Carlo NEES test (``companion.tools.batch.nees_consistency``)."""
+    resets, n = stats["ekf_resets_per_flight"], stats["nees"]
+    line = f"EKF resets per flight mean {resets['mean']:.2f}, max {resets['max']}; "
+    if n["mean"] is None:
+        return line + "NEES: no sample (every flight shorter than 1 s)"
+    lo, hi = n["band_95"]
+    return line + (
+        f"NEES ({n['dof']} DOF, {n['samples']} samples) mean {n['mean']:.2f}, 95% band "
+        f"[{lo:.2f}, {hi:.2f}] (samples taken as independent): in band {'yes' if n['in_band'] else 'NO'}; "
+        f"{100 * n['time_fraction_in_band']:.0f}% of sample times in their band (consistent: about 95%)"
     )
 
 

@@ -2,21 +2,26 @@
 
 Each run is one :func:`companion.tools.inprocess.fly_in_process` (the same physics and companion
 code as a real flight, no sockets) with its own seed; the statistics summarize success (the goal
-reached, truth within tolerance, with no collision), collisions, clearance and cycle times.
+reached, truth within tolerance, with no collision), collisions, clearance, cycle times, EKF resets
+and the estimator's consistency: its position-velocity NEES against the truth, tested as Bar-Shalom's
+Monte-Carlo chi-square test (:func:`nees_consistency`).
 """
 
 from __future__ import annotations
 
 import multiprocessing
 import time
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from companion.control.controller import ControllerConfig
 from companion.models.airframe import load_airframe
 from companion.tools.inprocess import (
+    NEES_DOF,
     FlightResult,
     FlightStatus,
     InProcessConfig,
@@ -43,6 +48,67 @@ def paper_selector(config: ControllerConfig) -> ControllerConfig:
 def selector_name(config: ControllerConfig) -> str:
     """ "paper" for the selector as published, else "product" (the shipped controller)."""
     return "paper" if all(getattr(config, k) == v for k, v in PAPER_SELECTOR.items()) else "product"
+
+
+@dataclass(frozen=True)
+class NeesConsistency:
+    """The Monte-Carlo NEES test of :func:`nees_consistency`; None where there is no sample."""
+
+    dof: int  # of one NEES sample
+    samples: int  # over all runs and times
+    mean: float | None  # ANEES: the mean over all runs and times (a consistent filter: dof)
+    band_95: tuple[float, float] | None  # for ``mean``, all samples taken as independent
+    in_band: bool | None  # band_95[0] <= mean <= band_95[1]
+    time_fraction_in_band: float | None  # of the sample times whose run-average is in its band
+
+    def to_dict(self) -> dict[str, Any]:
+        """As JSON, the band as a list."""
+        band = list(self.band_95) if self.band_95 is not None else None
+        return {
+            "dof": self.dof,
+            "samples": self.samples,
+            "mean": self.mean,
+            "band_95": band,
+            "in_band": self.in_band,
+            "time_fraction_in_band": self.time_fraction_in_band,
+        }
+
+
+def chi2_band(count: int, dof: int, probability: float = 0.95) -> tuple[float, float]:
+    """The two-sided ``probability`` region of the mean of ``count`` independent chi-square(``dof``)
+    variables: [chi2.ppf(a/2, count dof), chi2.ppf(1 - a/2, count dof)] / count, a = 1 - probability
+    (their sum is chi-square with count x dof degrees of freedom)."""
+    tail = (1.0 - probability) / 2.0
+    lo, hi = chi2.ppf([tail, 1.0 - tail], count * dof)
+    return float(lo) / count, float(hi) / count
+
+
+def nees_consistency(runs: Sequence[Sequence[float]], dof: int) -> NeesConsistency:
+    """Bar-Shalom's Monte-Carlo NEES (chi-square) consistency test (Bar-Shalom, Li and Kirubarajan,
+    *Estimation with Applications to Tracking and Navigation*, 2001, Sec. 5.4.2) of ``runs``, each
+    run's NEES samples at the common times k = 0, 1, ... (a run may stop early).
+
+    At each time k the N_k runs still flying are independent, so for a consistent filter N_k times
+    their average NEES is chi-square with N_k x dof degrees of freedom: the average lies in
+    :func:`chi2_band` (N_k, dof) with probability 0.95, and ``time_fraction_in_band`` (about 0.95
+    for a consistent filter) is the fraction of times k where it does. ``band_95`` applies the same
+    band to the mean over all samples and so ASSUMES every sample independent, across times within
+    a run as well as across runs (count = all samples). The samples are a second apart, but the
+    estimation error can stay correlated for longer; correlation widens the mean's true spread, so
+    this band is the strict one and a mean just outside it alone is weak evidence.
+    """
+    total = sum(len(run) for run in runs)
+    if total == 0:
+        return NeesConsistency(dof, 0, None, None, None, None)
+    by_time = [[run[k] for run in runs if len(run) > k] for k in range(max(len(run) for run in runs))]
+    in_band = [_inside(float(np.mean(at_k)), chi2_band(len(at_k), dof)) for at_k in by_time]
+    mean = sum(sum(run) for run in runs) / total
+    band = chi2_band(total, dof)
+    return NeesConsistency(dof, total, float(mean), band, _inside(mean, band), float(np.mean(in_band)))
+
+
+def _inside(value: float, band: tuple[float, float]) -> bool:
+    return band[0] <= value <= band[1]
 
 
 def _one(job: Job) -> FlightResult:
@@ -89,6 +155,7 @@ def _statistics(
 ) -> dict[str, Any]:
     clearance = np.array([r.min_clearance_m for r in results])
     times = [r.time_to_goal_s for r in results if r.goal_reached]
+    resets = [r.ekf_resets for r in results]
     return {
         "mission": results[0].mission,
         "runs": len(results),
@@ -109,6 +176,8 @@ def _statistics(
         "time_to_goal_s_median": float(np.median(times)) if times else None,
         "cycle_ms_median": float(np.median([r.cycle_ms_median for r in results])),
         "cycle_ms_p99_max": float(max(r.cycle_ms_p99 for r in results)),
+        "ekf_resets_per_flight": {"mean": float(np.mean(resets)), "max": int(max(resets))},
+        "nees": nees_consistency([r.nees_samples for r in results], NEES_DOF).to_dict(),
         "wall_time_s": round(wall_time_s, 2),
         "workers": workers,
     }

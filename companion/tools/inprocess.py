@@ -14,8 +14,9 @@ as a real flight, one control cycle per camera period (1/30 s):
 
 The companion side sees only the sensor samples (and, to start its EKF, the heading the autopilot
 reports, as the daemon reads it from ATTITUDE); the simulator's truth is read only to score the
-flight. ``lqgo batch`` flies it over many seeds; ``lqgo bench`` records its cycles through
-``observer`` and replays them timed.
+flight and the estimator's honesty (its NEES, :func:`nees`, once per second of flight).
+``lqgo batch`` flies it over many seeds; ``lqgo bench`` records its cycles through ``observer`` and
+replays them timed.
 """
 
 from __future__ import annotations
@@ -37,6 +38,11 @@ from mission.schema import Mission
 from sim_vehicle.physics import PeriodResult, Physics, PhysicsConfig, make_physics
 
 Array = NDArray[np.float64]
+
+NEES_PERIOD_S = 1.0  # flight time between two NEES samples: t = 1, 2, ... s after take-off
+# Position and velocity (quad.P, quad.V): the covariance the LQG-Obstacle's chance constraint uses.
+NEES_STATES = slice(quad.P.start, quad.V.stop)
+NEES_DOF = NEES_STATES.stop - NEES_STATES.start
 
 
 @dataclass(frozen=True)
@@ -76,11 +82,19 @@ class FlightResult:
     cycle_ms_median: float  # controller step plus EKF update, wall clock
     cycle_ms_p99: float
     status: FlightStatus
+    ekf_resets: int  # EKF resets over the whole flight, on the floor included (EkfCounters.resets)
+    nees_samples: tuple[float, ...]  # position-velocity NEES (:func:`nees`) at t = 1, 2, ... s flown
+    nees_mean: float | None  # their mean; None for a flight shorter than NEES_PERIOD_S
 
     def to_dict(self) -> dict[str, Any]:
-        """As JSON: one key per field, ``status`` as its string value."""
+        """As JSON: one key per field, ``status`` as its string value, tuples as lists."""
         body = {f.name: getattr(self, f.name) for f in fields(self)}
-        return {**body, "final_position_m": list(self.final_position_m), "status": self.status.value}
+        return {
+            **body,
+            "final_position_m": list(self.final_position_m),
+            "status": self.status.value,
+            "nees_samples": list(self.nees_samples),
+        }
 
 
 class Measurement(NamedTuple):
@@ -142,6 +156,16 @@ def measurements(period: PeriodResult) -> tuple[Measurement, ...]:
     return (*imu, Measurement(cam.time_s, *camera.observation()))
 
 
+def nees(x_hat: Array, P: Array, x_true: Array) -> float:
+    """The normalized estimation error squared of position and velocity (Bar-Shalom, Li and
+    Kirubarajan, *Estimation with Applications to Tracking and Navigation*, 2001, Sec. 5.4.2):
+    eps = e^T P_pv^-1 e with e = x_hat[0:6] - x_true[0:6] and P_pv = P[0:6, 0:6]. For a consistent
+    filter eps is chi-square with NEES_DOF = 6 degrees of freedom (mean 6). ``x_hat`` and ``P`` may
+    carry the wind state after the paper's 13; ``x_true`` is the paper's 13-D state."""
+    e = x_hat[NEES_STATES] - x_true[NEES_STATES]
+    return float(e @ np.linalg.solve(P[NEES_STATES, NEES_STATES], e))
+
+
 def _usec(time_s: float) -> int:
     return int(round(time_s * 1e6))
 
@@ -195,20 +219,25 @@ def fly_in_process(
     ``physics`` defaults to the mission's start and noise scale with seed 0 (:func:`mission_physics`);
     ``seed`` and ``noise_scale``, when given, replace the physics' own. The simulator and the
     companion both take the vehicle from the airframe ``physics.airframe`` (:func:`params_for`),
-    and both use its robot radius. The EKF assumes that noise scale (floored by
-    :func:`companion.estimation.ekf.noise_scale_for`); the controller plans for the mission's
-    ``noise_scale``, as the daemon plans for the mission it was sent. ``observer``, if given, sees
-    every control cycle (:class:`CycleRecord`), outside the timed part of the cycle.
+    and both use its robot radius. The flown noise scale (``noise_scale`` if given, else the
+    physics') is the one the EKF assumes (floored by :func:`companion.estimation.ekf.noise_scale_for`)
+    and the one the controller plans for: it replaces the mission's ``noise_scale``, as ``lqgo fly
+    --noise-scale`` sends the daemon a mission with it. Once per NEES_PERIOD_S of flight the EKF's
+    position-velocity NEES against the simulator's truth is sampled (:func:`nees`). ``observer``, if
+    given, sees every control cycle (:class:`CycleRecord`), outside the timed part of the cycle.
     """
     physics = _physics(mission, physics, seed, noise_scale)
     params = params_for(mission, load_airframe(physics.airframe))
-    mission = replace(mission, world=replace(mission.world, robot_radius_m=params.robot_radius_m))
+    world = replace(mission.world, robot_radius_m=params.robot_radius_m)
+    mission = replace(mission, world=world, noise_scale=physics.noise_scale)
     sim = make_physics(params, mission.world, physics)
     controller = LqgObstacleController(mission, sim.params, controller_config)
     ekf = _start_estimator(sim, config.idle_periods, EkfConfig(wind=controller.config.lqg.wind))
     cycle_ms: list[float] = []
     holds = 0
     goal: tuple[float, float] | None = None  # (time to goal, true distance to it) when declared
+    nees_samples: list[float] = []
+    cycles_per_nees = round(NEES_PERIOD_S / sim.camera_period_s)
     start_s = sim.time_s
     while sim.time_s - start_s < config.max_time_s:
         t0 = time.perf_counter()
@@ -227,20 +256,24 @@ def fly_in_process(
                     len(cycle_ms) - 1, step, period, *before, samples, ekf.x.copy(), ekf.P.copy(), ekf.time_s
                 )
             )
+        if len(cycle_ms) % cycles_per_nees == 0:  # the camera sample, so the EKF, is at sim.time_s
+            nees_samples.append(nees(ekf.x, ekf.P, sim.state))
         if goal is None and controller.at_goal(ekf.x, ekf.P):
             goal = (sim.time_s - start_s, float(np.linalg.norm(sim.state[quad.P] - mission.goal)))
         if goal is not None and sim.time_s - start_s - goal[0] >= config.hover_after_goal_s:
             break
-    return _result(mission, sim, controller.config.constraint, goal, holds, cycle_ms)
+    return _result(mission, sim, ekf, controller.config.constraint, goal, holds, cycle_ms, nees_samples)
 
 
 def _result(
     mission: Mission,
     sim: Physics,
+    ekf: EKF,
     constraint: str,
     goal: tuple[float, float] | None,
     holds: int,
     cycle_ms: list[float],
+    nees_samples: list[float],
 ) -> FlightResult:
     time_to_goal_s, truth_m = goal if goal is not None else (None, None)
     reached = truth_m is not None and truth_m < mission.goal_tolerance_m
@@ -265,4 +298,7 @@ def _result(
         cycle_ms_median=float(np.median(cycle_ms)),
         cycle_ms_p99=float(np.percentile(cycle_ms, 99)),
         status=status,
+        ekf_resets=ekf.counters.resets,
+        nees_samples=tuple(nees_samples),
+        nees_mean=float(np.mean(nees_samples)) if nees_samples else None,
     )
