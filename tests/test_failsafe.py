@@ -115,3 +115,16 @@ def test_on_the_floor_the_motors_idle_and_a_disarm_is_requested_every_retry_peri
     assert requests == [True, False, False, True, False]  # at most one every disarm_retry_s (0.3 s)
     still_falling = failsafe.step(estimate([3.4, 2.0, 0.02], (0.0, 0.0, -0.5)), P_SMALL, 31.0)
     assert not still_falling.on_floor and not still_falling.disarm
+
+
+def test_in_its_column_the_descent_goes_on_when_no_target_is_safe(controller, failsafe) -> None:
+    """A dead-reckoned P only grows: in the column (cleared when the descent began) the descent
+    goes on down rather than hold in the air for ever; off the column it keeps its last safe target."""
+    top = failsafe.step(estimate(LOST_AT), P_SMALL, 13.01).descent_from_m
+    lost = 1e2 * np.eye(quad.N_STATE)  # a covariance no target is safe with
+    in_column = failsafe.step(estimate(top - [0.0, 0.0, 0.5]), lost, 20.0)
+    lower = top - [0.0, 0.0, 0.5 + CONFIG.descent_lookahead_m]
+    np.testing.assert_allclose(in_column.target, lower, atol=1e-6)
+    assert in_column.descending and not in_column.on_floor
+    beside = failsafe.step(estimate(top + [0.0, 0.5, -0.5]), lost, 20.1)  # 0.5 m off the column
+    np.testing.assert_allclose(beside.target, lower, atol=1e-6)  # the last safe one: no new descent

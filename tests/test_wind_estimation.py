@@ -68,6 +68,8 @@ class Hover:
     wind_error_mps: np.ndarray | None  # (n, 2) estimated minus true horizontal wind; None without the state
     wind_sigma_mps: np.ndarray | None  # (n, 2) its reported standard deviations (sqrt of P's diagonal)
     velocity_error_mps: np.ndarray  # (n, 2) estimated minus true horizontal velocity
+    take_off_wind_mps: np.ndarray | None  # (3,) the wind estimate at take-off, after the idle periods
+    take_off_sigma_mps: np.ndarray | None  # (3,) its standard deviations then
 
     @property
     def settled(self) -> np.ndarray:
@@ -90,10 +92,12 @@ def _hover(backend: str, airframe: str, wind_en: tuple[float, float], seed: int,
     take_off_s = cycles[0].time_before_s
     x_hat = np.array([c.x_hat for c in cycles])
     truth = np.array([c.period.truth[-1].state for c in cycles])  # at the camera sample, as x_hat
-    error, sigma = None, None
+    error, sigma, take_off_wind, take_off_sigma = None, None, None, None
     if wind_state:
         error = x_hat[:, WIND][:, :2] - np.asarray(wind_en)
         sigma = np.sqrt(np.array([np.diag(c.P[WIND, WIND])[:2] for c in cycles]))
+        take_off_wind = cycles[0].x_before[WIND]
+        take_off_sigma = np.sqrt(np.diag(cycles[0].P_before[WIND, WIND]))
     return Hover(
         status=result.status,
         state_dim=x_hat.shape[1],
@@ -101,6 +105,8 @@ def _hover(backend: str, airframe: str, wind_en: tuple[float, float], seed: int,
         wind_error_mps=error,
         wind_sigma_mps=sigma,
         velocity_error_mps=x_hat[:, quad.V][:, :2] - truth[:, quad.V][:, :2],
+        take_off_wind_mps=take_off_wind,
+        take_off_sigma_mps=take_off_sigma,
     )
 
 
@@ -121,8 +127,11 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     | rotorpy hummingbird | 0.60-1.20 s | 0.22-0.30 m/s | 0.06-0.08 m/s | 0.076 m/s | 99.1-100 % (3.6 sigma) |
 
     The rotorpy Hummingbird's aerodynamics are not the model's linear drag, and its estimate runs
-    0.06-0.08 m/s downwind of the truth. At take-off the estimate has not converged (its error is
-    the whole wind, 1.7-1.9 m/s), so the bound is not met trivially. The velocity estimate is
+    0.06-0.08 m/s downwind of the truth. At take-off, after the idle periods on the floor, the
+    estimate is still the prior (zero, with the prior's 1 m/s sigma): a vehicle resting on the
+    floor reads no drag, so the floor teaches the filter nothing about the wind (it used to learn
+    a confident still air there, 10-17 sigma wrong at take-off), and the bound is not met
+    trivially. The velocity estimate is
     unbiased (mean error below 0.011 m/s measured, asserted below 0.05 m/s)."""
     hover = _hover(backend, airframe, wind_en, seed, wind_state=True)
     assert hover.status is FlightStatus.GOAL_REACHED  # took off and holds the hover in the wind
@@ -130,7 +139,9 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     error_mps = np.linalg.norm(hover.wind_error_mps, axis=1)
     settled = hover.settled
     assert hover.time_s[-1] >= FLIGHT_S - 0.1 and settled.sum() >= 200
-    assert error_mps[0] > BOUND_MPS  # at take-off it has yet to converge
+    # at take-off: still the prior, so the convergence below is the flight's
+    assert np.all(np.abs(hover.take_off_wind_mps) < 0.05), hover.take_off_wind_mps
+    assert np.all(hover.take_off_sigma_mps > 0.9 * WindModel().std_mps), hover.take_off_sigma_mps
     assert error_mps[settled].max() < BOUND_MPS, error_mps[settled].max()
     assert np.linalg.norm(hover.wind_error_mps[settled].mean(axis=0)) < MEAN_BOUND_MPS
     sigma = hover.wind_sigma_mps[settled]

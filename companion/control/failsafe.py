@@ -31,6 +31,7 @@ from companion.control.controller import (
     check_estimate,
     describe_fault,
 )
+from companion.lqg import Selection
 from companion.models import quadrotor as quad
 
 Array = NDArray[np.float64]
@@ -43,6 +44,7 @@ class FailsafeConfig:
     descend_after_s: float  # vehicle time holding before the descent begins
     descent_lookahead_m: float  # the descent's target at most this far past the estimate's progress
     column_margin_m: float = 0.2  # clearance of a descent column from the grown obstacles
+    column_capture_m: float = 0.15  # the estimate this close (horizontally) to the column is in it
     search_step_m: float = 0.05  # spacing of the points tried along the flown path and down a column
     floor_altitude_m: float = 0.05  # below this altitude ...
     floor_speed_mps: float = 0.2  # ... and this vertical speed, the vehicle is on the floor
@@ -118,7 +120,7 @@ class CameraLossFailsafe:
                 disarm=self._disarm_due(time_s),
             )
         if descending:
-            target = self._target(x_hat, P, self._descent, self.config.descent_lookahead_m)
+            target = self._descent_target(x_hat, P)
         else:
             target = self._target(x_hat, P, hold.flown, None)
         return FailsafeStep(
@@ -132,14 +134,31 @@ class CameraLossFailsafe:
         progress_m = self.controller.progress_m(x_hat[quad.P])
         return _Hold(float(time_s), progress_m, self.controller.path_section(0.0, progress_m))
 
-    def _target(self, x_hat: Array, P: Array, vertices: Array, lookahead_m: float | None) -> Array:
+    def _target(
+        self, x_hat: Array, P: Array, vertices: Array, lookahead_m: float | None, sel: Selection | None = None
+    ) -> Array:
         """The furthest safe target along ``vertices`` (at most ``lookahead_m`` past the estimate's
-        progress), else the last safe one, else where the estimate is."""
-        sel = self.controller.select_along(x_hat, P, vertices, lookahead_m)
+        progress; ``sel`` if already selected), else the last safe one, else where the estimate is."""
+        sel = sel or self.controller.select_along(x_hat, P, vertices, lookahead_m)
         if sel.safe:
             self._last_safe = np.asarray(sel.target, dtype=float)
         elif self._last_safe is None:
             self._last_safe = x_hat[quad.P].copy()
+        return self._last_safe
+
+    def _descent_target(self, x_hat: Array, P: Array) -> Array:
+        """The descent's target: the furthest safe one along the descent (``_target``); once in
+        the column, on down it even when no target is safe. The column was cleared of the grown
+        obstacles when the descent began; a dead-reckoned P only grows, so a hold there would last
+        forever, and it is no safer in the air than on the way down (the horizontal hold is the
+        same at every height)."""
+        lookahead_m = self.config.descent_lookahead_m
+        sel = self.controller.select_along(x_hat, P, self._descent, lookahead_m)
+        column_xy = self._descent[-1][:2]
+        in_column = np.linalg.norm(x_hat[quad.P][:2] - column_xy) < self.config.column_capture_m
+        if sel.safe or not in_column:
+            return self._target(x_hat, P, self._descent, lookahead_m, sel)
+        self._last_safe = np.array([*column_xy, max(float(x_hat[quad.P][2]) - lookahead_m, 0.0)])
         return self._last_safe
 
     def _descent_path(self, s_hold_m: float) -> Array:

@@ -40,7 +40,7 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -112,9 +112,14 @@ class EkfConfig:
     resting_std: float = 1e-4  # std left on the states a resting vehicle pins (m, m/s, rad, rad/s)
     # The air mass as three more states (companion.models.wind): the wind, whose drag the
     # accelerometer reads, estimated as EKF2 and EKF3 do; its prior std is the model's sigma.
-    # None (the default for now): the paper's 13 states alone. Not yet the default: see
-    # docs/wind.md ("The companion's wind state") for what is measured and what is open.
+    # None (the default for now, ``--estimate-wind`` turns it on): the paper's 13 states alone;
+    # docs/wind.md ("The companion's wind state") measures both and says why it is not yet the default.
     wind: WindModel | None = None
+    # Dead reckoning: without a camera fix for this long (s, vehicle time) the wind is held, as
+    # the air mass persists when it is only unobserved: no decay, no process noise. The
+    # accelerometer reads the airspeed, so the ground velocity then stays known to the wind's
+    # uncertainty at the last fix (else P would grow with the whole wind prior in seconds).
+    wind_held_after_s: float = 0.2
 
 
 # p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
@@ -260,6 +265,11 @@ class EKF:
         self._prior_var = np.diag(self._prior_cov(config)).copy()  # no inflation goes past it
         self._gate_chi2 = chi2.ppf(config.gate_probability, np.arange(N_OBS + 1))
         self._groups: dict[bytes, _Group] = {}
+        self._resting = False  # on the floor without lift (see _apply_floor)
+        self._last_fix_s = self.time_s  # of the last camera update applied (dead reckoning since)
+        # the prediction's wind model and M's diagonal while aided, and while dead reckoning
+        held = None if config.wind is None else replace(config.wind, time_constant_s=math.inf)
+        self._held = (held, np.diag(air.motion_noise(params, noise_scale, held)).copy())
         self._health: dict[bytes, _Health] = {}
         self._resets: deque[EkfReset] = deque(maxlen=_RESETS_KEPT)  # not yet taken
         self._renormalize_attitude()
@@ -275,7 +285,7 @@ class EKF:
                 [c.prior_tilt_std_rad, c.prior_tilt_std_rad, c.prior_yaw_std_rad],
                 np.full(3, c.prior_rate_std_radps),
                 [c.prior_thrust_std_n],
-                [] if c.wind is None else np.full(3, c.wind.std_mps),
+                [] if c.wind is None else np.full(air.N_WIND, c.wind.std_mps),
             ]
         )
         return np.diag(std**2)
@@ -355,14 +365,21 @@ class EKF:
         self._renormalize_attitude()
 
     def _predict_step(self, u: Array, dt: float) -> None:
-        A_dt = air.dynamics_jacobians(self.x, u, self.params, self.config.wind)[0] * dt
+        wind, M_diag = self._wind_model()
+        A_dt = air.dynamics_jacobians(self.x, u, self.params, wind)[0] * dt
         A_dt2 = A_dt @ A_dt
         Phi = self._eye + A_dt + 0.5 * A_dt2 + (A_dt2 @ A_dt) / 6.0
         G = self._eye + 0.5 * A_dt
-        xdot = air.dynamics(self.x, u, self.params, self.config.wind)
+        xdot = air.dynamics(self.x, u, self.params, wind)
         self.x = self.x + dt * (xdot + A_dt @ (xdot / 2.0 + A_dt @ (xdot / 6.0 + A_dt @ xdot / 24.0)))
-        P_new = Phi @ self.P @ Phi.T + (G * self._M_diag) @ G.T * dt
+        P_new = Phi @ self.P @ Phi.T + (G * M_diag) @ G.T * dt
         self.P = 0.5 * (P_new + P_new.T)
+
+    def _wind_model(self) -> tuple[WindModel | None, Array]:
+        """The wind model and M's diagonal of this prediction: the configured ones, or, dead
+        reckoning (no camera fix for ``wind_held_after_s``), the wind held (``EkfConfig``)."""
+        dead_reckoning = self.time_s - self._last_fix_s > self.config.wind_held_after_s
+        return self._held if dead_reckoning else (self.config.wind, self._M_diag)
 
     def _apply_floor(self) -> None:
         """The floor (p_z = 0), which the paper's f does not know: as the vehicle meets it.
@@ -372,6 +389,7 @@ class EKF:
         resting vehicle neither slides nor tips), so only x, y, heading and thrust are estimated.
         """
         x = self.x
+        self._resting = False
         if x[2] > 0.0:
             return
         lift_n = rotation(x[R])[2, 2] * x[PHI] - self.params.hover_thrust_n
@@ -379,12 +397,33 @@ class EKF:
         if lift_n > 0.0:
             x[5] = max(x[5], 0.0)
             return
+        self._resting = True
         x[V], x[W] = 0.0, 0.0
         x[R] = [0.0, 0.0, yaw_of(x[R])]
         pinned = _RESTING_PINNED
         self.P[pinned, :] = 0.0
         self.P[:, pinned] = 0.0
         self.P[pinned, pinned] = self.config.resting_std**2
+        if self.config.wind is not None:  # unobserved on the floor (_observation): nothing ties it to x
+            wind_var = np.diag(self.P)[WIND].copy()
+            self.P[WIND, :] = 0.0
+            self.P[:, WIND] = 0.0
+            self.P[WIND, WIND] = np.diag(wind_var)
+
+    def _observation(self, index: NDArray[np.int_]) -> tuple[Array, Array]:
+        """h(x-hat) and H = dh/dx for the observation components ``index`` (Eq. 27, 29).
+
+        A vehicle resting on the floor reads no drag: the floor holds it against the wind, so its
+        accelerometer sees neither the wind nor its absence, and the wind is not observed there
+        (else the filter would learn still air, confidently, before every take-off)."""
+        x = self.x
+        if self._resting and self.config.wind is not None:
+            x = x.copy()
+            x[WIND] = 0.0  # with v = 0: no drag in h
+            H = air.observation_jacobian(x, self.params)[index]
+            H[:, WIND] = 0.0
+            return air.observe(x, self.params)[index], H
+        return air.observe(x, self.params)[index], air.observation_jacobian(x, self.params)[index]
 
     # ----- update ---------------------------------------------------------------------------
     def update(self, z: Array, components: Components) -> UpdateOutcome:
@@ -402,8 +441,8 @@ class EKF:
         if not np.all(np.isfinite(z)):
             self.counters.rejected += 1
             return UpdateOutcome.REJECTED
-        H = air.observation_jacobian(self.x, self.params)[group.index]
-        innovation = z - air.observe(self.x, self.params)[group.index]
+        h, H = self._observation(group.index)
+        innovation = z - h
         try:
             terms = self._gate(group, H, innovation)
         except np.linalg.LinAlgError:  # a singular S: P has lost its meaning
@@ -424,6 +463,8 @@ class EKF:
         self.x = x_new
         self._renormalize_attitude()
         self.counters.updates += 1
+        if group.name == "camera":
+            self._last_fix_s = self.time_s
         return UpdateOutcome.APPLIED
 
     def _update_by_sensor(self, group: _Group, z: Array) -> UpdateOutcome:

@@ -325,15 +325,18 @@ def _scaling_setup():
     from companion.control.controller import LqgObstacleController
     from companion.lqg import time_grid
     from companion.models import quadrotor as quad
+    from companion.models import wind as air
     from mission.examples import load_example
 
     params = quad.QuadrotorParams()
     controller = LqgObstacleController(load_example("3-window"), params)
-    x_hat = quad.hover_state(np.zeros(3), 0.0, params)
+    wind = controller.lqg.config.wind
+    x_hat = air.hover_state(np.zeros(3), 0.0, params, wind)
     x_hat[3] = 0.5  # moving east at 0.5 m/s
     model, x_bar = controller.lqg.model_for(x_hat)
     model.prediction(time_grid(4.0, 0.05))
-    P = np.diag(np.r_[np.full(3, 1e-4), np.full(3, 1e-3), np.full(7, 1e-4)])
+    n_other = air.state_dim(wind) - 6
+    P = np.diag(np.r_[np.full(3, 1e-4), np.full(3, 1e-3), np.full(n_other, 1e-4)])
     return model, controller.lqg.deviation(x_hat, x_bar), P
 
 
