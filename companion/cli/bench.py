@@ -11,13 +11,15 @@ from pathlib import Path
 from typing import Any
 
 from companion.argtypes import positive_int
+from companion.cli import add_estimate_wind_argument, controller_config_from
 from companion.tools.bench import FIGURES_DIR, REPEAT, SCENARIOS
 
 
 def run_bench(args: argparse.Namespace) -> int:
     from companion.tools.bench import bench_scenario, machine, plot_scaling, scaling
 
-    results = [bench_scenario(name, args.repeat) for name in args.scenario]
+    controller_config = controller_config_from(args)
+    results = [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
     if args.json:
         for r in results:
             print(json.dumps(r))
@@ -76,6 +78,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("--json", action="store_true", help="one JSON object per scenario on stdout")
+    add_estimate_wind_argument(p)
     p.add_argument(
         "--scenario",
         nargs="+",

@@ -89,13 +89,14 @@ class RecordedFlight:
     collisions: int
 
 
-def _quadrotor_recording(name: str, seed: int = 0) -> RecordedFlight:
+def _quadrotor_recording(name: str, controller_config: Any = None, seed: int = 0) -> RecordedFlight:
     from companion.tools.inprocess import InProcessConfig, fly_in_process
     from mission.examples import load_example
 
     cycles: list[RecordedCycle] = []
     result = fly_in_process(
         load_example(name),
+        controller_config=controller_config,
         seed=seed,
         config=InProcessConfig(max_time_s=MAX_FLIGHT_S, hover_after_goal_s=0.0),
         observer=lambda cycle: cycles.append(RecordedCycle.of(cycle)),
@@ -116,11 +117,12 @@ def _planar_recording() -> RecordedFlight:
     return RecordedFlight("l-corridor", None, cycles, trace.goal_reached, int(trace.min_clearance_m <= 0))
 
 
-def record(name: str) -> RecordedFlight:
-    """The flight along scenario ``name`` whose estimator states the benchmark replays."""
+def record(name: str, controller_config: Any = None) -> RecordedFlight:
+    """The flight along scenario ``name`` whose estimator states the benchmark replays (the
+    quadrotor's with ``controller_config``, a ControllerConfig; None: the default)."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
-    return _planar_recording() if name == "l-corridor" else _quadrotor_recording(name)
+    return _planar_recording() if name == "l-corridor" else _quadrotor_recording(name, controller_config)
 
 
 @dataclass
@@ -152,9 +154,9 @@ def _bruteforce_cycles(n: int) -> set[int]:
     return set(np.linspace(0, n - 1, min(n, BRUTEFORCE_CYCLES)).round().astype(int).tolist())
 
 
-def replay_quadrotor(rec: RecordedFlight, repeat: int) -> Timings:
-    from companion.control.controller import LqgObstacleController
-    from companion.estimation.ekf import EKF, noise_scale_for
+def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any = None) -> Timings:
+    from companion.control.controller import ControllerConfig, LqgObstacleController
+    from companion.estimation.ekf import EKF, EkfConfig, noise_scale_for
     from companion.tools.inprocess import params_for
     from mission.examples import load_example
 
@@ -164,10 +166,13 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int) -> Timings:
     out = Timings()
     brute_at = _bruteforce_cycles(len(rec.cycles))
     clock = time.perf_counter
+    config = controller_config or ControllerConfig()
+    ekf_config = EkfConfig(wind=config.lqg.wind)
     for r in range(repeat):
-        controller = LqgObstacleController(mission, params)
+        controller = LqgObstacleController(mission, params, config)
         c0 = rec.cycles[0]
-        ekf = EKF(c0.x_before, c0.P_before, c0.time_before_s, params, noise_scale_for(rec.noise_scale))
+        noise_scale = noise_scale_for(rec.noise_scale)
+        ekf = EKF(c0.x_before, c0.P_before, c0.time_before_s, params, noise_scale, ekf_config)
         for i, c in enumerate(rec.cycles):
             ekf.x, ekf.P, ekf.time_s = c.x_before.copy(), c.P_before.copy(), c.time_before_s
             t0 = clock()
@@ -290,10 +295,12 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
-def bench_scenario(name: str, repeat: int) -> dict[str, Any]:
-    """Record ``name``'s flight, replay it ``repeat`` times, and summarize (ms)."""
-    rec = record(name)
-    t = replay_planar(rec, repeat) if name == "l-corridor" else replay_quadrotor(rec, repeat)
+def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dict[str, Any]:
+    """Record ``name``'s flight, replay it ``repeat`` times, and summarize (ms); the quadrotor's
+    with ``controller_config`` (a ControllerConfig; None: the default)."""
+    rec = record(name, controller_config)
+    planar = name == "l-corridor"
+    t = replay_planar(rec, repeat) if planar else replay_quadrotor(rec, repeat, controller_config)
     result: dict[str, Any] = {
         "scenario": name,
         "frames": len(rec.cycles),
@@ -301,6 +308,9 @@ def bench_scenario(name: str, repeat: int) -> dict[str, Any]:
         "flight_reached_goal": rec.reached_goal,
         "flight_collisions": rec.collisions,
         "paper_ms": PAPER_TABLE_I_MS[name],
+        "estimate_wind": not planar
+        and controller_config is not None
+        and controller_config.lqg.wind is not None,
     }
     for phase in PHASES:
         for stat, value in _stats(t.ms[phase]).items():
