@@ -125,6 +125,7 @@ class EkfConfig:
 # p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
 _RESTING_PINNED = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11])
 _MOVING = np.r_[P, V]  # the states a reset puts back to the prior
+_WIND_STATES = np.arange(WIND.start, WIND.stop)  # the wind state's indices (with EkfConfig.wind)
 _STILL = np.r_[R, W, PHI]  # the others: a reset caps their variance at the prior
 # The sensors behind z: the camera (b and rho), accelerometer, magnetometer, gyro, altimeter.
 _SENSORS = (CAMERA_COMPONENTS, *(np.arange(N_OBS)[s] for s in (Z_A, Z_D, Z_G)), np.array([Z_ETA]))
@@ -400,15 +401,9 @@ class EKF:
         self._resting = True
         x[V], x[W] = 0.0, 0.0
         x[R] = [0.0, 0.0, yaw_of(x[R])]
-        pinned = _RESTING_PINNED
-        self.P[pinned, :] = 0.0
-        self.P[:, pinned] = 0.0
-        self.P[pinned, pinned] = self.config.resting_std**2
+        self._decouple(_RESTING_PINNED, self.config.resting_std**2)
         if self.config.wind is not None:  # unobserved on the floor (_observation): nothing ties it to x
-            wind_var = np.diag(self.P)[WIND].copy()
-            self.P[WIND, :] = 0.0
-            self.P[:, WIND] = 0.0
-            self.P[WIND, WIND] = np.diag(wind_var)
+            self._decouple(_WIND_STATES, np.diag(self.P)[_WIND_STATES])  # a copy: kept as they are
 
     def _observation(self, index: NDArray[np.int_]) -> tuple[Array, Array]:
         """h(x-hat) and H = dh/dx for the observation components ``index`` (Eq. 27, 29).
@@ -416,14 +411,14 @@ class EKF:
         A vehicle resting on the floor reads no drag: the floor holds it against the wind, so its
         accelerometer sees neither the wind nor its absence, and the wind is not observed there
         (else the filter would learn still air, confidently, before every take-off)."""
-        x = self.x
-        if self._resting and self.config.wind is not None:
-            x = x.copy()
+        floor_holds = self._resting and self.config.wind is not None
+        x = self.x.copy() if floor_holds else self.x
+        if floor_holds:
             x[WIND] = 0.0  # with v = 0: no drag in h
-            H = air.observation_jacobian(x, self.params)[index]
+        H = air.observation_jacobian(x, self.params)[index]
+        if floor_holds:
             H[:, WIND] = 0.0
-            return air.observe(x, self.params)[index], H
-        return air.observe(x, self.params)[index], air.observation_jacobian(x, self.params)[index]
+        return air.observe(x, self.params)[index], H
 
     # ----- update ---------------------------------------------------------------------------
     def update(self, z: Array, components: Components) -> UpdateOutcome:
@@ -528,6 +523,12 @@ class EKF:
         self.P[states, :] *= root[:, None]
         self.P[:, states] *= root
 
+    def _decouple(self, states: NDArray[np.int_], variance: float | Array) -> None:
+        """``states`` uncorrelated with every other, with ``variance`` each."""
+        self.P[states, :] = 0.0
+        self.P[:, states] = 0.0
+        self.P[states, states] = variance
+
     def _variance(self, states: NDArray[np.int_]) -> Array:
         return np.maximum(np.diag(self.P)[states], 1e-300)
 
@@ -545,9 +546,7 @@ class EKF:
     def _reset(self, reset: EkfReset) -> None:
         """Position and velocity back to their prior uncertainty, correlations dropped, and no
         other variance above its prior's; counted and recorded with ``reset``'s reason."""
-        self.P[_MOVING, :] = 0.0
-        self.P[:, _MOVING] = 0.0
-        self.P[_MOVING, _MOVING] = self._prior_var[_MOVING]
+        self._decouple(_MOVING, self._prior_var[_MOVING])
         self._scale(_STILL, np.minimum(self._prior_var[_STILL] / self._variance(_STILL), 1.0))
         counters = self.counters
         counters.resets += 1

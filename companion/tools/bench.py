@@ -154,8 +154,10 @@ def _bruteforce_cycles(n: int) -> set[int]:
     return set(np.linspace(0, n - 1, min(n, BRUTEFORCE_CYCLES)).round().astype(int).tolist())
 
 
-def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any = None) -> Timings:
-    from companion.control.controller import ControllerConfig, LqgObstacleController
+def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -> Timings:
+    """Replay ``rec`` ``repeat`` times through the EKF and a controller of ``controller_config``
+    (a ControllerConfig; the EKF carries its model's states), timing every phase."""
+    from companion.control.controller import LqgObstacleController
     from companion.estimation.ekf import EKF, EkfConfig, noise_scale_for
     from companion.tools.inprocess import params_for
     from mission.examples import load_example
@@ -166,12 +168,11 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any = 
     out = Timings()
     brute_at = _bruteforce_cycles(len(rec.cycles))
     clock = time.perf_counter
-    config = controller_config or ControllerConfig()
-    ekf_config = EkfConfig(wind=config.lqg.wind)
+    ekf_config = EkfConfig(wind=controller_config.lqg.wind)
+    noise_scale = noise_scale_for(rec.noise_scale)
+    c0 = rec.cycles[0]
     for r in range(repeat):
-        controller = LqgObstacleController(mission, params, config)
-        c0 = rec.cycles[0]
-        noise_scale = noise_scale_for(rec.noise_scale)
+        controller = LqgObstacleController(mission, params, controller_config)
         ekf = EKF(c0.x_before, c0.P_before, c0.time_before_s, params, noise_scale, ekf_config)
         for i, c in enumerate(rec.cycles):
             ekf.x, ekf.P, ekf.time_s = c.x_before.copy(), c.P_before.copy(), c.time_before_s
@@ -298,9 +299,12 @@ def _stats(values: list[float]) -> dict[str, float]:
 def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dict[str, Any]:
     """Record ``name``'s flight, replay it ``repeat`` times, and summarize (ms); the quadrotor's
     with ``controller_config`` (a ControllerConfig; None: the default)."""
-    rec = record(name, controller_config)
+    from companion.control.controller import ControllerConfig
+
+    config = controller_config or ControllerConfig()
+    rec = record(name, config)
     planar = name == "l-corridor"
-    t = replay_planar(rec, repeat) if planar else replay_quadrotor(rec, repeat, controller_config)
+    t = replay_planar(rec, repeat) if planar else replay_quadrotor(rec, repeat, config)
     result: dict[str, Any] = {
         "scenario": name,
         "frames": len(rec.cycles),
@@ -308,9 +312,7 @@ def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dic
         "flight_reached_goal": rec.reached_goal,
         "flight_collisions": rec.collisions,
         "paper_ms": PAPER_TABLE_I_MS[name],
-        "estimate_wind": not planar
-        and controller_config is not None
-        and controller_config.lqg.wind is not None,
+        "estimate_wind": not planar and config.lqg.wind is not None,
     }
     for phase in PHASES:
         for stat, value in _stats(t.ms[phase]).items():
