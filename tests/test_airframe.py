@@ -94,6 +94,7 @@ def test_a_file_gives_some_keys_and_keeps_the_paper_values_for_the_rest(tmp_path
 def test_every_problem_is_listed(tmp_path):
     text = """name = 3
 colour = "red"
+estimate_wind = "yes"
 [params]
 mass = 0.5
 k_v = "fast"
@@ -108,8 +109,9 @@ k_w = "stiff"
     with pytest.raises(AirframeError) as caught:
         load_airframe(_write(tmp_path, text))
     assert caught.value.problems == [
-        "colour: unknown key (known: name, description, params, rotorpy)",
+        "colour: unknown key (known: name, description, estimate_wind, params, rotorpy)",
         "name: expected a string, got a number (3)",
+        "estimate_wind: must be true or false, got 'yes'",
         "params.mass: unknown key (did you mean mass_kg?)",
         "params.k_v: expected a number, got a string ('fast')",
         "params.k_w: -1 is out of range (expected > 0)",
@@ -118,7 +120,7 @@ k_w = "stiff"
         "params.sensor_std: expected an array of 13 numbers, got an array ([0.1])",
         "rotorpy.k_w: expected a number replacing rotorpy's value, got a string ('stiff')",
     ]
-    assert "9 problem(s)" in str(caught.value)
+    assert "10 problem(s)" in str(caught.value)
 
 
 def test_a_vehicle_that_cannot_hover_is_refused(tmp_path):
@@ -141,10 +143,11 @@ def test_written_files_load_back_the_same(tmp_path):
         path = _write(tmp_path, airframe_toml(airframe, header=["a header"]), f"{name}.toml")
         again = load_airframe(path)
         _same_params(again.params, airframe.params)
-        assert (again.name, again.description, again.rotorpy) == (
+        assert (again.name, again.description, again.rotorpy, again.estimate_wind) == (
             name,
             airframe.description,
             airframe.rotorpy,
+            airframe.estimate_wind,
         )
         assert path.read_text().startswith("# a header\n")
 

@@ -97,6 +97,22 @@ def test_companion_flags_left_unset_keep_the_companion_config():
     assert config.camera_descend_s == CompanionConfig().camera_descend_s
 
 
+@pytest.mark.parametrize(
+    "flags,estimated",
+    [
+        ([], False),  # the paper's airframe: its drag barely shows the wind (docs/wind.md)
+        (["--airframe", "hummingbird"], True),  # the airframe's estimate_wind
+        (["--airframe", "hummingbird", "--no-estimate-wind"], False),  # the flag wins
+        (["--estimate-wind"], True),
+    ],
+)
+def test_the_wind_state_is_the_airframes_unless_a_flag_says(flags, estimated):
+    from companion.cli.companion import companion_config
+
+    config = companion_config(build_parser().parse_args(["companion", *flags]))
+    assert (config.controller.lqg.wind is not None) is estimated
+
+
 def test_companion_that_cannot_open_zenoh_says_where(capsys):
     assert main(["companion", "--vehicle-port", "9", "--listen", "tcp/nowhere"]) == 2
     err = capsys.readouterr().err

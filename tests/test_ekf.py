@@ -94,12 +94,16 @@ def simulate(
     seed: int,
     noise_scale: float = 1.0,
     truth: q.QuadrotorParams = PARAMS,
+    motion_noise_scale: float | None = None,
 ) -> Run:
     """Fly the truth (``truth``'s model: PARAMS, the filter's own, unless a test gives it model
-    error) from x0 after ``reference`` for ``duration_s``, filtering its sensors with ``filt``."""
+    error; its motion noise at ``motion_noise_scale``, by default ``noise_scale``) from x0 after
+    ``reference`` for ``duration_s``, filtering its sensors with ``filt``."""
     rng = np.random.default_rng(seed)
     dt = 1.0 / TRUTH_RATE_HZ
-    motion_std = np.sqrt(np.diag(PARAMS.M(noise_scale)) * dt)
+    motion_std = np.sqrt(
+        np.diag(PARAMS.M(noise_scale if motion_noise_scale is None else motion_noise_scale)) * dt
+    )
     sensor_std = PARAMS.sensor_sigma(noise_scale)
     x = x0.copy()
     u = q.hover_input(PARAMS)
@@ -324,6 +328,32 @@ def test_a_consistent_filter_neither_inflates_nor_resets() -> None:
     counters = run.filt.counters
     assert (counters.gated, counters.inflations, counters.resets) == (0, 0, 0)
     assert all(h.nis_mean < 1.5 for h in run.filt._health.values())  # 1 when consistent
+    assert run.filt.process_noise_scale < 1.5  # M is the model's own when it is right
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_process_noise_grows_to_match_the_innovations_of_an_understated_motion_noise(seed: int) -> None:
+    """The truth's motion noise at 3x the model's standard deviation (9x its variance): the camera's
+    innovations are too large for P, and the adapted M brings the estimate's NEES back towards its
+    dimension, where the model's fixed M leaves P over-confident."""
+    x0 = q.hover_state(HOVER_P, 0.3, PARAMS)
+    runs = {
+        name: simulate(
+            E.EKF.landed(HOVER_P, 0.3, PARAMS, config=config),
+            x0,
+            _slow_manoeuvre(HOVER_P),
+            duration_s=12.0,
+            seed=seed,
+            motion_noise_scale=3.0,
+        )
+        for name, config in (("adapted", E.EkfConfig()), ("fixed", E.EkfConfig(noise_adapt_gain=0.0)))
+    }
+    adapted, fixed = runs["adapted"], runs["fixed"]
+    assert fixed.filt.process_noise_scale == 1.0
+    assert 2.0 < adapted.filt.process_noise_scale <= E.EkfConfig().noise_adapt_max_scale
+    nees = {name: float(run.nees(after_s=4.0).mean()) / q.N_STATE for name, run in runs.items()}
+    assert nees["fixed"] > 3.0, nees  # over-confident without the adaptation
+    assert NEES_RATIO_BOUNDS[0] < nees["adapted"] < nees["fixed"], nees
 
 
 def _under_heavy_drag(**configs: E.EkfConfig) -> dict[str, Run]:

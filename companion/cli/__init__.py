@@ -79,20 +79,33 @@ if __name__ == "__main__":
 
 
 def add_estimate_wind_argument(parser: argparse.ArgumentParser) -> None:
-    """``--estimate-wind``: the wind as three more states of the EKF and the controller's model
-    (:mod:`companion.models.wind`); off by default for now, as PX4's EKF2 drag fusion is."""
+    """``--estimate-wind`` / ``--no-estimate-wind``: the wind as three more states of the EKF and the
+    controller's model (:mod:`companion.models.wind`), or the paper's 13 alone; left out, the
+    airframe's ``estimate_wind`` decides (:func:`estimates_wind`)."""
     parser.add_argument(
         "--estimate-wind",
-        action="store_true",
-        help="estimate the wind (3 more EKF states) and lean into it; measured in docs/wind.md",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="estimate the wind (3 more EKF states) and lean into it, or not (default: the airframe's "
+        "estimate_wind: on for hummingbird, off for paper); measured in docs/wind.md",
     )
 
 
+def estimates_wind(args: argparse.Namespace) -> bool:
+    """``--estimate-wind`` if given, else the ``--airframe``'s ``estimate_wind`` (the paper's
+    airframe when the command has no ``--airframe``)."""
+    from companion.models.airframe import DEFAULT_AIRFRAME, load_airframe
+
+    if args.estimate_wind is not None:
+        return bool(args.estimate_wind)
+    return load_airframe(getattr(args, "airframe", DEFAULT_AIRFRAME)).estimate_wind
+
+
 def controller_config_from(args: argparse.Namespace, **fields: Any) -> Any:
-    """The ControllerConfig of the flags (``fields`` plus ``--estimate-wind``)."""
+    """The ControllerConfig of the flags (``fields`` plus the wind state, :func:`estimates_wind`)."""
     from companion.control.controller import ControllerConfig
     from companion.control.quadrotor_lqg import QuadrotorLqgConfig
     from companion.models.wind import WindModel
 
-    lqg = QuadrotorLqgConfig(wind=WindModel() if args.estimate_wind else None)
+    lqg = QuadrotorLqgConfig(wind=WindModel() if estimates_wind(args) else None)
     return ControllerConfig(lqg=lqg, **fields)

@@ -24,11 +24,11 @@ def run_batch(args: argparse.Namespace) -> int:
     except MissionError as exc:
         print(f"lqgo batch: {exc}")
         return 2
-    controller_config = controller_config_from(args, constraint=args.constraint)
-    if args.paper:
-        controller_config = paper_selector(controller_config)
     physics = PhysicsConfig(backend=args.physics, airframe=args.airframe, wind=wind_config(args))
     try:
+        controller_config = controller_config_from(args, constraint=args.constraint)
+        if args.paper:
+            controller_config = paper_selector(controller_config)
         results, stats = fly_batch(
             data, args.runs, args.noise_scale, args.seed, args.workers, controller_config, physics=physics
         )

@@ -103,6 +103,7 @@ def _banner(config: CompanionConfig, airframe: Airframe) -> str:
     return (
         f"companion: vehicle {config.vehicle_id} at udp:{link.vehicle_host}:{link.vehicle_port}, "
         f"airframe {airframe.name}; "
+        f"wind {'estimated' if config.controller.lqg.wind is not None else 'not estimated'}; "
         f"Zenoh {config.zenoh.describe()}; missions on {mission_key(config.vehicle_id)}; "
         f"MAVLink 2 signing {'on' if link.signing_key else 'off'}"
     )

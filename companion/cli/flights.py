@@ -81,7 +81,8 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
 
     out_dir = Path(args.out) if args.out else None
     conditions = dict(physics=args.physics, airframe=args.airframe, wind=wind_config(args))
-    companion_args = ("--estimate-wind",) if args.estimate_wind else None
+    flag = {True: ("--estimate-wind",), False: ("--no-estimate-wind",), None: None}
+    companion_args = flag[args.estimate_wind]  # None: the companion's airframe decides
     return HarnessConfig(
         **given(
             seed=args.seed,

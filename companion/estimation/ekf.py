@@ -22,6 +22,12 @@ the companion runs the discrete-time extended form of that filter on the same mo
   (over-confident), so its covariance is inflated step by step, never past the prior, until the
   sensor passes again; a reset of position and velocity to the prior is the last resort, counted
   and recorded with its reason (:class:`EkfReset`);
+* process noise matched to the innovations (covariance matching, as Mehra's adaptive filters
+  do): the camera's mean NIS per component, over its recent updates, is 1 for a filter whose P
+  tracks its error; the motion noise M is scaled by s, an integral controller on that mean,
+  d ln s = gain (mean NIS - 1) per camera update, held in [1, max_scale]: model error the filter
+  does not know of (drag, wind, an airframe file that is off) grows s until the camera's
+  innovations are consistent again, and s relaxes back to the model's own M when they shrink;
 * the estimate stays finite: a prediction or update that would make x-hat or P non-finite is
   not taken, and the filter resets from its last good estimate (the next camera fix corrects it);
 * after every step the attitude r (axis-angle) is kept in |r| <= pi (same rotation as
@@ -112,14 +118,19 @@ class EkfConfig:
     resting_std: float = 1e-4  # std left on the states a resting vehicle pins (m, m/s, rad, rad/s)
     # The air mass as three more states (companion.models.wind): the wind, whose drag the
     # accelerometer reads, estimated as EKF2 and EKF3 do; its prior std is the model's sigma.
-    # None (the default for now, ``--estimate-wind`` turns it on): the paper's 13 states alone;
-    # docs/wind.md ("The companion's wind state") measures both and says why it is not yet the default.
+    # None: the paper's 13 states alone. The CLI's default is the airframe's (``estimate_wind``);
+    # docs/wind.md measures both and says why the paper's airframe flies without it.
     wind: WindModel | None = None
     # Dead reckoning: without a camera fix for this long (s, vehicle time) the wind is held, as
     # the air mass persists when it is only unobserved: no decay, no process noise. The
     # accelerometer reads the airspeed, so the ground velocity then stays known to the wind's
     # uncertainty at the last fix (else P would grow with the whole wind prior in seconds).
     wind_held_after_s: float = 0.2
+    # Process noise matched to the camera's innovations (module docstring): M -> s M with
+    # d ln s = noise_adapt_gain (mean NIS per component - 1) per camera update, s in
+    # [1, noise_adapt_max_scale]; a gain of 0 keeps the model's M.
+    noise_adapt_gain: float = 0.05
+    noise_adapt_max_scale: float = 10.0
 
 
 # p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
@@ -272,6 +283,7 @@ class EKF:
         held = None if config.wind is None else replace(config.wind, time_constant_s=math.inf)
         self._held = (held, np.diag(air.motion_noise(params, noise_scale, held)).copy())
         self._health: dict[bytes, _Health] = {}
+        self.process_noise_scale = 1.0  # s of the adapted M = s M (EkfConfig.noise_adapt_gain)
         self._resets: deque[EkfReset] = deque(maxlen=_RESETS_KEPT)  # not yet taken
         self._renormalize_attitude()
 
@@ -286,7 +298,7 @@ class EKF:
                 [c.prior_tilt_std_rad, c.prior_tilt_std_rad, c.prior_yaw_std_rad],
                 np.full(3, c.prior_rate_std_radps),
                 [c.prior_thrust_std_n],
-                [] if c.wind is None else np.full(air.N_WIND, c.wind.std_mps),
+                [] if c.wind is None else c.wind.std_enu_mps,
             ]
         )
         return np.diag(std**2)
@@ -373,7 +385,7 @@ class EKF:
         G = self._eye + 0.5 * A_dt
         xdot = air.dynamics(self.x, u, self.params, wind)
         self.x = self.x + dt * (xdot + A_dt @ (xdot / 2.0 + A_dt @ (xdot / 6.0 + A_dt @ xdot / 24.0)))
-        P_new = Phi @ self.P @ Phi.T + (G * M_diag) @ G.T * dt
+        P_new = Phi @ self.P @ Phi.T + (G * M_diag) @ G.T * (self.process_noise_scale * dt)
         self.P = 0.5 * (P_new + P_new.T)
 
     def _wind_model(self) -> tuple[WindModel | None, Array]:
@@ -483,6 +495,8 @@ class EKF:
         _, S_inv = terms = self._gain_terms(group, H)
         nis = float(innovation @ S_inv @ innovation)
         health.observe(min(nis, group.gate_chi2) / group.index.size, config.nis_window)
+        if group.name == "camera":
+            self._match_process_noise(health.nis_mean)
         if nis <= group.gate_chi2:
             for key in group.sensor_keys:  # a run of gated updates is broken for each of its sensors
                 if key in self._health:
@@ -504,6 +518,13 @@ class EKF:
             return None
         health.gated_in_row = 0
         return terms
+
+    def _match_process_noise(self, nis_mean: float) -> None:
+        """One step of the integral controller that scales M until the camera's mean NIS per
+        component is 1 (``EkfConfig.noise_adapt_gain``)."""
+        c = self.config
+        s = self.process_noise_scale * math.exp(c.noise_adapt_gain * (nis_mean - 1.0))
+        self.process_noise_scale = min(max(s, 1.0), c.noise_adapt_max_scale)
 
     def _gain_terms(self, group: _Group, H: Array) -> tuple[Array, Array]:
         """P H^T and S^-1, S = H P H^T + diag(sigma^2) the innovation covariance."""

@@ -7,6 +7,7 @@ sensor rates, as in the paper's dynamics ``v' = [0 0 -g] + (exp([r]) [0 0 phi] -
 
     name = "hummingbird"
     description = "rotorpy's AscTec Hummingbird as lqgo sim --physics rotorpy flies it"
+    estimate_wind = true      # the companion's default --estimate-wind (false if left out)
 
     [params]                  # QuadrotorParams' fields, same names and units (in the key names)
     mass_kg = 0.5             # a key left out keeps the paper's value (the `paper` airframe)
@@ -43,7 +44,7 @@ from companion.models.quadrotor import QuadrotorParams
 
 AIRFRAMES_DIR = Path(__file__).with_name("airframes")
 DEFAULT_AIRFRAME = "paper"
-TOP_KEYS = ("name", "description", "params", "rotorpy")
+TOP_KEYS = ("name", "description", "estimate_wind", "params", "rotorpy")
 PARAM_KEYS = tuple(f.name for f in fields(QuadrotorParams))
 # What each [params] key is, with its unit: the comment a written airframe file gives it.
 PARAM_NOTES: dict[str, str] = {
@@ -118,6 +119,10 @@ class Airframe:
     params: QuadrotorParams
     rotorpy: RotorpyVehicle | None = None
     source: str = ""
+    # Whether the companion estimates the wind by default (``--estimate-wind``): worth it where the
+    # drag makes the wind observable (docs/wind.md: on the paper's k_v = 0.15 N/(m/s) the wind's
+    # error of ~0.1 m/s is what dead reckoning drifts with when the camera is lost).
+    estimate_wind: bool = False
 
     def vehicle_radius_m(self, world_radius_m: float) -> float:
         """The vehicle's sphere for planning and the collision truth: the larger of the world's
@@ -157,12 +162,15 @@ def parse_airframe(data: Mapping[str, Any], path: Path) -> Airframe:
     _unknown_keys(data, TOP_KEYS, "", problems)
     name = _string(data, "name", path.stem, problems)
     description = _string(data, "description", "", problems)
+    estimate_wind = data.get("estimate_wind", False)
+    if not isinstance(estimate_wind, bool):
+        problems.append(f"estimate_wind: must be true or false, got {estimate_wind!r}")
     params = _params(_table(data, "params", problems) or {}, problems)
     section = _table(data, "rotorpy", problems)
     rotorpy = None if section is None else _rotorpy(section, problems)
     if problems:
         raise AirframeError(str(path), problems)
-    return Airframe(name, description, params, rotorpy, str(path))
+    return Airframe(name, description, params, rotorpy, str(path), estimate_wind)
 
 
 def airframe_toml(
@@ -173,6 +181,9 @@ def airframe_toml(
     notes = {**PARAM_NOTES, **(notes or {})}
     lines = [f"# {line}" if line else "#" for line in header]
     lines += [f"name = {_toml_string(airframe.name)}", f"description = {_toml_string(airframe.description)}"]
+    lines += [
+        f"estimate_wind = {'true' if airframe.estimate_wind else 'false'}  # the companion's default --estimate-wind"
+    ]
     lines += ["", "[params]"]
     lines += [f"{key} = {_toml_value(getattr(airframe.params, key))}  # {notes[key]}" for key in PARAM_KEYS]
     if airframe.rotorpy is not None:
