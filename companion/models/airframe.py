@@ -181,9 +181,8 @@ def airframe_toml(
     notes = {**PARAM_NOTES, **(notes or {})}
     lines = [f"# {line}" if line else "#" for line in header]
     lines += [f"name = {_toml_string(airframe.name)}", f"description = {_toml_string(airframe.description)}"]
-    lines += [
-        f"estimate_wind = {'true' if airframe.estimate_wind else 'false'}  # the companion's default --estimate-wind"
-    ]
+    wind = "true" if airframe.estimate_wind else "false"
+    lines += [f"estimate_wind = {wind}  # the companion's default --estimate-wind"]
     lines += ["", "[params]"]
     lines += [f"{key} = {_toml_value(getattr(airframe.params, key))}  # {notes[key]}" for key in PARAM_KEYS]
     if airframe.rotorpy is not None:
