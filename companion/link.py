@@ -201,6 +201,7 @@ class LinkCounters:
     unsigned: int = 0  # signing on: a frame without a signature
     bad_signature: int = 0  # signing on: a signature that does not verify (wrong key, altered frame)
     replayed: int = 0  # signing on: a verified frame whose signing timestamp is not after its stream's last
+    future: int = 0  # signing on: a verified frame over a minute ahead of this side's clock (never adopted)
 
 
 class _NonFiniteField(ValueError):

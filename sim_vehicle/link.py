@@ -1,15 +1,17 @@
 """The UDP MAVLink 2 link: one socket, every peer heard from recently, robust parsing.
 
 As ArduPilot SITL's UDP serving: the vehicle listens on one address and sends every message to
-every peer that sent it a datagram within ``peer_timeout_s`` (a companion and a ground station at
-once). Each datagram is parsed on its own (MAVLink over UDP never splits a packet across
-datagrams), with one parser per peer; bytes that do not parse are dropped and counted, never
-raised. Outgoing packets are MAVLink 2, one encoder per source component.
+every peer heard from within ``peer_timeout_s`` (a companion and a ground station at once). A
+peer is an address that sent a valid frame (with signing on, a verified one), at most
+``max_peers`` of them: garbage or a forged source never becomes one. Each datagram is parsed on
+its own (MAVLink over UDP never splits a packet across datagrams), with one parser per peer;
+bytes that do not parse are dropped and counted, never raised. Outgoing packets are MAVLink 2,
+one encoder per source component.
 
 MAVLink 2 signing: every encoder and parser is built by :func:`new_mavlink`; with a
 :class:`~companion.mavlink.signing.SigningState` (one per vehicle, shared by all of them, so the replay
 table spans every peer) outgoing frames are signed and incoming frames must verify. Rejected
-frames are counted as ``unsigned``, ``bad_signature`` or ``replayed``.
+frames are counted as ``unsigned``, ``bad_signature``, ``replayed`` or ``future``.
 """
 
 from __future__ import annotations
@@ -47,11 +49,13 @@ class PacketCounters:
     unsigned: int = 0  # signing on: no signature (and not an allowed unsigned message)
     bad_signature: int = 0  # signing on: the signature does not verify (wrong key, altered frame)
     replayed: int = 0  # signing on: a verified frame whose timestamp is not after its stream's last
+    future: int = 0  # signing on: a verified frame over a minute ahead of this side's clock (never adopted)
     unhandled: int = 0  # valid, but nothing the sim acts on (a peer's HEARTBEAT...): not an error
+    peers_refused: int = 0  # valid datagrams from a new address while ``max_peers`` are live: not streamed to
 
     @property
     def signing_rejected(self) -> int:
-        return self.unsigned + self.bad_signature + self.replayed
+        return self.unsigned + self.bad_signature + self.replayed + self.future
 
     @property
     def dropped(self) -> int:
@@ -91,16 +95,18 @@ class UdpLink:
         component: int,
         peer_timeout_s: float = 5.0,
         signing: mavsign.SigningState | None = None,
+        max_peers: int = 8,
     ) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.peer_timeout_s = peer_timeout_s
+        self.max_peers = max_peers
         self.counters = PacketCounters()
         self._system, self._component = system, component
         self._signing = signing
-        self._peers: dict[Address, float] = {}
-        self._parsers: dict[Address, mavlink2.MAVLink] = {}
+        self._peers: dict[Address, float] = {}  # streamed to: sent a valid (verified) frame lately
+        self._parsers: dict[Address, mavlink2.MAVLink] = {}  # the peers', and the newest others'
 
     @property
     def address(self) -> Address:
@@ -123,13 +129,28 @@ class UdpLink:
                 if exc.errno in (errno.ECONNREFUSED, errno.EHOSTUNREACH, errno.ENETUNREACH):
                     continue
                 raise
+            good = self._parse(addr, data)
+            if any(self._signing is None or m.get_signed() for m in good):
+                self._admit(addr, now)
+            messages.extend((m, addr) for m in good)
+
+    def _admit(self, addr: Address, now: float) -> None:
+        """A source of a valid frame becomes a peer, up to ``max_peers``; with signing on only a
+        verified frame counts (an unsigned HEARTBEAT is accepted, not streamed to). Garbage, a bad
+        signature or a spoofed source address never makes its sender one: the table cannot grow
+        per forged source, and the vehicle streams to no address that did not prove the key."""
+        if addr in self._peers or len(self._peers) < self.max_peers:
             self._peers[addr] = now
-            messages.extend((m, addr) for m in self._parse(addr, data))
+        else:
+            self.counters.peers_refused += 1
 
     def _parse(self, addr: Address, data: bytes) -> list[mavlink2.MAVLink_message]:
         parser = self._parsers.get(addr)
         if parser is None:
             parser = self._parsers[addr] = new_mavlink(self._system, self._component, self._signing)
+            strangers = [a for a in self._parsers if a not in self._peers]
+            for old in strangers[: max(0, len(strangers) - self.max_peers)]:  # oldest first
+                del self._parsers[old]
         try:
             parsed = parser.parse_buffer(data) or []
         except Exception:  # noqa: BLE001 - whatever pymavlink raises on garbage, drop the datagram

@@ -288,7 +288,7 @@ def test_companion_killed_vehicle_lands_and_new_companion_waits_for_a_mission(tm
     ):
         assert h.upload(h.data)["accepted"]
         # Killed while hovering at the goal, 1.3 m up: the simulated AUTO.LAND levels and descends
-        # but does not brake, so killing it at speed is a different story (the xfail test below).
+        # and brakes: killing it at speed is the next test's story.
         _wait(lambda: _events(h, "goal_reached"), 60, "the goal", h)
         killed_at, landed_at, landed_time = _kill_companion_and_land(h, gs)
         # A new companion: it connects and stays idle; the vehicle stays disarmed until a new mission
@@ -329,22 +329,6 @@ def test_companion_killed_vehicle_lands_and_new_companion_waits_for_a_mission(tm
     assert h.companions[0].returncode == -signal.SIGKILL
 
 
-def _auto_land_brakes() -> bool:
-    """Does the simulated AUTO.LAND tilt against a horizontal velocity (brake), or only level?"""
-    from companion.models.quadrotor import QuadrotorParams
-    from sim_vehicle.autopilot import LandController
-
-    x = np.zeros(13)
-    x[3] = 1.5  # level, moving east at 1.5 m/s
-    return bool(np.abs(LandController()(x, QuadrotorParams())[:2]).max() > 1e-6)
-
-
-@pytest.mark.xfail(
-    not _auto_land_brakes(),
-    strict=True,
-    reason="known gap: the simulated AUTO.LAND levels and descends without braking, "
-    "so a companion killed at ~1.5 m/s coasts into the next wall (docs/faults.md)",
-)
 def test_companion_killed_at_speed_vehicle_failsafe_avoids_walls(tmp_path):
     with (
         _harness(tmp_path, sim_args=("--lockstep-wait", "0.02")) as h,

@@ -233,8 +233,8 @@ def test_fuzz_any_json_value_never_raises(value):
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=200))
 def test_fuzz_any_bytes_never_raise(data):
-    mission, problems = parse_mission(data)
-    assert (mission is None) == bool(problems)
+    mission, problems = parse_mission(data)  # 200 random bytes are never a valid mission
+    assert mission is None and problems and all(isinstance(p, str) for p in problems)
 
 
 def _nodes(value, trail=()):

@@ -260,6 +260,37 @@ def test_a_forged_future_timestamp_does_not_lock_the_companion_out() -> None:
         assert server.link.counters.replayed == 0
 
 
+def test_a_verified_frame_far_in_the_future_is_refused_and_never_adopted() -> None:
+    """A key holder whose clock is a year ahead (or a replayed frame from one) would, if adopted,
+    make every correctly clocked frame after it a replay; it is refused as ``future`` instead."""
+    with signed_vehicle() as server:
+        ahead = SigningMAVLink(None, 1, COMPANION_COMPONENT_ID, SigningState(KEY))
+        ahead.signing.timestamp = wall_clock_timestamp(time.time() + 365 * 86400)
+        intruder = Intruder(server)
+        try:
+            arm = ahead.command_long_encode(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, *[0] * 6)
+            intruder.replay(arm.pack(ahead))
+            assert wait_until(lambda: server.link.counters.future == 1)
+        finally:
+            intruder.close()
+        assert not server.autopilot.armed and server.link.counters.replayed == 0
+        with VehicleLink(LinkConfig(vehicle_port=server.address[1], signing_key=KEY)) as link:
+            link.connect(3.0)
+            link.arm()  # accepted: the future timestamp was not adopted by the vehicle's clock
+            assert server.autopilot.armed
+        assert server.link.counters.replayed == 0
+
+
+def test_a_frame_up_to_a_minute_ahead_is_accepted() -> None:
+    """Clocks disagree a little: 59 s ahead is within the spec's one-minute window."""
+    state = SigningState(KEY)
+    sender = SigningMAVLink(None, 1, COMPANION_COMPONENT_ID, SigningState(KEY))
+    sender.signing.timestamp = wall_clock_timestamp(time.time() + 59)
+    receiver = SigningMAVLink(None, 2, 1, state)
+    frame = sender.heartbeat_encode(18, 8, 0, 0, 0).pack(sender)
+    assert [m.get_type() for m in receiver.parse_buffer(frame)] == ["HEARTBEAT"]
+
+
 def test_unsigned_heartbeats_are_accepted_so_a_keyless_monitor_can_watch() -> None:
     with signed_vehicle() as server:
         intruder = Intruder(server)
@@ -273,13 +304,23 @@ def test_unsigned_heartbeats_are_accepted_so_a_keyless_monitor_can_watch() -> No
             intruder.close()
 
 
-@pytest.mark.parametrize("vehicle_key, counter", BAD_SIGNERS, ids=["unsigned", "wrong-key"])
-def test_the_companion_rejects_telemetry_not_signed_with_its_key(vehicle_key, counter) -> None:
-    with signed_vehicle(vehicle_key) as server:
+def test_the_companion_rejects_telemetry_not_signed() -> None:
+    with signed_vehicle(None) as server:  # an unsigned vehicle streams to anyone who speaks
         with VehicleLink(LinkConfig(vehicle_port=server.address[1], signing_key=KEY)) as link:
             with pytest.raises(LinkTimeout, match="no HEARTBEAT"):
                 link.connect(0.5)
-            assert getattr(link.counters, counter) > 10 and link.counters.messages_accepted == 0
+            assert link.counters.unsigned > 10 and link.counters.messages_accepted == 0
+
+
+def test_a_vehicle_with_another_key_does_not_even_stream_to_the_companion() -> None:
+    """Neither side proves the other's key: the vehicle counts the companion's frames as badly
+    signed and never makes it a peer, so not one datagram comes back."""
+    with signed_vehicle(OTHER_KEY) as server:
+        with VehicleLink(LinkConfig(vehicle_port=server.address[1], signing_key=KEY)) as link:
+            with pytest.raises(LinkTimeout, match="no HEARTBEAT"):
+                link.connect(0.5)
+            assert link.counters.datagrams_received == 0
+        assert server.link.counters.bad_signature >= 1 and server.link.peers == []
 
 
 def tlog_frames(path: Path) -> Iterator[bytes]:

@@ -241,8 +241,9 @@ def test_garbage_and_invalid_setpoints_are_dropped_and_counted():
         )
         assert c.bad_crc >= 60 and c.unknown_msgid >= 60 and c.malformed >= 120
         assert c.wrong_target >= 60 and c.invalid_field >= 5 * 60
+        client.wait("SYS_STATUS", 3.0)  # may have been sent before the last garbage was read
         sys_status = client.wait("SYS_STATUS", 3.0)
-        assert sys_status.errors_comm == min(c.dropped, 0xFFFF) or sys_status.errors_comm > 0
+        assert sys_status.errors_comm == min(c.dropped, 0xFFFF) and sys_status.errors_comm >= 400
         assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED  # still answering
 
 
@@ -285,3 +286,71 @@ def test_params_and_timesync():
         sync = client.wait("TIMESYNC")
         assert sync.ts1 == 123456 and sync.tc1 >= 0
         assert server.sim.noise_scale == 2.0 and server.autopilot.loss_timeout_s == 0.5
+
+
+# ----- who the vehicle streams to ------------------------------------------------------------
+def _heartbeat(signing=None) -> bytes:
+    from companion.mavlink.signing import SigningMAVLink
+
+    mav = SigningMAVLink(None, 1, 191, signing)
+    beat = mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    return bytes(beat.pack(mav))
+
+
+def _senders(n: int) -> list:
+    import socket
+
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    return socks
+
+
+def _received(link, expected: int) -> None:
+    deadline = time.monotonic() + 2.0
+    while link.counters.received < expected and time.monotonic() < deadline:
+        link.receive(time.monotonic())
+        time.sleep(0.005)
+
+
+def test_only_a_source_of_a_valid_frame_becomes_a_peer_and_their_number_is_capped():
+    from sim_vehicle.link import UdpLink
+
+    link = UdpLink("127.0.0.1", 0, 1, 1, max_peers=3)
+    socks = _senders(6)
+    try:
+        garbage, *valid = socks
+        garbage.sendto(b"\x00garbage\xff" * 4, link.address)
+        garbage.sendto(_heartbeat()[:-1] + b"\x00", link.address)  # bad CRC
+        _received(link, 2)
+        assert link.peers == [] and link.counters.dropped == 2  # garbage never makes a peer
+        for s in valid:
+            s.sendto(_heartbeat(), link.address)
+        _received(link, 7)
+        assert sorted(link.peers) == sorted(s.getsockname() for s in valid[:3])
+        assert link.counters.peers_refused == 2
+    finally:
+        for s in socks:
+            s.close()
+        link.close()
+
+
+def test_with_signing_only_a_verified_frame_makes_a_peer():
+    from companion.mavlink.signing import SigningState
+    from sim_vehicle.link import UdpLink
+
+    key, other = bytes(range(1, 33)), bytes(range(101, 133))
+    link = UdpLink("127.0.0.1", 0, 1, 1, signing=SigningState(key, allow_unsigned=frozenset({0})))
+    unsigned, wrong_key, signed = socks = _senders(3)
+    try:
+        unsigned.sendto(_heartbeat(), link.address)  # accepted (a keyless monitor), not streamed to
+        wrong_key.sendto(_heartbeat(SigningState(other)), link.address)
+        _received(link, 2)
+        assert link.peers == [] and link.counters.bad_signature == 1
+        signed.sendto(_heartbeat(SigningState(key)), link.address)
+        _received(link, 3)
+        assert link.peers == [signed.getsockname()]
+    finally:
+        for s in socks:
+            s.close()
+        link.close()

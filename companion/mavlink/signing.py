@@ -23,8 +23,11 @@ What pymavlink 2.4 does not do, and :class:`SigningState` / :class:`SigningMAVLi
 
 A replay is a verified frame whose timestamp is not after the last one of its stream
 (link id, system, component), or the first frame of a stream more than a minute older than
-this side's clock. Unsigned frames are rejected unless their message id is in
-``allow_unsigned``.
+this side's clock. A verified frame more than a minute *ahead* of this side's clock (its own
+timestamp: the wall clock, or the newest timestamp it has adopted) is refused as ``future``
+and never adopted (the spec allows it): adopting one key holder's far-future timestamp would
+make every correctly clocked frame after it look like a replay. Unsigned frames are rejected
+unless their message id is in ``allow_unsigned``.
 """
 
 from __future__ import annotations
@@ -46,8 +49,9 @@ KEY_HEX_CHARS = 2 * KEY_BYTES
 MAVLINK_EPOCH_UNIX_S = 1_420_070_400  # 2015-01-01 00:00:00 UTC
 TIMESTAMP_UNITS_PER_S = 100_000  # 10 us
 NEW_STREAM_MAX_AGE = 60 * TIMESTAMP_UNITS_PER_S  # as pymavlink and the spec: one minute
+MAX_AHEAD = 60 * TIMESTAMP_UNITS_PER_S  # a verified frame further ahead of this side's clock is refused
 SIGNATURE_BYTES = 6
-REJECTIONS = ("unsigned", "bad_signature", "replayed")  # the counter names, also used by the links
+REJECTIONS = ("unsigned", "bad_signature", "replayed", "future")  # the counter names, also used by the links
 _REASON_PREFIX = "signing:"
 
 
@@ -152,8 +156,8 @@ def _reason(kind: str, detail: str) -> str:
 
 
 def rejection(msg: mavlink2.MAVLink_message) -> str | None:
-    """For a ``MAVLink_bad_data`` the signing check produced: ``unsigned``, ``bad_signature`` or
-    ``replayed``."""
+    """For a ``MAVLink_bad_data`` the signing check produced: ``unsigned``, ``bad_signature``,
+    ``replayed`` or ``future``."""
     if not isinstance(msg, mavlink2.MAVLink_bad_data) or not msg.reason.startswith(_REASON_PREFIX):
         return None
     kind = msg.reason[len(_REASON_PREFIX) :].split(":", 1)[0]
@@ -241,10 +245,14 @@ class SigningMAVLink(mavlink2.MAVLink):
             raise mavlink2.MAVError(
                 _reason("replayed", f"timestamp {timestamp} <= {last} of stream {stream}")
             )
-        if last is None and timestamp + NEW_STREAM_MAX_AGE < signing.timestamp:
+        now = signing.timestamp
+        if last is None and timestamp + NEW_STREAM_MAX_AGE < now:
             raise mavlink2.MAVError(
                 _reason("replayed", f"new stream {stream} starts over a minute in the past")
             )
+        if timestamp > now + MAX_AHEAD:
+            ahead_s = (timestamp - now) / TIMESTAMP_UNITS_PER_S
+            raise mavlink2.MAVError(_reason("future", f"timestamp {ahead_s:.0f} s ahead of this clock"))
         signing.stream_timestamps[stream] = timestamp
         signing.timestamp = max(signing.timestamp, timestamp)
         return True

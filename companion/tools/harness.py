@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion import frames
 from companion.daemon import Phase
 from companion.mavlink.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TRUTH_COMPONENT_ID
-from companion.mavlink.signing import load_key_file
+from companion.mavlink.signing import SigningMAVLink, SigningState, load_key_file
 from companion.models.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
 from companion.tools.plots import flight_figures, wind_figure
 from mission.examples import resolve_mission
@@ -68,9 +68,12 @@ class HarnessConfig:
 
 @dataclass
 class TruthRecorder:
-    """A ground-station-style listener: the simulator's truth stream over MAVLink/UDP."""
+    """A ground-station-style listener: the simulator's truth stream over MAVLink/UDP. With a
+    signing ``key`` it signs its HEARTBEATs (a signed vehicle streams only to verified peers) and
+    verifies what it reads."""
 
     address: tuple[str, int]
+    key: bytes | None = None
     times_s: list[float] = field(default_factory=list)
     positions_m: list[list[float]] = field(default_factory=list)
     wind_times_s: list[float] = field(default_factory=list)
@@ -101,7 +104,8 @@ class TruthRecorder:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         sock.settimeout(0.2)
-        mav = mavlink2.MAVLink(None, srcSystem=GCS_SYSTEM_ID, srcComponent=GCS_COMPONENT_ID)
+        signing = None if self.key is None else SigningState(self.key)
+        mav = SigningMAVLink(None, GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing)
         mav.robust_parsing = True
         next_beat = 0.0
         while not self._stop.is_set():
@@ -319,7 +323,8 @@ class FlightHarness:
         if self.vehicle_proxy is not None:
             comp_cmd[comp_cmd.index("--vehicle-port") + 1] = str(self.vehicle_proxy(("127.0.0.1", udp)))
         self._companion_cmd = comp_cmd
-        self.truth = TruthRecorder(("127.0.0.1", udp))
+        key = None if config.signing_key is None else load_key_file(config.signing_key)
+        self.truth = TruthRecorder(("127.0.0.1", udp), key)
         self.truth.start()
         self.companion = _start(comp_cmd, run_dir / "companion.log")
         self.companions = [self.companion]
