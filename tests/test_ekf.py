@@ -335,7 +335,7 @@ def test_a_consistent_filter_neither_inflates_nor_resets() -> None:
 def test_process_noise_grows_to_match_the_innovations_of_an_understated_motion_noise(seed: int) -> None:
     """The truth's motion noise at 3x the model's standard deviation (9x its variance): the camera's
     innovations are too large for P, and the adapted M brings the estimate's NEES back towards its
-    dimension, where the model's fixed M leaves P over-confident."""
+    dimension (to within the dead band), where the model's fixed M leaves P over-confident."""
     x0 = q.hover_state(HOVER_P, 0.3, PARAMS)
     runs = {
         name: simulate(
@@ -353,7 +353,7 @@ def test_process_noise_grows_to_match_the_innovations_of_an_understated_motion_n
     assert 2.0 < adapted.filt.process_noise_scale <= E.EkfConfig().noise_adapt_max_scale
     nees = {name: float(run.nees(after_s=4.0).mean()) / q.N_STATE for name, run in runs.items()}
     assert nees["fixed"] > 3.0, nees  # over-confident without the adaptation
-    assert NEES_RATIO_BOUNDS[0] < nees["adapted"] < nees["fixed"], nees
+    assert NEES_RATIO_BOUNDS[0] < nees["adapted"] < 0.5 * nees["fixed"], nees  # at least halved
 
 
 def _under_heavy_drag(**configs: E.EkfConfig) -> dict[str, Run]:

@@ -141,7 +141,7 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     assert hover.time_s[-1] >= FLIGHT_S - 0.1 and settled.sum() >= 200
     # at take-off: still the prior, so the convergence below is the flight's
     assert np.all(np.abs(hover.take_off_wind_mps) < 0.05), hover.take_off_wind_mps
-    assert np.all(hover.take_off_sigma_mps > 0.9 * WindModel().std_enu_mps), hover.take_off_sigma_mps
+    assert np.all(hover.take_off_sigma_mps > 0.9 * WindModel().std_mps), hover.take_off_sigma_mps
     assert error_mps[settled].max() < BOUND_MPS, error_mps[settled].max()
     assert np.linalg.norm(hover.wind_error_mps[settled].mean(axis=0)) < MEAN_BOUND_MPS
     sigma = hover.wind_sigma_mps[settled]

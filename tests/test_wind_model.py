@@ -57,8 +57,7 @@ def test_the_augmented_model_has_gains_and_sees_the_wind():
     H = W.observation_jacobian(x, PARAMS)
     K, P = kalman_gain(A, H, W.motion_noise(PARAMS, 1.0, WIND), PARAMS.N(1.0))
     wind_std = np.sqrt(np.diag(P)[W.WIND])
-    assert np.all(wind_std[:2] < 0.2 * WIND.std_mps), wind_std  # the accelerometer and camera reveal it
-    assert wind_std[2] < WIND.vertical_std_mps  # held near still air, and a little revealed too
+    assert np.all(wind_std < 0.2 * WIND.std_mps), wind_std  # the accelerometer and camera reveal it
     assert np.abs(L[:, W.WIND]).max() > 0.05  # the LQR feeds the wind forward
 
 

@@ -25,7 +25,8 @@ the companion runs the discrete-time extended form of that filter on the same mo
 * process noise matched to the innovations (covariance matching, as Mehra's adaptive filters
   do): the camera's mean NIS per component, over its recent updates, is 1 for a filter whose P
   tracks its error; the motion noise M is scaled by s, an integral controller on that mean,
-  d ln s = gain (mean NIS - 1) per camera update, held in [1, max_scale]: model error the filter
+  d ln s = gain (mean NIS - 1) per camera update, held in [1, max_scale], with no growth while
+  the mean is within a dead band above 1 (its spread for a consistent filter): model error the filter
   does not know of (drag, wind, an airframe file that is off) grows s until the camera's
   innovations are consistent again, and s relaxes back to the model's own M when they shrink;
 * the estimate stays finite: a prediction or update that would make x-hat or P non-finite is
@@ -128,9 +129,12 @@ class EkfConfig:
     wind_held_after_s: float = 0.2
     # Process noise matched to the camera's innovations (module docstring): M -> s M with
     # d ln s = noise_adapt_gain (mean NIS per component - 1) per camera update, s in
-    # [1, noise_adapt_max_scale]; a gain of 0 keeps the model's M.
+    # [1, noise_adapt_max_scale]; a gain of 0 keeps the model's M. A mean NIS in (1, 1 + dead band]
+    # leaves s as it is: the mean over ``nis_window`` updates of a consistent filter spreads by
+    # about 0.1 (chi-square), and growing on that spread made the exact model's P conservative.
     noise_adapt_gain: float = 0.05
     noise_adapt_max_scale: float = 10.0
+    noise_adapt_dead_band: float = 0.3
 
 
 # p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
@@ -298,7 +302,7 @@ class EKF:
                 [c.prior_tilt_std_rad, c.prior_tilt_std_rad, c.prior_yaw_std_rad],
                 np.full(3, c.prior_rate_std_radps),
                 [c.prior_thrust_std_n],
-                [] if c.wind is None else c.wind.std_enu_mps,
+                [] if c.wind is None else np.full(air.N_WIND, c.wind.std_mps),
             ]
         )
         return np.diag(std**2)
@@ -523,7 +527,10 @@ class EKF:
         """One step of the integral controller that scales M until the camera's mean NIS per
         component is 1 (``EkfConfig.noise_adapt_gain``)."""
         c = self.config
-        s = self.process_noise_scale * math.exp(c.noise_adapt_gain * (nis_mean - 1.0))
+        excess = nis_mean - 1.0
+        if 0.0 < excess <= c.noise_adapt_dead_band:
+            return
+        s = self.process_noise_scale * math.exp(c.noise_adapt_gain * excess)
         self.process_noise_scale = min(max(s, 1.0), c.noise_adapt_max_scale)
 
     def _gain_terms(self, group: _Group, H: Array) -> tuple[Array, Array]:

@@ -5,18 +5,12 @@ State x = [x_q (13, the paper's state, :mod:`companion.models.quadrotor`), w (3,
 ENU, m/s)]. The quadrotor's drag acts on the airspeed v - w; the accelerometer reads it. The
 wind is a first-order Gauss-Markov process (as EKF2 and EKF3 model wind, a slowly varying state):
 
-    w' = -w / tau + n_w,    n_w ~ N(0, diag(2 sigma^2 / tau))
+    w' = -w / tau + n_w,    n_w ~ N(0, (2 sigma^2 / tau) I)
 
-with stationary standard deviation sigma per axis. ``tau`` large makes the wind nearly a random
-walk that the accelerometer and the camera reveal; a finite ``tau`` keeps the mode stable, so the
+with stationary standard deviation sigma: ``tau`` large makes the wind nearly a random walk
+that the accelerometer and the camera reveal; a finite ``tau`` keeps the mode stable, so the
 LQR (Eq. 6-7, stabilizability) and the Kalman gain (Eq. 17-18, detectability) of the generic
-core exist for the augmented model. The vertical wind is held near still air (sigma 0.02 m/s):
-its drag is a vertical force that the thrust state explains as well (the two are told apart only
-through the vertical airspeed), and with a vertical sigma like the horizontal one a thrust or
-drag model error passed for an updraft of 10-45 m/s (a `paper` airframe flying rotorpy's
-Hummingbird), which the controller then leaned into, down to the floor. So in effect the wind is
-estimated horizontally, as EKF2 and EKF3 do; the vertical gusts count as thrust noise.
-The LQR then feeds the estimated wind forward (the
+core exist for the augmented model. The LQR then feeds the estimated wind forward (the
 controller leans into it: offset-free to within the model's linearization), and the closed-loop
 prediction of the LQG-Obstacle (Eq. 22-24) carries the wind's uncertainty and its gusts, so
 gusts and a poorly known wind grow the obstacle.
@@ -43,22 +37,16 @@ class WindModel:
     """The estimator's and controller's belief about the air mass (not the simulator's wind)."""
 
     time_constant_s: float = 10.0  # tau: how long a wind persists
-    std_mps: float = 1.0  # sigma, east and north: the typical wind (prior and stationary std)
-    vertical_std_mps: float = 0.02  # sigma, up: held near still air (module docstring: why)
+    std_mps: float = 1.0  # sigma: the typical wind (prior and stationary standard deviation)
 
     def __post_init__(self) -> None:
-        if not (self.time_constant_s > 0 and self.std_mps > 0 and self.vertical_std_mps > 0):
+        if not (self.time_constant_s > 0 and self.std_mps > 0):
             raise ValueError(f"wind model needs tau > 0 and sigma > 0, got {self}")
 
     @property
-    def std_enu_mps(self) -> Array:
-        """sigma per axis (east, north, up; m/s)."""
-        return np.array([self.std_mps, self.std_mps, self.vertical_std_mps])
-
-    @property
-    def noise_density(self) -> Array:
-        """The spectral density 2 sigma^2 / tau of n_w per axis ((m/s)^2 / s)."""
-        return 2.0 * self.std_enu_mps**2 / self.time_constant_s
+    def noise_density(self) -> float:
+        """The spectral density 2 sigma^2 / tau of n_w ((m/s)^2 / s)."""
+        return 2.0 * self.std_mps**2 / self.time_constant_s
 
 
 def state_dim(wind: WindModel | None) -> int:
@@ -117,7 +105,7 @@ def motion_noise(params: quad.QuadrotorParams, noise_scale: float, wind: WindMod
     M = np.zeros((N_STATE, N_STATE))
     M[: quad.N_STATE, : quad.N_STATE] = params.M(noise_scale)
     # a noise-free plan (noise scale 0, the paper's maximum-likelihood runs) knows the air mass too
-    M[WIND, WIND] = np.diag(wind.noise_density if noise_scale > 0 else np.zeros(N_WIND))
+    M[WIND, WIND] = (wind.noise_density if noise_scale > 0 else 0.0) * np.eye(N_WIND)
     return M
 
 
