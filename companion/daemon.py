@@ -232,6 +232,7 @@ class Companion:
         self._failsafe: CameraLossFailsafe | None = None  # flying while HOLDING (camera lost)
         self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
+        self._queued_id: str | None = None  # the pending mission a mission_queued event announced
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
     def _accept(self, mission: Mission) -> None:
@@ -247,26 +248,55 @@ class Companion:
         return controller.mission if controller else None
 
     def _take_pending(self) -> None:
+        """Start (or swap in) the newest accepted mission when it is safe to: never while HOLDING
+        (the failsafe flies the old world's fallback and descent; the mission waits until the
+        camera is back or the vehicle has landed), and from IDLE or LANDED only with the vehicle
+        disarmed on the floor, unless the upload says ``take_over_airborne`` (docs/safety.md).
+        A mission that has to wait is queued, with a ``mission_queued`` event."""
         with self._lock:
-            controller, self._pending = self._pending, None
+            controller = self._pending
         if controller is None:
             return
-        self._controller = controller
+        wait = self._start_blocked(controller.mission)
+        if wait is not None:
+            if self._queued_id != controller.mission.mission_id:
+                self._queued_id = controller.mission.mission_id
+                _log.warning("companion: mission %s queued: %s", self._queued_id, wait)
+                self._event("mission_queued", mission_id=self._queued_id, reason=wait)
+            return
+        ekf = self.ekf
+        if ekf is not None:  # built before anything is committed: a failure leaves the mission pending
+            noise_scale = noise_scale_for(controller.mission.noise_scale)
+            ekf = EKF(ekf.x, ekf.P, ekf.time_s, self.params, noise_scale, ekf.config)
+        with self._lock:
+            if self._pending is controller:
+                self._pending = None
+        self._controller, self.ekf, self._queued_id = controller, ekf, None
         self.log.mission_id = controller.mission.mission_id
         self.log.goal_time_s = None
-        if self.ekf is not None:
-            self.ekf = EKF(
-                self.ekf.x,
-                self.ekf.P,
-                self.ekf.time_s,
-                self.params,
-                noise_scale_for(controller.mission.noise_scale),
-                self.ekf.config,
-            )
         if self.phase in (Phase.IDLE, Phase.LANDED):
             self.phase, self._frames_streamed = Phase.STARTING, 0
         elif self.phase == Phase.AT_GOAL:
             self.phase = Phase.FLYING
+
+    def _start_blocked(self, mission: Mission) -> str | None:
+        """Why ``mission`` cannot start now, or None if it can."""
+        if self.phase == Phase.HOLDING:
+            return "the camera-loss failsafe is flying: it starts when the camera is back, or after landing"
+        if self.phase not in (Phase.IDLE, Phase.LANDED) or mission.take_over_airborne:
+            return None
+        take_over = " (or upload it with take_over_airborne)"
+        if self.status is not None and self.status.armed:
+            return f"the vehicle is armed: it starts once the vehicle is disarmed on the floor{take_over}"
+        if self.ekf is not None and not self._on_floor():
+            return f"the vehicle is off the floor: it starts once it has landed and disarmed{take_over}"
+        return None
+
+    def _on_floor(self) -> bool:
+        """The estimate is on the floor and nearly still vertically (the failsafe's land detector)."""
+        config = self._failsafe_config
+        altitude_m, climb_mps = self.ekf.x[2], self.ekf.x[5]
+        return altitude_m < config.floor_altitude_m and abs(climb_mps) < config.floor_speed_mps
 
     # ----- the loop -------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> dict[str, Any]:
@@ -406,6 +436,8 @@ class Companion:
         except (LinkTimeout, CommandRejected):
             return
         self.phase, self._failsafe = Phase.LANDED, None
+        if self.status is not None:  # accepted: known before the next 1 Hz HEARTBEAT says so
+            self.status = replace(self.status, armed=False)
         self.telemetry.event(
             "failsafe", reason="camera lost", action="landed and disarmed", mission_id=self.log.mission_id
         )
@@ -454,10 +486,14 @@ class Companion:
             return self._failsafe_input(self._failsafe)
         return self._mission_input(controller)
 
+    def _resting_input(self) -> Array:
+        """Before the mission flies: motors idle on the floor, level at hover thrust in the air."""
+        return np.zeros(quad.N_INPUT) if self._on_floor() else quad.hover_input(self.params)
+
     def _hold_input(self, controller: LqgObstacleController, reason: str) -> Array | None:
         if self.phase == Phase.STARTING:
             self._fault("cycle", reason, "idle")
-            return np.zeros(quad.N_INPUT)
+            return self._resting_input()
         try:
             step = controller.hold(self.ekf.x, self.ekf.time_s, reason)
         except Exception as exc:  # a bug in the hold itself: send nothing rather than a guess
@@ -578,8 +614,10 @@ class Companion:
         return step.u
 
     def _start_sequence(self, time_boot_ms: int) -> Array:
-        """Stream idle setpoints, then OFFBOARD and arm (the vehicle needs a live stream first)."""
-        idle = np.zeros(quad.N_INPUT)
+        """Stream setpoints, then OFFBOARD and arm (the vehicle needs a live stream first). They
+        hold the vehicle where it is: idle on the floor, level at hover thrust in the air (a
+        ``take_over_airborne`` mission); never zero thrust in the air."""
+        idle = self._resting_input()
         self._frames_streamed += time_boot_ms > self._answered_ms  # count frames, not repeats
         if self._frames_streamed < self.config.start_frames:
             return idle

@@ -37,8 +37,26 @@ MAX_WAYPOINTS = 1_000
 MAX_OBSTACLES = 256
 MAX_NAME_CHARS = 100
 MAX_LISTED_PROBLEMS = 50  # further problems are summarized in one line
+# Value limits: every number a mission brings is bounded, so none can make the controller's model
+# unsolvable in flight (a noise scale of 1e6, a lab a light-year wide).
+MAX_COORDINATE_M = 1_000.0  # |x|, |y|, |z| of the lab's bounds and of every obstacle
+MAX_PATH_LENGTH_M = 10_000.0
+MAX_NOISE_SCALE = 10.0  # the paper flies up to 5x
+MAX_ROBOT_RADIUS_M = 5.0
+MAX_GOAL_TOLERANCE_M = 10.0
+MIN_P_BAR = 1e-6
 
-MISSION_KEYS = ("version", "vehicle", "name", "world", "path", "goal_tolerance_m", "p_bar", "noise_scale")
+MISSION_KEYS = (
+    "version",
+    "vehicle",
+    "name",
+    "world",
+    "path",
+    "goal_tolerance_m",
+    "p_bar",
+    "noise_scale",
+    "take_over_airborne",
+)
 WORLD_KEYS = ("bounds", "robot_radius_m", "obstacles")
 AXES = ("x", "y", "z")
 
@@ -66,6 +84,9 @@ class Mission:
     goal_tolerance_m: float
     p_bar: float
     noise_scale: float
+    # The operator takes over a vehicle that is in the air (armed, or off the floor): without it a
+    # mission waits until the vehicle is disarmed on the floor (docs/safety.md).
+    take_over_airborne: bool = False
 
     @property
     def dim(self) -> int:
@@ -99,6 +120,7 @@ class Mission:
             "goal_tolerance_m": self.goal_tolerance_m,
             "p_bar": self.p_bar,
             "noise_scale": self.noise_scale,
+            **({"take_over_airborne": True} if self.take_over_airborne else {}),  # ids stay as they were
         }
 
 
@@ -215,9 +237,21 @@ def _check_mission(obj: Any, problems: _Problems) -> Mission | None:
         problems.add("name", f"expected a string, got {_json_type(name)}")
     elif len(name) > MAX_NAME_CHARS:
         problems.add("name", f"{len(name)} characters is longer than the limit of {MAX_NAME_CHARS}")
-    tolerance = _number(obj, "goal_tolerance_m", "", problems, lambda v: v > 0, "> 0 m")
-    p_bar = _number(obj, "p_bar", "", problems, lambda v: 0 < v <= 1, "in (0, 1]")
-    noise = _number(obj, "noise_scale", "", problems, lambda v: v >= 0, ">= 0")
+    tolerance = _number(
+        obj,
+        "goal_tolerance_m",
+        "",
+        problems,
+        lambda v: 0 < v <= MAX_GOAL_TOLERANCE_M,
+        f"in (0, {MAX_GOAL_TOLERANCE_M:g}] m",
+    )
+    p_bar = _number(obj, "p_bar", "", problems, lambda v: MIN_P_BAR <= v <= 1, f"in [{MIN_P_BAR:g}, 1]")
+    noise = _number(
+        obj, "noise_scale", "", problems, lambda v: 0 <= v <= MAX_NOISE_SCALE, f"in [0, {MAX_NOISE_SCALE:g}]"
+    )
+    take_over = obj.get("take_over_airborne", False)
+    if not isinstance(take_over, bool):
+        problems.add("take_over_airborne", f"expected true or false, got {_json_type(take_over)}")
 
     world = path = None
     if "world" in obj:
@@ -231,7 +265,7 @@ def _check_mission(obj: Any, problems: _Problems) -> Mission | None:
     if problems or world is None or path is None:
         return None
     path.setflags(write=False)
-    return Mission(version, vehicle, name, world, path, tolerance, p_bar, noise)  # type: ignore[arg-type]
+    return Mission(version, vehicle, name, world, path, tolerance, p_bar, noise, take_over)  # type: ignore[arg-type]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -245,7 +279,14 @@ def _check_world(data: Any, where: str, problems: _Problems) -> World | None:
     before = len(problems)
     _unknown_keys(data, WORLD_KEYS, where, problems)
     lo, hi = _check_bounds(data.get("bounds"), f"{where}.bounds", problems)
-    radius = _number(data, "robot_radius_m", where, problems, lambda v: v >= 0, ">= 0 m")
+    radius = _number(
+        data,
+        "robot_radius_m",
+        where,
+        problems,
+        lambda v: 0 <= v <= MAX_ROBOT_RADIUS_M,
+        f"in [0, {MAX_ROBOT_RADIUS_M:g}] m",
+    )
     dim = None if lo is None else lo.size
     obstacles = _check_obstacles(data.get("obstacles", []), dim, f"{where}.obstacles", problems)
     if len(problems) > before or lo is None or hi is None or radius is None:
@@ -265,7 +306,17 @@ def _check_bounds(data: Any, where: str, problems: _Problems) -> tuple[Array | N
     if np.any(lo >= hi):
         problems.add(where, f"lo {lo.tolist()} must be below hi {hi.tolist()} on every axis")
         return None, None
+    if not _within_limits(lo, where, problems) or not _within_limits(hi, where, problems):
+        return None, None
     return lo, hi
+
+
+def _within_limits(v: Array, where: str, problems: _Problems) -> bool:
+    """Every coordinate within +-MAX_COORDINATE_M (the lab and its obstacles)."""
+    if np.all(np.abs(v) <= MAX_COORDINATE_M):
+        return True
+    problems.add(where, f"{_fmt(v)} is beyond the limit of {MAX_COORDINATE_M:g} m from the origin")
+    return False
 
 
 def _check_obstacles(data: Any, dim: int | None, where: str, problems: _Problems) -> list[Obstacle]:
@@ -295,12 +346,23 @@ def _check_obstacle(data: Any, dim: int | None, where: str, problems: _Problems)
         hi = _vector(data.get("hi"), f"{where}.hi", dim if lo is None else lo.size, problems)
         if lo is not None and hi is not None and np.any(lo >= hi):
             problems.add(where, f"lo > hi: lo {lo.tolist()} must be below hi {hi.tolist()} on every axis")
+        for corner in (c for c in (lo, hi) if c is not None):
+            _within_limits(corner, where, problems)
         if data.get("rotation") is not None and lo is not None:
             _matrix(data["rotation"], f"{where}.rotation", lo.size, problems)
     elif kind == "sphere":
         _unknown_keys(data, ("type", "center", "radius"), where, problems)
-        _vector(data.get("center"), f"{where}.center", dim, problems)
-        _number(data, "radius", where, problems, lambda v: v > 0, "> 0 m")
+        centre = _vector(data.get("center"), f"{where}.center", dim, problems)
+        if centre is not None:
+            _within_limits(centre, f"{where}.center", problems)
+        _number(
+            data,
+            "radius",
+            where,
+            problems,
+            lambda v: 0 < v <= MAX_COORDINATE_M,
+            f"in (0, {MAX_COORDINATE_M:g}] m",
+        )
     else:
         problems.add(f"{where}.type", f'expected "box" or "sphere", got {kind!r}')
     if len(problems) > before:
@@ -335,6 +397,9 @@ def _check_path(data: Any, world: World | None, problems: _Problems) -> Array | 
     path = np.array(points, dtype=float)
     for k in np.flatnonzero(np.all(path[1:] == path[:-1], axis=1)):
         problems.add(f"path[{k + 1}]", f"repeats path[{k}] (a zero-length segment)")
+    length_m = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    if length_m > MAX_PATH_LENGTH_M:
+        problems.add("path", f"{length_m:.0f} m long, more than the limit of {MAX_PATH_LENGTH_M:g} m")
     _check_path_in_bounds(path, world, problems)
     _check_path_clear(path, world, problems)
     return path

@@ -75,11 +75,32 @@ def test_valid_mission_round_trips(good):
         (lambda m: m["path"].insert(2, [9.2, 2.5, 2.9]), "path[2]: 0.10 m from the lab boundary z = 3"),
         (lambda m: m["path"].insert(2, list(m["path"][1])), "path[2]: repeats path[1]"),
         (lambda m: m.update(path=[[9.2, 2.5, 0.0]]), "path: needs at least 2 waypoints"),
-        (lambda m: m.update(p_bar=0.0), "p_bar: 0 is out of range (expected in (0, 1])"),
-        (lambda m: m.update(p_bar=True), "p_bar: is a boolean, not a number (expected a number in (0, 1])"),
-        (lambda m: m.update(goal_tolerance_m=-1), "goal_tolerance_m: -1 is out of range (expected > 0 m)"),
+        (lambda m: m.update(p_bar=0.0), "p_bar: 0 is out of range (expected in [1e-06, 1])"),
+        (
+            lambda m: m.update(p_bar=True),
+            "p_bar: is a boolean, not a number (expected a number in [1e-06, 1])",
+        ),
+        (
+            lambda m: m.update(goal_tolerance_m=-1),
+            "goal_tolerance_m: -1 is out of range (expected in (0, 10] m)",
+        ),
         (lambda m: m.update(noise_scale=10**400), "noise_scale: is too large"),
         (lambda m: m.pop("noise_scale"), "noise_scale: missing"),
+        (lambda m: m.update(noise_scale=1e6), "noise_scale: 1e+06 is out of range (expected in [0, 10])"),
+        (lambda m: m.update(p_bar=1e-300), "p_bar: 1e-300 is out of range (expected in [1e-06, 1])"),
+        (lambda m: m["world"].update(robot_radius_m=50), "world.robot_radius_m: 50 is out of range"),
+        (
+            lambda m: m["world"]["bounds"]["hi"].__setitem__(0, 1e9),
+            "world.bounds: (1000000000.00, 5.00, 3.00) is beyond the limit of 1000 m from the origin",
+        ),
+        (
+            lambda m: m["world"]["obstacles"].append({"type": "sphere", "center": [1e7, 0, 0], "radius": 1}),
+            "world.obstacles[12].center: (10000000.00, 0.00, 0.00) is beyond the limit of 1000 m",
+        ),
+        (
+            lambda m: m.update(take_over_airborne="yes"),
+            "take_over_airborne: expected true or false, got the string 'yes'",
+        ),
         (lambda m: m.update(vehicle=0), "vehicle: expected a MAVLink system id"),
         (lambda m: m.update(name=7), "name: expected a string"),
         (lambda m: m.update(colour="red"), "colour: unknown field"),
@@ -168,7 +189,9 @@ def test_load_mission_raises_with_problems(tmp_path, good):
     expected = r"bad.json: 1 problem\(s\):\n  - p_bar: is the string 'high', not a number"
     with pytest.raises(MissionError, match=expected) as info:
         load_mission(bad)
-    assert info.value.problems == ["p_bar: is the string 'high', not a number (expected a number in (0, 1])"]
+    assert info.value.problems == [
+        "p_bar: is the string 'high', not a number (expected a number in [1e-06, 1])"
+    ]
     with pytest.raises(MissionError, match="cannot read the file"):
         load_mission(tmp_path / "missing.json")
 
