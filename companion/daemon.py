@@ -58,7 +58,8 @@ from companion.link import (
 )
 from companion.models import quadrotor as quad
 from companion.models.wind import WIND
-from mission.schema import Mission
+from mission.schema import Mission, MissionError
+from mission.world import World, world_problems
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import MissionServer, TelemetryPublisher, open_session
 
@@ -67,6 +68,19 @@ CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
 _EDGES_MS = np.geomspace(1e-3, 1e4, 1401)  # cycle-time histogram bin edges (ms)
 _LOOP_FAULT_PAUSE_S = 0.01  # after an exception escaped an iteration: no busy loop if it repeats
 _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconfigured
+
+
+# events logged as warnings (the rest at INFO): what an operator must see in the log
+_WARNING_EVENTS = frozenset({"failsafe", "command_failed", "mission_queued", "vehicle_text"})
+
+
+def _loggable(value: Any) -> str:
+    """A field for a log line: arrays and floats rounded, text as it is."""
+    if isinstance(value, (np.ndarray, list, tuple)):
+        return str(np.round(np.asarray(value, dtype=float), 3).tolist())
+    if isinstance(value, float):
+        return f"{value:.3f}"
+    return str(value)
 
 
 def _kind_of(reason: str) -> str:
@@ -107,6 +121,11 @@ class CompanionConfig:
     ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
     fault_report_s: float = 1.0  # a fault that persists is logged and published at most this often
     summary_path: Path | None = None
+    # The vehicle's obstacle map (``--world FILE``): a mission must keep it (mission.world.world_problems).
+    # None only with world_from_mission (``--world-from-mission``, for demos): the first accepted
+    # mission's world becomes the known one, and every later mission must keep that.
+    world: World | None = None
+    world_from_mission: bool = False
 
 
 @dataclass
@@ -197,7 +216,13 @@ class Companion:
     """The daemon. ``run(stop)`` blocks until ``stop`` is set; returns the summary dict."""
 
     def __init__(self, config: CompanionConfig, params: quad.QuadrotorParams | None = None):
+        if config.world is None and not config.world_from_mission:
+            raise ValueError(
+                "no obstacle map: give the vehicle's world (--world FILE), or --world-from-mission to "
+                "trust each mission's own (demos only)"
+            )
         self.config = config
+        self._known_world = config.world  # what every mission must keep (CompanionConfig.world)
         self.params = params or quad.QuadrotorParams()
         self.link = VehicleLink(config.link)
         self.session = open_session(config.zenoh)
@@ -236,10 +261,19 @@ class Companion:
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
     def _accept(self, mission: Mission) -> None:
-        """Validate a mission for this vehicle by building its controller; the loop takes it."""
+        """Check a mission against the vehicle's world and build its controller (its first model
+        and gains: one that cannot be controlled is refused here); the loop takes it. Raises
+        MissionError, with every reason, for a mission whose world does not keep the known one."""
+        with self._lock:
+            known = self._known_world
+        problems = [] if known is None else world_problems(known, mission.world)
+        if problems:
+            raise MissionError(problems)
         controller = LqgObstacleController(mission, self.params, self.config.controller)
         with self._lock:
             self._pending = controller
+            if self.config.world_from_mission:
+                self._known_world = mission.world  # it keeps the one before: the map only grows
 
     def _current(self) -> Mission | None:
         """The newest accepted mission (about to fly, or flying)."""
@@ -261,7 +295,6 @@ class Companion:
         if wait is not None:
             if self._queued_id != controller.mission.mission_id:
                 self._queued_id = controller.mission.mission_id
-                _log.warning("companion: mission %s queued: %s", self._queued_id, wait)
                 self._event("mission_queued", mission_id=self._queued_id, reason=wait)
             return
         ekf = self.ekf
@@ -356,9 +389,7 @@ class Companion:
             self._last_frame_ms, self._last_camera_s = newest.time_boot_ms, newest.time_s
             if self.phase == Phase.HOLDING:
                 self.phase, self._failsafe = Phase.FLYING, None
-                self.telemetry.event(
-                    "camera_restored", mission_id=self.log.mission_id, vehicle_time_s=newest.time_s
-                )
+                self._event("camera_restored", mission_id=self.log.mission_id, vehicle_time_s=newest.time_s)
             self._cycle(newest.time_boot_ms, ekf_ms)
         elif (
             self.phase == Phase.STARTING
@@ -403,7 +434,7 @@ class Companion:
             self.phase = Phase.HOLDING
             self._failsafe = CameraLossFailsafe(self._controller, self._failsafe_config)
             self.log.failsafes += 1
-            self.telemetry.event(
+            self._event(
                 "failsafe",
                 reason="camera lost",
                 after_s=round(gap_s, 3),
@@ -418,7 +449,7 @@ class Companion:
         if step.fault is not None:
             self._fault("failsafe", step.fault, "hold")
         if step.descent_from_m is not None:
-            self.telemetry.event(
+            self._event(
                 "failsafe",
                 reason="camera lost",
                 action="descend",
@@ -438,7 +469,7 @@ class Companion:
         self.phase, self._failsafe = Phase.LANDED, None
         if self.status is not None:  # accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=False)
-        self.telemetry.event(
+        self._event(
             "failsafe", reason="camera lost", action="landed and disarmed", mission_id=self.log.mission_id
         )
 
@@ -518,6 +549,7 @@ class Companion:
         )
         self._event(
             "controller_fault",
+            log=False,
             stage=stage,
             reason=reason,
             action=action,
@@ -535,6 +567,7 @@ class Companion:
         _log.warning("companion: controller recovered after %d faulty cycles (%.3f s)", cycles, after_s)
         self._event(
             "controller_recovered",
+            log=False,
             faulty_cycles=cycles,
             after_s=round(after_s, 3),
             count=self.faults.count,
@@ -551,6 +584,7 @@ class Companion:
         time_s = round(self.ekf.time_s, 3) if self.ekf is not None else None
         self._event(
             "controller_fault",
+            log=False,
             stage="loop",
             reason=reason,
             action="continue",
@@ -576,6 +610,7 @@ class Companion:
         _log.warning("companion: %s (reset %d)", reset.describe(), self.ekf.counters.resets)
         self._event(
             "ekf_reset",
+            log=False,
             group=reset.group,
             cause=reset.cause,
             gated_in_row=reset.gated_in_row,
@@ -586,9 +621,14 @@ class Companion:
             vehicle_time_s=round(reset.time_s, 3),
         )
 
-    def _event(self, name: str, **fields: Any) -> None:
-        """Publish a fault report; failing to is logged, never raised (the hold it reports must
-        still be sent)."""
+    def _event(self, name: str, /, log: bool = True, **fields: Any) -> None:
+        """Publish an event and, unless ``log`` is False (its caller wrote a better line), log it:
+        one line with its fields, a warning for the events that mean trouble (_WARNING_EVENTS).
+        Failing to publish is logged, never raised (the cycle that reports it must go on)."""
+        if log:
+            level = logging.WARNING if name in _WARNING_EVENTS else logging.INFO
+            detail = ", ".join(f"{key}={_loggable(value)}" for key, value in fields.items())
+            _log.log(level, "companion: %s: %s", name, detail)
         try:
             self.telemetry.event(name, **fields)
         except Exception as exc:  # Zenoh gone: the log line has been written
@@ -604,7 +644,7 @@ class Companion:
         if self.phase == Phase.FLYING and controller.at_goal(self.ekf.x, self.ekf.P):
             self.phase = Phase.AT_GOAL
             self.log.goal_time_s = self.ekf.time_s
-            self.telemetry.event(
+            self._event(
                 "goal_reached",
                 mission_id=self.log.mission_id,
                 vehicle_time_s=self.ekf.time_s,
@@ -625,17 +665,17 @@ class Companion:
             try:
                 command()
             except LinkTimeout as exc:
-                self.telemetry.event("command_failed", command=name, reason=str(exc))
+                self._event("command_failed", command=name, reason=str(exc))
                 return idle
             except CommandRejected as exc:
-                self.telemetry.event("command_failed", command=name, result=exc.result)
+                self._event("command_failed", command=name, result=exc.result)
                 self._frames_streamed = 0
                 return idle
         self.phase = Phase.FLYING
         if self.status is not None:  # both ACKs accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=True, mode="OFFBOARD")
         self.log.armed_time_s = self.ekf.time_s
-        self.telemetry.event("armed", mission_id=self.log.mission_id)
+        self._event("armed", mission_id=self.log.mission_id)
         return idle
 
     def _on_status(self, status: VehicleStatus) -> None:
@@ -649,7 +689,7 @@ class Companion:
         if flying and out_of_offboard and suspect:
             self.phase = Phase.LANDED
             self.log.failsafes += 1
-            self.telemetry.event(
+            self._event(
                 "failsafe",
                 reason=f"vehicle in {status.mode}, armed={status.armed}",
                 previous_mode=was.mode if was else None,
@@ -660,7 +700,7 @@ class Companion:
         del self.log.status_texts[:-50]
         if "collision" in text.text.lower():
             self.log.collisions_reported += 1
-        self.telemetry.event("vehicle_text", severity=text.severity, text=text.text)
+        self._event("vehicle_text", severity=text.severity, text=text.text)
 
     def _time_to_goal(self) -> float | None:
         log = self.log

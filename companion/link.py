@@ -91,6 +91,7 @@ class LinkConfig:
     command_timeout_s: float = 0.5  # per attempt
     command_retries: int = 3  # attempts after the first
     tlog_path: Path | None = None
+    tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
 
 
@@ -214,6 +215,32 @@ def _require_finite(*values: float) -> None:
 
 
 # ----- transport ----------------------------------------------------------------------------
+class Tlog:
+    """A MAVLink telemetry log (MAVProxy's format: each frame after its 8-byte big-endian UNIX time
+    in microseconds) of at most ``max_bytes``: a full file becomes ``PATH.1`` (replacing the one
+    before) and a new one starts, so a companion that runs for weeks never fills its disk."""
+
+    def __init__(self, path: Path, max_bytes: int) -> None:
+        self.path, self.max_bytes = Path(path), max_bytes
+        self._file: BinaryIO = open(self.path, "wb")
+        self._size = 0
+
+    def write(self, frame: bytes) -> None:
+        record = struct.pack(">Q", time.time_ns() // 1000) + frame
+        if self._size + len(record) > self.max_bytes and self._size > 0:
+            self._file.close()
+            self.path.replace(self.path.with_name(self.path.name + ".1"))
+            self._file, self._size = open(self.path, "wb"), 0
+        self._file.write(record)
+        self._size += len(record)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
 class _UdpTransport:
     """A non-blocking UDP socket to one peer, and the tlog of every datagram both ways."""
 
@@ -223,7 +250,7 @@ class _UdpTransport:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((config.local_host, config.local_port))
         self._sock.setblocking(False)
-        self._tlog: BinaryIO | None = open(config.tlog_path, "wb") if config.tlog_path else None
+        self._tlog = Tlog(config.tlog_path, config.tlog_max_bytes) if config.tlog_path else None
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -252,7 +279,7 @@ class _UdpTransport:
 
     def _record(self, data: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(struct.pack(">Q", time.time_ns() // 1000) + data)
+            self._tlog.write(data)
 
     def flush(self) -> None:
         if self._tlog is not None:

@@ -99,7 +99,13 @@ def _value(v: Any) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
     if isinstance(v, list) and v and all(_is_number(x) for x in v):
         return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"
-    return str(v)
+    return _printable(str(v))
+
+
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped (a mission name or STATUSTEXT with an escape
+    sequence must not move the cursor, clear the screen or retitle the terminal)."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
 
 
 def _is_number(v: Any) -> bool:
@@ -111,7 +117,7 @@ def _num(v: Any, fmt: str, unit: str = "") -> str:
 
 
 def _text(v: Any) -> str:
-    return MISSING if v is None else str(v)[:40]
+    return MISSING if v is None else _printable(str(v))[:40]
 
 
 def _yes(v: Any) -> str:

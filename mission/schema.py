@@ -57,7 +57,7 @@ MISSION_KEYS = (
     "noise_scale",
     "take_over_airborne",
 )
-WORLD_KEYS = ("bounds", "robot_radius_m", "obstacles")
+WORLD_KEYS = ("name", "bounds", "robot_radius_m", "obstacles")
 AXES = ("x", "y", "z")
 
 Array = NDArray[np.float64]
@@ -158,6 +158,23 @@ def validate_world(data: Any, where: str = "world") -> tuple[World | None, list[
     problems = _Problems()
     world = _check_world(data, where, problems)
     return (None if problems else world), _truncated(problems)
+
+
+def load_world_file(path: str | Path) -> World:
+    """Read and check a world file (a world object, or a mission file's ``world``): the vehicle's
+    map for ``lqgo companion --world``; raises :class:`MissionError` listing every problem."""
+    path = Path(path)
+    problems = _Problems()
+    try:
+        obj = _decode(path.read_bytes(), problems)
+    except OSError as exc:
+        raise MissionError([f"cannot read the file ({exc.strerror or exc})"], f"world {path}") from exc
+    if not problems and isinstance(obj, dict) and "path" in obj and "world" in obj:
+        obj = obj["world"]  # a mission file: its world
+    world = None if problems else _check_world(obj, "world", problems)
+    if world is None:
+        raise MissionError(_truncated(problems), f"world {path}")
+    return world
 
 
 def load_mission(path: str | Path) -> Mission:
@@ -278,6 +295,9 @@ def _check_world(data: Any, where: str, problems: _Problems) -> World | None:
         return None
     before = len(problems)
     _unknown_keys(data, WORLD_KEYS, where, problems)
+    name = data.get("name", "")
+    if not isinstance(name, str) or len(name) > MAX_NAME_CHARS:
+        problems.add(f"{where}.name", f"expected a string of at most {MAX_NAME_CHARS} characters")
     lo, hi = _check_bounds(data.get("bounds"), f"{where}.bounds", problems)
     radius = _number(
         data,
@@ -291,7 +311,7 @@ def _check_world(data: Any, where: str, problems: _Problems) -> World | None:
     obstacles = _check_obstacles(data.get("obstacles", []), dim, f"{where}.obstacles", problems)
     if len(problems) > before or lo is None or hi is None or radius is None:
         return None
-    return World(tuple(obstacles), lo, hi, radius)
+    return World(tuple(obstacles), lo, hi, radius, name)
 
 
 def _check_bounds(data: Any, where: str, problems: _Problems) -> tuple[Array | None, Array | None]:

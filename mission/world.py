@@ -11,10 +11,17 @@ that object::
 
 Obstacles are workspace geometry; :meth:`World.configuration_obstacles` adds the robot radius.
 Validation with every problem listed lives in :mod:`mission.schema`; this module only builds.
+
+The map belongs to the vehicle (docs/safety.md): ``lqgo companion --world FILE`` knows one, and a
+mission's world must keep it (:func:`world_problems`): the same or a smaller lab, the same or a
+larger robot radius, and every known obstacle unchanged; a mission may add obstacles, never
+remove, move or shrink one. A world is named by its optional ``name`` and by
+:func:`world_sha256`, the hash of its geometry.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +40,7 @@ class World:
     bounds_lo: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0]))
     bounds_hi: np.ndarray = field(default_factory=lambda: np.array([10.0, 5.0, 3.0]))
     robot_radius_m: float = 0.25
+    name: str = ""
 
     @property
     def dim(self) -> int:
@@ -55,14 +63,59 @@ class World:
             bounds_lo=np.asarray(bounds.get("lo", default.bounds_lo), dtype=float),
             bounds_hi=np.asarray(bounds.get("hi", default.bounds_hi), dtype=float),
             robot_radius_m=float(data.get("robot_radius_m", default.robot_radius_m)),
+            name=str(data.get("name", default.name)),
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        geometry = {
             "bounds": {"lo": np.asarray(self.bounds_lo).tolist(), "hi": np.asarray(self.bounds_hi).tolist()},
             "robot_radius_m": self.robot_radius_m,
             "obstacles": [obstacle_to_dict(o) for o in self.obstacles],
         }
+        return {"name": self.name, **geometry} if self.name else geometry  # unnamed: ids as they were
+
+    def describe(self) -> str:
+        """``name (sha256 ...)`` for messages."""
+        return f"{self.name or 'unnamed'} (sha256 {world_sha256(self)})"
+
+
+def world_sha256(world: World) -> str:
+    """The first 16 hex digits of the SHA-256 of the world's geometry (bounds, robot radius,
+    obstacles, canonical JSON; its name left out): two worlds with the same hash are the same map."""
+    geometry = {key: value for key, value in world.to_dict().items() if key != "name"}
+    canonical = json.dumps(geometry, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def world_problems(known: World, planned: World) -> list[str]:
+    """Why a mission planned for ``planned`` may not fly in the vehicle's ``known`` world: empty if
+    ``planned`` keeps it (module docstring). Obstacles are compared to the micrometre."""
+    if world_sha256(planned) == world_sha256(known):
+        return []
+    where = f"world: planned for {planned.describe()}, this vehicle flies {known.describe()}"
+    problems = []
+    lo, hi = np.asarray(planned.bounds_lo, dtype=float), np.asarray(planned.bounds_hi, dtype=float)
+    if lo.shape != np.shape(known.bounds_lo) or np.any(lo < known.bounds_lo) or np.any(hi > known.bounds_hi):
+        problems.append(f"{where}: its bounds {lo.tolist()} - {hi.tolist()} reach outside the known lab")
+    if planned.robot_radius_m < known.robot_radius_m:
+        problems.append(
+            f"{where}: robot radius {planned.robot_radius_m:g} m is smaller than the known "
+            f"{known.robot_radius_m:g} m"
+        )
+    kept = {_obstacle_key(o) for o in planned.obstacles}
+    for i, obstacle in enumerate(known.obstacles):
+        if _obstacle_key(obstacle) not in kept:
+            problems.append(
+                f"{where}: known obstacle {i} {_obstacle_key(obstacle)} is missing, moved or shrunk "
+                "(a mission may add obstacles, never remove or change one)"
+            )
+    return problems
+
+
+def _obstacle_key(o: Obstacle) -> str:
+    """An obstacle as canonical JSON, rounded to the micrometre."""
+    rounded = json.loads(json.dumps(obstacle_to_dict(o)), parse_float=lambda v: round(float(v), 6))
+    return json.dumps(rounded, sort_keys=True, separators=(",", ":"))
 
 
 def obstacle_from_dict(o: dict[str, Any]) -> Obstacle:

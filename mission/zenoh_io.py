@@ -22,6 +22,7 @@ passed to :class:`MissionServer` must be thread-safe.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 import threading
@@ -31,7 +32,7 @@ from typing import Any, Callable
 import numpy as np
 import zenoh
 
-from mission.schema import Mission, parse_mission
+from mission.schema import Mission, MissionError, parse_mission
 from mission.zenoh_config import (
     DEFAULT_ENDPOINT,
     DEFAULT_TIMEOUT_S,
@@ -42,6 +43,8 @@ from mission.zenoh_config import (
     mission_key,
     state_key,
 )
+
+_log = logging.getLogger(__name__)
 
 PAYLOAD_SCHEMA_VERSION = 1
 Listener = Callable[[dict[str, Any]], None]  # called with each JSON object received
@@ -160,7 +163,9 @@ class MissionServer:
         if mission is not None:
             try:
                 self._on_accept(mission)
-            except Exception as exc:  # the companion refused it (e.g. while landing): report, keep going
+            except MissionError as exc:  # refused by the vehicle, with its reasons (e.g. another world)
+                mission, problems = None, exc.problems
+            except Exception as exc:  # the companion could not take it: report, keep going
                 refusal = f"the companion could not take it ({type(exc).__name__}: {exc})"
                 mission, problems = None, [f"mission: {refusal}"]
         with self._lock:
@@ -183,7 +188,13 @@ class MissionServer:
         return mission, problems
 
     def _announce(self, mission: Mission | None, mission_id: str | None, problems: list[str]) -> None:
-        """Best effort: a failed event must not change a verdict already acted on."""
+        """Log the verdict; publish it, best effort: a failed event must not change a verdict
+        already acted on."""
+        if mission is not None:
+            _log.info("mission %s accepted: %r", mission_id, mission.name)
+        else:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            _log.warning("mission rejected: %s%s", problems[0] if problems else "?", more)
         if self._publisher is None:
             return
         try:

@@ -332,6 +332,7 @@ class DaemonFlight:
             zenoh=ZenohSettings.server(endpoint),
             controller=self.controller,
             summary_path=self.tmp_path / "companion-summary.json",
+            world=MISSION.world,  # the simulator's
         )
         self.companion = Companion(config)
         self.stop = threading.Event()

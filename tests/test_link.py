@@ -407,3 +407,18 @@ def test_tlog_is_readable_by_mavlogdump(tmp_path: Path) -> None:
     ).stdout
     assert "SET_ATTITUDE_TARGET" in out and "LANDING_TARGET" in out
     assert f"HEARTBEAT {{type : {mavlink2.MAV_TYPE_ONBOARD_CONTROLLER}," in out  # our own, sent
+
+
+def test_the_tlog_is_bounded_and_rotates_keeping_one_old_file(tmp_path: Path) -> None:
+    from companion.link import Tlog
+
+    path = tmp_path / "flight.tlog"
+    log = Tlog(path, max_bytes=1000)
+    for k in range(100):  # 100 records of 8 + 42 bytes: 5000 bytes in all
+        log.write(bytes([k % 256]) * 42)
+    log.close()
+    old = path.with_name("flight.tlog.1")
+    assert path.stat().st_size <= 1000 and old.stat().st_size == 1000  # 20 whole records each
+    records = [old.read_bytes()[i : i + 50] for i in range(0, 1000, 50)]
+    assert all(r[8:] == r[8:9] * 42 for r in records)  # whole records, none split across files
+    assert path.read_bytes()[8] == (100 - path.stat().st_size // 50) % 256  # the newest ones

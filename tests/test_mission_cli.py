@@ -95,3 +95,13 @@ def test_monitor_rounds_event_values_for_reading():
         "position_m=(0.80, 2.50, 1.30) cycles=457"
     )
     assert "schema_version" not in line
+
+
+def test_monitor_escapes_control_characters_in_names_and_texts():
+    """A mission name or STATUSTEXT with terminal escape sequences is shown, not obeyed."""
+    view = TelemetryView(vehicle_id=1)
+    view.on_state({"mode": "OFFBOARD\x1b[2J", "armed": True})
+    view.on_event({"event": "vehicle_text", "time": 1.7e9, "text": "\x1b]0;owned\x07hi\r\n"})
+    frame = "\n".join(view.render())
+    assert "\x1b" not in frame and "\x07" not in frame and "\r" not in frame
+    assert "OFFBOARD\\x1b[2J" in frame and "text=\\x1b]0;owned\\x07hi\\r\\n" in frame

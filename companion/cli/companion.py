@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import signal
 import sys
 import threading
@@ -21,6 +22,7 @@ from companion.link import LinkConfig
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument, load_key_file
 from companion.models.airframe import Airframe, AirframeError, add_airframe_argument, load_airframe
+from mission.schema import MissionError, load_world_file
 from mission.zenoh_config import ZenohSetupError, add_zenoh_arguments, mission_key, settings_from_args
 
 if TYPE_CHECKING:
@@ -45,15 +47,28 @@ SUMMARY_KEYS = (
 EXIT_CANNOT_START, EXIT_NO_VEHICLE = 2, 3
 
 
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
 def run_companion(args: argparse.Namespace) -> int:
     from companion.daemon import Companion
     from companion.link import LinkTimeout
 
+    logging.basicConfig(
+        level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(levelname)s %(message)s"
+    )
+    if args.world is None and not args.world_from_mission:
+        print(
+            "companion: cannot start: no obstacle map: give the vehicle's world with --world FILE "
+            "(a world or mission JSON), or --world-from-mission to trust each mission's (demos only)",
+            file=sys.stderr,
+        )
+        return EXIT_CANNOT_START
     try:
         config = companion_config(args)
         airframe = load_airframe(args.airframe)
         companion = Companion(config, airframe.params)
-    except (SigningKeyError, AirframeError, ZenohSetupError, OSError) as exc:  # what and where, no traceback
+    except (SigningKeyError, AirframeError, MissionError, ZenohSetupError, OSError) as exc:  # no traceback
         print(f"companion: cannot start: {exc}", file=sys.stderr)
         return EXIT_CANNOT_START
     stop = threading.Event()
@@ -89,6 +104,8 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
         zenoh=settings_from_args(args),
         controller=controller,
         summary_path=Path(args.summary_json) if args.summary_json else None,
+        world=load_world_file(args.world) if args.world else None,
+        world_from_mission=args.world_from_mission,
         **given(
             vehicle_id=args.vehicle_id,
             connect_timeout_s=args.connect_timeout,
@@ -103,6 +120,7 @@ def _banner(config: CompanionConfig, airframe: Airframe) -> str:
     return (
         f"companion: vehicle {config.vehicle_id} at udp:{link.vehicle_host}:{link.vehicle_port}, "
         f"airframe {airframe.name}; "
+        f"world {config.world.describe() if config.world else 'from the first mission'}; "
         f"wind {'estimated' if config.controller.lqg.wind is not None else 'not estimated'}; "
         f"Zenoh {config.zenoh.describe()}; missions on {mission_key(config.vehicle_id)}; "
         f"MAVLink 2 signing {'on' if link.signing_key else 'off'}"
@@ -138,6 +156,19 @@ def register(subparsers: Any) -> None:
         help="chance constraint of the LQG-Obstacle (default %(default)s)",
     )
     add_estimate_wind_argument(c)
+    world = c.add_mutually_exclusive_group()
+    world.add_argument(
+        "--world",
+        metavar="FILE",
+        help="the vehicle's obstacle map (a world or mission JSON): a mission whose world does not "
+        "keep it (every known obstacle, the lab, the robot radius) is rejected; required unless "
+        "--world-from-mission",
+    )
+    world.add_argument(
+        "--world-from-mission",
+        action="store_true",
+        help="demos only: trust the first mission's world as the map (later missions must keep it)",
+    )
     c.add_argument(
         "--horizon",
         type=float,
@@ -168,6 +199,13 @@ def register(subparsers: Any) -> None:
         "--tlog", metavar="FILE", help="record both directions of MAVLink here (mavlogdump.py reads it)"
     )
     c.add_argument("--summary-json", metavar="FILE", help="write the run summary here on exit")
+    c.add_argument(
+        "--log-level",
+        choices=LOG_LEVELS,
+        default="info",
+        help="stderr log: one line per mission, event, failsafe, fault and EKF reset, with its "
+        "reason (default %(default)s; warning: only trouble)",
+    )
     add_airframe_argument(c)
     add_signing_argument(c)
     add_zenoh_arguments(c, "server")

@@ -313,6 +313,8 @@ class FlightHarness:
             str(run_dir / "flight.tlog"),
             "--airframe",
             config.airframe,
+            "--world",
+            str(world_file),  # the vehicle's own map: the one the simulator flies (docs/safety.md)
         )
         if config.signing_key is not None:
             sim_cmd += ["--signing-key", str(config.signing_key)]
