@@ -44,14 +44,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.controller import ControllerConfig, ControlStep, LqgObstacleController, describe_fault
-from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig
+from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.link import (
+    ARM_COMMAND,
+    DISARM_COMMAND,
+    OFFBOARD_COMMAND,
     CameraMeasurement,
-    CommandRejected,
+    CommandResult,
     ImuMeasurement,
     LinkConfig,
-    LinkTimeout,
     StatusText,
     VehicleLink,
     VehicleStatus,
@@ -228,7 +230,10 @@ class Companion:
         self.session = open_session(config.zenoh)
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         self._lock = threading.Lock()
-        self._pending: LqgObstacleController | None = None
+        # the newest accepted mission's controller and descent columns (failsafe.clear_columns), and
+        # the flying one's: computed when a mission is accepted, never in the control cycle
+        self._pending: tuple[LqgObstacleController, Array] | None = None
+        self._columns: Array | None = None
         self._controller: LqgObstacleController | None = None
         self.server = MissionServer(
             self.session, config.vehicle_id, self._accept, self._current, self.telemetry
@@ -258,6 +263,7 @@ class Companion:
         self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
+        self._command: str | None = None  # the command under way: "OFFBOARD", "arm" or "disarm"
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
     def _accept(self, mission: Mission) -> None:
@@ -270,15 +276,16 @@ class Companion:
         if problems:
             raise MissionError(problems)
         controller = LqgObstacleController(mission, self.params, self.config.controller)
+        columns = clear_columns(controller, self._failsafe_config)  # no geometry in the cycle later
         with self._lock:
-            self._pending = controller
+            self._pending = (controller, columns)
             if self.config.world_from_mission:
                 self._known_world = mission.world  # it keeps the one before: the map only grows
 
     def _current(self) -> Mission | None:
         """The newest accepted mission (about to fly, or flying)."""
         with self._lock:
-            controller = self._pending or self._controller
+            controller = self._pending[0] if self._pending else self._controller
         return controller.mission if controller else None
 
     def _take_pending(self) -> None:
@@ -288,9 +295,10 @@ class Companion:
         disarmed on the floor, unless the upload says ``take_over_airborne`` (docs/safety.md).
         A mission that has to wait is queued, with a ``mission_queued`` event."""
         with self._lock:
-            controller = self._pending
-        if controller is None:
+            pending = self._pending
+        if pending is None:
             return
+        controller, columns = pending
         wait = self._start_blocked(controller.mission)
         if wait is not None:
             if self._queued_id != controller.mission.mission_id:
@@ -302,9 +310,9 @@ class Companion:
             noise_scale = noise_scale_for(controller.mission.noise_scale)
             ekf = EKF(ekf.x, ekf.P, ekf.time_s, self.params, noise_scale, ekf.config)
         with self._lock:
-            if self._pending is controller:
+            if self._pending is pending:
                 self._pending = None
-        self._controller, self.ekf, self._queued_id = controller, ekf, None
+        self._controller, self._columns, self.ekf, self._queued_id = controller, columns, ekf, None
         self.log.mission_id = controller.mission.mission_id
         self.log.goal_time_s = None
         if self.phase in (Phase.IDLE, Phase.LANDED):
@@ -381,6 +389,8 @@ class Companion:
                 self._on_status(item)
             elif isinstance(item, StatusText):
                 self._on_statustext(item)
+            elif isinstance(item, CommandResult):
+                self._on_command_result(item)
         ekf_ms = 1e3 * (time.perf_counter() - ekf_start)
         self._report_ekf_resets()
         self._take_pending()
@@ -432,7 +442,7 @@ class Companion:
         gap_s = self.ekf.time_s - self._last_camera_s
         if self.phase != Phase.HOLDING and gap_s > self.config.camera_timeout_s:
             self.phase = Phase.HOLDING
-            self._failsafe = CameraLossFailsafe(self._controller, self._failsafe_config)
+            self._failsafe = CameraLossFailsafe(self._controller, self._failsafe_config, self._columns)
             self.log.failsafes += 1
             self._event(
                 "failsafe",
@@ -461,11 +471,12 @@ class Companion:
         return step.u
 
     def _disarm(self) -> None:
-        """Disarm on the floor: LANDED once the vehicle accepts (else the failsafe asks again)."""
-        try:
-            self.link.disarm()
-        except (LinkTimeout, CommandRejected):
-            return
+        """Ask to disarm on the floor (the failsafe asks again every ``disarm_retry_s`` until the
+        vehicle accepts); LANDED when it does (``_on_command_result``)."""
+        if self._command is None:
+            self._send_command("disarm", DISARM_COMMAND)
+
+    def _landed_and_disarmed(self) -> None:
         self.phase, self._failsafe = Phase.LANDED, None
         if self.status is not None:  # accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=False)
@@ -654,29 +665,46 @@ class Companion:
         return step.u
 
     def _start_sequence(self, time_boot_ms: int) -> Array:
-        """Stream setpoints, then OFFBOARD and arm (the vehicle needs a live stream first). They
-        hold the vehicle where it is: idle on the floor, level at hover thrust in the air (a
-        ``take_over_airborne`` mission); never zero thrust in the air."""
+        """Stream setpoints, then ask for OFFBOARD, then arm (the vehicle needs a live stream
+        first): each command is sent without waiting, its ACK handled by ``_on_command_result``
+        cycles later. The setpoints hold the vehicle where it is: idle on the floor, level at hover
+        thrust in the air (a ``take_over_airborne`` mission); never zero thrust in the air."""
         idle = self._resting_input()
         self._frames_streamed += time_boot_ms > self._answered_ms  # count frames, not repeats
-        if self._frames_streamed < self.config.start_frames:
-            return idle
-        for name, command in (("OFFBOARD", self.link.set_offboard), ("arm", self.link.arm)):
-            try:
-                command()
-            except LinkTimeout as exc:
-                self._event("command_failed", command=name, reason=str(exc))
-                return idle
-            except CommandRejected as exc:
-                self._event("command_failed", command=name, result=exc.result)
-                self._frames_streamed = 0
-                return idle
+        if self._frames_streamed >= self.config.start_frames and self._command is None:
+            self._send_command("OFFBOARD", OFFBOARD_COMMAND)
+        return idle
+
+    def _send_command(self, name: str, command: tuple[float, ...]) -> None:
+        """Send one of the start or landing commands; its result comes through ``poll``."""
+        self._command = name
+        self.link.start_command(int(command[0]), *command[1:])
+
+    def _on_command_result(self, result: CommandResult) -> None:
+        """The outcome of the command under way: OFFBOARD -> arm -> FLYING; disarm -> LANDED.
+        A refusal or no answer is an event; the command is asked again when its phase next asks."""
+        name, self._command = self._command, None
+        if name is None:
+            return  # not ours any more (the phase it was sent for has passed)
+        if not result.accepted:
+            fields = {"reason": result.describe()} if result.result is None else {"result": result.result}
+            self._event("command_failed", command=name, **fields)
+            if name != "disarm" and result.result is not None:
+                self._frames_streamed = 0  # refused: stream again before asking again
+            return
+        if name == "OFFBOARD" and self.phase == Phase.STARTING:
+            self._send_command("arm", ARM_COMMAND)
+        elif name == "arm" and self.phase == Phase.STARTING:
+            self._armed()
+        elif name == "disarm" and self.phase == Phase.HOLDING:
+            self._landed_and_disarmed()
+
+    def _armed(self) -> None:
         self.phase = Phase.FLYING
         if self.status is not None:  # both ACKs accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=True, mode="OFFBOARD")
         self.log.armed_time_s = self.ekf.time_s
         self._event("armed", mission_id=self.log.mission_id)
-        return idle
 
     def _on_status(self, status: VehicleStatus) -> None:
         was = self.status

@@ -51,6 +51,15 @@ from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_angle, yaw_of
 
+# The commands the companion sends: COMMAND_LONG's command id and parameters
+OFFBOARD_COMMAND = (
+    mavlink2.MAV_CMD_DO_SET_MODE,
+    mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+    PX4_MAIN_MODE_OFFBOARD,
+)
+ARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+DISARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
 Array = NDArray[np.float64]
 
 
@@ -172,12 +181,41 @@ class CommandAck:
 
 
 @dataclass(frozen=True)
+class CommandResult:
+    """The outcome of a command sent with ``VehicleLink.start_command``: its final MAV_RESULT, or
+    None when no final COMMAND_ACK came after every attempt. ``poll`` delivers it."""
+
+    command: int
+    result: int | None
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mavlink2.MAV_RESULT_ACCEPTED
+
+    def describe(self) -> str:
+        if self.result is None:
+            return f"no COMMAND_ACK for {_enum_name('MAV_CMD', self.command)}"
+        return f"{_enum_name('MAV_CMD', self.command)}: {_enum_name('MAV_RESULT', self.result)}"
+
+
+@dataclass
+class _Outstanding:
+    """A command sent with ``start_command`` whose final ACK has not come yet."""
+
+    params: list[float]
+    confirmation: int  # the attempt now under way (COMMAND_LONG's confirmation field)
+    deadline_ns: int
+
+
+@dataclass(frozen=True)
 class StatusText:
     severity: int
     text: str
 
 
-Item = Union[CameraMeasurement, ImuMeasurement, AttitudeReport, VehicleStatus, CommandAck, StatusText]
+Item = Union[
+    CameraMeasurement, ImuMeasurement, AttitudeReport, VehicleStatus, CommandAck, CommandResult, StatusText
+]
 
 
 @dataclass(frozen=True)
@@ -338,6 +376,7 @@ class VehicleLink:
         )
         self._parser = self._new_parser()
         self._pending: deque[Item] = deque()
+        self._outstanding: dict[int, _Outstanding] = {}  # command id -> its attempt (start_command)
         self._last_stamp: dict[type, int] = {}  # newest vehicle time per measurement stream
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
@@ -402,11 +441,51 @@ class VehicleLink:
         )
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
-        """Everything received, in arrival order; waits up to ``timeout_s`` if nothing is queued."""
+        """Everything received, in arrival order; waits up to ``timeout_s`` if nothing is queued.
+        A final COMMAND_ACK of a command sent with ``start_command`` is followed by its
+        CommandResult; a command whose attempt timed out is resent, or after the last one ends in
+        a CommandResult without a result."""
         items = list(self._pending)
         self._pending.clear()
         items += self._receive(0.0 if items else timeout_s)
-        return items
+        if not self._outstanding:
+            return items
+        out: list[Item] = []
+        for item in items:
+            out.append(item)
+            final = isinstance(item, CommandAck) and item.result != mavlink2.MAV_RESULT_IN_PROGRESS
+            if final and self._outstanding.pop(item.command, None) is not None:
+                out.append(CommandResult(item.command, item.result))
+        return out + self._command_timeouts()
+
+    def start_command(self, command: int, *params: float) -> None:
+        """Send COMMAND_LONG to the autopilot and return at once: ``poll`` delivers its
+        CommandResult, resending it every ``command_timeout_s`` up to ``command_retries`` times
+        (the control cycle never waits for an ACK). A command of the same id still outstanding is
+        replaced."""
+        padded = [float(v) for v in params] + [0.0] * (7 - len(params))
+        self._outstanding[command] = self._send_attempt(command, padded, 0)
+
+    def _send_attempt(self, command: int, params: list[float], confirmation: int) -> _Outstanding:
+        self._mav.command_long_send(VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, command, confirmation, *params)
+        deadline_ns = self._clock_ns() + int(self.config.command_timeout_s * 1e9)
+        return _Outstanding(params, confirmation, deadline_ns)
+
+    def _command_timeouts(self) -> list[Item]:
+        """Resend the commands whose attempt timed out; a CommandResult (no result) for those out
+        of attempts."""
+        now_ns, results = self._clock_ns(), []
+        for command, attempt in list(self._outstanding.items()):
+            if now_ns < attempt.deadline_ns:
+                continue
+            if attempt.confirmation < self.config.command_retries:
+                self._outstanding[command] = self._send_attempt(
+                    command, attempt.params, attempt.confirmation + 1
+                )
+            else:
+                del self._outstanding[command]
+                results.append(CommandResult(command, None))
+        return results
 
     def _receive(self, timeout_s: float) -> list[Item]:
         """Wait up to ``timeout_s`` for datagrams (sending periodic messages when due); decode them."""
@@ -565,18 +644,16 @@ class VehicleLink:
 
     def arm(self) -> CommandAck:
         """Arm; the accepted ACK, else CommandRejected or LinkTimeout (see ``command_long``)."""
-        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        return self.command_long(*ARM_COMMAND)
 
     def disarm(self) -> CommandAck:
         """Disarm; the accepted ACK, else CommandRejected or LinkTimeout (see ``command_long``)."""
-        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+        return self.command_long(*DISARM_COMMAND)
 
     def set_offboard(self) -> CommandAck:
         """PX4 OFFBOARD (the vehicle accepts it only while a setpoint stream is live); the
         accepted ACK, else CommandRejected or LinkTimeout (see ``command_long``)."""
-        return self.command_long(
-            mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD
-        )
+        return self.command_long(*OFFBOARD_COMMAND)
 
     def command_long(self, command: int, *params: float) -> CommandAck:
         """COMMAND_LONG to the autopilot; wait for its COMMAND_ACK, resending up to

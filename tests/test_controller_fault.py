@@ -252,10 +252,8 @@ class BrokenController:
 class BrokenLink:
     """A vehicle link with a bug in its commands."""
 
-    def set_offboard(self) -> None:
+    def start_command(self, *args: Any) -> None:
         raise RuntimeError("bug in the link")
-
-    arm = set_offboard
 
 
 @dataclass
@@ -279,9 +277,8 @@ def test_the_daemons_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends
     companion.ekf = EKF.landed(np.array([9.2, 2.5, 0.0]), 0.0, PARAMS, time_s=2.0)
     companion.telemetry, companion.link = RecordingPublisher(), BrokenLink()
     companion._frames_streamed, companion._answered_ms = 100, 0  # STARTING: due to ask for OFFBOARD
-    companion._failsafe_config = FailsafeConfig(
-        descend_after_s=3.0, descent_lookahead_m=0.3
-    )  # its land detector
+    companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)  # land detector
+    companion._command = None  # no command under way
     u = companion._input(BrokenController(), 2000)
     ((name, fields),) = companion.telemetry.events
     assert name == "controller_fault" and fields["stage"] == "cycle" and fields["count"] == 1

@@ -305,6 +305,46 @@ def test_command_without_ack_retries_then_times_out() -> None:
     assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 1, 2]
 
 
+def _poll_for_result(link: L.VehicleLink, timeout_s: float = 2.0) -> tuple[L.CommandResult, list]:
+    """Poll as the control loop does (never longer than 50 ms a call) until a CommandResult comes."""
+    deadline, seen = time.monotonic() + timeout_s, []
+    while time.monotonic() < deadline:
+        items = link.poll(0.05)
+        seen += items
+        results = [i for i in items if isinstance(i, L.CommandResult)]
+        if results:
+            return results[0], seen
+    raise AssertionError("no CommandResult")
+
+
+def test_a_command_started_without_waiting_ends_in_a_result_poll_delivers() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        start = time.perf_counter()
+        link.start_command(*L.ARM_COMMAND)
+        assert time.perf_counter() - start < 0.01  # sent, not awaited
+        result, _ = _poll_for_result(link)
+        assert result == L.CommandResult(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
+        assert result.accepted
+        vehicle.ack_results = (mavlink2.MAV_RESULT_IN_PROGRESS, mavlink2.MAV_RESULT_DENIED)
+        link.start_command(*L.OFFBOARD_COMMAND)
+        refused, _ = _poll_for_result(link)
+        assert not refused.accepted and refused.describe() == "MAV_CMD_DO_SET_MODE: MAV_RESULT_DENIED"
+
+
+def test_a_command_started_without_an_answer_is_resent_then_ends_without_a_result() -> None:
+    with (
+        FakeVehicle(answer_commands=False) as vehicle,
+        _link(vehicle.port, command_timeout_s=0.1, command_retries=2) as link,
+    ):
+        link.connect(timeout_s=2.0)
+        link.start_command(*L.DISARM_COMMAND)
+        result, _ = _poll_for_result(link)
+        assert result == L.CommandResult(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, None)
+        assert result.describe() == "no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM"
+    assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 1, 2]
+
+
 def test_garbage_and_non_finite_fields_are_counted_and_ignored() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)

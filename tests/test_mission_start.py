@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from companion.control.controller import LqgObstacleController
-from companion.control.failsafe import FailsafeConfig
+from companion.control.failsafe import FailsafeConfig, clear_columns
 from companion.daemon import Companion, CompanionConfig, FaultLog, FlightLog, Phase
 from companion.estimation.ekf import EKF
 from companion.link import VehicleStatus
@@ -45,8 +45,9 @@ def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.L
     companion.config, companion.params, companion.phase = CompanionConfig(), PARAMS, phase
     companion.log, companion.faults = FlightLog(), FaultLog(report_every_s=1.0)
     companion.telemetry, companion._lock = RecordingPublisher(), threading.Lock()
-    companion._pending = companion._controller = None
+    companion._pending = companion._controller = companion._columns = None
     companion._queued_id, companion._frames_streamed, companion._answered_ms = None, 0, 0
+    companion._command = None
     companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)
     companion.ekf = EKF.landed(np.array([5.0, 2.5, 0.0]), 0.0, PARAMS, time_s=10.0)
     companion.ekf.x[2] = altitude_m
@@ -57,7 +58,7 @@ def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.L
 def _pend(companion: Companion, take_over: bool = False) -> LqgObstacleController:
     mission = dataclasses.replace(MISSION, take_over_airborne=take_over)
     controller = LqgObstacleController(mission, PARAMS)
-    companion._pending = controller
+    companion._pending = (controller, clear_columns(controller, companion._failsafe_config))
     return controller
 
 

@@ -80,9 +80,14 @@ class CameraLossFailsafe:
     for every camera loss.
     """
 
-    def __init__(self, controller: LqgObstacleController, config: FailsafeConfig) -> None:
+    def __init__(
+        self, controller: LqgObstacleController, config: FailsafeConfig, columns: Array | None = None
+    ) -> None:
         self.controller = controller
         self.config = config
+        # arc lengths (m) of the guiding path's points above a clear column: :func:`clear_columns`,
+        # computed here unless given (the daemon computes them when it accepts the mission)
+        self.columns = clear_columns(controller, config) if columns is None else columns
         self._hold: _Hold | None = None
         self._descent: Array | None = None  # the descent's polyline, once it has begun
         self._descent_began: Array | None = None  # the top of its column, until a step has reported it
@@ -162,23 +167,13 @@ class CameraLossFailsafe:
         return self._last_safe
 
     def _descent_path(self, s_hold_m: float) -> Array:
-        """From the hold point back along the flown path to the nearest clear column, then down."""
+        """From the hold point back along the flown path to the nearest clear column, then down
+        (a look-up in the precomputed ``columns``: no geometry in the control cycle)."""
         controller = self.controller
-        tried = np.arange(s_hold_m, -1e-9, -self.config.search_step_m)
-        s_clear = next((float(s) for s in tried if self._column_clear(controller.path_point(s))), 0.0)
+        behind = self.columns[self.columns <= s_hold_m + 1e-9]
+        s_clear = float(behind[-1]) if behind.size else 0.0
         top = controller.path_point(s_clear)
         return np.vstack([controller.path_section(s_hold_m, s_clear), [top[0], top[1], 0.0]])
-
-    def _column_clear(self, point: Array) -> bool:
-        """The column from ``point`` down to the robot's radius above the floor clears the
-        grown obstacles by ``column_margin_m``."""
-        controller, config = self.controller, self.config
-        heights = np.arange(point[2], -1e-9, -config.search_step_m)
-        return all(
-            controller.clearance_m(np.array([point[0], point[1], z])) > config.column_margin_m
-            for z in heights
-            if z > controller.robot_radius_m
-        )
 
     def _on_floor(self, x_hat: Array) -> bool:
         """Below ``floor_altitude_m`` and nearly still vertically (the altimeter sees the floor)."""
@@ -191,3 +186,25 @@ class CameraLossFailsafe:
             return False
         self._disarm_requested_s = time_s
         return True
+
+
+def clear_columns(controller: LqgObstacleController, config: FailsafeConfig) -> Array:
+    """The arc lengths (m), every ``search_step_m`` along the mission's guiding path, of the points
+    whose column, sampled every ``search_step_m`` down to the robot's radius above the floor,
+    clears the grown obstacles by ``column_margin_m``: where a camera-loss descent may go down.
+    One vectorized distance query over every column of the path (a few ms; the daemon computes it
+    when it accepts the mission, not in the control cycle)."""
+    steps = np.arange(0.0, controller.path_length_m + 1e-9, config.search_step_m)
+    if not len(controller.obstacles):
+        return steps
+    tops = np.array([controller.path_point(s) for s in steps])
+    floor_m = controller.robot_radius_m
+    columns, points = [], []
+    for k, (x, y, z) in enumerate(tops):
+        heights = np.arange(z, -1e-9, -config.search_step_m)
+        heights = heights[heights > floor_m]
+        columns.append(np.full(heights.size, k))
+        points.append(np.column_stack([np.full(heights.size, x), np.full(heights.size, y), heights]))
+    column = np.concatenate(columns)
+    blocked = controller.obstacles.signed_distance(np.vstack(points)) <= config.column_margin_m
+    return steps[~np.isin(np.arange(steps.size), column[blocked])]
