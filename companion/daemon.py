@@ -56,6 +56,7 @@ from companion.link import (
     LinkConfig,
     StatusText,
     VehicleLink,
+    VehicleReboot,
     VehicleStatus,
 )
 from companion.models import quadrotor as quad
@@ -73,7 +74,9 @@ _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconf
 
 
 # events logged as warnings (the rest at INFO): what an operator must see in the log
-_WARNING_EVENTS = frozenset({"failsafe", "command_failed", "mission_queued", "vehicle_text"})
+_WARNING_EVENTS = frozenset(
+    {"failsafe", "command_failed", "mission_queued", "vehicle_text", "vehicle_reboot"}
+)
 
 
 def _loggable(value: Any) -> str:
@@ -391,6 +394,9 @@ class Companion:
                 self._on_statustext(item)
             elif isinstance(item, CommandResult):
                 self._on_command_result(item)
+            elif isinstance(item, VehicleReboot):
+                self._on_vehicle_clock_restart(item)
+                newest = None  # a frame before it is on the old clock
         ekf_ms = 1e3 * (time.perf_counter() - ekf_start)
         self._report_ekf_resets()
         self._take_pending()
@@ -602,6 +608,18 @@ class Companion:
             count=self.loop_faults.count,
             mission_id=self.log.mission_id,
             vehicle_time_s=time_s,
+        )
+
+    def _on_vehicle_clock_restart(self, reboot: VehicleReboot) -> None:
+        """The vehicle's clock went back (a reboot) or jumped for good (the link restarted its
+        stamps): the EKF restarts on the new time, the frame bookkeeping starts over, and an event
+        says so. A rebooted autopilot is out of OFFBOARD; its HEARTBEATs end the flight (LANDED)."""
+        time_s = reboot.time_usec * 1e-6
+        self.ekf.restart_clock(time_s, f"vehicle clock {reboot.cause}")
+        self._last_frame_ms = self._last_imu_ms = None
+        self._answered_ms, self._last_camera_s = -1, time_s
+        self._event(
+            "vehicle_reboot", cause=reboot.cause, vehicle_time_s=round(time_s, 3), phase=self.phase.value
         )
 
     def _estimate(self, item: ImuMeasurement | CameraMeasurement) -> None:

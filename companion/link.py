@@ -99,6 +99,14 @@ class LinkConfig:
     timesync_max_rtt_s: float = 0.05  # round trips slower than this are not used
     command_timeout_s: float = 0.5  # per attempt
     command_retries: int = 3  # attempts after the first
+    # The vehicle's clock. A measurement more than max_time_jump_s ahead of its stream's last is
+    # dropped (``time_jump``): one frame with a huge timestamp must not make every later one stale.
+    # Vehicle time more than reboot_backstep_s behind its stream's last is a reboot once
+    # clock_confirm_frames measurements in a row say so (one replayed old frame is only stale); a
+    # forward jump that many frames in a row confirm is the vehicle's new time. Both restart the stamps.
+    max_time_jump_s: float = 2.0
+    reboot_backstep_s: float = 1.0
+    clock_confirm_frames: int = 3
     tlog_path: Path | None = None
     tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
@@ -208,13 +216,29 @@ class _Outstanding:
 
 
 @dataclass(frozen=True)
+class VehicleReboot:
+    """The vehicle's clock restarted (a reboot) or jumped for good: the link restarted its stamps;
+    the estimator must start over. ``time_usec`` is the new vehicle time."""
+
+    time_usec: int
+    cause: str  # "reboot" (time went back) or "jump" (forward, confirmed)
+
+
+@dataclass(frozen=True)
 class StatusText:
     severity: int
     text: str
 
 
 Item = Union[
-    CameraMeasurement, ImuMeasurement, AttitudeReport, VehicleStatus, CommandAck, CommandResult, StatusText
+    CameraMeasurement,
+    ImuMeasurement,
+    AttitudeReport,
+    VehicleStatus,
+    CommandAck,
+    CommandResult,
+    VehicleReboot,
+    StatusText,
 ]
 
 
@@ -237,6 +261,9 @@ class LinkCounters:
     non_finite: int = 0  # NaN or inf in a field the companion uses
     ignored: int = 0  # other system or component, or a message type not used
     stale: int = 0  # a measurement not newer than the last of its stream (repeated or replayed)
+    time_jump: int = 0  # a measurement too far ahead of its stream's last (LinkConfig.max_time_jump_s)
+    reboots: int = 0  # vehicle time went back for good: the stamps restarted (VehicleReboot delivered)
+    other_address: int = 0  # a datagram from another address than the vehicle's
     unsigned: int = 0  # signing on: a frame without a signature
     bad_signature: int = 0  # signing on: a signature that does not verify (wrong key, altered frame)
     replayed: int = 0  # signing on: a verified frame whose signing timestamp is not after its stream's last
@@ -284,6 +311,8 @@ class _UdpTransport:
 
     def __init__(self, config: LinkConfig, counters: LinkCounters) -> None:
         self.peer = (config.vehicle_host, config.vehicle_port)
+        # only the vehicle's datagrams are read: the address it is sent to, resolved once
+        self._vehicle = (socket.gethostbyname(config.vehicle_host), config.vehicle_port)
         self._counters = counters
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((config.local_host, config.local_port))
@@ -307,11 +336,14 @@ class _UdpTransport:
         datagrams = []
         while True:
             try:
-                data, _ = self._sock.recvfrom(65535)
+                data, sender = self._sock.recvfrom(65535)
             except (BlockingIOError, ConnectionRefusedError):
                 break
-            datagrams.append(data)
             self._record(data)
+            if sender[:2] != self._vehicle:
+                self._counters.other_address += 1  # not the vehicle: dropped unread
+                continue
+            datagrams.append(data)
         self._counters.datagrams_received += len(datagrams)
         return datagrams
 
@@ -378,6 +410,7 @@ class VehicleLink:
         self._pending: deque[Item] = deque()
         self._outstanding: dict[int, _Outstanding] = {}  # command id -> its attempt (start_command)
         self._last_stamp: dict[type, int] = {}  # newest vehicle time per measurement stream
+        self._odd_stamps: dict[type, list[int]] = {}  # consecutive stamps far behind or ahead, per stream
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
         self._next_timesync_ns = 0
@@ -540,17 +573,40 @@ class VehicleLink:
         return self._fresh(item)
 
     def _fresh(self, item: Item | None) -> Item | None:
-        """Drop a measurement whose vehicle time is not after the last one of its stream."""
+        """Drop a measurement whose vehicle time is not after the last one of its stream, or is too
+        far ahead of it; a run of them that agree on a new timeline restarts the stamps
+        (``LinkConfig``: the vehicle's clock) and delivers a VehicleReboot instead."""
         stamp = getattr(item, "time_usec", None)
         if stamp is None:
             stamp = getattr(item, "time_boot_ms", None)
         if stamp is None:
             return item
-        if stamp <= self._last_stamp.get(type(item), -1):
-            self.counters.stale += 1
+        stream, last = type(item), self._last_stamp.get(type(item))
+        scale = 1e6 if hasattr(item, "time_usec") else 1e3  # stamps in us, or in ms
+        config = self.config
+        behind = last is not None and stamp < last - config.reboot_backstep_s * scale
+        ahead = last is not None and stamp > last + config.max_time_jump_s * scale
+        if not (behind or ahead):
+            self._odd_stamps.pop(stream, None)
+            if last is not None and stamp <= last:
+                self.counters.stale += 1
+                return None
+            self._last_stamp[stream] = stamp
+            return item
+        odd = self._odd_stamps.setdefault(stream, [])
+        if odd and not 0 < stamp - odd[-1] <= config.max_time_jump_s * scale:
+            odd.clear()  # not one new timeline: start counting again
+        odd.append(stamp)
+        if len(odd) < config.clock_confirm_frames:
+            if behind:
+                self.counters.stale += 1
+            else:
+                self.counters.time_jump += 1
             return None
-        self._last_stamp[type(item)] = stamp
-        return item
+        self._last_stamp = {stream: stamp}  # every stream starts over on the new clock
+        self._odd_stamps.clear()
+        self.counters.reboots += 1
+        return VehicleReboot(int(stamp * 1e6 / scale), "reboot" if behind else "jump")
 
     def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
         _require_finite(msg.angle_x, msg.angle_y, msg.size_x)

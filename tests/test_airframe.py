@@ -182,7 +182,7 @@ def test_lqgo_sim_flies_the_airframe_and_its_radius():
 def test_lqgo_sim_and_companion_refuse_a_bad_airframe(tmp_path, capsys):
     path = _write(tmp_path, "[params]\nk_w = 0\n")
     assert main(["sim", "--port", "0", "--airframe", str(path)]) == 2
-    assert main(["companion", "--vehicle-port", "9", "--airframe", str(path)]) == 2
+    assert main(["companion", "--vehicle-port", "9", "--world-from-mission", "--airframe", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("params.k_w: 0 is out of range (expected > 0)") == 2 and "Traceback" not in err
 

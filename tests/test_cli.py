@@ -114,7 +114,7 @@ def test_the_wind_state_is_the_airframes_unless_a_flag_says(flags, estimated):
 
 
 def test_companion_that_cannot_open_zenoh_says_where(capsys):
-    assert main(["companion", "--vehicle-port", "9", "--listen", "tcp/nowhere"]) == 2
+    assert main(["companion", "--vehicle-port", "9", "--world-from-mission", "--listen", "tcp/nowhere"]) == 2
     err = capsys.readouterr().err
     opening = "cannot open the Zenoh session (peer, listening on tcp/nowhere): "
     assert err.startswith(f"companion: cannot start: {opening}") and "Traceback" not in err

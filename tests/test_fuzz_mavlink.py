@@ -494,8 +494,14 @@ def link_target(request) -> Iterator[LinkTarget]:
     yield target
     try:
         assert_link_counts(target)
-        after = target.deliver([(frame, "messages_accepted") for frame in target.fuzz.legitimate(2**40)])
-        assert len(after) == 4  # still working: newer legitimate frames are delivered
+        # still working: a vehicle clock far ahead (2^40 us) is taken once three frames confirm it
+        # (LinkConfig.clock_confirm_frames), then its frames are delivered
+        deliveries = [
+            target.deliver([(frame, None) for frame in target.fuzz.legitimate(2**40 + k * 33_333)])
+            for k in range(4)
+        ]
+        assert [type(i).__name__ for i in deliveries[2]].count("VehicleReboot") == 1
+        assert len(deliveries[3]) == 4
     finally:
         target.close()
 

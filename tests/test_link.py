@@ -348,7 +348,7 @@ def test_a_command_started_without_an_answer_is_resent_then_ends_without_a_resul
 def test_garbage_and_non_finite_fields_are_counted_and_ignored() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
-        future_us = 10**12  # newer than any streamed frame, so not dropped as stale
+        future_us = 1_000_000 + (vehicle.frame + 30) * 33_333  # 1 s ahead of the stream: not stale, no jump
         good = vehicle.pack(
             vehicle.camera,
             vehicle.camera.landing_target_encode(
@@ -462,3 +462,47 @@ def test_the_tlog_is_bounded_and_rotates_keeping_one_old_file(tmp_path: Path) ->
     records = [old.read_bytes()[i : i + 50] for i in range(0, 1000, 50)]
     assert all(r[8:] == r[8:9] * 42 for r in records)  # whole records, none split across files
     assert path.read_bytes()[8] == (100 - path.stat().st_size // 50) % 256  # the newest ones
+
+
+def test_one_frame_with_a_huge_timestamp_does_not_make_the_rest_stale() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        huge = vehicle.pack(
+            vehicle.camera,
+            vehicle.camera.landing_target_encode(
+                10**12, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0, 0.02, 0.02
+            ),
+        )
+        vehicle.extra.append(huge)
+        _poll_until(link, lambda _: link.counters.time_jump == 1)
+        later = _poll_until(link, lambda items: sum(isinstance(i, L.CameraMeasurement) for i in items) >= 5)
+        assert all(i.time_usec < 10**12 for i in later if isinstance(i, L.CameraMeasurement))
+        assert link.counters.stale == 0 and link.counters.reboots == 0
+
+
+def test_a_vehicle_reboot_restarts_the_stamps_and_is_reported() -> None:
+    """The vehicle's time goes back (it rebooted): the link says so once three frames agree, and
+    delivers the new clock's measurements instead of dropping them as stale for ever."""
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        _poll_until(link, lambda _: vehicle.frame > 60, timeout_s=5.0)  # 2 s of vehicle time
+        vehicle.frame = 0  # back to t = 1 s
+        items = _poll_until(link, lambda items: any(isinstance(i, L.VehicleReboot) for i in items))
+        (reboot,) = [i for i in items if isinstance(i, L.VehicleReboot)]
+        assert reboot.cause == "reboot" and reboot.time_usec < 1_200_000
+        after = _poll_until(link, lambda items: sum(isinstance(i, L.ImuMeasurement) for i in items) >= 3)
+        assert all(i.time_usec < 2_000_000 for i in after if isinstance(i, L.ImuMeasurement))  # the new clock
+        assert link.counters.reboots == 1
+
+
+def test_only_the_vehicles_address_is_read() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            frame = vehicle.pack(vehicle.autopilot, vehicle.autopilot.statustext_encode(2, b"spoofed"))
+            other.sendto(frame, link.local_address)
+            items = _poll_until(link, lambda _: link.counters.other_address == 1)
+        finally:
+            other.close()
+        assert not any(isinstance(i, L.StatusText) for i in items)

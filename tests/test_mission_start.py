@@ -115,3 +115,16 @@ def test_a_flying_vehicle_takes_a_new_mission_at_once(phase):
     new = _pend(companion)
     companion._take_pending()
     assert companion._controller is new and companion.phase is Phase.FLYING
+
+
+def test_a_vehicle_reboot_restarts_the_estimator_on_the_new_clock():
+    from companion.link import VehicleReboot
+
+    companion = _companion(Phase.FLYING, altitude_m=1.0, armed=True, mode="OFFBOARD")
+    companion._last_frame_ms = companion._last_imu_ms = companion._answered_ms = 10_000
+    resets = companion.ekf.counters.resets
+    companion._on_vehicle_clock_restart(VehicleReboot(time_usec=250_000, cause="reboot"))
+    assert companion.ekf.time_s == 0.25 and companion.ekf.counters.resets == resets + 1
+    assert companion._answered_ms == -1 and companion._last_frame_ms is None
+    (event,) = _events(companion, "vehicle_reboot")
+    assert event == {"cause": "reboot", "vehicle_time_s": 0.25, "phase": "flying"}

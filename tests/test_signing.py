@@ -99,7 +99,10 @@ def test_sim_and_companion_refuse_a_bad_key_file(tmp_path: Path, capsys) -> None
     path.chmod(0o644)
     assert cli.main(["sim", "--port", "0", "--signing-key", str(path)]) == 2
     assert "chmod 600" in capsys.readouterr().err
-    assert cli.main(["companion", "--vehicle-port", "9", "--signing-key", str(path)]) == 2
+    assert (
+        cli.main(["companion", "--vehicle-port", "9", "--world-from-mission", "--signing-key", str(path)])
+        == 2
+    )
     assert "chmod 600" in capsys.readouterr().err
     assert cli.main(["fly", "3-window", "--out", str(tmp_path), "--signing-key", str(tmp_path / "nope")]) == 2
     assert "lqgo keygen" in capsys.readouterr().err

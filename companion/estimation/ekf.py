@@ -565,6 +565,13 @@ class EKF:
         ``cause`` found outside the filter (e.g. the daemon's, an exception in ``process``)."""
         self._reset(EkfReset(self.time_s, "outside", cause, 0, math.nan, math.nan))
 
+    def restart_clock(self, time_s: float, cause: str) -> None:
+        """The vehicle's clock restarted (a reboot) or jumped: the filter's time becomes ``time_s``,
+        and position and velocity go back to their prior uncertainty about the current mean (the
+        vehicle may have moved meanwhile; the next camera fixes tell), a reset for ``cause``."""
+        self.time_s = self._last_fix_s = float(time_s)
+        self._reset(EkfReset(self.time_s, "outside", cause, 0, math.nan, math.nan))
+
     def take_resets(self) -> list[EkfReset]:
         """The resets since the last call, oldest first (at most the newest 32)."""
         resets = list(self._resets)
