@@ -99,8 +99,8 @@ class LinkConfig:
     timesync_max_rtt_s: float = 0.05  # round trips slower than this are not used
     command_timeout_s: float = 0.5  # per attempt
     command_retries: int = 3  # attempts after the first
-    # The vehicle's clock. A measurement more than max_time_jump_s ahead of its stream's last is
-    # dropped (``time_jump``): one frame with a huge timestamp must not make every later one stale.
+    # The vehicle's clock. A measurement more than max_time_jump_s ahead of the newest stamp of any
+    # stream is dropped (``time_jump``): one frame with a huge timestamp must not make every later one stale.
     # Vehicle time more than reboot_backstep_s behind its stream's last is a reboot once
     # clock_confirm_frames measurements in a row say so (one replayed old frame is only stale); a
     # forward jump that many frames in a row confirm is the vehicle's new time. Both restart the stamps.
@@ -410,7 +410,10 @@ class VehicleLink:
         self._pending: deque[Item] = deque()
         self._outstanding: dict[int, _Outstanding] = {}  # command id -> its attempt (start_command)
         self._last_stamp: dict[type, int] = {}  # newest vehicle time per measurement stream
-        self._odd_stamps: dict[type, list[int]] = {}  # consecutive stamps far behind or ahead, per stream
+        self._odd_stamps: dict[
+            type, list[int]
+        ] = {}  # consecutive stamps (us) far behind or ahead, per stream
+        self._vehicle_us: int | None = None  # the vehicle's clock: the newest stamp of any stream (us)
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
         self._next_timesync_ns = 0
@@ -574,39 +577,41 @@ class VehicleLink:
 
     def _fresh(self, item: Item | None) -> Item | None:
         """Drop a measurement whose vehicle time is not after the last one of its stream, or is too
-        far ahead of it; a run of them that agree on a new timeline restarts the stamps
+        far ahead of the vehicle's clock (the newest time of any stream: a camera back after a gap
+        is on time); a run of them that agree on a new timeline restarts the stamps
         (``LinkConfig``: the vehicle's clock) and delivers a VehicleReboot instead."""
         stamp = getattr(item, "time_usec", None)
+        us_per_unit = 1
         if stamp is None:
-            stamp = getattr(item, "time_boot_ms", None)
+            stamp, us_per_unit = getattr(item, "time_boot_ms", None), 1000
         if stamp is None:
             return item
         stream, last = type(item), self._last_stamp.get(type(item))
-        scale = 1e6 if hasattr(item, "time_usec") else 1e3  # stamps in us, or in ms
-        config = self.config
-        behind = last is not None and stamp < last - config.reboot_backstep_s * scale
-        ahead = last is not None and stamp > last + config.max_time_jump_s * scale
+        stamp_us, config = stamp * us_per_unit, self.config
+        behind = last is not None and stamp_us < last * us_per_unit - config.reboot_backstep_s * 1e6
+        ahead = self._vehicle_us is not None and stamp_us > self._vehicle_us + config.max_time_jump_s * 1e6
         if not (behind or ahead):
             self._odd_stamps.pop(stream, None)
             if last is not None and stamp <= last:
                 self.counters.stale += 1
                 return None
             self._last_stamp[stream] = stamp
+            self._vehicle_us = max(self._vehicle_us or 0, stamp_us)
             return item
         odd = self._odd_stamps.setdefault(stream, [])
-        if odd and not 0 < stamp - odd[-1] <= config.max_time_jump_s * scale:
+        if odd and not 0 < stamp_us - odd[-1] <= config.max_time_jump_s * 1e6:
             odd.clear()  # not one new timeline: start counting again
-        odd.append(stamp)
+        odd.append(stamp_us)
         if len(odd) < config.clock_confirm_frames:
             if behind:
                 self.counters.stale += 1
             else:
                 self.counters.time_jump += 1
             return None
-        self._last_stamp = {stream: stamp}  # every stream starts over on the new clock
+        self._last_stamp, self._vehicle_us = {stream: stamp}, stamp_us  # every stream starts over
         self._odd_stamps.clear()
         self.counters.reboots += 1
-        return VehicleReboot(int(stamp * 1e6 / scale), "reboot" if behind else "jump")
+        return VehicleReboot(int(stamp_us), "reboot" if behind else "jump")
 
     def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
         _require_finite(msg.angle_x, msg.angle_y, msg.size_x)

@@ -61,6 +61,7 @@ class FakeVehicle:
         self.camera = self._encoder(1, 100)
         self.received: list[mavlink2.MAVLink_message] = []
         self.extra: list[bytes] = []  # raw datagrams to send once, before the next frame
+        self.camera_on = True  # False: frames without their LANDING_TARGET (the camera lost)
         self.peer: tuple[str, int] | None = None
         self.frame = 0
         self._stop = threading.Event()
@@ -134,6 +135,8 @@ class FakeVehicle:
                     t_us + dt_us, *ACCEL_FRD, *GYRO_FRD, *MAG_FRD, 0.0, 0.0, ALTITUDE_M, 20.0, 0x1FFF
                 )
             )
+        if not self.camera_on:
+            return
         self._send(
             self.camera.landing_target_encode(
                 t_us,
@@ -493,6 +496,18 @@ def test_a_vehicle_reboot_restarts_the_stamps_and_is_reported() -> None:
         after = _poll_until(link, lambda items: sum(isinstance(i, L.ImuMeasurement) for i in items) >= 3)
         assert all(i.time_usec < 2_000_000 for i in after if isinstance(i, L.ImuMeasurement))  # the new clock
         assert link.counters.reboots == 1
+
+
+def test_a_camera_back_after_a_long_gap_is_on_time_not_a_clock_jump() -> None:
+    """The IMU went on while the camera was off for 3 s: its next frame is 3 s after its last,
+    but on the vehicle's clock; it is delivered, and nothing restarts."""
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        vehicle.camera_on = False
+        _poll_until(link, lambda _: vehicle.frame > 100, timeout_s=6.0)  # 3 s of vehicle time
+        vehicle.camera_on = True
+        _poll_until(link, lambda items: any(isinstance(i, L.CameraMeasurement) for i in items))
+        assert (link.counters.time_jump, link.counters.reboots, link.counters.stale) == (0, 0, 0)
 
 
 def test_only_the_vehicles_address_is_read() -> None:

@@ -269,7 +269,9 @@ def test_cli_upload_rejected_invalid_and_unanswered(companion, endpoint, mission
     assert rejected in capsys.readouterr().err
     assert main(["mission", "upload", mission_file(p_bar=3), "--connect", endpoint]) == 1
     err = capsys.readouterr().err
-    assert "p_bar: 3 is out of range (expected in (0, 1])" in err and err.rstrip().endswith("not uploaded.")
+    assert "p_bar: 3 is out of range (expected in [1e-06, 1])" in err and err.rstrip().endswith(
+        "not uploaded."
+    )
     unanswered = ["--vehicle", "9", "--timeout", "0.3"]
     assert main(["mission", "upload", mission_file(), "--connect", endpoint, *unanswered]) == 3
     assert "not uploaded: no companion answered on lqgo/9/mission within 0.3 s" in capsys.readouterr().err
