@@ -168,6 +168,14 @@ def _poll_until(link: L.VehicleLink, predicate, timeout_s: float = 2.0) -> list:
     raise AssertionError(f"condition not met within {timeout_s} s; got {len(items)} items")
 
 
+def _camera_frame(vehicle: "FakeVehicle", time_usec: float, angle_rad: float = 0.1) -> bytes:
+    """A LANDING_TARGET from the vehicle's camera component at ``time_usec``."""
+    target = vehicle.camera.landing_target_encode(
+        time_usec, 0, mavlink2.MAV_FRAME_LOCAL_NED, angle_rad, angle_rad, 0.0, 0.02, 0.02
+    )
+    return vehicle.pack(vehicle.camera, target)
+
+
 def test_connect_succeeds_and_reports_the_streams() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         streams = link.connect(timeout_s=2.0)
@@ -352,12 +360,7 @@ def test_garbage_and_non_finite_fields_are_counted_and_ignored() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
         future_us = 1_000_000 + (vehicle.frame + 30) * 33_333  # 1 s ahead of the stream: not stale, no jump
-        good = vehicle.pack(
-            vehicle.camera,
-            vehicle.camera.landing_target_encode(
-                future_us, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0.0, 0.02, 0.02
-            ),
-        )
+        good = _camera_frame(vehicle, future_us, 0.1)
         bad_crc = good[:-1] + bytes([good[-1] ^ 0xFF])
         nan_imu = vehicle.pack(
             vehicle.autopilot,
@@ -379,12 +382,7 @@ def test_garbage_and_non_finite_fields_are_counted_and_ignored() -> None:
 def test_repeated_and_replayed_measurements_are_dropped() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
-        old = vehicle.pack(
-            vehicle.camera,
-            vehicle.camera.landing_target_encode(
-                1_000_000, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.3, 0.3, 0.0, 0.02, 0.02
-            ),
-        )
+        old = _camera_frame(vehicle, 1_000_000, 0.3)
         vehicle.extra += [old, old]
         items = _poll_until(link, lambda it: link.counters.stale >= 2)
     assert not any(isinstance(i, L.CameraMeasurement) and i.time_usec == 1_000_000 for i in items)
@@ -470,12 +468,7 @@ def test_the_tlog_is_bounded_and_rotates_keeping_one_old_file(tmp_path: Path) ->
 def test_one_frame_with_a_huge_timestamp_does_not_make_the_rest_stale() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
-        huge = vehicle.pack(
-            vehicle.camera,
-            vehicle.camera.landing_target_encode(
-                10**12, 0, mavlink2.MAV_FRAME_LOCAL_NED, 0.1, 0.1, 0, 0.02, 0.02
-            ),
-        )
+        huge = _camera_frame(vehicle, 10**12, 0.1)
         vehicle.extra.append(huge)
         _poll_until(link, lambda _: link.counters.time_jump == 1)
         later = _poll_until(link, lambda items: sum(isinstance(i, L.CameraMeasurement) for i in items) >= 5)
