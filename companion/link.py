@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import math
 import select
-import socket
 import struct
 import time
 from collections import deque
@@ -49,6 +48,7 @@ from companion.mavlink.ids import (
 )
 from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
+from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
 from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_angle, yaw_of
 
 # The commands the companion sends: COMMAND_LONG's command id and parameters
@@ -91,8 +91,9 @@ def _enum_name(enum: str, value: int) -> str:
 class LinkConfig:
     vehicle_host: str = "127.0.0.1"
     vehicle_port: int = 14560
-    local_host: str = "127.0.0.1"
-    local_port: int = 0  # 0: any free port
+    # the connection (companion.mavlink.transport): udpout, udpin, tcp or serial; None: udpout to
+    # vehicle_host:vehicle_port (the default and --vehicle-host/--vehicle-port)
+    vehicle: str | None = None
     heartbeat_period_s: float = 1.0
     timesync_period_s: float = 1.0
     timesync_gain: float = 0.1  # exponential filter gain of the clock offset
@@ -110,6 +111,13 @@ class LinkConfig:
     tlog_path: Path | None = None
     tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
+
+    @property
+    def endpoint(self) -> Endpoint:
+        """The vehicle's connection; EndpointError for a ``vehicle`` string that names none."""
+        if self.vehicle is not None:
+            return parse_endpoint(self.vehicle)
+        return Endpoint("udpout", self.vehicle_host, self.vehicle_port)
 
 
 # ----- what the link delivers (paper frames, SI) --------------------------------------------
@@ -306,57 +314,52 @@ class Tlog:
         self._file.close()
 
 
-class _UdpTransport:
-    """A non-blocking UDP socket to one peer, and the tlog of every datagram both ways."""
+class _Connection:
+    """The vehicle's connection (:mod:`companion.mavlink.transport`), its counters and the tlog of
+    every datagram (or, on a byte stream, every parsed frame) both ways."""
 
     def __init__(self, config: LinkConfig, counters: LinkCounters) -> None:
-        self.peer = (config.vehicle_host, config.vehicle_port)
-        # only the vehicle's datagrams are read: the address it is sent to, resolved once
-        self._vehicle = (socket.gethostbyname(config.vehicle_host), config.vehicle_port)
+        self.endpoint = config.endpoint
+        self._transport = open_transport(self.endpoint)
+        self.stream = self._transport.stream
         self._counters = counters
-        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._sock.bind((config.local_host, config.local_port))
-        self._sock.setblocking(False)
         self._tlog = Tlog(config.tlog_path, config.tlog_max_bytes) if config.tlog_path else None
 
     @property
     def local_address(self) -> tuple[str, int]:
-        return self._sock.getsockname()
+        """The local (host, port) of a UDP connection."""
+        return self._transport.local_address  # type: ignore[attr-defined]
 
     def write(self, frame: bytes) -> None:
-        """Send one datagram (pymavlink's encoder calls this as its file)."""
-        self._sock.sendto(frame, self.peer)
+        """Send one frame (pymavlink's encoder calls this as its file)."""
+        self._transport.send(frame)
         self._counters.datagrams_sent += 1
-        self._record(frame)
+        self.record(frame)
 
     def receive(self, timeout_s: float) -> list[bytes]:
-        """Wait up to ``timeout_s`` for a datagram, then return all that are queued."""
-        if not select.select([self._sock], [], [], max(timeout_s, 0.0))[0]:
+        """Wait up to ``timeout_s`` for data from the vehicle, then return all that is queued
+        (datagrams, or chunks of a byte stream)."""
+        if not select.select([self._transport], [], [], max(timeout_s, 0.0))[0]:
             return []
-        datagrams = []
-        while True:
-            try:
-                data, sender = self._sock.recvfrom(65535)
-            except (BlockingIOError, ConnectionRefusedError):
-                break
-            self._record(data)
-            if sender[:2] != self._vehicle:
-                self._counters.other_address += 1  # not the vehicle: dropped unread
-                continue
-            datagrams.append(data)
-        self._counters.datagrams_received += len(datagrams)
-        return datagrams
+        foreign = self._transport.foreign
+        chunks = self._transport.receive()
+        self._counters.other_address += self._transport.foreign - foreign
+        if not self.stream:
+            for chunk in chunks:
+                self.record(chunk)
+        self._counters.datagrams_received += len(chunks)
+        return chunks
 
-    def _record(self, data: bytes) -> None:
+    def record(self, frame: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(data)
+            self._tlog.write(frame)
 
     def flush(self) -> None:
         if self._tlog is not None:
             self._tlog.flush()
 
     def close(self) -> None:
-        self._sock.close()
+        self._transport.close()
         if self._tlog is not None:
             self._tlog.close()
             self._tlog = None
@@ -398,7 +401,7 @@ class VehicleLink:
         self.counters = LinkCounters()
         self.status: VehicleStatus | None = None
         self._clock_ns = clock_ns
-        self._transport = _UdpTransport(config, self.counters)
+        self._transport = _Connection(config, self.counters)
         self._signing = SigningState(config.signing_key) if config.signing_key is not None else None
         self._mav = SigningMAVLink(
             self._transport,
@@ -420,8 +423,7 @@ class VehicleLink:
 
     @property
     def endpoint(self) -> str:
-        host, port = self._transport.peer
-        return f"udp:{host}:{port}"
+        return str(self._transport.endpoint)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -540,18 +542,22 @@ class VehicleLink:
         parser.robust_parsing = True  # bad bytes come back as MAVLink_bad_data, never raise
         return parser
 
-    def _decode(self, datagram: bytes) -> list[Item]:
-        items = []
-        for msg in self._parser.parse_buffer(datagram) or []:
+    def _decode(self, chunk: bytes) -> list[Item]:
+        """The items of a datagram, or of a chunk of a byte stream (whose parser keeps a frame
+        split across chunks for the next one)."""
+        items, stream = [], self._transport.stream
+        for msg in self._parser.parse_buffer(chunk) or []:
             if isinstance(msg, mavlink2.MAVLink_bad_data):
                 if not count_rejection(self.counters, msg):
                     self.counters.malformed += 1
                 continue
+            if stream:
+                self._transport.record(bytes(msg.get_msgbuf()))  # the tlog holds whole frames
             item = self._convert(msg)
             if item is not None:
                 self.counters.messages_accepted += 1
                 items.append(item)
-        if self._parser.buf_len():  # a truncated frame: start the next datagram afresh
+        if self._parser.buf_len() and not stream:  # a truncated frame: start the next datagram afresh
             self.counters.malformed += 1
             self._parser = self._new_parser()
         return items

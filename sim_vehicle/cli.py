@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING, Any
 from companion.argtypes import non_negative, positive
 from companion.mavlink.ids import AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID, TRUTH_COMPONENT_ID
 from companion.mavlink.signing import add_signing_argument, load_key_file
+from companion.mavlink.transport import USAGE, parse_endpoint
 from companion.models.airframe import load_airframe
 from mission.world import World, load_world
 from sim_vehicle.autopilot import Autopilot
@@ -41,6 +42,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default=server.host, help="address to listen on (default %(default)s)")
     parser.add_argument(
         "--port", type=int, default=server.port, help="UDP port, 0 picks a free one (default %(default)s)"
+    )
+    parser.add_argument(
+        "--serve",
+        action="append",
+        metavar="URL",
+        default=[],
+        help=f"also serve this MAVLink connection (repeatable): {USAGE}; tcp listens, udpout sends "
+        "to a companion that listens (e.g. its --vehicle udpin:0.0.0.0:14540)",
     )
     add_physics_arguments(parser)
     parser.add_argument(
@@ -123,6 +132,7 @@ def build_server(args: argparse.Namespace) -> SimVehicleServer:
         lockstep_wait_s=args.lockstep_wait,
         duration_s=args.duration,
         signing_key=load_key_file(args.signing_key) if args.signing_key else None,
+        serve=tuple(str(parse_endpoint(url)) for url in args.serve),
     )
     sim = make_physics(params, world, physics_config(args))
     return SimVehicleServer(sim, config, Autopilot(params, loss_timeout_s=args.loss_timeout))

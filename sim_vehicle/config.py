@@ -86,6 +86,9 @@ class ServerConfig:
     peer_timeout_s: float = 5.0
     duration_s: float | None = None
     signing_key: bytes | None = field(default=None, repr=False)
+    # more connections beside the UDP port (``--serve URL``, companion.mavlink.transport): udpout to
+    # a companion that listens, a TCP server, a UART; the vehicle streams to each of them
+    serve: tuple[str, ...] = ()
 
 
 def add_physics_arguments(parser: argparse._ActionsContainer) -> None:

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.mavlink import signing as mavsign
+from companion.mavlink.transport import Endpoint, open_transport
 
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
@@ -82,6 +83,36 @@ class Source:
         data = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(data)
+
+
+def parse_counted(
+    parser: mavlink2.MAVLink, data: bytes, counters: PacketCounters, stream: bool
+) -> list[mavlink2.MAVLink_message]:
+    """The valid messages in ``data``; every bad one counted by its reason, none raised. A frame
+    left incomplete is dropped as truncated for a datagram (UDP never splits one), kept for the
+    next chunk of a ``stream`` (TCP, serial)."""
+    try:
+        parsed = parser.parse_buffer(data) or []
+    except Exception:  # noqa: BLE001 - whatever pymavlink raises on garbage, drop the datagram
+        parsed = [mavlink2.MAVLink_bad_data(data, "parser error")]
+    if parser.buf_len() > 0 and not stream:  # a truncated packet: never completed by a later datagram
+        parsed.append(mavlink2.MAVLink_bad_data(parser.buf[parser.buf_index :], "truncated"))
+        parser.buf, parser.buf_index = bytearray(), 0
+        parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    good = []
+    for msg in parsed:
+        counters.received += 1
+        if isinstance(msg, mavlink2.MAVLink_bad_data):
+            if not mavsign.count_rejection(counters, msg):
+                if "CRC" in msg.reason:
+                    counters.bad_crc += 1
+                else:
+                    counters.malformed += 1
+        elif isinstance(msg, mavlink2.MAVLink_unknown):
+            counters.unknown_msgid += 1
+        else:
+            good.append(msg)
+    return good
 
 
 class UdpLink:
@@ -151,28 +182,7 @@ class UdpLink:
             strangers = [a for a in self._parsers if a not in self._peers]
             for old in strangers[: max(0, len(strangers) - self.max_peers)]:  # oldest first
                 del self._parsers[old]
-        try:
-            parsed = parser.parse_buffer(data) or []
-        except Exception:  # noqa: BLE001 - whatever pymavlink raises on garbage, drop the datagram
-            parsed = [mavlink2.MAVLink_bad_data(data, "parser error")]
-        if parser.buf_len() > 0:  # a truncated packet: never completed by a later datagram
-            parsed.append(mavlink2.MAVLink_bad_data(parser.buf[parser.buf_index :], "truncated"))
-            parser.buf, parser.buf_index = bytearray(), 0
-            parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        good = []
-        for msg in parsed:
-            self.counters.received += 1
-            if isinstance(msg, mavlink2.MAVLink_bad_data):
-                if not mavsign.count_rejection(self.counters, msg):
-                    if "CRC" in msg.reason:
-                        self.counters.bad_crc += 1
-                    else:
-                        self.counters.malformed += 1
-            elif isinstance(msg, mavlink2.MAVLink_unknown):
-                self.counters.unknown_msgid += 1
-            else:
-                good.append(msg)
-        return good
+        return parse_counted(parser, data, self.counters, stream=False)
 
     def send(self, data: bytes, now: float) -> None:
         """Send one packet to every live peer, forgetting peers silent for ``peer_timeout_s``."""
@@ -188,3 +198,46 @@ class UdpLink:
 
     def close(self) -> None:
         self.sock.close()
+
+
+class TransportLink:
+    """One more way to reach the vehicle (``lqgo sim --serve URL``): a companion listening with
+    ``udpin`` (the vehicle sends to it, as PX4 SITL sends to 14540), a TCP client, a UART. One
+    peer and one parser, counted in the UDP link's counters; the vehicle streams to it from the
+    start (a UART or a chosen address is not a spoofable source)."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        counters: PacketCounters,
+        system: int,
+        component: int,
+        signing: mavsign.SigningState | None = None,
+    ) -> None:
+        self.endpoint = endpoint
+        self.counters = counters
+        self._transport = open_transport(endpoint, server=True)
+        self._parser = new_mavlink(system, component, signing)
+
+    def fileno(self) -> int:
+        return self._transport.fileno()
+
+    def receive(self, now: float) -> list[tuple[mavlink2.MAVLink_message, Address]]:
+        messages = []
+        try:
+            chunks = self._transport.receive()
+        except OSError:  # the peer went away (a TCP client closed): it may come back
+            return []
+        for chunk in chunks:
+            for msg in parse_counted(self._parser, chunk, self.counters, self._transport.stream):
+                messages.append((msg, (str(self.endpoint), 0)))
+        return messages
+
+    def send(self, data: bytes, now: float) -> None:
+        try:
+            self._transport.send(data)
+        except OSError:  # nobody listening yet, or a full buffer: best effort, as UDP
+            pass
+
+    def close(self) -> None:
+        self._transport.close()

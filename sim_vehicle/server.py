@@ -40,11 +40,12 @@ from companion.mavlink.ids import (
     VEHICLE_SYSTEM_ID,
 )
 from companion.mavlink.signing import SigningState
+from companion.mavlink.transport import parse_endpoint
 from sim_vehicle import telemetry
 from sim_vehicle.autopilot import ACCEPTED, Autopilot, FlightMode, Notice, Outcome, Severity
 from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
 from sim_vehicle.config import ServerConfig
-from sim_vehicle.link import Address, Source, UdpLink
+from sim_vehicle.link import Address, Source, TransportLink, UdpLink
 from sim_vehicle.params import Param, ParamTable
 from sim_vehicle.physics import PeriodResult, Physics
 from sim_vehicle.streams import Stream, StreamClock, default_streams
@@ -114,6 +115,12 @@ class SimVehicleServer:
             self.config.peer_timeout_s,
             signing,
         )
+        self.extra_links = [  # ServerConfig.serve: udpout, tcp, serial, beside the UDP port
+            TransportLink(
+                parse_endpoint(url), self.link.counters, VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, signing
+            )
+            for url in self.config.serve
+        ]
         self.streams: dict[int, Stream] = default_streams(sim.params.imu_rate_hz, sim.params.camera_rate_hz)
         self.params = ParamTable(
             [
@@ -170,15 +177,16 @@ class SimVehicleServer:
         while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
             wake = min(self._clock.deadline(), self._next_wall_stream())
             timeout = min(max(wake - time.monotonic(), 0.0), _MAX_SELECT_S)
-            select.select([self.link.sock], [], [], timeout)
+            select.select([self.link.sock, *self.extra_links], [], [], timeout)
             self.poll()
         return self.summary()
 
     def poll(self) -> None:
         """One pass: handle what arrived, step a frame if the clock is ready, send wall streams."""
         now = time.monotonic()
-        for msg, _addr in self.link.receive(now):
-            self._handle(msg)
+        for link in (self.link, *self.extra_links):
+            for msg, _addr in link.receive(now):
+                self._handle(msg)
         if self._clock.ready(now) or (self._clock.resend_due(now) and not self._last_frame):
             self._step_period()
             self._clock.frame_stepped(time.monotonic(), self.sim.time_boot_ms)
@@ -193,11 +201,14 @@ class SimVehicleServer:
         return self._wall_start + min(due, default=math.inf)
 
     def close(self) -> None:
-        self.link.close()
+        for link in (self.link, *self.extra_links):
+            link.close()
 
     # ------------------------------------------------------------------ sending
     def _send(self, source: Source, msg: mavlink2.MAVLink_message) -> None:
-        self.link.send(source.pack(msg), time.monotonic())
+        data, now = source.pack(msg), time.monotonic()
+        for link in (self.link, *self.extra_links):
+            link.send(data, now)
 
     def _send_frame_message(self, source: Source, msg: mavlink2.MAVLink_message) -> None:
         """Send one message of the current frame and keep it, in case the frame is repeated."""

@@ -194,7 +194,7 @@ def test_connect_times_out_with_a_clear_message() -> None:
     port = silent.getsockname()[1]
     with silent, _link(port) as link:
         start = time.monotonic()
-        with pytest.raises(L.LinkTimeout, match=rf"HEARTBEAT.*udp:127\.0\.0\.1:{port}.*nothing at all"):
+        with pytest.raises(L.LinkTimeout, match=rf"HEARTBEAT.*udpout:127\.0\.0\.1:{port}.*nothing at all"):
             link.connect(timeout_s=0.3)
         assert time.monotonic() - start < 1.0
         assert silent.recv(1024)[0] == 0xFD  # the companion spoke first

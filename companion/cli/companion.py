@@ -21,6 +21,7 @@ from companion.control.controller import ControllerConfig
 from companion.link import LinkConfig
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument, load_key_file
+from companion.mavlink.transport import USAGE, EndpointError, parse_endpoint
 from companion.models.airframe import Airframe, AirframeError, add_airframe_argument, load_airframe
 from mission.schema import MissionError, load_world_file
 from mission.zenoh_config import ZenohSetupError, add_zenoh_arguments, mission_key, settings_from_args
@@ -68,7 +69,7 @@ def run_companion(args: argparse.Namespace) -> int:
         config = companion_config(args)
         airframe = load_airframe(args.airframe)
         companion = Companion(config, airframe.params)
-    except (SigningKeyError, AirframeError, MissionError, ZenohSetupError, OSError) as exc:  # no traceback
+    except (SigningKeyError, AirframeError, MissionError, EndpointError, ZenohSetupError, OSError) as exc:
         print(f"companion: cannot start: {exc}", file=sys.stderr)
         return EXIT_CANNOT_START
     stop = threading.Event()
@@ -93,6 +94,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
 
     signing_key = load_key_file(args.signing_key) if args.signing_key else None
     link = LinkConfig(
+        vehicle=str(parse_endpoint(args.vehicle)) if args.vehicle else None,
         vehicle_host=args.vehicle_host,
         vehicle_port=args.vehicle_port,
         tlog_path=Path(args.tlog) if args.tlog else None,
@@ -118,7 +120,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
 def _banner(config: CompanionConfig, airframe: Airframe) -> str:
     link = config.link
     return (
-        f"companion: vehicle {config.vehicle_id} at udp:{link.vehicle_host}:{link.vehicle_port}, "
+        f"companion: vehicle {config.vehicle_id} at {link.endpoint}, "
         f"airframe {airframe.name}; "
         f"world {config.world.describe() if config.world else 'from the first mission'}; "
         f"wind {'estimated' if config.controller.lqg.wind is not None else 'not estimated'}; "
@@ -134,9 +136,14 @@ def register(subparsers: Any) -> None:
         "companion", help="run the companion daemon against a vehicle", description=DESCRIPTION
     )
     c.add_argument(
+        "--vehicle",
+        metavar="URL",
+        help=f"the vehicle's MAVLink connection: {USAGE} (default: udpout to --vehicle-host:--vehicle-port)",
+    )
+    c.add_argument(
         "--vehicle-host",
         default=link.vehicle_host,
-        help="the vehicle's MAVLink UDP address (default %(default)s)",
+        help="the vehicle's MAVLink UDP address, for udpout (default %(default)s)",
     )
     c.add_argument(
         "--vehicle-port",
