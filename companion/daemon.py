@@ -125,6 +125,7 @@ class CompanionConfig:
     start_frames: int = 10  # setpoint frames streamed before asking for OFFBOARD
     ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
     fault_report_s: float = 1.0  # a fault that persists is logged and published at most this often
+    link_silent_s: float = 1.0  # wall time without a message from the vehicle before link_lost
     summary_path: Path | None = None
     # The vehicle's obstacle map (``--world FILE``): a mission must keep it (mission.world.world_problems).
     # None only with world_from_mission (``--world-from-mission``, for demos): the first accepted
@@ -267,6 +268,8 @@ class Companion:
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
         self._command: str | None = None  # the command under way: "OFFBOARD", "arm" or "disarm"
+        self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
+        self._link_lost_at: float | None = None  # set while the vehicle is silent (link_lost)
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
     def _accept(self, mission: Mission) -> None:
@@ -377,6 +380,7 @@ class Companion:
         newest: CameraMeasurement | None = None
         timeout_s = 0.0 if self._backlog else self._poll_timeout_s()
         items, self._backlog = self._backlog + self.link.poll(timeout_s), []
+        self._watch_link(bool(items), time.monotonic())
         ekf_start = time.perf_counter()
         for item in items:
             if isinstance(item, (ImuMeasurement, CameraMeasurement)):
@@ -419,6 +423,18 @@ class Companion:
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
             self._publish_state()
+
+    def _watch_link(self, heard: bool, now: float) -> None:
+        """``link_lost`` after ``link_silent_s`` of wall time without a message from the vehicle,
+        ``link_restored`` (with the gap) when one comes again: a line each in the log."""
+        if heard:
+            if self._link_lost_at is not None:
+                gap_s, self._link_lost_at = now - self._last_heard_wall, None
+                self._event("link_restored", endpoint=self.link.endpoint, silent_s=round(gap_s, 3))
+            self._last_heard_wall = now
+        elif self._link_lost_at is None and now - self._last_heard_wall > self.config.link_silent_s:
+            self._link_lost_at = now
+            self._event("link_lost", endpoint=self.link.endpoint, phase=self.phase.value)
 
     # ----- camera loss (docs/faults.md) -----------------------------------------------------
     def _poll_timeout_s(self) -> float:

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_TIMEOUT_S = 5.0  # how long a tool waits for the companion's answer
+MAX_MESSAGE_BYTES = 1_100_000  # the transport's limit: a mission's 1 MB and room for Zenoh's headers
 Role = Literal["server", "client"]
 
 
@@ -89,7 +90,14 @@ class ZenohSettings:
             config.insert_json5("mode", json.dumps(self.mode))
         if unset("scouting/multicast/enabled"):
             config.insert_json5("scouting/multicast/enabled", "false")
+        # a bigger message is refused by the transport before it is buffered whole (Zenoh's default
+        # is 1 GiB; a config file may only make it smaller); missions are at most MAX_PAYLOAD_BYTES
+        limit_key = "transport/link/rx/max_message_size"
+        limit = json.loads(config.get_json(limit_key))
+        config.insert_json5(limit_key, str(min(limit or MAX_MESSAGE_BYTES, MAX_MESSAGE_BYTES)))
         for key, endpoints in (("listen/endpoints", self.listen), ("connect/endpoints", self.connect)):
+            if from_file and endpoints:
+                _keep_tls(key, json.loads(config.get_json(key)) or [], endpoints)
             if endpoints or not from_file:  # an empty listen list keeps Zenoh off tcp/[::]:0
                 config.insert_json5(key, json.dumps(list(endpoints)))
         return config
@@ -103,6 +111,19 @@ class ZenohSettings:
         if self.config_file:
             parts.append(f"config {self.config_file}")
         return ", ".join(parts)
+
+
+def _keep_tls(key: str, configured: list, given: tuple[str, ...]) -> None:
+    """``--listen``/``--connect`` replace the config file's endpoints; refuse to replace a TLS one
+    by a plain one (a silent downgrade of the file's security)."""
+    tls = [e for e in configured if isinstance(e, str) and e.startswith(("tls/", "quic/"))]
+    plain = [e for e in given if not e.startswith(("tls/", "quic/"))]
+    if tls and plain:
+        flag = "--listen" if key.startswith("listen") else "--connect"
+        raise ValueError(
+            f"{flag} {', '.join(plain)} would replace the config file's TLS endpoint {', '.join(tls)}: "
+            "give a tls/ endpoint, or change the file"
+        )
 
 
 class ZenohSetupError(RuntimeError):

@@ -63,6 +63,8 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         session = zenoh.open(settings.to_config())
     except zenoh.ZError as exc:
         raise ZenohSetupError(settings, zenoh_reason(exc)) from exc
+    except ValueError as exc:  # our own refusal (e.g. a TLS endpoint replaced by a plain one)
+        raise ZenohSetupError(settings, str(exc)) from exc
     _OPENED[str(session.zid())] = settings
     return session
 
@@ -137,6 +139,10 @@ class MissionServer:
     vehicle; if it raises, the upload is rejected with its message. A rejected mission never
     reaches ``on_accept``, so the flying mission stays. Handlers never raise into Zenoh.
     ``publisher``, when given, gets a ``mission_accepted`` / ``mission_rejected`` event per upload.
+
+    Uploads are rate-limited per sending session (Zenoh's source id of the query): a token bucket
+    of ``upload_burst`` uploads refilled at ``uploads_per_s``; one over it is rejected unread with
+    the time to wait, and counted (``rate_limited``), so a flood cannot keep the validator busy.
     """
 
     def __init__(
@@ -146,12 +152,17 @@ class MissionServer:
         on_accept: Callable[[Mission], None],
         current: Callable[[], Mission | None],
         publisher: TelemetryPublisher | None = None,
+        uploads_per_s: float = 2.0,
+        upload_burst: int = 5,
     ) -> None:
         self.vehicle_id = int(vehicle_id)
         self._on_accept, self._current, self._publisher = on_accept, current, publisher
         self._lock = threading.Lock()
         self.accepted = 0
         self.rejected = 0
+        self.rate_limited = 0
+        self._rate, self._burst = uploads_per_s, upload_burst
+        self._buckets: dict[str, tuple[float, float]] = {}  # source -> (tokens, at monotonic s)
         self._queryables = [
             session.declare_queryable(mission_key(vehicle_id), self._handle_upload),
             session.declare_queryable(current_mission_key(vehicle_id), self._handle_current),
@@ -207,7 +218,28 @@ class MissionServer:
         except Exception:
             pass
 
+    def _admit(self, source: str) -> float:
+        """0 if ``source`` may upload now (a token taken), else the seconds until it may."""
+        now = time.monotonic()
+        with self._lock:
+            tokens, at = self._buckets.get(source, (float(self._burst), now))
+            tokens = min(float(self._burst), tokens + (now - at) * self._rate)
+            if tokens >= 1.0:
+                self._buckets[source] = (tokens - 1.0, now)
+                return 0.0
+            self._buckets[source] = (tokens, now)
+            if len(self._buckets) > 1024:  # bounded: forget the oldest sources
+                del self._buckets[next(iter(self._buckets))]
+            self.rate_limited += 1
+            return (1.0 - tokens) / self._rate
+
     def _handle_upload(self, query: zenoh.Query) -> None:
+        wait_s = self._admit(_source_of(query))
+        if wait_s > 0.0:
+            problem = f"mission: too many uploads from this session; retry in {wait_s:.1f} s"
+            _log.warning("mission rejected: %s", problem)
+            _reply(query, _versioned({"accepted": False, "mission_id": None, "problems": [problem]}))
+            return
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             reply = self.review(payload)
@@ -234,6 +266,13 @@ class MissionServer:
     def close(self) -> None:
         for q in self._queryables:
             q.undeclare()
+
+
+def _source_of(query: zenoh.Query) -> str:
+    """The sending session's id (Zenoh's source info), or "unknown" when the query has none."""
+    info = query.source_info
+    source = getattr(info, "source_id", None) if info is not None else None
+    return str(getattr(source, "zid", source)) if source is not None else "unknown"
 
 
 def _reply(query: zenoh.Query, reply: dict[str, Any]) -> None:

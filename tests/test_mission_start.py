@@ -1,5 +1,6 @@
-"""When an accepted mission may start (docs/safety.md): never a zero-thrust OFFBOARD in the air,
-never a swap under the camera-loss failsafe.
+"""The daemon's decisions without I/O (docs/safety.md): when an accepted mission may start (never a
+zero-thrust OFFBOARD in the air, never a swap under the camera-loss failsafe), a vehicle reboot, a
+silent link.
 
 The daemon's mission hand-over alone (``Companion._take_pending`` and the starting setpoints), on
 a Companion without link or Zenoh, with the real controller of the shipped 3-Window mission.
@@ -48,6 +49,8 @@ def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.L
     companion._pending = companion._controller = companion._columns = None
     companion._queued_id, companion._frames_streamed, companion._answered_ms = None, 0, 0
     companion._command = None
+    companion._last_heard_wall, companion._link_lost_at = 0.0, None
+    companion.link = type("Link", (), {"endpoint": "udpout:127.0.0.1:14560"})()
     companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)
     companion.ekf = EKF.landed(np.array([5.0, 2.5, 0.0]), 0.0, PARAMS, time_s=10.0)
     companion.ekf.x[2] = altitude_m
@@ -128,3 +131,15 @@ def test_a_vehicle_reboot_restarts_the_estimator_on_the_new_clock():
     assert companion._answered_ms == -1 and companion._last_frame_ms is None
     (event,) = _events(companion, "vehicle_reboot")
     assert event == {"cause": "reboot", "vehicle_time_s": 0.25, "phase": "flying"}
+
+
+def test_a_silent_vehicle_link_is_reported_once_lost_and_once_restored():
+    companion = _companion(Phase.FLYING, altitude_m=1.0, armed=True, mode="OFFBOARD")
+    companion._watch_link(True, 10.0)
+    companion._watch_link(False, 10.9)  # under CompanionConfig.link_silent_s
+    assert _events(companion, "link_lost") == []
+    companion._watch_link(False, 11.1)
+    companion._watch_link(False, 12.0)
+    companion._watch_link(True, 12.5)
+    assert _events(companion, "link_lost") == [{"endpoint": "udpout:127.0.0.1:14560", "phase": "flying"}]
+    assert _events(companion, "link_restored") == [{"endpoint": "udpout:127.0.0.1:14560", "silent_s": 2.5}]

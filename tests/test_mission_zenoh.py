@@ -13,7 +13,7 @@ from waiting import wait_until
 
 from mission.examples import example_mission
 from mission.schema import MAX_PAYLOAD_BYTES, Mission
-from mission.zenoh_config import ZenohSettings, ZenohSetupError
+from mission.zenoh_config import ZenohSettings, ZenohSetupError, mission_key
 from mission.zenoh_io import (
     MissionServer,
     TelemetryPublisher,
@@ -39,8 +39,14 @@ class FakeCompanion:
         self.accepted: list[Mission] = []
         self.refuse = refuse
         self.publisher = TelemetryPublisher(self.session, vehicle_id)
-        self.server = MissionServer(
-            self.session, vehicle_id, self.take, self.flying, publisher=self.publisher
+        self.server = MissionServer(  # no rate limit here: it has a test of its own
+            self.session,
+            vehicle_id,
+            self.take,
+            self.flying,
+            self.publisher,
+            uploads_per_s=1e3,
+            upload_burst=1000,
         )
 
     def take(self, mission: Mission) -> None:
@@ -100,7 +106,7 @@ def _bad_missions() -> dict[str, object]:
         ),
         "wrong types": edited(lambda m: m.update(p_bar="low", path="east")),
         "unknown version": edited(lambda m: m.update(version=99)),
-        "huge path": edited(lambda m: m.update(path=[[5.0, 2.5, 1.0]] * 100_000)),
+        "huge path": edited(lambda m: m.update(path=[[5.0, 2.5, 1.0]] * 2_000)),  # under the transport limit
         "too many bytes": b" " * (MAX_PAYLOAD_BYTES + 10),
         "empty": b"",
         "other vehicle": edited(lambda m: m.update(vehicle=7)),
@@ -313,3 +319,42 @@ def test_cli_monitor_once(companion, endpoint, capsys):
 def test_cli_monitor_without_telemetry(endpoint, capsys):
     assert main(["monitor", "--once", "--connect", endpoint, "--timeout", "0.2"]) == 1
     assert "no telemetry on lqgo/1/telemetry/state within 0.2 s" in capsys.readouterr().err
+
+
+def test_uploads_are_rate_limited_per_session_and_the_limit_refills(endpoint, client):
+    session = open_session(ZenohSettings.server(endpoint))
+    taken: list[Mission] = []
+    server = MissionServer(session, 1, taken.append, lambda: None, uploads_per_s=2.0, upload_burst=3)
+    try:
+        mission = example_mission("3-window")
+        replies = [upload_mission(client, 1, mission, 3.0) for _ in range(4)]
+        assert [r["accepted"] for r in replies] == [True, True, True, False]
+        assert replies[3]["problems"][0].startswith("mission: too many uploads from this session; retry in")
+        assert server.rate_limited == 1 and len(taken) == 3  # the fourth was not even read
+        time.sleep(0.6)  # one token back
+        assert upload_mission(client, 1, mission, 3.0)["accepted"]
+    finally:
+        session.close()
+
+
+def test_a_payload_over_the_transport_limit_never_reaches_the_validator(companion, client):
+    """Zenoh's own limit (transport/link/rx/max_message_size, 1.1 MB) refuses it before it is
+    buffered whole: no reply, nothing counted, and the session goes on working."""
+    huge = b"{" + b" " * 1_500_000 + b"}"
+    replies = list(client.get(mission_key(1), payload=huge, timeout=2.0))
+    assert all(r.ok is None for r in replies)  # no answer from the queryable, at most a timeout
+    assert companion.server.rejected == 0 and companion.server.accepted == 0
+    assert upload_mission(client, 1, example_mission("3-window"), 3.0)["accepted"]
+
+
+def test_listen_may_not_replace_a_tls_endpoint_of_the_config_file(tmp_path):
+    file = tmp_path / "tls.json5"
+    file.write_text('{listen: {endpoints: ["tls/127.0.0.1:7447"]}}')
+    settings = ZenohSettings(listen=("tcp/127.0.0.1:7447",), config_file=str(file))
+    with pytest.raises(
+        ZenohSetupError, match="would replace the config file's TLS endpoint tls/127.0.0.1:7447"
+    ):
+        open_session(settings)
+    tls = ZenohSettings(listen=("tls/127.0.0.1:7448",), config_file=str(file)).to_config()
+    assert json.loads(tls.get_json("listen/endpoints")) == ["tls/127.0.0.1:7448"]
+    assert json.loads(tls.get_json("transport/link/rx/max_message_size")) == 1_100_000

@@ -62,8 +62,13 @@ class SecureCompanion:
         self.session = open_session(ZenohSettings(listen=(endpoint,), config_file=config_file))
         self.accepted: list[Mission] = []
         self.publisher = TelemetryPublisher(self.session, 1)
-        self.server = MissionServer(
-            self.session, 1, self.accepted.append, lambda: self.accepted[-1] if self.accepted else None
+        self.server = MissionServer(  # no rate limit: the fuzz must reach the validator every time
+            self.session,
+            1,
+            self.accepted.append,
+            lambda: self.accepted[-1] if self.accepted else None,
+            uploads_per_s=1e3,
+            upload_burst=1000,
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
@@ -228,3 +233,26 @@ def test_fuzzed_uploads_through_the_secure_queryable_leave_the_flying_mission(
         return
     assert reply["problems"] and all(isinstance(p, str) and p for p in reply["problems"])
     assert server.accepted[-1] is flying
+
+
+def test_a_client_certificate_cannot_pose_as_the_companion(lab):
+    """make-certs.sh gives the tools client certificates (clientAuth only): a stolen operator key
+    listening as the companion fails the operator's TLS handshake (it asks for serverAuth)."""
+    impostor_config = tool_config(
+        lab,
+        "companion-tls-acl.json5",
+        listen_certificate="certs/operator.pem",
+        listen_private_key="certs/operator.key",
+    )
+    endpoint = free_tls_endpoint()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(lab)
+        impostor = open_session(ZenohSettings(listen=(endpoint,), config_file=impostor_config))
+    taken: list[Mission] = []
+    server = MissionServer(impostor, 1, taken.append, lambda: None)
+    try:
+        outcome = attempt(lab, endpoint, str(CONFIGS / "operator.json5"), timeout_s=1.0)
+    finally:
+        server.close()
+        impostor.close()
+    assert isinstance(outcome["upload"], TimeoutError) and taken == []

@@ -29,12 +29,13 @@ from mission.zenoh_config import ZenohSetupError, add_zenoh_arguments, mission_k
 if TYPE_CHECKING:
     from companion.daemon import CompanionConfig
 
-DESCRIPTION = """The companion daemon: flies the vehicle at --vehicle-host:--vehicle-port with
-LQG-Obstacles, takes missions over Zenoh (`lqgo mission upload`) and publishes telemetry
-(`lqgo monitor`). Runs until Ctrl-C or SIGTERM. Exit codes: 0 stopped, 2 could not start,
-3 the vehicle's streams never came or stopped. The vehicle's model (mass, drag, rate and thrust
-constants, limits, camera, noise) is the --airframe file's. Flags left unset keep CompanionConfig's
-defaults (companion/daemon.py)."""
+DESCRIPTION = """The companion daemon: flies the vehicle at --vehicle (default udpout to
+--vehicle-host:--vehicle-port) with LQG-Obstacles in the --world map, takes missions over Zenoh
+(`lqgo mission upload`) and publishes telemetry (`lqgo monitor`). Runs until Ctrl-C or SIGTERM.
+Exit codes: 0 stopped, 2 could not start (a bad argument, the vehicle's streams never came, a Zenoh
+endpoint in use), each with one line naming the argument to fix. The vehicle's model (mass, drag,
+rate and thrust constants, limits, camera, noise) is the --airframe file's. Flags left unset keep
+CompanionConfig's defaults (companion/daemon.py)."""
 SUMMARY_KEYS = (
     "phase",
     "goal_reached",
@@ -45,7 +46,7 @@ SUMMARY_KEYS = (
     "failsafes",
     "controller_faults",
 )
-EXIT_CANNOT_START, EXIT_NO_VEHICLE = 2, 3
+EXIT_CANNOT_START = 2
 
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -78,8 +79,11 @@ def run_companion(args: argparse.Namespace) -> int:
     try:
         summary = companion.run(stop)
     except LinkTimeout as exc:
-        print(f"companion: {exc}", file=sys.stderr)
-        return EXIT_NO_VEHICLE
+        print(
+            f"companion: cannot start: {exc}; check --vehicle (or --vehicle-host, --vehicle-port)",
+            file=sys.stderr,
+        )
+        return EXIT_CANNOT_START
     finally:
         companion.close()
         for sig, handler in previous.items():
