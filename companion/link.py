@@ -228,8 +228,8 @@ class VehicleReboot:
     """The vehicle's clock restarted (a reboot) or jumped for good: the link restarted its stamps;
     the estimator must start over. ``time_usec`` is the new vehicle time."""
 
-    time_usec: int
-    cause: str  # "reboot" (time went back) or "jump" (forward, confirmed)
+    time_usec: int  # 0 for a HEARTBEAT's boot (the new clock is not known yet)
+    cause: str  # "reboot" (time went back), "jump" (forward, confirmed) or "boot" (MAV_STATE_BOOT)
 
 
 @dataclass(frozen=True)
@@ -417,6 +417,7 @@ class VehicleLink:
             type, list[int]
         ] = {}  # consecutive stamps (us) far behind or ahead, per stream
         self._vehicle_us: int | None = None  # the vehicle's clock: the newest stamp of any stream (us)
+        self._system_status: int | None = None  # the autopilot's last HEARTBEAT system_status
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
         self._next_timesync_ns = 0
@@ -557,6 +558,8 @@ class VehicleLink:
             if item is not None:
                 self.counters.messages_accepted += 1
                 items.append(item)
+            if isinstance(item, VehicleStatus):
+                items += self._booted(item.system_status)
         if self._parser.buf_len() and not stream:  # a truncated frame: start the next datagram afresh
             self.counters.malformed += 1
             self._parser = self._new_parser()
@@ -580,6 +583,17 @@ class VehicleLink:
             self.counters.non_finite += 1
             return None
         return self._fresh(item)
+
+    def _booted(self, system_status: int) -> list[Item]:
+        """A HEARTBEAT saying MAV_STATE_BOOT after one that did not: the autopilot rebooted, so
+        the stamps restart now, before its new clock's first measurement is taken as stale."""
+        was, self._system_status = self._system_status, system_status
+        if system_status != mavlink2.MAV_STATE_BOOT or was in (None, mavlink2.MAV_STATE_BOOT):
+            return []
+        self._last_stamp, self._vehicle_us = {}, None
+        self._odd_stamps.clear()
+        self.counters.reboots += 1
+        return [VehicleReboot(0, "boot")]
 
     def _fresh(self, item: Item | None) -> Item | None:
         """Drop a measurement whose vehicle time is not after the last one of its stream, or is too

@@ -238,8 +238,10 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
         hb_modes = {mode for _, armed, mode in gs.heartbeats if armed}
         # a new mission after the camera is back: the companion re-arms and flies to the goal
         gs.camera(True)
+        # from where it landed (next to the second wall, east of it), up and away from the wall: a
+        # straight climb so close to it is not safe at p_bar, and the vehicle would rightly stay down
         below = landed_at[:2].round(2).tolist()
-        again = {**h.data, "path": [[*below, 0.0], [*below, 1.0]]}
+        again = {**h.data, "path": [[*below, 0.0], [below[0] + 0.5, below[1], 1.0]]}
         reply = h.upload(again)
         assert reply["accepted"], (reply, landed_at, h.progress.events)
         _wait(lambda: len(_events(h, "goal_reached")) >= 1, 40, "the vehicle back in the air at its goal", h)

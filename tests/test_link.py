@@ -503,6 +503,18 @@ def test_a_camera_back_after_a_long_gap_is_on_time_not_a_clock_jump() -> None:
         assert (link.counters.time_jump, link.counters.reboots, link.counters.stale) == (0, 0, 0)
 
 
+def test_a_boot_heartbeat_after_an_active_one_is_a_reboot() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(timeout_s=2.0)
+        boot = vehicle.autopilot.heartbeat_encode(
+            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, mavlink2.MAV_STATE_BOOT
+        )
+        vehicle.extra.append(vehicle.pack(vehicle.autopilot, boot))
+        items = _poll_until(link, lambda items: any(isinstance(i, L.VehicleReboot) for i in items))
+        assert [i for i in items if isinstance(i, L.VehicleReboot)] == [L.VehicleReboot(0, "boot")]
+        assert link.counters.reboots == 1
+
+
 def test_only_the_vehicles_address_is_read() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
