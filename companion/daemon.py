@@ -425,14 +425,17 @@ class Companion:
             self._publish_state()
 
     def _watch_link(self, heard: bool, now: float) -> None:
-        """``link_lost`` after ``link_silent_s`` of wall time without a message from the vehicle,
-        ``link_restored`` (with the gap) when one comes again: a line each in the log."""
+        """In flight, ``link_lost`` after ``link_silent_s`` of wall time without a message from the
+        vehicle, ``link_restored`` (with the gap) when one comes again: a line each in the log. (On
+        the floor a lock-step vehicle may rightly wait for the companion.)"""
         if heard:
             if self._link_lost_at is not None:
                 gap_s, self._link_lost_at = now - self._last_heard_wall, None
                 self._event("link_restored", endpoint=self.link.endpoint, silent_s=round(gap_s, 3))
             self._last_heard_wall = now
-        elif self._link_lost_at is None and now - self._last_heard_wall > self.config.link_silent_s:
+            return
+        flying = self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING)
+        if flying and self._link_lost_at is None and now - self._last_heard_wall > self.config.link_silent_s:
             self._link_lost_at = now
             self._event("link_lost", endpoint=self.link.endpoint, phase=self.phase.value)
 
