@@ -29,6 +29,10 @@ def test_bench_json_is_one_object_per_scenario(capsys):
                 isinstance(r[key], (int, float)) and math.isfinite(r[key]) and r[key] >= 0
             ), key
         assert r["cycle_ms_median"] <= r["cycle_ms_p99"] <= r["cycle_ms_max"]
+        # the same numbers in calibration units timed in the same run (docs/benchmarks.md)
+        assert r["unit_ms"] > 0 and all(f"{p}_units_median" in r for p in PHASES)
+        assert r["cycle_units_median"] == round(r["cycle_ms_median"] / r["unit_ms"], 1)
+        assert r["cycle_units_median"] <= r["cycle_units_p99"]
         assert r["frames"] > 0 and r["bruteforce_frames"] > 0
         assert r["flight_reached_goal"] and r["flight_collisions"] == 0
         # correctness, not speed: the continuous selector never stops short of bruteforce

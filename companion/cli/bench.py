@@ -64,9 +64,16 @@ def _table(results: list[dict[str, Any]]) -> str:
             f"{r['bruteforce_select_ms_median']:>7.2f}{r['speedup_vs_bruteforce']:>7.1f}x"
             f"{r['target_same_or_further']:>3}/{r['bruteforce_frames']:<3}"
         )
+    units = ", ".join(
+        f"{r['scenario']} {r['cycle_units_median']:.0f} / {r['cycle_units_p99']:.0f}" for r in results
+    )
     lines.append(
         "ms; phases are medians; 'brute' the paper's discrete selector on the same inputs, "
         "'>=' camera frames where the continuous target is the same or further along"
+    )
+    lines.append(
+        f"calibration unit {results[0]['unit_ms']:.4f} ms (one 13-state Kalman predict + update, "
+        f"p10); cycle median / p99 in units: {units}"
     )
     return "\n".join(lines)
 

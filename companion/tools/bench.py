@@ -19,6 +19,12 @@ identical inputs, and the chosen targets are compared. The planar L-Corridor has
 relinearization or MAVLink link: its estimator phase is the discrete Kalman step of
 :mod:`companion.tools.planar.flight` and the others are 0.
 
+Every scenario's numbers are also given in **calibration units** (``unit_ms``, ``*_units_*``): the
+run first times a fixed workload, one 13-state Kalman predict and update in numpy
+(:func:`calibration_unit_ms`, the 10th percentile of many repeats: the machine's speed, not its
+momentary load), and divides by it, so figures from machines of different speed compare (the same
+3-Window cycle took 1.2 ms on one machine and 5 ms on another, about the same number of units).
+
 ``lqgo bench --scaling`` times selection against the number of random boxes and of path
 segments and plots it (``bench-scaling-*.png``, in ``runs/bench`` unless told). Timings are wall
 clock on whatever else the machine runs: compare medians, and rerun before believing a tail.
@@ -47,6 +53,7 @@ PHASES: tuple[str, ...] = ("ekf", "relinearize", "predict", "select", "control",
 BRUTEFORCE_CYCLES = 25  # cycles per scenario on which bruteforce is timed (it is ~30x slower)
 MAX_FLIGHT_S = 40.0  # simulated; the recorded flight ends at the goal
 REPEAT = 5  # replays of each flight, and timed selections per scaling point, unless told
+CALIBRATION_REPEATS = 3000  # timed calibration workloads: its 10th percentile is the unit
 FIGURES_DIR = Path("runs/bench")  # where the scaling plots go unless told
 
 
@@ -296,12 +303,38 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
+def calibration_unit_ms(repeats: int = CALIBRATION_REPEATS) -> float:
+    """The calibration unit (ms): one Kalman predict and update of a 13-state model with 13
+    observations in numpy (P <- F P F^T + Q; S = H P H^T + R; K = P H^T S^-1; x <- x + K (z - H x);
+    P <- (I - K H) P, Eqs. 16-18 in discrete form), fixed seeded matrices, the 10th percentile of
+    ``repeats`` timings: a machine's speed for this code's kind of work, little moved by load. At
+    13 x 13, BLAS runs single-threaded whatever its setting."""
+    rng = np.random.default_rng(0)
+    n = 13
+    F = np.eye(n) + 0.01 * rng.standard_normal((n, n))
+    H = rng.standard_normal((n, n))
+    Q, R, eye = 1e-4 * np.eye(n), 1e-2 * np.eye(n), np.eye(n)
+    x0, P0, z = rng.standard_normal(n), np.eye(n), rng.standard_normal(n)
+    clock, times = time.perf_counter, np.empty(repeats)
+    for k in range(repeats):
+        t0 = clock()
+        x, P = F @ x0, F @ P0 @ F.T + Q
+        S = H @ P @ H.T + R
+        K = np.linalg.solve(S, H @ P).T  # P H^T S^-1 (S and P symmetric)
+        x = x + K @ (z - H @ x)
+        P = (eye - K @ H) @ P
+        times[k] = clock() - t0
+    return float(1e3 * np.percentile(times, 10))
+
+
 def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dict[str, Any]:
-    """Record ``name``'s flight, replay it ``repeat`` times, and summarize (ms); the quadrotor's
-    with ``controller_config`` (a ControllerConfig; None: the default)."""
+    """Record ``name``'s flight, replay it ``repeat`` times, and summarize (ms, and in calibration
+    units timed in the same run); the quadrotor's with ``controller_config`` (a ControllerConfig;
+    None: the default)."""
     from companion.control.controller import ControllerConfig
 
     config = controller_config or ControllerConfig()
+    unit_ms = calibration_unit_ms()
     rec = record(name, config)
     planar = name == "l-corridor"
     t = replay_planar(rec, repeat) if planar else replay_quadrotor(rec, repeat, config)
@@ -314,9 +347,11 @@ def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dic
         "paper_ms": PAPER_TABLE_I_MS[name],
         "estimate_wind": not planar and config.lqg.wind is not None,
     }
+    result["unit_ms"] = round(unit_ms, 5)
     for phase in PHASES:
         for stat, value in _stats(t.ms[phase]).items():
             result[f"{phase}_ms_{stat}"] = value
+            result[f"{phase}_units_{stat}"] = round(value / unit_ms, 1)
     cont, brute = float(np.median(t.continuous_ms)), float(np.median(t.bruteforce_ms))
     result.update(
         {
