@@ -268,6 +268,7 @@ class Companion:
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
         self._command: str | None = None  # the command under way: "OFFBOARD", "arm" or "disarm"
+        self._frame_owed = False  # armed while the current frame was held back (_cycle): answer it
         self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
         self._link_lost_at: float | None = None  # set while the vehicle is silent (link_lost)
 
@@ -412,11 +413,12 @@ class Companion:
                 self._event("camera_restored", mission_id=self.log.mission_id, vehicle_time_s=newest.time_s)
             self._cycle(newest.time_boot_ms, ekf_ms)
         elif (
-            self.phase == Phase.STARTING
+            (self.phase == Phase.STARTING or self._frame_owed)
             and self._last_frame_ms is not None
             and (self._answered_ms < self._last_frame_ms or now - self._last_send_wall > 0.5)
         ):
-            # A lock-step vehicle holds time until a setpoint answers its current frame.
+            # A lock-step vehicle holds time until a setpoint answers its current frame (and the
+            # frame the arming ACK came in is owed an answer once FLYING).
             self._cycle(self._last_frame_ms, ekf_ms)
         elif self._camera_overdue(now):
             self._dead_reckoning_cycle(ekf_ms)
@@ -530,10 +532,18 @@ class Companion:
             return
         if u is None:
             return  # not even a hold could be computed: send nothing (see _input)
+        if self.phase == Phase.STARTING and self._command is not None:
+            # OFFBOARD or arm under way: the stream goes on, but stamped with the last frame it
+            # answered, so a lock-step vehicle waits for the ACK as it waited for a blocking command
+            # (the same seed flies the same flight); the frame is answered once the ACK is in
+            self.link.send_input(u, max(self._answered_ms, 0), self.params.max_thrust_n)
+            self._u, self._last_send_wall = u, time.monotonic()
+            return
         self.link.send_input(u, time_boot_ms, self.params.max_thrust_n)
         self._u = u
         self._answered_ms = max(self._answered_ms, time_boot_ms)
         self._last_send_wall = time.monotonic()
+        self._frame_owed = False
 
     # ----- the fault boundary of a cycle (docs/safety.md, "Never die in flight") ---------------
     def _input(self, controller: LqgObstacleController, time_boot_ms: int) -> Array | None:
@@ -737,7 +747,7 @@ class Companion:
             self._landed_and_disarmed()
 
     def _armed(self) -> None:
-        self.phase = Phase.FLYING
+        self.phase, self._frame_owed = Phase.FLYING, True
         if self.status is not None:  # both ACKs accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=True, mode="OFFBOARD")
         self.log.armed_time_s = self.ekf.time_s

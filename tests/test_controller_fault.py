@@ -278,7 +278,7 @@ def test_the_daemons_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends
     companion.telemetry, companion.link = RecordingPublisher(), BrokenLink()
     companion._frames_streamed, companion._answered_ms = 100, 0  # STARTING: due to ask for OFFBOARD
     companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)  # land detector
-    companion._command = None  # no command under way
+    companion._command, companion._frame_owed = None, False  # no command under way
     u = companion._input(BrokenController(), 2000)
     ((name, fields),) = companion.telemetry.events
     assert name == "controller_fault" and fields["stage"] == "cycle" and fields["count"] == 1

@@ -78,6 +78,18 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
+def add_slow_core_argument(parser: argparse.ArgumentParser) -> None:
+    """``--slow-core N``: rehearse a companion-class CPU (companion.tools.rehearsal, docs/benchmarks.md)."""
+    parser.add_argument(
+        "--slow-core",
+        type=int,
+        default=1,
+        metavar="N",
+        help="rehearse a slow companion: share one core with N - 1 busy processes, about N times "
+        "slower (Linux; default 1: no rehearsal)",
+    )
+
+
 def add_estimate_wind_argument(parser: argparse.ArgumentParser) -> None:
     """``--estimate-wind`` / ``--no-estimate-wind``: the wind as three more states of the EKF and the
     controller's model (:mod:`companion.models.wind`), or the paper's 13 alone; left out, the

@@ -7,19 +7,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 from companion.argtypes import positive_int
-from companion.cli import add_estimate_wind_argument, controller_config_from
+from companion.cli import add_estimate_wind_argument, add_slow_core_argument, controller_config_from
 from companion.tools.bench import FIGURES_DIR, REPEAT, SCENARIOS
 
 
 def run_bench(args: argparse.Namespace) -> int:
     from companion.tools.bench import bench_scenario, machine, plot_scaling, scaling
+    from companion.tools.rehearsal import SlowCore
 
     controller_config = controller_config_from(args)
-    results = [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
+    allowed = os.sched_getaffinity(0)
+    with SlowCore(args.slow_core) as slow:
+        if args.slow_core > 1:
+            slow.pin()
+        try:
+            results = [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
+        finally:
+            os.sched_setaffinity(0, allowed)
+    for r in results:
+        r["slow_core"] = args.slow_core
     if args.json:
         for r in results:
             print(json.dumps(r))
@@ -86,6 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="one JSON object per scenario on stdout")
     add_estimate_wind_argument(p)
+    add_slow_core_argument(p)
     p.add_argument(
         "--scenario",
         nargs="+",

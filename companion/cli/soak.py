@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from companion.cli import add_slow_core_argument
 from companion.tools.soak import SoakConfig
 
 DEFAULTS = SoakConfig()
@@ -20,6 +21,7 @@ def run_soak(args: argparse.Namespace) -> int:
         noise_scale=args.noise_scale,
         seed=args.seed,
         sample_s=args.sample,
+        slow_core=args.slow_core,
     )
     report = soak(config)
     s = report.summary()
@@ -40,4 +42,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--sample", type=float, default=DEFAULTS.sample_s, help="sampling interval (s, default %(default)s)"
     )
+    add_slow_core_argument(p)
     p.set_defaults(func=run_soak)

@@ -30,6 +30,7 @@ from companion.mavlink.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TRUTH_COMPONE
 from companion.mavlink.signing import SigningMAVLink, SigningState, load_key_file
 from companion.models.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
 from companion.tools.plots import flight_figures, wind_figure
+from companion.tools.rehearsal import SlowCore
 from mission.examples import resolve_mission
 from mission.schema import Mission
 from mission.zenoh_config import ZenohSettings
@@ -64,6 +65,9 @@ class HarnessConfig:
     physics: str = PhysicsConfig().backend
     airframe: str = DEFAULT_AIRFRAME
     wind: WindConfig = field(default_factory=WindConfig)
+    # > 1: rehearse a slow companion (companion.tools.rehearsal): its process shares one core with
+    # slow_core - 1 busy ones; the simulator and this process stay off that core
+    slow_core: int = 1
 
 
 @dataclass
@@ -330,6 +334,11 @@ class FlightHarness:
         self.truth.start()
         self.companion = _start(comp_cmd, run_dir / "companion.log")
         self.companions = [self.companion]
+        self._slow = SlowCore(config.slow_core).start() if config.slow_core > 1 else None
+        if self._slow is not None:
+            self._slow.pin(self.companion.pid)
+            self._slow.keep_off(self.sim.pid)
+            self._slow.keep_off()
         self.connect_zenoh()
         self.started = time.monotonic()
         return self
@@ -373,6 +382,8 @@ class FlightHarness:
         ]
         self.companion = _start(cmd, self.run_dir / f"companion-{n}.log")
         self.companions.append(self.companion)
+        if self._slow is not None:
+            self._slow.pin(self.companion.pid)
         return self.companion
 
     def alive(self) -> bool:
@@ -399,6 +410,8 @@ class FlightHarness:
         self.disconnect_zenoh()
         self.companion_exit, self.sim_exit = _stop(self.companion), _stop(self.sim)
         self.truth.stop()
+        if self._slow is not None:
+            self._slow.stop()
 
     def summary(self, reply: dict[str, Any]) -> dict[str, Any]:
         s = _summarize(self, reply)

@@ -44,6 +44,7 @@ class SoakConfig:
     seed: int = 0
     sample_s: float = 5.0  # wall-clock interval between samples
     mission_timeout_s: float = 120.0  # a leg not at its goal by then ends the soak
+    slow_core: int = 1  # > 1: the companion shares one core with this many - 1 busy processes
 
 
 def rss_kib(pid: int) -> int | None:
@@ -243,6 +244,7 @@ def soak(config: SoakConfig = SoakConfig(), say: Callable[[str], None] = print) 
             lockstep=False,
             out_dir=config.out_dir,
             quiet=True,
+            slow_core=config.slow_core,
         ),
     )
     report, sampler = SoakReport(config), Sampler()
