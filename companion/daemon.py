@@ -269,6 +269,7 @@ class Companion:
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
         self._command: str | None = None  # the command under way: "OFFBOARD", "arm" or "disarm"
         self._frame_owed = False  # armed while the current frame was held back (_cycle): answer it
+        self._prewarm_stop = threading.Event()  # set: the running prewarm worker stops
         self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
         self._link_lost_at: float | None = None  # set while the vehicle is silent (link_lost)
 
@@ -320,12 +321,31 @@ class Companion:
             if self._pending is pending:
                 self._pending = None
         self._controller, self._columns, self.ekf, self._queued_id = controller, columns, ekf, None
+        self._start_prewarm(controller)
         self.log.mission_id = controller.mission.mission_id
         self.log.goal_time_s = None
         if self.phase in (Phase.IDLE, Phase.LANDED):
             self.phase, self._frames_streamed = Phase.STARTING, 0
         elif self.phase == Phase.AT_GOAL:
             self.phase = Phase.FLYING
+
+    def _start_prewarm(self, controller: LqgObstacleController) -> None:
+        """Build the models along the new mission's path in a background worker (the previous
+        mission's worker stopped), ahead of the vehicle: no cache miss in flight (docs/benchmarks.md)."""
+        self._prewarm_stop.set()
+        self._prewarm_stop = stop = threading.Event()
+        yaw_rad = quad.yaw_of(self.ekf.x[quad.R]) if self.ekf is not None else 0.0
+        threading.Thread(
+            target=self._prewarm, args=(controller, yaw_rad, stop), name="prewarm", daemon=True
+        ).start()
+
+    def _prewarm(self, controller: LqgObstacleController, yaw_rad: float, stop: threading.Event) -> None:
+        try:
+            built = controller.prewarm(yaw_rad, stop)
+        except Exception as exc:  # only a lost head start: the cycle builds what it needs
+            _log.warning("companion: prewarm stopped: %s", describe_fault(exc))
+            return
+        _log.info("companion: prewarmed %d models along %s", built, controller.mission.name or "the path")
 
     def _start_blocked(self, mission: Mission) -> str | None:
         """Why ``mission`` cannot start now, or None if it can."""
@@ -533,11 +553,9 @@ class Companion:
         if u is None:
             return  # not even a hold could be computed: send nothing (see _input)
         if self.phase == Phase.STARTING and self._command is not None:
-            # OFFBOARD or arm under way: the stream goes on, but stamped with the last frame it
-            # answered, so a lock-step vehicle waits for the ACK as it waited for a blocking command
-            # (the same seed flies the same flight); the frame is answered once the ACK is in
-            self.link.send_input(u, max(self._answered_ms, 0), self.params.max_thrust_n)
-            self._u, self._last_send_wall = u, time.monotonic()
+            # OFFBOARD or arm under way (an ACK is a few ms): the frame is answered once it is in,
+            # so a lock-step vehicle waits for it as it waited for a blocking command (the same
+            # seed flies the same flight), and no setpoint ever answers an older frame
             return
         self.link.send_input(u, time_boot_ms, self.params.max_thrust_n)
         self._u = u
@@ -852,5 +870,6 @@ class Companion:
         }
 
     def close(self) -> None:
+        self._prewarm_stop.set()
         self.link.close()
         self.session.close()

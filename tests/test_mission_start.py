@@ -49,6 +49,7 @@ def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.L
     companion._pending = companion._controller = companion._columns = None
     companion._queued_id, companion._frames_streamed, companion._answered_ms = None, 0, 0
     companion._command, companion._frame_owed = None, False
+    companion._prewarm_stop = threading.Event()
     companion._last_heard_wall, companion._link_lost_at = 0.0, None
     companion.link = type("Link", (), {"endpoint": "udpout:127.0.0.1:14560"})()
     companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)

@@ -26,7 +26,9 @@ position). The daemon catches anything else (docs/safety.md, "Never die in fligh
 
 from __future__ import annotations
 
+import itertools
 import math
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -170,8 +172,27 @@ class LqgObstacleController:
         return float(self.obstacles.signed_distance(position[None])[0])
 
     def cache_stats(self) -> dict[str, int]:
-        """Hits and misses of the linearized-model cache."""
-        return {"hits": self.lqg.hits, "misses": self.lqg.misses}
+        """Hits and misses of the linearized-model cache, and the cells prewarmed."""
+        return {"hits": self.lqg.hits, "misses": self.lqg.misses, "prewarmed": self.lqg.prewarmed}
+
+    def cells_along_path(self, yaw_rad: float, margin_cells: int = 1) -> list[tuple[int, int, int, int]]:
+        """The model cache's keys a flight along the guiding path can reach at heading ``yaw_rad``:
+        every cell the path crosses (sampled every half cell) and those within ``margin_cells`` of
+        it, in the order the path reaches them."""
+        lqg, span = self.lqg, range(-margin_cells, margin_cells + 1)
+        offsets = sorted(itertools.product(span, repeat=3), key=lambda o: sum(map(abs, o)))  # nearest first
+        keys: dict[tuple[int, int, int, int], None] = {}
+        for s_m in np.arange(0.0, self.path_length_m + 1e-9, lqg.config.position_step_m / 2):
+            hover = air.hover_state(self.path_point(s_m), yaw_rad, lqg.params, lqg.config.wind)
+            yaw_bin, *cell = lqg.steady_state(hover)[1]
+            for offset in offsets:
+                keys.setdefault((yaw_bin, *(c + o for c, o in zip(cell, offset))), None)
+        return list(keys)
+
+    def prewarm(self, yaw_rad: float = 0.0, stop: threading.Event | None = None) -> int:
+        """Build the models (and their predictions) of :meth:`cells_along_path` ahead of need, until
+        ``stop`` is set: then a flight along the path meets no cache miss. The cells built."""
+        return self.lqg.prewarm(self.cells_along_path(yaw_rad), self._times, stop)
 
     # ----- control --------------------------------------------------------------------------
     def step(self, x_hat: Array, P: Array, time_s: float = 0.0) -> ControlStep:

@@ -12,8 +12,13 @@ position: the state deviation is x - x-bar(p = 0), its configuration C (x - x-ba
 position itself, and targets and obstacles stay in world coordinates. H (Eq. 29) depends on
 the position relative to the overhead camera, so the Kalman gain, and with it the closed-loop
 prediction, is cached per cell of ``position_step_m``; the LQR gains (A, B only) per heading bin.
-A new cell's Kalman gain is refined from the last one built (Newton-Kleinman, a few Lyapunov
-solves), which is exact and several times cheaper than a fresh Riccati solve.
+A new cell's Kalman gain is refined from the first one built (the path's start; Newton-Kleinman, a
+few Lyapunov solves), which is exact and several times cheaper than a fresh Riccati solve, and
+makes a cell's model a function of its key alone, whichever order or thread builds it.
+
+``prewarm(keys)`` builds cells ahead of need (the controller's cells along its guiding path, in a
+background worker when a mission is accepted): the cache is shared under a lock with the control
+thread, and each build runs outside it, so neither waits for the other's solve.
 
 A cell whose gains cannot be solved raises :class:`LinearizationError`. Its model depends on the
 cache key alone (the warm start only speeds the solve), so the failure is remembered and the next
@@ -23,7 +28,10 @@ lookups raise at once: a vehicle held in such a cell does not pay for a cold Ric
 
 from __future__ import annotations
 
+import threading
+import time
 from collections import OrderedDict
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,6 +44,7 @@ from companion.models import wind as air
 
 Array = NDArray[np.float64]
 Key = tuple[int, int, int, int]  # (heading bin, cell x, cell y, cell z)
+PREWARM_HEADROOM = 64  # cache entries prewarm leaves free (a 0.5 m cell's model is ~85 KB)
 
 
 class LinearizationError(ValueError):
@@ -72,9 +81,13 @@ class QuadrotorLqg:
         self._cache: OrderedDict[Key, LinearGaussianModel] = OrderedDict()
         self._failed: OrderedDict[Key, str] = OrderedDict()  # cells whose gains failed, and why
         self._lqr: dict[int, tuple[Array, Array]] = {}  # per heading bin: (L, E)
-        self._last_kalman: tuple[Array, Array] | None = None  # (K, P) of the last cell built
+        # (K, P) of the first cell built: every later cell's Kalman gain is refined from it, so a
+        # cell's model depends on its key alone, whichever order (or thread) builds the cells
+        self._reference_kalman: tuple[Array, Array] | None = None
         self.hits = 0
         self.misses = 0
+        self.prewarmed = 0  # cells built by prewarm, ahead of need
+        self._lock = threading.Lock()  # the cache, shared with a prewarm worker
         c = self.config
         n = air.state_dim(c.wind)
         self.C = np.hstack([np.eye(3), np.zeros((3, n - 3))])
@@ -100,22 +113,55 @@ class QuadrotorLqg:
         """The linearized model at the nearest steady state of x_hat, and x-bar(p = 0); raises
         LinearizationError for a cell whose gains have no solution (remembered)."""
         x_bar, key = self.steady_state(x_hat)
-        model = self._cache.get(key)
-        if model is not None:
-            self.hits += 1
-            self._cache.move_to_end(key)
-            return model, x_bar
-        if key in self._failed:
-            raise LinearizationError(self._failed[key])
-        self.misses += 1
+        with self._lock:
+            model = self._cache.get(key)
+            if model is not None:
+                self.hits += 1
+                self._cache.move_to_end(key)
+                return model, x_bar
+            if key in self._failed:
+                raise LinearizationError(self._failed[key])
+            self.misses += 1
+        return self._built(key, x_bar), x_bar
+
+    def prewarm(self, keys: Iterable[Key], times: Array, stop: threading.Event | None = None) -> int:
+        """Build the models of ``keys`` not cached yet, with their closed-loop predictions over
+        ``times`` (Eq. 22-24), until ``stop`` is set; a cell that fails is remembered, as a miss's
+        would be. At most the cache's size less ``PREWARM_HEADROOM`` (room for the cells a flight
+        still meets). The number built."""
+        built = 0
+        for key in keys:
+            if (stop is not None and stop.is_set()) or built >= self.config.cache_size - PREWARM_HEADROOM:
+                break
+            with self._lock:
+                known = key in self._cache or key in self._failed
+            if known:
+                continue
+            x_bar = air.hover_state(
+                np.zeros(3), key[0] * self.config.yaw_step_rad, self.params, self.config.wind
+            )
+            try:
+                self._built(key, x_bar).prediction(times)
+            except LinearizationError:
+                continue
+            built += 1
+            time.sleep(0)  # let the control thread have the GIL between cells
+        with self._lock:
+            self.prewarmed += built
+        return built
+
+    def _built(self, key: Key, x_bar: Array) -> LinearGaussianModel:
+        """Build the cell ``key`` (outside the lock) and remember it, or its failure."""
         try:
             model = self._build(key, x_bar)
         except (ArithmeticError, ValueError) as exc:  # LinAlgError is a ValueError
             reason = f"no model for cell {key}: {type(exc).__name__}: {exc}"
-            _remember(self._failed, key, reason, self.config.cache_size)
+            with self._lock:
+                _remember(self._failed, key, reason, self.config.cache_size)
             raise LinearizationError(reason) from exc
-        _remember(self._cache, key, model, self.config.cache_size)
-        return model, x_bar
+        with self._lock:
+            _remember(self._cache, key, model, self.config.cache_size)
+        return model
 
     def _build(self, key: Key, x_bar: Array) -> LinearGaussianModel:
         """A, B, H at the centre of the cell ``key``, with the LQR gains of its heading bin and
@@ -128,12 +174,13 @@ class QuadrotorLqg:
         lqr = self._lqr.get(key[0])
         if lqr is None:
             lqr = self._lqr[key[0]] = lqr_gains(A, B, self.C, self.Q, self.R, self.Q_x)
-        last = self._last_kalman
-        kalman = None if last is None else kalman_gain_near(A, H, self.M, self.N, last[1])
+        ref = self._reference_kalman
+        kalman = None if ref is None else kalman_gain_near(A, H, self.M, self.N, ref[1])
         model = LinearGaussianModel(
             A, B, self.C, self.Q, self.R, H, self.M, self.N, Q_x=self.Q_x, known_lqr=lqr, known_kalman=kalman
         )
-        self._last_kalman = model.kalman
+        if ref is None:
+            self._reference_kalman = model.kalman
         return model
 
     def deviation(self, x_hat: Array, x_bar: Array) -> Array:

@@ -12,8 +12,10 @@ same code the daemon runs, timing each phase apart:
 * ``control``: u of Eq. 19 and the progress read-out; ``encode``: the MAVLink setpoint bytes;
 * ``cycle``: all of them, one clock around the lot.
 
-Each replay starts from a fresh controller (an empty model cache, as when a mission is
-accepted). On up to ``BRUTEFORCE_CYCLES`` cycles the paper's brute-force selector
+Each replay starts from a fresh controller whose model cache is prewarmed along the guiding path
+(``LqgObstacleController.prewarm``, untimed), as the daemon's worker prewarms it when a mission
+is accepted; ``cache_misses_per_flight`` counts the cells the flight still had to build. On up to
+``BRUTEFORCE_CYCLES`` cycles the paper's brute-force selector
 (``mode="bruteforce"``: candidates every 0.02 m, time steps of 0.05 s to 4 s) is timed on the
 identical inputs, and the chosen targets are compared. The planar L-Corridor has no EKF,
 relinearization or MAVLink link: its estimator phase is the discrete Kalman step of
@@ -180,6 +182,7 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -
     c0 = rec.cycles[0]
     for r in range(repeat):
         controller = LqgObstacleController(mission, params, controller_config)
+        controller.prewarm()  # untimed: the daemon's worker does it when it accepts the mission
         ekf = EKF(c0.x_before, c0.P_before, c0.time_before_s, params, noise_scale, ekf_config)
         for i, c in enumerate(rec.cycles):
             ekf.x, ekf.P, ekf.time_s = c.x_before.copy(), c.P_before.copy(), c.time_before_s
