@@ -212,7 +212,10 @@ class ChanceInputs:
     def face_margin(self, boxes: NDArray[np.int_] | slice) -> Array:
         """b_i + kappa sqrt(n_i^T S(t) n_i) for the faces of ``boxes`` (T, len(boxes), 2c)."""
         Nrm = self.obstacles.box_normals[boxes]  # (nb, f, c)
-        face_var = np.einsum("tbfc,bfc->tbf", np.einsum("bfc,tcd->tbfd", Nrm, self.S), Nrm)
+        normals = Nrm.reshape(-1, Nrm.shape[-1])  # (nb f, c): one batched matmul, not a 4-D einsum
+        face_var = np.einsum("tnc,nc->tn", normals[None] @ self.S, normals).reshape(
+            len(self.S), *Nrm.shape[:2]
+        )
         return self.obstacles.box_offsets[boxes][None] + self.k * np.sqrt(np.maximum(face_var, 0.0))
 
     @cached_property
