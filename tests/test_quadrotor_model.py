@@ -95,3 +95,19 @@ def test_wind_jacobians_match_finite_differences(seed):
     A, _ = q.dynamics_jacobians(x, u, PRM)
     np.testing.assert_allclose(F_w[q.V], -A[q.V, q.V], atol=1e-15)
     np.testing.assert_allclose(H_w[q.Z_A], -q.observation_jacobian(x, PRM)[q.Z_A, q.V], atol=1e-15)
+
+
+def test_the_camera_rows_alone_are_the_full_models_camera_rows():
+    """camera_observation (the EKF's camera update) is h and H's camera rows, bit for bit, for the
+    paper's 13 states and the wind-augmented 16."""
+    from companion.models import wind as air
+
+    params = q.QuadrotorParams()
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        x = q.hover_state(np.array([3.0, 2.0, 1.2]) + 0.5 * rng.standard_normal(3), 0.3, params)
+        x[q.R] += 0.2 * rng.standard_normal(3)
+        for state in (x, np.concatenate([x, [0.5, -0.2, 0.1]])):
+            h, H = q.camera_observation(state, params)
+            np.testing.assert_array_equal(h, air.observe(state, params)[q.CAMERA_COMPONENTS])
+            np.testing.assert_array_equal(H, air.observation_jacobian(state, params)[q.CAMERA_COMPONENTS])

@@ -69,6 +69,7 @@ from companion.models.quadrotor import (
     R,
     V,
     W,
+    camera_observation,
     rotation,
     yaw_of,
 )
@@ -421,12 +422,15 @@ class EKF:
         if self.config.wind is not None:  # unobserved on the floor (_observation): nothing ties it to x
             self._decouple(_WIND_STATES, np.diag(self.P)[_WIND_STATES])  # a copy: kept as they are
 
-    def _observation(self, index: NDArray[np.int_]) -> tuple[Array, Array]:
-        """h(x-hat) and H = dh/dx for the observation components ``index`` (Eq. 27, 29).
+    def _observation(self, group: _Group) -> tuple[Array, Array]:
+        """h(x-hat) and H = dh/dx for the observation components of ``group`` (Eq. 27, 29).
 
         A vehicle resting on the floor reads no drag: the floor holds it against the wind, so its
         accelerometer sees neither the wind nor its absence, and the wind is not observed there
         (else the filter would learn still air, confidently, before every take-off)."""
+        if group.name == "camera":  # the camera's rows alone: the position's (camera_observation)
+            return camera_observation(self.x, self.params)
+        index = group.index
         floor_holds = self._resting and self.config.wind is not None
         x = self.x.copy() if floor_holds else self.x
         if floor_holds:
@@ -452,7 +456,7 @@ class EKF:
         if not np.all(np.isfinite(z)):
             self.counters.rejected += 1
             return UpdateOutcome.REJECTED
-        h, H = self._observation(group.index)
+        h, H = self._observation(group)
         innovation = z - h
         try:
             terms = self._gate(group, H, innovation)

@@ -261,17 +261,13 @@ def observe(x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None
     ``wind_enu_mps`` (3, world, m/s; None: still air): the accelerometer reads the drag of the
     airspeed v - wind.
     """
-    px, py, pz, vx, vy, vz = x[:6].tolist()
+    pz, vx, vy, vz = x[2:6].tolist()
     if wind_enu_mps is not None:
         vx, vy, vz = _airspeed(vx, vy, vz, wind_enu_mps)
-    cx, cy, cz = params.camera_position_m
     Rt = rotation(x[R]).T
     k_v, inv_m = params.k_v, 1.0 / params.mass_kg
-    depth = cz - pz
-    dist = math.sqrt((px - cx) ** 2 + (py - cy) ** 2 + depth * depth)
     z = np.empty(N_OBS)
-    z[0], z[1] = (px - cx) / depth, (py - cy) / depth
-    z[Z_RHO] = math.asin(params.ball_radius_m / dist)
+    z[CAMERA_COMPONENTS] = _camera(x, params)[0]
     z[Z_A] = Rt @ np.array([-k_v * vx * inv_m, -k_v * vy * inv_m, -k_v * vz * inv_m])
     z[5] += float(x[PHI]) * inv_m
     z[Z_D] = Rt @ np.asarray(params.k_d_gauss, dtype=float)
@@ -280,25 +276,43 @@ def observe(x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None
     return z
 
 
+def _camera(x: Array, params: QuadrotorParams) -> tuple[Array, Array]:
+    """The overhead camera's rows of h and of H's position columns (3, and 3 x 3): b = (p_xy -
+    cam_xy) / (cam_z - p_z), rho = arcsin(r_ball / |p - cam|) (Section V-B-2, Eq. 27 and 29)."""
+    px, py, pz = float(x[0]), float(x[1]), float(x[2])
+    cx, cy, cz = params.camera_position_m
+    depth = cz - pz
+    dx, dy, dz = px - cx, py - cy, pz - cz
+    q2 = dx * dx + dy * dy + dz * dz
+    ratio = params.ball_radius_m / math.sqrt(q2)
+    g = -ratio / (q2 * math.sqrt(1.0 - ratio * ratio))
+    h = np.array([dx / depth, dy / depth, math.asin(ratio)])
+    H = np.array(
+        [[1.0 / depth, 0.0, dx / depth**2], [0.0, 1.0 / depth, dy / depth**2], [g * dx, g * dy, g * dz]]
+    )
+    return h, H
+
+
+def camera_observation(x: Array, params: QuadrotorParams) -> tuple[Array, Array]:
+    """h and H (3 x len(x)) of the camera's components alone: they depend on the position only,
+    so an estimator's camera update needs none of the attitude's work of :func:`observe` and
+    :func:`observation_jacobian` (the same numbers as their camera rows; any state length, the
+    wind-augmented one included)."""
+    h, H_p = _camera(x, params)
+    H = np.zeros((len(CAMERA_COMPONENTS), len(x)))
+    H[:, P] = H_p
+    return h, H
+
+
 def observation_jacobian(x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None) -> Array:
     """H = dh/dx (13x13) at x (Section IV-C, Eq. 29); with ``wind_enu_mps`` (see :func:`observe`),
     the accelerometer's attitude derivative is that of the airspeed's drag."""
-    px, py, pz = float(x[0]), float(x[1]), float(x[2])
     r = x[R]
-    cx, cy, cz = params.camera_position_m
     m = params.mass_kg
     Rt = rotation(r).T
     Jl = right_jacobian(-r)  # d(exp([r])^T y)/dr = exp([r])^T [y] J_r(-r)
     H = np.zeros((N_OBS, N_STATE))
-    depth = cz - pz
-    H[0, 0] = H[1, 1] = 1.0 / depth
-    H[0, 2], H[1, 2] = (px - cx) / depth**2, (py - cy) / depth**2
-    dx, dy, dz = px - cx, py - cy, pz - cz
-    q2 = dx * dx + dy * dy + dz * dz
-    q = math.sqrt(q2)
-    ratio = params.ball_radius_m / q
-    g = -ratio / (q2 * math.sqrt(1.0 - ratio * ratio))
-    H[Z_RHO, 0], H[Z_RHO, 1], H[Z_RHO, 2] = g * dx, g * dy, g * dz
+    H[CAMERA_COMPONENTS, :3] = _camera(x, params)[1]
     H[Z_A, V] = (-params.k_v / m) * Rt
     airspeed = x[V] if wind_enu_mps is None else x[V] - np.asarray(wind_enu_mps, dtype=float)
     H[Z_A, R] = (-params.k_v / m) * (Rt @ skew(airspeed) @ Jl)
