@@ -361,10 +361,8 @@ class Companion:
         return None
 
     def _on_floor(self) -> bool:
-        """The estimate is on the floor and nearly still vertically (the failsafe's land detector)."""
-        config = self._failsafe_config
-        altitude_m, climb_mps = self.ekf.x[2], self.ekf.x[5]
-        return altitude_m < config.floor_altitude_m and abs(climb_mps) < config.floor_speed_mps
+        """The estimate is on the floor (the failsafe's land detector, FailsafeConfig.on_floor)."""
+        return self._failsafe_config.on_floor(self.ekf.x)
 
     # ----- the loop -------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> dict[str, Any]:

@@ -590,10 +590,7 @@ class VehicleLink:
         was, self._system_status = self._system_status, system_status
         if system_status != mavlink2.MAV_STATE_BOOT or was in (None, mavlink2.MAV_STATE_BOOT):
             return []
-        self._last_stamp, self._vehicle_us = {}, None
-        self._odd_stamps.clear()
-        self.counters.reboots += 1
-        return [VehicleReboot(0, "boot")]
+        return [self._restart_stamps({}, None, "boot")]
 
     def _fresh(self, item: Item | None) -> Item | None:
         """Drop a measurement whose vehicle time is not after the last one of its stream, or is too
@@ -628,10 +625,17 @@ class VehicleLink:
             else:
                 self.counters.time_jump += 1
             return None
-        self._last_stamp, self._vehicle_us = {stream: stamp}, stamp_us  # every stream starts over
+        return self._restart_stamps({stream: stamp}, stamp_us, "reboot" if behind else "jump")
+
+    def _restart_stamps(
+        self, last_stamp: dict[type, int], vehicle_us: int | None, cause: str
+    ) -> VehicleReboot:
+        """Every stream starts over on the vehicle's new clock (``last_stamp``: what is known of it,
+        ``vehicle_us`` its time or None), counted; the VehicleReboot that says so."""
+        self._last_stamp, self._vehicle_us = last_stamp, vehicle_us
         self._odd_stamps.clear()
         self.counters.reboots += 1
-        return VehicleReboot(int(stamp_us), "reboot" if behind else "jump")
+        return VehicleReboot(int(vehicle_us or 0), cause)
 
     def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
         _require_finite(msg.angle_x, msg.angle_y, msg.size_x)

@@ -50,6 +50,12 @@ class FailsafeConfig:
     floor_speed_mps: float = 0.2  # ... and this vertical speed, the vehicle is on the floor
     disarm_retry_s: float = 0.3  # vehicle time between disarm requests on the floor
 
+    def on_floor(self, x_hat: Array) -> bool:
+        """The land detector: below ``floor_altitude_m`` and nearly still vertically (the
+        altimeter sees the floor)."""
+        altitude_m, climb_mps = float(x_hat[quad.P][2]), float(x_hat[quad.V][2])
+        return altitude_m < self.floor_altitude_m and abs(climb_mps) < self.floor_speed_mps
+
 
 @dataclass(frozen=True)
 class FailsafeStep:
@@ -116,7 +122,7 @@ class CameraLossFailsafe:
             self._descent = self._descent_path(hold.progress_m)
             self._descent_began = self._descent[-2]
         descending = self._descent is not None
-        if descending and self._on_floor(x_hat):
+        if descending and self.config.on_floor(x_hat):
             return FailsafeStep(
                 u=np.zeros(quad.N_INPUT),
                 target=None,
@@ -174,11 +180,6 @@ class CameraLossFailsafe:
         s_clear = float(behind[-1]) if behind.size else 0.0
         top = controller.path_point(s_clear)
         return np.vstack([controller.path_section(s_hold_m, s_clear), [top[0], top[1], 0.0]])
-
-    def _on_floor(self, x_hat: Array) -> bool:
-        """Below ``floor_altitude_m`` and nearly still vertically (the altimeter sees the floor)."""
-        altitude_m, climb_mps = float(x_hat[quad.P][2]), float(x_hat[quad.V][2])
-        return altitude_m < self.config.floor_altitude_m and abs(climb_mps) < self.config.floor_speed_mps
 
     def _disarm_due(self, time_s: float) -> bool:
         """A disarm request now, at most one every ``disarm_retry_s``."""
