@@ -4,8 +4,6 @@ the benchmark prints, docs/benchmarks.md records."""
 import json
 import math
 
-import pytest
-
 from companion.cli import main
 from companion.tools.bench import PHASES, SCENARIOS
 
@@ -33,7 +31,9 @@ def test_bench_json_is_one_object_per_scenario(capsys):
         assert r["cycle_ms_median"] <= r["cycle_ms_p99"] <= r["cycle_ms_max"]
         # the same numbers in calibration units timed in the same run (docs/benchmarks.md)
         assert r["unit_ms"] > 0 and all(f"{p}_units_median" in r for p in PHASES)
-        assert r["cycle_units_median"] == pytest.approx(r["cycle_ms_median"] / r["unit_ms"], abs=0.2)
+        # each cycle in its own unit: the median of the ratios is near the ratio of the medians
+        ratio_of_medians = r["cycle_ms_median"] / r["unit_ms"]
+        assert ratio_of_medians / 2 < r["cycle_units_median"] < 2 * ratio_of_medians
         assert r["cycle_units_median"] <= r["cycle_units_p99"]
         assert r["frames"] > 0 and r["bruteforce_frames"] > 0
         assert r["flight_reached_goal"] and r["flight_collisions"] == 0

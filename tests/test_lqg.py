@@ -295,3 +295,21 @@ def test_kalman_gain_near_equals_kalman_gain():
         A1, C1, np.diag([0.011, 0.021]), [[0.01]], -100 * np.eye(2)
     )  # useless guess: falls back
     np.testing.assert_allclose(P4, P3, rtol=1e-12)
+
+
+@pytest.mark.parametrize("end_m", [-1.0, 0.0, 1.2, 3.5, 4.7, 5.5, 9.0])
+def test_path_until_is_the_path_cut_there(end_m):
+    """``GuidingPath.until`` (the selector's window, cut without recomputing the geometry) is the
+    polyline from the start to ``end_m``: its vertices, its length, and the target chosen on it
+    are those of the path rebuilt from the cut polyline."""
+    from companion.control.controller import path_section
+    from companion.lqg import GuidingPath
+
+    guide = GuidingPath.of(PATH, 2)
+    cut = guide.until(end_m)
+    rebuilt = GuidingPath.of(path_section(guide, 0.0, min(end_m, guide.length)), 2)
+    np.testing.assert_allclose(cut.vertices, rebuilt.vertices, atol=1e-12)
+    assert cut.length == pytest.approx(min(max(end_m, 0.0), guide.length), abs=1e-12)
+    model, x = planar_model(), np.array([0.5, 0.5, 0.0, 0.0])
+    a, b = (select_target(model, x, p, CORRIDOR, 0.03) for p in (cut, rebuilt.vertices))
+    assert a.safe == b.safe and a.path_param == pytest.approx(b.path_param, abs=1e-9)

@@ -97,9 +97,10 @@ def test_wind_jacobians_match_finite_differences(seed):
     np.testing.assert_allclose(H_w[q.Z_A], -q.observation_jacobian(x, PRM)[q.Z_A, q.V], atol=1e-15)
 
 
-def test_the_camera_rows_alone_are_the_full_models_camera_rows():
-    """camera_observation (the EKF's camera update) is h and H's camera rows, bit for bit, for the
-    paper's 13 states and the wind-augmented 16."""
+def test_the_camera_and_imu_rows_alone_are_the_full_models_rows():
+    """camera_observation and imu_observation (the EKF's two updates) are h and H's camera and
+    IMU rows, bit for bit, for the paper's 13 states and the wind-augmented 16, the airspeed's
+    drag included."""
     from companion.models import wind as air
 
     params = q.QuadrotorParams()
@@ -111,3 +112,7 @@ def test_the_camera_rows_alone_are_the_full_models_camera_rows():
             h, H = q.camera_observation(state, params)
             np.testing.assert_array_equal(h, air.observe(state, params)[q.CAMERA_COMPONENTS])
             np.testing.assert_array_equal(H, air.observation_jacobian(state, params)[q.CAMERA_COMPONENTS])
+            state[q.V] = rng.standard_normal(3)  # moving: the accelerometer reads drag
+            h, H = air.imu_observation(state, params)
+            np.testing.assert_array_equal(h, air.observe(state, params)[q.IMU_COMPONENTS])
+            np.testing.assert_array_equal(H, air.observation_jacobian(state, params)[q.IMU_COMPONENTS])

@@ -154,10 +154,10 @@ class LqgObstacleController:
         """The guiding path from arc length ``start_m`` to ``end_m`` (see :func:`path_section`)."""
         return path_section(self.guide, start_m, end_m)
 
-    def window(self, progress_m: float) -> Array:
-        """The guiding path's vertices from its start to ``lookahead_m`` past ``progress_m``."""
+    def window(self, progress_m: float) -> GuidingPath:
+        """The guiding path from its start to ``lookahead_m`` past ``progress_m``."""
         lookahead_m = self.config.lookahead_m
-        return self.path_section(0.0, math.inf if lookahead_m is None else progress_m + lookahead_m)
+        return self.guide if lookahead_m is None else self.guide.until(progress_m + lookahead_m)
 
     # ----- the world ------------------------------------------------------------------------
     @property
@@ -265,11 +265,11 @@ class LqgObstacleController:
     ) -> Selection:
         """The furthest target along the polyline ``vertices`` outside the LQG-Obstacle of
         (x_hat, P), at most ``lookahead_m`` past the estimate's progress along it (None: all)."""
+        path = GuidingPath.of(vertices, 3)
         if lookahead_m is not None:
-            path = GuidingPath.of(vertices, 3)
-            vertices = path_section(path, 0.0, path.project(x_hat[quad.P]) + lookahead_m)
+            path = path.until(path.project(x_hat[quad.P]) + lookahead_m)
         model, dx = self._linearize(x_hat)
-        return self._select(model, dx, P, vertices)
+        return self._select(model, dx, P, path)
 
     def control_toward(self, x_hat: Array, target: Array) -> Array:
         """u steering the estimate x_hat to ``target`` (Eq. 19 about the nearest hover)."""
@@ -299,12 +299,14 @@ class LqgObstacleController:
             raise FloatingPointError("non-finite input u")
         return u
 
-    def _select(self, model: LinearGaussianModel, dx: Array, P: Array, vertices: ArrayLike) -> Selection:
+    def _select(
+        self, model: LinearGaussianModel, dx: Array, P: Array, path: ArrayLike | GuidingPath
+    ) -> Selection:
         config = self.config
         return select_target(
             model,
             dx,
-            vertices,
+            path,
             self.obstacles,
             self.mission.p_bar,
             config.horizon_s,

@@ -193,8 +193,8 @@ class QuadrotorLqg:
         """u = u-bar - L dx + E c (Eq. 19 about the steady state), clamped to the vehicle's limits."""
         u = self.u_bar + model.control(dx, target)
         params = self.params
-        u[:3] = np.clip(u[:3], -params.max_rate_radps, params.max_rate_radps)
-        u[3] = np.clip(u[3], 0.0, params.max_thrust_n)
+        np.clip(u[:3], -params.max_rate_radps, params.max_rate_radps, out=u[:3])
+        u[3] = min(max(float(u[3]), 0.0), params.max_thrust_n)
         return u
 
 

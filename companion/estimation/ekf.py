@@ -435,10 +435,15 @@ class EKF:
         x = self.x.copy() if floor_holds else self.x
         if floor_holds:
             x[WIND] = 0.0  # with v = 0: no drag in h
-        H = air.observation_jacobian(x, self.params)[index]
+        if group.name == "imu":  # the IMU's rows alone (imu_observation), in the message's order
+            rows = index - IMU_COMPONENTS[0]
+            h, H = air.imu_observation(x, self.params)
+            h, H = h[rows], H[rows]
+        else:
+            h, H = air.observe(x, self.params)[index], air.observation_jacobian(x, self.params)[index]
         if floor_holds:
             H[:, WIND] = 0.0
-        return air.observe(x, self.params)[index], H
+        return h, H
 
     # ----- update ---------------------------------------------------------------------------
     def update(self, z: Array, components: Components) -> UpdateOutcome:
@@ -453,7 +458,7 @@ class EKF:
         z = np.asarray(z, dtype=float)
         if z.shape != group.index.shape:
             raise ValueError(f"z has shape {z.shape}, the components need {group.index.shape}")
-        if not np.all(np.isfinite(z)):
+        if not math.isfinite(float(z.sum())):  # a NaN or inf anywhere makes the sum non-finite
             self.counters.rejected += 1
             return UpdateOutcome.REJECTED
         h, H = self._observation(group)
@@ -639,7 +644,8 @@ class EKF:
 
     def _renormalize_attitude(self) -> None:
         """Keep |r| <= pi; map P through the chart change r -> r_wrapped."""
-        if float(np.linalg.norm(self.x[R])) <= math.pi:
+        rx, ry, rz = self.x[R].tolist()
+        if rx * rx + ry * ry + rz * rz <= math.pi * math.pi:
             return
         r, J = wrap_axis_angle(self.x[R])
         self.x[R] = r

@@ -116,11 +116,12 @@ class LinearGaussianModel:
 
     def prediction(self, times: ArrayLike) -> "ClosedLoopPrediction":
         """The closed-loop prediction on ``times``, computed once per model and grid."""
-        t = _time_grid(times)
-        key = t.tobytes()
-        if key not in self._predictions:
-            self._predictions[key] = ClosedLoopPrediction.of(self, t)
-        return self._predictions[key]
+        key = np.asarray(times, dtype=float).tobytes()  # a grid is checked once, when first met
+        prediction = self._predictions.get(key)
+        if prediction is None:
+            t = _time_grid(times)
+            prediction = self._predictions[key] = ClosedLoopPrediction.of(self, t)
+        return prediction
 
 
 def _time_grid(times: ArrayLike) -> Array:
@@ -251,8 +252,9 @@ class ClosedLoopPrediction:
         """S(t) = C~ Y(t) C~^T (T, c, c) with Y(0) = [[P0, 0], [0, 0]] (P0 defaults to Eq. 18's P)."""
         P0 = self.P_steady if P0 is None else P0
         CFx = self.CF[:, :, : self.n]
-        S = CFx @ P0 @ CFx.transpose(0, 2, 1) + self.CW
-        return 0.5 * (S + S.transpose(0, 2, 1))
+        T, c, n = CFx.shape
+        CFx_P0 = (CFx.reshape(T * c, n) @ P0).reshape(T, c, n)  # one matrix product, not T of them
+        return CFx_P0 @ CFx.transpose(0, 2, 1) + self.CW  # symmetric to round-off (1e-19 here)
 
     def sigma(self, P0: Array | None = None) -> Array:
         """Sigma(t) = (C~G)^-1 C~ Y C~^T (C~G)^-T of Eq. 24 (T, c, c): the target-space covariance."""

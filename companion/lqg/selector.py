@@ -24,6 +24,7 @@ the paper's reference: a discrete candidate list, tested time step by time step.
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
@@ -91,9 +92,28 @@ class GuidingPath:
 
     def point_at(self, s: float) -> Array:
         """pi(s): the point at arc length s (clamped to the path)."""
-        s = float(np.clip(s, 0.0, self.length))
-        j = int(np.clip(np.searchsorted(self.offsets, s, side="right") - 1, 0, len(self.lengths) - 1))
-        return self.starts[j] + (s - self.offsets[j]) * self.directions[j]
+        s = min(max(float(s), 0.0), self.length)
+        j = self._segment_at(s)
+        return self.starts[j] + (s - float(self.offsets[j])) * self.directions[j]
+
+    def _segment_at(self, s: float) -> int:
+        """The index of the segment holding arc length s (the first for s <= 0, the last past the end)."""
+        j = int(np.searchsorted(self.offsets, s, side="right")) - 1
+        return min(max(j, 0), len(self.lengths) - 1)
+
+    def until(self, end_m: float) -> "GuidingPath":
+        """The path from its start to arc length ``end_m`` (clamped): its own segments up to there,
+        the last one cut, with no geometry recomputed (the selector's window, every cycle)."""
+        if end_m >= self.length:
+            return self
+        end_m = max(float(end_m), 0.0)
+        j = max(int(np.searchsorted(self.offsets, end_m, side="left")) - 1, 0)  # at a vertex: the one before
+        last = self.starts[j] + (end_m - float(self.offsets[j])) * self.directions[j]
+        lengths = self.lengths[: j + 1].copy()
+        lengths[j] = end_m - float(self.offsets[j])
+        vertices = np.vstack([self.vertices[: j + 1], last[None]])
+        keep = slice(0, j + 1)
+        return GuidingPath(vertices, self.starts[keep], self.directions[keep], lengths, self.offsets[keep])
 
     def sample(self, spacing: float) -> tuple[Array, Array]:
         """Arc lengths every ``spacing`` m (and the end point) and the points there."""
@@ -266,7 +286,8 @@ class ChanceInputs:
         ``prune=False`` it tests every (obstacle, chunk, segment), with the same result."""
         T, c = self.a.shape
         K = -(-T // _CHUNK)
-        pad = np.minimum(np.arange(K * _CHUNK), T - 1)  # repeat the last time to fill the last chunk
+        # the grid's times in chunks, the last time repeated to fill the last chunk (if need be)
+        pad = slice(None) if T == K * _CHUNK else np.minimum(np.arange(K * _CHUNK), T - 1)
         CGt = self.CG.transpose(0, 2, 1)
         start = (self.a[:, None, :] + path.starts @ CGt)[pad].reshape(K, _CHUNK, -1, c)  # (K, Tc, m, c)
         step = (path.directions @ CGt)[pad].reshape(K, _CHUNK, -1, c)
@@ -296,7 +317,7 @@ class ChanceInputs:
         hit = (lo < hi) & (lo < ell) & (hi > 0)
         lo = np.where(lo <= 0, -_SEAM, lo)
         hi = np.where(hi >= ell, ell + _SEAM, hi)
-        off = np.broadcast_to(path.offsets[seg][:, None], lo.shape)
+        off = path.offsets[seg][:, None]
         return np.stack([(off + lo)[hit], (off + hi)[hit]], axis=1)
 
     @staticmethod
@@ -321,11 +342,14 @@ class ChanceInputs:
         return near[b], k, j
 
     def _box_intervals(
-        self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array
+        self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array | slice
     ) -> tuple[Array, Array]:
         """Slab test: mean(s) = alpha + s beta is inside the inflated box iff n_i . mean < b_i
         for every face i; each face bounds s from one side. Per triple and time (P, Tc)."""
-        used, which = np.unique(b, return_inverse=True)
+        used_mask = np.zeros(len(self.obstacles.box_offsets), dtype=bool)
+        used_mask[b] = True
+        used = np.flatnonzero(used_mask)  # the boxes met, and where each triple's is among them
+        which = np.cumsum(used_mask)[b] - 1
         K = start.shape[0]
         margin = self.face_margin(used)[pad].reshape(K, _CHUNK, len(used), -1)  # (K, Tc, nu, f)
         margin = margin[k, :, which]  # (P, Tc, f)
@@ -341,7 +365,7 @@ class ChanceInputs:
         return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)
 
     def _sphere_intervals(
-        self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array
+        self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array | slice
     ) -> tuple[Array, Array]:
         """|alpha + s beta - center| < radius: the open interval between the quadratic's roots."""
         K = start.shape[0]
@@ -391,7 +415,7 @@ def _validated_inputs(
     x = np.asarray(x_hat, dtype=float).reshape(-1)
     if x.size != model.n:
         raise ValueError(f"x_hat must have {model.n} components, got {x.size}")
-    if not np.all(np.isfinite(x)):
+    if not math.isfinite(float(x.sum())):  # a NaN or inf anywhere makes the sum non-finite
         raise ValueError("x_hat must be finite (no NaN or inf)")
     if not (isinstance(p_bar, (int, float, np.floating)) and 0.0 < float(p_bar) <= 1.0):
         raise ValueError(f"p_bar must be in (0, 1], got {p_bar!r}")
@@ -414,7 +438,7 @@ def time_grid(horizon: float, dt: float) -> Array:
 def select_target(
     model: LinearGaussianModel,
     x_hat: ArrayLike,
-    path: ArrayLike,
+    path: ArrayLike | GuidingPath,
     obstacles: Iterable[Obstacle] | ObstacleUnion,
     p_bar: float,
     horizon: float = 4.0,
@@ -428,6 +452,8 @@ def select_target(
 ) -> Selection:
     """The target c furthest along ``path`` outside the LQG-Obstacle LQG^p_bar(x_hat) (Eq. 25).
 
+    ``path`` is the guiding polyline's vertices, or a :class:`GuidingPath` (as a controller keeps
+    one, and its window :meth:`GuidingPath.until`, instead of rebuilding it every cycle).
     ``obstacles`` are configuration-space obstacles (robot radius added). The closed loop is
     predicted on 0 < t <= ``horizon`` every ``dt`` s; the prediction is cached per model and
     grid. ``P0`` replaces Eq. 18's steady-state P as the initial estimation covariance (e.g.
@@ -437,7 +463,9 @@ def select_target(
     ``bruteforce`` has no broad phase and ignores it.
     """
     x = _validated_inputs(model, x_hat, p_bar, horizon, dt, constraint, mode)
-    guide = GuidingPath.of(path, model.c)
+    guide = path if isinstance(path, GuidingPath) else GuidingPath.of(path, model.c)
+    if guide.vertices.shape[1] != model.c:
+        raise ValueError(f"path must be {model.c}-D, got {guide.vertices.shape[1]}-D")
     union = ObstacleUnion.of(obstacles, dim=model.c)
     P = None if P0 is None else np.asarray(P0, dtype=float)
     inputs = ChanceInputs.of(

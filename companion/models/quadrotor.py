@@ -47,6 +47,9 @@ Z_B, Z_RHO, Z_A, Z_D, Z_G, Z_ETA = slice(0, 2), 2, slice(3, 6), slice(6, 9), sli
 # The two measurement groups as indices into z: the overhead camera (b, rho) and the IMU (a, d, g, eta).
 CAMERA_COMPONENTS = np.arange(0, 3)
 IMU_COMPONENTS = np.arange(3, 13)
+# where z's IMU components sit among the IMU's rows alone (imu_observation)
+_IA, _ID, _IG = (slice(z.start - 3, z.stop - 3) for z in (Z_A, Z_D, Z_G))
+_IETA = Z_ETA - 3
 
 
 def _diag(*blocks: tuple[float, int]) -> Array:
@@ -261,19 +264,53 @@ def observe(x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None
     ``wind_enu_mps`` (3, world, m/s; None: still air): the accelerometer reads the drag of the
     airspeed v - wind.
     """
-    pz, vx, vy, vz = x[2:6].tolist()
-    if wind_enu_mps is not None:
-        vx, vy, vz = _airspeed(vx, vy, vz, wind_enu_mps)
-    Rt = rotation(x[R]).T
-    k_v, inv_m = params.k_v, 1.0 / params.mass_kg
     z = np.empty(N_OBS)
     z[CAMERA_COMPONENTS] = _camera(x, params)[0]
-    z[Z_A] = Rt @ np.array([-k_v * vx * inv_m, -k_v * vy * inv_m, -k_v * vz * inv_m])
-    z[5] += float(x[PHI]) * inv_m
-    z[Z_D] = Rt @ np.asarray(params.k_d_gauss, dtype=float)
-    z[Z_G] = x[W]
-    z[Z_ETA] = pz
+    z[IMU_COMPONENTS] = _imu_values(x, params, rotation(x[R]).T, _airspeed_of(x, wind_enu_mps))
     return z
+
+
+def _airspeed_of(x: Array, wind_enu_mps: Array | None) -> Array:
+    """v - wind (world, m/s): the velocity the drag acts on (v itself in still air)."""
+    return x[V] if wind_enu_mps is None else x[V] - np.asarray(wind_enu_mps, dtype=float)
+
+
+def _imu_values(x: Array, params: QuadrotorParams, Rt: Array, airspeed: Array) -> Array:
+    """The IMU's rows of h (10,): a = exp([r])^T (-k_v / m airspeed) + phi / m e3, d = exp([r])^T
+    k_d, g = w, eta = p_z (Rt = exp([r])^T)."""
+    inv_m = 1.0 / params.mass_kg
+    h = np.empty(len(IMU_COMPONENTS))
+    h[_IA] = Rt @ ((-params.k_v * airspeed) * inv_m)
+    h[_IA.stop - 1] += float(x[PHI]) * inv_m
+    h[_ID] = Rt @ np.asarray(params.k_d_gauss, dtype=float)
+    h[_IG] = x[W]
+    h[_IETA] = x[2]
+    return h
+
+
+def _imu_rows(x: Array, params: QuadrotorParams, Rt: Array, airspeed: Array) -> Array:
+    """The IMU's rows of H = dh/dx (10 x 13) (Eq. 29; Rt = exp([r])^T)."""
+    m = params.mass_kg
+    Jl = right_jacobian(-x[R])  # d(exp([r])^T y)/dr = exp([r])^T [y] J_r(-r)
+    H = np.zeros((len(IMU_COMPONENTS), N_STATE))
+    H[_IA, V] = (-params.k_v / m) * Rt
+    H[_IA, R] = (-params.k_v / m) * (Rt @ skew(airspeed) @ Jl)
+    H[_IA.stop - 1, PHI] = 1.0 / m
+    H[_ID, R] = Rt @ skew(params.k_d_gauss) @ Jl
+    H[_IG, W] = _I3
+    H[_IETA, 2] = 1.0
+    return H
+
+
+def imu_observation(
+    x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None
+) -> tuple[Array, Array]:
+    """h and H (10 x 13) of the IMU's components alone (accelerometer, magnetometer, gyro,
+    altimeter), one rotation for both: what an estimator's IMU update needs, none of the
+    camera's work (the same numbers as the IMU rows of :func:`observe` and
+    :func:`observation_jacobian`)."""
+    Rt, airspeed = rotation(x[R]).T, _airspeed_of(x, wind_enu_mps)
+    return _imu_values(x, params, Rt, airspeed), _imu_rows(x, params, Rt, airspeed)
 
 
 def _camera(x: Array, params: QuadrotorParams) -> tuple[Array, Array]:
@@ -307,19 +344,9 @@ def camera_observation(x: Array, params: QuadrotorParams) -> tuple[Array, Array]
 def observation_jacobian(x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None) -> Array:
     """H = dh/dx (13x13) at x (Section IV-C, Eq. 29); with ``wind_enu_mps`` (see :func:`observe`),
     the accelerometer's attitude derivative is that of the airspeed's drag."""
-    r = x[R]
-    m = params.mass_kg
-    Rt = rotation(r).T
-    Jl = right_jacobian(-r)  # d(exp([r])^T y)/dr = exp([r])^T [y] J_r(-r)
     H = np.zeros((N_OBS, N_STATE))
     H[CAMERA_COMPONENTS, :3] = _camera(x, params)[1]
-    H[Z_A, V] = (-params.k_v / m) * Rt
-    airspeed = x[V] if wind_enu_mps is None else x[V] - np.asarray(wind_enu_mps, dtype=float)
-    H[Z_A, R] = (-params.k_v / m) * (Rt @ skew(airspeed) @ Jl)
-    H[5, PHI] = 1.0 / m
-    H[Z_D, R] = Rt @ skew(params.k_d_gauss) @ Jl
-    H[9, 9] = H[10, 10] = H[11, 11] = 1.0
-    H[Z_ETA, 2] = 1.0
+    H[IMU_COMPONENTS] = _imu_rows(x, params, rotation(x[R]).T, _airspeed_of(x, wind_enu_mps))
     return H
 
 

@@ -98,6 +98,17 @@ def observation_jacobian(x: Array, params: quad.QuadrotorParams) -> Array:
     return np.hstack([quad.observation_jacobian(x_q, params, w), H_w])
 
 
+def imu_observation(x: Array, params: quad.QuadrotorParams) -> tuple[Array, Array]:
+    """h (10,) and H (10 x 16, or 10 x 13 for a 13-D state) of the IMU's components alone
+    (:func:`companion.models.quadrotor.imu_observation`, with the wind's columns)."""
+    x_q, w = split(x)
+    h, H = quad.imu_observation(x_q, params, w)
+    if w is None:
+        return h, H
+    _, H_w = quad.wind_jacobians(x_q, params)
+    return h, np.hstack([H, H_w[quad.IMU_COMPONENTS]])
+
+
 def motion_noise(params: quad.QuadrotorParams, noise_scale: float, wind: WindModel | None) -> Array:
     """M: the quadrotor's motion noise at ``noise_scale`` and, with a wind state, the wind's n_w."""
     if wind is None:

@@ -21,11 +21,14 @@ identical inputs, and the chosen targets are compared. The planar L-Corridor has
 relinearization or MAVLink link: its estimator phase is the discrete Kalman step of
 :mod:`companion.tools.planar.flight` and the others are 0.
 
-Every scenario's numbers are also given in **calibration units** (``unit_ms``, ``*_units_*``): the
-run first times a fixed workload, one 13-state Kalman predict and update in numpy
-(:func:`calibration_unit_ms`, the 10th percentile of many repeats: the machine's speed, not its
-momentary load), and divides by it, so figures from machines of different speed compare (the same
-3-Window cycle took 1.2 ms on one machine and 5 ms on another, about the same number of units).
+Every scenario's numbers are also given in **calibration units** (``unit_ms``, ``*_units_*``):
+just before each timed cycle the run times a fixed workload, one 13-state Kalman predict and update
+in numpy (:class:`Calibration`, the fastest of a few in a row: the machine's speed at that moment),
+and divides that cycle's phases by it, so figures from machines of different speed compare (the
+same 3-Window cycle took 1.2 ms on one machine and 5 ms on another). Per cycle, because a shared
+virtual machine's speed changes within milliseconds: on one 2-core EPYC the workload took 0.029 or
+0.047-0.065 ms in turns lasting 5-100 ms, so a unit timed once before the run was off by up to 2x.
+``unit_ms`` is the median of the cycles' units.
 
 ``lqgo bench --scaling`` times selection against the number of random boxes and of path
 segments and plots it (``bench-scaling-*.png``, in ``runs/bench`` unless told). Timings are wall
@@ -55,7 +58,7 @@ PHASES: tuple[str, ...] = ("ekf", "relinearize", "predict", "select", "control",
 BRUTEFORCE_CYCLES = 25  # cycles per scenario on which bruteforce is timed (it is ~30x slower)
 MAX_FLIGHT_S = 40.0  # simulated; the recorded flight ends at the goal
 REPEAT = 5  # replays of each flight, and timed selections per scaling point, unless told
-CALIBRATION_REPEATS = 3000  # timed calibration workloads: its 10th percentile is the unit
+LOCAL_UNIT_REPEATS = 4  # calibration workloads before each timed cycle: the fastest is its unit
 FIGURES_DIR = Path("runs/bench")  # where the scaling plots go unless told
 
 
@@ -142,6 +145,7 @@ class Timings:
     further_or_same: int = 0
     compared: int = 0
     cache_misses: list[int] = field(default_factory=list)
+    unit_ms: list[float] = field(default_factory=list)  # the local calibration unit of each cycle
 
 
 def _encoder():
@@ -176,7 +180,7 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -
     encode = _encoder()
     out = Timings()
     brute_at = _bruteforce_cycles(len(rec.cycles))
-    clock = time.perf_counter
+    clock, calibration = time.perf_counter, Calibration()
     ekf_config = EkfConfig(wind=controller_config.lqg.wind)
     noise_scale = noise_scale_for(rec.noise_scale)
     c0 = rec.cycles[0]
@@ -186,6 +190,7 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -
         ekf = EKF(c0.x_before, c0.P_before, c0.time_before_s, params, noise_scale, ekf_config)
         for i, c in enumerate(rec.cycles):
             ekf.x, ekf.P, ekf.time_s = c.x_before.copy(), c.P_before.copy(), c.time_before_s
+            out.unit_ms.append(calibration.local_unit_ms())
             t0 = clock()
             for sample in c.measurements:
                 ekf.process(*sample, c.u)
@@ -230,7 +235,7 @@ def replay_planar(rec: RecordedFlight, repeat: int) -> Timings:
     scn, config = l_corridor(), PlanarFlightConfig()
     out = Timings()
     brute_at = _bruteforce_cycles(len(rec.cycles))
-    clock = time.perf_counter
+    clock, calibration = time.perf_counter, Calibration()
     for r in range(repeat):
         model = planar_model()  # a fresh model: its prediction is computed on the first cycle
         union = ObstacleUnion.of(scn.obstacles, dim=2)
@@ -240,6 +245,7 @@ def replay_planar(rec: RecordedFlight, repeat: int) -> Timings:
         P = model.kalman[1].copy()
         u = np.zeros(2)
         for i, c in enumerate(rec.cycles):
+            out.unit_ms.append(calibration.local_unit_ms())
             t0 = clock()
             x_pred = Ad @ c.x_hat + Bd @ u  # the discrete Kalman step of companion.tools.planar.flight
             P_pred = Ad @ P @ Ad.T + Qd
@@ -306,28 +312,35 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
-def calibration_unit_ms(repeats: int = CALIBRATION_REPEATS) -> float:
-    """The calibration unit (ms): one Kalman predict and update of a 13-state model with 13
+class Calibration:
+    """The calibration workload: one Kalman predict and update of a 13-state model with 13
     observations in numpy (P <- F P F^T + Q; S = H P H^T + R; K = P H^T S^-1; x <- x + K (z - H x);
-    P <- (I - K H) P, Eqs. 16-18 in discrete form), fixed seeded matrices, the 10th percentile of
-    ``repeats`` timings: a machine's speed for this code's kind of work, little moved by load. At
-    13 x 13, BLAS runs single-threaded whatever its setting."""
-    rng = np.random.default_rng(0)
-    n = 13
-    F = np.eye(n) + 0.01 * rng.standard_normal((n, n))
-    H = rng.standard_normal((n, n))
-    Q, R, eye = 1e-4 * np.eye(n), 1e-2 * np.eye(n), np.eye(n)
-    x0, P0, z = rng.standard_normal(n), np.eye(n), rng.standard_normal(n)
-    clock, times = time.perf_counter, np.empty(repeats)
-    for k in range(repeats):
-        t0 = clock()
-        x, P = F @ x0, F @ P0 @ F.T + Q
-        S = H @ P @ H.T + R
+    P <- (I - K H) P, Eqs. 16-18 in discrete form) on fixed seeded matrices. At 13 x 13, BLAS runs
+    single-threaded whatever its setting."""
+
+    def __init__(self) -> None:
+        rng = np.random.default_rng(0)
+        n = 13
+        self.F = np.eye(n) + 0.01 * rng.standard_normal((n, n))
+        self.H = rng.standard_normal((n, n))
+        self.Q, self.R, self.eye = 1e-4 * np.eye(n), 1e-2 * np.eye(n), np.eye(n)
+        self.x0, self.P0, self.z = rng.standard_normal(n), np.eye(n), rng.standard_normal(n)
+
+    def once_ms(self) -> float:
+        """One timed workload (ms)."""
+        F, H = self.F, self.H
+        t0 = time.perf_counter()
+        x, P = F @ self.x0, F @ self.P0 @ F.T + self.Q
+        S = H @ P @ H.T + self.R
         K = np.linalg.solve(S, H @ P).T  # P H^T S^-1 (S and P symmetric)
-        x = x + K @ (z - H @ x)
-        P = (eye - K @ H) @ P
-        times[k] = clock() - t0
-    return float(1e3 * np.percentile(times, 10))
+        x = x + K @ (self.z - H @ x)
+        P = (self.eye - K @ H) @ P
+        return 1e3 * (time.perf_counter() - t0)
+
+    def local_unit_ms(self) -> float:
+        """The machine's speed now: the fastest of ``LOCAL_UNIT_REPEATS`` workloads in a row (well
+        under a millisecond), taken just before each timed cycle."""
+        return min(self.once_ms() for _ in range(LOCAL_UNIT_REPEATS))
 
 
 def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dict[str, Any]:
@@ -337,7 +350,6 @@ def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dic
     from companion.control.controller import ControllerConfig
 
     config = controller_config or ControllerConfig()
-    unit_ms = calibration_unit_ms()
     rec = record(name, config)
     planar = name == "l-corridor"
     t = replay_planar(rec, repeat) if planar else replay_quadrotor(rec, repeat, config)
@@ -350,11 +362,12 @@ def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dic
         "paper_ms": PAPER_TABLE_I_MS[name],
         "estimate_wind": not planar and config.lqg.wind is not None,
     }
-    result["unit_ms"] = round(unit_ms, 5)
+    unit_ms = np.asarray(t.unit_ms)
+    result["unit_ms"] = round(float(np.median(unit_ms)), 5)
     for phase in PHASES:
-        for stat, value in _stats(t.ms[phase]).items():
-            result[f"{phase}_ms_{stat}"] = value
-            result[f"{phase}_units_{stat}"] = round(value / unit_ms, 1)
+        result.update({f"{phase}_ms_{stat}": value for stat, value in _stats(t.ms[phase]).items()})
+        units = _stats(list(np.asarray(t.ms[phase]) / unit_ms))
+        result.update({f"{phase}_units_{stat}": round(value, 1) for stat, value in units.items()})
     cont, brute = float(np.median(t.continuous_ms)), float(np.median(t.bruteforce_ms))
     result.update(
         {
