@@ -61,6 +61,7 @@ from companion.link import (
 )
 from companion.models import quadrotor as quad
 from companion.models.wind import WIND
+from companion.scheduling import enter_realtime
 from mission.schema import Mission, MissionError
 from mission.world import World, world_problems
 from mission.zenoh_config import ZenohSettings
@@ -75,7 +76,7 @@ _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconf
 
 # events logged as warnings (the rest at INFO): what an operator must see in the log
 _WARNING_EVENTS = frozenset(
-    {"failsafe", "command_failed", "mission_queued", "vehicle_text", "vehicle_reboot"}
+    {"failsafe", "command_failed", "mission_queued", "vehicle_text", "vehicle_reboot", "realtime_refused"}
 )
 
 
@@ -132,6 +133,8 @@ class CompanionConfig:
     # mission's world becomes the known one, and every later mission must keep that.
     world: World | None = None
     world_from_mission: bool = False
+    # SCHED_FIFO priority (1-99) for the whole daemon (companion.scheduling); None: the default policy
+    realtime_priority: int | None = None
 
 
 @dataclass
@@ -228,6 +231,9 @@ class Companion:
                 "trust each mission's own (demos only)"
             )
         self.config = config
+        # before any thread starts (Zenoh's, the link's, the prewarm worker): they inherit it
+        priority = config.realtime_priority
+        self.scheduling = "normal" if priority is None else enter_realtime(priority)
         self._known_world = config.world  # what every mission must keep (CompanionConfig.world)
         self.params = params or quad.QuadrotorParams()
         self.link = VehicleLink(config.link)
@@ -380,6 +386,8 @@ class Companion:
             config=EkfConfig(wind=self.config.controller.lqg.wind),  # the controller's model's states
         )
         self._last_frame_ms, self._last_camera_s = cam.time_boot_ms, cam.time_s
+        if self.config.realtime_priority is not None and not self.scheduling.startswith("SCHED_FIFO"):
+            self._event("realtime_refused", scheduling=self.scheduling)
         try:
             while not stop.is_set():
                 try:
@@ -865,6 +873,7 @@ class Companion:
             "ekf": asdict(ekf.counters) if ekf else None,
             "link": asdict(self.link.counters),
             "model_cache": self._controller.cache_stats() if self._controller else None,
+            "scheduling": self.scheduling,
         }
 
     def close(self) -> None:

@@ -3,6 +3,7 @@ real Zenoh sessions, missions uploaded as a user would. The simulator runs in lo
 in the one real-time flight."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -64,9 +65,19 @@ def test_smaze_at_every_noise_level(tmp_path, noise):
 
 
 def test_3window_in_real_time(tmp_path):
-    summary = fly_end_to_end("3-window", HarnessConfig(out_dir=tmp_path, lockstep=False, quiet=True))
+    """In real time, as deployed: the companion asks for SCHED_FIFO (companion.scheduling); as
+    root it gets it, without the permission it says so and flies all the same."""
+    config = HarnessConfig(
+        out_dir=tmp_path, lockstep=False, quiet=True, companion_args=("--realtime-priority", "10")
+    )
+    summary = fly_end_to_end("3-window", config)
     _assert_safe_arrival(summary)
     assert summary["wall_time_s"] >= 0.9 * summary["sim_time_s"]  # it really ran at wall-clock pace
+    if os.geteuid() == 0:
+        assert summary["scheduling"] == "SCHED_FIFO 10"
+    else:
+        assert summary["scheduling"].startswith("normal (SCHED_FIFO refused")
+        assert "realtime_refused" in summary["events"]
 
 
 def test_rejected_mission_leaves_the_flying_one(tmp_path):

@@ -79,15 +79,56 @@ if __name__ == "__main__":
 
 
 def add_slow_core_argument(parser: argparse.ArgumentParser) -> None:
-    """``--slow-core N``: rehearse a companion-class CPU (companion.tools.rehearsal, docs/benchmarks.md)."""
+    """``--slow-core N`` and ``--slow-core-by load|quota``: rehearse a companion-class CPU
+    (companion.tools.rehearsal, docs/benchmarks.md)."""
     parser.add_argument(
         "--slow-core",
-        type=int,
+        type=_core_share,
         default=1,
         metavar="N",
-        help="rehearse a slow companion: share one core with N - 1 busy processes, about N times "
-        "slower (Linux; default 1: no rehearsal)",
+        help="rehearse a slow companion: 1/N of one core, about N times slower (Linux; default 1: "
+        "no rehearsal)",
     )
+    parser.add_argument(
+        "--slow-core-by",
+        choices=("load", "quota"),
+        default="load",
+        help="how --slow-core takes the core away: load (N - 1 busy processes share it: preempted "
+        "as on a loaded board) or quota (a CPU quota, 1/N of every millisecond: a slower CPU; needs "
+        "root) (default %(default)s)",
+    )
+
+
+def _core_share(text: str) -> int:
+    """An argparse type: --slow-core's N, a whole number of at least 1."""
+    try:
+        share = int(text)
+    except ValueError:
+        share = 0
+    if share < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: the share of one core is 1/N, N a whole number >= 1")
+    return share
+
+
+def add_realtime_priority_argument(parser: argparse.ArgumentParser, who: str) -> None:
+    """``--realtime-priority P``: SCHED_FIFO at priority P for ``who`` (companion.scheduling)."""
+    parser.add_argument(
+        "--realtime-priority",
+        type=realtime_priority,
+        metavar="P",
+        help=f"run {who} under SCHED_FIFO at priority P (1-99), ahead of other load on the board "
+        "(Linux, needs CAP_SYS_NICE; refused: it says so and runs normally; docs/benchmarks.md)",
+    )
+
+
+def realtime_priority(text: str) -> int:
+    """An argparse type: a SCHED_FIFO priority (1-99)."""
+    from companion.scheduling import check_priority
+
+    try:
+        return check_priority(int(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: a SCHED_FIFO priority is an integer 1 to 99") from exc
 
 
 def add_estimate_wind_argument(parser: argparse.ArgumentParser) -> None:

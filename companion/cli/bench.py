@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -18,19 +19,24 @@ from companion.tools.bench import FIGURES_DIR, REPEAT, SCENARIOS
 
 def run_bench(args: argparse.Namespace) -> int:
     from companion.tools.bench import bench_scenario, machine, plot_scaling, scaling
-    from companion.tools.rehearsal import SlowCore
+    from companion.tools.rehearsal import RehearsalError, SlowCore
 
     controller_config = controller_config_from(args)
     allowed = os.sched_getaffinity(0)
-    with SlowCore(args.slow_core) as slow:
-        if args.slow_core > 1:
-            slow.pin()
-        try:
-            results = [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
-        finally:
-            os.sched_setaffinity(0, allowed)
+    try:
+        with SlowCore(args.slow_core, args.slow_core_by) as slow:
+            if args.slow_core > 1:
+                slow.pin()
+            try:
+                results = [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
+            finally:
+                os.sched_setaffinity(0, allowed)
+    except RehearsalError as exc:
+        print(f"bench: {exc}", file=sys.stderr)
+        return 2
     for r in results:
         r["slow_core"] = args.slow_core
+        r["slow_core_by"] = args.slow_core_by
     if args.json:
         for r in results:
             print(json.dumps(r))

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from companion.argtypes import given
-from companion.cli import add_estimate_wind_argument, controller_config_from
+from companion.cli import add_estimate_wind_argument, add_realtime_priority_argument, controller_config_from
 from companion.control.controller import ControllerConfig
 from companion.link import LinkConfig
 from companion.lqg import CONSTRAINTS
@@ -75,7 +75,7 @@ def run_companion(args: argparse.Namespace) -> int:
         return EXIT_CANNOT_START
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    print(_banner(config, airframe), flush=True)
+    print(_banner(config, airframe, companion.scheduling), flush=True)
     try:
         summary = companion.run(stop)
     except LinkTimeout as exc:
@@ -117,11 +117,12 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
             connect_timeout_s=args.connect_timeout,
             camera_timeout_s=args.camera_timeout,
             camera_descend_s=args.camera_descend,
+            realtime_priority=args.realtime_priority,
         ),
     )
 
 
-def _banner(config: CompanionConfig, airframe: Airframe) -> str:
+def _banner(config: CompanionConfig, airframe: Airframe, scheduling: str) -> str:
     link = config.link
     return (
         f"companion: vehicle {config.vehicle_id} at {link.endpoint}, "
@@ -129,7 +130,7 @@ def _banner(config: CompanionConfig, airframe: Airframe) -> str:
         f"world {config.world.describe() if config.world else 'from the first mission'}; "
         f"wind {'estimated' if config.controller.lqg.wind is not None else 'not estimated'}; "
         f"Zenoh {config.zenoh.describe()}; missions on {mission_key(config.vehicle_id)}; "
-        f"MAVLink 2 signing {'on' if link.signing_key else 'off'}"
+        f"MAVLink 2 signing {'on' if link.signing_key else 'off'}; scheduling {scheduling}"
     )
 
 
@@ -210,6 +211,7 @@ def register(subparsers: Any) -> None:
         "--tlog", metavar="FILE", help="record both directions of MAVLink here (mavlogdump.py reads it)"
     )
     c.add_argument("--summary-json", metavar="FILE", help="write the run summary here on exit")
+    add_realtime_priority_argument(c, "the daemon")
     c.add_argument(
         "--log-level",
         choices=LOG_LEVELS,

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
-from companion.cli import add_slow_core_argument
+from companion.cli import add_realtime_priority_argument, add_slow_core_argument
 from companion.tools.soak import SoakConfig
 
 DEFAULTS = SoakConfig()
 
 
 def run_soak(args: argparse.Namespace) -> int:
+    from companion.tools.rehearsal import RehearsalError
     from companion.tools.soak import soak
 
     config = SoakConfig(
@@ -22,8 +24,14 @@ def run_soak(args: argparse.Namespace) -> int:
         seed=args.seed,
         sample_s=args.sample,
         slow_core=args.slow_core,
+        slow_core_by=args.slow_core_by,
+        realtime_priority=args.realtime_priority,
     )
-    report = soak(config)
+    try:
+        report = soak(config)
+    except RehearsalError as exc:
+        print(f"soak: {exc}", file=sys.stderr)
+        return 2
     s = report.summary()
     print(json.dumps(s, indent=2))
     print(f"soak: report {config.out_dir / 'soak.json'}, figure {config.out_dir / 'soak.png'}")
@@ -43,4 +51,5 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--sample", type=float, default=DEFAULTS.sample_s, help="sampling interval (s, default %(default)s)"
     )
     add_slow_core_argument(p)
+    add_realtime_priority_argument(p, "the companion")
     p.set_defaults(func=run_soak)

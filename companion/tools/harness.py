@@ -65,9 +65,11 @@ class HarnessConfig:
     physics: str = PhysicsConfig().backend
     airframe: str = DEFAULT_AIRFRAME
     wind: WindConfig = field(default_factory=WindConfig)
-    # > 1: rehearse a slow companion (companion.tools.rehearsal): its process shares one core with
-    # slow_core - 1 busy ones; the simulator and this process stay off that core
+    # > 1: rehearse a slow companion (companion.tools.rehearsal): its process gets 1/slow_core of one
+    # core, by slow_core_by ("load": busy competitors, "quota": a CPU quota); the simulator and this
+    # process stay off that core
     slow_core: int = 1
+    slow_core_by: str = "load"
 
 
 @dataclass
@@ -334,7 +336,7 @@ class FlightHarness:
         self.truth.start()
         self.companion = _start(comp_cmd, run_dir / "companion.log")
         self.companions = [self.companion]
-        self._slow = SlowCore(config.slow_core).start() if config.slow_core > 1 else None
+        self._slow = SlowCore(config.slow_core, config.slow_core_by).start() if config.slow_core > 1 else None
         if self._slow is not None:
             self._slow.pin(self.companion.pid)
             self._slow.keep_off(self.sim.pid)
@@ -481,6 +483,7 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "cycle_ms_p99": comp_s.get("cycle_ms_p99"),
         "cycle_ms_max": comp_s.get("cycle_ms_max"),
         "overruns": comp_s.get("overruns"),
+        "scheduling": comp_s.get("scheduling"),  # the companion's: SCHED_FIFO <priority> or normal
         "skipped_frames": comp_s.get("skipped_frames"),
         "failsafes": comp_s.get("failsafes"),
         "vehicle_failsafes": sim_s.get("failsafes"),

@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from companion.scheduling import realtime_args
+
 if TYPE_CHECKING:
     from companion.tools.harness import FlightHarness
 
@@ -44,7 +46,9 @@ class SoakConfig:
     seed: int = 0
     sample_s: float = 5.0  # wall-clock interval between samples
     mission_timeout_s: float = 120.0  # a leg not at its goal by then ends the soak
-    slow_core: int = 1  # > 1: the companion shares one core with this many - 1 busy processes
+    slow_core: int = 1  # > 1: the companion gets 1/slow_core of one core (companion.tools.rehearsal)
+    slow_core_by: str = "load"  # how: "load" (busy competitors) or "quota" (a CPU quota)
+    realtime_priority: int | None = None  # the companion's --realtime-priority (None: not asked)
 
 
 def rss_kib(pid: int) -> int | None:
@@ -245,6 +249,8 @@ def soak(config: SoakConfig = SoakConfig(), say: Callable[[str], None] = print) 
             out_dir=config.out_dir,
             quiet=True,
             slow_core=config.slow_core,
+            slow_core_by=config.slow_core_by,
+            companion_args=realtime_args(config.realtime_priority),
         ),
     )
     report, sampler = SoakReport(config), Sampler()

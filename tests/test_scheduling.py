@@ -1,0 +1,55 @@
+"""``--realtime-priority`` (companion.scheduling): SCHED_FIFO when permitted, a clear refusal when
+not, in child processes (the test runner keeps its own policy)."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from companion.scheduling import check_priority, realtime_args
+
+CHILD = """
+import os, sys
+from companion.scheduling import enter_realtime
+if sys.argv[1] == "nobody":
+    os.setuid(65534)  # no CAP_SYS_NICE, RLIMIT_RTPRIO 0
+print(enter_realtime(int(sys.argv[2])))
+print(os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority)
+"""
+
+
+def _child(who: str, priority: int) -> list[str]:
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, who, str(priority)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=60,
+    )
+    return out.stdout.splitlines()
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs CAP_SYS_NICE: root here")
+def test_the_process_runs_under_sched_fifo_at_the_priority_asked():
+    assert _child("self", 20) == ["SCHED_FIFO 20", "True 20"]
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="dropping to nobody needs root")
+def test_without_the_permission_it_says_so_and_stays_normal():
+    said, policy = _child("nobody", 20)
+    assert said.startswith("normal (SCHED_FIFO refused: needs CAP_SYS_NICE")
+    assert policy == "False 0"
+
+
+@pytest.mark.parametrize("priority", [0, 100, -5])
+def test_a_priority_outside_1_to_99_is_refused(priority):
+    with pytest.raises(ValueError, match="1 to 99"):
+        check_priority(priority)
+    with pytest.raises(ValueError, match="1 to 99"):
+        realtime_args(priority)
+
+
+def test_the_companion_options_for_a_priority():
+    assert realtime_args(None) == ()
+    assert realtime_args(50) == ("--realtime-priority", "50")
