@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 
 from companion.control.controller import ControllerConfig, ControlStep, LqgObstacleController, describe_fault
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
+from companion.control.prewarm import PrewarmWorker
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.link import (
     ARM_COMMAND,
@@ -145,6 +146,9 @@ class CycleStats:
 
     overruns: int = 0  # cycles longer than one frame (their setpoint was not sent)
     skipped_frames: int = 0  # camera frames superseded by a newer one before they were acted on
+    # frames overtaken by the next one within a cycle shorter than a frame: the vehicle's stream came
+    # bunched, not the companion late (their setpoint was not sent either)
+    bunched_frames: int = 0
     count: int = 0
     last_ms: float | None = None
     max_ms: float = float("nan")
@@ -231,7 +235,9 @@ class Companion:
                 "trust each mission's own (demos only)"
             )
         self.config = config
-        # before any thread starts (Zenoh's, the link's, the prewarm worker): they inherit it
+        self._prewarm = PrewarmWorker()  # a process of its own, started before the policy changes
+        self._prewarm.spawn()
+        # before any other thread starts (Zenoh's, the link's): they inherit it
         priority = config.realtime_priority
         self.scheduling = "normal" if priority is None else enter_realtime(priority)
         self._known_world = config.world  # what every mission must keep (CompanionConfig.world)
@@ -275,8 +281,8 @@ class Companion:
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
         self._command: str | None = None  # the command under way: "OFFBOARD", "arm" or "disarm"
         self._frame_owed = False  # armed while the current frame was held back (_cycle): answer it
-        self._prewarm_stop = threading.Event()  # set: the running prewarm worker stops
         self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
+        self._received_wall = 0.0  # when the items the loop is working on were received (wall s)
         self._link_lost_at: float | None = None  # set while the vehicle is silent (link_lost)
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
@@ -336,22 +342,15 @@ class Companion:
             self.phase = Phase.FLYING
 
     def _start_prewarm(self, controller: LqgObstacleController) -> None:
-        """Build the models along the new mission's path in a background worker (the previous
-        mission's worker stopped), ahead of the vehicle: no cache miss in flight (docs/benchmarks.md)."""
-        self._prewarm_stop.set()
-        self._prewarm_stop = stop = threading.Event()
+        """Build the models along the new mission's path in the prewarm process (the previous
+        mission's cells dropped), ahead of the vehicle: no cache miss in flight (docs/benchmarks.md)."""
         yaw_rad = quad.yaw_of(self.ekf.x[quad.R]) if self.ekf is not None else 0.0
-        threading.Thread(
-            target=self._prewarm, args=(controller, yaw_rad, stop), name="prewarm", daemon=True
-        ).start()
-
-    def _prewarm(self, controller: LqgObstacleController, yaw_rad: float, stop: threading.Event) -> None:
         try:
-            built = controller.prewarm(yaw_rad, stop)
+            queued = self._prewarm.start(controller, yaw_rad)
         except Exception as exc:  # only a lost head start: the cycle builds what it needs
-            _log.warning("companion: prewarm stopped: %s", describe_fault(exc))
+            _log.warning("companion: prewarm not started: %s", describe_fault(exc))
             return
-        _log.info("companion: prewarmed %d models along %s", built, controller.mission.name or "the path")
+        _log.info("companion: prewarming %d models along %s", queued, controller.mission.name or "the path")
 
     def _start_blocked(self, mission: Mission) -> str | None:
         """Why ``mission`` cannot start now, or None if it can."""
@@ -407,6 +406,7 @@ class Companion:
         newest: CameraMeasurement | None = None
         timeout_s = 0.0 if self._backlog else self._poll_timeout_s()
         items, self._backlog = self._backlog + self.link.poll(timeout_s), []
+        self._received_wall = time.monotonic()
         self._watch_link(bool(items), time.monotonic())
         ekf_start = time.perf_counter()
         for item in items:
@@ -554,7 +554,11 @@ class Companion:
         if any(isinstance(item, CameraMeasurement) for item in self._backlog):
             if dead_reckoning:
                 return  # the camera came after all: answer its frame instead
-            self.stats.overruns += 1  # a newer frame is already here: this setpoint is stale, drop it
+            # a newer frame is already here: this setpoint is stale, drop it; the companion's fault only
+            # if it took longer than a frame since this one was received
+            late = time.monotonic() - self._received_wall > CAMERA_PERIOD_S
+            self.stats.overruns += late
+            self.stats.bunched_frames += not late
             return
         if u is None:
             return  # not even a hold could be computed: send nothing (see _input)
@@ -827,6 +831,7 @@ class Companion:
             "cycle_ms_p99": self.stats.percentile(99),
             "overruns": self.stats.overruns,
             "skipped_frames": self.stats.skipped_frames,
+            "bunched_frames": self.stats.bunched_frames,
             "failsafes": self.log.failsafes,
             "controller_faults": self.faults.count,
             "ekf_resets": self.ekf.counters.resets,
@@ -863,6 +868,7 @@ class Companion:
             "ekf_ms_median": s.percentile(50, of_ekf=True),
             "overruns": s.overruns,
             "skipped_frames": s.skipped_frames,
+            "bunched_frames": s.bunched_frames,
             "failsafes": self.log.failsafes,
             "controller_faults": self.faults.count,
             "controller_fault_episodes": self.faults.episodes,
@@ -877,6 +883,6 @@ class Companion:
         }
 
     def close(self) -> None:
-        self._prewarm_stop.set()
+        self._prewarm.close()
         self.link.close()
         self.session.close()

@@ -43,3 +43,49 @@ def test_a_prewarm_stops_when_told():
     stop = threading.Event()
     stop.set()
     assert controller.prewarm(stop=stop) == 0 and controller.lqg.prewarmed == 0
+
+
+def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted():
+    """The daemon's prewarm (companion.control.prewarm): a low-priority process of its own builds
+    every cell along the path, and each one adopted is the model the loop would have built."""
+    import concurrent.futures
+    import os
+
+    from companion.control.prewarm import PREWARM_NICE, PrewarmWorker
+
+    controller, worker = LqgObstacleController(MISSION, PARAMS), PrewarmWorker()
+    try:
+        queued = worker.start(controller, 0.0)
+        assert queued == len(controller.cells_along_path(0.0)) - 1  # the start's is built already
+        concurrent.futures.wait(worker._futures, timeout=120)
+        (pid,) = worker._pool._processes
+        assert os.getpriority(os.PRIO_PROCESS, pid) == PREWARM_NICE
+        assert os.sched_getscheduler(pid) == os.SCHED_OTHER
+    finally:
+        worker.close()
+    assert controller.lqg.prewarmed == queued
+    misses = controller.lqg.misses  # the start's, built with the controller
+    local = LqgObstacleController(MISSION, PARAMS)
+    x = air.hover_state(local.path_point(0.6 * local.path_length_m), 0.0, PARAMS, local.lqg.config.wind)
+    (adopted, _), (built, _) = controller.lqg.model_for(x), local.lqg.model_for(x)
+    assert controller.lqg.misses == misses and local.lqg.misses == 2  # the adopted one was there
+    for a, b in zip(adopted.kalman + adopted.lqr, built.kalman + built.lqr):
+        np.testing.assert_array_equal(a, b)
+    pa, pb = (m.prediction(local.prediction_times) for m in (adopted, built))
+    np.testing.assert_array_equal(pa.CF, pb.CF)
+    np.testing.assert_array_equal(pa.CW, pb.CW)
+
+
+def test_a_new_mission_drops_the_cells_not_built_yet():
+    from companion.control.prewarm import PrewarmWorker
+
+    worker = PrewarmWorker()
+    try:
+        first, second = LqgObstacleController(MISSION, PARAMS), LqgObstacleController(MISSION, PARAMS)
+        worker.start(first, 0.0)
+        pending = list(worker._futures)
+        worker.start(second, 0.0)
+        assert all(f.cancelled() or f.running() or f.done() for f in pending)
+        assert sum(f.cancelled() for f in pending) >= len(pending) - 2  # at most the task under way ran on
+    finally:
+        worker.close()

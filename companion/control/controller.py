@@ -189,6 +189,11 @@ class LqgObstacleController:
                 keys.setdefault((yaw_bin, *(c + o for c, o in zip(cell, offset))), None)
         return list(keys)
 
+    @property
+    def prediction_times(self) -> Array:
+        """The closed-loop prediction's grid (s): 0 < t <= ``horizon_s`` every ``prediction_dt_s``."""
+        return self._times
+
     def prewarm(self, yaw_rad: float = 0.0, stop: threading.Event | None = None) -> int:
         """Build the models (and their predictions) of :meth:`cells_along_path` ahead of need, until
         ``stop`` is set: then a flight along the path meets no cache miss. The cells built."""

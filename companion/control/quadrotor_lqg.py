@@ -47,6 +47,17 @@ Key = tuple[int, int, int, int]  # (heading bin, cell x, cell y, cell z)
 PREWARM_HEADROOM = 64  # cache entries prewarm leaves free (a 0.5 m cell's model is ~85 KB)
 
 
+@dataclass(frozen=True)
+class LqgSetup:
+    """A :class:`QuadrotorLqg`'s inputs, and the Kalman solution its cells are refined from: all a
+    worker process needs to build the same cells (picklable)."""
+
+    params: quad.QuadrotorParams
+    noise_scale: float
+    config: "QuadrotorLqgConfig"
+    reference_kalman: tuple[Array, Array] | None
+
+
 class LinearizationError(ValueError):
     """No linearized model for a cell: its LQR or Kalman gains have no stabilizing solution."""
 
@@ -127,21 +138,15 @@ class QuadrotorLqg:
     def prewarm(self, keys: Iterable[Key], times: Array, stop: threading.Event | None = None) -> int:
         """Build the models of ``keys`` not cached yet, with their closed-loop predictions over
         ``times`` (Eq. 22-24), until ``stop`` is set; a cell that fails is remembered, as a miss's
-        would be. At most the cache's size less ``PREWARM_HEADROOM`` (room for the cells a flight
-        still meets). The number built."""
+        would be. At most :attr:`prewarm_limit` cells. The number built."""
         built = 0
         for key in keys:
-            if (stop is not None and stop.is_set()) or built >= self.config.cache_size - PREWARM_HEADROOM:
+            if (stop is not None and stop.is_set()) or built >= self.prewarm_limit:
                 break
-            with self._lock:
-                known = key in self._cache or key in self._failed
-            if known:
+            if self.known(key):
                 continue
-            x_bar = air.hover_state(
-                np.zeros(3), key[0] * self.config.yaw_step_rad, self.params, self.config.wind
-            )
             try:
-                self._built(key, x_bar).prediction(times)
+                self.build_cell(key, times)
             except LinearizationError:
                 continue
             built += 1
@@ -149,6 +154,47 @@ class QuadrotorLqg:
         with self._lock:
             self.prewarmed += built
         return built
+
+    @property
+    def prewarm_limit(self) -> int:
+        """The most cells a prewarm builds: the cache's size less ``PREWARM_HEADROOM`` (room for the
+        cells a flight still meets)."""
+        return self.config.cache_size - PREWARM_HEADROOM
+
+    def known(self, key: Key) -> bool:
+        """Whether the cell ``key`` is cached, or known to fail."""
+        with self._lock:
+            return key in self._cache or key in self._failed
+
+    def build_cell(self, key: Key, times: Array) -> LinearGaussianModel:
+        """The model of the cell ``key`` with its closed-loop prediction over ``times``, built now and
+        remembered (or its failure: LinearizationError)."""
+        x_bar = air.hover_state(np.zeros(3), key[0] * self.config.yaw_step_rad, self.params, self.config.wind)
+        model = self._built(key, x_bar)
+        model.prediction(times)
+        return model
+
+    def worker_setup(self) -> "LqgSetup":
+        """What another process needs to build this object's cells bit for bit (:meth:`from_setup`)."""
+        return LqgSetup(self.params, self.noise_scale, self.config, self._reference_kalman)
+
+    @classmethod
+    def from_setup(cls, setup: "LqgSetup") -> "QuadrotorLqg":
+        lqg = cls(setup.params, setup.noise_scale, setup.config)
+        lqg._reference_kalman = setup.reference_kalman
+        return lqg
+
+    def adopt(self, key: Key, model: LinearGaussianModel | None, failure: str | None = None) -> None:
+        """Take the cell ``key`` built elsewhere (``model``; None: it failed, for ``failure``),
+        unless it is known already; a model adopted counts as prewarmed."""
+        with self._lock:
+            if key in self._cache or key in self._failed:
+                return
+            if model is None:
+                _remember(self._failed, key, failure or f"no model for cell {key}", self.config.cache_size)
+                return
+            _remember(self._cache, key, model, self.config.cache_size)
+            self.prewarmed += 1
 
     def _built(self, key: Key, x_bar: Array) -> LinearGaussianModel:
         """Build the cell ``key`` (outside the lock) and remember it, or its failure."""

@@ -485,6 +485,7 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "overruns": comp_s.get("overruns"),
         "scheduling": comp_s.get("scheduling"),  # the companion's: SCHED_FIFO <priority> or normal
         "skipped_frames": comp_s.get("skipped_frames"),
+        "bunched_frames": comp_s.get("bunched_frames"),
         "failsafes": comp_s.get("failsafes"),
         "vehicle_failsafes": sim_s.get("failsafes"),
         "sim_time_s": sim_s.get("sim_time_s"),

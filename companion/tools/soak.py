@@ -122,6 +122,7 @@ class SoakReport:
             ),
             "overruns": last.get("overruns"),
             "skipped_frames": last.get("skipped_frames"),
+            "bunched_frames": last.get("bunched_frames"),
             "companion_failsafes": last.get("failsafes"),
         }
 
@@ -184,6 +185,7 @@ class _SoakRun:
                 "cycle_samples": len(cycles),
                 "overruns": state.get("overruns"),
                 "skipped_frames": state.get("skipped_frames"),
+                "bunched_frames": state.get("bunched_frames"),
                 "failsafes": state.get("failsafes"),
                 "phase": state.get("phase"),
                 "collisions": h.truth.collisions,
@@ -299,6 +301,7 @@ def _add_final_summaries(report: SoakReport, run_dir: Path) -> None:
                 "cycle_ms_max",
                 "overruns",
                 "skipped_frames",
+                "bunched_frames",
                 "failsafes",
                 "missions_accepted",
             )

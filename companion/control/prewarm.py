@@ -1,0 +1,123 @@
+"""Prewarm in a process of its own: the models along a mission's path, built ahead of the vehicle.
+
+A cell's model (A, B, H, the Kalman refinement and the closed-loop prediction of Eq. 22-24) costs
+milliseconds of numpy, and the control cycle must not wait for one (docs/benchmarks.md). Built in
+a thread of the daemon, it shared the interpreter's lock with the 30 Hz loop: on a slow or loaded
+core, each time the cycle gave the lock up (every BLAS call does) it could wait a whole switch
+interval to get it back, and under SCHED_FIFO a busy worker thread of the same priority kept the
+loop off its core altogether (the vehicle's offboard-loss failsafe fired in a rehearsal).
+Here the worker is a separate process at a lower priority (normal policy, ``PREWARM_NICE``): it
+has its own interpreter, and the kernel runs it only when the loop leaves the core free. It gets
+the controller's :class:`~companion.control.quadrotor_lqg.LqgSetup` (the inputs and the reference
+Kalman solution), so it builds each cell bit for bit as the loop would; the cells come back in
+path order, ``PREWARM_CHUNK`` at a time, and are adopted into the controller's cache on the
+executor's result thread (a cell the loop built first meanwhile is kept). The daemon starts the
+process and that thread (:meth:`PrewarmWorker.spawn`) before it switches to SCHED_FIFO, so both
+keep the normal policy.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import uuid
+from concurrent.futures import Future, ProcessPoolExecutor
+from functools import partial
+
+import numpy as np
+
+from companion.control.controller import LqgObstacleController
+from companion.control.quadrotor_lqg import Key, LinearizationError, LqgSetup, QuadrotorLqg
+from companion.lqg import LinearGaussianModel
+
+PREWARM_CHUNK = 4  # cells per task: the first arrive within milliseconds, in the order they are met
+PREWARM_NICE = 10  # the worker's niceness: the control loop (and, SCHED_FIFO or not, its frames) first
+
+_log = logging.getLogger(__name__)
+Built = tuple[Key, LinearGaussianModel | None, str | None]  # (cell, its model or None, why it failed)
+
+_WORKER_LQG: dict[str, QuadrotorLqg] = {}  # in the worker: the newest mission's, by token
+
+
+def _lower_priority() -> None:
+    """The worker's initializer: the normal policy (a SCHED_FIFO daemon's children inherit its)
+    and ``PREWARM_NICE``."""
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    os.nice(PREWARM_NICE)
+
+
+def _build_cells(token: str, setup: LqgSetup, keys: list[Key], times: np.ndarray) -> list[Built]:
+    """In the worker: the models of ``keys`` (with their predictions over ``times``)."""
+    lqg = _WORKER_LQG.get(token)
+    if lqg is None:
+        _WORKER_LQG.clear()
+        lqg = _WORKER_LQG[token] = QuadrotorLqg.from_setup(setup)
+    built: list[Built] = []
+    for key in keys:
+        try:
+            built.append((key, lqg.build_cell(key, times), None))
+        except LinearizationError as exc:
+            built.append((key, None, str(exc)))
+    return built
+
+
+class PrewarmWorker:
+    """One low-priority process that builds the flying mission's cells (started by :meth:`spawn`,
+    or on first use)."""
+
+    def __init__(self) -> None:
+        self._pool: ProcessPoolExecutor | None = None
+        self._futures: list[Future] = []
+
+    def spawn(self) -> None:
+        """Start the worker process (and the executor's result thread) now: a daemon calls this
+        before it switches to SCHED_FIFO, so neither inherits the policy (a child's start-up, its
+        imports, would otherwise run at the loop's priority, ahead of the loop on a shared core)."""
+        if self._pool is None:
+            context = multiprocessing.get_context("spawn")  # no copy of the daemon's threads or sockets
+            self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=_lower_priority)
+            self._pool.submit(os.getpid)  # starts the process; its result is not needed
+
+    def start(self, controller: LqgObstacleController, yaw_rad: float) -> int:
+        """Stop building the last mission's cells; queue ``controller``'s along its path at heading
+        ``yaw_rad`` (those it does not know yet, at most its prewarm limit). The cells queued."""
+        self.cancel()
+        lqg = controller.lqg
+        keys = [key for key in controller.cells_along_path(yaw_rad) if not lqg.known(key)]
+        keys = keys[: lqg.prewarm_limit]
+        if not keys:
+            return 0
+        self.spawn()
+        token, setup, times = uuid.uuid4().hex, lqg.worker_setup(), controller.prediction_times
+        for i in range(0, len(keys), PREWARM_CHUNK):
+            future = self._pool.submit(_build_cells, token, setup, keys[i : i + PREWARM_CHUNK], times)
+            future.add_done_callback(partial(_adopt, lqg))
+            self._futures.append(future)
+        return len(keys)
+
+    def cancel(self) -> None:
+        """Drop the cells not built yet (a task under way finishes; its cells are still adopted)."""
+        for future in self._futures:
+            future.cancel()
+        self._futures.clear()
+
+    def close(self) -> None:
+        self.cancel()
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
+def _adopt(lqg: QuadrotorLqg, future: Future) -> None:
+    """A task's cells into the cache (on the executor's thread); a failed task is only a lost head
+    start: the cycle builds what it needs."""
+    if future.cancelled():
+        return
+    exc = future.exception()
+    if exc is not None:
+        _log.warning("companion: prewarm task failed: %s: %s", type(exc).__name__, exc)
+        return
+    for key, model, failure in future.result():
+        lqg.adopt(key, model, failure)
