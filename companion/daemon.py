@@ -46,6 +46,7 @@ from numpy.typing import NDArray
 from companion.control.controller import ControllerConfig, ControlStep, LqgObstacleController, describe_fault
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
 from companion.control.prewarm import PrewarmWorker
+from companion.control.quadrotor_lqg import Key
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.link import (
     ARM_COMMAND,
@@ -62,7 +63,7 @@ from companion.link import (
 )
 from companion.models import quadrotor as quad
 from companion.models.wind import WIND
-from companion.scheduling import enter_realtime
+from companion.scheduling import enter_realtime, promote_loop
 from mission.schema import Mission, MissionError
 from mission.world import World, world_problems
 from mission.zenoh_config import ZenohSettings
@@ -134,8 +135,19 @@ class CompanionConfig:
     # mission's world becomes the known one, and every later mission must keep that.
     world: World | None = None
     world_from_mission: bool = False
-    # SCHED_FIFO priority (1-99) for the whole daemon (companion.scheduling); None: the default policy
+    # SCHED_FIFO priority (2-99) of the loop, its other threads one lower (companion.scheduling); None:
+    # the default policy
     realtime_priority: int | None = None
+
+
+@dataclass(frozen=True)
+class AcceptedMission:
+    """A mission accepted on Zenoh's thread, with what the loop needs worked out there, never in a
+    cycle: its controller (first model and gains) and the camera-loss failsafe's descent columns
+    (``failsafe.clear_columns``). Its prewarm starts there too."""
+
+    controller: LqgObstacleController
+    columns: Array
 
 
 @dataclass
@@ -248,7 +260,7 @@ class Companion:
         self._lock = threading.Lock()
         # the newest accepted mission's controller and descent columns (failsafe.clear_columns), and
         # the flying one's: computed when a mission is accepted, never in the control cycle
-        self._pending: tuple[LqgObstacleController, Array] | None = None
+        self._pending: AcceptedMission | None = None
         self._columns: Array | None = None
         self._controller: LqgObstacleController | None = None
         self.server = MissionServer(
@@ -296,16 +308,19 @@ class Companion:
         if problems:
             raise MissionError(problems)
         controller = LqgObstacleController(mission, self.params, self.config.controller)
-        columns = clear_columns(controller, self._failsafe_config)  # no geometry in the cycle later
+        ekf = self.ekf
+        yaw_rad = quad.yaw_of(ekf.x[quad.R]) if ekf is not None else 0.0
+        accepted = AcceptedMission(controller, clear_columns(controller, self._failsafe_config))
+        self._start_prewarm(controller, controller.cells_along_path(yaw_rad))
         with self._lock:
-            self._pending = (controller, columns)
+            self._pending = accepted
             if self.config.world_from_mission:
                 self._known_world = mission.world  # it keeps the one before: the map only grows
 
     def _current(self) -> Mission | None:
         """The newest accepted mission (about to fly, or flying)."""
         with self._lock:
-            controller = self._pending[0] if self._pending else self._controller
+            controller = self._pending.controller if self._pending else self._controller
         return controller.mission if controller else None
 
     def _take_pending(self) -> None:
@@ -318,22 +333,22 @@ class Companion:
             pending = self._pending
         if pending is None:
             return
-        controller, columns = pending
+        controller, columns = pending.controller, pending.columns
         wait = self._start_blocked(controller.mission)
         if wait is not None:
             if self._queued_id != controller.mission.mission_id:
                 self._queued_id = controller.mission.mission_id
                 self._event("mission_queued", mission_id=self._queued_id, reason=wait)
             return
-        ekf = self.ekf
-        if ekf is not None:  # built before anything is committed: a failure leaves the mission pending
-            noise_scale = noise_scale_for(controller.mission.noise_scale)
+        ekf, noise_scale = self.ekf, noise_scale_for(controller.mission.noise_scale)
+        if ekf is not None and ekf.noise_scale != noise_scale:
+            # retuned to the mission's noise, built before anything is committed: a failure leaves
+            # the mission pending
             ekf = EKF(ekf.x, ekf.P, ekf.time_s, self.params, noise_scale, ekf.config)
         with self._lock:
             if self._pending is pending:
                 self._pending = None
         self._controller, self._columns, self.ekf, self._queued_id = controller, columns, ekf, None
-        self._start_prewarm(controller)
         self.log.mission_id = controller.mission.mission_id
         self.log.goal_time_s = None
         if self.phase in (Phase.IDLE, Phase.LANDED):
@@ -341,12 +356,13 @@ class Companion:
         elif self.phase == Phase.AT_GOAL:
             self.phase = Phase.FLYING
 
-    def _start_prewarm(self, controller: LqgObstacleController) -> None:
-        """Build the models along the new mission's path in the prewarm process (the previous
-        mission's cells dropped), ahead of the vehicle: no cache miss in flight (docs/benchmarks.md)."""
-        yaw_rad = quad.yaw_of(self.ekf.x[quad.R]) if self.ekf is not None else 0.0
+    def _start_prewarm(self, controller: LqgObstacleController, cells: list[Key]) -> None:
+        """Build the models of ``cells`` along the accepted mission's path in the prewarm process, ahead
+        of the vehicle: no cache miss in flight (docs/benchmarks.md). The cells of the mission accepted
+        before are dropped (a mission that waits, queued, takes the prewarm from the one flying, whose
+        cells along its path are built by then)."""
         try:
-            queued = self._prewarm.start(controller, yaw_rad)
+            queued = self._prewarm.start(controller, cells)
         except Exception as exc:  # only a lost head start: the cycle builds what it needs
             _log.warning("companion: prewarm not started: %s", describe_fault(exc))
             return
@@ -385,7 +401,9 @@ class Companion:
             config=EkfConfig(wind=self.config.controller.lqg.wind),  # the controller's model's states
         )
         self._last_frame_ms, self._last_camera_s = cam.time_boot_ms, cam.time_s
-        if self.config.realtime_priority is not None and not self.scheduling.startswith("SCHED_FIFO"):
+        if self.scheduling.startswith("SCHED_FIFO"):
+            promote_loop(self.config.realtime_priority)  # this thread runs the loop: above the others
+        elif self.config.realtime_priority is not None:
             self._event("realtime_refused", scheduling=self.scheduling)
         try:
             while not stop.is_set():
@@ -556,7 +574,15 @@ class Companion:
                 return  # the camera came after all: answer its frame instead
             # a newer frame is already here: this setpoint is stale, drop it; the companion's fault only
             # if it took longer than a frame since this one was received
-            late = time.monotonic() - self._received_wall > CAMERA_PERIOD_S
+            since_ms = 1e3 * (time.monotonic() - self._received_wall)
+            late = since_ms > 1e3 * CAMERA_PERIOD_S
+            if late:
+                _log.info(
+                    "companion: overrun: %.1f ms since the frame was received (EKF %.1f ms, cycle %.1f ms)",
+                    since_ms,
+                    ekf_ms,
+                    cycle_ms,
+                )
             self.stats.overruns += late
             self.stats.bunched_frames += not late
             return

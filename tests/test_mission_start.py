@@ -18,8 +18,7 @@ import pytest
 
 from companion.control.controller import LqgObstacleController
 from companion.control.failsafe import FailsafeConfig, clear_columns
-from companion.control.prewarm import PrewarmWorker
-from companion.daemon import Companion, CompanionConfig, FaultLog, FlightLog, Phase
+from companion.daemon import AcceptedMission, Companion, CompanionConfig, FaultLog, FlightLog, Phase
 from companion.estimation.ekf import EKF
 from companion.link import VehicleStatus
 from companion.models import quadrotor as quad
@@ -42,16 +41,6 @@ def _status(armed: bool, mode: str) -> VehicleStatus:
     return VehicleStatus(armed=armed, mode=mode, custom_mode=0, base_mode=0, system_status=4, received_s=0.0)
 
 
-_WORKERS: list[PrewarmWorker] = []
-
-
-@pytest.fixture(autouse=True)
-def _close_prewarm_workers():
-    yield
-    while _WORKERS:
-        _WORKERS.pop().close()
-
-
 def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.LAND") -> Companion:
     companion = Companion.__new__(Companion)  # the hand-over alone: no link, no Zenoh
     companion.config, companion.params, companion.phase = CompanionConfig(), PARAMS, phase
@@ -60,8 +49,6 @@ def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.L
     companion._pending = companion._controller = companion._columns = None
     companion._queued_id, companion._frames_streamed, companion._answered_ms = None, 0, 0
     companion._command, companion._frame_owed = None, False
-    companion._prewarm = PrewarmWorker()  # a real one: its process is closed after each test
-    _WORKERS.append(companion._prewarm)
     companion._last_heard_wall, companion._link_lost_at = 0.0, None
     companion.link = type("Link", (), {"endpoint": "udpout:127.0.0.1:14560"})()
     companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)
@@ -74,7 +61,7 @@ def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.L
 def _pend(companion: Companion, take_over: bool = False) -> LqgObstacleController:
     mission = dataclasses.replace(MISSION, take_over_airborne=take_over)
     controller = LqgObstacleController(mission, PARAMS)
-    companion._pending = (controller, clear_columns(controller, companion._failsafe_config))
+    companion._pending = AcceptedMission(controller, clear_columns(controller, companion._failsafe_config))
     return controller
 
 

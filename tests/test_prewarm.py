@@ -4,6 +4,7 @@ built ahead of need, and a cell's model is the same whoever builds it, in whatev
 from __future__ import annotations
 
 import threading
+import time
 
 import numpy as np
 
@@ -55,9 +56,14 @@ def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted()
 
     controller, worker = LqgObstacleController(MISSION, PARAMS), PrewarmWorker()
     try:
-        queued = worker.start(controller, 0.0)
+        queued = worker.start(
+            controller, [k for k in controller.cells_along_path(0.0) if not controller.lqg.known(k)]
+        )
         assert queued == len(controller.cells_along_path(0.0)) - 1  # the start's is built already
         concurrent.futures.wait(worker._futures, timeout=120)
+        deadline = time.monotonic() + 10.0  # a task's cells are adopted just after it is done
+        while controller.lqg.prewarmed < queued and time.monotonic() < deadline:
+            time.sleep(0.05)
         (pid,) = worker._pool._processes
         assert os.getpriority(os.PRIO_PROCESS, pid) == PREWARM_NICE
         assert os.sched_getscheduler(pid) == os.SCHED_OTHER
@@ -82,9 +88,9 @@ def test_a_new_mission_drops_the_cells_not_built_yet():
     worker = PrewarmWorker()
     try:
         first, second = LqgObstacleController(MISSION, PARAMS), LqgObstacleController(MISSION, PARAMS)
-        worker.start(first, 0.0)
+        worker.start(first, first.cells_along_path(0.0))
         pending = list(worker._futures)
-        worker.start(second, 0.0)
+        worker.start(second, second.cells_along_path(0.0))
         assert all(f.cancelled() or f.running() or f.done() for f in pending)
         assert sum(f.cancelled() for f in pending) >= len(pending) - 2  # at most the task under way ran on
     finally:

@@ -11,11 +11,18 @@ from companion.scheduling import check_priority, realtime_args
 
 CHILD = """
 import os, sys
-from companion.scheduling import enter_realtime
+import threading
+from companion.scheduling import enter_realtime, promote_loop
 if sys.argv[1] == "nobody":
     os.setuid(65534)  # no CAP_SYS_NICE, RLIMIT_RTPRIO 0
 print(enter_realtime(int(sys.argv[2])))
-print(os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority)
+seen = []
+thread = threading.Thread(target=lambda: seen.append(os.sched_getparam(0).sched_priority))
+thread.start()
+thread.join()
+if os.sched_getscheduler(0) == os.SCHED_FIFO:
+    promote_loop(int(sys.argv[2]))
+print(os.sched_getscheduler(0) == os.SCHED_FIFO, os.sched_getparam(0).sched_priority, seen[0])
 """
 
 
@@ -31,22 +38,22 @@ def _child(who: str, priority: int) -> list[str]:
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs CAP_SYS_NICE: root here")
-def test_the_process_runs_under_sched_fifo_at_the_priority_asked():
-    assert _child("self", 20) == ["SCHED_FIFO 20", "True 20"]
+def test_the_loop_runs_under_sched_fifo_at_the_priority_asked_and_other_threads_one_lower():
+    assert _child("self", 20) == ["SCHED_FIFO 20", "True 20 19"]
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="dropping to nobody needs root")
 def test_without_the_permission_it_says_so_and_stays_normal():
     said, policy = _child("nobody", 20)
     assert said.startswith("normal (SCHED_FIFO refused: needs CAP_SYS_NICE")
-    assert policy == "False 0"
+    assert policy == "False 0 0"
 
 
-@pytest.mark.parametrize("priority", [0, 100, -5])
-def test_a_priority_outside_1_to_99_is_refused(priority):
-    with pytest.raises(ValueError, match="1 to 99"):
+@pytest.mark.parametrize("priority", [0, 1, 100, -5])
+def test_a_priority_outside_2_to_99_is_refused(priority):
+    with pytest.raises(ValueError, match="2 to 99"):
         check_priority(priority)
-    with pytest.raises(ValueError, match="1 to 99"):
+    with pytest.raises(ValueError, match="2 to 99"):
         realtime_args(priority)
 
 

@@ -9,15 +9,10 @@ imports when it runs, so ``lqgo keygen`` and ``lqgo mission validate`` load neit
 
 from __future__ import annotations
 
+import argparse
+import importlib
 import os
-
-# The control cycle multiplies many small matrices; BLAS threads only add contention on a
-# 2-core companion computer that also runs the simulator. Set before numpy is imported.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-
-import argparse  # noqa: E402
-import importlib  # noqa: E402
-import sys  # noqa: E402
+import sys
 from typing import Any  # noqa: E402
 
 COMMAND_MODULES: tuple[str, ...] = (
@@ -116,19 +111,20 @@ def add_realtime_priority_argument(parser: argparse.ArgumentParser, who: str) ->
         "--realtime-priority",
         type=realtime_priority,
         metavar="P",
-        help=f"run {who} under SCHED_FIFO at priority P (1-99), ahead of other load on the board "
+        help=f"run {who} under SCHED_FIFO, its loop at priority P (2-99) and its other threads at P - 1, "
+        "ahead of other load on the board "
         "(Linux, needs CAP_SYS_NICE; refused: it says so and runs normally; docs/benchmarks.md)",
     )
 
 
 def realtime_priority(text: str) -> int:
-    """An argparse type: a SCHED_FIFO priority (1-99)."""
+    """An argparse type: the loop's SCHED_FIFO priority (2-99)."""
     from companion.scheduling import check_priority
 
     try:
         return check_priority(int(text))
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r}: a SCHED_FIFO priority is an integer 1 to 99") from exc
+        raise argparse.ArgumentTypeError(f"{text!r}: a real-time priority is an integer 2 to 99") from exc
 
 
 def add_estimate_wind_argument(parser: argparse.ArgumentParser) -> None:

@@ -39,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
 from companion.geometry import ObstacleUnion, inflate
 from companion.lqg import GuidingPath, LinearGaussianModel, Selection, select_target, time_grid
+from companion.lqg.selector import broad_phase
 from companion.models import quadrotor as quad
 from companion.models import wind as air
 from mission.schema import Mission
@@ -135,6 +136,9 @@ class LqgObstacleController:
         start = air.hover_state(self.path_point(0.0), 0.0, params, self.config.lqg.wind)
         self._good: tuple[LinearGaussianModel, Array] = self.lqg.model_for(start)
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
+        # what the first cycle would build otherwise, here (a daemon builds controllers off its loop)
+        self._good[0].prediction(self._times)
+        broad_phase(self.obstacles)
 
     # ----- the guiding path -----------------------------------------------------------------
     @property

@@ -10,7 +10,7 @@ Here the worker is a separate process at a lower priority (normal policy, ``PREW
 has its own interpreter, and the kernel runs it only when the loop leaves the core free. It gets
 the controller's :class:`~companion.control.quadrotor_lqg.LqgSetup` (the inputs and the reference
 Kalman solution), so it builds each cell bit for bit as the loop would; the cells come back in
-path order, ``PREWARM_CHUNK`` at a time, and are adopted into the controller's cache on the
+path order, a few at first and more per task after, and are adopted into the controller's cache on the
 executor's result thread (a cell the loop built first meanwhile is kept). The daemon starts the
 process and that thread (:meth:`PrewarmWorker.spawn`) before it switches to SCHED_FIFO, so both
 keep the normal policy.
@@ -21,8 +21,10 @@ from __future__ import annotations
 import logging
 import multiprocessing
 import os
+import threading
 import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from functools import partial
 
 import numpy as np
@@ -31,7 +33,8 @@ from companion.control.controller import LqgObstacleController
 from companion.control.quadrotor_lqg import Key, LinearizationError, LqgSetup, QuadrotorLqg
 from companion.lqg import LinearGaussianModel
 
-PREWARM_CHUNK = 4  # cells per task: the first arrive within milliseconds, in the order they are met
+PREWARM_FIRST_CHUNK = 4  # cells in the first task: they arrive within milliseconds
+PREWARM_MAX_CHUNK = 32  # each next task twice the last, up to this: few tasks to queue, in path order
 PREWARM_NICE = 10  # the worker's niceness: the control loop (and, SCHED_FIFO or not, its frames) first
 
 _log = logging.getLogger(__name__)
@@ -48,10 +51,14 @@ def _lower_priority() -> None:
     os.nice(PREWARM_NICE)
 
 
-def _build_cells(token: str, setup: LqgSetup, keys: list[Key], times: np.ndarray) -> list[Built]:
-    """In the worker: the models of ``keys`` (with their predictions over ``times``)."""
+def _build_cells(token: str, setup: LqgSetup | None, keys: list[Key], times: np.ndarray) -> list[Built]:
+    """In the worker: the models of ``keys`` (with their predictions over ``times``) for the
+    mission ``token``, whose first task brought its ``setup`` (the later ones None: the tasks run
+    in order, on the one process)."""
     lqg = _WORKER_LQG.get(token)
     if lqg is None:
+        if setup is None:
+            raise RuntimeError(f"prewarm task for an unknown mission {token}")
         _WORKER_LQG.clear()
         lqg = _WORKER_LQG[token] = QuadrotorLqg.from_setup(setup)
     built: list[Built] = []
@@ -70,6 +77,7 @@ class PrewarmWorker:
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
         self._futures: list[Future] = []
+        self._lock = threading.Lock()  # missions may be accepted on more than one thread
 
     def spawn(self) -> None:
         """Start the worker process (and the executor's result thread) now: a daemon calls this
@@ -78,23 +86,31 @@ class PrewarmWorker:
         if self._pool is None:
             context = multiprocessing.get_context("spawn")  # no copy of the daemon's threads or sockets
             self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=_lower_priority)
-            self._pool.submit(os.getpid)  # starts the process; its result is not needed
+        self._pool.submit(os.getpid)  # starts the process (raises BrokenProcessPool if it died)
 
-    def start(self, controller: LqgObstacleController, yaw_rad: float) -> int:
-        """Stop building the last mission's cells; queue ``controller``'s along its path at heading
-        ``yaw_rad`` (those it does not know yet, at most its prewarm limit). The cells queued."""
-        self.cancel()
+    def start(self, controller: LqgObstacleController, cells: list[Key]) -> int:
+        """Stop building the last mission's cells; queue ``cells`` of ``controller`` (its
+        ``cells_along_path``, worked out off the loop), in order, at most its prewarm limit. A
+        cell known by then is not rebuilt when it comes back. The cells queued."""
         lqg = controller.lqg
-        keys = [key for key in controller.cells_along_path(yaw_rad) if not lqg.known(key)]
-        keys = keys[: lqg.prewarm_limit]
-        if not keys:
-            return 0
-        self.spawn()
-        token, setup, times = uuid.uuid4().hex, lqg.worker_setup(), controller.prediction_times
-        for i in range(0, len(keys), PREWARM_CHUNK):
-            future = self._pool.submit(_build_cells, token, setup, keys[i : i + PREWARM_CHUNK], times)
-            future.add_done_callback(partial(_adopt, lqg))
-            self._futures.append(future)
+        keys = cells[: lqg.prewarm_limit]
+        with self._lock:
+            self.cancel()
+            if not keys:
+                return 0
+            try:
+                self.spawn()
+            except BrokenProcessPool:  # the worker died: a new one
+                self.close()
+                self.spawn()
+            token, setup, times = uuid.uuid4().hex, lqg.worker_setup(), controller.prediction_times
+            start, size = 0, PREWARM_FIRST_CHUNK
+            while start < len(keys):
+                first = setup if start == 0 else None  # pickled once, with the first task
+                future = self._pool.submit(_build_cells, token, first, keys[start : start + size], times)
+                future.add_done_callback(partial(_adopt, lqg))
+                self._futures.append(future)
+                start, size = start + size, min(2 * size, PREWARM_MAX_CHUNK)
         return len(keys)
 
     def cancel(self) -> None:

@@ -274,6 +274,7 @@ class EKF:
         self.P: Array = 0.5 * (P0 + P0.T)
         self.time_s = float(time_s)
         self.params = params
+        self.noise_scale = float(noise_scale)
         self.config = config
         self.counters = EkfCounters()
         self._M_diag = np.diag(air.motion_noise(params, noise_scale, config.wind)).copy()  # M is diagonal
@@ -290,6 +291,8 @@ class EKF:
         self._health: dict[bytes, _Health] = {}
         self.process_noise_scale = 1.0  # s of the adapted M = s M (EkfConfig.noise_adapt_gain)
         self._resets: deque[EkfReset] = deque(maxlen=_RESETS_KEPT)  # not yet taken
+        for components in (CAMERA_COMPONENTS, IMU_COMPONENTS):  # the wire's two: set up before the first
+            self._group(components)
         self._renormalize_attitude()
 
     # ----- initialization -------------------------------------------------------------------
