@@ -34,6 +34,7 @@ import enum
 import json
 import logging
 import math
+import sys
 import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -46,7 +47,6 @@ from numpy.typing import NDArray
 from companion.control.controller import ControllerConfig, ControlStep, LqgObstacleController, describe_fault
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
 from companion.control.prewarm import PrewarmWorker
-from companion.control.quadrotor_lqg import Key
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.link import (
     ARM_COMMAND,
@@ -71,6 +71,7 @@ from mission.zenoh_io import MissionServer, TelemetryPublisher, open_session
 
 Array = NDArray[np.float64]
 CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
+REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
 _EDGES_MS = np.geomspace(1e-3, 1e4, 1401)  # cycle-time histogram bin edges (ms)
 _LOOP_FAULT_PAUSE_S = 0.01  # after an exception escaped an iteration: no busy loop if it repeats
 _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconfigured
@@ -247,11 +248,15 @@ class Companion:
                 "trust each mission's own (demos only)"
             )
         self.config = config
-        self._prewarm = PrewarmWorker()  # a process of its own, started before the policy changes
-        self._prewarm.spawn()
-        # before any other thread starts (Zenoh's, the link's): they inherit it
+        # before any thread starts (Zenoh's, the prewarm executor's): they inherit it
         priority = config.realtime_priority
         self.scheduling = "normal" if priority is None else enter_realtime(priority)
+        if self.scheduling.startswith("SCHED_FIFO"):
+            # a thread holding the interpreter's lock gives it up to the loop within 1 ms of running,
+            # not Python's 5 ms: on a slow core 5 ms of another thread is a frame's worth of waiting
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        self._prewarm = PrewarmWorker()  # a process of its own (it lowers its own priority)
+        self._prewarm.spawn()
         self._known_world = config.world  # what every mission must keep (CompanionConfig.world)
         self.params = params or quad.QuadrotorParams()
         self.link = VehicleLink(config.link)
@@ -295,6 +300,7 @@ class Companion:
         self._frame_owed = False  # armed while the current frame was held back (_cycle): answer it
         self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
         self._received_wall = 0.0  # when the items the loop is working on were received (wall s)
+        self._backlog_wall = 0.0  # when the backlog was received
         self._link_lost_at: float | None = None  # set while the vehicle is silent (link_lost)
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
@@ -308,10 +314,8 @@ class Companion:
         if problems:
             raise MissionError(problems)
         controller = LqgObstacleController(mission, self.params, self.config.controller)
-        ekf = self.ekf
-        yaw_rad = quad.yaw_of(ekf.x[quad.R]) if ekf is not None else 0.0
         accepted = AcceptedMission(controller, clear_columns(controller, self._failsafe_config))
-        self._start_prewarm(controller, controller.cells_along_path(yaw_rad))
+        self._start_prewarm(controller)
         with self._lock:
             self._pending = accepted
             if self.config.world_from_mission:
@@ -356,12 +360,16 @@ class Companion:
         elif self.phase == Phase.AT_GOAL:
             self.phase = Phase.FLYING
 
-    def _start_prewarm(self, controller: LqgObstacleController, cells: list[Key]) -> None:
-        """Build the models of ``cells`` along the accepted mission's path in the prewarm process, ahead
-        of the vehicle: no cache miss in flight (docs/benchmarks.md). The cells of the mission accepted
-        before are dropped (a mission that waits, queued, takes the prewarm from the one flying, whose
-        cells along its path are built by then)."""
+    def _start_prewarm(self, controller: LqgObstacleController) -> None:
+        """Build the models along the accepted mission's path (at the estimate's heading) in the
+        prewarm process, ahead of the vehicle: no cache miss in flight (docs/benchmarks.md). The cells
+        of the mission accepted before that are not built yet are dropped (a mission that waits,
+        queued, takes the prewarm from the one flying, which has been building its cells since it was
+        accepted). A failure here only loses the head start: the cycle builds what it needs."""
+        ekf = self.ekf
+        yaw_rad = quad.yaw_of(ekf.x[quad.R]) if ekf is not None else 0.0
         try:
+            cells = controller.cells_along_path(yaw_rad if math.isfinite(yaw_rad) else 0.0)
             queued = self._prewarm.start(controller, cells)
         except Exception as exc:  # only a lost head start: the cycle builds what it needs
             _log.warning("companion: prewarm not started: %s", describe_fault(exc))
@@ -401,10 +409,7 @@ class Companion:
             config=EkfConfig(wind=self.config.controller.lqg.wind),  # the controller's model's states
         )
         self._last_frame_ms, self._last_camera_s = cam.time_boot_ms, cam.time_s
-        if self.scheduling.startswith("SCHED_FIFO"):
-            promote_loop(self.config.realtime_priority)  # this thread runs the loop: above the others
-        elif self.config.realtime_priority is not None:
-            self._event("realtime_refused", scheduling=self.scheduling)
+        self._raise_loop()
         try:
             while not stop.is_set():
                 try:
@@ -420,11 +425,26 @@ class Companion:
                 Path(self.config.summary_path).write_text(json.dumps(summary, indent=2))
         return summary
 
+    def _raise_loop(self) -> None:
+        """Under SCHED_FIFO, raise this thread (the loop's) above the daemon's others; a
+        ``realtime_refused`` event if real time was asked for and is not all there."""
+        priority = self.config.realtime_priority
+        if priority is None:
+            return
+        if self.scheduling.startswith("SCHED_FIFO"):
+            try:
+                promote_loop(priority)
+            except OSError as exc:  # e.g. LimitRTPRIO below P: the loop stays at P - 1 with the rest
+                self.scheduling = f"SCHED_FIFO {priority - 1} (the loop not raised to {priority}: {exc})"
+        if self.scheduling != f"SCHED_FIFO {priority}":
+            self._event("realtime_refused", scheduling=self.scheduling)
+
     def _iterate(self) -> None:
         newest: CameraMeasurement | None = None
         timeout_s = 0.0 if self._backlog else self._poll_timeout_s()
+        # when what the loop works on was received: a backlog at the end of the last cycle's poll
+        self._received_wall = self._backlog_wall if self._backlog else time.monotonic()
         items, self._backlog = self._backlog + self.link.poll(timeout_s), []
-        self._received_wall = time.monotonic()
         self._watch_link(bool(items), time.monotonic())
         ekf_start = time.perf_counter()
         for item in items:
@@ -568,7 +588,7 @@ class Companion:
             self._recovered()
         cycle_ms = ekf_ms + 1e3 * (time.perf_counter() - start)
         self.stats.add(ekf_ms, cycle_ms)
-        self._backlog = self.link.poll(0.0)
+        self._backlog, self._backlog_wall = self.link.poll(0.0), time.monotonic()
         if any(isinstance(item, CameraMeasurement) for item in self._backlog):
             if dead_reckoning:
                 return  # the camera came after all: answer its frame instead
@@ -909,6 +929,6 @@ class Companion:
         }
 
     def close(self) -> None:
+        self.session.close()  # first: no mission can be accepted (and prewarmed) after this
         self._prewarm.close()
         self.link.close()
-        self.session.close()

@@ -42,9 +42,18 @@ from companion.mavlink.ids import (
 from companion.mavlink.signing import SigningState
 from companion.mavlink.transport import parse_endpoint
 from sim_vehicle import telemetry
-from sim_vehicle.autopilot import ACCEPTED, Autopilot, FlightMode, Notice, Outcome, Severity
+from sim_vehicle.autopilot import (
+    ACCEPTED,
+    Autopilot,
+    FlightMode,
+    Notice,
+    OffboardLossAction,
+    Outcome,
+    Severity,
+)
 from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
 from sim_vehicle.config import ServerConfig
+from sim_vehicle.estimator import EstimatorConfig, OnboardEstimator
 from sim_vehicle.link import Address, Source, TransportLink, UdpLink
 from sim_vehicle.params import Param, ParamTable
 from sim_vehicle.physics import PeriodResult, Physics
@@ -105,6 +114,10 @@ class SimVehicleServer:
         self.sim = sim
         self.config = config or ServerConfig()
         self.autopilot = autopilot or Autopilot(sim.params)
+        # the vehicle's own estimate, for its AUTO modes: a seed stream of its own (the run seed's
+        # fourth child; the physics draws from the first three)
+        estimator_seed = np.random.SeedSequence(sim.config.seed).spawn(4)[3]
+        self.estimator = OnboardEstimator(EstimatorConfig(), np.random.default_rng(estimator_seed))
         key = self.config.signing_key
         signing = SigningState(key, allow_unsigned=UNSIGNED_ALLOWED) if key is not None else None
         self.link = UdpLink(
@@ -132,6 +145,22 @@ class SimVehicleServer:
                     60.0,
                 ),
                 Param(
+                    "COM_OBL_RC_ACT",
+                    lambda: int(self.autopilot.loss_action),
+                    lambda v: setattr(self.autopilot, "loss_action", OffboardLossAction(int(v))),
+                    0,
+                    5,
+                    param_type=mavlink2.MAV_PARAM_TYPE_INT32,
+                    allowed=tuple(int(a) for a in OffboardLossAction),
+                ),
+                Param(
+                    "MIS_TAKEOFF_ALT",
+                    lambda: self.autopilot.takeoff_altitude_m,
+                    lambda v: setattr(self.autopilot, "takeoff_altitude_m", v),
+                    0.2,
+                    10.0,
+                ),
+                Param(
                     "SIM_NOISE_SCALE",
                     lambda: self.sim.noise_scale,
                     lambda v: setattr(self.sim, "noise_scale", v),
@@ -148,6 +177,7 @@ class SimVehicleServer:
         self._clock: FrameClock = self._new_clock(self._wall_start)
         self._cpu_mark = (time.monotonic(), time.process_time())
         self._load = 0.0
+        self._after_ack: Callable[[], None] | None = None  # a requested message, sent after its ACK
         self._handlers: dict[str, Callable[[mavlink2.MAVLink_message], None]] = {
             "SET_ATTITUDE_TARGET": self._on_setpoint,
             "COMMAND_LONG": self._on_command,
@@ -155,6 +185,8 @@ class SimVehicleServer:
             "PARAM_REQUEST_LIST": self._on_param_request_list,
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
+            "SET_MODE": self._on_set_mode,
+            "COMMAND_INT": self._on_command_int,
         }
 
     def _new_clock(self, now: float) -> FrameClock:
@@ -224,7 +256,8 @@ class SimVehicleServer:
         return self.streams[msg_id].due(time_s, tolerance_s=0.5 * self.sim.substep_s)
 
     def _step_period(self) -> None:
-        u, notices = self.autopilot.update(self.sim.state, self.sim.time_s, self.sim.landed)
+        estimate = self.estimator.step(self.sim.state, self.sim.camera_period_s, self.sim.noise_scale)
+        u, notices = self.autopilot.update(estimate, self.sim.time_s, self.sim.landed)
         for notice in notices:
             self._announce(notice)
         result = self.sim.step_period(u)
@@ -266,6 +299,8 @@ class SimVehicleServer:
         wall_s = now - self._wall_start
         if self.streams[mavlink2.MAVLINK_MSG_ID_HEARTBEAT].due(wall_s):
             self._send(self._src.vehicle, telemetry.heartbeat(self._src.vehicle.mav, self.autopilot))
+        if self.streams[mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE].due(wall_s):
+            self._send_extended_sys_state()
         if self.streams[mavlink2.MAVLINK_MSG_ID_SYS_STATUS].due(wall_s):
             self._update_load(now)
             c = self.link.counters
@@ -319,25 +354,38 @@ class SimVehicleServer:
         self._clock.on_setpoint(msg.time_boot_ms)
 
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
-        commands: dict[int, Callable[[mavlink2.MAVLink_message], Outcome]] = {
+        commands: dict[int, Callable[[mavlink2.MAVLink_message], Outcome | None]] = {
             mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink2.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
             mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
             mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mavlink2.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mavlink2.MAV_CMD_NAV_LAND: self._cmd_land,
+            mavlink2.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
         }
         command = commands.get(msg.command)
         outcome = None if command is None else command(msg)
         if outcome is None:  # ground stations probe many commands: answer UNSUPPORTED, quietly
             self.link.counters.unhandled += 1
+        self._acknowledge(msg, msg.command, outcome)
+
+    def _acknowledge(self, msg: mavlink2.MAVLink_message, command: int, outcome: Outcome | None) -> None:
+        """COMMAND_ACK for ``command`` to whoever sent ``msg`` (UNSUPPORTED for no outcome); a refusal's
+        reason follows it as a STATUSTEXT, and what an accepted request asked for (``_after_ack``)."""
+        if outcome is None:
             result = mavlink2.MAV_RESULT_UNSUPPORTED
         else:
             result = mavlink2.MAV_RESULT_ACCEPTED if outcome.accepted else mavlink2.MAV_RESULT_DENIED
         ack = self._src.vehicle.mav.command_ack_encode(
-            msg.command, result, target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()
+            command, result, target_system=msg.get_srcSystem(), target_component=msg.get_srcComponent()
         )
         self._send(self._src.vehicle, ack)
         if outcome is not None and not outcome.accepted:  # the reason follows its ACK
             self._announce(Notice(Severity.WARNING, outcome.reason))
+        after, self._after_ack = self._after_ack, None
+        if after is not None and outcome is not None and outcome.accepted:
+            after()
 
     def _invalid(self, reason: str) -> Outcome:
         self.link.counters.invalid_field += 1
@@ -355,10 +403,70 @@ class SimVehicleServer:
             return self._invalid("DO_SET_MODE: param1 needs the custom-mode flag (1)")
         main = msg.param2 if math.isfinite(msg.param2) else -1
         sub = msg.param3 if math.isfinite(msg.param3) else 0
-        mode = FlightMode.from_px4(int(main), int(sub))
+        return self._switch_mode(int(main), int(sub))
+
+    def _switch_mode(self, main: int, sub: int) -> Outcome:
+        mode = FlightMode.from_px4(main, sub)
         if mode is None:
-            return Outcome(False, f"mode {msg.param2:g}/{msg.param3:g} unsupported: 6/0, 4/6, 1/0")
+            known = ", ".join(f"{m.value[0]}/{m.value[1]}" for m in FlightMode)
+            return Outcome(False, f"mode {main}/{sub} unsupported: {known}")
         return self.autopilot.set_mode(mode, self.sim.time_s, self.sim.landed)
+
+    def _on_set_mode(self, msg: mavlink2.MAVLink_message) -> None:
+        """SET_MODE (message 11, MAVProxy's ``mode``): as DO_SET_MODE, acknowledged as PX4 does, with
+        a COMMAND_ACK for MAV_CMD_DO_SET_MODE."""
+        if not msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            outcome = self._invalid("SET_MODE: base_mode needs the custom-mode flag (1)")
+        else:
+            outcome = self._switch_mode((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
+        self._acknowledge(msg, mavlink2.MAV_CMD_DO_SET_MODE, outcome)
+
+    def _cmd_takeoff(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        """MAV_CMD_NAV_TAKEOFF: param7 the altitude (m above the floor here; NaN: MIS_TAKEOFF_ALT)."""
+        return self.autopilot.takeoff(msg.param7 if math.isfinite(msg.param7) and msg.param7 else math.nan)
+
+    def _cmd_land(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        """MAV_CMD_NAV_LAND: AUTO.LAND where the vehicle is (param5-7, a place to land at, ignored)."""
+        return self.autopilot.set_mode(FlightMode.AUTO_LAND, self.sim.time_s, self.sim.landed)
+
+    def _cmd_request_message(self, msg: mavlink2.MAVLink_message) -> Outcome | None:
+        """MAV_CMD_REQUEST_MESSAGE: param1 the message id; AUTOPILOT_VERSION, EXTENDED_SYS_STATE and
+        HEARTBEAT are sent at once, after the ACK; any other is UNSUPPORTED, quietly (clients probe
+        for many: home position, component metadata, ...)."""
+        senders = {
+            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._send_autopilot_version,
+            mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._send_extended_sys_state,
+            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: lambda: self._send(
+                self._src.vehicle, telemetry.heartbeat(self._src.vehicle.mav, self.autopilot)
+            ),
+        }
+        send = senders.get(int(msg.param1)) if math.isfinite(msg.param1) else None
+        if send is None:
+            return None
+        self._after_ack = send
+        return ACCEPTED
+
+    def _on_command_int(self, msg: mavlink2.MAVLink_message) -> None:
+        """COMMAND_INT is not supported (no frames of reference to resolve): ACK UNSUPPORTED, so a
+        client falls back to COMMAND_LONG instead of waiting out its retries."""
+        self.link.counters.unhandled += 1
+        self._acknowledge(msg, msg.command, None)
+
+    def _cmd_request_capabilities(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        """MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (param1 = 1): AUTOPILOT_VERSION."""
+        if msg.param1 != 1:
+            return self._invalid("REQUEST_AUTOPILOT_CAPABILITIES: param1 must be 1")
+        self._after_ack = self._send_autopilot_version
+        return ACCEPTED
+
+    def _send_autopilot_version(self) -> None:
+        vehicle = self._src.vehicle
+        self._send(vehicle, telemetry.autopilot_version(vehicle.mav, self.sim.config.seed))
+
+    def _send_extended_sys_state(self) -> None:
+        vehicle = self._src.vehicle
+        state = self.autopilot.landed_state(self.sim.landed)
+        self._send(vehicle, vehicle.mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, state))
 
     def _stream_of(self, msg_id: float) -> Stream | None:
         return self.streams.get(int(msg_id)) if math.isfinite(msg_id) else None
@@ -394,11 +502,7 @@ class SimVehicleServer:
         self._send(
             vehicle,
             vehicle.mav.param_value_encode(
-                param.name.encode("ascii"),
-                float(param.get()),
-                mavlink2.MAV_PARAM_TYPE_REAL32,
-                len(self.params),
-                index,
+                param.name.encode("ascii"), param.wire_value(), param.param_type, len(self.params), index
             ),
         )
 
@@ -420,7 +524,7 @@ class SimVehicleServer:
         if found is None:
             self._announce(Notice(Severity.WARNING, f"PARAM_SET: no parameter {msg.param_id!r}"))
             return
-        outcome = found[1].set(msg.param_value)
+        outcome = found[1].set_from_wire(msg.param_value, msg.param_type)
         if not outcome.accepted:
             self.link.counters.invalid_field += 1
             self._announce(Notice(Severity.WARNING, outcome.reason))

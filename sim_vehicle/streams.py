@@ -2,9 +2,9 @@
 
 A stream is due when its clock reaches ``next_due_s``. Sensor and truth streams run on simulated
 time and are offered at the instants their data exist (IMU samples at 60 Hz, camera frames at
-30 Hz), so the fastest rate of each is the rate its data are produced at. HEARTBEAT and
-SYS_STATUS carry no timestamp and run on wall time, so a lock-step vehicle that waits for a
-companion still shows up ~1 Hz in a ground station.
+30 Hz), so the fastest rate of each is the rate its data are produced at. HEARTBEAT, SYS_STATUS
+and EXTENDED_SYS_STATE carry no timestamp and run on wall time, so a lock-step vehicle that waits
+for a companion still shows up ~1 Hz in a ground station.
 """
 
 from __future__ import annotations
@@ -71,6 +71,7 @@ def default_streams(imu_rate_hz: float, camera_rate_hz: float) -> dict[int, Stre
     streams = [
         Stream("HEARTBEAT", mavlink2.MAVLINK_MSG_ID_HEARTBEAT, 1.0, 0.1, StreamClock.WALL),
         Stream("SYS_STATUS", mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 1.0, 0.1, StreamClock.WALL),
+        Stream("EXTENDED_SYS_STATE", mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0, 0.1, StreamClock.WALL),
         Stream("HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu, imu, StreamClock.SIM),
         Stream("ATTITUDE", mavlink2.MAVLINK_MSG_ID_ATTITUDE, frame, imu, StreamClock.SIM),
         Stream("LANDING_TARGET", mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, frame, frame, StreamClock.SIM),

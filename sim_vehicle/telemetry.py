@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
 from companion.models import quadrotor as quad
-from sim_vehicle.autopilot import Autopilot
+from sim_vehicle.autopilot import Autopilot, FlightMode
 from sim_vehicle.physics import CameraSample, ImuSample, TruthSample
 
 # HIGHRES_IMU.fields_updated: accel, gyro and magnetometer (bits 0-8) and pressure_alt (bit 11).
@@ -93,8 +93,34 @@ def wind_cov(mav: mavlink2.MAVLink, t: TruthSample) -> mavlink2.MAVLink_message:
     return mav.wind_cov_encode(usec(t.time_s), north, east, down, nan, nan, nan, 0.0, 0.0)
 
 
+# AUTOPILOT_VERSION.capabilities: what the simulated PX4 does (MAVLink 2, PX4's bytewise parameter
+# encoding, body-rate SET_ATTITUDE_TARGET); not missions, COMMAND_INT, FTP or position targets
+CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+)
+FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reported as PX4 v1.15.0, release (255)
+# HEARTBEAT base_mode flags PX4 adds in its AUTO modes and OFFBOARD
+AUTO_BASE_MODE = (
+    mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
+    | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+)
+
+
+def autopilot_version(mav: mavlink2.MAVLink, uid: int) -> mavlink2.MAVLink_message:
+    """AUTOPILOT_VERSION: the capabilities above, PX4's version numbering, ``uid`` (the run's seed)."""
+    zero8 = bytes(8)
+    return mav.autopilot_version_encode(
+        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, zero8, zero8, zero8, 0, 0, int(uid) & (2**64 - 1)
+    )
+
+
 def heartbeat(mav: mavlink2.MAVLink, autopilot: Autopilot) -> mavlink2.MAVLink_message:
     base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if autopilot.mode.automatic or autopilot.mode is FlightMode.OFFBOARD:
+        base_mode |= AUTO_BASE_MODE
     if autopilot.armed:
         base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
     if autopilot.in_failsafe:

@@ -91,7 +91,7 @@ def test_a_new_mission_drops_the_cells_not_built_yet():
         worker.start(first, first.cells_along_path(0.0))
         pending = list(worker._futures)
         worker.start(second, second.cells_along_path(0.0))
-        assert all(f.cancelled() or f.running() or f.done() for f in pending)
         assert sum(f.cancelled() for f in pending) >= len(pending) - 2  # at most the task under way ran on
+        assert worker._futures and not any(f in worker._futures for f in pending)  # the second's queued
     finally:
         worker.close()

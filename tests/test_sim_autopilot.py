@@ -1,10 +1,12 @@
-"""sim_vehicle.autopilot: arming, modes, the offboard-loss failsafe and the landing descent."""
+"""sim_vehicle.autopilot: arming, PX4's modes (OFFBOARD, TAKEOFF, HOLD, LAND), the offboard-loss
+failsafe and its action, the landed state, and the AUTO modes' flight on the vehicle's estimate."""
 
 import numpy as np
 import pytest
 
 from companion.models import quadrotor as quad
-from sim_vehicle.autopilot import Autopilot, FlightMode, LandController
+from sim_vehicle.autopilot import AutoController, Autopilot, FlightMode, OffboardLossAction
+from sim_vehicle.estimator import EstimatorConfig, OnboardEstimator
 from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
 
 PRM = quad.QuadrotorParams()
@@ -13,7 +15,15 @@ PRM = quad.QuadrotorParams()
 def test_custom_mode_encoding_is_px4s():
     assert FlightMode.OFFBOARD.custom_mode == 6 << 16
     assert FlightMode.AUTO_LAND.custom_mode == (4 << 16) | (6 << 24)
-    assert FlightMode.from_px4(4, 6) is FlightMode.AUTO_LAND and FlightMode.from_px4(4, 3) is None
+    assert (
+        FlightMode.AUTO_LOITER.custom_mode == (4 << 16) | (3 << 24)
+        and FlightMode.AUTO_LOITER.label == "AUTO.LOITER"
+    )
+    assert (
+        FlightMode.from_px4(4, 6) is FlightMode.AUTO_LAND
+        and FlightMode.from_px4(4, 3) is FlightMode.AUTO_LOITER
+    )
+    assert FlightMode.from_px4(4, 2) is FlightMode.AUTO_TAKEOFF and FlightMode.from_px4(4, 4) is None
 
 
 def test_offboard_rates_frd_become_clamped_flu_inputs():
@@ -63,8 +73,93 @@ def test_failsafe_descent_brakes_instead_of_coasting():
     x = quad.hover_state(np.array([5.0, 2.5, 1.5]), 0.0, params)
     x[3] = 2.0  # east at 2 m/s
     sim = QuadrotorSim(params, None, PhysicsConfig(noise_scale=0.0, initial_state=tuple(x)))
-    land = LandController()
+    auto = AutoController()
     for _ in range(150):  # 5 s
-        sim.step_period(land(sim.state, params))
+        sim.step_period(auto.land(sim.state, params, 0.0))
     assert sim.landed
     assert 5.0 < sim.state[0] < 6.5 and abs(sim.state[1] - 2.5) < 0.05
+
+
+def _fly(sim, ap, estimator, seconds, log=None):
+    """Fly ``ap`` on ``estimator``'s estimate of ``sim`` for ``seconds``; the landed states seen."""
+    states = []
+    for _ in range(int(round(seconds * 30))):
+        x = estimator.step(sim.state, sim.camera_period_s)
+        u, notices = ap.update(x, sim.time_s, sim.landed)
+        states.append(ap.landed_state(sim.landed))
+        if log is not None:
+            log.extend(n.text for n in notices)
+        sim.step_period(u)
+    return states
+
+
+def _landed_vehicle(seed: int = 3):
+    sim = QuadrotorSim(
+        PRM,
+        config=PhysicsConfig(
+            noise_scale=1.0,
+            seed=seed,
+            initial_state=tuple(quad.hover_state(np.array([4.0, 2.0, 0.0]), 0.4, PRM)),
+        ),
+    )
+    return sim, OnboardEstimator(EstimatorConfig(), np.random.default_rng(seed))
+
+
+def test_takeoff_climbs_then_holds_then_lands_with_one_landed_state_at_a_time():
+    """MAV_CMD_NAV_TAKEOFF, then HOLD, then NAV_LAND: the landed state goes ON_GROUND, TAKEOFF,
+    IN_AIR, LANDING, ON_GROUND, never back and never stuck; the hold keeps position and heading
+    on the estimate."""
+    sim, est = _landed_vehicle()
+    ap = Autopilot(PRM)
+    assert "disarmed" in ap.takeoff(1.2).reason
+    assert (
+        ap.set_mode(FlightMode.AUTO_LOITER, sim.time_s, sim.landed).accepted and ap.arm(sim.time_s).accepted
+    )
+    states = _fly(sim, ap, est, 1.0)  # held on the floor: idle
+    assert sim.landed and set(states) == {1}
+    assert ap.takeoff(1.2).accepted and ap.mode is FlightMode.AUTO_TAKEOFF
+    log: list[str] = []
+    states += _fly(sim, ap, est, 6.0, log)
+    assert ap.mode is FlightMode.AUTO_LOITER and "Takeoff complete: AUTO.LOITER" in log
+    p_hold, yaw_hold = sim.state[:3].copy(), quad.yaw_of(sim.state[quad.R])
+    _fly(sim, ap, est, 5.0)
+    assert np.linalg.norm(sim.state[:3] - p_hold) < 0.15 and abs(sim.state[2] - 1.2) < 0.15
+    assert abs(quad.yaw_of(sim.state[quad.R]) - 0.4) < 0.05 and abs(yaw_hold - 0.4) < 0.05
+    assert ap.set_mode(FlightMode.AUTO_LAND, sim.time_s, sim.landed).accepted
+    states += _fly(sim, ap, est, 5.0)
+    assert sim.landed and not ap.armed
+    runs = [s for i, s in enumerate(states) if i == 0 or s != states[i - 1]]  # the sequence of states
+    assert runs == [1, 3, 2, 4, 1]  # ON_GROUND, TAKEOFF, IN_AIR, LANDING, ON_GROUND
+
+
+@pytest.mark.parametrize("action", [OffboardLossAction.HOLD, OffboardLossAction.POSITION])
+def test_offboard_loss_holds_where_it_was_when_the_action_says_hold(action):
+    sim = QuadrotorSim(
+        PRM,
+        config=PhysicsConfig(
+            noise_scale=1.0,
+            seed=5,
+            initial_state=tuple(quad.hover_state(np.array([3.0, 2.0, 1.0]), 0.0, PRM)),
+        ),
+    )
+    est = OnboardEstimator(EstimatorConfig(), np.random.default_rng(5))
+    ap = Autopilot(PRM, loss_timeout_s=0.5, loss_action=action)
+    ap.on_setpoint(np.zeros(3), PRM.hover_thrust_n / PRM.max_thrust_n, sim.time_s)
+    ap.set_mode(FlightMode.OFFBOARD, sim.time_s, sim.landed)
+    ap.arm(sim.time_s)
+    log: list[str] = []
+    _fly(sim, ap, est, 6.0, log)
+    assert ap.mode is FlightMode.AUTO_LOITER and ap.in_failsafe and ap.armed and ap.failsafe_count == 1
+    assert any("AUTO.LOITER" in text for text in log)
+    assert np.linalg.norm(sim.state[:3] - [3.0, 2.0, 1.0]) < 0.25 and not sim.landed
+
+
+def test_the_estimate_errs_as_it_reports_and_a_bias_is_not_reported():
+    """The on-board estimator's position error over many frames: zero mean and the reported
+    variance (to within sampling error), plus exactly the stated bias when one is set."""
+    x = quad.hover_state(np.array([1.0, 2.0, 1.0]), 0.0, PRM)
+    for bias in ((0.0, 0.0, 0.0), (0.3, 0.0, -0.1)):
+        est = OnboardEstimator(EstimatorConfig(bias_enu_m=bias), np.random.default_rng(11))
+        errors = np.array([est.step(x, 10.0)[:3] - x[:3] for _ in range(4000)])  # 5 tau apart: independent
+        np.testing.assert_allclose(errors.mean(axis=0), bias, atol=0.003)
+        np.testing.assert_allclose(errors.var(axis=0), np.diag(est.position_cov), rtol=0.1)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 import threading
 import time
 
@@ -132,7 +133,8 @@ def test_arm_disarm_and_offboard_needs_a_setpoint_stream():
         assert hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
         assert client.arm(False).result == mavlink2.MAV_RESULT_ACCEPTED
         assert client.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 3, 0).result == mavlink2.MAV_RESULT_DENIED
-        assert client.command(mavlink2.MAV_CMD_NAV_TAKEOFF).result == mavlink2.MAV_RESULT_UNSUPPORTED
+        assert client.command(mavlink2.MAV_CMD_NAV_TAKEOFF).result == mavlink2.MAV_RESULT_DENIED  # disarmed
+        assert client.command(mavlink2.MAV_CMD_DO_REPOSITION).result == mavlink2.MAV_RESULT_UNSUPPORTED
 
 
 def test_hover_thrust_holds_altitude_for_10_s():
@@ -143,7 +145,15 @@ def test_hover_thrust_holds_altitude_for_10_s():
         assert heights[0] == pytest.approx(1.0, abs=0.05)
         assert np.ptp(heights) < 0.05
         assert frames[-1].time_boot_ms - frames[0].time_boot_ms == pytest.approx(299 / 30 * 1000, abs=1)
-        hb = client.wait(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1, 3.0)
+        # still answering frames (a lock-step vehicle steps on after 50 ms of silence, and would fly
+        # its offboard-loss failsafe), until a HEARTBEAT (1 Hz of wall time) comes with one
+        beats: list = []
+        deadline = time.monotonic() + 3.0
+        while not beats and time.monotonic() < deadline:
+            frame = fly(client, 1, lambda f: ((0, 0, 0), HOVER))[0]
+            beats = [m for m in frame.of_type("HEARTBEAT") if m.get_srcComponent() == 1]
+        assert beats, "no HEARTBEAT within 3 s"
+        hb = beats[0]
         assert (
             hb.custom_mode >> 16
         ) & 0xFF == OFFBOARD and hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
@@ -272,8 +282,14 @@ def test_set_message_interval_changes_a_stream_rate():
 def test_params_and_timesync():
     with vehicle() as (server, client):
         client.send(client.mav.param_request_list_encode(1, 1))
-        names = {client.wait("PARAM_VALUE").param_id for _ in range(2)}
-        assert names == {"COM_OF_LOSS_T", "SIM_NOISE_SCALE"}
+        values = [client.wait("PARAM_VALUE") for _ in range(4)]
+        assert [v.param_id for v in values] == [
+            "COM_OF_LOSS_T",
+            "COM_OBL_RC_ACT",
+            "MIS_TAKEOFF_ALT",
+            "SIM_NOISE_SCALE",
+        ]
+        assert {v.param_count for v in values} == {4} and [v.param_index for v in values] == [0, 1, 2, 3]
         client.send(
             client.mav.param_set_encode(1, 1, b"SIM_NOISE_SCALE", 2.0, mavlink2.MAV_PARAM_TYPE_REAL32)
         )
@@ -354,3 +370,111 @@ def test_with_signing_only_a_verified_frame_makes_a_peer():
         for s in socks:
             s.close()
         link.close()
+
+
+# ----- PX4 behaviour stock clients rely on (docs/wire-protocol.md) ---------------------------
+def _int32_bytes(value: int) -> float:
+    return struct.unpack("<f", struct.pack("<i", value))[0]
+
+
+def test_an_int32_parameter_travels_bytewise_and_a_value_outside_its_set_is_refused():
+    """COM_OBL_RC_ACT as PX4 sends it: INT32, its bytes in the float (MAVSDK's get_param_int)."""
+    with vehicle() as (server, client):
+        client.send(client.mav.param_request_read_encode(1, 1, b"COM_OBL_RC_ACT", -1))
+        value = client.wait("PARAM_VALUE")
+        assert value.param_type == mavlink2.MAV_PARAM_TYPE_INT32 and value.param_value == _int32_bytes(4)
+        client.send(
+            client.mav.param_set_encode(
+                1, 1, b"COM_OBL_RC_ACT", _int32_bytes(5), mavlink2.MAV_PARAM_TYPE_INT32
+            )
+        )
+        assert client.wait("PARAM_VALUE").param_value == _int32_bytes(5)
+        client.send(
+            client.mav.param_set_encode(
+                1, 1, b"COM_OBL_RC_ACT", _int32_bytes(3), mavlink2.MAV_PARAM_TYPE_INT32
+            )
+        )
+        assert "one of 0, 4, 5" in client.wait("STATUSTEXT").text  # the reason, then the value in force
+        assert client.wait("PARAM_VALUE").param_value == _int32_bytes(5)  # Return is not implemented
+        client.send(client.mav.param_set_encode(1, 1, b"COM_OBL_RC_ACT", 4.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        assert client.wait("PARAM_VALUE").param_value == _int32_bytes(5)  # typed wrong: refused
+        assert int(server.autopilot.loss_action) == 5
+
+
+def test_autopilot_version_and_the_landed_state_on_request():
+    with vehicle() as (_, client):
+        state = client.wait("EXTENDED_SYS_STATE", 3.0)  # streamed at 1 Hz
+        assert state.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+        ack = client.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
+        version = client.wait("AUTOPILOT_VERSION")
+        assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        assert not version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # no missions here
+        ack = client.command(mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
+        assert ack.result == mavlink2.MAV_RESULT_ACCEPTED and client.wait("AUTOPILOT_VERSION")
+        unknown = client.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, 9999)
+        assert unknown.result == mavlink2.MAV_RESULT_UNSUPPORTED
+
+
+def _beating(client: SimClient, match, timeout_s: float = 5.0, expect: bool = True):
+    """client.wait(match), sending the 1 Hz HEARTBEAT a ground station sends meanwhile (the vehicle
+    streams to peers heard within 5 s); ``expect=False``: just listen for ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        client.heartbeat()
+        try:
+            return client.wait(match, min(1.0, left))
+        except TimeoutError:
+            continue
+    if expect:
+        raise TimeoutError(f"no matching message within {timeout_s} s")
+    return None
+
+
+@pytest.mark.slow
+def test_set_mode_takeoff_hold_and_land_as_a_ground_station_flies_them():
+    """SET_MODE (message 11) to HOLD, arm, NAV_TAKEOFF to 1.2 m, hold there, NAV_LAND: the vehicle
+    flies each on its own estimate, the HEARTBEAT says the mode, EXTENDED_SYS_STATE the landed
+    state, and it ends on the floor, disarmed."""
+    hold = (4 << 16) | (3 << 24)
+    with vehicle(lockstep=False) as (server, client):
+        client.send(client.mav.set_mode_encode(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, hold))
+        ack = client.wait(
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink2.MAV_CMD_DO_SET_MODE
+        )
+        assert ack.result == mavlink2.MAV_RESULT_ACCEPTED
+        _beating(client, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == hold, 3.0)
+        assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED
+        takeoff = client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 1.2)
+        assert takeoff.result == mavlink2.MAV_RESULT_ACCEPTED
+        client.wait(
+            lambda m: (
+                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_TAKEOFF
+            ),
+            3.0,
+        )
+        _beating(client, lambda m: m.get_type() == "STATUSTEXT" and "Takeoff complete" in m.text, 10.0)
+        client.wait(
+            lambda m: (
+                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR
+            ),
+            3.0,
+        )
+        _beating(client, lambda m: False, 2.0, expect=False)
+        assert abs(server.sim.state[2] - 1.2) < 0.15 and not server.sim.landed
+        assert client.command(mavlink2.MAV_CMD_NAV_LAND).result == mavlink2.MAV_RESULT_ACCEPTED
+        client.wait(
+            lambda m: (
+                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_LANDING
+            ),
+            3.0,
+        )
+        _beating(client, lambda m: m.get_type() == "STATUSTEXT" and "landed, disarmed" in m.text, 10.0)
+        client.wait(
+            lambda m: (
+                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
+            ),
+            3.0,
+        )
+        assert not server.autopilot.armed and server.sim.landed and server.autopilot.failsafe_count == 0

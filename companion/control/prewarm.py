@@ -12,8 +12,9 @@ the controller's :class:`~companion.control.quadrotor_lqg.LqgSetup` (the inputs 
 Kalman solution), so it builds each cell bit for bit as the loop would; the cells come back in
 path order, a few at first and more per task after, and are adopted into the controller's cache on the
 executor's result thread (a cell the loop built first meanwhile is kept). The daemon starts the
-process and that thread (:meth:`PrewarmWorker.spawn`) before it switches to SCHED_FIFO, so both
-keep the normal policy.
+process and that thread (:meth:`PrewarmWorker.spawn`) after it has switched to SCHED_FIFO: the
+thread keeps the policy (below the loop, above other load: it holds the interpreter's lock while
+it unpickles), the process drops it at once (``_lower_priority``).
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ from companion.control.quadrotor_lqg import Key, LinearizationError, LqgSetup, Q
 from companion.lqg import LinearGaussianModel
 
 PREWARM_FIRST_CHUNK = 4  # cells in the first task: they arrive within milliseconds
-PREWARM_MAX_CHUNK = 32  # each next task twice the last, up to this: few tasks to queue, in path order
+# each next task twice the last, up to this: few tasks to queue, in path order, and a task's models
+# (~85 KB each) unpickled in a millisecond or two on the executor's thread, which holds the GIL meanwhile
+PREWARM_MAX_CHUNK = 8
 PREWARM_NICE = 10  # the worker's niceness: the control loop (and, SCHED_FIFO or not, its frames) first
 
 _log = logging.getLogger(__name__)
@@ -78,11 +81,13 @@ class PrewarmWorker:
         self._pool: ProcessPoolExecutor | None = None
         self._futures: list[Future] = []
         self._lock = threading.Lock()  # missions may be accepted on more than one thread
+        self._closed = False
 
     def spawn(self) -> None:
-        """Start the worker process (and the executor's result thread) now: a daemon calls this
-        before it switches to SCHED_FIFO, so neither inherits the policy (a child's start-up, its
-        imports, would otherwise run at the loop's priority, ahead of the loop on a shared core)."""
+        """Start the worker process (and the executor's result thread) now, not at the first mission:
+        a daemon under SCHED_FIFO calls this with its threads at the loop's priority less one, so
+        the process's start-up (its imports, about a second) never runs ahead of the loop, and the
+        result thread stays below it too."""
         if self._pool is None:
             context = multiprocessing.get_context("spawn")  # no copy of the daemon's threads or sockets
             self._pool = ProcessPoolExecutor(1, mp_context=context, initializer=_lower_priority)
@@ -96,12 +101,12 @@ class PrewarmWorker:
         keys = cells[: lqg.prewarm_limit]
         with self._lock:
             self.cancel()
-            if not keys:
+            if not keys or self._closed:
                 return 0
             try:
                 self.spawn()
             except BrokenProcessPool:  # the worker died: a new one
-                self.close()
+                self._shutdown()
                 self.spawn()
             token, setup, times = uuid.uuid4().hex, lqg.worker_setup(), controller.prediction_times
             start, size = 0, PREWARM_FIRST_CHUNK
@@ -120,6 +125,12 @@ class PrewarmWorker:
         self._futures.clear()
 
     def close(self) -> None:
+        """Stop for good: drop the queued cells, let the process go (no later :meth:`start` builds)."""
+        with self._lock:
+            self._closed = True
+            self._shutdown()
+
+    def _shutdown(self) -> None:
         self.cancel()
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)

@@ -275,6 +275,8 @@ class FlightHarness:
 
     def __enter__(self) -> "FlightHarness":
         run_dir, mission, config = self.run_dir, self.mission, self.config
+        # first: a rehearsal that cannot be set up (RehearsalError) leaves no process behind
+        self._slow = SlowCore(config.slow_core, config.slow_core_by).start() if config.slow_core > 1 else None
         run_dir.mkdir(parents=True, exist_ok=True)
         world_file = run_dir / "mission.json"
         world_file.write_text(json.dumps(self.data, indent=2))
@@ -336,7 +338,6 @@ class FlightHarness:
         self.truth.start()
         self.companion = _start(comp_cmd, run_dir / "companion.log")
         self.companions = [self.companion]
-        self._slow = SlowCore(config.slow_core, config.slow_core_by).start() if config.slow_core > 1 else None
         if self._slow is not None:
             self._slow.pin(self.companion.pid)
             self._slow.keep_off(self.sim.pid)
@@ -409,11 +410,13 @@ class FlightHarness:
         return self.progress.goal.is_set()
 
     def __exit__(self, *exc: object) -> None:
-        self.disconnect_zenoh()
-        self.companion_exit, self.sim_exit = _stop(self.companion), _stop(self.sim)
-        self.truth.stop()
-        if self._slow is not None:
-            self._slow.stop()
+        try:
+            self.disconnect_zenoh()
+            self.companion_exit, self.sim_exit = _stop(self.companion), _stop(self.sim)
+            self.truth.stop()
+        finally:  # the rehearsal's competitors or cgroup go, whatever failed above
+            if self._slow is not None:
+                self._slow.stop()
 
     def summary(self, reply: dict[str, Any]) -> dict[str, Any]:
         s = _summarize(self, reply)
