@@ -442,9 +442,11 @@ class Companion:
     def _iterate(self) -> None:
         newest: CameraMeasurement | None = None
         timeout_s = 0.0 if self._backlog else self._poll_timeout_s()
-        # when what the loop works on was received: a backlog at the end of the last cycle's poll
-        self._received_wall = self._backlog_wall if self._backlog else time.monotonic()
-        items, self._backlog = self._backlog + self.link.poll(timeout_s), []
+        backlog, backlog_wall = self._backlog, self._backlog_wall
+        items, self._backlog = backlog + self.link.poll(timeout_s), []
+        # when what the loop works on was received: a backlog at the end of the last cycle's poll,
+        # else now, when the poll returned with it (not before the poll's wait for it)
+        self._received_wall = backlog_wall if backlog else time.monotonic()
         self._watch_link(bool(items), time.monotonic())
         ekf_start = time.perf_counter()
         for item in items:

@@ -131,10 +131,15 @@ class PrewarmWorker:
             self._shutdown()
 
     def _shutdown(self) -> None:
-        self.cancel()
+        """Drop the queued cells and end the process now: a task under way is not waited for (the
+        interpreter's exit would wait for it, and a daemon asked to stop must stop)."""
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            processes = list((self._pool._processes or {}).values())  # no public way in Python 3.11
+            for process in processes:
+                process.terminate()  # its tasks fail (BrokenProcessPool), quietly (_adopt)
+            self._pool.shutdown(wait=False)
             self._pool = None
+        self._futures.clear()
 
 
 def _adopt(lqg: QuadrotorLqg, future: Future) -> None:
@@ -143,6 +148,8 @@ def _adopt(lqg: QuadrotorLqg, future: Future) -> None:
     if future.cancelled():
         return
     exc = future.exception()
+    if isinstance(exc, BrokenProcessPool):  # the worker ended (closed, or died: the next start makes one)
+        return
     if exc is not None:
         _log.warning("companion: prewarm task failed: %s: %s", type(exc).__name__, exc)
         return
