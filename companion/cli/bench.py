@@ -89,8 +89,8 @@ def _table(results: list[dict[str, Any]]) -> str:
         "'>=' camera frames where the continuous target is the same or further along"
     )
     lines.append(
-        f"calibration unit {results[0]['unit_ms']:.4f} ms (one 13-state Kalman predict + update, "
-        f"p10); cycle median / p99 in units: {units}"
+        f"calibration unit {results[0]['unit_ms']:.4f} ms (one 13-state Kalman predict + update, timed "
+        f"beside each cycle; median); cycle median / p99 in units, each cycle in its own: {units}"
     )
     return "\n".join(lines)
 
