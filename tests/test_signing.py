@@ -10,7 +10,6 @@ import contextlib
 import json
 import os
 import socket
-import threading
 import time
 from pathlib import Path
 from typing import Iterator
@@ -18,6 +17,7 @@ from typing import Iterator
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from serving import served
 from waiting import wait_until
 
 from companion import cli
@@ -113,17 +113,8 @@ def test_sim_and_companion_refuse_a_bad_key_file(tmp_path: Path, capsys) -> None
 def signed_vehicle(key: bytes | None = KEY) -> Iterator[SimVehicleServer]:
     """A landed, disarmed, noise-free simulator in real time on a free port, in a thread."""
     sim = QuadrotorSim(PARAMS, None, PhysicsConfig(noise_scale=0.0, seed=1))
-    server = SimVehicleServer(sim, ServerConfig(port=0, signing_key=key))
-    stop = threading.Event()
-    thread = threading.Thread(target=server.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
+    with served(SimVehicleServer(sim, ServerConfig(port=0, signing_key=key))) as server:
         yield server
-    finally:
-        stop.set()
-        thread.join(5.0)
-        server.close()
-    assert not thread.is_alive()
 
 
 class Intruder:

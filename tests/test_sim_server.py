@@ -432,6 +432,11 @@ def _beating(client: SimClient, match, timeout_s: float = 5.0, expect: bool = Tr
     return None
 
 
+def _landed_state(client: SimClient, state: int) -> None:
+    """Wait (3 s, heartbeating) for an EXTENDED_SYS_STATE with ``state``."""
+    _beating(client, lambda m: m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == state, 3.0)
+
+
 @pytest.mark.slow
 def test_set_mode_takeoff_hold_and_land_as_a_ground_station_flies_them():
     """SET_MODE (message 11) to HOLD, arm, NAV_TAKEOFF to 1.2 m, hold there, NAV_LAND: the vehicle
@@ -448,33 +453,13 @@ def test_set_mode_takeoff_hold_and_land_as_a_ground_station_flies_them():
         assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED
         takeoff = client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, *[math.nan] * 6, 1.2)
         assert takeoff.result == mavlink2.MAV_RESULT_ACCEPTED
-        client.wait(
-            lambda m: (
-                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_TAKEOFF
-            ),
-            3.0,
-        )
+        _landed_state(client, mavlink2.MAV_LANDED_STATE_TAKEOFF)
         _beating(client, lambda m: m.get_type() == "STATUSTEXT" and "Takeoff complete" in m.text, 10.0)
-        client.wait(
-            lambda m: (
-                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_IN_AIR
-            ),
-            3.0,
-        )
+        _landed_state(client, mavlink2.MAV_LANDED_STATE_IN_AIR)
         _beating(client, lambda m: False, 2.0, expect=False)
         assert abs(server.sim.state[2] - 1.2) < 0.15 and not server.sim.landed
         assert client.command(mavlink2.MAV_CMD_NAV_LAND).result == mavlink2.MAV_RESULT_ACCEPTED
-        client.wait(
-            lambda m: (
-                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_LANDING
-            ),
-            3.0,
-        )
+        _landed_state(client, mavlink2.MAV_LANDED_STATE_LANDING)
         _beating(client, lambda m: m.get_type() == "STATUSTEXT" and "landed, disarmed" in m.text, 10.0)
-        client.wait(
-            lambda m: (
-                m.get_type() == "EXTENDED_SYS_STATE" and m.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
-            ),
-            3.0,
-        )
+        _landed_state(client, mavlink2.MAV_LANDED_STATE_ON_GROUND)
         assert not server.autopilot.armed and server.sim.landed and server.autopilot.failsafe_count == 0
