@@ -12,6 +12,16 @@ from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
 PRM = quad.QuadrotorParams()
 
 
+def _sim_at(position_m, yaw_rad: float, seed: int) -> QuadrotorSim:
+    """A noisy simulator (1x) starting in hover at ``position_m``, heading ``yaw_rad``."""
+    x0 = quad.hover_state(np.array(position_m, dtype=float), yaw_rad, PRM)
+    return QuadrotorSim(PRM, config=PhysicsConfig(noise_scale=1.0, seed=seed, initial_state=tuple(x0)))
+
+
+def _estimator(seed: int) -> OnboardEstimator:
+    return OnboardEstimator(EstimatorConfig(), np.random.default_rng(seed))
+
+
 def test_custom_mode_encoding_is_px4s():
     assert FlightMode.OFFBOARD.custom_mode == 6 << 16
     assert FlightMode.AUTO_LAND.custom_mode == (4 << 16) | (6 << 24)
@@ -44,14 +54,7 @@ def test_refusals_say_why():
 
 
 def test_failsafe_after_the_loss_timeout_then_lands_and_disarms():
-    sim = QuadrotorSim(
-        PRM,
-        config=PhysicsConfig(
-            noise_scale=1.0,
-            seed=2,
-            initial_state=tuple(quad.hover_state(np.array([2.0, 2.0, 1.5]), 0.3, PRM)),
-        ),
-    )
+    sim = _sim_at([2.0, 2.0, 1.5], 0.3, seed=2)
     ap = Autopilot(PRM, loss_timeout_s=0.5)
     ap.on_setpoint(np.array([0.3, 0.0, 0.0]), 0.5, sim.time_s)  # a last setpoint, tilting the vehicle
     ap.set_mode(FlightMode.OFFBOARD, sim.time_s, sim.landed)
@@ -93,23 +96,11 @@ def _fly(sim, ap, estimator, seconds, log=None):
     return states
 
 
-def _landed_vehicle(seed: int = 3):
-    sim = QuadrotorSim(
-        PRM,
-        config=PhysicsConfig(
-            noise_scale=1.0,
-            seed=seed,
-            initial_state=tuple(quad.hover_state(np.array([4.0, 2.0, 0.0]), 0.4, PRM)),
-        ),
-    )
-    return sim, OnboardEstimator(EstimatorConfig(), np.random.default_rng(seed))
-
-
 def test_takeoff_climbs_then_holds_then_lands_with_one_landed_state_at_a_time():
     """MAV_CMD_NAV_TAKEOFF, then HOLD, then NAV_LAND: the landed state goes ON_GROUND, TAKEOFF,
     IN_AIR, LANDING, ON_GROUND, never back and never stuck; the hold keeps position and heading
     on the estimate."""
-    sim, est = _landed_vehicle()
+    sim, est = _sim_at([4.0, 2.0, 0.0], 0.4, seed=3), _estimator(3)
     ap = Autopilot(PRM)
     assert "disarmed" in ap.takeoff(1.2).reason
     assert (
@@ -134,15 +125,7 @@ def test_takeoff_climbs_then_holds_then_lands_with_one_landed_state_at_a_time():
 
 @pytest.mark.parametrize("action", [OffboardLossAction.HOLD, OffboardLossAction.POSITION])
 def test_offboard_loss_holds_where_it_was_when_the_action_says_hold(action):
-    sim = QuadrotorSim(
-        PRM,
-        config=PhysicsConfig(
-            noise_scale=1.0,
-            seed=5,
-            initial_state=tuple(quad.hover_state(np.array([3.0, 2.0, 1.0]), 0.0, PRM)),
-        ),
-    )
-    est = OnboardEstimator(EstimatorConfig(), np.random.default_rng(5))
+    sim, est = _sim_at([3.0, 2.0, 1.0], 0.0, seed=5), _estimator(5)
     ap = Autopilot(PRM, loss_timeout_s=0.5, loss_action=action)
     ap.on_setpoint(np.zeros(3), PRM.hover_thrust_n / PRM.max_thrust_n, sim.time_s)
     ap.set_mode(FlightMode.OFFBOARD, sim.time_s, sim.landed)
