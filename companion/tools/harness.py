@@ -159,15 +159,20 @@ def _start(cmd: list[str], log: Path) -> subprocess.Popen:
     )
 
 
-def _stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
+def _stop(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
+    """SIGINT every process at once, then wait for each (killed after ``timeout_s``): the
+    simulator is stopped together with its companion, so it never outlives it long enough to
+    fly the offboard-loss failsafe (0.5 s of vehicle time) on the way out."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    for proc in procs:
         try:
             proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-    return proc.returncode
+    return [proc.returncode for proc in procs]
 
 
 def _read_json(path: Path) -> dict[str, Any]:
@@ -412,7 +417,7 @@ class FlightHarness:
     def __exit__(self, *exc: object) -> None:
         try:
             self.disconnect_zenoh()
-            self.companion_exit, self.sim_exit = _stop(self.companion), _stop(self.sim)
+            self.sim_exit, self.companion_exit = _stop(self.sim, self.companion)
             self.truth.stop()
         finally:  # the rehearsal's competitors or cgroup go, whatever failed above
             if self._slow is not None:
