@@ -51,7 +51,6 @@ from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.link import (
     ARM_COMMAND,
     DISARM_COMMAND,
-    OFFBOARD_COMMAND,
     CameraMeasurement,
     CommandResult,
     ImuMeasurement,
@@ -105,6 +104,10 @@ def _wind_fields(ekf: EKF) -> dict[str, Array | None]:
     return {"wind_enu_mps": wind_enu_mps, "wind_sigma_mps": sigma_mps}
 
 
+class AutopilotMismatch(RuntimeError):
+    """The vehicle's autopilot is not the one the companion was told to expect."""
+
+
 class Phase(enum.Enum):
     IDLE = "idle"  # no mission: nothing is commanded
     STARTING = "starting"  # streaming setpoints before OFFBOARD + arm
@@ -121,6 +124,9 @@ class CompanionConfig:
     vehicle_id: int = 1
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     connect_timeout_s: float = 10.0
+    # the autopilot the vehicle must be ("px4", "ardupilot": companion.mavlink.autopilots); None:
+    # whichever its HEARTBEAT says
+    autopilot: str | None = None
     camera_timeout_s: float = 1.0  # vehicle time without a camera frame before HOLDING (+ failsafe event)
     camera_descend_s: float = 3.0  # vehicle time HOLDING without the camera before descending to the floor
     descent_mps: float = 0.3  # the descent's target at most this far (m) ahead of the estimate
@@ -296,7 +302,9 @@ class Companion:
         self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
-        self._command: str | None = None  # the command under way: "OFFBOARD", "arm" or "disarm"
+        self._command: str | None = (
+            None  # under way: the rate mode ("OFFBOARD", "GUIDED_NOGPS"), "arm", "disarm"
+        )
         self._frame_owed = False  # armed while the current frame was held back (_cycle): answer it
         self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
         self._received_wall = 0.0  # when the items the loop is working on were received (wall s)
@@ -389,6 +397,21 @@ class Companion:
             return f"the vehicle is off the floor: it starts once it has landed and disarmed{take_over}"
         return None
 
+    def _prepare_autopilot(self) -> None:
+        """Check the autopilot is the one asked for (``CompanionConfig.autopilot``) and set what it
+        needs before flying (ArduPilot: GUID_OPTIONS' thrust bit); an ``autopilot`` event says which.
+        Raises AutopilotMismatch, ParamRejected or LinkTimeout: the companion cannot fly this vehicle."""
+        dialect, wanted = self.link.dialect, self.config.autopilot
+        if wanted is not None and wanted != dialect.name:
+            raise AutopilotMismatch(
+                f"the vehicle's HEARTBEAT says autopilot {dialect.mav_autopilot} ({dialect.name}), "
+                f"not {wanted}"
+            )
+        changed = self.link.ensure_bits()
+        self._event(
+            "autopilot", name=dialect.name, rate_mode=dialect.rate_mode, params_set="; ".join(changed)
+        )
+
     def _on_floor(self) -> bool:
         """The estimate is on the floor (the failsafe's land detector, FailsafeConfig.on_floor)."""
         return self._failsafe_config.on_floor(self.ekf.x)
@@ -398,6 +421,7 @@ class Companion:
         streams = self.link.connect(self.config.connect_timeout_s)
         cam = streams.camera
         self.status = streams.status
+        self._prepare_autopilot()
         self.ekf = EKF.from_camera(
             cam.b,
             cam.rho_rad,
@@ -795,7 +819,8 @@ class Companion:
         idle = self._resting_input()
         self._frames_streamed += time_boot_ms > self._answered_ms  # count frames, not repeats
         if self._frames_streamed >= self.config.start_frames and self._command is None:
-            self._send_command("OFFBOARD", OFFBOARD_COMMAND)
+            dialect = self.link.dialect
+            self._send_command(dialect.rate_mode, dialect.rate_mode_command)
         return idle
 
     def _send_command(self, name: str, command: tuple[float, ...]) -> None:
@@ -815,7 +840,7 @@ class Companion:
             if name != "disarm" and result.result is not None:
                 self._frames_streamed = 0  # refused: stream again before asking again
             return
-        if name == "OFFBOARD" and self.phase == Phase.STARTING:
+        if name == self.link.dialect.rate_mode and self.phase == Phase.STARTING:
             self._send_command("arm", ARM_COMMAND)
         elif name == "arm" and self.phase == Phase.STARTING:
             self._armed()
@@ -825,7 +850,7 @@ class Companion:
     def _armed(self) -> None:
         self.phase, self._frame_owed = Phase.FLYING, True
         if self.status is not None:  # both ACKs accepted: known before the next 1 Hz HEARTBEAT says so
-            self.status = replace(self.status, armed=True, mode="OFFBOARD")
+            self.status = replace(self.status, armed=True, mode=self.status.dialect.rate_mode)
         self.log.armed_time_s = self.ekf.time_s
         self._event("armed", mission_id=self.log.mission_id)
 
@@ -833,7 +858,7 @@ class Companion:
         was = self.status
         self.status = status
         flying = self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING)
-        out_of_offboard = not status.armed or status.mode != "OFFBOARD"
+        out_of_offboard = not status.armed or status.mode != status.dialect.rate_mode
         # HEARTBEATs carry no time: one sent before OFFBOARD + arm may arrive after them (a
         # reordering link), so the vehicle leaving OFFBOARD counts once two in a row say so.
         suspect, self._status_suspect = self._status_suspect, flying and out_of_offboard

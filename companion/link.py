@@ -37,26 +37,21 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.mavlink.autopilots import PX4, AutopilotDialect, dialect_for
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
     COMPANION_SYSTEM_ID,
-    PX4_MAIN_MODE_OFFBOARD,
     VEHICLE_SYSTEM_ID,
-    px4_mode_name,
 )
 from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
 from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_angle, yaw_of
 
-# The commands the companion sends: COMMAND_LONG's command id and parameters
-OFFBOARD_COMMAND = (
-    mavlink2.MAV_CMD_DO_SET_MODE,
-    mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    PX4_MAIN_MODE_OFFBOARD,
-)
+# The commands the companion sends: COMMAND_LONG's command id and parameters (the mode commands
+# are the autopilot's: AutopilotDialect.rate_mode_command)
 ARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 DISARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
@@ -65,6 +60,10 @@ Array = NDArray[np.float64]
 
 class LinkTimeout(TimeoutError):
     """The vehicle did not answer in time; the message names the endpoint and what was missing."""
+
+
+class ParamRejected(RuntimeError):
+    """The vehicle would not take a parameter the companion needs (the message says which, and why)."""
 
 
 class CommandRejected(RuntimeError):
@@ -183,7 +182,8 @@ class AttitudeReport:
 @dataclass(frozen=True)
 class VehicleStatus:
     armed: bool
-    mode: str  # PX4 name, e.g. "OFFBOARD", "AUTO.LAND"
+    mode: str  # the autopilot's name, e.g. "OFFBOARD", "AUTO.LAND" (PX4), "GUIDED_NOGPS" (ArduPilot)
+    dialect: AutopilotDialect  # from HEARTBEAT.autopilot
     custom_mode: int
     base_mode: int
     system_status: int
@@ -238,6 +238,16 @@ class StatusText:
     text: str
 
 
+@dataclass(frozen=True)
+class ParamValue:
+    """A PARAM_VALUE: the parameter's name, its value as sent (an integer still encoded: decode it
+    with the dialect) and its MAV_PARAM_TYPE."""
+
+    name: str
+    wire_value: float
+    param_type: int
+
+
 Item = Union[
     CameraMeasurement,
     ImuMeasurement,
@@ -247,6 +257,7 @@ Item = Union[
     CommandResult,
     VehicleReboot,
     StatusText,
+    ParamValue,
 ]
 
 
@@ -655,9 +666,11 @@ class VehicleLink:
         return AttitudeReport(msg.time_boot_ms, frames.attitude_ned_frd_to_enu_flu(R_ned_frd), rates)
 
     def _heartbeat(self, msg: mavlink2.MAVLink_heartbeat_message) -> VehicleStatus:
+        dialect = dialect_for(msg.autopilot)
         self.status = VehicleStatus(
             armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
-            mode=px4_mode_name(msg.custom_mode),
+            mode=dialect.mode_name(msg.custom_mode),
+            dialect=dialect,
             custom_mode=msg.custom_mode,
             base_mode=msg.base_mode,
             system_status=msg.system_status,
@@ -676,6 +689,9 @@ class VehicleLink:
 
     def _statustext(self, msg: mavlink2.MAVLink_statustext_message) -> StatusText:
         return StatusText(msg.severity, msg.text)
+
+    def _param_value(self, msg: mavlink2.MAVLink_param_value_message) -> ParamValue:
+        return ParamValue(msg.param_id, msg.param_value, msg.param_type)
 
     def _timesync(self, msg: mavlink2.MAVLink_timesync_message) -> None:
         now_ns = self._clock_ns()
@@ -696,6 +712,7 @@ class VehicleLink:
         "STATUSTEXT": _statustext,
         "TIMESYNC": _timesync,
         "SYS_STATUS": _unused,
+        "PARAM_VALUE": _param_value,
     }
 
     # ----- sending --------------------------------------------------------------------------
@@ -735,10 +752,70 @@ class VehicleLink:
         """Disarm; the accepted ACK, else CommandRejected or LinkTimeout (see ``command_long``)."""
         return self.command_long(*DISARM_COMMAND)
 
-    def set_offboard(self) -> CommandAck:
-        """PX4 OFFBOARD (the vehicle accepts it only while a setpoint stream is live); the
-        accepted ACK, else CommandRejected or LinkTimeout (see ``command_long``)."""
-        return self.command_long(*OFFBOARD_COMMAND)
+    @property
+    def dialect(self) -> AutopilotDialect:
+        """The autopilot's dialect, from its newest HEARTBEAT (PX4's until one has come)."""
+        return self.status.dialect if self.status is not None else PX4
+
+    def set_rate_mode(self) -> CommandAck:
+        """The autopilot's rate mode (PX4 OFFBOARD: accepted only while a setpoint stream is live;
+        ArduPilot GUIDED_NOGPS); the accepted ACK, else CommandRejected or LinkTimeout."""
+        return self.command_long(*self.dialect.rate_mode_command)
+
+    def ensure_bits(self) -> list[str]:
+        """Set the bits the autopilot needs before flying (``AutopilotDialect.required_bits``:
+        ArduPilot's GUID_OPTIONS thrust bit), keeping its other bits; what was changed, as
+        "NAME old -> new". Raises ParamRejected if the vehicle keeps a value without them,
+        LinkTimeout if it does not answer."""
+        dialect, changed = self.dialect, []
+        for required in dialect.required_bits:
+            param = self.read_param(required.name)
+            old = dialect.param_from_wire(param.wire_value)
+            if old & required.bits == required.bits:
+                continue
+            new = old | required.bits
+            kept = dialect.param_from_wire(
+                self.set_param(required.name, dialect.param_to_wire(new), param.param_type).wire_value
+            )
+            if kept & required.bits != required.bits:
+                raise ParamRejected(
+                    f"{required.name} stays {kept} without bits {required.bits}: {required.why}"
+                )
+            changed.append(f"{required.name} {old} -> {kept}")
+        return changed
+
+    def read_param(self, name: str) -> ParamValue:
+        """PARAM_REQUEST_READ ``name``; its PARAM_VALUE (resent like a command; LinkTimeout if none)."""
+        return self._await_param(
+            name,
+            lambda: self._mav.param_request_read_send(
+                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), -1
+            ),
+        )
+
+    def set_param(self, name: str, wire_value: float, param_type: int) -> ParamValue:
+        """PARAM_SET ``name``; the PARAM_VALUE that answers it: the value now in force."""
+        return self._await_param(
+            name,
+            lambda: self._mav.param_set_send(
+                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), wire_value, param_type
+            ),
+        )
+
+    def _await_param(self, name: str, send: Callable[[], None]) -> ParamValue:
+        attempts = self.config.command_retries + 1
+        for _ in range(attempts):
+            send()
+            deadline_ns = self._clock_ns() + int(self.config.command_timeout_s * 1e9)
+            while (remaining_s := (deadline_ns - self._clock_ns()) * 1e-9) > 0:
+                for item in self._receive(remaining_s):
+                    if isinstance(item, ParamValue) and item.name == name:
+                        return item
+                    self._pending.append(item)
+        raise LinkTimeout(
+            f"no PARAM_VALUE for {name} from the vehicle at {self.endpoint} after {attempts} attempts "
+            f"of {self.config.command_timeout_s:g} s"
+        )
 
     def command_long(self, command: int, *params: float) -> CommandAck:
         """COMMAND_LONG to the autopilot; wait for its COMMAND_ACK, resending up to

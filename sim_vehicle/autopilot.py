@@ -1,17 +1,19 @@
-"""The simulated autopilot: arming, PX4's modes, the offboard rate setpoint and its failsafe.
+"""The simulated autopilot: arming, modes, the companion's rate setpoint and the failsafes, as
+PX4 (:class:`Px4Autopilot`, the default) or ArduCopter (:class:`ArduCopterAutopilot`) behave.
 
 No sockets here: the server feeds it decoded commands and setpoints (wire frames, FRD) and asks,
 once per camera period, for the paper's input u = [w* (FLU rad/s), phi* (N)] given the vehicle's
 own estimate (:mod:`sim_vehicle.estimator`).
 
-Modes carry PX4's custom-mode encoding (main mode in bits 16-23, sub-mode in bits 24-31):
-MANUAL (main 1) is the boot mode, idle on the floor (the sim has no RC); OFFBOARD (main 6) flies
-the companion's SET_ATTITUDE_TARGET; AUTO.TAKEOFF (4/2) climbs to the takeoff altitude and then
-holds; AUTO.LOITER (4/3, "Hold") holds the position and heading it was entered at; AUTO.LAND
-(4/6) brakes, levels, descends at ``descent_rate_mps`` and disarms on touchdown. The AUTO modes
-fly on the vehicle's estimate (:class:`AutoController`). OFFBOARD is entered only while a setpoint
-stream is live; losing it for ``loss_timeout_s`` (PX4 COM_OF_LOSS_T) while armed switches to the
-offboard-loss action (PX4 COM_OBL_RC_ACT: land, or hold).
+Each personality's modes map onto four behaviours (:class:`Behaviour`): idle on the floor (PX4
+MANUAL, ArduCopter STABILIZE: the sim has no RC), the companion's body rates + thrust (PX4
+OFFBOARD, ArduCopter GUIDED_NOGPS), hold a position and heading on the vehicle's estimate, taking
+off first when told to (PX4 AUTO.TAKEOFF and AUTO.LOITER, "Hold"; ArduCopter GUIDED and LOITER),
+and land: brake, level, descend at ``descent_rate_mps``, disarm on touchdown (PX4 AUTO.LAND,
+ArduCopter LAND). The automatic modes fly :class:`AutoController`. What a lost setpoint stream
+does differs: PX4 switches to its offboard-loss action after COM_OF_LOSS_T (0.5 s); ArduCopter
+levels and holds its altitude after GUID_TIMEOUT (3 s), and lands once its ground station's
+HEARTBEATs have been missing for FS_GCS_TIMEOUT.
 """
 
 from __future__ import annotations
@@ -19,12 +21,20 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import Union
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.mavlink.autopilots import arducopter_mode_name
 from companion.mavlink.ids import (
+    ARDUCOPTER_GUID_OPTIONS_THRUST,
+    ARDUCOPTER_GUIDED,
+    ARDUCOPTER_GUIDED_NOGPS,
+    ARDUCOPTER_LAND,
+    ARDUCOPTER_LOITER,
+    ARDUCOPTER_STABILIZE,
     PX4_AUTO_SUB_MODE_LAND,
     PX4_AUTO_SUB_MODE_LOITER,
     PX4_AUTO_SUB_MODE_TAKEOFF,
@@ -41,6 +51,15 @@ from companion.models.quadrotor import QuadrotorParams
 Array = np.ndarray
 
 
+class Behaviour(enum.Enum):
+    """What a mode flies; each personality's modes map onto these."""
+
+    IDLE = "idle"  # on the floor, motors idle (the sim has no RC: no flying by hand)
+    RATES = "rates"  # the companion's SET_ATTITUDE_TARGET body rates + thrust
+    HOLD = "hold"  # hold a position and heading on the vehicle's estimate (and take off)
+    LAND = "land"  # brake, descend, disarm on touchdown
+
+
 class FlightMode(enum.Enum):
     """PX4 custom modes as (main mode, sub-mode)."""
 
@@ -49,6 +68,10 @@ class FlightMode(enum.Enum):
     AUTO_TAKEOFF = (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_TAKEOFF)
     AUTO_LOITER = (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LOITER)
     AUTO_LAND = (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LAND)
+
+    @property
+    def behaviour(self) -> Behaviour:
+        return _PX4_BEHAVIOURS[self]
 
     @property
     def automatic(self) -> bool:
@@ -69,6 +92,52 @@ class FlightMode(enum.Enum):
     def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
         """The mode of MAV_CMD_DO_SET_MODE param2 (main) and param3 (sub), None if unsupported."""
         return next((mode for mode in cls if mode.value == (main, sub)), None)
+
+
+_PX4_BEHAVIOURS = {
+    FlightMode.MANUAL: Behaviour.IDLE,
+    FlightMode.OFFBOARD: Behaviour.RATES,
+    FlightMode.AUTO_TAKEOFF: Behaviour.HOLD,
+    FlightMode.AUTO_LOITER: Behaviour.HOLD,
+    FlightMode.AUTO_LAND: Behaviour.LAND,
+}
+
+
+class ArduCopterMode(enum.IntEnum):
+    """The ArduCopter modes the simulator flies, by their custom_mode number."""
+
+    STABILIZE = ARDUCOPTER_STABILIZE
+    GUIDED = ARDUCOPTER_GUIDED
+    LOITER = ARDUCOPTER_LOITER
+    LAND = ARDUCOPTER_LAND
+    GUIDED_NOGPS = ARDUCOPTER_GUIDED_NOGPS
+
+    @property
+    def behaviour(self) -> Behaviour:
+        return _ARDUCOPTER_BEHAVIOURS[self]
+
+    @property
+    def automatic(self) -> bool:
+        """The autopilot flies on its own estimate (GUIDED, LOITER, LAND)."""
+        return self.behaviour in (Behaviour.HOLD, Behaviour.LAND)
+
+    @property
+    def custom_mode(self) -> int:
+        return int(self)
+
+    @property
+    def label(self) -> str:
+        return arducopter_mode_name(int(self))
+
+
+_ARDUCOPTER_BEHAVIOURS = {
+    ArduCopterMode.STABILIZE: Behaviour.IDLE,
+    ArduCopterMode.GUIDED: Behaviour.HOLD,
+    ArduCopterMode.LOITER: Behaviour.HOLD,
+    ArduCopterMode.LAND: Behaviour.LAND,
+    ArduCopterMode.GUIDED_NOGPS: Behaviour.RATES,
+}
+Mode = Union[FlightMode, ArduCopterMode]
 
 
 class Severity(enum.IntEnum):
@@ -152,53 +221,66 @@ class AutoController:
         across = self.k_p_per_s * error[:2]
         across *= min(1.0, self.max_speed_mps / max(float(np.linalg.norm(across)), 1e-9))
         up = float(np.clip(self.k_p_per_s * error[2], -self.descent_rate_mps, self.climb_rate_mps))
-        return self._track(x, params, np.array([*across, up]), yaw_rad)
+        return self._track(x, params, self._brake(x, across), up, yaw_rad)
 
     def land(self, x: Array, params: QuadrotorParams, yaw_rad: float) -> Array:
         """u braking the estimate ``x`` to a stop and descending, at heading ``yaw_rad``."""
-        return self._track(x, params, np.array([0.0, 0.0, -self.descent_rate_mps]), yaw_rad)
+        return self._track(x, params, self._brake(x, np.zeros(2)), -self.descent_rate_mps, yaw_rad)
 
-    def _track(self, x: Array, params: QuadrotorParams, v_wanted: Array, yaw_rad: float) -> Array:
+    def level(self, x: Array, params: QuadrotorParams, yaw_rad: float) -> Array:
+        """u levelling the body and holding the altitude (climb rate 0), free to drift across:
+        ArduCopter's guided mode after its timeout."""
+        return self._track(x, params, np.zeros(2), 0.0, yaw_rad)
+
+    def thrust_for_climb(self, x: Array, params: QuadrotorParams, climb_mps: float) -> float:
+        """phi* (N) making the estimate ``x`` climb at ``climb_mps``: the vertical row of the
+        paper's v' solved for k_vz (climb_mps - v_z), the tilt compensated."""
+        tilt_cos = max(quad.rotation(x[quad.R])[2, 2], 0.5)
+        v_z = x[5]
+        accel_z = self.k_vz_per_s * (climb_mps - v_z)
+        phi = (params.mass_kg * (params.gravity_mps2 + accel_z) + params.k_v * v_z) / tilt_cos
+        return float(np.clip(phi, 0.0, params.max_thrust_n))
+
+    def _brake(self, x: Array, v_wanted_xy: Array) -> Array:
+        """The horizontal acceleration (m/s^2) toward ``v_wanted_xy``, at most ``max_brake_mps2``."""
+        accel = self.k_vh_per_s * (v_wanted_xy - x[3:5])
+        return accel * min(1.0, self.max_brake_mps2 / max(float(np.linalg.norm(accel)), 1e-9))
+
+    def _track(
+        self, x: Array, params: QuadrotorParams, accel_xy: Array, climb_mps: float, yaw_rad: float
+    ) -> Array:
         Rm = quad.rotation(x[quad.R])
-        accel = self.k_vh_per_s * (v_wanted[:2] - x[3:5])
-        accel *= min(1.0, self.max_brake_mps2 / max(float(np.linalg.norm(accel)), 1e-9))
-        wanted = np.array([accel[0], accel[1], params.gravity_mps2])
+        wanted = np.array([accel_xy[0], accel_xy[1], params.gravity_mps2])
         up_b = Rm.T @ (wanted / np.linalg.norm(wanted))
         yaw_error = math.remainder(yaw_rad - quad.yaw_of(x[quad.R]), 2.0 * math.pi)
         rates = np.array(
             [-self.k_level_per_s * up_b[1], self.k_level_per_s * up_b[0], self.k_yaw_per_s * yaw_error]
         )
         rates = np.clip(rates, -params.max_rate_radps, params.max_rate_radps)
-        v_z = x[5]
-        accel_z = self.k_vz_per_s * (v_wanted[2] - v_z)
-        tilt_cos = max(Rm[2, 2], 0.5)
-        phi = (params.mass_kg * (params.gravity_mps2 + accel_z) + params.k_v * v_z) / tilt_cos
-        return np.array([*rates, float(np.clip(phi, 0.0, params.max_thrust_n))])
+        return np.array([*rates, self.thrust_for_climb(x, params, climb_mps)])
 
 
 class Autopilot:
-    """Arming, modes, setpoint freshness and the offboard-loss failsafe (sim time, seconds)."""
+    """Arming, modes, setpoint freshness and the failsafes (sim time, seconds): what PX4 and
+    ArduCopter share. A personality (:class:`Px4Autopilot`, :class:`ArduCopterAutopilot`) names the
+    modes and says when arming, a mode or a takeoff is refused and what a lost setpoint stream does."""
 
-    def __init__(
-        self,
-        params: QuadrotorParams,
-        loss_timeout_s: float = 0.5,
-        auto: AutoController | None = None,
-        loss_action: OffboardLossAction = OffboardLossAction.LAND,
-        takeoff_altitude_m: float = 1.0,
-    ) -> None:
+    boot_mode: Mode
+    rate_mode: Mode  # the mode that flies the companion's rates + thrust
+    land_mode: Mode
+    hold_mode: Mode  # where a takeoff ends
+
+    def __init__(self, params: QuadrotorParams, loss_timeout_s: float, auto: AutoController | None) -> None:
         self.params = params
         self.loss_timeout_s = loss_timeout_s
-        self.loss_action = loss_action  # PX4 COM_OBL_RC_ACT
-        self.takeoff_altitude_m = takeoff_altitude_m  # PX4 MIS_TAKEOFF_ALT (m above the floor)
         self.auto = auto or AutoController()
         self.armed = False
-        self.mode = FlightMode.MANUAL
-        self.failsafe = False  # the mode was entered by the offboard-loss failsafe
+        self.mode: Mode = self.boot_mode
+        self.failsafe = False  # the vehicle took over from the companion (its failsafe)
         self.failsafe_count = 0
         self.setpoint: RateSetpoint | None = None
-        self._target: tuple[Array, float] | None = None  # an AUTO mode's (position, heading)
-        self._takeoff_to_m: float | None = None  # AUTO.TAKEOFF's altitude
+        self._target: tuple[Array, float] | None = None  # an automatic mode's (position, heading)
+        self._takeoff_to_m: float | None = None  # the altitude of a takeoff under way
 
     @property
     def in_failsafe(self) -> bool:
@@ -212,11 +294,13 @@ class Autopilot:
         """Record a validated rate setpoint (finite, thrust in 0..1)."""
         self.setpoint = RateSetpoint(np.asarray(rates_frd_radps, dtype=float), float(thrust_norm), now_s)
 
-    def arm(self, now_s: float) -> Outcome:
+    def arm(self, now_s: float, force: bool = False) -> Outcome:
+        """Arm, unless the personality refuses (``force`` skips its checks)."""
         if self.armed:
             return ACCEPTED
-        if self.mode is FlightMode.OFFBOARD and not self.stream_live(now_s):
-            return Outcome(False, "arm denied: OFFBOARD without setpoint stream")
+        refusal = None if force else self._arming_refusal(now_s)
+        if refusal is not None:
+            return Outcome(False, refusal)
         self.armed = True
         return ACCEPTED
 
@@ -226,93 +310,307 @@ class Autopilot:
             return ACCEPTED
         return Outcome(False, f"disarm denied: in air (force: param2={PX4_FORCE_DISARM_MAGIC})")
 
-    def set_mode(self, mode: FlightMode, now_s: float, landed: bool) -> Outcome:
-        if mode is FlightMode.OFFBOARD and not self.stream_live(now_s):
-            return Outcome(False, "OFFBOARD denied: no setpoint stream")
-        if mode is FlightMode.MANUAL and not landed:
-            return Outcome(False, "MANUAL denied: in air (the sim has no RC)")
-        if mode is FlightMode.AUTO_TAKEOFF:
-            return self.takeoff(math.nan)
+    def set_mode(self, mode: Mode, now_s: float, landed: bool) -> Outcome:
+        refusal = self._mode_refusal(mode, now_s, landed)
+        if refusal is not None:
+            return Outcome(False, refusal)
         self._enter(mode)
         return ACCEPTED
 
-    def takeoff(self, altitude_m: float) -> Outcome:
-        """MAV_CMD_NAV_TAKEOFF: climb to ``altitude_m`` above the floor (NaN: the takeoff altitude),
-        then hold; already higher, hold there. Only armed, as PX4."""
+    def takeoff(self, altitude_m: float, landed: bool) -> Outcome:
+        """MAV_CMD_NAV_TAKEOFF: climb to ``altitude_m`` above the floor (NaN: the personality's
+        default), then hold; only armed, and as the personality allows."""
         if not self.armed:
             return Outcome(False, "takeoff denied: disarmed")
         if math.isfinite(altitude_m) and not 0.0 < altitude_m <= 100.0:
             return Outcome(False, f"takeoff denied: altitude {altitude_m:g} m not in (0, 100]")
-        self._enter(FlightMode.AUTO_TAKEOFF)
-        self._takeoff_to_m = altitude_m if math.isfinite(altitude_m) else self.takeoff_altitude_m
+        refusal = self._takeoff_refusal(altitude_m, landed)
+        if refusal is not None:
+            return Outcome(False, refusal)
+        self._enter(self._takeoff_mode())
+        self._takeoff_to_m = altitude_m if math.isfinite(altitude_m) else self._default_takeoff_m()
         return ACCEPTED
 
-    def _enter(self, mode: FlightMode) -> None:
-        """Switch to ``mode`` by command; an AUTO mode takes its target at the next estimate."""
-        self.mode, self.failsafe, self._target = mode, False, None
+    def _enter(self, mode: Mode) -> None:
+        """Switch to ``mode`` by command; an automatic mode takes its target at the next estimate."""
+        self.mode, self.failsafe, self._target, self._takeoff_to_m = mode, False, None, None
 
     def landed_state(self, landed: bool) -> int:
         """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE): on the ground, taking off, landing
         or in the air, one at a time."""
         if landed:  # until the land detector says it left the floor, as PX4's
             return mavlink2.MAV_LANDED_STATE_ON_GROUND
-        if self.armed and self.mode is FlightMode.AUTO_TAKEOFF:
+        if self.armed and self._takeoff_to_m is not None:
             return mavlink2.MAV_LANDED_STATE_TAKEOFF
-        if self.armed and self.mode is FlightMode.AUTO_LAND:
+        if self.armed and self.mode.behaviour is Behaviour.LAND:
             return mavlink2.MAV_LANDED_STATE_LANDING
         return mavlink2.MAV_LANDED_STATE_IN_AIR
 
-    def update(self, x: Array, now_s: float, landed: bool) -> tuple[Array, list[Notice]]:
+    def update(
+        self, x: Array, now_s: float, landed: bool, gcs_silent_s: float | None = None
+    ) -> tuple[Array, list[Notice]]:
         """The input u for the coming frame, flown on the vehicle's estimate ``x``, after the
-        failsafe, takeoff and land-detector checks."""
-        notices: list[Notice] = []
-        if self.armed and self.mode is FlightMode.OFFBOARD and not self.stream_live(now_s):
-            age = math.inf if self.setpoint is None else now_s - self.setpoint.received_s
-            action = self.loss_action.mode
-            self._enter(action)
-            self.failsafe = True
-            self.failsafe_count += 1
-            notices.append(
-                Notice(Severity.CRITICAL, f"Failsafe: no setpoint for {age:.2f} s, {action.label}")
-            )
+        failsafe, takeoff and land-detector checks. ``gcs_silent_s``: wall seconds since the
+        ground station's last HEARTBEAT (None: never heard), for a personality that watches it."""
+        notices = self._failsafes(now_s, landed, gcs_silent_s)
         if self.mode.automatic and self._target is None:
             self._target = self._entry_target(x)
-        if self.armed and self.mode is FlightMode.AUTO_TAKEOFF and self._taken_off(x):
-            self._enter(FlightMode.AUTO_LOITER)
+        if self.armed and self._takeoff_to_m is not None and self._taken_off(x):
+            self._enter(self.hold_mode)
             self._target = (x[quad.P].copy(), quad.yaw_of(x[quad.R]))
-            notices.append(Notice(Severity.INFO, "Takeoff complete: AUTO.LOITER"))
-        if self.armed and self.mode is FlightMode.AUTO_LAND and landed:
+            notices.append(Notice(Severity.INFO, f"Takeoff complete: {self.mode.label}"))
+        if self.armed and self.mode.behaviour is Behaviour.LAND and landed:
             self.armed = False
-            notices.append(Notice(Severity.INFO, "AUTO.LAND: landed, disarmed"))
-        return self._input(x, landed), notices
+            notices.append(Notice(Severity.INFO, f"{self.mode.label}: landed, disarmed"))
+        u = self._input(x, now_s, landed)
+        return u, notices + self._after_input(u, now_s, landed)
+
+    def _take_over(self, mode: Mode, text: str) -> Notice:
+        """The vehicle's failsafe: ``mode``, announced, and counted once per loss (a failsafe that
+        escalates is the same one)."""
+        first = not self.failsafe
+        self._enter(mode)
+        self.failsafe = True
+        self.failsafe_count += first
+        return Notice(Severity.CRITICAL, text)
 
     def _entry_target(self, x: Array) -> tuple[Array, float]:
-        """Where an AUTO mode entered at the estimate ``x`` flies: here (HOLD, LAND), or above here
-        at the takeoff altitude (TAKEOFF), at the present heading."""
+        """Where an automatic mode entered at the estimate ``x`` flies: here, or above here at the
+        takeoff altitude (a takeoff: already higher, it stays), at the present heading."""
         position = x[quad.P].copy()
-        if self.mode is FlightMode.AUTO_TAKEOFF:
-            altitude_m = self._takeoff_to_m if self._takeoff_to_m is not None else self.takeoff_altitude_m
-            position[2] = max(altitude_m, float(position[2]))  # PX4: already higher, it stays
+        if self._takeoff_to_m is not None:
+            position[2] = max(self._takeoff_to_m, float(position[2]))
         return position, quad.yaw_of(x[quad.R])
 
     def _taken_off(self, x: Array) -> bool:
         assert self._target is not None
         return abs(float(x[2] - self._target[0][2])) < 0.1 and float(np.linalg.norm(x[quad.V])) < 0.2
 
-    def _input(self, x: Array, landed: bool) -> Array:
-        params = self.params
-        if not self.armed or self.mode is FlightMode.MANUAL:
+    def _input(self, x: Array, now_s: float, landed: bool) -> Array:
+        behaviour = self.mode.behaviour
+        if not self.armed or behaviour is Behaviour.IDLE:
             return np.zeros(quad.N_INPUT)
-        if self.mode.automatic:
-            assert self._target is not None
-            position, yaw = self._target
-            if self.mode is FlightMode.AUTO_LAND:
-                return self.auto.land(x, params, yaw)
-            if self.mode is FlightMode.AUTO_LOITER and landed:
-                return np.zeros(quad.N_INPUT)  # held on the floor: idle until a takeoff
-            return self.auto.hold(x, params, position, yaw)
-        assert self.setpoint is not None  # OFFBOARD is entered only with a live stream
+        if behaviour is Behaviour.RATES:
+            return self._rate_input(x, now_s, landed)
+        assert self._target is not None
+        position, yaw = self._target
+        if behaviour is Behaviour.LAND:
+            return self.auto.land(x, self.params, yaw)
+        if landed and self._takeoff_to_m is None:
+            return np.zeros(quad.N_INPUT)  # held on the floor: idle until a takeoff
+        return self.auto.hold(x, self.params, position, yaw)
+
+    def _setpoint_input(self, thrust_n: float) -> Array:
+        """The live setpoint's rates (FRD to FLU, clamped) with the thrust ``thrust_n``."""
+        assert self.setpoint is not None
         rates_flu = frames.frd_to_flu(self.setpoint.rates_frd_radps)
-        rates_flu = np.clip(rates_flu, -params.max_rate_radps, params.max_rate_radps)
-        thrust_n = frames.normalized_to_thrust(self.setpoint.thrust_norm, params.max_thrust_n)
+        rates_flu = np.clip(rates_flu, -self.params.max_rate_radps, self.params.max_rate_radps)
         return np.array([*rates_flu, thrust_n])
+
+    # ----- what a personality decides --------------------------------------------------------
+    def _arming_refusal(self, now_s: float) -> str | None:
+        return None
+
+    def _mode_refusal(self, mode: Mode, now_s: float, landed: bool) -> str | None:
+        return None
+
+    def _takeoff_refusal(self, altitude_m: float, landed: bool) -> str | None:
+        return None
+
+    def _takeoff_mode(self) -> Mode:
+        return self.mode
+
+    def _default_takeoff_m(self) -> float:
+        return math.nan
+
+    def _failsafes(self, now_s: float, landed: bool, gcs_silent_s: float | None) -> list[Notice]:
+        return []
+
+    def _rate_input(self, x: Array, now_s: float, landed: bool) -> Array:
+        raise NotImplementedError
+
+    def _after_input(self, u: Array, now_s: float, landed: bool) -> list[Notice]:
+        return []
+
+
+class Px4Autopilot(Autopilot):
+    """PX4's behaviour. MANUAL (the boot mode) idles on the floor; OFFBOARD is entered only while
+    a setpoint stream is live, and losing it for ``loss_timeout_s`` (COM_OF_LOSS_T) while armed
+    switches to the offboard-loss action (COM_OBL_RC_ACT: land, or hold); AUTO.TAKEOFF climbs to
+    the takeoff altitude (MIS_TAKEOFF_ALT) and then holds in AUTO.LOITER."""
+
+    boot_mode = FlightMode.MANUAL
+    rate_mode = FlightMode.OFFBOARD
+    land_mode = FlightMode.AUTO_LAND
+    hold_mode = FlightMode.AUTO_LOITER
+
+    def __init__(
+        self,
+        params: QuadrotorParams,
+        loss_timeout_s: float = 0.5,
+        auto: AutoController | None = None,
+        loss_action: OffboardLossAction = OffboardLossAction.LAND,
+        takeoff_altitude_m: float = 1.0,
+    ) -> None:
+        super().__init__(params, loss_timeout_s, auto)
+        self.loss_action = loss_action  # PX4 COM_OBL_RC_ACT
+        self.takeoff_altitude_m = takeoff_altitude_m  # PX4 MIS_TAKEOFF_ALT (m above the floor)
+
+    def set_mode(self, mode: Mode, now_s: float, landed: bool) -> Outcome:
+        if mode is FlightMode.AUTO_TAKEOFF:  # as NAV_TAKEOFF to MIS_TAKEOFF_ALT
+            return self.takeoff(math.nan, landed)
+        return super().set_mode(mode, now_s, landed)
+
+    def _arming_refusal(self, now_s: float) -> str | None:
+        if self.mode is FlightMode.OFFBOARD and not self.stream_live(now_s):
+            return "arm denied: OFFBOARD without setpoint stream"
+        return None
+
+    def _mode_refusal(self, mode: Mode, now_s: float, landed: bool) -> str | None:
+        if mode is FlightMode.OFFBOARD and not self.stream_live(now_s):
+            return "OFFBOARD denied: no setpoint stream"
+        if mode is FlightMode.MANUAL and not landed:
+            return "MANUAL denied: in air (the sim has no RC)"
+        return None
+
+    def _takeoff_mode(self) -> Mode:
+        return FlightMode.AUTO_TAKEOFF
+
+    def _default_takeoff_m(self) -> float:
+        return self.takeoff_altitude_m
+
+    def _failsafes(self, now_s: float, landed: bool, gcs_silent_s: float | None) -> list[Notice]:
+        if not (self.armed and self.mode is FlightMode.OFFBOARD and not self.stream_live(now_s)):
+            return []
+        age = math.inf if self.setpoint is None else now_s - self.setpoint.received_s
+        action = self.loss_action.mode
+        return [self._take_over(action, f"Failsafe: no setpoint for {age:.2f} s, {action.label}")]
+
+    def _rate_input(self, x: Array, now_s: float, landed: bool) -> Array:
+        assert self.setpoint is not None  # OFFBOARD is entered only with a live stream
+        return self._setpoint_input(
+            frames.normalized_to_thrust(self.setpoint.thrust_norm, self.params.max_thrust_n)
+        )
+
+
+class GcsFailsafe(enum.IntEnum):
+    """ArduCopter's FS_GCS_ENABLE values the simulator implements."""
+
+    DISABLED = 0
+    LAND = 5
+
+
+class ArduCopterAutopilot(Autopilot):
+    """ArduCopter's behaviour. STABILIZE (the boot mode) idles on the floor, and arming there is
+    refused (it needs RC, which the sim has not); GUIDED and LOITER hold position on the estimate
+    (GUIDED takes MAV_CMD_NAV_TAKEOFF, and stays GUIDED); GUIDED_NOGPS flies SET_ATTITUDE_TARGET
+    body rates and thrust, which is a thrust only with GUID_OPTIONS bit 3 (else a climb rate:
+    0.5 holds the altitude, 0 and 1 descend and climb at ``pilot_speed_mps``). With no setpoint
+    for ``loss_timeout_s`` (GUID_TIMEOUT) it levels and holds its altitude; with no HEARTBEAT from
+    the ground station (system SYSID_MYGCS) for ``gcs_timeout_s`` (FS_GCS_TIMEOUT) it flies the
+    FS_GCS_ENABLE action (land). Landed and not lifting off for ``disarm_delay_s`` (DISARM_DELAY)
+    it disarms itself. ARMING_CHECK 0 skips the arming checks, as the force-arm magic does."""
+
+    boot_mode = ArduCopterMode.STABILIZE
+    rate_mode = ArduCopterMode.GUIDED_NOGPS
+    land_mode = ArduCopterMode.LAND
+    hold_mode = ArduCopterMode.GUIDED
+
+    def __init__(
+        self,
+        params: QuadrotorParams,
+        loss_timeout_s: float = 3.0,
+        auto: AutoController | None = None,
+        guided_options: int = 0,
+        gcs_failsafe: GcsFailsafe = GcsFailsafe.LAND,
+        gcs_timeout_s: float = 5.0,
+        gcs_system_id: int = 1,
+        disarm_delay_s: float = 10.0,
+        pilot_speed_mps: float = 2.5,
+        arming_checks: int = 1,
+    ) -> None:
+        super().__init__(params, loss_timeout_s, auto)
+        self.guided_options = guided_options  # GUID_OPTIONS
+        self.gcs_failsafe = gcs_failsafe  # FS_GCS_ENABLE
+        self.gcs_timeout_s = gcs_timeout_s  # FS_GCS_TIMEOUT (wall seconds: HEARTBEATs are wall-clocked)
+        self.gcs_system_id = gcs_system_id  # SYSID_MYGCS (ArduPilot's default 255; here the companion's, 1)
+        self.disarm_delay_s = disarm_delay_s  # DISARM_DELAY (0: never)
+        self.pilot_speed_mps = pilot_speed_mps  # PILOT_SPEED_UP
+        self.arming_checks = arming_checks  # ARMING_CHECK (0: none)
+        self._levelled = False  # GUID_TIMEOUT passed: level, holding altitude
+        self._idle_since_s: float | None = None  # landed and armed without lifting, since
+
+    def _arming_refusal(self, now_s: float) -> str | None:
+        if not self.arming_checks:
+            return None
+        if self.mode is ArduCopterMode.STABILIZE:
+            return "PreArm: no RC in the sim: arm in GUIDED, GUIDED_NOGPS or LOITER"
+        if self.mode is ArduCopterMode.LAND:
+            return "Arm: Mode not armable"
+        return None
+
+    def _mode_refusal(self, mode: Mode, now_s: float, landed: bool) -> str | None:
+        if mode is ArduCopterMode.STABILIZE and self.armed and not landed:
+            return "STABILIZE denied: in air (the sim has no RC)"
+        return None
+
+    def _takeoff_refusal(self, altitude_m: float, landed: bool) -> str | None:
+        if self.mode is not ArduCopterMode.GUIDED:
+            return f"takeoff denied: {self.mode.label} (takeoff flies in GUIDED)"
+        if not math.isfinite(altitude_m):
+            return "takeoff denied: no altitude (param7)"
+        if not landed:
+            return "takeoff denied: already flying"
+        return None
+
+    def _enter(self, mode: Mode) -> None:
+        super()._enter(mode)
+        self._levelled = False
+
+    def _failsafes(self, now_s: float, landed: bool, gcs_silent_s: float | None) -> list[Notice]:
+        notices = []
+        rates = self.armed and self.mode is ArduCopterMode.GUIDED_NOGPS
+        if rates and not self._levelled and self.setpoint is not None and not self.stream_live(now_s):
+            age = now_s - self.setpoint.received_s
+            notices.append(
+                self._take_over(self.mode, f"Guided: no setpoint for {age:.2f} s, level, holding altitude")
+            )
+            self._levelled = True
+        gcs_lost = gcs_silent_s is not None and gcs_silent_s > self.gcs_timeout_s
+        watching = self.gcs_failsafe is GcsFailsafe.LAND and self.armed and not landed
+        if watching and gcs_lost and self.mode is not ArduCopterMode.LAND:
+            text = f"GCS Failsafe: no HEARTBEAT for {gcs_silent_s:.1f} s, LAND"
+            notices.append(self._take_over(ArduCopterMode.LAND, text))
+        return notices
+
+    def on_setpoint(self, rates_frd_radps: Array, thrust_norm: float, now_s: float) -> None:
+        super().on_setpoint(rates_frd_radps, thrust_norm, now_s)
+        if self._levelled:  # a fresh setpoint: the companion flies again
+            self._levelled, self.failsafe = False, False
+
+    def _rate_input(self, x: Array, now_s: float, landed: bool) -> Array:
+        yaw = quad.yaw_of(x[quad.R])
+        if self.setpoint is None or self._levelled:
+            return np.zeros(quad.N_INPUT) if landed else self.auto.level(x, self.params, yaw)
+        thrust_norm = self.setpoint.thrust_norm
+        if self.guided_options & ARDUCOPTER_GUID_OPTIONS_THRUST:
+            return self._setpoint_input(frames.normalized_to_thrust(thrust_norm, self.params.max_thrust_n))
+        climb_mps = (thrust_norm - 0.5) * 2.0 * self.pilot_speed_mps
+        return self._setpoint_input(self.auto.thrust_for_climb(x, self.params, climb_mps))
+
+    def _after_input(self, u: Array, now_s: float, landed: bool) -> list[Notice]:
+        """DISARM_DELAY: armed on the floor, not lifting off, for that long: disarmed."""
+        idle = (
+            self.armed
+            and landed
+            and self._takeoff_to_m is None
+            and u[3] < self.params.mass_kg * self.params.gravity_mps2
+        )
+        if not idle or self.disarm_delay_s <= 0:
+            self._idle_since_s = None
+            return []
+        self._idle_since_s = now_s if self._idle_since_s is None else self._idle_since_s
+        if now_s - self._idle_since_s < self.disarm_delay_s:
+            return []
+        self.armed, self._idle_since_s = False, None
+        return [Notice(Severity.INFO, "Disarming motors: auto-disarm (landed)")]

@@ -8,7 +8,6 @@ configs of :mod:`sim_vehicle.config`.
 from __future__ import annotations
 
 import argparse
-import inspect
 import math
 import signal
 import sys
@@ -22,8 +21,15 @@ from companion.mavlink.signing import add_signing_argument, load_key_file
 from companion.mavlink.transport import USAGE, parse_endpoint
 from companion.models.airframe import load_airframe
 from mission.world import World, load_world
-from sim_vehicle.autopilot import Autopilot
-from sim_vehicle.config import PhysicsConfig, ServerConfig, WindConfig, add_physics_arguments, wind_config
+from sim_vehicle.config import (
+    PhysicsConfig,
+    ServerConfig,
+    WindConfig,
+    add_autopilot_argument,
+    add_physics_arguments,
+    wind_config,
+)
+from sim_vehicle.personality import default_loss_timeout_s, personality
 
 if TYPE_CHECKING:
     from sim_vehicle.server import SimVehicleServer
@@ -33,7 +39,6 @@ MAVProxy or a pymavlink script against it. It listens on --host:--port and strea
 address that sent it a datagram in the last 5 s. Physics: the paper's model (Section V-B-2,
 the companion's own) or rotorpy's multirotor with aerodynamics (an independent model), in
 still air or in wind with Dryden gusts."""
-LOSS_TIMEOUT_S = inspect.signature(Autopilot).parameters["loss_timeout_s"].default
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -73,12 +78,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="S",
         help="lock-step: advance anyway after this much wall time (default %(default)s s)",
     )
+    add_autopilot_argument(parser)
     parser.add_argument(
         "--loss-timeout",
         type=positive,
-        default=LOSS_TIMEOUT_S,
         metavar="S",
-        help="offboard loss failsafe timeout, PX4 COM_OF_LOSS_T (default %(default)s s)",
+        help="setpoint loss timeout: PX4 COM_OF_LOSS_T (then the offboard-loss action; default "
+        f"{default_loss_timeout_s('px4'):g} s), ArduPilot GUID_TIMEOUT (then level and hold altitude; "
+        f"default {default_loss_timeout_s('ardupilot'):g} s)",
     )
     parser.add_argument(
         "--start",
@@ -133,9 +140,14 @@ def build_server(args: argparse.Namespace) -> SimVehicleServer:
         duration_s=args.duration,
         signing_key=load_key_file(args.signing_key) if args.signing_key else None,
         serve=tuple(str(parse_endpoint(url)) for url in args.serve),
+        autopilot=args.autopilot,
     )
     sim = make_physics(params, world, physics_config(args))
-    return SimVehicleServer(sim, config, Autopilot(params, loss_timeout_s=args.loss_timeout))
+    make_autopilot = personality(args.autopilot).make_autopilot
+    autopilot = (
+        make_autopilot(params) if args.loss_timeout is None else make_autopilot(params, args.loss_timeout)
+    )
+    return SimVehicleServer(sim, config, autopilot)
 
 
 def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
@@ -150,7 +162,8 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
     start_x, start_y = sim.config.start_enu_m
     return "\n".join(
         [
-            f"sim_vehicle: MAVLink 2 on udp {host}:{port}  (system 1: autopilot {AUTOPILOT_COMPONENT_ID}, "
+            f"sim_vehicle: MAVLink 2 on udp {host}:{port}  (system 1: {server.personality.name} autopilot "
+            f"{AUTOPILOT_COMPONENT_ID}, "
             f"camera {CAMERA_COMPONENT_ID}, ground truth {TRUTH_COMPONENT_ID})",
             f"  clock {clock}; physics {sim.config.backend} at {1 / sim.substep_s:.0f} Hz, "
             f"{sim.config.substeps_per_period} sub-steps per {1 / sim.camera_period_s:.0f} Hz camera period; "

@@ -11,6 +11,7 @@ import argparse
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.mavlink.autopilots import DIALECTS
 from companion.models.airframe import DEFAULT_AIRFRAME, add_airframe_argument
 
 PHYSICS_BACKENDS = ("paper", "rotorpy")
@@ -89,6 +90,19 @@ class ServerConfig:
     # more connections beside the UDP port (``--serve URL``, companion.mavlink.transport): udpout to
     # a companion that listens, a TCP server, a UART; the vehicle streams to each of them
     serve: tuple[str, ...] = ()
+    autopilot: str = "px4"  # the personality (sim_vehicle.personality): "px4" or "ardupilot"
+
+
+def add_autopilot_argument(parser: argparse._ActionsContainer) -> None:
+    """--autopilot: the simulated vehicle's personality (`lqgo sim`, and `lqgo fly`, which passes it
+    to the simulator and the companion)."""
+    parser.add_argument(
+        "--autopilot",
+        choices=tuple(DIALECTS),
+        default=ServerConfig().autopilot,
+        help="speak and behave as PX4 (OFFBOARD) or as ArduCopter (GUIDED_NOGPS): HEARTBEAT, modes, "
+        "parameters, failsafes (docs/wire-protocol.md; default %(default)s)",
+    )
 
 
 def add_physics_arguments(parser: argparse._ActionsContainer) -> None:

@@ -1,36 +1,21 @@
-"""The vehicle's MAVLink parameters (PARAM_REQUEST_LIST / _READ, PARAM_SET), as PX4 encodes them.
+"""The vehicle's MAVLink parameters (PARAM_REQUEST_LIST / _READ, PARAM_SET), in the encoding of
+its personality (the parameters themselves: :mod:`sim_vehicle.personality`).
 
-COM_OF_LOSS_T   offboard loss timeout (s), PX4's name, 0.05..60, default 0.5 (REAL32)
-COM_OBL_RC_ACT  offboard loss action, PX4's name and values: 0 position (here: hold), 4 land
-                (default here; PX4's is 0), 5 hold (INT32)
-MIS_TAKEOFF_ALT MAV_CMD_NAV_TAKEOFF's altitude when the command gives none (m), 0.2..10, default 1 (REAL32)
-SIM_NOISE_SCALE motion and sensor noise factor of the paper's "realistic" level, 0..100 (REAL32)
-
-An INT32 parameter travels in PARAM_VALUE's and PARAM_SET's float field byte for byte (PX4's
+PX4 sends an integer parameter in PARAM_VALUE's and PARAM_SET's float field byte for byte (its
 "bytewise" encoding, MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE, which MAVSDK, QGroundControl
-and pymavlink decode for a PX4 autopilot).
+and pymavlink decode for a PX4 autopilot); ArduPilot casts it to float (PARAM_ENCODE_C_CAST).
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.mavlink.autopilots import AutopilotDialect
 from sim_vehicle.autopilot import ACCEPTED, Outcome
-
-
-def int32_as_float(value: int) -> float:
-    """The float whose four bytes are the int32 ``value`` (bytewise encoding)."""
-    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-
-
-def float_as_int32(value: float) -> int:
-    """The int32 in the four bytes of the float ``value`` (bytewise decoding)."""
-    return struct.unpack("<i", struct.pack("<f", value))[0]
 
 
 @dataclass(frozen=True)
@@ -52,23 +37,33 @@ class Param:
         self.apply(value)
         return ACCEPTED
 
-    def wire_value(self) -> float:
-        """PARAM_VALUE's param_value: the value, or an INT32's bytes."""
+    @property
+    def integer(self) -> bool:
+        return self.param_type != mavlink2.MAV_PARAM_TYPE_REAL32
+
+    def wire_value(self, dialect: AutopilotDialect) -> float:
+        """PARAM_VALUE's param_value: the value, an integer in the dialect's encoding."""
         value = self.get()
-        if self.param_type == mavlink2.MAV_PARAM_TYPE_INT32:
-            return int32_as_float(int(value))
-        return float(value)
+        return dialect.param_to_wire(int(value)) if self.integer else float(value)
 
-    def set_from_wire(self, param_value: float, param_type: int) -> Outcome:
-        """PARAM_SET: decode ``param_value`` as its sender typed it, then :meth:`set`."""
-        if param_type != self.param_type:
+    def set_from_wire(self, param_value: float, param_type: int, dialect: AutopilotDialect) -> Outcome:
+        """PARAM_SET: decode ``param_value``, then :meth:`set`. PX4 (bytewise) takes only the
+        parameter's own type; ArduPilot casts whatever float it gets to the parameter's type."""
+        if dialect.bytewise_params and param_type != self.param_type:
             return Outcome(False, f"{self.name} is {_TYPE_NAMES.get(self.param_type)}, got type {param_type}")
-        if param_type == mavlink2.MAV_PARAM_TYPE_INT32:
-            return self.set(float(float_as_int32(param_value)))
-        return self.set(param_value)
+        if not self.integer:
+            return self.set(param_value)
+        if dialect.bytewise_params:
+            return self.set(float(dialect.param_from_wire(param_value)))
+        return self.set(float(round(param_value)) if math.isfinite(param_value) else param_value)
 
 
-_TYPE_NAMES = {mavlink2.MAV_PARAM_TYPE_REAL32: "REAL32", mavlink2.MAV_PARAM_TYPE_INT32: "INT32"}
+_TYPE_NAMES = {
+    mavlink2.MAV_PARAM_TYPE_REAL32: "REAL32",
+    mavlink2.MAV_PARAM_TYPE_INT32: "INT32",
+    mavlink2.MAV_PARAM_TYPE_INT16: "INT16",
+    mavlink2.MAV_PARAM_TYPE_INT8: "INT8",
+}
 
 
 class ParamTable:

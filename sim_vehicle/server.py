@@ -32,7 +32,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
-    PX4_FORCE_DISARM_MAGIC,
     TRUTH_COMPONENT_ID,
     TYPE_MASK_ATTITUDE_IGNORED,
     TYPE_MASK_BODY_RATES_IGNORED,
@@ -42,24 +41,19 @@ from companion.mavlink.ids import (
 from companion.mavlink.signing import SigningState
 from companion.mavlink.transport import parse_endpoint
 from sim_vehicle import telemetry
-from sim_vehicle.autopilot import (
-    ACCEPTED,
-    Autopilot,
-    FlightMode,
-    Notice,
-    OffboardLossAction,
-    Outcome,
-    Severity,
-)
+from sim_vehicle.autopilot import ACCEPTED, Autopilot, Mode, Notice, Outcome, Severity
 from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
 from sim_vehicle.config import ServerConfig
 from sim_vehicle.estimator import EstimatorConfig, OnboardEstimator
 from sim_vehicle.link import Address, Source, TransportLink, UdpLink
 from sim_vehicle.params import Param, ParamTable
+from sim_vehicle.personality import personality
 from sim_vehicle.physics import PeriodResult, Physics
 from sim_vehicle.streams import Stream, StreamClock, default_streams
 
 COLLISION_VALUE_NAME = "COLLIDE"
+FTP_OPCODE_NAK = 129  # MAVFTP's NAK; its first data byte is the error
+FTP_ERROR_UNKNOWN_COMMAND = 7
 _MAX_SELECT_S = 0.1  # wake at least this often to notice a stop request
 # With a signing key, the one message accepted unsigned: a ground station without the key may
 # announce itself (the vehicle streams to it, signed) but cannot command anything.
@@ -113,7 +107,8 @@ class SimVehicleServer:
     ) -> None:
         self.sim = sim
         self.config = config or ServerConfig()
-        self.autopilot = autopilot or Autopilot(sim.params)
+        self.personality = personality(self.config.autopilot)
+        self.autopilot = autopilot or self.personality.make_autopilot(sim.params)
         # the vehicle's own estimate, for its AUTO modes: a seed stream of its own (the run seed's
         # fourth child; the physics draws from the first three)
         estimator_seed = np.random.SeedSequence(sim.config.seed).spawn(4)[3]
@@ -137,29 +132,7 @@ class SimVehicleServer:
         self.streams: dict[int, Stream] = default_streams(sim.params.imu_rate_hz, sim.params.camera_rate_hz)
         self.params = ParamTable(
             [
-                Param(
-                    "COM_OF_LOSS_T",
-                    lambda: self.autopilot.loss_timeout_s,
-                    lambda v: setattr(self.autopilot, "loss_timeout_s", v),
-                    0.05,
-                    60.0,
-                ),
-                Param(
-                    "COM_OBL_RC_ACT",
-                    lambda: int(self.autopilot.loss_action),
-                    lambda v: setattr(self.autopilot, "loss_action", OffboardLossAction(int(v))),
-                    0,
-                    5,
-                    param_type=mavlink2.MAV_PARAM_TYPE_INT32,
-                    allowed=tuple(int(a) for a in OffboardLossAction),
-                ),
-                Param(
-                    "MIS_TAKEOFF_ALT",
-                    lambda: self.autopilot.takeoff_altitude_m,
-                    lambda v: setattr(self.autopilot, "takeoff_altitude_m", v),
-                    0.2,
-                    10.0,
-                ),
+                *self.personality.parameters(self.autopilot),
                 Param(
                     "SIM_NOISE_SCALE",
                     lambda: self.sim.noise_scale,
@@ -178,6 +151,7 @@ class SimVehicleServer:
         self._cpu_mark = (time.monotonic(), time.process_time())
         self._load = 0.0
         self._after_ack: Callable[[], None] | None = None  # a requested message, sent after its ACK
+        self.heartbeats_heard: dict[int, float] = {}  # system id -> wall time of its last HEARTBEAT
         self._handlers: dict[str, Callable[[mavlink2.MAVLink_message], None]] = {
             "SET_ATTITUDE_TARGET": self._on_setpoint,
             "COMMAND_LONG": self._on_command,
@@ -187,6 +161,8 @@ class SimVehicleServer:
             "PARAM_SET": self._on_param_set,
             "SET_MODE": self._on_set_mode,
             "COMMAND_INT": self._on_command_int,
+            "HEARTBEAT": self._on_heartbeat,
+            "FILE_TRANSFER_PROTOCOL": self._on_file_transfer,
         }
 
     def _new_clock(self, now: float) -> FrameClock:
@@ -257,7 +233,7 @@ class SimVehicleServer:
 
     def _step_period(self) -> None:
         estimate = self.estimator.step(self.sim.state, self.sim.camera_period_s, self.sim.noise_scale)
-        u, notices = self.autopilot.update(estimate, self.sim.time_s, self.sim.landed)
+        u, notices = self.autopilot.update(estimate, self.sim.time_s, self.sim.landed, self._gcs_silent_s())
         for notice in notices:
             self._announce(notice)
         result = self.sim.step_period(u)
@@ -298,7 +274,7 @@ class SimVehicleServer:
     def _send_wall_streams(self, now: float) -> None:
         wall_s = now - self._wall_start
         if self.streams[mavlink2.MAVLINK_MSG_ID_HEARTBEAT].due(wall_s):
-            self._send(self._src.vehicle, telemetry.heartbeat(self._src.vehicle.mav, self.autopilot))
+            self._send_heartbeat()
         if self.streams[mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE].due(wall_s):
             self._send_extended_sys_state()
         if self.streams[mavlink2.MAVLINK_MSG_ID_SYS_STATUS].due(wall_s):
@@ -308,6 +284,7 @@ class SimVehicleServer:
                 self._src.vehicle,
                 telemetry.sys_status(
                     self._src.vehicle.mav,
+                    self.personality,
                     self._load,
                     c.received,
                     c.dropped,
@@ -393,41 +370,40 @@ class SimVehicleServer:
 
     def _cmd_arm_disarm(self, msg: mavlink2.MAVLink_message) -> Outcome:
         if msg.param1 == 1.0:
-            return self.autopilot.arm(self.sim.time_s)
+            return self.autopilot.arm(self.sim.time_s, force=msg.param2 == self.personality.force_arm)
         if msg.param1 == 0.0:
-            return self.autopilot.disarm(self.sim.landed, force=msg.param2 == PX4_FORCE_DISARM_MAGIC)
+            return self.autopilot.disarm(self.sim.landed, force=msg.param2 == self.personality.force_disarm)
         return self._invalid("ARM_DISARM: param1 must be 1 or 0")
 
     def _cmd_set_mode(self, msg: mavlink2.MAVLink_message) -> Outcome:
+        """DO_SET_MODE: param1 the custom-mode flag, param2 (and PX4's param3) the mode."""
         if not (math.isfinite(msg.param1) and int(msg.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
             return self._invalid("DO_SET_MODE: param1 needs the custom-mode flag (1)")
-        main = msg.param2 if math.isfinite(msg.param2) else -1
-        sub = msg.param3 if math.isfinite(msg.param3) else 0
-        return self._switch_mode(int(main), int(sub))
+        return self._switch_mode(self.personality.command_mode(msg.param2, msg.param3), f"{msg.param2:g}")
 
-    def _switch_mode(self, main: int, sub: int) -> Outcome:
-        mode = FlightMode.from_px4(main, sub)
+    def _switch_mode(self, mode: Mode | None, asked: str) -> Outcome:
         if mode is None:
-            known = ", ".join(f"{m.value[0]}/{m.value[1]}" for m in FlightMode)
-            return Outcome(False, f"mode {main}/{sub} unsupported: {known}")
+            return Outcome(False, f"mode {asked} unsupported: {self.personality.known_modes}")
         return self.autopilot.set_mode(mode, self.sim.time_s, self.sim.landed)
 
     def _on_set_mode(self, msg: mavlink2.MAVLink_message) -> None:
-        """SET_MODE (message 11, MAVProxy's ``mode``): as DO_SET_MODE, acknowledged as PX4 does, with
-        a COMMAND_ACK for MAV_CMD_DO_SET_MODE."""
+        """SET_MODE (message 11, what MAVProxy's ``mode`` may send): as DO_SET_MODE, acknowledged as
+        the autopilot does (PX4: a COMMAND_ACK for DO_SET_MODE; ArduPilot: for "command" 11)."""
         if not msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             outcome = self._invalid("SET_MODE: base_mode needs the custom-mode flag (1)")
         else:
-            outcome = self._switch_mode((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
-        self._acknowledge(msg, mavlink2.MAV_CMD_DO_SET_MODE, outcome)
+            outcome = self._switch_mode(self.personality.custom_mode(msg.custom_mode), str(msg.custom_mode))
+        self._acknowledge(msg, self.personality.set_mode_ack, outcome)
 
     def _cmd_takeoff(self, msg: mavlink2.MAVLink_message) -> Outcome:
-        """MAV_CMD_NAV_TAKEOFF: param7 the altitude (m above the floor here; NaN: MIS_TAKEOFF_ALT)."""
-        return self.autopilot.takeoff(msg.param7 if math.isfinite(msg.param7) and msg.param7 else math.nan)
+        """MAV_CMD_NAV_TAKEOFF: param7 the altitude (m above the floor here; 0 or NaN: PX4 takes
+        MIS_TAKEOFF_ALT, ArduPilot refuses)."""
+        altitude_m = msg.param7 if math.isfinite(msg.param7) and msg.param7 else math.nan
+        return self.autopilot.takeoff(altitude_m, self.sim.landed)
 
     def _cmd_land(self, msg: mavlink2.MAVLink_message) -> Outcome:
-        """MAV_CMD_NAV_LAND: AUTO.LAND where the vehicle is (param5-7, a place to land at, ignored)."""
-        return self.autopilot.set_mode(FlightMode.AUTO_LAND, self.sim.time_s, self.sim.landed)
+        """MAV_CMD_NAV_LAND: the land mode where the vehicle is (param5-7, a place to land at, ignored)."""
+        return self.autopilot.set_mode(self.autopilot.land_mode, self.sim.time_s, self.sim.landed)
 
     def _cmd_request_message(self, msg: mavlink2.MAVLink_message) -> Outcome | None:
         """MAV_CMD_REQUEST_MESSAGE: param1 the message id; AUTOPILOT_VERSION, EXTENDED_SYS_STATE and
@@ -436,9 +412,7 @@ class SimVehicleServer:
         senders = {
             mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._send_autopilot_version,
             mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._send_extended_sys_state,
-            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: lambda: self._send(
-                self._src.vehicle, telemetry.heartbeat(self._src.vehicle.mav, self.autopilot)
-            ),
+            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._send_heartbeat,
         }
         send = senders.get(int(msg.param1)) if math.isfinite(msg.param1) else None
         if send is None:
@@ -461,7 +435,44 @@ class SimVehicleServer:
 
     def _send_autopilot_version(self) -> None:
         vehicle = self._src.vehicle
-        self._send(vehicle, telemetry.autopilot_version(vehicle.mav, self.sim.config.seed))
+        self._send(vehicle, telemetry.autopilot_version(vehicle.mav, self.personality, self.sim.config.seed))
+
+    def _send_heartbeat(self) -> None:
+        vehicle = self._src.vehicle
+        self._send(vehicle, telemetry.heartbeat(vehicle.mav, self.personality, self.autopilot))
+
+    def _on_heartbeat(self, msg: mavlink2.MAVLink_message) -> None:
+        """A peer's HEARTBEAT: when each system was last heard (ArduPilot's ground station failsafe)."""
+        self.heartbeats_heard[msg.get_srcSystem()] = time.monotonic()
+
+    def _gcs_silent_s(self) -> float | None:
+        """Wall seconds since the ground station the autopilot watches (SYSID_MYGCS) sent a HEARTBEAT;
+        None if it watches none or has never heard it."""
+        system = getattr(self.autopilot, "gcs_system_id", None)
+        heard = self.heartbeats_heard.get(system) if system is not None else None
+        return None if heard is None else time.monotonic() - heard
+
+    def _on_file_transfer(self, msg: mavlink2.MAVLink_message) -> None:
+        """FILE_TRANSFER_PROTOCOL: the simulator has no MAVFTP; every request gets a NAK with
+        UnknownCommand, so a client (MAVProxy's parameter download) falls back at once."""
+        self.link.counters.unhandled += 1
+        payload = bytes(msg.payload)
+        if len(payload) < 12 or msg.target_network != 0:
+            return
+        seq, session, opcode = int.from_bytes(payload[0:2], "little"), payload[2], payload[3]
+        nak = (
+            ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+            + bytes([session, FTP_OPCODE_NAK, 1, opcode, 0, 0])
+            + bytes(4)
+            + bytes([FTP_ERROR_UNKNOWN_COMMAND])
+        )
+        vehicle = self._src.vehicle
+        self._send(
+            vehicle,
+            vehicle.mav.file_transfer_protocol_encode(
+                0, msg.get_srcSystem(), msg.get_srcComponent(), list(nak.ljust(251, b"\0"))
+            ),
+        )
 
     def _send_extended_sys_state(self) -> None:
         vehicle = self._src.vehicle
@@ -502,7 +513,11 @@ class SimVehicleServer:
         self._send(
             vehicle,
             vehicle.mav.param_value_encode(
-                param.name.encode("ascii"), param.wire_value(), param.param_type, len(self.params), index
+                param.name.encode("ascii"),
+                param.wire_value(self.personality.dialect),
+                param.param_type,
+                len(self.params),
+                index,
             ),
         )
 
@@ -524,7 +539,7 @@ class SimVehicleServer:
         if found is None:
             self._announce(Notice(Severity.WARNING, f"PARAM_SET: no parameter {msg.param_id!r}"))
             return
-        outcome = found[1].set_from_wire(msg.param_value, msg.param_type)
+        outcome = found[1].set_from_wire(msg.param_value, msg.param_type, self.personality.dialect)
         if not outcome.accepted:
             self.link.counters.invalid_field += 1
             self._announce(Notice(Severity.WARNING, outcome.reason))

@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
 from companion.models import quadrotor as quad
-from sim_vehicle.autopilot import Autopilot, FlightMode
+from sim_vehicle.autopilot import Autopilot
+from sim_vehicle.personality import Personality
 from sim_vehicle.physics import CameraSample, ImuSample, TruthSample
 
 # HIGHRES_IMU.fields_updated: accel, gyro and magnetometer (bits 0-8) and pressure_alt (bit 11).
@@ -93,34 +94,29 @@ def wind_cov(mav: mavlink2.MAVLink, t: TruthSample) -> mavlink2.MAVLink_message:
     return mav.wind_cov_encode(usec(t.time_s), north, east, down, nan, nan, nan, 0.0, 0.0)
 
 
-# AUTOPILOT_VERSION.capabilities: what the simulated PX4 does (MAVLink 2, PX4's bytewise parameter
-# encoding, body-rate SET_ATTITUDE_TARGET); not missions, COMMAND_INT, FTP or position targets
-CAPABILITIES = (
-    mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-    | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-)
-FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255  # reported as PX4 v1.15.0, release (255)
-# HEARTBEAT base_mode flags PX4 adds in its AUTO modes and OFFBOARD
-AUTO_BASE_MODE = (
-    mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-    | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
-)
-
-
-def autopilot_version(mav: mavlink2.MAVLink, uid: int) -> mavlink2.MAVLink_message:
-    """AUTOPILOT_VERSION: the capabilities above, PX4's version numbering, ``uid`` (the run's seed)."""
+def autopilot_version(mav: mavlink2.MAVLink, personality: Personality, uid: int) -> mavlink2.MAVLink_message:
+    """AUTOPILOT_VERSION: the personality's capabilities and version numbering, ``uid`` (the run's seed)."""
     zero8 = bytes(8)
     return mav.autopilot_version_encode(
-        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, zero8, zero8, zero8, 0, 0, int(uid) & (2**64 - 1)
+        personality.capabilities,
+        personality.flight_sw_version,
+        0,
+        0,
+        0,
+        zero8,
+        zero8,
+        zero8,
+        0,
+        0,
+        int(uid) & (2**64 - 1),
     )
 
 
-def heartbeat(mav: mavlink2.MAVLink, autopilot: Autopilot) -> mavlink2.MAVLink_message:
-    base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    if autopilot.mode.automatic or autopilot.mode is FlightMode.OFFBOARD:
-        base_mode |= AUTO_BASE_MODE
+def heartbeat(
+    mav: mavlink2.MAVLink, personality: Personality, autopilot: Autopilot
+) -> mavlink2.MAVLink_message:
+    """HEARTBEAT: the personality's autopilot id, mode flags and custom_mode; CRITICAL in a failsafe."""
+    base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | personality.base_mode_flags(autopilot.mode)
     if autopilot.armed:
         base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
     if autopilot.in_failsafe:
@@ -130,14 +126,24 @@ def heartbeat(mav: mavlink2.MAVLink, autopilot: Autopilot) -> mavlink2.MAVLink_m
     else:
         status = mavlink2.MAV_STATE_STANDBY
     return mav.heartbeat_encode(
-        mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, base_mode, autopilot.mode.custom_mode, status
+        mavlink2.MAV_TYPE_QUADROTOR,
+        personality.dialect.mav_autopilot,
+        base_mode,
+        autopilot.mode.custom_mode,
+        status,
     )
 
 
 def sys_status(
-    mav: mavlink2.MAVLink, load: float, received: int, dropped: int, error_counts: tuple[int, int, int, int]
+    mav: mavlink2.MAVLink,
+    personality: Personality,
+    load: float,
+    received: int,
+    dropped: int,
+    error_counts: tuple[int, int, int, int],
 ) -> mavlink2.MAVLink_message:
-    """Health, CPU load (fraction of one core) and the dropped-packet counters.
+    """Health (with the personality's extra health bits), CPU load (fraction of one core) and the
+    dropped-packet counters.
 
     errors_comm = packets dropped, drop_rate_comm = dropped / received (centi-percent),
     errors_count1..4 = bad CRC, malformed, unknown message id, rejected (wrong target or bad field).
@@ -150,7 +156,7 @@ def sys_status(
     return mav.sys_status_encode(
         SENSORS,
         SENSORS,
-        SENSORS,
+        SENSORS | personality.healthy_extra,
         u16(round(load * 1000)),
         UINT16_MAX,
         -1,

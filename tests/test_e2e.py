@@ -4,6 +4,7 @@ in the one real-time flight."""
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -11,7 +12,8 @@ from pathlib import Path
 import pytest
 
 from companion.cli import main
-from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end
+from companion.cli.companion import EXIT_CANNOT_START
+from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, free_port
 from mission.examples import resolve_mission
 from mission.zenoh_io import current_mission
 from sim_vehicle.config import WindConfig
@@ -78,6 +80,41 @@ def test_3window_in_real_time(tmp_path):
     else:
         assert summary["scheduling"].startswith("normal (SCHED_FIFO refused")
         assert "realtime_refused" in summary["events"]
+
+
+def test_3window_with_the_ardupilot_personality(tmp_path):
+    """`lqgo fly 3-window --autopilot ardupilot`: the companion finds ArduCopter in the HEARTBEAT,
+    sets GUID_OPTIONS' thrust bit, flies GUIDED_NOGPS and reaches the goal."""
+    summary = fly_end_to_end(
+        "3-window", HarnessConfig(out_dir=tmp_path, seed=2, quiet=True, autopilot="ardupilot")
+    )
+    _assert_safe_arrival(summary)
+    assert summary["autopilot"] == "ardupilot" and summary["vehicle_failsafes"] == 0
+    log = (Path(summary["run_dir"]) / "companion.log").read_text()
+    assert "autopilot: name=ardupilot, rate_mode=GUIDED_NOGPS, params_set=GUID_OPTIONS 0 -> 8" in log
+
+
+def test_a_companion_told_px4_refuses_an_ardupilot_vehicle(tmp_path):
+    port = free_port(socket.SOCK_DGRAM)
+    lqgo = [sys.executable, "-m", "companion.cli"]
+    sim = subprocess.Popen(
+        [*lqgo, "sim", "--autopilot", "ardupilot", "--port", str(port)], stdout=subprocess.DEVNULL
+    )
+    try:
+        companion = subprocess.run(
+            [*lqgo, "companion", "--autopilot", "px4", "--vehicle-port", str(port), "--world-from-mission"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    assert companion.returncode == EXIT_CANNOT_START, companion.stderr
+    assert (
+        "cannot fly this vehicle: the vehicle's HEARTBEAT says autopilot 3 (ardupilot), not px4"
+        in companion.stderr
+    )
 
 
 def test_rejected_mission_leaves_the_flying_one(tmp_path):

@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
 from companion import link as L
+from companion.mavlink.autopilots import PX4
 from companion.mavlink.ids import px4_mode_name
 from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS
 
@@ -260,7 +261,9 @@ def test_arm_and_offboard_return_the_accepted_ack() -> None:
         link.connect(timeout_s=2.0)
         time.sleep(5 * CAMERA_PERIOD_S)  # frames queue up in the socket ahead of the ACK
         assert link.arm() == L.CommandAck(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
-        assert link.set_offboard() == L.CommandAck(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_ACCEPTED)
+        assert link.set_rate_mode() == L.CommandAck(
+            mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_ACCEPTED
+        )
         assert link.disarm().command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
         assert any(isinstance(i, L.CameraMeasurement) for i in link.poll())  # kept while waiting
     arm_cmd, mode_cmd, disarm_cmd = vehicle.received_of("COMMAND_LONG")[:3]
@@ -283,7 +286,7 @@ def test_a_refused_command_raises_naming_the_command_and_the_result(result: int)
     name = mavlink2.enums["MAV_RESULT"][result].name
     with FakeVehicle(ack_results=(result,)) as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
-        for command, code in ((link.arm, 400), (link.set_offboard, 176), (link.disarm, 400)):
+        for command, code in ((link.arm, 400), (link.set_rate_mode, 176), (link.disarm, 400)):
             with pytest.raises(L.CommandRejected) as refused:
                 command()
             assert (refused.value.command, refused.value.result) == (code, result)
@@ -338,7 +341,7 @@ def test_a_command_started_without_waiting_ends_in_a_result_poll_delivers() -> N
         assert result == L.CommandResult(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
         assert result.accepted
         vehicle.ack_results = (mavlink2.MAV_RESULT_IN_PROGRESS, mavlink2.MAV_RESULT_DENIED)
-        link.start_command(*L.OFFBOARD_COMMAND)
+        link.start_command(*PX4.rate_mode_command)
         refused, _ = _poll_for_result(link)
         assert not refused.accepted and refused.describe() == "MAV_CMD_DO_SET_MODE: MAV_RESULT_DENIED"
 

@@ -21,6 +21,7 @@ from companion.control.failsafe import FailsafeConfig, clear_columns
 from companion.daemon import AcceptedMission, Companion, CompanionConfig, FaultLog, FlightLog, Phase
 from companion.estimation.ekf import EKF
 from companion.link import VehicleStatus
+from companion.mavlink.autopilots import PX4
 from companion.models import quadrotor as quad
 from companion.tools.inprocess import params_for
 from mission.examples import resolve_mission
@@ -38,7 +39,9 @@ class RecordingPublisher:
 
 
 def _status(armed: bool, mode: str) -> VehicleStatus:
-    return VehicleStatus(armed=armed, mode=mode, custom_mode=0, base_mode=0, system_status=4, received_s=0.0)
+    return VehicleStatus(
+        armed=armed, mode=mode, dialect=PX4, custom_mode=0, base_mode=0, system_status=4, received_s=0.0
+    )
 
 
 def _companion(phase: Phase, altitude_m: float, armed: bool, mode: str = "AUTO.LAND") -> Companion:

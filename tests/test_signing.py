@@ -180,7 +180,7 @@ def test_signed_companion_arms_and_flies(tmp_path: Path) -> None:
     ):
         link.connect(3.0)
         climb(link, 0.3)
-        link.set_offboard()  # each raises CommandRejected if refused
+        link.set_rate_mode()  # each raises CommandRejected if refused
         link.arm()
         climb(link, 1.0)
         assert server.sim.state[2] > 0.05  # airborne (paper frame z up)
@@ -292,7 +292,7 @@ def test_unsigned_heartbeats_are_accepted_so_a_keyless_monitor_can_watch() -> No
             intruder.send(
                 intruder.mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             )
-            assert wait_until(lambda: server.link.counters.unhandled >= 1)
+            assert wait_until(lambda: intruder.mav.srcSystem in server.heartbeats_heard)
             assert server.link.counters.unsigned == 0
         finally:
             intruder.close()

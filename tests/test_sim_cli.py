@@ -17,7 +17,7 @@ def test_lqgo_has_the_sim_subcommand():
 
 
 def test_unset_flags_keep_the_configs_defaults():
-    from sim_vehicle.autopilot import Autopilot
+    from sim_vehicle.autopilot import Px4Autopilot
     from sim_vehicle.cli import build_server
     from sim_vehicle.config import ServerConfig
     from sim_vehicle.physics import PhysicsConfig
@@ -26,7 +26,7 @@ def test_unset_flags_keep_the_configs_defaults():
     try:
         assert server.config == ServerConfig(port=0)
         assert server.sim.config == PhysicsConfig()
-        assert server.autopilot.loss_timeout_s == Autopilot(server.sim.params).loss_timeout_s
+        assert server.autopilot.loss_timeout_s == Px4Autopilot(server.sim.params).loss_timeout_s
     finally:
         server.close()
     given = [

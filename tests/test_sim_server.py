@@ -32,9 +32,16 @@ OFFBOARD, AUTO, LAND = 6, 4, 6
 
 
 @contextlib.contextmanager
-def vehicle(world: World | None = None, lockstep: bool = True, wait_s: float = 0.05, noise: float = 0.0):
+def vehicle(
+    world: World | None = None,
+    lockstep: bool = True,
+    wait_s: float = 0.05,
+    noise: float = 0.0,
+    autopilot: str = "px4",
+):
     sim = QuadrotorSim(PRM, world, PhysicsConfig(noise_scale=noise, seed=1))
-    server = SimVehicleServer(sim, ServerConfig(port=0, lockstep=lockstep, lockstep_wait_s=wait_s))
+    config = ServerConfig(port=0, lockstep=lockstep, lockstep_wait_s=wait_s, autopilot=autopilot)
+    server = SimVehicleServer(sim, config)
     stop = threading.Event()
     thread = threading.Thread(target=server.run, args=(stop,), daemon=True)
     thread.start()
@@ -463,3 +470,59 @@ def test_set_mode_takeoff_hold_and_land_as_a_ground_station_flies_them():
         _beating(client, lambda m: m.get_type() == "STATUSTEXT" and "landed, disarmed" in m.text, 10.0)
         _landed_state(client, mavlink2.MAV_LANDED_STATE_ON_GROUND)
         assert not server.autopilot.armed and server.sim.landed and server.autopilot.failsafe_count == 0
+
+
+def _ack_of(client: SimClient, command: int) -> mavlink2.MAVLink_message:
+    return client.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
+
+
+def test_the_ardupilot_personality_speaks_as_arducopter():
+    """HEARTBEAT (pymavlink names ArduCopter's mode), DO_SET_MODE by mode number, SET_MODE
+    acknowledged as "command 11", C-cast integer parameters, AUTOPILOT_VERSION, a NAK for MAVFTP."""
+    with vehicle(lockstep=False, autopilot="ardupilot") as (server, client):
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{server.address[1]}", source_system=255)
+        try:
+            conn.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            hb = conn.wait_heartbeat(timeout=5)
+            assert hb.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA and conn.flightmode == "STABILIZE"
+        finally:
+            conn.close()
+        guided_nogps = client.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 20)
+        assert guided_nogps.result == mavlink2.MAV_RESULT_ACCEPTED
+        client.send(client.mav.set_mode_encode(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4))
+        assert _ack_of(client, mavlink2.MAVLINK_MSG_ID_SET_MODE).result == mavlink2.MAV_RESULT_ACCEPTED
+        assert _beating(client, lambda m: m.get_type() == "HEARTBEAT" and m.custom_mode == 4, 3.0)
+        assert client.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 6).result == mavlink2.MAV_RESULT_DENIED  # RTL
+        client.send(client.mav.param_request_read_encode(1, 1, b"GUID_OPTIONS", -1))
+        value = client.wait("PARAM_VALUE")
+        assert value.param_type == mavlink2.MAV_PARAM_TYPE_INT32 and value.param_value == 0.0
+        client.send(client.mav.param_set_encode(1, 1, b"GUID_OPTIONS", 8.0, mavlink2.MAV_PARAM_TYPE_REAL32))
+        assert client.wait("PARAM_VALUE").param_value == 8.0 and server.autopilot.guided_options == 8
+        client.send(client.mav.param_set_encode(1, 1, b"FS_GCS_ENABLE", 3.0, mavlink2.MAV_PARAM_TYPE_INT8))
+        assert "one of 0, 5" in client.wait("STATUSTEXT").text
+        client.command(mavlink2.MAV_CMD_REQUEST_MESSAGE, mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        version = client.wait("AUTOPILOT_VERSION")
+        assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+        assert version.flight_sw_version >> 24 == 4
+        request = bytes([7, 0, 0, 4, 0, 0, 0, 0]) + bytes(4) + b"@PARAM/param.pck"  # OpenFileRO
+        client.send(client.mav.file_transfer_protocol_encode(0, 1, 1, list(request.ljust(251, b"\0"))))
+        nak = bytes(client.wait("FILE_TRANSFER_PROTOCOL").payload)
+        assert (nak[0], nak[3], nak[5], nak[12]) == (
+            8,
+            129,
+            4,
+            7,
+        )  # seq + 1, NAK of OpenFileRO, UnknownCommand
+
+
+def test_arducopter_flies_guided_nogps_rates_and_thrust_and_lands():
+    with vehicle(autopilot="ardupilot") as (server, client):
+        client.send(client.mav.param_set_encode(1, 1, b"GUID_OPTIONS", 8.0, mavlink2.MAV_PARAM_TYPE_INT32))
+        client.wait("PARAM_VALUE")
+        assert client.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 20).result == mavlink2.MAV_RESULT_ACCEPTED
+        assert client.arm().result == mavlink2.MAV_RESULT_ACCEPTED
+        frames = fly(client, 6 * 30, altitude_hold(1.0))
+        assert truth_altitude(frames[-1])[0] == pytest.approx(1.0, abs=0.1)
+        assert client.command(mavlink2.MAV_CMD_NAV_LAND).result == mavlink2.MAV_RESULT_ACCEPTED
+        fly(client, 5 * 30, altitude_hold(1.0))  # setpoints go on: LAND ignores them
+        assert server.sim.landed and not server.autopilot.armed and server.autopilot.failsafe_count == 0

@@ -20,6 +20,7 @@ from companion.cli import add_estimate_wind_argument, add_realtime_priority_argu
 from companion.control.controller import ControllerConfig
 from companion.link import LinkConfig
 from companion.lqg import CONSTRAINTS
+from companion.mavlink.autopilots import DIALECTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument, load_key_file
 from companion.mavlink.transport import USAGE, EndpointError, parse_endpoint
 from companion.models.airframe import Airframe, AirframeError, add_airframe_argument, load_airframe
@@ -53,8 +54,8 @@ LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
 def run_companion(args: argparse.Namespace) -> int:
-    from companion.daemon import Companion
-    from companion.link import LinkTimeout
+    from companion.daemon import AutopilotMismatch, Companion
+    from companion.link import LinkTimeout, ParamRejected
 
     logging.basicConfig(
         level=args.log_level.upper(), stream=sys.stderr, format="%(asctime)s %(levelname)s %(message)s"
@@ -83,6 +84,9 @@ def run_companion(args: argparse.Namespace) -> int:
             f"companion: cannot start: {exc}; check --vehicle (or --vehicle-host, --vehicle-port)",
             file=sys.stderr,
         )
+        return EXIT_CANNOT_START
+    except (AutopilotMismatch, ParamRejected) as exc:
+        print(f"companion: cannot fly this vehicle: {exc}", file=sys.stderr)
         return EXIT_CANNOT_START
     finally:
         companion.close()
@@ -115,6 +119,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
         **given(
             vehicle_id=args.vehicle_id,
             connect_timeout_s=args.connect_timeout,
+            autopilot=args.autopilot,
             camera_timeout_s=args.camera_timeout,
             camera_descend_s=args.camera_descend,
             realtime_priority=args.realtime_priority,
@@ -155,6 +160,12 @@ def register(subparsers: Any) -> None:
         type=int,
         default=link.vehicle_port,
         help="the vehicle's MAVLink UDP port (default %(default)s)",
+    )
+    c.add_argument(
+        "--autopilot",
+        choices=tuple(DIALECTS),
+        help="the autopilot the vehicle must be: px4 (OFFBOARD) or ardupilot (GUIDED_NOGPS; GUID_OPTIONS "
+        "bit 3 is set if clear); refused if its HEARTBEAT says otherwise (default: whichever it says)",
     )
     c.add_argument(
         "--vehicle-id",

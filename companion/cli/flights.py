@@ -18,7 +18,7 @@ from companion.lqg import CONSTRAINTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument
 from companion.models.airframe import AirframeError
 from mission.schema import MissionError
-from sim_vehicle.config import add_physics_arguments, wind_config
+from sim_vehicle.config import add_autopilot_argument, add_physics_arguments, wind_config
 
 if TYPE_CHECKING:
     from companion.tools.harness import HarnessConfig
@@ -80,7 +80,9 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
     from companion.tools.harness import HarnessConfig
 
     out_dir = Path(args.out) if args.out else None
-    conditions = dict(physics=args.physics, airframe=args.airframe, wind=wind_config(args))
+    conditions = dict(
+        physics=args.physics, airframe=args.airframe, wind=wind_config(args), autopilot=args.autopilot
+    )
     flag = {True: ("--estimate-wind",), False: ("--no-estimate-wind",), None: None}
     companion_args = flag[args.estimate_wind]  # None: the companion's airframe decides
     return HarnessConfig(
@@ -99,7 +101,7 @@ def _print_summary(s: dict[str, Any]) -> None:
     print(f"\n{s['mission']}: {'GOAL REACHED' if s['goal_reached'] else 'goal NOT reached'}")
     east, north, up = s["wind_enu_mps"]
     rows = [
-        ("physics / airframe", f"{s['physics']} / {s['airframe']}"),
+        ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),
         ("wind / turbulence", f"{east:g} {north:g} {up:g} m/s E N U / {s['turbulence']}"),
         ("time to goal", _fmt(s["time_to_goal_s"], " s")),
         ("true collisions", _fmt(s["collisions"])),
@@ -133,6 +135,7 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
         "--out", metavar="DIR", help="folder for logs, summaries and figures (default: HarnessConfig.out_dir)"
     )
     add_physics_arguments(p)
+    add_autopilot_argument(p)
     add_estimate_wind_argument(p)
 
 

@@ -1,8 +1,9 @@
 """Every MAVLink number the product relies on, in one place (wire contract: docs/wire-protocol.md).
 
 System and component ids of the vehicle (autopilot, overhead camera, ground truth) and of the
-companion, the SET_ATTITUDE_TARGET type-mask bits, PX4's custom-mode numbers and names, and
-PX4's force-disarm magic. The simulator, the companion's link and the tools all read them here.
+companion, the SET_ATTITUDE_TARGET type-mask bits, PX4's and ArduCopter's custom-mode numbers
+(and PX4's names; ArduCopter's are pymavlink's), and the force-arm and force-disarm magic. The
+simulator, the companion's link and the tools all read them here.
 """
 
 from __future__ import annotations
@@ -43,6 +44,16 @@ PX4_MAIN_MODES = {
 }
 PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 PX4_FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air
+
+# ----- ArduCopter custom modes (HEARTBEAT custom_mode: the mode number itself) ----------------
+ARDUCOPTER_STABILIZE = 0
+ARDUCOPTER_GUIDED = 4
+ARDUCOPTER_LOITER = 5
+ARDUCOPTER_LAND = 9
+ARDUCOPTER_GUIDED_NOGPS = 20
+ARDUPILOT_FORCE_ARM_MAGIC = 2989  # ARM_DISARM param2 that skips ArduPilot's arming checks
+ARDUPILOT_FORCE_DISARM_MAGIC = PX4_FORCE_DISARM_MAGIC  # ArduPilot uses PX4's number to force a disarm
+ARDUCOPTER_GUID_OPTIONS_THRUST = 1 << 3  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust
 
 
 def px4_custom_mode(main: int, sub: int = 0) -> int:

@@ -70,6 +70,7 @@ class HarnessConfig:
     # process stay off that core
     slow_core: int = 1
     slow_core_by: str = "load"
+    autopilot: str = "px4"  # the simulator's personality; the companion is told to expect it
 
 
 @dataclass
@@ -310,6 +311,8 @@ class FlightHarness:
             *(repr(float(c)) for c in config.wind.mean_enu_mps),
             "--turbulence",
             config.wind.turbulence,
+            "--autopilot",
+            config.autopilot,
             *(["--lockstep"] if config.lockstep else []),
         )
         comp_cmd = _lqgo(
@@ -326,6 +329,8 @@ class FlightHarness:
             str(run_dir / "flight.tlog"),
             "--airframe",
             config.airframe,
+            "--autopilot",
+            config.autopilot,
             "--world",
             str(world_file),  # the vehicle's own map: the one the simulator flies (docs/safety.md)
         )
@@ -465,7 +470,20 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
         )
         if reply.get("accepted"):
             harness.wait_for_goal(config.timeout_s, config.hover_after_goal_s, report=say)
+        for line in _early_exits(harness):
+            say(line)
     return harness.summary(reply)
+
+
+def _early_exits(h: FlightHarness) -> list[str]:
+    """A line for each process that ended before the flight did, with its log's last line (why)."""
+    lines = []
+    for name, proc, log in (("companion", h.companion, "companion.log"), ("simulator", h.sim, "sim.log")):
+        if proc.poll() is None:
+            continue
+        text = (h.run_dir / log).read_text(errors="replace").strip().splitlines() or ["(no output)"]
+        lines.append(f"the {name} stopped early (exit {proc.returncode}): {text[-1]}")
+    return lines
 
 
 def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
@@ -504,6 +522,7 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "wind_estimate_error_mps": _wind_estimate_error_mps(h),
         "run_dir": str(h.run_dir),
         **run_conditions(h.config.physics, h.airframe.name, h.config.wind),
+        "autopilot": h.config.autopilot,
     }
 
 
@@ -518,6 +537,7 @@ def _conditions(h: FlightHarness) -> str:
     """The run folder's suffix for what differs from the paper's still-air flight ("" for none)."""
     config, wind = h.config, h.config.wind
     parts = [config.physics if config.physics != PhysicsConfig().backend else ""]
+    parts.append(config.autopilot if config.autopilot != HarnessConfig().autopilot else "")
     parts.append(h.airframe.name if config.airframe != DEFAULT_AIRFRAME else "")
     parts.append(
         "" if wind.calm else "wind" + ",".join(f"{c:g}" for c in wind.mean_enu_mps) + f"-{wind.turbulence}"

@@ -1,0 +1,130 @@
+"""The two autopilot dialects the companion speaks: PX4 and ArduPilot (ArduCopter).
+
+Both fly the companion's SET_ATTITUDE_TARGET (body rates + thrust) in one mode of their own and
+say so in HEARTBEAT's custom_mode; they differ in the mode's number and name, how a mode is
+asked for (MAV_CMD_DO_SET_MODE param2/param3), how an integer parameter travels in PARAM_VALUE,
+and what must be set before flying:
+
+==============  =====================================  =====================================
+                PX4                                    ArduPilot (ArduCopter)
+==============  =====================================  =====================================
+HEARTBEAT       autopilot MAV_AUTOPILOT_PX4 (12)       MAV_AUTOPILOT_ARDUPILOTMEGA (3)
+custom_mode     main mode << 16 | sub mode << 24       the mode number
+rate mode       OFFBOARD (main 6)                      GUIDED_NOGPS (20)
+land mode       AUTO.LAND (4/6)                        LAND (9)
+DO_SET_MODE     param2 main, param3 sub                param2 the mode number
+integer params  bytewise in the float                  cast to float (C cast)
+before flying   nothing                                GUID_OPTIONS bit 3 (thrust is thrust,
+                                                       not a climb rate)
+==============  =====================================  =====================================
+
+The companion picks the dialect from the autopilot's HEARTBEAT (``dialect_for``); the wire
+contract is in docs/wire-protocol.md.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Callable
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion.mavlink.ids import (
+    ARDUCOPTER_GUID_OPTIONS_THRUST,
+    ARDUCOPTER_GUIDED_NOGPS,
+    ARDUCOPTER_LAND,
+    PX4_AUTO_SUB_MODE_LAND,
+    PX4_MAIN_MODE_AUTO,
+    PX4_MAIN_MODE_OFFBOARD,
+    px4_mode_name,
+)
+
+
+def arducopter_mode_name(custom_mode: int) -> str:
+    """ArduCopter's name of a HEARTBEAT custom_mode (pymavlink's table), e.g. "GUIDED_NOGPS"."""
+    from pymavlink import mavutil  # 0.2 s to import: only once an ArduPilot mode is named
+
+    return mavutil.mode_mapping_acm.get(custom_mode, f"MODE{custom_mode}")
+
+
+def int_to_float_bytewise(value: int) -> float:
+    """PX4's encoding of an integer parameter: the float whose four bytes are the int32."""
+    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+
+
+def float_to_int_bytewise(value: float) -> int:
+    """The int32 in the four bytes of a PX4 PARAM_VALUE's float."""
+    return struct.unpack("<i", struct.pack("<f", value))[0]
+
+
+@dataclass(frozen=True)
+class RequiredBits:
+    """An integer parameter whose ``bits`` must be set before flying (and why)."""
+
+    name: str
+    bits: int
+    why: str
+
+
+@dataclass(frozen=True)
+class AutopilotDialect:
+    """How one autopilot family names and switches modes and encodes integer parameters."""
+
+    name: str  # "px4" or "ardupilot": lqgo's --autopilot values
+    mav_autopilot: int  # HEARTBEAT.autopilot
+    rate_mode: str  # the mode that flies SET_ATTITUDE_TARGET body rates + thrust
+    land_mode: str
+    rate_mode_command: tuple[float, ...]  # COMMAND_LONG (command, param1, ...) entering rate_mode
+    land_mode_command: tuple[float, ...]
+    mode_name: Callable[[int], str]  # HEARTBEAT custom_mode -> name
+    bytewise_params: bool  # integer parameters travel bytewise (PX4) or cast (ArduPilot)
+    required_bits: tuple[RequiredBits, ...] = ()
+
+    def param_to_wire(self, value: int) -> float:
+        """An integer parameter's value as PARAM_SET / PARAM_VALUE carry it."""
+        return int_to_float_bytewise(value) if self.bytewise_params else float(value)
+
+    def param_from_wire(self, value: float) -> int:
+        """An integer parameter's value from PARAM_VALUE."""
+        return float_to_int_bytewise(value) if self.bytewise_params else int(round(value))
+
+
+def _set_mode(*params: float) -> tuple[float, ...]:
+    return (mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *params)
+
+
+PX4 = AutopilotDialect(
+    name="px4",
+    mav_autopilot=mavlink2.MAV_AUTOPILOT_PX4,
+    rate_mode="OFFBOARD",
+    land_mode="AUTO.LAND",
+    rate_mode_command=_set_mode(PX4_MAIN_MODE_OFFBOARD),
+    land_mode_command=_set_mode(PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LAND),
+    mode_name=px4_mode_name,
+    bytewise_params=True,
+)
+ARDUPILOT = AutopilotDialect(
+    name="ardupilot",
+    mav_autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    rate_mode="GUIDED_NOGPS",
+    land_mode="LAND",
+    rate_mode_command=_set_mode(ARDUCOPTER_GUIDED_NOGPS),
+    land_mode_command=_set_mode(ARDUCOPTER_LAND),
+    mode_name=arducopter_mode_name,
+    bytewise_params=False,
+    required_bits=(
+        RequiredBits(
+            "GUID_OPTIONS",
+            ARDUCOPTER_GUID_OPTIONS_THRUST,
+            "SET_ATTITUDE_TARGET's thrust is a thrust, not a climb rate",
+        ),
+    ),
+)
+DIALECTS = {d.name: d for d in (PX4, ARDUPILOT)}
+
+
+def dialect_for(mav_autopilot: int) -> AutopilotDialect:
+    """The dialect of a HEARTBEAT's autopilot field: ArduPilot's, else PX4's (the default: the
+    generic MAVLink modes the companion needs are PX4's)."""
+    return ARDUPILOT if mav_autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA else PX4
