@@ -25,8 +25,8 @@ answers (its ``time_boot_ms``) until the next one, as a lock-step simulator appl
 vehicle applies it a cycle time later, which the fit reads as a slightly slower response.
 
 Samples are left out near the floor (contact) and while the vehicle says it is armed in a mode
-other than OFFBOARD (its failsafe); IMU samples, camera frames and ATTITUDE are matched by their
-vehicle time stamps.
+other than its rate mode (OFFBOARD, GUIDED_NOGPS: its failsafe); IMU samples, camera frames and
+ATTITUDE are matched by their vehicle time stamps.
 """
 
 from __future__ import annotations
@@ -44,6 +44,7 @@ from scipy.signal import savgol_filter
 
 from companion import frames
 from companion.estimation.ekf import EkfConfig
+from companion.mavlink.autopilots import dialect_for
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
@@ -51,7 +52,6 @@ from companion.mavlink.ids import (
     COMPANION_SYSTEM_ID,
     TYPE_MASK_ATTITUDE_IGNORED,
     VEHICLE_SYSTEM_ID,
-    px4_mode_name,
 )
 from companion.models.airframe import PARAM_NOTES, Airframe, airframe_toml
 from companion.models.quadrotor import QuadrotorParams
@@ -91,7 +91,7 @@ class Recording:
     accel_flu_mps2: Array  # (n, 3) specific force
     gyro_flu_radps: Array  # (n, 3)
     altitude_m: Array  # (n,) the altimeter, p_z
-    following: NDArray[np.bool_]  # (n,) False while the vehicle said it is armed in a non-OFFBOARD mode
+    following: NDArray[np.bool_]  # (n,) False while the vehicle said it is armed outside its rate mode
     camera_s: Array  # (m,)
     b: Array  # (m, 2) the camera's normalized image position
     attitude_s: Array  # (k,)
@@ -153,12 +153,13 @@ class _Timeline:
 def read_tlog(path: str | Path) -> Recording:
     """The vehicle's IMU, ATTITUDE, HEARTBEAT and camera frames and the companion's setpoints in a tlog."""
     streams: dict[str, list] = {name: [] for name in ("imu", "camera", "attitude", "setpoint")}
-    armed_elsewhere = False  # the newest HEARTBEAT: armed, but not in OFFBOARD
+    armed_elsewhere = False  # the newest HEARTBEAT: armed, but not in the rate mode (OFFBOARD, GUIDED_NOGPS)
     for msg in _messages(path):
         key = (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_type())
         if key == (*AUTOPILOT, "HEARTBEAT"):
             armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-            armed_elsewhere = armed and px4_mode_name(msg.custom_mode) != "OFFBOARD"
+            dialect = dialect_for(msg.autopilot)
+            armed_elsewhere = armed and dialect.mode_name(msg.custom_mode) != dialect.rate_mode
         elif key == (*AUTOPILOT, "HIGHRES_IMU"):
             _append(streams["imu"], msg.time_usec * 1e-6, (_imu_row(msg), not armed_elsewhere))
         elif key == (*AUTOPILOT, "ATTITUDE"):
