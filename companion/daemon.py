@@ -56,10 +56,12 @@ from companion.link import (
     ImuMeasurement,
     LinkConfig,
     StatusText,
+    Streams,
     VehicleLink,
     VehicleReboot,
     VehicleStatus,
 )
+from companion.mavlink.odometry import OdometryEstimate
 from companion.models import quadrotor as quad
 from companion.models.wind import WIND
 from companion.scheduling import enter_realtime, promote_loop
@@ -124,6 +126,9 @@ class CompanionConfig:
     vehicle_id: int = 1
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     connect_timeout_s: float = 10.0
+    # the estimate flown on (companion.link.ESTIMATES): "camera", the paper's EKF of the overhead camera and the IMU,
+    # or "odometry", the autopilot's own (ODOMETRY's x-hat and P, the IMU between them)
+    estimate: str = "camera"
     # the autopilot the vehicle must be ("px4", "ardupilot": companion.mavlink.autopilots); None:
     # whichever its HEARTBEAT says
     autopilot: str | None = None
@@ -265,7 +270,12 @@ class Companion:
         self._prewarm.spawn()
         self._known_world = config.world  # what every mission must keep (CompanionConfig.world)
         self.params = params or quad.QuadrotorParams()
-        self.link = VehicleLink(config.link)
+        # what a control cycle answers: the camera's frames (the paper's EKF), or the autopilot's
+        # ODOMETRY (its estimate as x-hat and P: CompanionConfig.estimate)
+        odometry = config.estimate == "odometry"
+        self._frame_type: type = OdometryEstimate if odometry else CameraMeasurement
+        self._source = "odometry" if odometry else "camera"
+        self.link = VehicleLink(replace(config.link, odometry=odometry))
         self.session = open_session(config.zenoh)
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         self._lock = threading.Lock()
@@ -397,6 +407,24 @@ class Companion:
             return f"the vehicle is off the floor: it starts once it has landed and disarmed{take_over}"
         return None
 
+    def _first_estimate(self, streams: Streams) -> EKF:
+        """The filter at the first frame: at the camera's fix, or the autopilot's estimate."""
+        noise_scale = noise_scale_for(self.config.ekf_noise_scale)
+        config = EkfConfig(wind=self.config.controller.lqg.wind)  # the controller's model's states
+        if streams.odometry is not None:
+            return EKF.from_odometry(streams.odometry, self.params, noise_scale, config=config)
+        cam = streams.camera
+        return EKF.from_camera(
+            cam.b,
+            cam.rho_rad,
+            streams.attitude.yaw_rad,
+            self.params,
+            noise_scale,
+            time_s=cam.time_s,
+            altitude_m=streams.imu.altitude_m,
+            config=config,
+        )
+
     def _prepare_autopilot(self) -> None:
         """Check the autopilot is the one asked for (``CompanionConfig.autopilot``) and set what it
         needs before flying (ArduPilot: GUID_OPTIONS' thrust bit); an ``autopilot`` event says which.
@@ -419,20 +447,11 @@ class Companion:
     # ----- the loop -------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> dict[str, Any]:
         streams = self.link.connect(self.config.connect_timeout_s)
-        cam = streams.camera
         self.status = streams.status
         self._prepare_autopilot()
-        self.ekf = EKF.from_camera(
-            cam.b,
-            cam.rho_rad,
-            streams.attitude.yaw_rad,
-            self.params,
-            noise_scale_for(self.config.ekf_noise_scale),
-            time_s=cam.time_s,
-            altitude_m=streams.imu.altitude_m,
-            config=EkfConfig(wind=self.config.controller.lqg.wind),  # the controller's model's states
-        )
-        self._last_frame_ms, self._last_camera_s = cam.time_boot_ms, cam.time_s
+        self.ekf = self._first_estimate(streams)
+        frame = streams.odometry or streams.camera
+        self._last_frame_ms, self._last_camera_s = frame.time_boot_ms, frame.time_s
         self._raise_loop()
         try:
             while not stop.is_set():
@@ -464,7 +483,7 @@ class Companion:
             self._event("realtime_refused", scheduling=self.scheduling)
 
     def _iterate(self) -> None:
-        newest: CameraMeasurement | None = None
+        newest: CameraMeasurement | OdometryEstimate | None = None
         timeout_s = 0.0 if self._backlog else self._poll_timeout_s()
         backlog, backlog_wall = self._backlog, self._backlog_wall
         items, self._backlog = backlog + self.link.poll(timeout_s), []
@@ -474,9 +493,11 @@ class Companion:
         self._watch_link(bool(items), time.monotonic())
         ekf_start = time.perf_counter()
         for item in items:
-            if isinstance(item, (ImuMeasurement, CameraMeasurement)):
+            if isinstance(item, (ImuMeasurement, CameraMeasurement, OdometryEstimate)):
+                if not isinstance(item, (ImuMeasurement, self._frame_type)):
+                    continue  # the other source's frames (a LANDING_TARGET while flying on ODOMETRY)
                 self._estimate(item)
-                if isinstance(item, CameraMeasurement):
+                if isinstance(item, self._frame_type):
                     if -(-item.time_usec // 1000) <= self._answered_ms:
                         continue  # its frame was already answered by dead reckoning (the camera came late)
                     self.stats.skipped_frames += newest is not None
@@ -563,7 +584,7 @@ class Companion:
             self.log.failsafes += 1
             self._event(
                 "failsafe",
-                reason="camera lost",
+                reason=f"{self._source} lost",
                 after_s=round(gap_s, 3),
                 action="hold, then descend",
                 position_m=self.ekf.x[quad.P],
@@ -578,7 +599,7 @@ class Companion:
         if step.descent_from_m is not None:
             self._event(
                 "failsafe",
-                reason="camera lost",
+                reason=f"{self._source} lost",
                 action="descend",
                 position_m=self.ekf.x[quad.P],
                 from_m=step.descent_from_m,
@@ -598,7 +619,7 @@ class Companion:
         if self.status is not None:  # accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=False)
         self._event(
-            "failsafe", reason="camera lost", action="landed and disarmed", mission_id=self.log.mission_id
+            "failsafe", reason=f"{self._source} lost", action="landed and disarmed", mission_id=self.log.mission_id
         )
 
     def _cycle(self, time_boot_ms: int, ekf_ms: float, dead_reckoning: bool = False) -> None:
@@ -615,7 +636,7 @@ class Companion:
         cycle_ms = ekf_ms + 1e3 * (time.perf_counter() - start)
         self.stats.add(ekf_ms, cycle_ms)
         self._backlog, self._backlog_wall = self.link.poll(0.0), time.monotonic()
-        if any(isinstance(item, CameraMeasurement) for item in self._backlog):
+        if any(isinstance(item, self._frame_type) for item in self._backlog):
             if dead_reckoning:
                 return  # the camera came after all: answer its frame instead
             # a newer frame is already here: this setpoint is stale, drop it; the companion's fault only
@@ -751,10 +772,14 @@ class Companion:
             "vehicle_reboot", cause=reboot.cause, vehicle_time_s=round(time_s, 3), phase=self.phase.value
         )
 
-    def _estimate(self, item: ImuMeasurement | CameraMeasurement) -> None:
-        """Feed a measurement to the EKF; an exception in it resets the filter (it stays finite)."""
+    def _estimate(self, item: ImuMeasurement | CameraMeasurement | OdometryEstimate) -> None:
+        """Feed a measurement to the EKF (the autopilot's estimate is adopted); an exception in it
+        resets the filter (it stays finite)."""
         try:
-            self.ekf.process(item.time_s, *item.observation(), self._u)
+            if isinstance(item, OdometryEstimate):
+                self.ekf.adopt(item, self._u)
+            else:
+                self.ekf.process(item.time_s, *item.observation(), self._u)
         except Exception as exc:  # a bug in the filter must not cost the flight
             self.ekf.reset(f"exception in process: {describe_fault(exc)}")
 
@@ -953,6 +978,8 @@ class Companion:
             "link": asdict(self.link.counters),
             "model_cache": self._controller.cache_stats() if self._controller else None,
             "scheduling": self.scheduling,
+            "estimate": self._source,
+            "autopilot": self.link.dialect.name,
         }
 
     def close(self) -> None:

@@ -88,6 +88,18 @@ def quaternion_from_matrix(R: Array) -> Array:
     return q / np.linalg.norm(q)
 
 
+def matrix_from_quaternion(q: Array) -> Array:
+    """The rotation matrix of a quaternion [w, x, y, z] (MAVLink order; normalized here)."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
 def thrust_to_normalized(thrust_n: float, max_thrust_n: float) -> float:
     """Collective thrust (N) to MAVLink's normalized thrust 0..1 (clamped)."""
     return float(np.clip(thrust_n / max_thrust_n, 0.0, 1.0))

@@ -3,7 +3,7 @@
 The companion is system 1, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER); it sends first and keeps
 sending (HEARTBEAT at 1 Hz, TIMESYNC requests), because the vehicle streams only to addresses
 heard from in the last 5 s. Accepted: the autopilot (system 1, component 1: HEARTBEAT, ATTITUDE,
-HIGHRES_IMU, COMMAND_ACK, STATUSTEXT, SYS_STATUS, TIMESYNC) and the overhead camera (system 1,
+HIGHRES_IMU, COMMAND_ACK, STATUSTEXT, SYS_STATUS, TIMESYNC, PARAM_VALUE, ODOMETRY) and the overhead camera (system 1,
 component 100: LANDING_TARGET). Everything else (other systems, other components such as a
 ground-truth monitor stream, malformed bytes, bad CRCs, NaN/inf fields) is dropped and counted.
 
@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.mavlink import odometry
 from companion.mavlink.autopilots import PX4, AutopilotDialect, dialect_for
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
@@ -45,6 +46,7 @@ from companion.mavlink.ids import (
     COMPANION_SYSTEM_ID,
     VEHICLE_SYSTEM_ID,
 )
+from companion.mavlink.odometry import OdometryError, OdometryEstimate
 from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
@@ -52,6 +54,9 @@ from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_a
 
 # The commands the companion sends: COMMAND_LONG's command id and parameters (the mode commands
 # are the autopilot's: AutopilotDialect.rate_mode_command)
+# What the companion may fly on (CompanionConfig.estimate): the overhead camera (with the IMU, the
+# paper's EKF), or the autopilot's own estimate (ODOMETRY, LinkConfig.odometry)
+ESTIMATES = ("camera", "odometry")
 ARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
 DISARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
 
@@ -110,6 +115,7 @@ class LinkConfig:
     tlog_path: Path | None = None
     tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
+    odometry: bool = False  # read the autopilot's ODOMETRY (else it is ignored, and costs nothing)
 
     @property
     def endpoint(self) -> Endpoint:
@@ -258,17 +264,20 @@ Item = Union[
     VehicleReboot,
     StatusText,
     ParamValue,
+    OdometryEstimate,
 ]
 
 
 @dataclass(frozen=True)
 class Streams:
-    """The newest message of each stream seen by ``VehicleLink.connect``."""
+    """The newest message of each stream seen by ``VehicleLink.connect``: the camera's, or the
+    autopilot's ODOMETRY when connecting for it (the other None)."""
 
     status: VehicleStatus
     attitude: AttitudeReport
     imu: ImuMeasurement
-    camera: CameraMeasurement
+    camera: CameraMeasurement | None
+    odometry: OdometryEstimate | None = None
 
 
 @dataclass
@@ -457,7 +466,8 @@ class VehicleLink:
 
     # ----- receiving ------------------------------------------------------------------------
     def connect(self, timeout_s: float = 5.0) -> Streams:
-        """Wait for the vehicle's HEARTBEAT and its ATTITUDE, HIGHRES_IMU and LANDING_TARGET streams.
+        """Wait for the vehicle's HEARTBEAT and its ATTITUDE, HIGHRES_IMU and LANDING_TARGET streams
+        (with ``LinkConfig.odometry``: ODOMETRY instead of LANDING_TARGET).
 
         Raises LinkTimeout naming the endpoint and the missing streams. Messages seen while
         waiting are not returned by later ``poll`` calls; the newest of each is in the result.
@@ -468,8 +478,11 @@ class VehicleLink:
             VehicleStatus: "HEARTBEAT (sys 1 comp 1)",
             AttitudeReport: "ATTITUDE (sys 1 comp 1)",
             ImuMeasurement: "HIGHRES_IMU (sys 1 comp 1)",
-            CameraMeasurement: "LANDING_TARGET (sys 1 comp 100)",
         }
+        if self.config.odometry:
+            wanted[OdometryEstimate] = "ODOMETRY (sys 1 comp 1)"
+        else:
+            wanted[CameraMeasurement] = "LANDING_TARGET (sys 1 comp 100)"
         while len(latest) < len(wanted):
             remaining_s = (deadline_ns - self._clock_ns()) * 1e-9
             if remaining_s <= 0:
@@ -487,7 +500,11 @@ class VehicleLink:
                 if type(item) in wanted:
                     latest[type(item)] = item
         return Streams(
-            latest[VehicleStatus], latest[AttitudeReport], latest[ImuMeasurement], latest[CameraMeasurement]
+            latest[VehicleStatus],
+            latest[AttitudeReport],
+            latest[ImuMeasurement],
+            latest.get(CameraMeasurement),
+            latest.get(OdometryEstimate),
         )
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
@@ -690,6 +707,17 @@ class VehicleLink:
     def _statustext(self, msg: mavlink2.MAVLink_statustext_message) -> StatusText:
         return StatusText(msg.severity, msg.text)
 
+    def _odometry(self, msg: mavlink2.MAVLink_odometry_message) -> OdometryEstimate | None:
+        """The autopilot's estimate (when ``LinkConfig.odometry``); in frames it cannot read:
+        ignored, not finite: non_finite."""
+        if not (self.config.odometry and odometry.readable_frames(msg)):
+            self.counters.ignored += 1
+            return None
+        try:
+            return odometry.decode(msg)
+        except OdometryError:
+            raise _NonFiniteField from None
+
     def _param_value(self, msg: mavlink2.MAVLink_param_value_message) -> ParamValue:
         return ParamValue(msg.param_id, msg.param_value, msg.param_type)
 
@@ -713,6 +741,7 @@ class VehicleLink:
         "TIMESYNC": _timesync,
         "SYS_STATUS": _unused,
         "PARAM_VALUE": _param_value,
+        "ODOMETRY": _odometry,
     }
 
     # ----- sending --------------------------------------------------------------------------

@@ -26,6 +26,7 @@ from sim_vehicle.config import (
     ServerConfig,
     WindConfig,
     add_autopilot_argument,
+    add_estimate_bias_argument,
     add_physics_arguments,
     wind_config,
 )
@@ -79,6 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="lock-step: advance anyway after this much wall time (default %(default)s s)",
     )
     add_autopilot_argument(parser)
+    add_estimate_bias_argument(parser)
     parser.add_argument(
         "--loss-timeout",
         type=positive,
@@ -141,6 +143,7 @@ def build_server(args: argparse.Namespace) -> SimVehicleServer:
         signing_key=load_key_file(args.signing_key) if args.signing_key else None,
         serve=tuple(str(parse_endpoint(url)) for url in args.serve),
         autopilot=args.autopilot,
+        estimate_bias_enu_m=tuple(args.estimate_bias),
     )
     sim = make_physics(params, world, physics_config(args))
     make_autopilot = personality(args.autopilot).make_autopilot

@@ -91,6 +91,9 @@ class ServerConfig:
     # a companion that listens, a TCP server, a UART; the vehicle streams to each of them
     serve: tuple[str, ...] = ()
     autopilot: str = "px4"  # the personality (sim_vehicle.personality): "px4" or "ardupilot"
+    # a constant error of the vehicle's own estimate that its reported covariance does not show
+    # (world ENU, m; ``--estimate-bias``): sim_vehicle.estimator
+    estimate_bias_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def add_autopilot_argument(parser: argparse._ActionsContainer) -> None:
@@ -102,6 +105,20 @@ def add_autopilot_argument(parser: argparse._ActionsContainer) -> None:
         default=ServerConfig().autopilot,
         help="speak and behave as PX4 (OFFBOARD) or as ArduCopter (GUIDED_NOGPS): HEARTBEAT, modes, "
         "parameters, failsafes (docs/wire-protocol.md; default %(default)s)",
+    )
+
+
+def add_estimate_bias_argument(parser: argparse._ActionsContainer) -> None:
+    """--estimate-bias: make the vehicle's own estimate (its ODOMETRY, its automatic modes) lie
+    (`lqgo sim`, `lqgo fly`)."""
+    parser.add_argument(
+        "--estimate-bias",
+        type=float,
+        nargs=3,
+        default=ServerConfig().estimate_bias_enu_m,
+        metavar=("E", "N", "U"),
+        help="a constant error of the vehicle's own estimate (m east, north, up) that the covariance "
+        "it reports in ODOMETRY does not show, to see what a lying estimator costs (default: none)",
     )
 
 

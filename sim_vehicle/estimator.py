@@ -11,7 +11,8 @@ from its stationary law at boot, scaled by the simulator's noise scale (``SIM_NO
 estimate is the truth). So its error follows the covariance it reports (diag sigma^2),
 which is the estimator's honesty. ``bias_enu_m`` adds a constant position error the reported
 covariance does not show: an estimator that lies by a stated amount. Attitude and body rates are
-taken as true (an autopilot's attitude estimate is far better than its position's).
+taken as true (an autopilot's attitude estimate is far better than its position's). The vehicle
+publishes it as ODOMETRY (``reported``), for a companion flying on the autopilot's estimate.
 """
 
 from __future__ import annotations
@@ -21,6 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.mavlink import odometry
+from companion.mavlink.odometry import OdometryEstimate
 from companion.models import quadrotor as quad
 
 Array = np.ndarray
@@ -75,3 +78,11 @@ class OnboardEstimator:
     def velocity_cov(self) -> Array:
         """The reported velocity covariance (3x3, (m/s)^2)."""
         return np.diag((self.noise_scale * self._sigma[3:]) ** 2)
+
+    def reported(self, time_usec: int) -> OdometryEstimate:
+        """The newest estimate as ODOMETRY reports it: the twelve kinematic states and the
+        covariance the estimator claims (position and velocity; attitude and rates are exact here)."""
+        assert self.estimate is not None, "step() first"
+        P = np.zeros((odometry.N_KINEMATIC, odometry.N_KINEMATIC))
+        P[quad.P, quad.P], P[quad.V, quad.V] = self.position_cov, self.velocity_cov
+        return OdometryEstimate(time_usec, self.estimate[: odometry.N_KINEMATIC].copy(), P)

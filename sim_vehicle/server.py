@@ -8,8 +8,9 @@ The server owns a :class:`~sim_vehicle.physics.Physics` backend, an
 2. handles every received message (invalid ones are counted and dropped, never acted on),
 3. when the frame clock is ready: asks the autopilot for u, steps one frame of physics and sends
    that frame's messages in order: HIGHRES_IMU and ATTITUDE per IMU sample, the truth source's
-   LOCAL_POSITION_NED + WIND_COV / collision reports / COLLIDE, and last LANDING_TARGET (camera component),
-   which closes the frame (the companion runs one control cycle per camera frame),
+   LOCAL_POSITION_NED + WIND_COV / collision reports / COLLIDE, the vehicle's own estimate as
+   ODOMETRY, and last LANDING_TARGET (camera component), which closes the frame (the companion runs
+   one control cycle per camera frame, or per ODOMETRY when it flies on the autopilot's estimate),
 4. sends HEARTBEAT and SYS_STATUS when their wall-time interval has passed.
 
 The wire contract is in docs/wire-protocol.md.
@@ -29,6 +30,7 @@ from typing import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.mavlink import odometry
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
@@ -112,7 +114,11 @@ class SimVehicleServer:
         # the vehicle's own estimate, for its AUTO modes: a seed stream of its own (the run seed's
         # fourth child; the physics draws from the first three)
         estimator_seed = np.random.SeedSequence(sim.config.seed).spawn(4)[3]
-        self.estimator = OnboardEstimator(EstimatorConfig(), np.random.default_rng(estimator_seed))
+        estimator_config = EstimatorConfig(bias_enu_m=self.config.estimate_bias_enu_m)
+        self.estimator = OnboardEstimator(estimator_config, np.random.default_rng(estimator_seed))
+        self._estimate = self.estimator.step(
+            sim.state, sim.camera_period_s, sim.noise_scale
+        )  # of the state now
         key = self.config.signing_key
         signing = SigningState(key, allow_unsigned=UNSIGNED_ALLOWED) if key is not None else None
         self.link = UdpLink(
@@ -232,11 +238,13 @@ class SimVehicleServer:
         return self.streams[msg_id].due(time_s, tolerance_s=0.5 * self.sim.substep_s)
 
     def _step_period(self) -> None:
-        estimate = self.estimator.step(self.sim.state, self.sim.camera_period_s, self.sim.noise_scale)
-        u, notices = self.autopilot.update(estimate, self.sim.time_s, self.sim.landed, self._gcs_silent_s())
+        u, notices = self.autopilot.update(
+            self._estimate, self.sim.time_s, self.sim.landed, self._gcs_silent_s()
+        )
         for notice in notices:
             self._announce(notice)
         result = self.sim.step_period(u)
+        self._estimate = self.estimator.step(self.sim.state, self.sim.camera_period_s, self.sim.noise_scale)
         self.frames += 1
         self._send_frame(result)
 
@@ -268,6 +276,9 @@ class SimVehicleServer:
                 truth,
                 telemetry.named_value_int(truth.mav, now_s, COLLISION_VALUE_NAME, self.sim.collision_count),
             )
+        if self._stream_due(mavlink2.MAVLINK_MSG_ID_ODOMETRY, result.camera.time_s):
+            reported = self.estimator.reported(telemetry.usec(result.camera.time_s))
+            self._send_frame_message(vehicle, odometry.encode(vehicle.mav, reported))
         if self._stream_due(mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, result.camera.time_s):
             self._send_frame_message(camera, telemetry.landing_target(camera.mav, result.camera))
 

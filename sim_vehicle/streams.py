@@ -74,6 +74,7 @@ def default_streams(imu_rate_hz: float, camera_rate_hz: float) -> dict[int, Stre
         Stream("EXTENDED_SYS_STATE", mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0, 0.1, StreamClock.WALL),
         Stream("HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu, imu, StreamClock.SIM),
         Stream("ATTITUDE", mavlink2.MAVLINK_MSG_ID_ATTITUDE, frame, imu, StreamClock.SIM),
+        Stream("ODOMETRY", mavlink2.MAVLINK_MSG_ID_ODOMETRY, frame, frame, StreamClock.SIM),
         Stream("LANDING_TARGET", mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, frame, frame, StreamClock.SIM),
         Stream("LOCAL_POSITION_NED", mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, frame, imu, StreamClock.SIM),
         Stream("NAMED_VALUE_INT", mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, 1.0, frame, StreamClock.SIM),

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 from companion.argtypes import given
 from companion.cli import add_estimate_wind_argument, add_realtime_priority_argument, controller_config_from
 from companion.control.controller import ControllerConfig
-from companion.link import LinkConfig
+from companion.link import ESTIMATES, LinkConfig
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.autopilots import DIALECTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument, load_key_file
@@ -120,6 +120,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
             vehicle_id=args.vehicle_id,
             connect_timeout_s=args.connect_timeout,
             autopilot=args.autopilot,
+            estimate=args.estimate,
             camera_timeout_s=args.camera_timeout,
             camera_descend_s=args.camera_descend,
             realtime_priority=args.realtime_priority,
@@ -166,6 +167,13 @@ def register(subparsers: Any) -> None:
         choices=tuple(DIALECTS),
         help="the autopilot the vehicle must be: px4 (OFFBOARD) or ardupilot (GUIDED_NOGPS; GUID_OPTIONS "
         "bit 3 is set if clear); refused if its HEARTBEAT says otherwise (default: whichever it says)",
+    )
+    c.add_argument(
+        "--estimate",
+        choices=ESTIMATES,
+        help="what to fly on: camera (the paper's EKF of the overhead camera and the IMU) or odometry "
+        "(the autopilot's own estimate and covariance from ODOMETRY, as PX4's EKF2 publishes with "
+        "motion capture or GPS) (default: camera)",
     )
     c.add_argument(
         "--vehicle-id",

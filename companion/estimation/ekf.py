@@ -54,10 +54,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
 from companion.models.quadrotor import (
     CAMERA_COMPONENTS,
     IMU_COMPONENTS,
+    N_INPUT,
     N_OBS,
     PHI,
     Z_A,
@@ -361,6 +363,40 @@ class EKF:
         var = params.sensor_sigma(noise_scale)[rows] ** 2
         P0[P, P] = H_inv @ np.diag(var) @ H_inv.T
         return cls(x0, P0, time_s, params, noise_scale, config)
+
+    @classmethod
+    def from_odometry(
+        cls,
+        estimate: OdometryEstimate,
+        params: QuadrotorParams,
+        noise_scale: float = 1.0,
+        *,
+        config: EkfConfig = EkfConfig(),
+    ) -> EKF:
+        """The autopilot's estimate (ODOMETRY) as x-hat and P, at its time: the thrust (and any
+        wind state) from the prior of a vehicle at rest, which the accelerometer then corrects."""
+        x0 = air.hover_state(estimate.x[P], yaw_of(estimate.x[R]), params, config.wind)
+        ekf = cls(x0, cls._prior_cov(config), estimate.time_s, params, noise_scale, config)
+        ekf.adopt(estimate, np.zeros(N_INPUT))
+        return ekf
+
+    def adopt(self, estimate: OdometryEstimate, u: Array) -> None:
+        """Take the autopilot's estimate (``--estimate odometry``): predict to its time under u (the
+        thrust, and any wind state, move on with the model), then the twelve kinematic states
+        and their covariance are the autopilot's, and their cross terms with the rest, which
+        ODOMETRY does not carry, are zero."""
+        self.predict(estimate.time_s, u)
+        k = slice(0, N_KINEMATIC)
+        x, P_new = self.x.copy(), self.P.copy()
+        x[k] = estimate.x
+        P_new[k, :], P_new[:, k] = 0.0, 0.0
+        P_new[k, k] = estimate.P
+        if not _finite(x, P_new):
+            self._reset(EkfReset(self.time_s, "odometry", "non-finite", 0, math.nan, math.nan))
+            return
+        self.x, self.P = x, P_new
+        self._last_fix_s = self.time_s  # dead reckoning counts from the last fix
+        self._renormalize_attitude()
 
     # ----- prediction -----------------------------------------------------------------------
     def predict(self, time_s: float, u: Array) -> None:

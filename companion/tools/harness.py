@@ -71,6 +71,9 @@ class HarnessConfig:
     slow_core: int = 1
     slow_core_by: str = "load"
     autopilot: str = "px4"  # the simulator's personality; the companion is told to expect it
+    estimate: str = "camera"  # what the companion flies on (companion.link.ESTIMATES)
+    # the vehicle's own estimate's unreported error (world ENU, m): what a lying estimator costs
+    estimate_bias_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 @dataclass
@@ -313,6 +316,8 @@ class FlightHarness:
             config.wind.turbulence,
             "--autopilot",
             config.autopilot,
+            "--estimate-bias",
+            *(repr(float(c)) for c in config.estimate_bias_enu_m),
             *(["--lockstep"] if config.lockstep else []),
         )
         comp_cmd = _lqgo(
@@ -331,6 +336,8 @@ class FlightHarness:
             config.airframe,
             "--autopilot",
             config.autopilot,
+            "--estimate",
+            config.estimate,
             "--world",
             str(world_file),  # the vehicle's own map: the one the simulator flies (docs/safety.md)
         )
@@ -523,6 +530,8 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "run_dir": str(h.run_dir),
         **run_conditions(h.config.physics, h.airframe.name, h.config.wind),
         "autopilot": h.config.autopilot,
+        "estimate": h.config.estimate,
+        "estimate_bias_enu_m": [float(c) for c in h.config.estimate_bias_enu_m],
     }
 
 
@@ -538,6 +547,9 @@ def _conditions(h: FlightHarness) -> str:
     config, wind = h.config, h.config.wind
     parts = [config.physics if config.physics != PhysicsConfig().backend else ""]
     parts.append(config.autopilot if config.autopilot != HarnessConfig().autopilot else "")
+    parts.append(config.estimate if config.estimate != HarnessConfig().estimate else "")
+    bias = config.estimate_bias_enu_m
+    parts.append("bias" + ",".join(f"{c:g}" for c in bias) if any(bias) else "")
     parts.append(h.airframe.name if config.airframe != DEFAULT_AIRFRAME else "")
     parts.append(
         "" if wind.calm else "wind" + ",".join(f"{c:g}" for c in wind.mean_enu_mps) + f"-{wind.turbulence}"

@@ -1,0 +1,86 @@
+"""ODOMETRY (331) in the paper's frames (companion.mavlink.odometry): frames and covariances both
+ways, and refusals of what cannot be read."""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from companion import frames
+from companion.mavlink import odometry
+from companion.models import quadrotor as quad
+
+MAV = mavlink2.MAVLink(None, 1, 1)
+
+
+def _random_estimate(rng: np.random.Generator) -> odometry.OdometryEstimate:
+    x = np.r_[rng.normal(size=3) * 3, rng.normal(size=3), rng.normal(size=3) * 0.5, rng.normal(size=3) * 0.3]
+    P = np.zeros((12, 12))
+    for block in (np.r_[0:3, 6:9], np.r_[3:6, 9:12]):  # what the wire carries: pose and twist blocks
+        A = rng.normal(size=(6, 6))
+        P[np.ix_(block, block)] = A @ A.T * 0.01
+    return odometry.OdometryEstimate(1_234_567, x, P)
+
+
+def _wire(msg):
+    """The message as a peer receives it: packed and parsed (single precision on the wire)."""
+    return mavlink2.MAVLink(None).parse_char(msg.pack(MAV))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_an_estimate_survives_the_wire_in_both_frames(seed):
+    estimate = _random_estimate(np.random.default_rng(seed))
+    back = odometry.decode(_wire(odometry.encode(MAV, estimate)))
+    assert back.time_usec == estimate.time_usec and back.time_boot_ms == 1235
+    np.testing.assert_allclose(quad.rotation(back.x[6:9]), quad.rotation(estimate.x[6:9]), atol=1e-6)
+    np.testing.assert_allclose(
+        np.r_[back.x[:6], back.x[9:]], np.r_[estimate.x[:6], estimate.x[9:]], atol=1e-5
+    )
+    np.testing.assert_allclose(back.P, estimate.P, atol=1e-6)
+
+
+def test_the_wire_is_ned_frd_as_px4_sends_it():
+    """1 m east, 2 m north, 3 m up, flying east at 1 m/s, yawed 90 degrees left (nose north)."""
+    x = np.zeros(12)
+    x[0:3], x[3:6], x[6:9], x[9:12] = (
+        [1.0, 2.0, 3.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 0.0, math.pi / 2],
+        [0.1, 0.0, 0.2],
+    )
+    P = np.diag([0.01, 0.04, 0.09, 1e-4, 1e-4, 4e-4, 1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
+    msg = odometry.encode(MAV, odometry.OdometryEstimate(5_000_000, x, P))
+    assert (msg.x, msg.y, msg.z) == pytest.approx((2.0, 1.0, -3.0))
+    assert frames.euler_from_matrix(frames.matrix_from_quaternion(msg.q))[2] == pytest.approx(0.0, abs=1e-9)
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)  # east is the body's right
+    assert (msg.rollspeed, msg.pitchspeed, msg.yawspeed) == pytest.approx((0.1, 0.0, -0.2))
+    pose = odometry.from_upper_triangle(msg.pose_covariance)
+    assert np.diag(pose)[:3] == pytest.approx([0.04, 0.01, 0.09])  # north's is y's, east's x's
+    assert (msg.frame_id, msg.child_frame_id) == (mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD)
+
+
+def test_a_local_ned_velocity_is_read_too_and_bad_messages_are_refused():
+    estimate = _random_estimate(np.random.default_rng(9))
+    msg = _wire(odometry.encode(MAV, estimate))
+    v_ned = frames.enu_to_ned(estimate.x[3:6])
+    msg.child_frame_id, (msg.vx, msg.vy, msg.vz) = mavlink2.MAV_FRAME_LOCAL_NED, v_ned
+    np.testing.assert_allclose(odometry.decode(msg).x[3:6], estimate.x[3:6], atol=1e-5)
+    msg.frame_id = mavlink2.MAV_FRAME_LOCAL_ENU
+    with pytest.raises(odometry.OdometryError, match="frames"):
+        odometry.decode(msg)
+    unknown = _wire(odometry.encode(MAV, estimate))
+    unknown.pose_covariance[0] = math.nan  # MAVLink: the first entry NaN = covariance unknown
+    with pytest.raises(odometry.OdometryError, match="NaN"):
+        odometry.decode(unknown)
+    cross = _wire(odometry.encode(MAV, estimate))
+    cross.pose_covariance[1] = math.nan  # an unknown cross term only: read as 0
+    assert np.all(np.isfinite(odometry.decode(cross).P))
+
+
+def test_quaternions_and_matrices_are_inverse():
+    for r in np.random.default_rng(3).normal(size=(20, 3)):
+        R = quad.rotation(r)
+        np.testing.assert_allclose(
+            frames.matrix_from_quaternion(frames.quaternion_from_matrix(R)), R, atol=1e-12
+        )
