@@ -285,6 +285,8 @@ def _reply(query: zenoh.Query, reply: dict[str, Any]) -> None:
 # ---------------------------------------------------------------------------------------------
 # Client side
 
+ZENOH_QUERY_TIMEOUT = "Timeout"  # the error reply's payload when a get's timeout passes unanswered
+
 
 def _ask(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: float) -> dict[str, Any]:
     """The first JSON reply to a get on ``key``, retrying until ``timeout_s`` while no queryable matches.
@@ -300,7 +302,10 @@ def _ask(session: zenoh.Session, key: str, payload: bytes | None, timeout_s: flo
             break
         for reply in session.get(key, payload=payload, timeout=remaining):
             if reply.ok is None:
-                raise RuntimeError(f"{key} answered with an error: {reply.err.payload.to_string()}")
+                error = reply.err.payload.to_string()
+                if error == ZENOH_QUERY_TIMEOUT:  # the queryable took longer than the get waits
+                    raise TimeoutError(f"no answer on {key} within {timeout_s:g} s (Zenoh: {error})")
+                raise RuntimeError(f"{key} answered with an error: {error}")
             text = reply.ok.payload.to_string()
             try:
                 answer = json.loads(text)
