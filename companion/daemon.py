@@ -126,8 +126,8 @@ class CompanionConfig:
     vehicle_id: int = 1
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     connect_timeout_s: float = 10.0
-    # the estimate flown on (companion.link.ESTIMATES): "camera", the paper's EKF of the overhead camera and the IMU,
-    # or "odometry", the autopilot's own (ODOMETRY's x-hat and P, the IMU between them)
+    # the estimate flown on (companion.link.ESTIMATES): "camera", the paper's EKF of the overhead
+    # camera and the IMU, or "odometry", the autopilot's own (ODOMETRY's x-hat and P, the IMU between)
     estimate: str = "camera"
     # the autopilot the vehicle must be ("px4", "ardupilot": companion.mavlink.autopilots); None:
     # whichever its HEARTBEAT says
@@ -619,7 +619,10 @@ class Companion:
         if self.status is not None:  # accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=False)
         self._event(
-            "failsafe", reason=f"{self._source} lost", action="landed and disarmed", mission_id=self.log.mission_id
+            "failsafe",
+            reason=f"{self._source} lost",
+            action="landed and disarmed",
+            mission_id=self.log.mission_id,
         )
 
     def _cycle(self, time_boot_ms: int, ekf_ms: float, dead_reckoning: bool = False) -> None:

@@ -3,9 +3,10 @@
 The companion is system 1, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER); it sends first and keeps
 sending (HEARTBEAT at 1 Hz, TIMESYNC requests), because the vehicle streams only to addresses
 heard from in the last 5 s. Accepted: the autopilot (system 1, component 1: HEARTBEAT, ATTITUDE,
-HIGHRES_IMU, COMMAND_ACK, STATUSTEXT, SYS_STATUS, TIMESYNC, PARAM_VALUE, ODOMETRY) and the overhead camera (system 1,
-component 100: LANDING_TARGET). Everything else (other systems, other components such as a
-ground-truth monitor stream, malformed bytes, bad CRCs, NaN/inf fields) is dropped and counted.
+HIGHRES_IMU, COMMAND_ACK, STATUSTEXT, SYS_STATUS, TIMESYNC, PARAM_VALUE, and ODOMETRY when asked
+for) and the overhead camera (system 1, component 100: LANDING_TARGET). Everything else (other
+systems, other components such as a ground-truth monitor stream, malformed bytes, bad CRCs,
+NaN/inf fields) is dropped and counted.
 
 Measurements are delivered in the paper's frames (world ENU, body FLU, SI units, field in gauss),
 converted only by ``companion.frames``; each has ``observation()`` -> (z values, component

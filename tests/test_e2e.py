@@ -94,6 +94,18 @@ def test_3window_with_the_ardupilot_personality(tmp_path):
     assert "autopilot: name=ardupilot, rate_mode=GUIDED_NOGPS, params_set=GUID_OPTIONS 0 -> 8" in log
 
 
+@pytest.mark.parametrize("mission", ["3-window", "s-maze"])
+def test_flying_on_the_autopilots_odometry(tmp_path, mission):
+    """`lqgo fly MISSION --estimate odometry`: the companion flies on the vehicle's own estimate and
+    covariance (ODOMETRY), not the camera."""
+    config = HarnessConfig(out_dir=tmp_path, seed=3, quiet=True, estimate="odometry")
+    summary = fly_end_to_end(mission, config)
+    _assert_safe_arrival(summary)
+    assert summary["estimate"] == "odometry"
+    companion = json.loads((Path(summary["run_dir"]) / "companion-summary.json").read_text())
+    assert companion["estimate"] == "odometry" and companion["autopilot"] == "px4"
+
+
 def test_a_companion_told_px4_refuses_an_ardupilot_vehicle(tmp_path):
     port = free_port(socket.SOCK_DGRAM)
     lqgo = [sys.executable, "-m", "companion.cli"]

@@ -43,7 +43,8 @@ class GroundStation:
     heartbeats: list[tuple[float, bool, int]] = field(default_factory=list)  # (wall, armed, custom_mode)
     camera_us: list[int] = field(default_factory=list)
     truth_ms: int = 0
-    acks: list = field(default_factory=list)
+    acks: list = field(default_factory=list)  # COMMAND_ACKs addressed to this ground station
+    foreign_acks: list = field(default_factory=list)  # those addressed to another peer (the companion)
 
     def __post_init__(self) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -87,8 +88,12 @@ class GroundStation:
                     self.camera_us.append(m.time_usec)
                 elif kind == "LOCAL_POSITION_NED":
                     self.truth_ms = m.time_boot_ms
-                elif kind == "COMMAND_ACK" and m.target_component == 190:
-                    self.acks.append(m)
+                elif kind == "COMMAND_ACK":
+                    (
+                        self.acks
+                        if (m.target_system, m.target_component) == (255, 190)
+                        else self.foreign_acks
+                    ).append(m)
 
     def command(self, command: int, *params: float, timeout_s: float = 5.0):
         p = list(params) + [0.0] * (7 - len(params))
@@ -280,6 +285,28 @@ def _kill_companion_and_land(h: FlightHarness, gs: GroundStation) -> tuple[float
     )
     _wait(lambda: gs.disarmed_since(killed_wall), 30, "the vehicle disarmed", h)
     return killed_at, np.array(h.truth.positions_m[-1]), h.truth.times_s[-1]
+
+
+def test_a_ground_station_beside_the_companion_each_sees_only_its_own_acks(tmp_path):
+    """Two peers on the vehicle, as behind mavlink-router: while the companion arms and flies, a
+    ground station is refused a disarm in the air, three times. Every COMMAND_ACK goes to both;
+    each peer takes only those addressed to it: the companion's flight goes on, untroubled by
+    the ground station's refusals of the very command it uses to arm."""
+    with _harness(tmp_path) as h, GroundStation(("127.0.0.1", h.vehicle_port)) as gs:
+        assert h.upload(h.data)["accepted"]
+        _wait(lambda: (h.progress.state.get("position_m") or [0, 0, 0])[2] > 0.5, 30, "the climb", h)
+        refused = [gs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) for _ in range(3)]
+        assert h.wait_for_goal(60)
+    summary = h.summary({"accepted": True})
+    assert summary["goal_reached"] and summary["collisions"] == 0 and summary["vehicle_failsafes"] == 0
+    assert all(ack.result == mavlink2.MAV_RESULT_DENIED for ack in refused)
+    theirs = {(a.command, a.target_system, a.target_component, a.result) for a in gs.foreign_acks}
+    accepted = mavlink2.MAV_RESULT_ACCEPTED
+    assert {
+        (mavlink2.MAV_CMD_DO_SET_MODE, 1, 191, accepted),
+        (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1, 191, accepted),
+    } <= theirs
+    assert "command_failed" not in summary["events"]
 
 
 def test_companion_killed_vehicle_lands_and_new_companion_waits_for_a_mission(tmp_path):

@@ -1,17 +1,25 @@
-"""ODOMETRY (331) in the paper's frames (companion.mavlink.odometry): frames and covariances both
-ways, and refusals of what cannot be read."""
+"""ODOMETRY (331): in the paper's frames (companion.mavlink.odometry, frames and covariances both
+ways, refusals of what cannot be read), from the simulator over UDP to the companion's link, and
+into the EKF (``--estimate odometry``)."""
 
 import math
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from serving import served
 
 from companion import frames
+from companion.estimation.ekf import EKF
+from companion.link import LinkConfig, VehicleLink
 from companion.mavlink import odometry
 from companion.models import quadrotor as quad
+from sim_vehicle.config import ServerConfig
+from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
+from sim_vehicle.server import SimVehicleServer
 
 MAV = mavlink2.MAVLink(None, 1, 1)
+PRM = quad.QuadrotorParams()
 
 
 def _random_estimate(rng: np.random.Generator) -> odometry.OdometryEstimate:
@@ -84,3 +92,43 @@ def test_quaternions_and_matrices_are_inverse():
         np.testing.assert_allclose(
             frames.matrix_from_quaternion(frames.quaternion_from_matrix(R)), R, atol=1e-12
         )
+
+
+def test_the_vehicle_publishes_its_estimate_and_the_link_reads_it_when_asked():
+    """The simulator's ODOMETRY over UDP: the stated bias shows in the estimate, not in the
+    covariance it reports; a link not asked for ODOMETRY ignores it (and decodes nothing)."""
+    sim = QuadrotorSim(PRM, None, PhysicsConfig(noise_scale=1.0, seed=3))
+    bias = (0.3, 0.0, 0.0)
+    config = ServerConfig(port=0, lockstep=True, lockstep_wait_s=0.2, estimate_bias_enu_m=bias)
+    with served(SimVehicleServer(sim, config)) as server:  # landed, disarmed: the truth stays put
+        with VehicleLink(LinkConfig(vehicle_port=server.address[1], odometry=True)) as link:
+            streams = link.connect(5.0)
+        assert streams.camera is None and streams.odometry is not None
+        estimate, truth = streams.odometry, server.sim.state
+        error = estimate.x[:3] - truth[:3]
+        assert abs(error[0] - 0.3) < 0.1 and np.all(np.abs(error[1:]) < 0.1), error
+        np.testing.assert_allclose(np.diag(estimate.P)[:6], [0.02**2] * 3 + [0.03**2] * 3, rtol=1e-5)
+        np.testing.assert_allclose(quad.rotation(estimate.x[6:9]), quad.rotation(truth[6:9]), atol=1e-6)
+        with VehicleLink(LinkConfig(vehicle_port=server.address[1])) as camera_link:
+            streams = camera_link.connect(5.0)
+            items = camera_link.poll(1.5)  # the held frame, repeated
+            assert streams.odometry is None and streams.camera is not None
+            assert not any(isinstance(i, odometry.OdometryEstimate) for i in items)
+            assert camera_link.counters.ignored > 0
+
+
+def test_the_ekf_adopts_the_autopilots_estimate_and_carries_the_thrust_on_the_model():
+    x = quad.hover_state(np.array([2.0, 1.0, 1.5]), 0.4, PRM)
+    P = np.diag([4e-4] * 3 + [9e-4] * 3 + [1e-6] * 6)
+    ekf = EKF.from_odometry(odometry.OdometryEstimate(1_000_000, x[:12], P), PRM)
+    np.testing.assert_allclose(ekf.x[:12], x[:12])
+    np.testing.assert_allclose(ekf.P[:12, :12], P)
+    assert ekf.time_s == 1.0 and np.all(ekf.P[12, :12] == 0.0) and ekf.P[12, 12] > 0.0
+    assert ekf.x[quad.PHI] == pytest.approx(PRM.hover_thrust_n)  # the prior: at rest, hovering
+    idle = np.zeros(quad.N_INPUT)
+    ekf.adopt(odometry.OdometryEstimate(2_000_000, x[:12], P), idle)  # a second later, motors cut
+    assert ekf.time_s == 2.0 and ekf.x[quad.PHI] < 0.01 * PRM.hover_thrust_n  # k_phi = 15/s
+    np.testing.assert_allclose(ekf.x[:12], x[:12])
+    resets = ekf.counters.resets
+    ekf.adopt(odometry.OdometryEstimate(3_000_000, np.full(12, np.nan), P), idle)
+    assert ekf.counters.resets == resets + 1 and np.all(np.isfinite(ekf.x))  # refused, kept finite

@@ -3,10 +3,16 @@ built ahead of need, and a cell's model is the same whoever builds it, in whatev
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
+from waiting import wait_until
 
 from companion.control.controller import LqgObstacleController
 from companion.models import wind as air
@@ -95,3 +101,26 @@ def test_a_new_mission_drops_the_cells_not_built_yet():
         assert worker._futures and not any(f in worker._futures for f in pending)  # the second's queued
     finally:
         worker.close()
+
+
+def test_the_prewarm_process_dies_with_a_killed_daemon():
+    """A daemon killed outright (SIGKILL: no close) leaves no prewarm process behind (Linux)."""
+    script = (
+        "import os, sys\n"
+        "from companion.control.prewarm import PrewarmWorker\n"
+        "w = PrewarmWorker(); w.spawn()\n"
+        "print(w._pool.submit(os.getpid).result(30), flush=True)\n"
+        "os.kill(os.getpid(), 9)\n"
+    )
+    daemon = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert daemon.returncode == -signal.SIGKILL, daemon.stderr
+    worker = int(daemon.stdout.split()[-1])
+    assert wait_until(lambda: not _alive(worker), 5.0), f"prewarm process {worker} outlived its daemon"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").exists() and Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"

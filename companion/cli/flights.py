@@ -19,7 +19,12 @@ from companion.lqg import CONSTRAINTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument
 from companion.models.airframe import AirframeError
 from mission.schema import MissionError
-from sim_vehicle.config import add_autopilot_argument, add_estimate_bias_argument, add_physics_arguments, wind_config
+from sim_vehicle.config import (
+    add_autopilot_argument,
+    add_estimate_bias_argument,
+    add_physics_arguments,
+    wind_config,
+)
 
 if TYPE_CHECKING:
     from companion.tools.harness import HarnessConfig
@@ -103,7 +108,10 @@ def _print_summary(s: dict[str, Any]) -> None:
     east, north, up = s["wind_enu_mps"]
     rows = [
         ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),
-        ("estimate (bias E N U)", f"{s['estimate']} ({' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])} m)"),
+        (
+            "estimate (bias E N U)",
+            f"{s['estimate']} ({' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])} m)",
+        ),
         ("wind / turbulence", f"{east:g} {north:g} {up:g} m/s E N U / {s['turbulence']}"),
         ("time to goal", _fmt(s["time_to_goal_s"], " s")),
         ("true collisions", _fmt(s["collisions"])),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -27,11 +28,14 @@ def run_soak(args: argparse.Namespace) -> int:
         slow_core_by=args.slow_core_by,
         realtime_priority=args.realtime_priority,
     )
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM stops it as Ctrl-C does
     try:
         report = soak(config)
     except RehearsalError as exc:
         print(f"soak: {exc}", file=sys.stderr)
         return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     s = report.summary()
     print(json.dumps(s, indent=2))
     print(f"soak: report {config.out_dir / 'soak.json'}, figure {config.out_dir / 'soak.png'}")

@@ -19,9 +19,11 @@ it unpickles), the process drops it at once (``_lower_priority``).
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import multiprocessing
 import os
+import signal
 import threading
 import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -43,15 +45,30 @@ PREWARM_NICE = 10  # the worker's niceness: the control loop (and, SCHED_FIFO or
 _log = logging.getLogger(__name__)
 Built = tuple[Key, LinearGaussianModel | None, str | None]  # (cell, its model or None, why it failed)
 
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _WORKER_LQG: dict[str, QuadrotorLqg] = {}  # in the worker: the newest mission's, by token
 
 
 def _lower_priority() -> None:
-    """The worker's initializer: the normal policy (a SCHED_FIFO daemon's children inherit its)
-    and ``PREWARM_NICE``."""
+    """The worker's initializer: the normal policy (a SCHED_FIFO daemon's children inherit its),
+    ``PREWARM_NICE``, and, on Linux, death with its daemon: a companion killed (SIGKILL, a crash)
+    leaves no worker behind holding its memory."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     os.nice(PREWARM_NICE)
+    _die_with_parent()
+
+
+def _die_with_parent() -> None:
+    """prctl(PR_SET_PDEATHSIG, SIGTERM), then exit if the parent is already gone (Linux; elsewhere
+    a no-op: the executor's queue breaks and the worker ends on the daemon's next task)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:
+        os._exit(0)
 
 
 def _build_cells(token: str, setup: LqgSetup | None, keys: list[Key], times: np.ndarray) -> list[Built]:

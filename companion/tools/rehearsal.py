@@ -24,10 +24,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 METHODS: tuple[str, ...] = ("load", "quota")
+_REMOVE_ATTEMPTS, _REMOVE_PAUSE_S = 40, 0.05  # how long a cgroup's removal waits for its last process
 RT_PERIOD_US = 1000  # a SCHED_FIFO companion's bandwidth period (cgroup v1's cpu.rt_period_us)
 CFS_MIN_QUOTA_US = 1000  # the kernel's smallest CFS quota: a normal one's period is share times it
 _CGROUP_ROOT = Path("/sys/fs/cgroup")
@@ -93,10 +96,13 @@ class CpuQuota:
                 (self.path.parent / "cgroup.procs").write_text(pid)
             except OSError:  # exited meanwhile
                 pass
-        try:
-            self.path.rmdir()
-        except OSError:
-            pass
+        for _ in range(_REMOVE_ATTEMPTS):  # a process still exiting keeps the cgroup busy a moment
+            try:
+                self.path.rmdir()
+                return
+            except OSError:
+                time.sleep(_REMOVE_PAUSE_S)
+        warnings.warn(f"rehearsal: could not remove {self.path} (remove it by hand: rmdir)", stacklevel=2)
 
     def _write(self, name: str, value: object) -> None:
         assert self.path is not None

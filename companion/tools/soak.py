@@ -261,10 +261,13 @@ def soak(config: SoakConfig = SoakConfig(), say: Callable[[str], None] = print) 
     with harness:
         run = _SoakRun(harness, report, sampler)
         leg = 0
-        while time.monotonic() < end and harness.alive():
-            if not run.fly_leg(leg, first if leg == 0 else (back if leg % 2 else again), say):
-                break
-            leg += 1
+        try:
+            while time.monotonic() < end and harness.alive():
+                if not run.fly_leg(leg, first if leg == 0 else (back if leg % 2 else again), say):
+                    break
+                leg += 1
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM (lqgo soak): stop, clean up, report what was flown
+            say(f"soak: stopped by the user during leg {leg}")
         run.sample()
     report.finished = time.monotonic() >= end
     _add_final_summaries(report, harness.run_dir)
