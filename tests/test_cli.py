@@ -95,6 +95,9 @@ def test_companion_flags_left_unset_keep_the_companion_config():
     )
     assert (config.vehicle_id, config.camera_timeout_s, config.controller.horizon_s) == (3, 2.0, 3.0)
     assert config.camera_descend_s == CompanionConfig().camera_descend_s
+    flags = ["companion", "--estimate", "odometry", "--autopilot", "ardupilot"]
+    config = companion_config(build_parser().parse_args(flags))
+    assert (config.estimate, config.autopilot) == ("odometry", "ardupilot")
 
 
 @pytest.mark.parametrize(
@@ -131,11 +134,19 @@ def test_fly_flags_left_unset_keep_the_harness_config(monkeypatch, capsys):
 
     monkeypatch.setattr(harness, "fly_end_to_end", fake_fly)
     assert main(["fly", "3-window", "--json"]) == 0
-    given = ["--realtime", "--timeout", "9", "--seed", "2", "--out", "elsewhere"]
+    given = ["--realtime", "--timeout", "9", "--seed", "2", "--out", "elsewhere", "--autopilot", "ardupilot"]
+    given += ["--estimate", "odometry", "--estimate-bias", "0", "0.2", "0"]
     assert main(["fly", "3-window", "--json", *given]) == 0
     assert flown[0] == harness.HarnessConfig(quiet=True)
     assert flown[1] == harness.HarnessConfig(
-        quiet=True, lockstep=False, timeout_s=9.0, seed=2, out_dir=Path("elsewhere")
+        quiet=True,
+        lockstep=False,
+        timeout_s=9.0,
+        seed=2,
+        out_dir=Path("elsewhere"),
+        autopilot="ardupilot",
+        estimate="odometry",
+        estimate_bias_enu_m=(0.0, 0.2, 0.0),
     )
     assert json.loads(capsys.readouterr().out.splitlines()[0])["mission"] == "3-window"
 

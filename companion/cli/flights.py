@@ -87,7 +87,12 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
 
     out_dir = Path(args.out) if args.out else None
     conditions = dict(
-        physics=args.physics, airframe=args.airframe, wind=wind_config(args), autopilot=args.autopilot
+        physics=args.physics,
+        airframe=args.airframe,
+        wind=wind_config(args),
+        autopilot=args.autopilot,
+        estimate=args.estimate,
+        estimate_bias_enu_m=tuple(args.estimate_bias),
     )
     flag = {True: ("--estimate-wind",), False: ("--no-estimate-wind",), None: None}
     companion_args = flag[args.estimate_wind]  # None: the companion's airframe decides
@@ -110,7 +115,7 @@ def _print_summary(s: dict[str, Any]) -> None:
         ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),
         (
             "estimate (bias E N U)",
-            f"{s['estimate']} ({' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])} m)",
+            f"{s['estimate']} ({' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])})",
         ),
         ("wind / turbulence", f"{east:g} {north:g} {up:g} m/s E N U / {s['turbulence']}"),
         ("time to goal", _fmt(s["time_to_goal_s"], " s")),
