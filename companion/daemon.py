@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 from companion.control.controller import ControllerConfig, ControlStep, LqgObstacleController, describe_fault
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
 from companion.control.prewarm import PrewarmWorker
+from companion.control.quadrotor_lqg import Key
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.link import (
     ARM_COMMAND,
@@ -139,6 +140,12 @@ class CompanionConfig:
     telemetry_hz: float = 10.0
     start_frames: int = 10  # setpoint frames streamed before asking for OFFBOARD
     ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
+    # A mission accepted while the vehicle hovers at a goal starts once the prewarm process has
+    # built the models of its first ``warm_cells`` cells along the path, or after ``warm_wait_s``
+    # (wall) at most: started at once, its first cycles built them in the loop (the rehearsed
+    # slow-core soak's overruns, docs/benchmarks.md)
+    warm_cells: int = 12
+    warm_wait_s: float = 1.0
     fault_report_s: float = 1.0  # a fault that persists is logged and published at most this often
     link_silent_s: float = 1.0  # wall time without a message from the vehicle before link_lost
     summary_path: Path | None = None
@@ -160,6 +167,14 @@ class AcceptedMission:
 
     controller: LqgObstacleController
     columns: Array
+    first_cells: tuple[Key, ...] = ()  # the models its first stretch needs (queued first to prewarm)
+    accepted_wall: float = field(default_factory=time.monotonic)
+
+    def warm(self, now: float, wait_s: float) -> bool:
+        """Its first stretch's models are built (by the prewarm process), or ``wait_s`` has passed
+        since it was accepted: a mission swapped in at a hover may start."""
+        lqg = self.controller.lqg
+        return now - self.accepted_wall >= wait_s or all(lqg.known(key) for key in self.first_cells)
 
 
 @dataclass
@@ -332,8 +347,8 @@ class Companion:
         if problems:
             raise MissionError(problems)
         controller = LqgObstacleController(mission, self.params, self.config.controller)
-        accepted = AcceptedMission(controller, clear_columns(controller, self._failsafe_config))
-        self._start_prewarm(controller)
+        columns = clear_columns(controller, self._failsafe_config)
+        accepted = AcceptedMission(controller, columns, self._start_prewarm(controller))
         with self._lock:
             self._pending = accepted
             if self.config.world_from_mission:
@@ -356,6 +371,8 @@ class Companion:
         if pending is None:
             return
         controller, columns = pending.controller, pending.columns
+        if self.phase == Phase.AT_GOAL and not pending.warm(time.monotonic(), self.config.warm_wait_s):
+            return  # hovering: the next mission starts once its first models are built, not before
         wait = self._start_blocked(controller.mission)
         if wait is not None:
             if self._queued_id != controller.mission.mission_id:
@@ -378,12 +395,13 @@ class Companion:
         elif self.phase == Phase.AT_GOAL:
             self.phase = Phase.FLYING
 
-    def _start_prewarm(self, controller: LqgObstacleController) -> None:
+    def _start_prewarm(self, controller: LqgObstacleController) -> tuple[Key, ...]:
         """Build the models along the accepted mission's path (at the estimate's heading) in the
         prewarm process, ahead of the vehicle: no cache miss in flight (docs/benchmarks.md). The cells
         of the mission accepted before that are not built yet are dropped (a mission that waits,
         queued, takes the prewarm from the one flying, which has been building its cells since it was
-        accepted). A failure here only loses the head start: the cycle builds what it needs."""
+        accepted). A failure here only loses the head start: the cycle builds what it needs. The
+        cells of the path's first stretch (``CompanionConfig.warm_cells``), queued first."""
         ekf = self.ekf
         yaw_rad = quad.yaw_of(ekf.x[quad.R]) if ekf is not None else 0.0
         try:
@@ -391,8 +409,9 @@ class Companion:
             queued = self._prewarm.start(controller, cells)
         except Exception as exc:  # only a lost head start: the cycle builds what it needs
             _log.warning("companion: prewarm not started: %s", describe_fault(exc))
-            return
+            return ()
         _log.info("companion: prewarming %d models along %s", queued, controller.mission.name or "the path")
+        return tuple(cells[: min(queued, self.config.warm_cells)])
 
     def _start_blocked(self, mission: Mission) -> str | None:
         """Why ``mission`` cannot start now, or None if it can."""
