@@ -11,7 +11,6 @@ and what must be set before flying:
 HEARTBEAT       autopilot MAV_AUTOPILOT_PX4 (12)       MAV_AUTOPILOT_ARDUPILOTMEGA (3)
 custom_mode     main mode << 16 | sub mode << 24       the mode number
 rate mode       OFFBOARD (main 6)                      GUIDED_NOGPS (20)
-land mode       AUTO.LAND (4/6)                        LAND (9)
 DO_SET_MODE     param2 main, param3 sub                param2 the mode number
 integer params  bytewise in the float                  cast to float (C cast)
 before flying   nothing                                GUID_OPTIONS bit 3 (thrust is thrust,
@@ -33,9 +32,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 from companion.mavlink.ids import (
     ARDUCOPTER_GUID_OPTIONS_THRUST,
     ARDUCOPTER_GUIDED_NOGPS,
-    ARDUCOPTER_LAND,
-    PX4_AUTO_SUB_MODE_LAND,
-    PX4_MAIN_MODE_AUTO,
     PX4_MAIN_MODE_OFFBOARD,
     px4_mode_name,
 )
@@ -74,9 +70,7 @@ class AutopilotDialect:
     name: str  # "px4" or "ardupilot": lqgo's --autopilot values
     mav_autopilot: int  # HEARTBEAT.autopilot
     rate_mode: str  # the mode that flies SET_ATTITUDE_TARGET body rates + thrust
-    land_mode: str
     rate_mode_command: tuple[float, ...]  # COMMAND_LONG (command, param1, ...) entering rate_mode
-    land_mode_command: tuple[float, ...]
     mode_name: Callable[[int], str]  # HEARTBEAT custom_mode -> name
     bytewise_params: bool  # integer parameters travel bytewise (PX4) or cast (ArduPilot)
     required_bits: tuple[RequiredBits, ...] = ()
@@ -98,9 +92,7 @@ PX4 = AutopilotDialect(
     name="px4",
     mav_autopilot=mavlink2.MAV_AUTOPILOT_PX4,
     rate_mode="OFFBOARD",
-    land_mode="AUTO.LAND",
     rate_mode_command=_set_mode(PX4_MAIN_MODE_OFFBOARD),
-    land_mode_command=_set_mode(PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LAND),
     mode_name=px4_mode_name,
     bytewise_params=True,
 )
@@ -108,9 +100,7 @@ ARDUPILOT = AutopilotDialect(
     name="ardupilot",
     mav_autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA,
     rate_mode="GUIDED_NOGPS",
-    land_mode="LAND",
     rate_mode_command=_set_mode(ARDUCOPTER_GUIDED_NOGPS),
-    land_mode_command=_set_mode(ARDUCOPTER_LAND),
     mode_name=arducopter_mode_name,
     bytewise_params=False,
     required_bits=(
