@@ -29,6 +29,7 @@ import pytest
 from companion.control.controller import ControllerConfig, LqgObstacleController
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig
 from companion.control.quadrotor_lqg import LinearizationError, QuadrotorLqg
+from companion.mavlink.autopilots import PX4
 from companion.models import quadrotor as quad
 from companion.tools.inprocess import FlightStatus, fly_in_process, params_for
 from mission.examples import resolve_mission
@@ -250,7 +251,9 @@ class BrokenController:
 
 
 class BrokenLink:
-    """A vehicle link with a bug in its commands."""
+    """A vehicle link (to a PX4) with a bug in its commands."""
+
+    dialect = PX4
 
     def start_command(self, *args: Any) -> None:
         raise RuntimeError("bug in the link")
