@@ -48,7 +48,7 @@ from companion.mavlink.ids import (
     VEHICLE_SYSTEM_ID,
 )
 from companion.mavlink.odometry import OdometryError, OdometryEstimate
-from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
+from companion.mavlink.setpoint import AnsweredFrame, set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
 from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_angle, yaw_of
@@ -128,21 +128,12 @@ class LinkConfig:
 
 # ----- what the link delivers (paper frames, SI) --------------------------------------------
 @dataclass(frozen=True)
-class CameraMeasurement:
+class CameraMeasurement(AnsweredFrame):
     """LANDING_TARGET: the ball's normalized image position b (world x east, y north) and radius rho."""
 
     time_usec: int  # vehicle time of the frame
     b: Array  # (2,) = tan(angle_x), tan(angle_y)
     rho_rad: float  # = size_x / 2
-
-    @property
-    def time_s(self) -> float:
-        return self.time_usec * 1e-6
-
-    @property
-    def time_boot_ms(self) -> int:
-        """This frame's vehicle time for a setpoint answering it, rounded up to whole ms."""
-        return -(-self.time_usec // 1000)
 
     def observation(self) -> tuple[Array, NDArray[np.int_]]:
         return np.array([self.b[0], self.b[1], self.rho_rad]), CAMERA_COMPONENTS

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.mavlink.setpoint import AnsweredFrame
 from companion.models.quadrotor import axis_angle, rotation
 
 Array = NDArray[np.float64]
@@ -59,21 +60,12 @@ def _blocks(a: Array, b: Array) -> Array:
 
 
 @dataclass(frozen=True)
-class OdometryEstimate:
+class OdometryEstimate(AnsweredFrame):
     """x-hat's twelve kinematic states (paper frames) and their 12x12 covariance at ``time_usec``."""
 
     time_usec: int
     x: Array  # (12,) p (ENU, m), v (ENU, m/s), r (axis-angle, body FLU -> world ENU), w (FLU, rad/s)
     P: Array  # (12, 12); position-velocity cross terms are not on the wire: zero
-
-    @property
-    def time_s(self) -> float:
-        return self.time_usec * 1e-6
-
-    @property
-    def time_boot_ms(self) -> int:
-        """Its vehicle time for a setpoint answering it, rounded up to whole ms."""
-        return -(-self.time_usec // 1000)
 
 
 def encode(

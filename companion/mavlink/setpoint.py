@@ -19,6 +19,22 @@ from companion.mavlink.ids import AUTOPILOT_COMPONENT_ID, TYPE_MASK_ATTITUDE_IGN
 IDENTITY_QUATERNION = (1.0, 0.0, 0.0, 0.0)  # ignored with TYPE_MASK_ATTITUDE_IGNORED
 
 
+class AnsweredFrame:
+    """What a control cycle answers (a camera frame, the autopilot's ODOMETRY), by its vehicle
+    time ``time_usec`` (a field of the dataclass that takes this in)."""
+
+    time_usec: int
+
+    @property
+    def time_s(self) -> float:
+        return self.time_usec * 1e-6
+
+    @property
+    def time_boot_ms(self) -> int:
+        """The frame's vehicle time for a setpoint answering it, rounded up to whole ms."""
+        return -(-self.time_usec // 1000)
+
+
 def wire_setpoint(u: NDArray[np.float64], max_thrust_n: float) -> tuple[NDArray[np.float64], float]:
     """u = [w* (FLU, rad/s), phi* (N)] as (body rates FRD in rad/s, thrust 0..1, clamped)."""
     return (
