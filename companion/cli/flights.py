@@ -114,8 +114,8 @@ def _print_summary(s: dict[str, Any]) -> None:
     rows = [
         ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),
         (
-            "estimate (bias E N U)",
-            f"{s['estimate']} ({' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])})",
+            "estimate / its bias",
+            f"{s['estimate']} / {' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])} m E N U",
         ),
         ("wind / turbulence", f"{east:g} {north:g} {up:g} m/s E N U / {s['turbulence']}"),
         ("time to goal", _fmt(s["time_to_goal_s"], " s")),
