@@ -327,9 +327,8 @@ class Companion:
         self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
-        self._command: str | None = (
-            None  # under way: the rate mode ("OFFBOARD", "GUIDED_NOGPS"), "arm", "disarm"
-        )
+        # the command under way: the rate mode ("OFFBOARD", "GUIDED_NOGPS"), "arm" or "disarm"
+        self._command: str | None = None
         self._frame_owed = False  # armed while the current frame was held back (_cycle): answer it
         self._last_heard_wall = time.monotonic()  # when the vehicle last sent anything (wall s)
         self._received_wall = 0.0  # when the items the loop is working on were received (wall s)

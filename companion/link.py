@@ -30,8 +30,9 @@ import struct
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import BinaryIO, Callable, Union
+from typing import Any, BinaryIO, Callable, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -397,6 +398,11 @@ class _ClockSync:
             self.offset_s = sample_s
         else:
             self.offset_s += self.gain * (sample_s - self.offset_s)
+
+
+def _is_param(name: str, item: Item) -> bool:
+    """``item`` is the PARAM_VALUE of parameter ``name``."""
+    return isinstance(item, ParamValue) and item.name == name
 
 
 class VehicleLink:
@@ -807,36 +813,23 @@ class VehicleLink:
 
     def read_param(self, name: str) -> ParamValue:
         """PARAM_REQUEST_READ ``name``; its PARAM_VALUE (resent like a command; LinkTimeout if none)."""
-        return self._await_param(
-            name,
-            lambda: self._mav.param_request_read_send(
+
+        def send(_attempt: int) -> None:
+            self._mav.param_request_read_send(
                 VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), -1
-            ),
-        )
+            )
+
+        return self._await_answer(send, partial(_is_param, name), f"PARAM_VALUE for {name}")
 
     def set_param(self, name: str, wire_value: float, param_type: int) -> ParamValue:
         """PARAM_SET ``name``; the PARAM_VALUE that answers it: the value now in force."""
-        return self._await_param(
-            name,
-            lambda: self._mav.param_set_send(
-                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), wire_value, param_type
-            ),
-        )
 
-    def _await_param(self, name: str, send: Callable[[], None]) -> ParamValue:
-        attempts = self.config.command_retries + 1
-        for _ in range(attempts):
-            send()
-            deadline_ns = self._clock_ns() + int(self.config.command_timeout_s * 1e9)
-            while (remaining_s := (deadline_ns - self._clock_ns()) * 1e-9) > 0:
-                for item in self._receive(remaining_s):
-                    if isinstance(item, ParamValue) and item.name == name:
-                        return item
-                    self._pending.append(item)
-        raise LinkTimeout(
-            f"no PARAM_VALUE for {name} from the vehicle at {self.endpoint} after {attempts} attempts "
-            f"of {self.config.command_timeout_s:g} s"
-        )
+        def send(_attempt: int) -> None:
+            self._mav.param_set_send(
+                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), wire_value, param_type
+            )
+
+        return self._await_answer(send, partial(_is_param, name), f"PARAM_VALUE for {name}")
 
     def command_long(self, command: int, *params: float) -> CommandAck:
         """COMMAND_LONG to the autopilot; wait for its COMMAND_ACK, resending up to
@@ -853,22 +846,35 @@ class VehicleLink:
 
     def _await_ack(self, command: int, params: list[float]) -> CommandAck:
         """Send the command until its final COMMAND_ACK comes; LinkTimeout after the last attempt."""
-        attempts = self.config.command_retries + 1
-        for confirmation in range(attempts):
+
+        def send(confirmation: int) -> None:
             self._mav.command_long_send(
                 VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, command, confirmation, *params
             )
+
+        def final_ack(item: Item) -> bool:
+            return (
+                isinstance(item, CommandAck)
+                and item.command == command
+                and item.result != mavlink2.MAV_RESULT_IN_PROGRESS
+            )
+
+        return self._await_answer(send, final_ack, f"COMMAND_ACK for {_enum_name('MAV_CMD', command)}")
+
+    def _await_answer(self, send: Callable[[int], None], answers: Callable[[Item], bool], what: str) -> Any:
+        """``send(attempt)`` until an item ``answers`` it, waiting ``command_timeout_s`` per attempt
+        for up to ``command_retries`` more; the other items are kept for the next ``poll``.
+        LinkTimeout naming ``what`` after the last attempt."""
+        attempts = self.config.command_retries + 1
+        for attempt in range(attempts):
+            send(attempt)
             deadline_ns = self._clock_ns() + int(self.config.command_timeout_s * 1e9)
             while (remaining_s := (deadline_ns - self._clock_ns()) * 1e-9) > 0:
                 for item in self._receive(remaining_s):
-                    if (
-                        isinstance(item, CommandAck)
-                        and item.command == command
-                        and (item.result != mavlink2.MAV_RESULT_IN_PROGRESS)
-                    ):
+                    if answers(item):
                         return item
                     self._pending.append(item)
         raise LinkTimeout(
-            f"no COMMAND_ACK for {_enum_name('MAV_CMD', command)} from the vehicle at "
-            f"{self.endpoint} after {attempts} attempts of {self.config.command_timeout_s:g} s"
+            f"no {what} from the vehicle at {self.endpoint} after {attempts} attempts of "
+            f"{self.config.command_timeout_s:g} s"
         )

@@ -427,7 +427,12 @@ class Autopilot:
         return []
 
     def _rate_input(self, x: Array, now_s: float, landed: bool) -> Array:
-        raise NotImplementedError
+        """The rate mode's input: the live setpoint's rates and its thrust as a thrust (MAVLink's
+        meaning, PX4's), 0..1 of the maximum."""
+        assert self.setpoint is not None  # the rate mode flies a setpoint (a personality says when)
+        return self._setpoint_input(
+            frames.normalized_to_thrust(self.setpoint.thrust_norm, self.params.max_thrust_n)
+        )
 
     def _after_input(self, u: Array, now_s: float, landed: bool) -> list[Notice]:
         return []
@@ -485,12 +490,6 @@ class Px4Autopilot(Autopilot):
         age = math.inf if self.setpoint is None else now_s - self.setpoint.received_s
         action = self.loss_action.mode
         return [self._take_over(action, f"Failsafe: no setpoint for {age:.2f} s, {action.label}")]
-
-    def _rate_input(self, x: Array, now_s: float, landed: bool) -> Array:
-        assert self.setpoint is not None  # OFFBOARD is entered only with a live stream
-        return self._setpoint_input(
-            frames.normalized_to_thrust(self.setpoint.thrust_norm, self.params.max_thrust_n)
-        )
 
 
 class GcsFailsafe(enum.IntEnum):
@@ -592,10 +591,9 @@ class ArduCopterAutopilot(Autopilot):
         yaw = quad.yaw_of(x[quad.R])
         if self.setpoint is None or self._levelled:
             return np.zeros(quad.N_INPUT) if landed else self.auto.level(x, self.params, yaw)
-        thrust_norm = self.setpoint.thrust_norm
         if self.guided_options & ARDUCOPTER_GUID_OPTIONS_THRUST:
-            return self._setpoint_input(frames.normalized_to_thrust(thrust_norm, self.params.max_thrust_n))
-        climb_mps = (thrust_norm - 0.5) * 2.0 * self.pilot_speed_mps
+            return super()._rate_input(x, now_s, landed)
+        climb_mps = (self.setpoint.thrust_norm - 0.5) * 2.0 * self.pilot_speed_mps
         return self._setpoint_input(self.auto.thrust_for_climb(x, self.params, climb_mps))
 
     def _after_input(self, u: Array, now_s: float, landed: bool) -> list[Notice]:
