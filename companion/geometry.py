@@ -199,3 +199,80 @@ def inflate(obstacles: Sequence[Obstacle], robot_radius: float) -> list[Obstacle
     if robot_radius < 0 or not np.isfinite(robot_radius):
         raise ValueError(f"robot_radius must be finite and >= 0, got {robot_radius}")
     return [o.inflated(robot_radius) if robot_radius > 0 else o for o in obstacles]
+
+
+@dataclass(frozen=True)
+class MovingObstacle:
+    """A sphere or box translated along a trajectory, its position uncertain (Gaussian).
+
+    At time t (s, on the clock the caller states, e.g. vehicle time) the obstacle is ``shape``
+    moved by the mean translation m(t) (m), the translation itself distributed N(m(t), Sigma(t))
+    (m^2). m and Sigma are given at the knots ``times_s`` (k,) as ``translation_m`` (k, c) and
+    ``cov_m2`` (k, c, c): linear between knots and held at the end values outside them (a single
+    knot: constant). ``shape`` is configuration-space geometry like every obstacle here (the robot
+    radius added); centred at the origin, the translation is the obstacle's centre.
+    """
+
+    shape: Obstacle
+    times_s: Array
+    translation_m: Array
+    cov_m2: Array
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.shape, (Sphere, Box)):
+            raise ValueError(f"MovingObstacle.shape must be a Sphere or Box, got {type(self.shape).__name__}")
+        c = self.shape.dim
+        t = np.asarray(self.times_s, dtype=float).reshape(-1)
+        m = np.asarray(self.translation_m, dtype=float).reshape(len(t), -1)
+        S = np.asarray(self.cov_m2, dtype=float)
+        if len(t) == 0 or m.shape != (len(t), c) or S.shape != (len(t), c, c):
+            raise ValueError(
+                f"a moving obstacle needs k knots with (k, {c}) translations and (k, {c}, {c}) "
+                f"covariances; got {t.shape}, {m.shape} and {S.shape}"
+            )
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(m)) and np.all(np.isfinite(S))):
+            raise ValueError("a moving obstacle's knots must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError(f"a moving obstacle's knot times must increase, got {t.tolist()}")
+        if np.any(np.linalg.eigvalsh(0.5 * (S + S.transpose(0, 2, 1)))[:, 0] < -1e-12):
+            raise ValueError("a moving obstacle's covariances must be positive semi-definite")
+        object.__setattr__(self, "times_s", t)
+        object.__setattr__(self, "translation_m", m)
+        object.__setattr__(self, "cov_m2", S)
+
+    @classmethod
+    def isotropic(cls, shape: Obstacle, knots: ArrayLike, position_std_m: float = 0.0) -> "MovingObstacle":
+        """``shape`` along the piecewise-linear ``knots`` [[t, x, y, z], ...], its position
+        uncertain by ``position_std_m`` (m) along every axis at every time."""
+        K = np.asarray(knots, dtype=float)
+        if K.ndim != 2 or K.shape[1] != shape.dim + 1:
+            axes = "x, y, z" if shape.dim == 3 else "x, y"
+            raise ValueError(f"knots must be rows [t, {axes}], got an array of shape {K.shape}")
+        cov = np.broadcast_to(float(position_std_m) ** 2 * np.eye(shape.dim), (len(K), shape.dim, shape.dim))
+        return cls(shape, K[:, 0], K[:, 1:], cov)
+
+    @property
+    def dim(self) -> int:
+        return self.shape.dim
+
+    def at(self, times_s: ArrayLike) -> tuple[Array, Array]:
+        """The mean translations (T, c) and their covariances (T, c, c) at ``times_s`` (T,)."""
+        t = np.asarray(times_s, dtype=float).reshape(-1)
+        knots = self.times_s
+        if len(knots) == 1:
+            return np.repeat(self.translation_m, len(t), axis=0), np.repeat(self.cov_m2, len(t), axis=0)
+        j = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+        w = np.clip((t - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
+        m = (1.0 - w)[:, None] * self.translation_m[j] + w[:, None] * self.translation_m[j + 1]
+        S = (1.0 - w)[:, None, None] * self.cov_m2[j] + w[:, None, None] * self.cov_m2[j + 1]
+        return m, S
+
+    def placed(self, time_s: float) -> Obstacle:
+        """The obstacle at its mean position at ``time_s``."""
+        shift = self.at([time_s])[0][0]
+        if isinstance(self.shape, Sphere):
+            return Sphere(self.shape.center + shift, self.shape.radius)
+        return Box(self.shape.lo + shift, self.shape.hi + shift, self.shape.rotation)
+
+    def inflated(self, margin: float) -> "MovingObstacle":
+        return MovingObstacle(self.shape.inflated(margin), self.times_s, self.translation_m, self.cov_m2)

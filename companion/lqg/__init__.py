@@ -2,7 +2,8 @@
 
 Nothing in here knows a robot: any (A, B, C, Q, R, H, M, N) works. Public API (stable,
 documented in docs/api.md): :func:`lqr_gains`, :func:`kalman_gain`, :class:`LinearGaussianModel`,
-:func:`predict`, :func:`select_target` (with ``input_limits=`` :class:`InputLimits`), :class:`Selection`.
+:func:`predict`, :func:`select_target` (with ``input_limits=`` :class:`InputLimits` and ``moving=``
+obstacles), :class:`Selection`.
 """
 
 from companion.lqg.closed_loop import (
@@ -23,6 +24,7 @@ from companion.lqg.selector import (
     GuidingPath,
     InputBounds,
     InputLimits,
+    MovingSet,
     Selection,
     furthest_free,
     kappa,
@@ -41,6 +43,7 @@ __all__ = [
     "InputLimits",
     "InputPrediction",
     "LinearGaussianModel",
+    "MovingSet",
     "Selection",
     "discretize",
     "furthest_free",

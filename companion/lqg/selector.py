@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2, norm
 
-from companion.geometry import Obstacle, ObstacleUnion
+from companion.geometry import MovingObstacle, Obstacle, ObstacleUnion, Sphere
 from companion.lqg.closed_loop import ClosedLoopPrediction, InputPrediction, LinearGaussianModel
 
 Array = NDArray[np.float64]
@@ -281,6 +281,62 @@ class InputBounds:
 
 
 @dataclass(frozen=True)
+class MovingSet:
+    """Moving obstacles sampled at the prediction's T grid times: each sphere's mean centre
+    m_j(t) (T, ns, c), each box's face offsets b_i + n_i . m_j(t) (T, nb, 2c) (its normals do not
+    turn), and every obstacle's position covariance Sigma_j(t). The chance constraint tests the
+    relative Gaussian of the robot and the obstacle, N(mean - m_j(t), S(t) + Sigma_j(t)), with the
+    static obstacles' formulas: a sphere inflated by kappa sqrt(lambda_max(S + Sigma_j)), a face by
+    kappa sqrt(n^T (S + Sigma_j) n)."""
+
+    sphere_center: Array  # (T, ns, c)
+    sphere_radius: Array  # (ns,)
+    sphere_cov: Array  # (T, ns, c, c)
+    box_normals: Array  # (nb, 2c, c)
+    box_offsets: Array  # (T, nb, 2c)
+    box_cov: Array  # (T, nb, c, c)
+
+    @classmethod
+    def of(cls, moving: Iterable[MovingObstacle], times_s: Array, dim: int) -> "MovingSet":
+        """``moving`` at ``times_s`` (T,), on the clock of their knots."""
+        obs = tuple(moving)
+        for i, o in enumerate(obs):
+            if not isinstance(o, MovingObstacle) or o.dim != dim:
+                raise ValueError(f"moving[{i}] must be a {dim}-D MovingObstacle, got {o!r:.80}")
+        spheres = [o for o in obs if isinstance(o.shape, Sphere)]
+        boxes = ObstacleUnion.of([o.shape for o in obs if not isinstance(o.shape, Sphere)], dim)
+        m_s, S_s = _sampled(spheres, times_s, dim)
+        m_b, S_b = _sampled([o for o in obs if not isinstance(o.shape, Sphere)], times_s, dim)
+        centers = np.array([o.shape.center for o in spheres]).reshape(len(spheres), dim)
+        return cls(
+            sphere_center=m_s + centers[None],
+            sphere_radius=np.array([o.shape.radius for o in spheres]).reshape(len(spheres)),
+            sphere_cov=S_s,
+            box_normals=boxes.box_normals,
+            box_offsets=boxes.box_offsets[None] + np.einsum("bfc,tbc->tbf", boxes.box_normals, m_b),
+            box_cov=S_b,
+        )
+
+    def chance(self, S: Array, k: float) -> tuple[Array, Array]:
+        """The inflated sphere radii (T, ns) and box face offsets (T, nb, 2c) for the robot's S(t)."""
+        radius = self.sphere_radius[None]
+        if self.sphere_radius.size:
+            lam = np.linalg.eigvalsh(S[:, None] + self.sphere_cov)[..., -1]  # (T, ns)
+            radius = radius + k * np.sqrt(np.maximum(lam, 0.0))
+        Nrm = self.box_normals
+        face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
+        return radius, self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
+
+
+def _sampled(moving: list[MovingObstacle], times_s: Array, dim: int) -> tuple[Array, Array]:
+    """The mean translations (T, n, c) and covariances (T, n, c, c) of ``moving`` at ``times_s``."""
+    if not moving:
+        return np.zeros((len(times_s), 0, dim)), np.zeros((len(times_s), 0, dim, dim))
+    means, covs = zip(*(o.at(times_s) for o in moving))
+    return np.stack(means, axis=1), np.stack(covs, axis=1)
+
+
+@dataclass(frozen=True)
 class ChanceInputs:
     """Everything the selection tests need, for one estimate: mean offset a(t), CG(t), the
     configuration covariance S(t), kappa and the packed obstacles. The per-face and per-sphere
@@ -293,6 +349,7 @@ class ChanceInputs:
     k: float
     obstacles: ObstacleUnion
     inputs: InputBounds | None = None  # the input limits, if the selection keeps them
+    moving: MovingSet | None = None  # the moving obstacles on the grid, if any
 
     @classmethod
     def of(
@@ -335,6 +392,12 @@ class ChanceInputs:
         """Inflated radius of every sphere (T, ns)."""
         return self.obstacles.sphere_radii[None] + self.sphere_inflation[:, None]
 
+    @cached_property
+    def moving_chance(self) -> tuple[Array, Array]:
+        """The moving obstacles' inflated radii (T, ns) and face offsets (T, nb, 2c) (MovingSet.chance)."""
+        assert self.moving is not None
+        return self.moving.chance(self.S, self.k)
+
     def blocked_points(self, points: Array) -> NDArray[np.bool_]:
         """Which target points lie inside the LQG-Obstacle: the paper's loop over time steps,
         dropping candidates as soon as one time step puts them in collision."""
@@ -353,10 +416,41 @@ class ChanceInputs:
             if len(centers):
                 d = np.linalg.norm(mu[:, None, :] - centers[None], axis=2)
                 hit |= np.any(d < sphere_radius[t][None], axis=1)
+            if self.moving is not None:
+                hit |= self._moving_hit(t, mu)
             alive[idx[hit]] = False
         if self.inputs is not None:
             alive &= ~self.inputs.violated(points)
         return ~alive
+
+    def _moving_hit(self, t: int, mu: Array) -> NDArray[np.bool_]:
+        """Which predicted means (n, c) at grid time t are inside an inflated moving obstacle."""
+        assert self.moving is not None
+        radius, margin = self.moving_chance
+        d = np.linalg.norm(mu[:, None, :] - self.moving.sphere_center[t][None], axis=2)
+        inside_box = np.all(np.einsum("bfc,nc->nbf", self.moving.box_normals, mu) < margin[t][None], axis=2)
+        return np.any(d < radius[t][None], axis=1) | np.any(inside_box, axis=1)
+
+    def moving_intervals(self, start: Array, step: Array) -> tuple[Array, Array, Array]:
+        """Per (time, moving obstacle, segment), every one (moving obstacles are few: no broad
+        phase), the open interval of arc length along the segment inside the inflated obstacle,
+        with the mean along segment j at time t start[t, j] + s step[t, j] (T, m, c): (lo, hi,
+        segment), flattened."""
+        assert self.moving is not None
+        radius, margin = self.moving_chance
+        moving, m = self.moving, start.shape[1]
+        rel = start[:, None] - moving.sphere_center[:, :, None]  # (T, ns, m, c)
+        s_lo, s_hi = _sphere_roots(rel, step[:, None], radius[:, :, None])
+        Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
+        n_alpha = np.einsum("tjc,bcf->tbjf", start, Nrm)  # (T, nb, m, f)
+        p = np.einsum("tjc,bcf->tbjf", step, Nrm)
+        b_lo, b_hi = _slab(margin[:, :, None] - n_alpha, p)
+        seg = [np.broadcast_to(np.arange(m), x.shape).reshape(-1) for x in (s_lo, b_lo)]
+        return (
+            np.concatenate([s_lo.reshape(-1), b_lo.reshape(-1)]),
+            np.concatenate([s_hi.reshape(-1), b_hi.reshape(-1)]),
+            np.concatenate(seg),
+        )
 
     def blocked_intervals(self, path: GuidingPath, prune: bool = True) -> Array:
         """Open arc-length intervals (k, 2) of the path inside the LQG-Obstacle, exactly per
@@ -373,8 +467,10 @@ class ChanceInputs:
         # the grid's times in chunks, the last time repeated to fill the last chunk (if need be)
         pad = slice(None) if T == K * _CHUNK else np.minimum(np.arange(K * _CHUNK), T - 1)
         CGt = self.CG.transpose(0, 2, 1)
-        start = (self.a[:, None, :] + path.starts @ CGt)[pad].reshape(K, _CHUNK, -1, c)  # (K, Tc, m, c)
-        step = (path.directions @ CGt)[pad].reshape(K, _CHUNK, -1, c)
+        start_t = self.a[:, None, :] + path.starts @ CGt  # (T, m, c): the mean at each segment's start
+        step_t = path.directions @ CGt  # (T, m, c): its change per metre along the segment
+        start = start_t[pad].reshape(K, _CHUNK, -1, c)  # (K, Tc, m, c)
+        step = step_t[pad].reshape(K, _CHUNK, -1, c)
         end = start + path.lengths[None, None, :, None] * step
         tube_lo = np.minimum(start, end).min(axis=1)  # (K, m, c)
         tube_hi = np.maximum(start, end).max(axis=1)
@@ -395,9 +491,13 @@ class ChanceInputs:
         lo = [p[0][0].reshape(-1) for p in parts]  # flattened (P Tc,), with each one's segment
         hi = [p[0][1].reshape(-1) for p in parts]
         seg = [np.repeat(p[1], p[0][0].shape[1]) for p in parts]
+        extra = []
+        if self.moving is not None:
+            extra.append(self.moving_intervals(start_t, step_t))
         if self.inputs is not None:
-            u_lo, u_hi, u_seg = self.inputs.intervals(path)
-            lo, hi, seg = lo + [u_lo], hi + [u_hi], seg + [u_seg]
+            extra.append(self.inputs.intervals(path))
+        for x_lo, x_hi, x_seg in extra:
+            lo, hi, seg = lo + [x_lo], hi + [x_hi], seg + [x_seg]
         if not lo:
             return np.zeros((0, 2))
         return _arc_intervals(path, np.concatenate(lo), np.concatenate(hi), np.concatenate(seg))
@@ -437,14 +537,7 @@ class ChanceInputs:
         margin = margin[k, :, which]  # (P, Tc, f)
         NrmT = self.obstacles.box_normals[b].transpose(0, 2, 1)  # (P, c, f)
         n_alpha = start[k, :, j] @ NrmT  # (P, Tc, f)
-        p = step[k, :, j] @ NrmT
-        q = margin - n_alpha
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = q / p
-        lo = np.max(np.where(p < 0, ratio, -np.inf), axis=2)
-        hi = np.min(np.where(p > 0, ratio, np.inf), axis=2)
-        never = np.any((p == 0) & (q <= 0), axis=2)
-        return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)
+        return _slab(margin - n_alpha, step[k, :, j] @ NrmT)
 
     def _sphere_intervals(
         self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array | slice
@@ -455,18 +548,34 @@ class ChanceInputs:
             self.obstacles.sphere_radii[b][:, None] + self.sphere_inflation[pad].reshape(K, _CHUNK)[k]
         )  # (P, Tc)
         rel = start[k, :, j] - self.obstacles.sphere_centers[b][:, None, :]  # (P, Tc, c)
-        beta = step[k, :, j]
-        qa = np.einsum("ptc,ptc->pt", beta, beta)
-        qb = 2.0 * np.einsum("ptc,ptc->pt", rel, beta)
-        qc = np.einsum("ptc,ptc->pt", rel, rel) - radius**2
-        disc = qb**2 - 4.0 * qa * qc
-        root = np.sqrt(np.maximum(disc, 0.0))
-        flat = qa < 1e-18  # the mean does not move with s: blocked everywhere or nowhere
-        with np.errstate(divide="ignore", invalid="ignore"):
-            lo = np.where(flat, np.where(qc < 0, -np.inf, np.inf), (-qb - root) / (2.0 * qa))
-            hi = np.where(flat, np.where(qc < 0, np.inf, -np.inf), (-qb + root) / (2.0 * qa))
-        empty = ~flat & (disc <= 0)
-        return np.where(empty, np.inf, lo), np.where(empty, -np.inf, hi)
+        return _sphere_roots(rel, step[k, :, j], radius)
+
+
+def _slab(q: Array, p: Array) -> tuple[Array, Array]:
+    """The open interval of s where p_i s < q_i for every face i (the last axis): inside a box
+    whose faces are n_i . mean(s) < margin_i, with q = margin - n . alpha and p = n . beta."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = q / p
+    lo = np.max(np.where(p < 0, ratio, -np.inf), axis=-1)
+    hi = np.min(np.where(p > 0, ratio, np.inf), axis=-1)
+    never = np.any((p == 0) & (q <= 0), axis=-1)
+    return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)
+
+
+def _sphere_roots(rel: Array, beta: Array, radius: Array) -> tuple[Array, Array]:
+    """The open interval of s where |rel + s beta| < radius (the last axis of rel and beta is the
+    configuration's): between the quadratic's roots."""
+    qa = np.sum(beta * beta, axis=-1)
+    qb = 2.0 * np.sum(rel * beta, axis=-1)
+    qc = np.sum(rel * rel, axis=-1) - radius**2
+    disc = qb**2 - 4.0 * qa * qc
+    root = np.sqrt(np.maximum(disc, 0.0))
+    flat = qa < 1e-18  # the mean does not move with s: blocked everywhere or nowhere
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.where(flat, np.where(qc < 0, -np.inf, np.inf), (-qb - root) / (2.0 * qa))
+        hi = np.where(flat, np.where(qc < 0, np.inf, -np.inf), (-qb + root) / (2.0 * qa))
+    empty = ~flat & (disc <= 0)
+    return np.where(empty, np.inf, lo), np.where(empty, -np.inf, hi)
 
 
 def _arc_intervals(path: GuidingPath, lo: Array, hi: Array, seg: NDArray[np.int_]) -> Array:
@@ -554,6 +663,8 @@ def select_target(
     spacing: float = 0.02,
     broad_phase: bool = True,
     input_limits: InputLimits | None = None,
+    moving: Iterable[MovingObstacle] = (),
+    time_s: float = 0.0,
 ) -> Selection:
     """The target c furthest along ``path`` outside the LQG-Obstacle LQG^p_bar(x_hat) (Eq. 25).
 
@@ -569,7 +680,10 @@ def select_target(
     future work: the predicted input u(t) = -L x_hat(t) + E c is affine in c, so keeping each input
     within its limits with probability at least 1 - ``p_bar`` (at t = 0 and every grid time) blocks
     the targets beyond a pair of half-spaces per input and time, as an obstacle's faces do
-    (:class:`InputBounds`).
+    (:class:`InputBounds`). ``moving`` are obstacles on known trajectories with uncertain
+    positions (:class:`~companion.geometry.MovingObstacle`; configuration space, like
+    ``obstacles``), ``time_s`` the time of x_hat on their clock: at grid time t each is tested
+    where it is at ``time_s`` + t, with its covariance added to the robot's (:class:`MovingSet`).
     """
     x = _validated_inputs(model, x_hat, p_bar, horizon, dt, constraint, mode)
     guide = path if isinstance(path, GuidingPath) else GuidingPath.of(path, model.c)
@@ -583,6 +697,11 @@ def select_target(
         k_u = kappa(float(p_bar), "halfspace", 1)  # one scalar Gaussian per limit: exact
         bounds = InputBounds.of(model.input_prediction(times), x, input_limits, k_u, P)
         inputs = replace(inputs, inputs=bounds)
+    moving = tuple(moving)
+    if moving:
+        if not math.isfinite(time_s):
+            raise ValueError(f"time_s must be finite, got {time_s!r}")
+        inputs = replace(inputs, moving=MovingSet.of(moving, float(time_s) + times, model.c))
     if mode == "continuous":
         blocked = inputs.blocked_intervals(guide, broad_phase)
         s = furthest_free(blocked, guide.length)

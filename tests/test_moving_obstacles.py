@@ -1,0 +1,157 @@
+"""Moving obstacles with uncertain positions in the core (issue 13, part 1): at grid time t an
+obstacle is where its trajectory puts it at time_s + t, and the chance constraint uses the relative
+Gaussian of robot and obstacle (S(t) + Sigma_j(t)). Checked against the brute-force selection,
+against the static case it must reduce to, and against a Monte-Carlo of both."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from companion.control.quadrotor_lqg import QuadrotorLqg
+from companion.geometry import Box, MovingObstacle, Sphere
+from companion.lqg import discretize, merged_intervals, select_target, time_grid
+from companion.models import quadrotor as quad
+from companion.models import wind as air
+
+PARAMS = quad.QuadrotorParams()
+TIMES = time_grid(4.0, 0.05)
+START = np.array([1.0, 2.5, 1.0])
+PATH = np.array([START, START + [3.0, 0.0, 0.0], START + [6.0, 1.0, 0.0]])
+
+
+@pytest.fixture(scope="module")
+def cell():
+    """The paper quadrotor's model at a hover and the state deviation there."""
+    lqg = QuadrotorLqg(PARAMS, 1.0)
+    hover = air.hover_state(START, 0.0, PARAMS, None)
+    model, x_bar = lqg.model_for(hover)
+    return model, lqg.deviation(hover, x_bar)
+
+
+def _crossing(rng: np.random.Generator, std_m: float) -> list[MovingObstacle]:
+    """A sphere and a rotated box that cross the path ahead within the horizon, on random lines."""
+    ahead = START + [rng.uniform(1.5, 4.0), 0.0, 0.0]
+    knots = []
+    for _ in range(2):
+        side = rng.choice([-1.0, 1.0]) * np.array([0.0, rng.uniform(2.0, 4.0), rng.uniform(-0.5, 0.5)])
+        t_cross = rng.uniform(0.5, 3.5)
+        knots.append([[t_cross - 2.0, *(ahead + side)], [t_cross + 2.0, *(ahead - side)]])
+    yaw = rng.uniform(0, np.pi)
+    R = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    return [
+        MovingObstacle.isotropic(Sphere([0, 0, 0], rng.uniform(0.3, 0.7)), knots[0], std_m),
+        MovingObstacle.isotropic(Box([-0.4, -0.2, -0.5], [0.4, 0.2, 0.5], R), knots[1], std_m),
+    ]
+
+
+@pytest.mark.parametrize("constraint", ["halfspace", "ellipsoid"])
+@pytest.mark.parametrize("seed", range(6))
+def test_continuous_agrees_with_bruteforce(cell, constraint, seed):
+    model, dx = cell
+    rng = np.random.default_rng(seed)
+    moving = _crossing(rng, std_m=rng.uniform(0.0, 0.2))
+    kwargs = dict(constraint=constraint, moving=moving, time_s=0.0)
+    exact = select_target(model, dx, PATH, [], 0.01, **kwargs)
+    brute = select_target(model, dx, PATH, [], 0.01, mode="bruteforce", spacing=0.01, **kwargs)
+    assert exact.safe == brute.safe
+    if exact.safe:
+        # the brute force's candidates are 1 cm apart; a free gap narrower than that it may miss
+        assert brute.path_param <= exact.path_param + 1e-9
+        assert exact.path_param - brute.path_param < 0.011 or _blocked_between(exact, brute)
+
+
+def _blocked_between(exact, brute) -> bool:
+    """Whether the continuous selection's intervals leave only sub-centimetre gaps past the brute
+    force's pick (the brute force can step over them)."""
+    gaps = np.diff(np.sort(exact.blocked.ravel()))
+    return bool(np.all(gaps[gaps > 0] < 0.011))
+
+
+def test_a_still_certain_obstacle_is_the_static_one(cell):
+    model, dx = cell
+    box = Box(START + [2.0, -0.6, -0.5], START + [2.5, 0.6, 0.5])
+    sphere = Sphere(START + [4.5, 0.6, 0.0], 0.5)
+    static = select_target(model, dx, PATH, [box, sphere], 0.01)
+    still = [
+        MovingObstacle.isotropic(Box(box.lo - box.center, box.hi - box.center), [[0.0, *box.center]]),
+        MovingObstacle.isotropic(Sphere([0, 0, 0], 0.5), [[0.0, *sphere.center]]),
+    ]
+    moving = select_target(model, dx, PATH, [], 0.01, moving=still, time_s=7.0)
+    assert moving.path_param == pytest.approx(static.path_param, abs=1e-9)
+    np.testing.assert_allclose(merged_intervals(moving.blocked), merged_intervals(static.blocked), atol=1e-9)
+
+
+def test_the_obstacle_is_where_it_is_at_time_s(cell):
+    """The same trajectory asked about later: while the sphere crosses it blocks the path, once it
+    has crossed nothing does."""
+    model, dx = cell
+    crossing = MovingObstacle.isotropic(
+        Sphere([0, 0, 0], 0.5), [[10.0, *(START + [2.0, 3.0, 0.0])], [14.0, *(START + [2.0, -3.0, 0.0])]]
+    )
+    before = select_target(model, dx, PATH, [], 0.01, moving=[crossing], time_s=10.0)
+    after = select_target(model, dx, PATH, [], 0.01, moving=[crossing], time_s=15.0)
+    assert len(before.blocked) > 0 and len(after.blocked) == 0
+
+
+def test_an_uncertain_obstacle_blocks_more(cell):
+    model, dx = cell
+    far = []
+    for std_m in (0.0, 0.1, 0.3):
+        rng = np.random.default_rng(3)  # the same trajectories, only the uncertainty grows
+        sel = select_target(model, dx, PATH, [], 0.01, moving=_crossing(rng, std_m))
+        far.append(sel.path_param if sel.safe else -1.0)
+    assert far[0] >= far[1] >= far[2]
+    assert far[0] > far[2]
+
+
+def _sample_positions(model, dx, target, runs, rng):
+    """Configurations C x(t) of ``runs`` closed loops (Eq. 20, exactly discretized) from
+    x = x_hat + e, e ~ N(0, P), at every grid time: (runs, T, c)."""
+    F, G, W = discretize(model, TIMES[0])
+    n = model.n
+    y = np.tile(np.concatenate([dx, dx]), (runs, 1))
+    y[:, :n] += rng.multivariate_normal(np.zeros(n), model.kalman[1], size=runs)
+    noise = np.linalg.cholesky(W + 1e-15 * np.eye(2 * n))
+    out = []
+    for _ in TIMES:
+        y = y @ F.T + G @ target + rng.standard_normal((runs, 2 * n)) @ noise.T
+        out.append(y[:, :n] @ model.C.T)
+    return np.stack(out, axis=1)
+
+
+def test_the_chance_constraint_holds_on_the_relative_gaussian(cell):
+    """A sphere whose uncertainty is as large as the robot's, crossing in front: the selected
+    target's closed loop meets it at most p_bar of the time at each grid time (Monte-Carlo over the
+    robot's motion and sensing noise and the obstacle's position)."""
+    model, dx = cell
+    p_bar, runs = 0.05, 6000
+    sphere = MovingObstacle.isotropic(
+        Sphere([0, 0, 0], 0.6), [[0.0, *(START + [2.5, 2.5, 0.0])], [4.0, *(START + [2.5, -2.5, 0.0])]], 0.15
+    )
+    straight = PATH[:2]
+    sel = select_target(model, dx, straight, [], p_bar, moving=[sphere], time_s=0.0)
+    assert sel.safe and sel.path_param < 2.9  # the sphere holds the robot back
+    rng = np.random.default_rng(11)
+    robot = _sample_positions(model, dx, sel.target, runs, rng)  # (runs, T, 3)
+    centre, cov = sphere.at(TIMES)
+    obstacle = centre[None] + rng.standard_normal((runs, len(TIMES), 3)) * np.sqrt(cov[0, 0, 0])
+    inside = np.linalg.norm(robot - obstacle, axis=2) < 0.6
+    worst = inside.mean(axis=0).max()
+    assert worst <= p_bar + 3 * np.sqrt(p_bar * (1 - p_bar) / runs)
+    # and the obstacle's covariance matters: ignoring it picks a bolder target that meets the
+    # uncertain obstacle far more often than p_bar (26 % here)
+    certain = MovingObstacle.isotropic(sphere.shape, np.column_stack([sphere.times_s, sphere.translation_m]))
+    bolder = select_target(model, dx, straight, [], p_bar, moving=[certain], time_s=0.0)
+    assert bolder.path_param > sel.path_param
+    robot = _sample_positions(model, dx, bolder.target, runs, rng)
+    assert (np.linalg.norm(robot - obstacle, axis=2) < 0.6).mean(axis=0).max() > 2 * p_bar
+
+
+def test_bad_moving_obstacles_are_refused():
+    with pytest.raises(ValueError, match="increase"):
+        MovingObstacle.isotropic(Sphere([0, 0, 0], 1.0), [[1.0, 0, 0, 0], [1.0, 1, 0, 0]])
+    with pytest.raises(ValueError, match="knots must be rows"):
+        MovingObstacle.isotropic(Sphere([0, 0, 0], 1.0), [[1.0, 0, 0]])
+    with pytest.raises(ValueError, match="semi-definite"):
+        MovingObstacle(Sphere([0, 0, 0], 1.0), [0.0], [[0, 0, 0]], [-np.eye(3)])
