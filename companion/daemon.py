@@ -994,7 +994,7 @@ class Companion:
         }
         if controller is not None:
             state["path_length_m"] = controller.path_length_m
-            state["clearance_m"] = controller.clearance_m(x[quad.P])
+            state["clearance_m"] = controller.clearance_m(x[quad.P], self.ekf.time_s)
         if step is not None:
             state.update(
                 target_m=step.target,

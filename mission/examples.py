@@ -17,6 +17,7 @@ EXAMPLES: dict[str, str] = {
     "3-window": "east to west through three small windows at different heights (Fig. 1)",
     "s-maze": "floor in the south-east corner to the air in the north-west, through an S corridor (Fig. 7)",
     "l-corridor": "the planar disc robot of V-B-1 along an L-shaped corridor (2-D)",
+    "crossing-traffic": "west to east across two shuttling spheres and a sliding door (moving obstacles)",
 }
 
 

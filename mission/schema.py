@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.geometry import Box, Obstacle, Sphere
+from companion.geometry import Box, MovingObstacle, Obstacle, Sphere
 from mission.world import World, obstacle_from_dict
 
 SCHEMA_VERSION = 1
@@ -45,6 +45,9 @@ MAX_NOISE_SCALE = 10.0  # the paper flies up to 5x
 MAX_ROBOT_RADIUS_M = 5.0
 MAX_GOAL_TOLERANCE_M = 10.0
 MIN_P_BAR = 1e-6
+MAX_TRAJECTORY_KNOTS = 1_000  # of one moving obstacle
+MAX_TRAJECTORY_TIME_S = 1e6  # a knot's time, s of vehicle time
+MAX_POSITION_STD_M = 10.0
 
 MISSION_KEYS = (
     "version",
@@ -311,7 +314,9 @@ def _check_world(data: Any, where: str, problems: _Problems) -> World | None:
     obstacles = _check_obstacles(data.get("obstacles", []), dim, f"{where}.obstacles", problems)
     if len(problems) > before or lo is None or hi is None or radius is None:
         return None
-    return World(tuple(obstacles), lo, hi, radius, name)
+    still = tuple(o for o in obstacles if not isinstance(o, MovingObstacle))
+    moving = tuple(o for o in obstacles if isinstance(o, MovingObstacle))
+    return World(still, lo, hi, radius, name, moving)
 
 
 def _check_bounds(data: Any, where: str, problems: _Problems) -> tuple[Array | None, Array | None]:
@@ -339,7 +344,9 @@ def _within_limits(v: Array, where: str, problems: _Problems) -> bool:
     return False
 
 
-def _check_obstacles(data: Any, dim: int | None, where: str, problems: _Problems) -> list[Obstacle]:
+def _check_obstacles(
+    data: Any, dim: int | None, where: str, problems: _Problems
+) -> list[Obstacle | MovingObstacle]:
     if not isinstance(data, list):
         problems.add(where, f"expected a list of obstacles, got {_json_type(data)}")
         return []
@@ -354,13 +361,17 @@ def _check_obstacles(data: Any, dim: int | None, where: str, problems: _Problems
     return obstacles
 
 
-def _check_obstacle(data: Any, dim: int | None, where: str, problems: _Problems) -> Obstacle | None:
+def _check_obstacle(
+    data: Any, dim: int | None, where: str, problems: _Problems
+) -> Obstacle | MovingObstacle | None:
     if not isinstance(data, dict):
         problems.add(where, f"expected an obstacle object, got {_json_type(data)}")
         return None
     kind = data.get("type")
     before = len(problems)
-    if kind == "box":
+    if "trajectory" in data:
+        _check_moving(data, dim, where, problems)
+    elif kind == "box":
         _unknown_keys(data, ("type", "lo", "hi", "rotation"), where, problems)
         lo = _vector(data.get("lo"), f"{where}.lo", dim, problems)
         hi = _vector(data.get("hi"), f"{where}.hi", dim if lo is None else lo.size, problems)
@@ -375,14 +386,7 @@ def _check_obstacle(data: Any, dim: int | None, where: str, problems: _Problems)
         centre = _vector(data.get("center"), f"{where}.center", dim, problems)
         if centre is not None:
             _within_limits(centre, f"{where}.center", problems)
-        _number(
-            data,
-            "radius",
-            where,
-            problems,
-            lambda v: 0 < v <= MAX_COORDINATE_M,
-            f"in (0, {MAX_COORDINATE_M:g}] m",
-        )
+        _check_radius(data, where, problems)
     else:
         problems.add(f"{where}.type", f'expected "box" or "sphere", got {kind!r}')
     if len(problems) > before:
@@ -392,6 +396,76 @@ def _check_obstacle(data: Any, dim: int | None, where: str, problems: _Problems)
     except ValueError as exc:  # what only the geometry can tell, e.g. a rotation that is not one
         problems.add(where, str(exc))
         return None
+
+
+def _check_radius(data: dict[str, Any], where: str, problems: _Problems) -> None:
+    _number(
+        data,
+        "radius",
+        where,
+        problems,
+        lambda v: 0 < v <= MAX_COORDINATE_M,
+        f"in (0, {MAX_COORDINATE_M:g}] m",
+    )
+
+
+def _check_moving(data: dict[str, Any], dim: int | None, where: str, problems: _Problems) -> None:
+    """A moving sphere (radius) or box (size, rotation) with its trajectory and position_std_m."""
+    kind = data.get("type")
+    shape_keys = {"box": ("size", "rotation"), "sphere": ("radius",)}
+    if kind not in shape_keys:
+        problems.add(f"{where}.type", f'expected "box" or "sphere", got {kind!r}')
+        return
+    _unknown_keys(data, ("type", *shape_keys[kind], "trajectory", "position_std_m"), where, problems)
+    _check_trajectory(data["trajectory"], dim, f"{where}.trajectory", problems)
+    if kind == "box":
+        size = _vector(data.get("size"), f"{where}.size", dim, problems)
+        if size is not None and not np.all((size > 0) & (size <= 2 * MAX_COORDINATE_M)):
+            problems.add(f"{where}.size", f"every side must be in (0, {2 * MAX_COORDINATE_M:g}] m")
+        if data.get("rotation") is not None and size is not None:
+            _matrix(data["rotation"], f"{where}.rotation", size.size, problems)
+    else:
+        _check_radius(data, where, problems)
+    if "position_std_m" in data:
+        rule = f"in [0, {MAX_POSITION_STD_M:g}] m"
+        _number(data, "position_std_m", where, problems, lambda v: 0 <= v <= MAX_POSITION_STD_M, rule)
+
+
+def _check_trajectory(data: Any, dim: int | None, where: str, problems: _Problems) -> Array | None:
+    """Knots [t, x, y(, z)]: times increasing in [0, MAX_TRAJECTORY_TIME_S] s, points within limits."""
+    if not isinstance(data, list) or not data:
+        problems.add(where, f"expected a non-empty list of [t, x, y, z] knots, got {_json_type(data)}")
+        return None
+    if len(data) > MAX_TRAJECTORY_KNOTS:
+        problems.add(where, f"{len(data)} knots is more than the limit of {MAX_TRAJECTORY_KNOTS}")
+        return None
+    width = None if dim is None else dim + 1
+    rows = []
+    for i, knot in enumerate(data):
+        ok_shape = isinstance(knot, (list, tuple)) and (len(knot) == width if width else len(knot) in (3, 4))
+        if not ok_shape:
+            problems.add(
+                f"{where}[{i}]", f"expected [t, {'x, y, z' if dim == 3 else 'x, y'}], got {_json_type(knot)}"
+            )
+            return None
+        values = [_float(v) for v in knot]
+        if any(v is None or not math.isfinite(v) for v in values):
+            problems.add(f"{where}[{i}]", "every entry must be a finite number")
+            return None
+        rows.append(values)
+        width = len(knot)
+    knots = np.array(rows)
+    t = knots[:, 0]
+    if np.any(t < 0) or np.any(t > MAX_TRAJECTORY_TIME_S):
+        problems.add(where, f"knot times must be in [0, {MAX_TRAJECTORY_TIME_S:g}] s of vehicle time")
+        return None
+    if np.any(np.diff(t) <= 0):
+        problems.add(where, f"knot times must increase, got {t.tolist()[:10]}")
+        return None
+    if np.any(np.abs(knots[:, 1:]) > MAX_COORDINATE_M):
+        problems.add(where, f"a point is beyond the limit of {MAX_COORDINATE_M:g} m from the origin")
+        return None
+    return knots
 
 
 # ---------------------------------------------------------------------------------------------

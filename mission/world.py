@@ -7,8 +7,16 @@ that object::
      "robot_radius_m": 0.25,
      "obstacles": [{"type": "box", "lo": [..], "hi": [..]},
                    {"type": "box", "lo": [..], "hi": [..], "rotation": [[..], [..], [..]]},
-                   {"type": "sphere", "center": [..], "radius": 0.4}]}
+                   {"type": "sphere", "center": [..], "radius": 0.4},
+                   {"type": "sphere", "radius": 0.3, "position_std_m": 0.05,
+                    "trajectory": [[0, x, y, z], [8, x, y, z]]},
+                   {"type": "box", "size": [1, 0.2, 2], "trajectory": [[t, x, y, z], ...]}]}
 
+An obstacle with a ``trajectory`` moves: its centre follows the piecewise-linear knots
+``[t, x, y, z]`` (t in s of vehicle time, the simulator's clock since boot; held at the ends), a
+moving box given by its ``size`` (m, along its own axes) and optional ``rotation``, and the
+companion knows its position to within ``position_std_m`` (m, one standard deviation along each
+axis; 0 when left out). Those are :attr:`World.moving`; :attr:`World.obstacles` are the still ones.
 Obstacles are workspace geometry; :meth:`World.configuration_obstacles` adds the robot radius.
 Validation with every problem listed lives in :mod:`mission.schema`; this module only builds.
 
@@ -29,18 +37,20 @@ from typing import Any
 
 import numpy as np
 
-from companion.geometry import Box, Obstacle, Sphere, inflate
+from companion.geometry import Box, MovingObstacle, Obstacle, Sphere, inflate
 
 
 @dataclass(frozen=True)
 class World:
-    """Obstacles (workspace frame), lab bounds (lo, hi) and the robot's encapsulating radius."""
+    """Obstacles (workspace frame), lab bounds (lo, hi), the robot's encapsulating radius and the
+    moving obstacles (``moving``: shapes centred at the origin, moved along their trajectories)."""
 
     obstacles: tuple[Obstacle, ...] = ()
     bounds_lo: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0]))
     bounds_hi: np.ndarray = field(default_factory=lambda: np.array([10.0, 5.0, 3.0]))
     robot_radius_m: float = 0.25
     name: str = ""
+    moving: tuple[MovingObstacle, ...] = ()
 
     @property
     def dim(self) -> int:
@@ -50,6 +60,10 @@ class World:
         """The obstacles grown by the robot radius: the configuration-space obstacles O."""
         return inflate(self.obstacles, self.robot_radius_m)
 
+    def configuration_moving(self, margin_m: float = 0.0) -> list[MovingObstacle]:
+        """The moving obstacles grown by the robot radius (and ``margin_m``)."""
+        return [o.inflated(self.robot_radius_m + margin_m) for o in self.moving]
+
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "World":
         """Build from the JSON object (assumed valid: see :func:`mission.schema.validate_world`).
@@ -58,8 +72,10 @@ class World:
         """
         default = cls()
         bounds = data.get("bounds", {})
+        every = [obstacle_from_dict(o) for o in data.get("obstacles", [])]
         return cls(
-            obstacles=tuple(obstacle_from_dict(o) for o in data.get("obstacles", [])),
+            obstacles=tuple(o for o in every if not isinstance(o, MovingObstacle)),
+            moving=tuple(o for o in every if isinstance(o, MovingObstacle)),
             bounds_lo=np.asarray(bounds.get("lo", default.bounds_lo), dtype=float),
             bounds_hi=np.asarray(bounds.get("hi", default.bounds_hi), dtype=float),
             robot_radius_m=float(data.get("robot_radius_m", default.robot_radius_m)),
@@ -70,7 +86,7 @@ class World:
         geometry = {
             "bounds": {"lo": np.asarray(self.bounds_lo).tolist(), "hi": np.asarray(self.bounds_hi).tolist()},
             "robot_radius_m": self.robot_radius_m,
-            "obstacles": [obstacle_to_dict(o) for o in self.obstacles],
+            "obstacles": [obstacle_to_dict(o) for o in (*self.obstacles, *self.moving)],
         }
         return {"name": self.name, **geometry} if self.name else geometry  # unnamed: ids as they were
 
@@ -102,8 +118,8 @@ def world_problems(known: World, planned: World) -> list[str]:
             f"{where}: robot radius {planned.robot_radius_m:g} m is smaller than the known "
             f"{known.robot_radius_m:g} m"
         )
-    kept = {_obstacle_key(o) for o in planned.obstacles}
-    for i, obstacle in enumerate(known.obstacles):
+    kept = {_obstacle_key(o) for o in (*planned.obstacles, *planned.moving)}
+    for i, obstacle in enumerate((*known.obstacles, *known.moving)):
         if _obstacle_key(obstacle) not in kept:
             problems.append(
                 f"{where}: known obstacle {i} {_obstacle_key(obstacle)} is missing, moved or shrunk "
@@ -112,14 +128,16 @@ def world_problems(known: World, planned: World) -> list[str]:
     return problems
 
 
-def _obstacle_key(o: Obstacle) -> str:
+def _obstacle_key(o: Obstacle | MovingObstacle) -> str:
     """An obstacle as canonical JSON, rounded to the micrometre."""
     rounded = json.loads(json.dumps(obstacle_to_dict(o)), parse_float=lambda v: round(float(v), 6))
     return json.dumps(rounded, sort_keys=True, separators=(",", ":"))
 
 
-def obstacle_from_dict(o: dict[str, Any]) -> Obstacle:
+def obstacle_from_dict(o: dict[str, Any]) -> Obstacle | MovingObstacle:
     kind = o.get("type")
+    if "trajectory" in o:
+        return _moving_from_dict(o)
     if kind == "box":
         return Box(o["lo"], o["hi"], o.get("rotation"))
     if kind == "sphere":
@@ -127,7 +145,39 @@ def obstacle_from_dict(o: dict[str, Any]) -> Obstacle:
     raise ValueError(f"unknown obstacle type {kind!r} (expected 'box' or 'sphere')")
 
 
-def obstacle_to_dict(o: Obstacle) -> dict[str, Any]:
+def _moving_from_dict(o: dict[str, Any]) -> MovingObstacle:
+    """A moving obstacle: its shape centred at the origin, the trajectory its centre's."""
+    kind, dim = o.get("type"), len(o["trajectory"][0]) - 1
+    if kind == "box":
+        half = 0.5 * np.asarray(o["size"], dtype=float)
+        shape: Obstacle = Box(-half, half, o.get("rotation"))
+    elif kind == "sphere":
+        shape = Sphere(np.zeros(dim), o["radius"])
+    else:
+        raise ValueError(f"unknown obstacle type {kind!r} (expected 'box' or 'sphere')")
+    return MovingObstacle.isotropic(shape, o["trajectory"], float(o.get("position_std_m", 0.0)))
+
+
+def _moving_to_dict(o: MovingObstacle) -> dict[str, Any]:
+    std = float(np.sqrt(o.cov_m2[0, 0, 0]))
+    if not np.allclose(o.cov_m2, std**2 * np.eye(o.dim)):
+        raise ValueError(
+            "a world's moving obstacle has one position standard deviation (isotropic, constant)"
+        )
+    shape = o.shape
+    if isinstance(shape, Box):
+        d: dict[str, Any] = {"type": "box", "size": (shape.hi - shape.lo).tolist()}
+        if shape.rotation is not None:
+            d["rotation"] = np.asarray(shape.rotation).tolist()
+    else:
+        d = {"type": "sphere", "radius": shape.radius}
+    d["trajectory"] = np.column_stack([o.times_s, o.translation_m]).tolist()
+    return {**d, "position_std_m": std} if std > 0 else d
+
+
+def obstacle_to_dict(o: Obstacle | MovingObstacle) -> dict[str, Any]:
+    if isinstance(o, MovingObstacle):
+        return _moving_to_dict(o)
     if isinstance(o, Box):
         d: dict[str, Any] = {"type": "box", "lo": o.lo.tolist(), "hi": o.hi.tolist()}
         if o.rotation is not None:

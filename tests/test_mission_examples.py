@@ -20,8 +20,8 @@ def sample_path(mission: Mission, step: float = 0.01) -> list[np.ndarray]:
 
 
 def test_names():
-    assert example_names() == ["3-window", "s-maze", "l-corridor"]
-    with pytest.raises(KeyError, match="known: 3-window, s-maze, l-corridor"):
+    assert example_names() == ["3-window", "s-maze", "l-corridor", "crossing-traffic"]
+    with pytest.raises(KeyError, match="known: 3-window, s-maze, l-corridor, crossing-traffic"):
         example_mission("4-window")
 
 
@@ -86,3 +86,18 @@ def test_l_corridor_is_planar():
     mission = load_example("l-corridor")
     assert mission.dim == 2 and mission.world.robot_radius_m == 0.3 and mission.p_bar == 0.01
     assert len(mission.path) == 3
+
+
+def test_crossing_traffic_crosses_the_path_and_spares_its_ends():
+    """Each moving obstacle (grown by the robot radius) blocks the guiding path now and then, and
+    never reaches the start or the goal."""
+    mission = load_example("crossing-traffic")
+    assert len(mission.world.moving) == 3 and not mission.world.obstacles
+    times = np.arange(0.0, 120.0, 0.05)
+    points = np.concatenate(sample_path(mission))
+    for j, moving in enumerate(mission.world.configuration_moving()):
+        centres, _ = moving.at(times)
+        blocked = [moving.shape.contains(points - c).any() for c in centres]
+        assert 0.1 < np.mean(blocked) < 0.6, f"moving obstacle {j}"
+        for end in (mission.start, mission.goal):
+            assert not moving.shape.contains(end[None] - centres).any(), f"moving obstacle {j}"

@@ -108,6 +108,42 @@ def test_valid_mission_round_trips(good):
         (lambda m: m.pop("world"), "world: missing"),
         (lambda m: m.update(version=2), "version: unknown version 2 (this lqgo reads version 1)"),
         (lambda m: m.pop("version"), "version: missing"),
+        (
+            lambda m: m["world"]["obstacles"].append(
+                {"type": "sphere", "radius": 0.3, "trajectory": [[0, 1, 2]]}
+            ),
+            "world.obstacles[12].trajectory[0]: expected [t, x, y, z], got a list of 3",
+        ),
+        (
+            lambda m: m["world"]["obstacles"].append(
+                {"type": "sphere", "radius": 0.3, "trajectory": [[2, 1, 2, 1], [1, 1, 3, 1]]}
+            ),
+            "world.obstacles[12].trajectory: knot times must increase, got [2.0, 1.0]",
+        ),
+        (
+            lambda m: m["world"]["obstacles"].append(
+                {"type": "sphere", "center": [1, 1, 1], "radius": 0.3, "trajectory": [[0, 1, 2, 1]]}
+            ),
+            "world.obstacles[12].center: unknown field (expected one of type, radius, trajectory,",
+        ),
+        (
+            lambda m: m["world"]["obstacles"].append(
+                {"type": "box", "size": [1, 0, 1], "trajectory": [[0, 1, 2, 1]]}
+            ),
+            "world.obstacles[12].size: every side must be in (0, 2000] m",
+        ),
+        (
+            lambda m: m["world"]["obstacles"].append(
+                {"type": "box", "size": [1, 1, 1], "trajectory": [[0, 1, 2, 1]], "position_std_m": -0.1}
+            ),
+            "world.obstacles[12].position_std_m: -0.1 is out of range (expected in [0, 10] m)",
+        ),
+        (
+            lambda m: m["world"]["obstacles"].append(
+                {"type": "sphere", "radius": 1, "trajectory": [[-1, 1, 2, 1]]}
+            ),
+            "world.obstacles[12].trajectory: knot times must be in [0, 1e+06] s of vehicle time",
+        ),
     ],
 )
 def test_each_problem_is_named_by_path(good, edit, expected):
@@ -281,3 +317,19 @@ def test_fuzz_a_mutated_mission_never_raises(good, data):
     for payload in (mission, json.dumps(mission)):
         result, problems = parse_mission(payload)
         assert (result is None) == bool(problems)
+
+
+def test_a_moving_obstacle_round_trips_and_may_cross_the_path(good):
+    """A moving obstacle's trajectory may cross the guiding path (the companion waits for it); the
+    world keeps it apart from the still ones and writes it back as it came."""
+    crossing = {
+        "type": "sphere",
+        "radius": 0.3,
+        "position_std_m": 0.05,
+        "trajectory": [[0.0, 8.0, 0.5, 0.9], [10.0, 8.0, 4.5, 0.9]],
+    }
+    good["world"]["obstacles"].append(crossing)
+    mission, problems = parse_mission(good)
+    assert problems == [] and len(mission.world.moving) == 1 and len(mission.world.obstacles) == 12
+    assert mission.to_dict()["world"]["obstacles"][-1] == crossing
+    np.testing.assert_allclose(mission.world.moving[0].at([5.0])[0], [[8.0, 2.5, 0.9]])

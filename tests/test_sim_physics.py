@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from companion.geometry import Box, Sphere
+from companion.geometry import Box, MovingObstacle, Sphere
 from companion.models import quadrotor as quad
 from mission.world import World
 from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
@@ -210,6 +210,25 @@ def test_rotated_box_and_sphere_contacts():
     near = cw.query(np.array([5.0, 0.8, 1.0]))
     assert near.in_collision == (0.8 < 0.75) and near.clearance_m == pytest.approx(0.05, abs=1e-6)
     assert CollisionWorld(World()).query(np.zeros(3)).clearance_m == math.inf
+
+
+def test_moving_obstacles_are_where_they_truly_are():
+    """A moving sphere and box, met where their trajectories put them (plus the seeded offset
+    drawn from their position uncertainty), missed where they were before."""
+    sphere = MovingObstacle.isotropic(
+        Sphere([0, 0, 0], 0.5), [[0.0, 5.0, 0.0, 1.0], [10.0, 5.0, 10.0, 1.0]], 0.1
+    )
+    door = MovingObstacle.isotropic(Box([-0.1, -0.5, -1.0], [0.1, 0.5, 1.0]), [[2.0, 8.0, 0.0, 1.0]])
+    cw = CollisionWorld(World(moving=(sphere, door)), seed=3)
+    offset = cw.offsets_m[0]
+    assert 0 < np.linalg.norm(offset) < 0.5 and np.all(cw.offsets_m[1] == 0)
+    at_4s = np.array([5.0, 4.0, 1.0]) + offset
+    assert cw.query(at_4s, 4.0).in_collision and not cw.query(at_4s, 8.0).in_collision
+    assert cw.query(at_4s, 8.0).clearance_m == pytest.approx(4.0 - 0.5 - 0.25, abs=1e-6)
+    assert cw.query(np.array([8.2, 0.0, 1.0]), 0.0).in_collision  # the box held at its one knot
+    np.testing.assert_allclose(cw.moving_centres_m(4.0), [[5.0, 4.0, 1.0] + offset, [8.0, 0.0, 1.0]])
+    again = CollisionWorld(World(moving=(sphere, door)), seed=3)
+    np.testing.assert_array_equal(again.offsets_m[0], offset)
 
 
 # A seeded still-air run, as the simulator flew it before it had wind (commit b98a31c).

@@ -53,6 +53,23 @@ def test_a_mission_cannot_remove_shrink_or_move_a_known_obstacle(edit, expected)
     assert all(p.startswith("world: planned for unnamed (sha256 ") for p in problems)
 
 
+def test_a_known_moving_obstacle_must_be_kept_as_it_moves():
+    door = {
+        "type": "box",
+        "size": [0.3, 1.0, 3.0],
+        "trajectory": [[0.0, 6.0, 1.0, 1.5], [5.0, 6.0, 4.0, 1.5]],
+    }
+    known = _world(lambda w: w["obstacles"].append(door))
+    assert world_problems(known, known) == []
+    assert any("known obstacle 12 " in p for p in world_problems(known, KNOWN))  # dropped
+    faster = copy.deepcopy(door)
+    faster["trajectory"][1][0] = 2.5
+    assert any(
+        "known obstacle 12 " in p
+        for p in world_problems(known, _world(lambda w: w["obstacles"].append(faster)))
+    )
+
+
 def test_an_empty_map_lists_every_known_obstacle():
     problems = world_problems(KNOWN, _world(lambda w: w.update(obstacles=[])))
     assert len(problems) == len(KNOWN.obstacles) == 12

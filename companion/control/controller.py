@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
-from companion.geometry import ObstacleUnion, inflate
+from companion.geometry import MovingObstacle, ObstacleUnion, inflate
 from companion.lqg import GuidingPath, LinearGaussianModel, Selection, select_target, time_grid
 from companion.lqg.selector import broad_phase
 from companion.models import quadrotor as quad
@@ -116,6 +116,8 @@ class LqgObstacleController:
         self._robot_radius_m = max(mission.world.robot_radius_m, params.robot_radius_m)
         grown_m = self._robot_radius_m + self.config.safety_margin_m
         self.obstacles = ObstacleUnion.of(inflate(mission.world.obstacles, grown_m), dim=3)
+        # the world's moving obstacles, grown the same (their trajectories' clock: vehicle time)
+        self.moving: tuple[MovingObstacle, ...] = tuple(o.inflated(grown_m) for o in mission.world.moving)
         self.guide = GuidingPath.of(mission.path, 3)
         self.lqg = QuadrotorLqg(params, mission.noise_scale, self.config.lqg)
         self._times = time_grid(self.config.horizon_s, self.config.prediction_dt_s)
@@ -159,11 +161,13 @@ class LqgObstacleController:
         """The radius of the sphere the vehicle is planned as (m)."""
         return self._robot_radius_m
 
-    def clearance_m(self, position: Array) -> float:
-        """Distance from a position to the nearest configuration-space obstacle (m)."""
-        if not len(self.obstacles):
-            return float("inf")
-        return float(self.obstacles.signed_distance(position[None])[0])
+    def clearance_m(self, position: Array, time_s: float = 0.0) -> float:
+        """Distance from a position to the nearest configuration-space obstacle (m), the moving ones
+        at their mean positions at vehicle time ``time_s``."""
+        every = [o.placed(time_s) for o in self.moving]
+        if len(self.obstacles):
+            every.append(self.obstacles)
+        return min((float(o.signed_distance(position[None])[0]) for o in every), default=float("inf"))
 
     def cache_stats(self) -> dict[str, int]:
         """Hits and misses of the linearized-model cache, and the cells prewarmed."""
@@ -244,7 +248,7 @@ class LqgObstacleController:
         model.prediction(self._times)  # cached per model; select_target reuses it
         t2 = time.perf_counter()
         progress = self.progress_m(x_hat[quad.P])
-        sel = self._select(model, dx, P, self.window(progress))
+        sel = self._select(model, dx, P, self.window(progress), time_s)
         t3 = time.perf_counter()
         target = self._fallback(sel.target if sel.safe else None, x_hat, time_s)
         u, saturated = self._control(model, dx, target)
@@ -261,15 +265,16 @@ class LqgObstacleController:
         )
 
     def select_along(
-        self, x_hat: Array, P: Array, vertices: ArrayLike, lookahead_m: float | None = None
+        self, x_hat: Array, P: Array, time_s: float, vertices: ArrayLike, lookahead_m: float | None = None
     ) -> Selection:
         """The furthest target along the polyline ``vertices`` outside the LQG-Obstacle of
-        (x_hat, P), at most ``lookahead_m`` past the estimate's progress along it (None: all)."""
+        (x_hat, P) at vehicle time ``time_s``, at most ``lookahead_m`` past the estimate's progress
+        along it (None: all)."""
         path = GuidingPath.of(vertices, 3)
         if lookahead_m is not None:
             path = path.until(path.project(x_hat[quad.P]) + lookahead_m)
         model, dx = self._linearize(x_hat)
-        return self._select(model, dx, P, path)
+        return self._select(model, dx, P, path, time_s)
 
     def control_toward(self, x_hat: Array, target: Array) -> Array:
         """u steering the estimate x_hat to ``target`` (Eq. 19 about the nearest hover)."""
@@ -310,7 +315,7 @@ class LqgObstacleController:
         return u, saturated
 
     def _select(
-        self, model: LinearGaussianModel, dx: Array, P: Array, path: ArrayLike | GuidingPath
+        self, model: LinearGaussianModel, dx: Array, P: Array, path: ArrayLike | GuidingPath, time_s: float
     ) -> Selection:
         config = self.config
         return select_target(
@@ -324,6 +329,8 @@ class LqgObstacleController:
             dt=config.prediction_dt_s,
             P0=P,
             input_limits=self.lqg.input_limits if config.input_limits else None,
+            moving=self.moving,
+            time_s=time_s,
         )
 
     def _fallback(self, safe_target: Array | None, x_hat: Array, time_s: float) -> Array:

@@ -131,9 +131,9 @@ class CameraLossFailsafe:
                 disarm=self._disarm_due(time_s),
             )
         if descending:
-            target = self._descent_target(x_hat, P)
+            target = self._descent_target(x_hat, P, time_s)
         else:
-            target = self._target(x_hat, P, hold.flown, None)
+            target = self._target(x_hat, P, time_s, hold.flown, None)
         return FailsafeStep(
             u=self.controller.control_toward(x_hat, target),
             target=target,
@@ -146,29 +146,35 @@ class CameraLossFailsafe:
         return _Hold(float(time_s), progress_m, self.controller.path_section(0.0, progress_m))
 
     def _target(
-        self, x_hat: Array, P: Array, vertices: Array, lookahead_m: float | None, sel: Selection | None = None
+        self,
+        x_hat: Array,
+        P: Array,
+        time_s: float,
+        vertices: Array,
+        lookahead_m: float | None,
+        sel: Selection | None = None,
     ) -> Array:
         """The furthest safe target along ``vertices`` (at most ``lookahead_m`` past the estimate's
         progress; ``sel`` if already selected), else the last safe one, else where the estimate is."""
-        sel = sel or self.controller.select_along(x_hat, P, vertices, lookahead_m)
+        sel = sel or self.controller.select_along(x_hat, P, time_s, vertices, lookahead_m)
         if sel.safe:
             self._last_safe = np.asarray(sel.target, dtype=float)
         elif self._last_safe is None:
             self._last_safe = x_hat[quad.P].copy()
         return self._last_safe
 
-    def _descent_target(self, x_hat: Array, P: Array) -> Array:
+    def _descent_target(self, x_hat: Array, P: Array, time_s: float) -> Array:
         """The descent's target: the furthest safe one along the descent (``_target``); once in
         the column, on down it even when no target is safe. The column was cleared of the grown
         obstacles when the descent began; a dead-reckoned P only grows, so a hold there would last
         forever, and it is no safer in the air than on the way down (the horizontal hold is the
         same at every height)."""
         lookahead_m = self.config.descent_lookahead_m
-        sel = self.controller.select_along(x_hat, P, self._descent, lookahead_m)
+        sel = self.controller.select_along(x_hat, P, time_s, self._descent, lookahead_m)
         column_xy = self._descent[-1][:2]
         in_column = np.linalg.norm(x_hat[quad.P][:2] - column_xy) < self.config.column_capture_m
         if sel.safe or not in_column:
-            return self._target(x_hat, P, self._descent, lookahead_m, sel)
+            return self._target(x_hat, P, time_s, self._descent, lookahead_m, sel)
         self._last_safe = np.array([*column_xy, max(float(x_hat[quad.P][2]) - lookahead_m, 0.0)])
         return self._last_safe
 

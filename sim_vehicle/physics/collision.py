@@ -3,7 +3,10 @@
 The world's obstacles are workspace geometry (:class:`mission.world.World`, not inflated); the
 robot is ``fcl.Sphere(world.robot_radius_m)`` at the true position p (paper frame, m). Boxes become
 ``fcl.Box`` with their rotation and centre, spheres ``fcl.Sphere``; all obstacles sit in one
-broadphase manager (dynamic AABB tree), queried once per physics sub-step.
+broadphase manager (dynamic AABB tree), queried once per physics sub-step. A moving obstacle
+(:attr:`World.moving`) is its own fcl object, moved before each query to where it truly is: its
+trajectory's mean position at the sub-step's time plus one offset per flight, drawn from its
+position covariance (seeded), so that the companion's uncertainty about it is real.
 """
 
 from __future__ import annotations
@@ -47,9 +50,10 @@ def fcl_object(obstacle: Obstacle) -> fcl.CollisionObject:
 
 
 class CollisionWorld:
-    """The world's obstacles in an fcl broadphase manager, queried with the robot's sphere."""
+    """The world's obstacles in an fcl broadphase manager, and its moving ones, queried with the
+    robot's sphere. ``seed`` draws the moving obstacles' true offsets from their trajectories."""
 
-    def __init__(self, world: World) -> None:
+    def __init__(self, world: World, seed: np.random.SeedSequence | int | None = 0) -> None:
         self.robot_radius_m = world.robot_radius_m
         self._objects = [fcl_object(o) for o in world.obstacles]
         self._manager = fcl.DynamicAABBTreeCollisionManager()
@@ -57,18 +61,47 @@ class CollisionWorld:
             self._manager.registerObjects(self._objects)
             self._manager.setup()
         self._robot = fcl.CollisionObject(fcl.Sphere(world.robot_radius_m), fcl.Transform())
+        rng = np.random.default_rng(seed)
+        self.moving = world.moving
+        self.offsets_m = [rng.multivariate_normal(np.zeros(o.dim), o.cov_m2[0]) for o in world.moving]
+        self._moving_objects = [fcl_object(o.shape) for o in world.moving]
 
     def __len__(self) -> int:
-        return len(self._objects)
+        return len(self._objects) + len(self._moving_objects)
 
-    def query(self, position_enu_m: Array) -> Contact:
-        """Contact of the robot's sphere centred at ``position_enu_m`` (paper frame)."""
-        if not self._objects:
+    def moving_centres_m(self, time_s: float) -> Array:
+        """Where the moving obstacles' centres truly are at ``time_s`` (n, 3; paper frame, m)."""
+        if not self.moving:
+            return np.zeros((0, 3))
+        return np.array([o.at([time_s])[0][0] + e for o, e in zip(self.moving, self.offsets_m)])
+
+    def query(self, position_enu_m: Array, time_s: float = 0.0) -> Contact:
+        """Contact of the robot's sphere centred at ``position_enu_m`` (paper frame) at ``time_s``
+        (s since boot: where the moving obstacles are)."""
+        if not len(self):
             return Contact(False, float("inf"))
         self._robot.setTranslation(np.asarray(position_enu_m, dtype=float))
-        collision = fcl.CollisionData()
-        self._manager.collide(self._robot, collision, fcl.defaultCollisionCallback)
-        distance = fcl.DistanceData()
-        distance.request.enable_signed_distance = True
-        self._manager.distance(self._robot, distance, fcl.defaultDistanceCallback)
-        return Contact(bool(collision.result.is_collision), float(distance.result.min_distance))
+        hit, clearance = False, float("inf")
+        if self._objects:
+            collision = fcl.CollisionData()
+            self._manager.collide(self._robot, collision, fcl.defaultCollisionCallback)
+            distance = fcl.DistanceData()
+            distance.request.enable_signed_distance = True
+            self._manager.distance(self._robot, distance, fcl.defaultDistanceCallback)
+            hit, clearance = bool(collision.result.is_collision), float(distance.result.min_distance)
+        for obj, centre in zip(self._moving_objects, self.moving_centres_m(time_s)):
+            obj.setTranslation(centre)
+            contact = self._contact_with(obj)
+            hit, clearance = hit or contact.in_collision, min(clearance, contact.clearance_m)
+        return Contact(hit, clearance)
+
+    def _contact_with(self, obj: fcl.CollisionObject) -> Contact:
+        """The robot's contact with one object: its distance when apart, minus the deepest
+        penetration when in contact (fcl's signed distance can loop forever on a sphere deep inside
+        a box, so contact is asked for first)."""
+        result = fcl.CollisionResult()
+        if fcl.collide(self._robot, obj, fcl.CollisionRequest(enable_contact=True), result):
+            return Contact(True, -max((c.penetration_depth for c in result.contacts), default=0.0))
+        return Contact(
+            False, float(fcl.distance(self._robot, obj, fcl.DistanceRequest(), fcl.DistanceResult()))
+        )

@@ -74,10 +74,11 @@ class SteppedPhysics(ABC):
         self.substep_s = self.camera_period_s / self.config.substeps_per_period
         substep_hz = self.params.camera_rate_hz * self.config.substeps_per_period
         self._imu_every = period_in_substeps(self.params.imu_rate_hz, substep_hz, "imu_rate_hz")
-        self._collisions = CollisionWorld(self.world)
-        # motion, sensor and wind noise: independent streams of one seed (the wind's is
-        # sim_vehicle.physics.wind.wind_seed_sequence)
-        motion_seed, sensor_seed, self._wind_seed = np.random.SeedSequence(self.config.seed).spawn(3)
+        # motion, sensor and wind noise and the moving obstacles' true offsets: independent streams
+        # of one seed (the wind's is sim_vehicle.physics.wind.wind_seed_sequence)
+        streams = np.random.SeedSequence(self.config.seed).spawn(4)
+        motion_seed, sensor_seed, self._wind_seed, obstacle_seed = streams
+        self._collisions = CollisionWorld(self.world, obstacle_seed)
         self._motion_rng = np.random.default_rng(motion_seed)
         self._sensor_rng = np.random.default_rng(sensor_seed)
         self.substep_index = 0
@@ -144,7 +145,7 @@ class SteppedPhysics(ABC):
 
     def _check_collision(self, position: Array) -> CollisionEvent | None:
         """Query the true collision at ``position`` (after a sub-step): an event on entering contact."""
-        contact = self._collisions.query(position)
+        contact = self._collisions.query(position, self.time_s)
         self.min_clearance_m = min(self.min_clearance_m, contact.clearance_m)
         entered = contact.in_collision and not self.in_collision
         self.in_collision = contact.in_collision
