@@ -51,6 +51,14 @@ def test_3window_reaches_the_goal_without_collision(tmp_path):
     assert "SET_ATTITUDE_TARGET" in dump.stdout and "LANDING_TARGET" in dump.stdout
 
 
+def test_moving_obstacles_crossing_the_path_are_let_by(tmp_path):
+    """Two spheres shuttle across the guiding path and a door slides across it (crossing-traffic):
+    the companion knows their trajectories and waits for each; the simulator checks true
+    collisions against where they truly are (in process, a companion blind to them hits two)."""
+    summary = fly_end_to_end("crossing-traffic", HarnessConfig(out_dir=tmp_path, quiet=True, seed=1))
+    _assert_safe_arrival(summary)
+
+
 def test_the_same_seed_flies_the_same_flight(tmp_path):
     runs = [
         fly_end_to_end("s-maze", HarnessConfig(out_dir=tmp_path / str(k), seed=4, quiet=True))

@@ -8,11 +8,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from companion.control.controller import LqgObstacleController
 from companion.control.quadrotor_lqg import QuadrotorLqg
 from companion.geometry import Box, MovingObstacle, Sphere
 from companion.lqg import discretize, merged_intervals, select_target, time_grid
 from companion.models import quadrotor as quad
 from companion.models import wind as air
+from companion.tools.inprocess import fly_in_process
+from mission.examples import load_example
 
 PARAMS = quad.QuadrotorParams()
 TIMES = time_grid(4.0, 0.05)
@@ -155,3 +158,18 @@ def test_bad_moving_obstacles_are_refused():
         MovingObstacle.isotropic(Sphere([0, 0, 0], 1.0), [[1.0, 0, 0]])
     with pytest.raises(ValueError, match="semi-definite"):
         MovingObstacle(Sphere([0, 0, 0], 1.0), [0.0], [[0, 0, 0]], [-np.eye(3)])
+
+
+def test_crossing_traffic_needs_the_moving_obstacles(monkeypatch):
+    """The shipped crossing-traffic flight is a real test of them: flown in process, the companion
+    that knows the trajectories reaches the goal without collision; one blind to them collides."""
+    mission = load_example("crossing-traffic")
+    assert fly_in_process(mission, seed=2).collisions == 0
+    blind = LqgObstacleController.__init__
+
+    def without_moving(self, *args, **kwargs):
+        blind(self, *args, **kwargs)
+        self.moving = ()
+
+    monkeypatch.setattr(LqgObstacleController, "__init__", without_moving)
+    assert fly_in_process(mission, seed=2).collisions > 0

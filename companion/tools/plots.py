@@ -65,6 +65,23 @@ def draw_mission_top(ax, mission, title: str) -> None:
     )
 
 
+def draw_moving_top(ax, world, times_s: np.ndarray, positions_m: np.ndarray) -> None:
+    """Each moving obstacle's mean track over the flight (dotted) and, at its closest approach to
+    the vehicle, its footprint beside the vehicle's (same colour), in top view."""
+    import matplotlib.patches as mpatches
+
+    for j, moving in enumerate(world.moving):
+        centres, _ = moving.at(times_s)
+        colour = f"C{(j + 1) % 10}"
+        k = int(np.argmin(np.linalg.norm(centres - positions_m, axis=1)))  # centre to centre
+        ax.plot(*centres[:, :2].T, ":", color=colour, lw=1)
+        draw_obstacles(ax, [moving.placed(float(times_s[k]))], facecolor=colour, edgecolor=colour, alpha=0.6)
+        ax.add_patch(
+            mpatches.Circle(positions_m[k, :2], world.robot_radius_m, fill=False, color=colour, lw=1.5)
+        )
+        ax.plot([], [], "s", color=colour, alpha=0.5, label=f"moving {j} at t = {times_s[k]:.1f} s (closest)")
+
+
 def save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -84,6 +101,7 @@ def flight_figures(
     ax.plot(*P[:, :2].T, "b-", lw=1.5, label="true trace")
     step = max(1, int(round(len(t) / max(t[-1] - t[0], 1e-9) / 4)))  # 4 Hz markers, as Fig. 1
     ax.plot(*P[::step, :2].T, "bo", ms=3)
+    draw_moving_top(ax, mission.world, t, P)
     ax.legend(loc="upper right", fontsize=8)
     paths = [save(top, out / "top_view.png")]
     fig, ax = plt.subplots(figsize=(9, 4))
