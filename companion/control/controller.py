@@ -31,11 +31,18 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from companion.control.neighbours import (
+    NeighbourConfig,
+    SharedPrediction,
+    encountered,
+    keep_right_lane,
+    neighbour_obstacle,
+)
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
 from companion.geometry import MovingObstacle, ObstacleUnion, inflate
 from companion.lqg import GuidingPath, LinearGaussianModel, Selection, select_target, time_grid
@@ -81,6 +88,9 @@ class ControllerConfig:
     # (select_target's input_limits: the paper's other future work; docs/results.md)
     input_limits: bool = False
     lqg: QuadrotorLqgConfig = field(default_factory=QuadrotorLqgConfig)
+    # other vehicles' shared predictions as moving obstacles, and the keep-right rule (neighbours.py)
+    neighbours: NeighbourConfig = field(default_factory=NeighbourConfig)
+    share_every: int = 4  # a shared prediction keeps every this many grid times (0.2 s), and t = 0
     # Test hook, None in flight: called as fault_injector(x_hat, time_s) before each relinearization;
     # an exception it raises is a failed relinearization (tests/test_controller_fault.py).
     fault_injector: FaultInjector | None = None
@@ -114,7 +124,7 @@ class LqgObstacleController:
         self.config = config or ControllerConfig()
         # the vehicle is the larger of the world's sphere and the airframe's (docs/airframes.md)
         self._robot_radius_m = max(mission.world.robot_radius_m, params.robot_radius_m)
-        grown_m = self._robot_radius_m + self.config.safety_margin_m
+        grown_m = self._grown_m = self._robot_radius_m + self.config.safety_margin_m
         self.obstacles = ObstacleUnion.of(inflate(mission.world.obstacles, grown_m), dim=3)
         # the world's moving obstacles, grown the same (their trajectories' clock: vehicle time)
         self.moving: tuple[MovingObstacle, ...] = tuple(o.inflated(grown_m) for o in mission.world.moving)
@@ -128,6 +138,7 @@ class LqgObstacleController:
         start = air.hover_state(self.path_point(0.0), 0.0, params, self.config.lqg.wind)
         self._good: tuple[LinearGaussianModel, Array] = self.lqg.model_for(start)
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
+        self._lane_until_s = -math.inf  # keep right until this vehicle time (neighbours.py)
         # what the first cycle would build otherwise, here (a daemon builds controllers off its loop)
         self._good[0].prediction(self._times)
         broad_phase(self.obstacles)
@@ -198,11 +209,14 @@ class LqgObstacleController:
         return self.lqg.prewarm(self.cells_along_path(yaw_rad), self._times, stop)
 
     # ----- control --------------------------------------------------------------------------
-    def step(self, x_hat: Array, P: Array, time_s: float = 0.0) -> ControlStep:
-        """One cycle for the estimate (x_hat, P) taken at vehicle time ``time_s``; on a numerical
-        failure a hold flown with the last good model (``fault`` set), never an exception."""
+    def step(
+        self, x_hat: Array, P: Array, time_s: float = 0.0, neighbours: Sequence[SharedPrediction] = ()
+    ) -> ControlStep:
+        """One cycle for the estimate (x_hat, P) taken at vehicle time ``time_s``, other vehicles'
+        latest ``neighbours`` predictions as moving obstacles; on a numerical failure a hold flown
+        with the last good model (``fault`` set), never an exception."""
         try:
-            return self._step(x_hat, P, time_s)
+            return self._step(x_hat, P, time_s, neighbours)
         except NUMERICAL_ERRORS as exc:
             return self.hold(x_hat, time_s, describe_fault(exc))
 
@@ -236,7 +250,9 @@ class LqgObstacleController:
             fault=fault,
         )
 
-    def _step(self, x_hat: Array, P: Array, time_s: float) -> ControlStep:
+    def _step(
+        self, x_hat: Array, P: Array, time_s: float, neighbours: Sequence[SharedPrediction]
+    ) -> ControlStep:
         """The cycle itself; raises on a numerical failure (see ``step``)."""
         check_estimate(x_hat, P)
         self._last_x = np.array(x_hat, dtype=float)
@@ -248,7 +264,11 @@ class LqgObstacleController:
         model.prediction(self._times)  # cached per model; select_target reuses it
         t2 = time.perf_counter()
         progress = self.progress_m(x_hat[quad.P])
-        sel = self._select(model, dx, P, self.window(progress), time_s)
+        others = tuple(
+            neighbour_obstacle(n, time_s, self._grown_m, self.config.neighbours) for n in neighbours
+        )
+        path = self._lane(self.window(progress), x_hat[quad.P], progress, time_s, neighbours)
+        sel = self._select(model, dx, P, path, time_s, others)
         t3 = time.perf_counter()
         target = self._fallback(sel.target if sel.safe else None, x_hat, time_s)
         u, saturated = self._control(model, dx, target)
@@ -314,8 +334,49 @@ class LqgObstacleController:
             raise FloatingPointError("non-finite input u")
         return u, saturated
 
+    def _lane(
+        self,
+        window: GuidingPath,
+        position: Array,
+        progress_m: float,
+        time_s: float,
+        neighbours: Sequence[SharedPrediction],
+    ) -> GuidingPath:
+        """``window``, or while another vehicle is near ahead (and ``keep_right_hold_s`` after) its
+        keep-right lane (neighbours.py)."""
+        rule = self.config.neighbours
+        heading = self.guide.direction_at(progress_m)[:2]
+        flat_m = float(np.linalg.norm(heading))
+        if flat_m > 1e-6 and encountered(position, heading / flat_m, neighbours, rule.encounter_m):
+            self._lane_until_s = time_s + rule.keep_right_hold_s
+        if time_s > self._lane_until_s:
+            return window
+        return GuidingPath.of(keep_right_lane(window.vertices, rule.keep_right_m), 3)
+
+    def shared_prediction(
+        self, vehicle_id: int, x_hat: Array, P: Array, target: Array, time_s: float
+    ) -> SharedPrediction:
+        """What this vehicle tells the others (neighbours.py): its prediction toward ``target``
+        from the estimate (x_hat, P) at vehicle time ``time_s``, every ``share_every`` grid times."""
+        times, mean, cov = self.predicted(x_hat, P, target)
+        keep = slice(self.config.share_every - 1, None, self.config.share_every)
+        return SharedPrediction(
+            vehicle=vehicle_id,
+            time_s=float(time_s),
+            radius_m=self.robot_radius_m,
+            times_s=np.concatenate([[0.0], times[keep]]),
+            mean_m=np.vstack([x_hat[quad.P][None], mean[keep]]),
+            cov_m2=np.concatenate([P[quad.P, quad.P][None], cov[keep]]),
+        )
+
     def _select(
-        self, model: LinearGaussianModel, dx: Array, P: Array, path: ArrayLike | GuidingPath, time_s: float
+        self,
+        model: LinearGaussianModel,
+        dx: Array,
+        P: Array,
+        path: ArrayLike | GuidingPath,
+        time_s: float,
+        others: tuple[MovingObstacle, ...] = (),
     ) -> Selection:
         config = self.config
         return select_target(
@@ -329,7 +390,7 @@ class LqgObstacleController:
             dt=config.prediction_dt_s,
             P0=P,
             input_limits=self.lqg.input_limits if config.input_limits else None,
-            moving=self.moving,
+            moving=self.moving + others,
             time_s=time_s,
         )
 

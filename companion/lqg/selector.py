@@ -96,6 +96,10 @@ class GuidingPath:
         j = self._segment_at(s)
         return self.starts[j] + (s - float(self.offsets[j])) * self.directions[j]
 
+    def direction_at(self, s: float) -> Array:
+        """The unit direction of the segment holding arc length s."""
+        return self.directions[self._segment_at(s)]
+
     def _segment_at(self, s: float) -> int:
         """The index of the segment holding arc length s (the first for s <= 0, the last past the end)."""
         j = int(np.searchsorted(self.offsets, s, side="right")) - 1

@@ -105,3 +105,37 @@ class CollisionWorld:
         return Contact(
             False, float(fcl.distance(self._robot, obj, fcl.DistanceRequest(), fcl.DistanceResult()))
         )
+
+
+class VehicleContacts:
+    """True contacts between the vehicles of a fleet: each vehicle's sphere (its robot radius) at
+    its true position, pairs near enough to touch decided by fcl, counted on entering contact, and
+    the smallest surface-to-surface separation seen (m; negative: the spheres overlapped)."""
+
+    def __init__(self, radii_m: list[float]) -> None:
+        self.radii_m = np.asarray(radii_m, dtype=float)
+        self._spheres = [fcl.CollisionObject(fcl.Sphere(r), fcl.Transform()) for r in self.radii_m]
+        self._touching: set[tuple[int, int]] = set()
+        self.collisions = 0
+        self.events: list[dict[str, object]] = []
+        self.min_separation_m = float("inf")
+
+    def check(self, time_s: float, positions_m: Array) -> list[tuple[int, int]]:
+        """The pairs (i, j), i < j, 0-based, that came into contact at ``time_s``."""
+        P = np.asarray(positions_m, dtype=float)
+        gap = np.linalg.norm(P[:, None] - P[None], axis=2) - (self.radii_m[:, None] + self.radii_m[None])
+        i, j = np.triu_indices(len(P), k=1)
+        if len(i):
+            self.min_separation_m = min(self.min_separation_m, float(gap[i, j].min()))
+        touching = set()
+        for a, b in zip(i[gap[i, j] < 0.01], j[gap[i, j] < 0.01]):  # fcl decides the near ones
+            self._spheres[a].setTranslation(P[a])
+            self._spheres[b].setTranslation(P[b])
+            if fcl.collide(self._spheres[a], self._spheres[b], fcl.CollisionRequest(), fcl.CollisionResult()):
+                touching.add((int(a), int(b)))
+        entered = sorted(touching - self._touching)
+        self._touching = touching
+        for a, b in entered:
+            self.collisions += 1
+            self.events.append({"time_s": time_s, "vehicles": [a + 1, b + 1]})
+        return entered

@@ -1,0 +1,187 @@
+"""Other vehicles as moving obstacles: the predictions vehicles share, and the rules for using them.
+
+Every cycle each companion publishes its closed-loop prediction toward the target it chose (Eq.
+22-24: the mean configuration and its covariance S(t) over the horizon) as a
+:class:`SharedPrediction` on ``lqgo/<vehicle-id>/prediction`` (wire form in docs/zenoh.md). Every
+other companion treats it as a moving sphere of both vehicles' radii whose centre is distributed
+N(mean(t), S(t)) (:func:`neighbour_obstacle`), so its own chance constraint holds on the relative
+Gaussian of the two (the moving-obstacle selection of :mod:`companion.lqg.selector`):
+
+* **fresh** (younger than ``silent_after_s``): the prediction as published, its covariance grown
+  by (``stale_growth_mps`` x its age)^2 on every axis (a late prediction is a less certain one),
+  the mean held at its last point past the prediction's horizon;
+* **silent** (older): a keep-out sphere around the last position heard, its radius growing by
+  ``keep_out_growth_mps`` per second of silence up to ``keep_out_max_m`` more: a vehicle that
+  stopped talking may still be flying.
+
+Who gives way is the keep-right rule (:func:`keep_right_lane`): while another vehicle is within
+``encounter_m`` ahead, a vehicle selects along its guiding path shifted ``keep_right_m`` to its
+right (horizontally). Two vehicles facing each other both move to their own right, so they pass
+left side to left side instead of both swerving the same way or stopping nose to nose; several
+meeting in the middle go round it counter-clockwise, as a roundabout (docs/how-it-works.md).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.geometry import MovingObstacle, Sphere
+
+Array = NDArray[np.float64]
+
+PREDICTION_VERSION = 1
+MAX_PREDICTION_POINTS = 200
+MAX_PREDICTION_BYTES = 64_000
+_UPPER = np.triu_indices(3)  # the covariance's 6 upper-triangle entries, row by row
+
+
+@dataclass(frozen=True)
+class SharedPrediction:
+    """One vehicle's prediction as it is shared: from its estimate at vehicle time ``time_s`` (s),
+    the mean configuration ``mean_m`` (k, 3) and covariance ``cov_m2`` (k, 3, 3) at ``times_s``
+    (k,) seconds later (the first 0: the estimate itself), in the world frame (x east, y north,
+    z up; m), and the radius of the vehicle's sphere ``radius_m`` (m)."""
+
+    vehicle: int
+    time_s: float
+    radius_m: float
+    times_s: Array
+    mean_m: Array
+    cov_m2: Array
+
+    @property
+    def position_m(self) -> Array:
+        """The estimate's position when the prediction was made."""
+        return self.mean_m[0]
+
+    def to_json(self) -> bytes:
+        """The compact wire form (docs/zenoh.md): positions to the millimetre, covariances as their
+        six upper-triangle entries."""
+        return json.dumps(
+            {
+                "version": PREDICTION_VERSION,
+                "vehicle": self.vehicle,
+                "time_s": round(float(self.time_s), 4),
+                "radius_m": round(float(self.radius_m), 4),
+                "times_s": np.round(self.times_s, 4).tolist(),
+                "mean_m": np.round(self.mean_m, 3).tolist(),
+                "cov_m2": np.round(self.cov_m2[:, _UPPER[0], _UPPER[1]], 7).tolist(),
+            },
+            separators=(",", ":"),
+        ).encode()
+
+    @classmethod
+    def from_json(cls, payload: bytes | str) -> "SharedPrediction":
+        """Decode and check a shared prediction; ValueError saying what is wrong."""
+        if len(payload) > MAX_PREDICTION_BYTES:
+            raise ValueError(
+                f"prediction of {len(payload)} bytes is over the limit of {MAX_PREDICTION_BYTES}"
+            )
+        try:
+            data = json.loads(payload)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"prediction is not JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise ValueError("prediction must be a JSON object")
+        if data.get("version") != PREDICTION_VERSION:
+            raise ValueError(
+                f"prediction version {data.get('version')!r}; this lqgo reads {PREDICTION_VERSION}"
+            )
+        vehicle = data.get("vehicle")
+        if isinstance(vehicle, bool) or not isinstance(vehicle, int) or not 1 <= vehicle <= 255:
+            raise ValueError(f"prediction vehicle must be a MAVLink system id 1-255, got {vehicle!r}")
+        time_s, radius_m = _finite(data, "time_s"), _finite(data, "radius_m")
+        if not 0 < radius_m <= 5.0:
+            raise ValueError(f"prediction radius_m must be in (0, 5] m, got {radius_m}")
+        times = _array(data, "times_s", (-1,))
+        k = len(times)
+        if not 1 <= k <= MAX_PREDICTION_POINTS or times[0] != 0 or np.any(np.diff(times) <= 0):
+            raise ValueError(f"prediction times_s must rise from 0 in 1-{MAX_PREDICTION_POINTS} points")
+        mean = _array(data, "mean_m", (k, 3))
+        upper = _array(data, "cov_m2", (k, 6))
+        cov = np.zeros((k, 3, 3))
+        cov[:, _UPPER[0], _UPPER[1]] = upper
+        cov[:, _UPPER[1], _UPPER[0]] = upper
+        if np.any(np.linalg.eigvalsh(cov)[:, 0] < -1e-6):
+            raise ValueError("prediction cov_m2 must be positive semi-definite")
+        return cls(vehicle, time_s, radius_m, times, mean, cov)
+
+
+def _finite(data: dict[str, Any], key: str) -> float:
+    value = data.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"prediction {key} must be a finite number, got {value!r:.40}")
+    return float(value)
+
+
+def _array(data: dict[str, Any], key: str, shape: tuple[int, ...]) -> Array:
+    try:
+        values = np.asarray(data.get(key), dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"prediction {key} must be numbers") from None
+    if values.shape != shape and not (shape == (-1,) and values.ndim == 1):
+        raise ValueError(f"prediction {key} must have shape {shape}, got {values.shape}")
+    if not np.all(np.isfinite(values)):
+        raise ValueError(f"prediction {key} must be finite")
+    return values
+
+
+@dataclass(frozen=True)
+class NeighbourConfig:
+    """How other vehicles' predictions are used (module docstring)."""
+
+    stale_growth_mps: float = 0.5  # a fresh prediction's std grows this much per second of its age
+    silent_after_s: float = 1.0  # older than this: a keep-out sphere around its last position
+    keep_out_growth_mps: float = 1.0  # the keep-out sphere's radius grows this much per second...
+    keep_out_max_m: float = 3.0  # ...up to this much
+    encounter_m: float = 3.0  # another vehicle this near ahead: keep right
+    keep_right_m: float = 0.6  # the lane's offset to the right of the guiding path (m)
+    keep_right_hold_s: float = 1.5  # stay in the lane this long after the last encounter
+
+
+def neighbour_obstacle(
+    prediction: SharedPrediction, now_s: float, grown_m: float, config: NeighbourConfig
+) -> MovingObstacle:
+    """The neighbour as a moving obstacle in this vehicle's configuration space at vehicle time
+    ``now_s``: a sphere of its radius plus ``grown_m`` (this vehicle's radius and margin), fresh or
+    silent as the module docstring says."""
+    age_s = max(0.0, now_s - prediction.time_s)
+    if age_s > config.silent_after_s:
+        grown_m += min(config.keep_out_growth_mps * age_s, config.keep_out_max_m)
+        shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
+        return MovingObstacle(shape, [now_s], prediction.position_m[None], prediction.cov_m2[:1])
+    shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
+    cov = prediction.cov_m2 + (config.stale_growth_mps * age_s) ** 2 * np.eye(3)
+    return MovingObstacle(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
+
+
+def encountered(
+    position_m: Array, heading: Array, neighbours: Sequence[SharedPrediction], encounter_m: float
+) -> bool:
+    """Whether a neighbour's last position is within ``encounter_m`` of ``position_m`` and ahead of
+    it along the horizontal unit ``heading``."""
+    for n in neighbours:
+        offset = n.position_m - position_m
+        if np.linalg.norm(offset) < encounter_m and float(offset[:2] @ heading) > 0:
+            return True
+    return False
+
+
+def keep_right_lane(vertices: Array, offset_m: float) -> Array:
+    """The polyline ``vertices`` (k, 3) shifted ``offset_m`` to the right of its horizontal heading:
+    each vertex along the unit bisector of its segments' right normals (a vertical segment has
+    none, and a vertex with neither stays)."""
+    d = np.diff(vertices[:, :2], axis=0)
+    length = np.linalg.norm(d, axis=1, keepdims=True)
+    right = np.where(length > 1e-9, np.column_stack([d[:, 1], -d[:, 0]]) / np.maximum(length, 1e-9), 0.0)
+    bisector = np.vstack([right[:1], right[:-1] + right[1:], right[-1:]])
+    norm = np.linalg.norm(bisector, axis=1, keepdims=True)
+    lane = vertices.astype(float).copy()
+    lane[:, :2] += offset_m * np.where(norm > 1e-9, bisector / np.maximum(norm, 1e-9), 0.0)
+    return lane

@@ -1,0 +1,192 @@
+"""A fleet flown in process: N simulated vehicles in one world, each with its own EKF and controller,
+in lock-step, sharing their predictions as the companions do over Zenoh (no sockets).
+
+Each camera period every vehicle's controller steps with the others' predictions of the period
+before (one cycle old, as a lock-step fleet over Zenoh sees them), then publishes its own
+(:meth:`LqgObstacleController.shared_prediction`); every simulator steps; the vehicles' true
+positions are checked against each other at every truth sample (``VehicleContacts``, python-fcl).
+Vehicle k (1-based) flies the seed ``seed + SEED_STRIDE * (k - 1)``: per-vehicle noise, one
+number for the fleet. ``lqgo fly FLEET`` and ``lqgo batch FLEET`` fly fleets this way; the fleet of
+processes (``lqgo sim --vehicles N`` and one ``lqgo companion`` each) is in docs/sim_vehicle.md.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any, Sequence
+
+import numpy as np
+
+from companion.control.controller import ControllerConfig, LqgObstacleController
+from companion.control.neighbours import SharedPrediction
+from companion.estimation.ekf import EkfConfig
+from companion.models import quadrotor as quad
+from companion.models.airframe import load_airframe
+from companion.tools.inprocess import (
+    FlightResult,
+    InProcessConfig,
+    _physics,
+    _result,
+    _start_estimator,
+    _update,
+    measurements,
+    params_for,
+)
+from mission.schema import Mission
+from sim_vehicle.physics import PhysicsConfig, make_physics
+from sim_vehicle.physics.collision import VehicleContacts
+
+SEED_STRIDE = 1000  # vehicle k flies seed + SEED_STRIDE * (k - 1)
+
+
+@dataclass(frozen=True)
+class FleetResult:
+    """A fleet flight's score: ``goal_reached`` when every vehicle reached its goal, ``collisions``
+    every true collision (walls and other vehicles), ``inter_vehicle_collisions`` those between
+    vehicles, ``min_separation_m`` the smallest surface-to-surface distance between two vehicles'
+    spheres (m, negative in contact), and each vehicle's own score in ``vehicles``."""
+
+    name: str
+    seed: int
+    goal_reached: bool
+    collisions: int
+    inter_vehicle_collisions: int
+    min_separation_m: float
+    vehicles: tuple[FlightResult, ...]
+    inter_vehicle_events: tuple[dict[str, Any], ...]
+    separation: tuple[tuple[float, ...], tuple[float, ...]]  # (times_s, min separation then), 10 Hz
+    traces: tuple[tuple[tuple[float, float, float], ...], ...]  # each vehicle's true positions, 10 Hz
+    cycle_ms_median: float  # one vehicle's cycle (its controller step and EKF update), wall clock
+    cycle_ms_p99: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """As the ``--json`` of ``lqgo fly FLEET``: the summary fields and ``vehicles``."""
+        return {
+            "mission": self.name,
+            "seed": self.seed,
+            "goal_reached": self.goal_reached,
+            "collisions": self.collisions,
+            "inter_vehicle_collisions": self.inter_vehicle_collisions,
+            "min_separation_m": self.min_separation_m,
+            "inter_vehicle_events": list(self.inter_vehicle_events),
+            "cycle_ms_median": self.cycle_ms_median,
+            "cycle_ms_p99": self.cycle_ms_p99,
+            "vehicles": [{"vehicle": k, **v.to_dict()} for k, v in enumerate(self.vehicles, start=1)],
+        }
+
+
+class _Vehicle:
+    """One vehicle of the fleet: its simulator, EKF and controller, and what it has flown."""
+
+    def __init__(self, k: int, mission: Mission, physics: PhysicsConfig, config: ControllerConfig | None):
+        params = params_for(mission, load_airframe(physics.airframe))
+        world = replace(mission.world, robot_radius_m=params.robot_radius_m)
+        self.k, self.mission = k, replace(mission, world=world, noise_scale=physics.noise_scale)
+        self.sim = make_physics(params, self.mission.world, physics)
+        self.controller = LqgObstacleController(self.mission, self.sim.params, config)
+        wind = self.controller.config.lqg.wind
+        self.ekf = _start_estimator(self.sim, InProcessConfig().idle_periods, EkfConfig(wind=wind))
+        self.start_s = self.sim.time_s
+        self.cycle_ms: list[float] = []
+        self.holds = self.saturated = 0
+        self.goal: tuple[float, float] | None = None
+        self.shared: SharedPrediction | None = None
+
+    def cycle(self, neighbours: Sequence[SharedPrediction]):
+        t0 = time.perf_counter()
+        ekf = self.ekf
+        step = self.controller.step(ekf.x, ekf.P, ekf.time_s, neighbours)
+        self.shared = self.controller.shared_prediction(self.k, ekf.x, ekf.P, step.target, ekf.time_s)
+        t1 = time.perf_counter()
+        period = self.sim.step_period(step.u)
+        t2 = time.perf_counter()
+        _update(ekf, measurements(period), step.u)
+        self.cycle_ms.append(1e3 * (time.perf_counter() - t2 + t1 - t0))
+        self.holds += step.holding
+        self.saturated += step.saturated
+        if self.goal is None and self.controller.at_goal(ekf.x, ekf.P):
+            truth_m = float(np.linalg.norm(self.sim.state[quad.P] - self.mission.goal))
+            self.goal = (self.sim.time_s - self.start_s, truth_m)
+        return period
+
+    def result(self) -> FlightResult:
+        counts = (self.holds, self.saturated)
+        constraint = self.controller.config.constraint
+        return _result(self.mission, self.sim, self.ekf, constraint, self.goal, counts, self.cycle_ms, [])
+
+
+def vehicle_physics(mission: Mission, k: int, seed: int, noise_scale: float | None) -> PhysicsConfig:
+    """Vehicle k's physics: its mission's start and noise, seed ``seed + SEED_STRIDE * (k - 1)``."""
+    return _physics(mission, None, seed + SEED_STRIDE * (k - 1), noise_scale)
+
+
+def fly_fleet_in_process(
+    missions: Sequence[Mission],
+    seed: int = 0,
+    controller_config: ControllerConfig | None = None,
+    *,
+    noise_scale: float | None = None,
+    config: InProcessConfig = InProcessConfig(),
+) -> FleetResult:
+    """Fly the fleet ``missions`` (vehicle k flies ``missions[k - 1]``) once (module docstring)."""
+    fleet = [
+        _Vehicle(k, m, vehicle_physics(m, k, seed, noise_scale), controller_config)
+        for k, m in enumerate(missions, start=1)
+    ]
+    contacts = VehicleContacts([v.sim.params.robot_radius_m for v in fleet])
+    start_s = fleet[0].start_s
+    separation: tuple[list[float], list[float]] = ([], [])
+    traces: list[list[tuple[float, ...]]] = [[] for _ in fleet]
+    sample_every = max(1, round(0.1 / fleet[0].sim.camera_period_s))
+    frame = 0
+    while fleet[0].sim.time_s - start_s < config.max_time_s:
+        shared = [v.shared for v in fleet]
+        periods = [v.cycle([s for s in shared if s is not None and s.vehicle != v.k]) for v in fleet]
+        for samples in zip(*(p.truth for p in periods)):
+            contacts.check(samples[0].time_s, np.array([s.state[quad.P] for s in samples]))
+        if frame % sample_every == 0:
+            separation[0].append(fleet[0].sim.time_s)
+            separation[1].append(_separation_now(contacts, fleet))
+            for trace, v in zip(traces, fleet):
+                trace.append(tuple(v.sim.state[quad.P].tolist()))
+        frame += 1
+        if all(
+            v.goal is not None and v.sim.time_s - v.start_s - v.goal[0] >= config.hover_after_goal_s
+            for v in fleet
+        ):
+            break
+    return _fleet_result(missions[0].name, seed, fleet, contacts, separation, traces)
+
+
+def _separation_now(contacts: VehicleContacts, fleet: list[_Vehicle]) -> float:
+    P = np.array([v.sim.state[quad.P] for v in fleet])
+    gap = np.linalg.norm(P[:, None] - P[None], axis=2) - (contacts.radii_m[:, None] + contacts.radii_m[None])
+    i, j = np.triu_indices(len(P), k=1)
+    return float(gap[i, j].min()) if len(i) else float("inf")
+
+
+def _fleet_result(
+    name: str,
+    seed: int,
+    fleet: list[_Vehicle],
+    contacts: VehicleContacts,
+    separation: tuple[list[float], list[float]],
+    traces: list[list[tuple[float, ...]]],
+) -> FleetResult:
+    vehicles = tuple(v.result() for v in fleet)
+    cycle_ms = np.concatenate([v.cycle_ms for v in fleet])
+    return FleetResult(
+        name=name,
+        seed=seed,
+        goal_reached=all(v.goal_reached for v in vehicles),
+        collisions=sum(v.collisions for v in vehicles) + contacts.collisions,
+        inter_vehicle_collisions=contacts.collisions,
+        min_separation_m=contacts.min_separation_m,
+        vehicles=vehicles,
+        inter_vehicle_events=tuple(contacts.events),
+        separation=(tuple(separation[0]), tuple(separation[1])),
+        traces=tuple(tuple(t) for t in traces),
+        cycle_ms_median=float(np.median(cycle_ms)),
+        cycle_ms_p99=float(np.percentile(cycle_ms, 99)),
+    )
