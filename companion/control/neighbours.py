@@ -174,14 +174,20 @@ def encountered(
 
 
 def keep_right_lane(vertices: Array, offset_m: float) -> Array:
-    """The polyline ``vertices`` (k, 3) shifted ``offset_m`` to the right of its horizontal heading:
-    each vertex along the unit bisector of its segments' right normals (a vertical segment has
-    none, and a vertex with neither stays)."""
+    """The polyline ``vertices`` (k, 3) shifted ``offset_m`` to the right of its horizontal heading,
+    each segment parallel to its own (a vertex moves along the bisector of its segments' right
+    normals, by up to twice the offset at a sharp corner); a vertical segment has no right, and a
+    vertex with neither segment horizontal stays."""
     d = np.diff(vertices[:, :2], axis=0)
     length = np.linalg.norm(d, axis=1, keepdims=True)
     right = np.where(length > 1e-9, np.column_stack([d[:, 1], -d[:, 0]]) / np.maximum(length, 1e-9), 0.0)
-    bisector = np.vstack([right[:1], right[:-1] + right[1:], right[-1:]])
+    before, after = np.vstack([right[:1], right]), np.vstack([right, right[-1:]])  # each vertex's two
+    before = np.where(np.linalg.norm(before, axis=1, keepdims=True) > 0, before, after)
+    after = np.where(np.linalg.norm(after, axis=1, keepdims=True) > 0, after, before)
+    bisector = before + after
     norm = np.linalg.norm(bisector, axis=1, keepdims=True)
+    unit = np.where(norm > 1e-9, bisector / np.maximum(norm, 1e-9), 0.0)
+    cos_half = np.maximum(np.sum(unit * after, axis=1, keepdims=True), 0.5)
     lane = vertices.astype(float).copy()
-    lane[:, :2] += offset_m * np.where(norm > 1e-9, bisector / np.maximum(norm, 1e-9), 0.0)
+    lane[:, :2] += offset_m * unit / cos_half
     return lane

@@ -1,0 +1,132 @@
+"""Many vehicles (issue 13, parts 2 and 4): the predictions they share, how a neighbour becomes a
+moving obstacle (fresh, stale, silent), the keep-right rule, and fleets flown in process in
+lock-step with true inter-vehicle contacts."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from companion.control.controller import ControllerConfig
+from companion.control.neighbours import (
+    NeighbourConfig,
+    SharedPrediction,
+    keep_right_lane,
+    neighbour_obstacle,
+)
+from companion.tools.fleet import fly_fleet_in_process
+from companion.tools.inprocess import InProcessConfig
+from mission.fleets import fleet_missions, fleet_names, is_fleet
+from sim_vehicle.physics.collision import VehicleContacts
+
+pytestmark = pytest.mark.slow
+
+
+def _prediction(vehicle=2, time_s=10.0, position=(5.0, 5.0, 1.2), velocity=(0.0, 0.0, 0.0)):
+    times = np.arange(0.0, 4.01, 0.2)
+    mean = np.array(position) + times[:, None] * np.array(velocity)
+    cov = (0.01 + 0.001 * times)[:, None, None] * np.eye(3)
+    return SharedPrediction(vehicle, time_s, 0.25, times, mean, cov)
+
+
+def test_a_shared_prediction_round_trips_compactly():
+    p = _prediction(velocity=(0.5, -0.2, 0.0))
+    wire = p.to_json()
+    back = SharedPrediction.from_json(wire)
+    assert back.vehicle == 2 and back.time_s == 10.0 and back.radius_m == 0.25
+    np.testing.assert_allclose(back.mean_m, p.mean_m, atol=5e-4)
+    np.testing.assert_allclose(back.cov_m2, p.cov_m2, atol=1e-7)
+    assert len(wire) < 2_000  # 21 points, 30 times a second
+
+
+@pytest.mark.parametrize(
+    "edit, expected",
+    [
+        (lambda d: d.update(version=2), "version 2"),
+        (lambda d: d.update(vehicle=0), "MAVLink system id"),
+        (lambda d: d.update(time_s=float("nan")), "time_s must be a finite number"),
+        (lambda d: d.update(radius_m=9), "radius_m must be in"),
+        (lambda d: d["times_s"].__setitem__(0, 0.1), "times_s must rise from 0"),
+        (lambda d: d["mean_m"].pop(), "mean_m must have shape"),
+        (lambda d: d["cov_m2"].__setitem__(0, [-1, 0, 0, 1, 0, 1]), "positive semi-definite"),
+        (lambda d: d.update(mean_m="x"), "mean_m must"),
+    ],
+)
+def test_a_bad_shared_prediction_is_refused_with_its_reason(edit, expected):
+    data = json.loads(_prediction().to_json())
+    edit(data)
+    with pytest.raises(ValueError, match=expected):
+        SharedPrediction.from_json(json.dumps(data))
+    with pytest.raises(ValueError, match="not JSON"):
+        SharedPrediction.from_json(b"\xff{")
+
+
+def test_a_neighbour_is_fresh_then_stale_then_a_growing_keep_out():
+    config = NeighbourConfig()
+    p = _prediction(velocity=(1.0, 0.0, 0.0))
+    fresh = neighbour_obstacle(p, 10.0, 0.3, config)
+    assert fresh.shape.radius == pytest.approx(0.55)
+    np.testing.assert_allclose(fresh.at([11.0])[0], [[6.0, 5.0, 1.2]])
+    stale = neighbour_obstacle(p, 10.5, 0.3, config)  # half a second late: the same mean, less sure
+    np.testing.assert_allclose(stale.at([11.0])[0], fresh.at([11.0])[0])
+    assert stale.at([11.0])[1][0, 0, 0] == pytest.approx(fresh.at([11.0])[1][0, 0, 0] + 0.25**2)
+    silent = [neighbour_obstacle(p, 10.0 + age, 0.3, config) for age in (2.0, 3.0, 30.0)]
+    for keep_out in silent:  # where it was last heard of, whenever asked
+        np.testing.assert_allclose(keep_out.at([10.0, 50.0])[0], [[5.0, 5.0, 1.2]] * 2)
+    assert [o.shape.radius for o in silent] == pytest.approx([2.55, 3.55, 3.55])
+
+
+def test_keep_right_shifts_each_horizontal_heading_to_its_right():
+    path = np.array([[1.0, 5.0, 0.0], [1.0, 5.0, 1.2], [9.0, 5.0, 1.2], [9.0, 9.0, 1.2]])
+    lane = keep_right_lane(path, 0.6)
+    np.testing.assert_allclose(lane[1:3, 1], [4.4, 4.4])  # east-bound: right is south
+    np.testing.assert_allclose(lane[2:, 0], [9.6, 9.6])  # north-bound: right is east
+    np.testing.assert_allclose(lane[0], path[0])  # a vertex of vertical segments only stays
+    np.testing.assert_allclose(lane[:, 2], path[:, 2])
+
+
+def test_vehicle_contacts_count_entries_and_the_closest_approach():
+    contacts = VehicleContacts([0.25, 0.25, 0.3])
+    far = np.array([[0.0, 0, 1], [2.0, 0, 1], [4.0, 0, 1]])
+    assert contacts.check(0.0, far) == []
+    touching = far.copy()
+    touching[1, 0] = 0.4
+    assert contacts.check(0.1, touching) == [(0, 1)] and contacts.check(0.2, touching) == []
+    assert contacts.collisions == 1 and contacts.min_separation_m == pytest.approx(-0.1)
+    assert contacts.events == [{"time_s": 0.1, "vehicles": [1, 2]}]
+
+
+def test_fleets_are_named_and_validate():
+    assert fleet_names() == ["head-on-2", "swap-4", "crossing-8", "windows-4"]
+    assert is_fleet("crossing-16") and not is_fleet("crossing-99") and not is_fleet("3-window")
+    missions = fleet_missions("crossing-8")
+    assert [m.vehicle for m in missions] == list(range(1, 9))
+    np.testing.assert_allclose(missions[0].goal[:2] + missions[4].goal[:2], [10.0, 10.0])  # antipodal
+    with pytest.raises(KeyError, match="known: head-on-2"):
+        fleet_missions("swap-5")
+
+
+def _assert_all_arrive(result):
+    assert result.goal_reached, [v.status for v in result.vehicles]
+    assert result.collisions == 0 and result.inter_vehicle_collisions == 0
+    assert result.min_separation_m > 0.0
+
+
+def test_a_head_on_pair_does_not_deadlock():
+    """Two vehicles nose to nose on one line: with the keep-right rule both arrive; without it
+    each waits for the other until the flight times out (the symmetric deadlock)."""
+    missions = fleet_missions("head-on-2")
+    _assert_all_arrive(fly_fleet_in_process(missions, seed=0))
+    frozen = ControllerConfig(neighbours=NeighbourConfig(keep_right_m=0.0))
+    stuck = fly_fleet_in_process(
+        missions, seed=0, controller_config=frozen, config=InProcessConfig(max_time_s=20.0)
+    )
+    assert not stuck.goal_reached and stuck.collisions == 0
+
+
+def test_swap_4_in_lock_step():
+    result = fly_fleet_in_process(fleet_missions("swap-4"), seed=1)
+    _assert_all_arrive(result)
+    assert len(result.traces) == 4 and len(result.separation[0]) == len(result.traces[0])
