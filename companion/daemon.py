@@ -53,6 +53,7 @@ from companion.control.controller import (
     describe_fault,
 )
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
+from companion.control.neighbours import NeighbourTable
 from companion.control.prewarm import PrewarmWorker
 from companion.control.quadrotor_lqg import Key
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
@@ -77,7 +78,7 @@ from companion.scheduling import CollectorPauses, enter_realtime, freeze_long_li
 from mission.schema import Mission, MissionError
 from mission.world import World, world_problems
 from mission.zenoh_config import WARNING_EVENTS, ZenohSettings
-from mission.zenoh_io import MissionServer, TelemetryPublisher, open_session
+from mission.zenoh_io import MissionServer, PredictionExchange, TelemetryPublisher, open_session
 
 Array = NDArray[np.float64]
 CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
@@ -313,6 +314,9 @@ class Companion:
         self.link = VehicleLink(replace(config.link, odometry=odometry))
         self.session = open_session(config.zenoh)
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
+        # the other vehicles' predictions, and this one's shared every cycle (neighbours.py)
+        self.neighbours = NeighbourTable(config.vehicle_id)
+        self.predictions = PredictionExchange(self.session, config.vehicle_id, self.neighbours.offer)
         self._lock = threading.Lock()
         # the newest accepted mission's controller and descent columns (failsafe.clear_columns), and
         # the flying one's: computed when a mission is accepted, never in the control cycle
@@ -873,7 +877,9 @@ class Companion:
     # ----- the phases' inputs ------------------------------------------------------------------
     def _mission_input(self, controller: LqgObstacleController) -> Array:
         """The mission controller's input; AT_GOAL (and its event) once the goal is reached."""
-        step = self._last_step = controller.step(self.ekf.x, self.ekf.P, self.ekf.time_s)
+        ekf = self.ekf
+        step = self._last_step = controller.step(ekf.x, ekf.P, ekf.time_s, self.neighbours.snapshot())
+        self._share(controller, step)
         if step.fault is not None:
             self._fault("controller", step.fault, "hold")
             return step.u
@@ -888,6 +894,18 @@ class Companion:
                 position_m=self.ekf.x[quad.P],
             )
         return step.u
+
+    def _share(self, controller: LqgObstacleController, step: ControlStep) -> None:
+        """Publish this cycle's prediction toward its target for the other vehicles; a failure is
+        logged, never raised (they treat a vehicle gone quiet as a growing keep-out sphere)."""
+        ekf = self.ekf
+        try:
+            shared = controller.shared_prediction(
+                self.config.vehicle_id, ekf.x, ekf.P, step.target, ekf.time_s
+            )
+            self.predictions.share(shared.to_json())
+        except Exception as exc:
+            _log.warning("companion: could not share the prediction: %s", describe_fault(exc))
 
     def _start_sequence(self, time_boot_ms: int) -> Array:
         """Stream setpoints, then ask for OFFBOARD, then arm (the vehicle needs a live stream
@@ -1043,6 +1061,12 @@ class Companion:
             "estimate": self._source,
             "autopilot": self.link.dialect.name,
             "collector": self.collector.summary(),
+            "neighbours": {
+                "heard": [n.vehicle for n in self.neighbours.snapshot()],
+                "predictions_received": self.neighbours.received,
+                "predictions_rejected": self.neighbours.rejected,
+                "last_rejection": self.neighbours.last_problem,
+            },
         }
 
     def close(self) -> None:

@@ -57,6 +57,14 @@ def state_key(vehicle_id: int) -> str:
     return f"{key_prefix(vehicle_id)}/telemetry/state"
 
 
+def prediction_key(vehicle_id: int) -> str:
+    """Where vehicle ``vehicle_id`` shares its prediction every cycle (docs/zenoh.md)."""
+    return f"{key_prefix(vehicle_id)}/prediction"
+
+
+PREDICTIONS_KEY = "lqgo/*/prediction"  # every vehicle's
+
+
 def events_key(vehicle_id: int) -> str:
     return f"{key_prefix(vehicle_id)}/events"
 

@@ -36,11 +36,13 @@ from mission.schema import Mission, MissionError, parse_mission
 from mission.zenoh_config import (
     DEFAULT_ENDPOINT,
     DEFAULT_TIMEOUT_S,
+    PREDICTIONS_KEY,
     ZenohSettings,
     ZenohSetupError,
     current_mission_key,
     events_key,
     mission_key,
+    prediction_key,
     state_key,
 )
 
@@ -132,6 +134,34 @@ class TelemetryPublisher:
     def close(self) -> None:
         self._state.undeclare()
         self._events.undeclare()
+
+
+class PredictionExchange:
+    """Shares this vehicle's prediction on ``lqgo/<id>/prediction`` and hands every other vehicle's
+    payload to ``on_prediction(payload)`` (on a Zenoh thread; it must not raise). Samples are sent
+    express, and dropped rather than queued under congestion: a late prediction is replaced by the
+    next cycle's anyway."""
+
+    def __init__(
+        self, session: zenoh.Session, vehicle_id: int, on_prediction: Callable[[bytes], None]
+    ) -> None:
+        own = prediction_key(vehicle_id)
+        self._publisher = session.declare_publisher(
+            own, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if str(sample.key_expr) != own:
+                on_prediction(sample.payload.to_bytes())
+
+        self._subscriber = session.declare_subscriber(PREDICTIONS_KEY, on_sample)
+
+    def share(self, payload: bytes) -> None:
+        self._publisher.put(payload)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self._publisher.undeclare()
 
 
 class MissionServer:

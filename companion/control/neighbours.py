@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -191,3 +192,37 @@ def keep_right_lane(vertices: Array, offset_m: float) -> Array:
     lane = vertices.astype(float).copy()
     lane[:, :2] += offset_m * unit / cos_half
     return lane
+
+
+class NeighbourTable:
+    """The newest prediction heard from each other vehicle, filled from a Zenoh thread and read by
+    the control loop. A payload that does not decode is refused and counted (``rejected``, the
+    latest reason in ``last_problem``), never raised; one older than the vehicle's newest is
+    ignored; this vehicle's own id is never a neighbour."""
+
+    def __init__(self, vehicle_id: int) -> None:
+        self.vehicle_id = vehicle_id
+        self._lock = threading.Lock()
+        self._latest: dict[int, SharedPrediction] = {}
+        self.received = 0
+        self.rejected = 0
+        self.last_problem: str | None = None
+
+    def offer(self, payload: bytes) -> None:
+        try:
+            prediction = SharedPrediction.from_json(payload)
+        except ValueError as exc:
+            with self._lock:
+                self.rejected += 1
+                self.last_problem = str(exc)
+            return
+        with self._lock:
+            self.received += 1
+            held = self._latest.get(prediction.vehicle)
+            if prediction.vehicle != self.vehicle_id and (held is None or prediction.time_s >= held.time_s):
+                self._latest[prediction.vehicle] = prediction
+
+    def snapshot(self) -> tuple[SharedPrediction, ...]:
+        """Every neighbour's newest prediction, by vehicle id."""
+        with self._lock:
+            return tuple(self._latest[k] for k in sorted(self._latest))
