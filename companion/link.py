@@ -118,6 +118,7 @@ class LinkConfig:
     tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
     odometry: bool = False  # read the autopilot's ODOMETRY (else it is ignored, and costs nothing)
+    vehicle_system_id: int = VEHICLE_SYSTEM_ID  # the vehicle's MAVLink system (a fleet's vehicle k: k)
 
     @property
     def endpoint(self) -> Endpoint:
@@ -529,7 +530,9 @@ class VehicleLink:
         self._outstanding[command] = self._send_attempt(command, padded, 0)
 
     def _send_attempt(self, command: int, params: list[float], confirmation: int) -> _Outstanding:
-        self._mav.command_long_send(VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, command, confirmation, *params)
+        self._mav.command_long_send(
+            self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID, command, confirmation, *params
+        )
         deadline_ns = self._clock_ns() + int(self.config.command_timeout_s * 1e9)
         return _Outstanding(params, confirmation, deadline_ns)
 
@@ -591,9 +594,9 @@ class VehicleLink:
     def _convert(self, msg: mavlink2.MAVLink_message) -> Item | None:
         """One accepted message to its paper-frame item; None if dropped (counted) or internal."""
         source, kind = (msg.get_srcSystem(), msg.get_srcComponent()), msg.get_type()
-        if source == (VEHICLE_SYSTEM_ID, CAMERA_COMPONENT_ID):
+        if source == (self.config.vehicle_system_id, CAMERA_COMPONENT_ID):
             handler = self._CAMERA_HANDLERS.get(kind)
-        elif source == (VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID):
+        elif source == (self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID):
             handler = self._AUTOPILOT_HANDLERS.get(kind)
         else:
             handler = None
@@ -762,7 +765,11 @@ class VehicleLink:
         ``time_boot_ms`` is the vehicle time of the camera frame this setpoint answers
         (``CameraMeasurement.time_boot_ms``); a lock-step simulator advances on it.
         """
-        self._mav.send(set_attitude_target(self._mav, rates_frd_radps, thrust_norm, time_boot_ms))
+        self._mav.send(
+            set_attitude_target(
+                self._mav, rates_frd_radps, thrust_norm, time_boot_ms, self.config.vehicle_system_id
+            )
+        )
 
     def send_input(self, u: Array, time_boot_ms: int, max_thrust_n: float) -> None:
         """The paper's u = [w* (FLU, rad/s), phi* (N)] as a setpoint (thrust clamped to 0..1)."""
@@ -813,7 +820,7 @@ class VehicleLink:
 
         def send(_attempt: int) -> None:
             self._mav.param_request_read_send(
-                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), -1
+                self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), -1
             )
 
         return self._await_answer(send, partial(_is_param, name), f"PARAM_VALUE for {name}")
@@ -823,7 +830,11 @@ class VehicleLink:
 
         def send(_attempt: int) -> None:
             self._mav.param_set_send(
-                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), wire_value, param_type
+                self.config.vehicle_system_id,
+                AUTOPILOT_COMPONENT_ID,
+                name.encode("ascii"),
+                wire_value,
+                param_type,
             )
 
         return self._await_answer(send, partial(_is_param, name), f"PARAM_VALUE for {name}")
@@ -846,7 +857,7 @@ class VehicleLink:
 
         def send(confirmation: int) -> None:
             self._mav.command_long_send(
-                VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, command, confirmation, *params
+                self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID, command, confirmation, *params
             )
 
         def final_ack(item: Item) -> bool:

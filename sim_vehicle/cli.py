@@ -22,6 +22,7 @@ from companion.mavlink.transport import USAGE, parse_endpoint
 from companion.models.airframe import load_airframe
 from mission.world import World, load_world
 from sim_vehicle.config import (
+    FLEET_SEED_STRIDE,
     PhysicsConfig,
     ServerConfig,
     WindConfig,
@@ -93,9 +94,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--start",
         type=float,
         nargs=2,
-        default=physics.start_enu_m,
+        action="append",
         metavar=("X", "Y"),
-        help="landed start position, paper frame x east / y north in m (default %(default)s)",
+        help="landed start position, paper frame x east / y north in m; once per vehicle of a fleet "
+        f"(default {physics.start_enu_m}, a fleet's further vehicles 1.5 m apart eastward)",
+    )
+    parser.add_argument(
+        "--vehicles",
+        type=int,
+        default=1,
+        metavar="N",
+        help="fly N vehicles in one world: vehicle k is MAVLink system k on UDP port --port + k - 1, "
+        "seed --seed + 1000 (k - 1); all step together, and true collisions between them are "
+        "counted (default %(default)s)",
+    )
+    parser.add_argument(
+        "--fleet",
+        metavar="NAME",
+        help="a shipped fleet scenario (swap-4, crossing-8, ...): its world, its number of vehicles and "
+        "their starts (instead of --world, --vehicles and --start)",
     )
     parser.add_argument(
         "--start-yaw",
@@ -113,30 +130,55 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_signing_argument(parser)
 
 
-def physics_config(args: argparse.Namespace) -> PhysicsConfig:
-    """The physics the flags ask for (backend, airframe, noise, seed, start, wind)."""
+def fleet_starts(args: argparse.Namespace) -> list[tuple[float, float]]:
+    """Each vehicle's landed start (x, y, m): the fleet scenario's, the --start flags', or the
+    default start and then 1.5 m apart eastward; ValueError for a count that does not match."""
+    if args.fleet:
+        return [(float(m.start[0]), float(m.start[1])) for m in _fleet(args.fleet)]
+    starts = [tuple(xy) for xy in args.start] if args.start else [PhysicsConfig().start_enu_m]
+    if len(starts) == 1:
+        x, y = starts[0]
+        return [(x + 1.5 * k, y) for k in range(args.vehicles)]
+    if len(starts) != args.vehicles:
+        raise ValueError(
+            f"--start given {len(starts)} times for --vehicles {args.vehicles} (give it once or per vehicle)"
+        )
+    return starts
+
+
+def _fleet(name: str):
+    from mission.fleets import fleet_missions
+
+    return fleet_missions(name)
+
+
+def physics_config(args: argparse.Namespace, vehicle: int = 1) -> PhysicsConfig:
+    """The physics the flags ask for (backend, airframe, noise, seed, start, wind) of a fleet's
+    vehicle ``vehicle`` (1: the only one)."""
     return PhysicsConfig(
         backend=args.physics,
         noise_scale=args.noise_scale,
-        seed=args.seed,
-        start_enu_m=tuple(args.start),
+        seed=args.seed + FLEET_SEED_STRIDE * (vehicle - 1),
+        start_enu_m=fleet_starts(args)[vehicle - 1],
         start_yaw_rad=math.radians(args.start_yaw),
         wind=wind_config(args),
         airframe=args.airframe,
     )
 
 
-def build_server(args: argparse.Namespace) -> SimVehicleServer:
+def build_server(args: argparse.Namespace, vehicle: int = 1) -> SimVehicleServer:
+    """The server of vehicle ``vehicle`` (system ``vehicle``, port --port + vehicle - 1)."""
     from sim_vehicle.physics import make_physics
     from sim_vehicle.server import SimVehicleServer
 
     airframe = load_airframe(args.airframe)
-    world = load_world(args.world) if args.world else World()
+    world = _world(args)
     world = replace(world, robot_radius_m=airframe.vehicle_radius_m(world.robot_radius_m))
     params = replace(airframe.params, robot_radius_m=world.robot_radius_m)
     config = ServerConfig(
         host=args.host,
-        port=args.port,
+        port=args.port + vehicle - 1 if args.port else 0,
+        system_id=vehicle,
         lockstep=args.lockstep,
         lockstep_wait_s=args.lockstep_wait,
         duration_s=args.duration,
@@ -145,12 +187,22 @@ def build_server(args: argparse.Namespace) -> SimVehicleServer:
         autopilot=args.autopilot,
         estimate_bias_enu_m=tuple(args.estimate_bias),
     )
-    sim = make_physics(params, world, physics_config(args))
+    sim = make_physics(params, world, physics_config(args, vehicle))
     make_autopilot = personality(args.autopilot).make_autopilot
     autopilot = (
         make_autopilot(params) if args.loss_timeout is None else make_autopilot(params, args.loss_timeout)
     )
     return SimVehicleServer(sim, config, autopilot)
+
+
+def _world(args: argparse.Namespace) -> World:
+    if args.fleet:
+        return _fleet(args.fleet)[0].world
+    return load_world(args.world) if args.world else World()
+
+
+def vehicle_count(args: argparse.Namespace) -> int:
+    return len(_fleet(args.fleet)) if args.fleet else args.vehicles
 
 
 def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
@@ -161,11 +213,14 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
         if server.config.lockstep
         else "real time"
     )
-    world = f"{args.world} ({len(sim.world.obstacles)} obstacles)" if args.world else "empty"
+    where = args.fleet or args.world
+    moving = f", {len(sim.world.moving)} moving" if sim.world.moving else ""
+    world = f"{where} ({len(sim.world.obstacles)} obstacles{moving})" if where else "empty"
     start_x, start_y = sim.config.start_enu_m
     return "\n".join(
         [
-            f"sim_vehicle: MAVLink 2 on udp {host}:{port}  (system 1: {server.personality.name} autopilot "
+            f"sim_vehicle: MAVLink 2 on udp {host}:{port}  (system {server.config.system_id}: "
+            f"{server.personality.name} autopilot "
             f"{AUTOPILOT_COMPONENT_ID}, "
             f"camera {CAMERA_COMPONENT_ID}, ground truth {TRUTH_COMPONENT_ID})",
             f"  clock {clock}; physics {sim.config.backend} at {1 / sim.substep_s:.0f} Hz, "
@@ -188,6 +243,8 @@ def _wind(wind: WindConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.fleet or args.vehicles > 1:
+        return run_fleet(args)
     try:
         server = build_server(args)
     except (OSError, ValueError, KeyError) as exc:
@@ -214,6 +271,46 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.summary_json:
         summary.write(args.summary_json)
+        print(f"sim_vehicle: summary written to {args.summary_json}", flush=True)
+    return 0
+
+
+def run_fleet(args: argparse.Namespace) -> int:
+    """``--vehicles N`` / ``--fleet NAME``: N servers stepped together (sim_vehicle.fleet)."""
+    from sim_vehicle.fleet import FleetServer, write_summary
+
+    try:
+        if not 1 <= vehicle_count(args) <= 255:
+            raise ValueError(f"--vehicles must be 1-255 (MAVLink system ids), got {args.vehicles}")
+        fleet = FleetServer([build_server(args, k) for k in range(1, vehicle_count(args) + 1)])
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"sim_vehicle: cannot start: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(_banner(fleet.servers[0], args), flush=True)
+    for server in fleet.servers[1:]:
+        host, port = server.address
+        x, y = server.sim.config.start_enu_m
+        seed = server.sim.config.seed
+        print(
+            f"  vehicle {server.config.system_id}: udp {host}:{port}, seed {seed}, landed at ({x:g}, {y:g}) m"
+        )
+    try:
+        summary = fleet.run(stop, args.duration)
+    finally:
+        fleet.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    separation = summary["min_separation_m"]
+    print(
+        f"sim_vehicle: fleet of {len(fleet.servers)} stopped at t={summary['sim_time_s']:.2f} s sim: "
+        f"{summary['collisions']} collisions ({summary['inter_vehicle_collisions']} between vehicles), "
+        f"min separation {'n/a' if separation is None else f'{separation:.3f} m'}",
+        flush=True,
+    )
+    if args.summary_json:
+        write_summary(summary, args.summary_json)
         print(f"sim_vehicle: summary written to {args.summary_json}", flush=True)
     return 0
 

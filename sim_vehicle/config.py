@@ -71,6 +71,11 @@ class PhysicsConfig:
     airframe: str = DEFAULT_AIRFRAME
 
 
+# A fleet's vehicle k flies the seed ``seed + FLEET_SEED_STRIDE * (k - 1)``: per-vehicle noise, one
+# number for the fleet (lqgo sim --vehicles, and fleets flown in process)
+FLEET_SEED_STRIDE = 1000
+
+
 @dataclass(frozen=True)
 class ServerConfig:
     """Where the vehicle listens and how its frames are clocked.
@@ -82,6 +87,7 @@ class ServerConfig:
 
     host: str = "127.0.0.1"
     port: int = 14560
+    system_id: int = 1  # the vehicle's MAVLink system (a fleet's vehicle k is system k)
     lockstep: bool = False
     lockstep_wait_s: float = 0.25
     peer_timeout_s: float = 5.0

@@ -38,7 +38,6 @@ from companion.mavlink.ids import (
     TYPE_MASK_ATTITUDE_IGNORED,
     TYPE_MASK_BODY_RATES_IGNORED,
     TYPE_MASK_THRUST_IGNORED,
-    VEHICLE_SYSTEM_ID,
 )
 from companion.mavlink.signing import SigningState
 from companion.mavlink.transport import parse_endpoint
@@ -56,7 +55,7 @@ from sim_vehicle.streams import Stream, StreamClock, default_streams
 COLLISION_VALUE_NAME = "COLLIDE"
 FTP_OPCODE_NAK = 129  # MAVFTP's NAK; its first data byte is the error
 FTP_ERROR_UNKNOWN_COMMAND = 7
-_MAX_SELECT_S = 0.1  # wake at least this often to notice a stop request
+MAX_SELECT_S = 0.1  # wake at least this often to notice a stop request
 # With a signing key, the one message accepted unsigned: a ground station without the key may
 # announce itself (the vehicle streams to it, signed) but cannot command anything.
 UNSIGNED_ALLOWED = frozenset({mavlink2.MAVLINK_MSG_ID_HEARTBEAT})
@@ -85,17 +84,17 @@ class RunSummary:
 
 @dataclass(frozen=True)
 class _Sources:
-    """The three MAVLink sources of system 1."""
+    """The three MAVLink sources of the vehicle's system."""
 
     vehicle: Source
     camera: Source
     truth: Source
 
     @classmethod
-    def of_vehicle(cls, signing: SigningState | None) -> "_Sources":
+    def of_vehicle(cls, system_id: int, signing: SigningState | None) -> "_Sources":
         return cls(
             *(
-                Source(VEHICLE_SYSTEM_ID, c, signing)
+                Source(system_id, c, signing)
                 for c in (AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID, TRUTH_COMPONENT_ID)
             )
         )
@@ -124,14 +123,18 @@ class SimVehicleServer:
         self.link = UdpLink(
             self.config.host,
             self.config.port,
-            VEHICLE_SYSTEM_ID,
+            self.config.system_id,
             AUTOPILOT_COMPONENT_ID,
             self.config.peer_timeout_s,
             signing,
         )
         self.extra_links = [  # ServerConfig.serve: udpout, tcp, serial, beside the UDP port
             TransportLink(
-                parse_endpoint(url), self.link.counters, VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, signing
+                parse_endpoint(url),
+                self.link.counters,
+                self.config.system_id,
+                AUTOPILOT_COMPONENT_ID,
+                signing,
             )
             for url in self.config.serve
         ]
@@ -149,7 +152,7 @@ class SimVehicleServer:
             ]
         )
         self.frames = 0
-        self._src = _Sources.of_vehicle(signing)
+        self._src = _Sources.of_vehicle(self.config.system_id, signing)
         self._collision_events: list[dict[str, object]] = []
         self._last_frame: list[tuple[Source, mavlink2.MAVLink_message]] = []  # messages of the newest frame
         self._wall_start = time.monotonic()
@@ -189,26 +192,59 @@ class SimVehicleServer:
         self._clock = self._new_clock(now)
         duration = self.config.duration_s
         while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
-            wake = min(self._clock.deadline(), self._next_wall_stream())
-            timeout = min(max(wake - time.monotonic(), 0.0), _MAX_SELECT_S)
-            select.select([self.link.sock, *self.extra_links], [], [], timeout)
+            timeout = min(max(self.wake_at() - time.monotonic(), 0.0), MAX_SELECT_S)
+            select.select(self.sockets, [], [], timeout)
             self.poll()
         return self.summary()
 
     def poll(self) -> None:
         """One pass: handle what arrived, step a frame if the clock is ready, send wall streams."""
         now = time.monotonic()
+        self.receive(now)
+        if self.frame_due(now):
+            self.step_frame()
+        else:
+            self.resend_if_due(now)
+        self._send_wall_streams(time.monotonic())
+
+    def receive(self, now: float) -> None:
+        """Handle every message that has arrived."""
         for link in (self.link, *self.extra_links):
             for msg, _addr in link.receive(now):
                 self._handle(msg)
-        if self._clock.ready(now) or (self._clock.resend_due(now) and not self._last_frame):
-            self._step_period()
-            self._clock.frame_stepped(time.monotonic(), self.sim.time_boot_ms)
-        elif self._clock.resend_due(now):
+
+    def frame_due(self, now: float) -> bool:
+        """Whether the clock wants the next frame (or the very first one, to be repeated)."""
+        return self._clock.ready(now) or (self._clock.resend_due(now) and not self._last_frame)
+
+    def step_frame(self) -> PeriodResult:
+        """Simulate and send the next frame."""
+        result = self._step_period()
+        self._clock.frame_stepped(time.monotonic(), self.sim.time_boot_ms)
+        return result
+
+    def resend_if_due(self, now: float) -> None:
+        """Repeat the current frame while the clock waits for a first setpoint."""
+        if self._clock.resend_due(now):
             for source, msg in self._last_frame:
                 self._send(source, msg)
             self._clock.frame_resent(time.monotonic())
+
+    @property
+    def sockets(self) -> list:
+        """What to wait on for incoming messages."""
+        return [self.link.sock, *self.extra_links]
+
+    def wake_at(self) -> float:
+        """Wall time (time.monotonic) of the next frame or wall-clock stream due."""
+        return min(self._clock.deadline(), self._next_wall_stream())
+
+    def send_wall_streams(self) -> None:
         self._send_wall_streams(time.monotonic())
+
+    def announce_truth(self, text: str) -> None:
+        """A CRITICAL STATUSTEXT from the ground-truth component (e.g. a fleet's collision)."""
+        self._announce(Notice(Severity.CRITICAL, text), self._src.truth)
 
     def _next_wall_stream(self) -> float:
         due = [s.next_due_s for s in self.streams.values() if s.clock is StreamClock.WALL and s.interval_s]
@@ -237,7 +273,7 @@ class SimVehicleServer:
     def _stream_due(self, msg_id: int, time_s: float) -> bool:
         return self.streams[msg_id].due(time_s, tolerance_s=0.5 * self.sim.substep_s)
 
-    def _step_period(self) -> None:
+    def _step_period(self) -> PeriodResult:
         u, notices = self.autopilot.update(
             self._estimate, self.sim.time_s, self.sim.landed, self._gcs_silent_s()
         )
@@ -247,6 +283,7 @@ class SimVehicleServer:
         self._estimate = self.estimator.step(self.sim.state, self.sim.camera_period_s, self.sim.noise_scale)
         self.frames += 1
         self._send_frame(result)
+        return result
 
     def _send_frame(self, result: PeriodResult) -> None:
         vehicle, camera, truth = self._src.vehicle, self._src.camera, self._src.truth
@@ -321,7 +358,8 @@ class SimVehicleServer:
         counters = self.link.counters
         target_system = getattr(msg, "target_system", 0)
         target_component = getattr(msg, "target_component", 0)
-        if target_system not in (0, VEHICLE_SYSTEM_ID) or target_component not in (0, AUTOPILOT_COMPONENT_ID):
+        ours = target_system in (0, self.config.system_id) and target_component in (0, AUTOPILOT_COMPONENT_ID)
+        if not ours:
             counters.wrong_target += 1
             return
         handler = self._handlers.get(msg.get_type())

@@ -112,6 +112,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
         vehicle_port=args.vehicle_port,
         tlog_path=Path(args.tlog) if args.tlog else None,
         signing_key=signing_key,
+        **given(vehicle_system_id=args.vehicle_id),  # the MAVLink system of the vehicle it flies
     )
     controller = controller_config_from(
         args, constraint=args.constraint, horizon_s=args.horizon, input_limits=args.input_limits

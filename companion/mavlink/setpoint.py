@@ -44,10 +44,14 @@ def wire_setpoint(u: NDArray[np.float64], max_thrust_n: float) -> tuple[NDArray[
 
 
 def set_attitude_target(
-    mav: mavlink2.MAVLink, rates_frd_radps: NDArray[np.float64], thrust_norm: float, time_boot_ms: int
+    mav: mavlink2.MAVLink,
+    rates_frd_radps: NDArray[np.float64],
+    thrust_norm: float,
+    time_boot_ms: int,
+    target_system: int = VEHICLE_SYSTEM_ID,
 ) -> mavlink2.MAVLink_set_attitude_target_message:
-    """SET_ATTITUDE_TARGET, type_mask 128, to the autopilot; raises ValueError on a non-finite
-    rate or a thrust outside 0..1 (a setpoint that must never reach a vehicle)."""
+    """SET_ATTITUDE_TARGET, type_mask 128, to the autopilot of ``target_system``; raises ValueError
+    on a non-finite rate or a thrust outside 0..1 (a setpoint that must never reach a vehicle)."""
     roll, pitch, yaw = (float(w) for w in rates_frd_radps)
     if not all(math.isfinite(v) for v in (roll, pitch, yaw)) or not 0.0 <= thrust_norm <= 1.0:
         raise ValueError(
@@ -55,7 +59,7 @@ def set_attitude_target(
         )
     return mav.set_attitude_target_encode(
         int(time_boot_ms),
-        VEHICLE_SYSTEM_ID,
+        int(target_system),
         AUTOPILOT_COMPONENT_ID,
         TYPE_MASK_ATTITUDE_IGNORED,
         list(IDENTITY_QUATERNION),

@@ -5,7 +5,7 @@ Each camera period every vehicle's controller steps with the others' predictions
 before (one cycle old, as a lock-step fleet over Zenoh sees them), then publishes its own
 (:meth:`LqgObstacleController.shared_prediction`); every simulator steps; the vehicles' true
 positions are checked against each other at every truth sample (``VehicleContacts``, python-fcl).
-Vehicle k (1-based) flies the seed ``seed + SEED_STRIDE * (k - 1)``: per-vehicle noise, one
+Vehicle k (1-based) flies the seed ``seed + FLEET_SEED_STRIDE * (k - 1)``: per-vehicle noise, one
 number for the fleet. ``lqgo fly FLEET`` and ``lqgo batch FLEET`` fly fleets this way; the fleet of
 processes (``lqgo sim --vehicles N`` and one ``lqgo companion`` each) is in docs/sim_vehicle.md.
 """
@@ -34,10 +34,9 @@ from companion.tools.inprocess import (
     params_for,
 )
 from mission.schema import Mission
+from sim_vehicle.config import FLEET_SEED_STRIDE
 from sim_vehicle.physics import PhysicsConfig, make_physics
 from sim_vehicle.physics.collision import VehicleContacts
-
-SEED_STRIDE = 1000  # vehicle k flies seed + SEED_STRIDE * (k - 1)
 
 
 @dataclass(frozen=True)
@@ -117,8 +116,8 @@ class _Vehicle:
 
 
 def vehicle_physics(mission: Mission, k: int, seed: int, noise_scale: float | None) -> PhysicsConfig:
-    """Vehicle k's physics: its mission's start and noise, seed ``seed + SEED_STRIDE * (k - 1)``."""
-    return _physics(mission, None, seed + SEED_STRIDE * (k - 1), noise_scale)
+    """Vehicle k's physics: its mission's start and noise, seed ``seed + FLEET_SEED_STRIDE * (k - 1)``."""
+    return _physics(mission, None, seed + FLEET_SEED_STRIDE * (k - 1), noise_scale)
 
 
 def fly_fleet_in_process(
