@@ -470,15 +470,18 @@ class VehicleLink:
         """
         deadline_ns = self._clock_ns() + int(timeout_s * 1e9)
         latest: dict[type, Item] = {}
+        autopilot = f"(sys {self.config.vehicle_system_id} comp {AUTOPILOT_COMPONENT_ID})"
         wanted = {
-            VehicleStatus: "HEARTBEAT (sys 1 comp 1)",
-            AttitudeReport: "ATTITUDE (sys 1 comp 1)",
-            ImuMeasurement: "HIGHRES_IMU (sys 1 comp 1)",
+            VehicleStatus: f"HEARTBEAT {autopilot}",
+            AttitudeReport: f"ATTITUDE {autopilot}",
+            ImuMeasurement: f"HIGHRES_IMU {autopilot}",
         }
         if self.config.odometry:
-            wanted[OdometryEstimate] = "ODOMETRY (sys 1 comp 1)"
+            wanted[OdometryEstimate] = f"ODOMETRY {autopilot}"
         else:
-            wanted[CameraMeasurement] = "LANDING_TARGET (sys 1 comp 100)"
+            wanted[CameraMeasurement] = (
+                f"LANDING_TARGET (sys {self.config.vehicle_system_id} comp {CAMERA_COMPONENT_ID})"
+            )
         while len(latest) < len(wanted):
             remaining_s = (deadline_ns - self._clock_ns()) * 1e-9
             if remaining_s <= 0:

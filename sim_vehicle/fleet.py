@@ -42,6 +42,8 @@ class FleetServer:
         """Serve until ``stop`` is set or ``duration_s`` of simulated time has passed."""
         stop = stop or threading.Event()
         self._wall_start = time.monotonic()
+        for server in self.servers:  # one clock for the fleet: every vehicle due at the same instant
+            server.restart_clock(self._wall_start)
         lead = self.servers[0].sim
         while not stop.is_set() and (duration_s is None or lead.time_s < duration_s - 1e-9):
             wake = min(s.wake_at() for s in self.servers)
@@ -55,7 +57,7 @@ class FleetServer:
         for server in self.servers:
             server.receive(now)
         if all(server.frame_due(now) for server in self.servers):
-            results = [server.step_frame() for server in self.servers]
+            results = [server.step_frame(now) for server in self.servers]
             for samples in zip(*(r.truth for r in results)):
                 positions = np.array([sample.state[quad.P] for sample in samples])
                 for a, b in self.contacts.check(samples[0].time_s, positions):

@@ -188,8 +188,7 @@ class SimVehicleServer:
     def run(self, stop: threading.Event | None = None) -> RunSummary:
         """Serve until ``stop`` is set or ``duration_s`` of simulated time has passed."""
         stop = stop or threading.Event()
-        self._wall_start = now = time.monotonic()
-        self._clock = self._new_clock(now)
+        self.restart_clock(time.monotonic())
         duration = self.config.duration_s
         while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
             timeout = min(max(self.wake_at() - time.monotonic(), 0.0), MAX_SELECT_S)
@@ -217,18 +216,25 @@ class SimVehicleServer:
         """Whether the clock wants the next frame (or the very first one, to be repeated)."""
         return self._clock.ready(now) or (self._clock.resend_due(now) and not self._last_frame)
 
-    def step_frame(self) -> PeriodResult:
-        """Simulate and send the next frame."""
+    def step_frame(self, stamp: float | None = None) -> PeriodResult:
+        """Simulate and send the next frame; the clock counts from wall time ``stamp`` (a fleet
+        gives all its vehicles one), or from when it is sent."""
         result = self._step_period()
-        self._clock.frame_stepped(time.monotonic(), self.sim.time_boot_ms)
+        self._clock.frame_stepped(time.monotonic() if stamp is None else stamp, self.sim.time_boot_ms)
         return result
 
     def resend_if_due(self, now: float) -> None:
-        """Repeat the current frame while the clock waits for a first setpoint."""
+        """Repeat the current frame while the clock waits for a first setpoint (the clock counts
+        from ``now``)."""
         if self._clock.resend_due(now):
             for source, msg in self._last_frame:
                 self._send(source, msg)
-            self._clock.frame_resent(time.monotonic())
+            self._clock.frame_resent(now)
+
+    def restart_clock(self, now: float) -> None:
+        """Start the frame clock afresh at wall time ``now`` (a fleet starts every vehicle's at one)."""
+        self._wall_start = now
+        self._clock = self._new_clock(now)
 
     @property
     def sockets(self) -> list:

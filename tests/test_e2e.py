@@ -13,6 +13,7 @@ import pytest
 
 from companion.cli import main
 from companion.cli.companion import EXIT_CANNOT_START
+from companion.tools.fleet_harness import fly_fleet_end_to_end
 from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, free_port
 from mission.examples import resolve_mission
 from mission.zenoh_io import current_mission
@@ -57,6 +58,19 @@ def test_moving_obstacles_crossing_the_path_are_let_by(tmp_path):
     collisions against where they truly are (in process, a companion blind to them hits two)."""
     summary = fly_end_to_end("crossing-traffic", HarnessConfig(out_dir=tmp_path, quiet=True, seed=1))
     _assert_safe_arrival(summary)
+
+
+def test_swap_4_over_udp_and_zenoh_in_lock_step(tmp_path):
+    """Four vehicles of one simulator (lqgo sim --fleet swap-4), four companions sharing their
+    predictions over Zenoh: every vehicle at its goal, no collision of any kind."""
+    summary = fly_fleet_end_to_end("swap-4", HarnessConfig(out_dir=tmp_path, quiet=True, timeout_s=150.0))
+    assert summary["goal_reached"], summary["vehicles"]
+    assert summary["collisions"] == 0 and summary["inter_vehicle_collisions"] == 0
+    assert summary["min_separation_m"] > 0.0
+    for vehicle in summary["vehicles"]:
+        others = sorted(set(range(1, 5)) - {vehicle["vehicle"]})
+        assert vehicle["neighbours"]["heard"] == others and vehicle["neighbours"]["predictions_rejected"] == 0
+    assert {"top_view.png", "separation.png"} <= {Path(p).name for p in summary["figures"]}
 
 
 def test_the_same_seed_flies_the_same_flight(tmp_path):

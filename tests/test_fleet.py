@@ -130,3 +130,23 @@ def test_swap_4_in_lock_step():
     result = fly_fleet_in_process(fleet_missions("swap-4"), seed=1)
     _assert_all_arrive(result)
     assert len(result.traces) == 4 and len(result.separation[0]) == len(result.traces[0])
+
+
+def test_a_neighbour_that_goes_silent_mid_flight_is_kept_out():
+    """Vehicle 2 of a head-on pair stops sharing 2 s into the flight: vehicle 1 keeps its last
+    prediction until it is silent_after_s old, then a growing keep-out sphere around where it was
+    heard last, and holds at its rim (the sphere grows faster than the planner's margin: within
+    0.6 m of the rim, 3.14 m from its centre at seed 0); vehicle 2, still hearing vehicle 1, goes
+    round it and arrives."""
+    missions = fleet_missions("head-on-2")
+    result = fly_fleet_in_process(
+        missions, seed=0, silences={2: 2.0}, config=InProcessConfig(max_time_s=25.0)
+    )
+    assert result.collisions == 0 and result.min_separation_m > 0.0
+    assert result.vehicles[1].goal_reached
+    trace_1, trace_2 = np.array(result.traces[0]), np.array(result.traces[1])
+    heard_last = trace_2[int(round(2.0 / 0.1))]  # 10 Hz traces from take-off: about where it was at 2 s
+    keep_out_m = NeighbourConfig().keep_out_max_m + 0.25 + 0.25
+    later = slice(int(round(5.0 / 0.1)), None)  # once the keep-out has grown
+    assert np.linalg.norm(trace_1[later] - heard_last, axis=1).min() > keep_out_m - 0.6
+    assert not result.vehicles[0].goal_reached  # the keep-out blocks its way: it waits

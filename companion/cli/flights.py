@@ -18,6 +18,7 @@ from companion.link import ESTIMATES
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument
 from companion.models.airframe import AirframeError
+from mission.fleets import is_fleet
 from mission.schema import MissionError
 from sim_vehicle.config import (
     add_autopilot_argument,
@@ -56,13 +57,21 @@ def run_fly(args: argparse.Namespace) -> int:
         record=not args.no_record,
         live_view=args.rerun,
     )
+    fleet = is_fleet(args.mission)
     try:
-        summary = fly_end_to_end(args.mission, config)
+        if fleet:
+            from companion.tools.fleet_harness import fly_fleet_end_to_end
+
+            summary = fly_fleet_end_to_end(args.mission, config)
+        else:
+            summary = fly_end_to_end(args.mission, config)
     except (MissionError, SigningKeyError, AirframeError) as exc:
         print(f"lqgo fly: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.json:
         print(json.dumps(summary))
+    elif fleet:
+        _print_fleet_summary(summary)
     else:
         _print_summary(summary)
     return 0 if summary["goal_reached"] and summary["collisions"] == 0 else 1
@@ -140,13 +149,41 @@ def _print_summary(s: dict[str, Any]) -> None:
         print(f"  3-D recording: {s['recording']} (open it with: rerun {s['recording']})")
 
 
+def _print_fleet_summary(s: dict[str, Any]) -> None:
+    arrived = sum(v["goal_reached"] for v in s["vehicles"])
+    print(f"\n{s['mission']}: {arrived} of {len(s['vehicles'])} vehicles at their goals")
+    rows = [
+        ("true collisions", _fmt(s["collisions"])),
+        ("  of them between vehicles", _fmt(s["inter_vehicle_collisions"])),
+        ("minimum separation", _fmt(s["min_separation_m"], " m")),
+        ("simulated / wall time", f"{_fmt(s['sim_time_s'], ' s')} / {_fmt(s['wall_time_s'], ' s')}"),
+    ]
+    for v in s["vehicles"]:
+        where = "at its goal" if v["goal_reached"] else "NOT at its goal"
+        cycle = _fmt(v["cycle_ms_median"], " ms")
+        rows.append(
+            (
+                f"vehicle {v['vehicle']}",
+                f"{where}, time to goal {_fmt(v['time_to_goal_s'], ' s')}, cycle {cycle}",
+            )
+        )
+    for name, value in rows:
+        print(f"  {name:<32}{value}")
+    for fig in s.get("figures", []):
+        print(f"  figure: {fig}")
+
+
 def _fmt(v: Any, unit: str = "") -> str:
     return "n/a" if v is None else (f"{v:.3f}{unit}" if isinstance(v, float) else f"{v}{unit}")
 
 
 def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """What `lqgo fly` and `lqgo sweep` share; unset flags keep HarnessConfig's defaults."""
-    p.add_argument("mission", help="a shipped mission (3-window, s-maze) or a mission JSON file")
+    p.add_argument(
+        "mission",
+        help="a shipped mission (3-window, s-maze, crossing-traffic), a mission JSON file, or (lqgo fly) a "
+        "fleet: head-on-2, swap-4, crossing-N, windows-4 (one simulator, one companion per vehicle)",
+    )
     p.add_argument("--seed", type=int, help="simulator noise seed (default: HarnessConfig.seed)")
     p.add_argument(
         "--constraint", choices=CONSTRAINTS, help="chance constraint (default: HarnessConfig.constraint)"

@@ -127,8 +127,12 @@ def fly_fleet_in_process(
     *,
     noise_scale: float | None = None,
     config: InProcessConfig = InProcessConfig(),
+    silences: dict[int, float] | None = None,
 ) -> FleetResult:
-    """Fly the fleet ``missions`` (vehicle k flies ``missions[k - 1]``) once (module docstring)."""
+    """Fly the fleet ``missions`` (vehicle k flies ``missions[k - 1]``) once (module docstring).
+    ``silences`` {k: t}: vehicle k stops sharing its prediction t s into the flight (its radio
+    dies; it flies on, hearing the others), so the others keep the last one it sent."""
+    silences = silences or {}
     fleet = [
         _Vehicle(k, m, vehicle_physics(m, k, seed, noise_scale), controller_config)
         for k, m in enumerate(missions, start=1)
@@ -142,6 +146,9 @@ def fly_fleet_in_process(
     while fleet[0].sim.time_s - start_s < config.max_time_s:
         shared = [v.shared for v in fleet]
         periods = [v.cycle([s for s in shared if s is not None and s.vehicle != v.k]) for v in fleet]
+        for v, last in zip(fleet, shared):
+            if v.sim.time_s - start_s > silences.get(v.k, float("inf")):
+                v.shared = last  # what it sent last is all the others have
         for samples in zip(*(p.truth for p in periods)):
             contacts.check(samples[0].time_s, np.array([s.state[quad.P] for s in samples]))
         if frame % sample_every == 0:

@@ -171,11 +171,11 @@ def free_port(kind: int) -> int:
         return s.getsockname()[1]
 
 
-def _lqgo(*args: str) -> list[str]:
+def lqgo_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "companion.cli", *args]
 
 
-def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+def start_process(cmd: list[str], log: Path) -> subprocess.Popen:
     handle = log.open("w")
     return subprocess.Popen(
         cmd,
@@ -186,7 +186,7 @@ def _start(cmd: list[str], log: Path) -> subprocess.Popen:
     )
 
 
-def _stop(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
+def stop_processes(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
     """SIGINT every process at once, then wait for each (killed after ``timeout_s``): the
     simulator is stopped together with its companion, so it never outlives it long enough to
     fly the offboard-loss failsafe (0.5 s of vehicle time) on the way out."""
@@ -202,7 +202,7 @@ def _stop(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
     return [proc.returncode for proc in procs]
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+def read_json(path: Path) -> dict[str, Any]:
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
@@ -316,7 +316,7 @@ class FlightHarness:
         world_file.write_text(json.dumps(self.data, indent=2))
         udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         self.endpoint = f"tcp/127.0.0.1:{tcp}"
-        sim_cmd = _lqgo(
+        sim_cmd = lqgo_command(
             "sim",
             "--world",
             str(world_file),
@@ -345,7 +345,7 @@ class FlightHarness:
             *(repr(float(c)) for c in config.estimate_bias_enu_m),
             *(["--lockstep"] if config.lockstep else []),
         )
-        comp_cmd = _lqgo(
+        comp_cmd = lqgo_command(
             "companion",
             "--vehicle-port",
             str(udp),
@@ -370,7 +370,7 @@ class FlightHarness:
             sim_cmd += ["--signing-key", str(config.signing_key)]
             comp_cmd += ["--signing-key", str(config.signing_key)]
         comp_cmd += list(config.companion_args)
-        self.sim = _start(sim_cmd + list(config.sim_args), run_dir / "sim.log")
+        self.sim = start_process(sim_cmd + list(config.sim_args), run_dir / "sim.log")
         self.vehicle_port = udp
         if self.vehicle_proxy is not None:
             comp_cmd[comp_cmd.index("--vehicle-port") + 1] = str(self.vehicle_proxy(("127.0.0.1", udp)))
@@ -380,7 +380,7 @@ class FlightHarness:
             ("127.0.0.1", udp), key, on_position=self.view.truth if self.view else None
         )
         self.truth.start()
-        self.companion = _start(comp_cmd, run_dir / "companion.log")
+        self.companion = start_process(comp_cmd, run_dir / "companion.log")
         self.companions = [self.companion]
         # the core the companion has to itself (the rehearsal's), None: wherever the kernel puts it
         self.companion_core = self._slow.core if self._slow is not None else None
@@ -442,7 +442,7 @@ class FlightHarness:
             )
             for a in self._companion_cmd
         ]
-        self.companion = _start(cmd, self.run_dir / f"companion-{n}.log")
+        self.companion = start_process(cmd, self.run_dir / f"companion-{n}.log")
         self.companions.append(self.companion)
         if self._slow is not None:
             self._slow.pin(self.companion.pid)
@@ -471,7 +471,7 @@ class FlightHarness:
     def __exit__(self, *exc: object) -> None:
         try:
             self.disconnect_zenoh()
-            self.sim_exit, self.companion_exit = _stop(self.sim, self.companion)
+            self.sim_exit, self.companion_exit = stop_processes(self.sim, self.companion)
             self.truth.stop()
             if self.view is not None:
                 self.view.close()
@@ -541,8 +541,8 @@ def _early_exits(h: FlightHarness) -> list[str]:
 
 def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
     mission, truth = h.mission, h.truth
-    sim_s = _read_json(h.run_dir / "sim-summary.json")
-    comp_s = _read_json(h.run_dir / "companion-summary.json")
+    sim_s = read_json(h.run_dir / "sim-summary.json")
+    comp_s = read_json(h.run_dir / "companion-summary.json")
     goal_truth_m = _truth_distance_at_goal(h)
     return {
         "mission": mission.name,

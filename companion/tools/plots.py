@@ -114,6 +114,43 @@ def flight_figures(
     return paths
 
 
+def fleet_figures(
+    name: str, missions, times_s: np.ndarray, traces_m: np.ndarray, separation_m: np.ndarray, out: Path
+) -> list[Path]:
+    """A fleet's flight: every vehicle's true trace in one top view (start o, goal x), and the
+    smallest surface-to-surface separation between two vehicles over time. ``traces_m`` (n, N, 3),
+    ``separation_m`` (n,) at ``times_s`` (n,)."""
+    plt = pyplot()
+    top, ax = plt.subplots(figsize=(8, 8) if missions[0].world.bounds_hi[1] > 6 else (9, 5))
+    draw_mission_top(ax, missions[0], f"{name}: top view of {len(missions)} vehicles' true traces")
+    ax.lines[0].remove()  # the first vehicle's guiding path: each is drawn below, in its colour
+    for k, mission in enumerate(missions):
+        colour = f"C{k % 10}"
+        ax.plot(*mission.path[:, :2].T, ":", color=colour, lw=1)
+        ax.plot(*traces_m[:, k, :2].T, "-", color=colour, lw=1.5, label=f"vehicle {k + 1}")
+        ax.plot(*mission.start[:2], "o", color=colour)
+        ax.plot(*mission.goal[:2], "x", color=colour, ms=9)
+    draw_moving_top(ax, missions[0].world, times_s, traces_m[:, 0])
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
+    paths = [save(top, out / "top_view.png")]
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(times_s - times_s[0], separation_m, "k-", lw=1.2)
+    ax.axhline(0.0, color="r", lw=1, label="contact")
+    k = int(np.argmin(separation_m))
+    ax.plot(times_s[k] - times_s[0], separation_m[k], "ro", label=f"closest: {separation_m[k]:.2f} m")
+    ax.set(
+        xlabel="time (s)",
+        ylabel="separation (m)",
+        title=f"{name}: smallest separation between two vehicles (surface to surface)",
+        ylim=(min(-0.1, float(separation_m.min()) - 0.1), float(np.percentile(separation_m, 95)) + 0.5),
+    )
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    paths.append(save(fig, out / "separation.png"))
+    plt.close("all")
+    return paths
+
+
 def wind_figure(
     name: str,
     estimate: tuple[np.ndarray, np.ndarray, np.ndarray],

@@ -1,0 +1,253 @@
+"""A fleet end to end: ``lqgo sim --fleet NAME`` and one ``lqgo companion --vehicle-id k`` per
+vehicle as separate processes, real MAVLink 2 over UDP (vehicle k on the simulator's port + k - 1)
+and real Zenoh sessions, each mission uploaded as a user would: what ``lqgo fly FLEET`` drives.
+
+The companions are Zenoh peers on loopback: companion k listens on its own port and connects to
+companion 1's, and the peers find each other through it (gossip) to share their predictions; the
+ground station's session (a peer too) connects to every companion. Flying across machines, the
+companions meet through a router instead (mission/zenoh/fleet-router.json5, docs/zenoh.md).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.models.airframe import load_airframe
+from companion.tools.harness import (
+    HarnessConfig,
+    Progress,
+    TruthRecorder,
+    free_port,
+    lqgo_command,
+    read_json,
+    start_process,
+    stop_processes,
+)
+from companion.tools.plots import fleet_figures
+from mission.fleets import fleet_missions
+from mission.zenoh_config import ZenohSettings
+from mission.zenoh_io import open_session, subscribe_events, upload_mission
+
+
+def free_udp_ports(count: int, attempts: int = 50) -> int:
+    """The first of ``count`` consecutive free loopback UDP ports."""
+    for _ in range(attempts):
+        base = free_port(socket.SOCK_DGRAM)
+        socks = []
+        try:
+            for port in range(base, base + count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise OSError(f"no {count} consecutive free UDP ports found")
+
+
+def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
+    """Fly shipped fleet ``name`` end to end; the summary (also in run_dir/summary.json)."""
+    missions = fleet_missions(name)
+    airframe = load_airframe(config.airframe)
+    noise = missions[0].noise_scale if config.noise_scale is None else config.noise_scale
+    say = (lambda *a: None) if config.quiet else (lambda *a: print(*a, flush=True))
+    run_dir = config.out_dir / f"{name}-noise{noise:g}-seed{config.seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    radius_m = airframe.vehicle_radius_m(missions[0].world.robot_radius_m)
+    datas = []
+    for m in missions:
+        data = m.to_dict()
+        datas.append({**data, "noise_scale": noise, "world": {**data["world"], "robot_radius_m": radius_m}})
+    world_file = run_dir / "world.json"
+    world_file.write_text(json.dumps(datas[0]["world"], indent=2))
+    base = free_udp_ports(len(missions))
+    zenoh = [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}" for _ in missions]
+    say(
+        f"lqgo fly {name}: {len(missions)} vehicles, noise x{noise:g}, seed {config.seed}, lock-step; "
+        f"logs and figures in {run_dir}/"
+    )
+    sim = start_process(_sim_command(name, base, noise, run_dir, config), run_dir / "sim.log")
+    truths = [TruthRecorder(("127.0.0.1", base + k)) for k in range(len(missions))]
+    for truth in truths:
+        truth.start()
+    companions = [
+        start_process(
+            _companion_command(k, base, zenoh, world_file, run_dir, config), run_dir / f"companion-{k}.log"
+        )
+        for k in range(1, len(missions) + 1)
+    ]
+    session = open_session(replace(ZenohSettings(), connect=tuple(zenoh)))
+    progress = [Progress() for _ in missions]
+    subs = [subscribe_events(session, k, p.on_event) for k, p in enumerate(progress, start=1)]
+    try:
+        replies = [_upload(session, k, data, companions[k - 1]) for k, data in enumerate(datas, start=1)]
+        accepted = all(r.get("accepted") for r in replies)
+        say(f"missions: {sum(bool(r.get('accepted')) for r in replies)} of {len(replies)} accepted")
+        if accepted:
+            _wait_all(progress, [sim, *companions], config.timeout_s, config.hover_after_goal_s, say)
+    finally:
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+        exits = stop_processes(sim, *companions)
+        for truth in truths:
+            truth.stop()
+    return _summary(name, missions, run_dir, replies, truths, exits, config, noise, radius_m)
+
+
+def _sim_command(name: str, base: int, noise: float, run_dir: Path, config: HarnessConfig) -> list[str]:
+    return lqgo_command(
+        "sim",
+        "--fleet",
+        name,
+        "--port",
+        str(base),
+        "--noise-scale",
+        f"{noise:g}",
+        "--seed",
+        str(config.seed),
+        "--physics",
+        config.physics,
+        "--airframe",
+        config.airframe,
+        "--lockstep",
+        "--summary-json",
+        str(run_dir / "sim-summary.json"),
+    )
+
+
+def _companion_command(
+    k: int, base: int, zenoh: list[str], world_file: Path, run_dir: Path, config: HarnessConfig
+) -> list[str]:
+    return lqgo_command(
+        "companion",
+        "--vehicle-port",
+        str(base + k - 1),
+        "--vehicle-id",
+        str(k),
+        "--listen",
+        zenoh[k - 1],
+        *(["--connect", zenoh[0]] if k > 1 else []),
+        "--constraint",
+        config.constraint,
+        "--airframe",
+        config.airframe,
+        "--world",
+        str(world_file),
+        "--summary-json",
+        str(run_dir / f"companion-{k}-summary.json"),
+        "--tlog",
+        str(run_dir / f"flight-{k}.tlog"),
+        *config.companion_args,
+    )
+
+
+def _upload(
+    session: Any, k: int, data: dict[str, Any], companion: Any, wait_s: float = 30.0
+) -> dict[str, Any]:
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return upload_mission(session, k, data, timeout_s=2.0)
+        except TimeoutError as exc:
+            if companion.poll() is not None or time.monotonic() > deadline:
+                return {"accepted": False, "problems": [f"no companion {k} answered: {exc}"]}
+
+
+def _wait_all(progress: list[Progress], procs: list[Any], timeout_s: float, hover_s: float, say) -> None:
+    """Until every vehicle has reported its goal and hovered ``hover_s`` (wall s) after the last."""
+    deadline, last_line, all_at = time.monotonic() + timeout_s, 0.0, None
+    while time.monotonic() < deadline and all(p.poll() is None for p in procs):
+        if all(p.goal.is_set() for p in progress):
+            all_at = all_at or time.monotonic()
+            if time.monotonic() - all_at >= hover_s:
+                return
+        if time.monotonic() - last_line > 2.0:
+            say(f"  at goal: {sum(p.goal.is_set() for p in progress)} of {len(progress)}")
+            last_line = time.monotonic()
+        time.sleep(0.05)
+
+
+def _summary(
+    name: str,
+    missions: list,
+    run_dir: Path,
+    replies: list[dict[str, Any]],
+    truths: list[TruthRecorder],
+    exits: list[int],
+    config: HarnessConfig,
+    noise: float,
+    radius_m: float,
+) -> dict[str, Any]:
+    sim_s = read_json(run_dir / "sim-summary.json")
+    per_sim = {v["vehicle"]: v for v in sim_s.get("vehicles", [])}
+    vehicles = []
+    for k, (mission, truth, reply) in enumerate(zip(missions, truths, replies), start=1):
+        comp = read_json(run_dir / f"companion-{k}-summary.json")
+        truth.write_csv(run_dir / f"truth-{k}.csv")
+        final = truth.positions_m[-1] if truth.positions_m else None
+        near = (
+            final is not None
+            and float(np.linalg.norm(np.array(final) - mission.goal)) < mission.goal_tolerance_m
+        )
+        vehicles.append(
+            {
+                "vehicle": k,
+                "mission_accepted": bool(reply.get("accepted")),
+                "goal_reached": bool(comp.get("goal_reached")) and near,
+                "time_to_goal_s": comp.get("time_to_goal_s"),
+                "collisions": per_sim.get(k, {}).get("collisions"),
+                "min_clearance_m": per_sim.get(k, {}).get("min_clearance_m"),
+                "cycle_ms_median": comp.get("cycle_ms_median"),
+                "cycle_ms_p99": comp.get("cycle_ms_p99"),
+                "overruns": comp.get("overruns"),
+                "neighbours": comp.get("neighbours"),
+                "truth_csv": str(run_dir / f"truth-{k}.csv"),
+            }
+        )
+    times, traces, apart = _aligned(truths)
+    separation = apart - 2 * radius_m  # surface to surface
+    figures = fleet_figures(name, missions, times, traces, separation, run_dir) if len(times) else []
+    summary = {
+        "mission": name,
+        "noise_scale": noise,
+        "seed": config.seed,
+        "lockstep": True,
+        "goal_reached": all(v["goal_reached"] for v in vehicles),
+        "collisions": sim_s.get("collisions"),
+        "inter_vehicle_collisions": sim_s.get("inter_vehicle_collisions"),
+        "min_separation_m": sim_s.get("min_separation_m"),
+        "inter_vehicle_events": sim_s.get("inter_vehicle_events"),
+        "sim_time_s": sim_s.get("sim_time_s"),
+        "wall_time_s": sim_s.get("wall_time_s"),
+        "sim_exit": exits[0],
+        "companion_exits": exits[1:],
+        "vehicles": vehicles,
+        "run_dir": str(run_dir),
+        "figures": [str(p) for p in figures],
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def _aligned(truths: list[TruthRecorder]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vehicle times every recorder heard (the fleet steps together: the same stamps), every
+    vehicle's position then (n, N, 3) and the smallest centre distance between two of them (n,)."""
+    by_time = [dict(zip(t.times_s, t.positions_m)) for t in truths]
+    common = sorted(set.intersection(*(set(d) for d in by_time))) if by_time else []
+    if not common:
+        return np.zeros(0), np.zeros((0, len(truths), 3)), np.zeros(0)
+    traces = np.array([[d[t] for d in by_time] for t in common])
+    gaps = np.linalg.norm(traces[:, :, None] - traces[:, None], axis=3)
+    i, j = np.triu_indices(len(truths), k=1)
+    return np.array(common), traces, gaps[:, i, j].min(axis=1) if len(i) else np.full(len(common), np.inf)
