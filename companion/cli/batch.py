@@ -10,6 +10,7 @@ from typing import Any
 from companion.cli import add_estimate_wind_argument, add_input_limits_argument, controller_config_from
 from companion.control.controller import ControllerConfig
 from companion.lqg import CONSTRAINTS
+from mission.fleets import is_fleet
 from sim_vehicle.config import PhysicsConfig, add_physics_arguments, wind_config
 
 
@@ -19,6 +20,8 @@ def run_batch(args: argparse.Namespace) -> int:
     from mission.examples import resolve_mission
     from mission.schema import MissionError
 
+    if is_fleet(args.mission):
+        return _run_fleet_batch(args)
     try:
         _, data = resolve_mission(args.mission)
     except MissionError as exc:
@@ -52,6 +55,40 @@ def run_batch(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_fleet_batch(args: argparse.Namespace) -> int:
+    """``lqgo batch FLEET``: the fleet flown in process (companion.tools.fleet) over seeds."""
+    from companion.tools.fleet import fly_fleet_batch
+
+    controller_config = controller_config_from(
+        args, constraint=args.constraint, input_limits=args.input_limits
+    )
+    results, stats = fly_fleet_batch(
+        args.mission, args.runs, args.noise_scale, args.seed, args.workers, controller_config
+    )
+    if args.json:
+        print(json.dumps(stats))
+        return 0
+    for r in results:
+        arrived = sum(v.goal_reached for v in r.vehicles)
+        print(
+            f"seed {r.seed:4d}: {arrived} of {len(r.vehicles)} at goal  collisions {r.collisions} "
+            f"({r.inter_vehicle_collisions} between vehicles)  min separation {r.min_separation_m:.3f} m"
+        )
+    s, pct = (
+        stats["min_separation_m"],
+        {k: 100 * v for k, v in stats.items() if k.endswith(("_rate", "_fraction"))},
+    )
+    print(
+        f"{stats['mission']} ({stats['vehicles']} vehicles) x{stats['noise_scale']:g}: success "
+        f"{pct['success_rate']:.0f}% of {stats['runs']} runs, collision rate {pct['collision_rate']:.0f}% "
+        f"({pct['inter_vehicle_collision_rate']:.0f}% between vehicles), in contact "
+        f"{pct['contact_time_fraction']:.3f}% of the time, separation min/p5/median "
+        f"{s['min']:.3f}/{s['p5']:.3f}/{s['median']:.3f} m, "
+        f"{stats['wall_time_s']} s on {stats['workers']} workers"
+    )
+    return 0
+
+
 def _summary_line(stats: dict[str, Any]) -> str:
     c = stats["min_clearance_m"]
     east, north, up = stats["wind_enu_mps"]
@@ -82,7 +119,11 @@ def _estimator_line(stats: dict[str, Any]) -> str:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("batch", help="Monte-Carlo over seeds: many in-process flights on every core")
-    p.add_argument("mission", help="a shipped mission (3-window, s-maze) or a mission JSON file")
+    p.add_argument(
+        "mission",
+        help="a shipped mission (3-window, s-maze, crossing-traffic), a mission JSON file, or a fleet "
+        "(head-on-2, swap-4, crossing-N, windows-4: every vehicle in one process, sharing predictions)",
+    )
     p.add_argument("--runs", type=int, default=50)
     p.add_argument("--seed", type=int, default=0, help="first seed")
     p.add_argument("--noise-scale", type=float, help="noise level (default: the mission's)")

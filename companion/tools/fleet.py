@@ -196,3 +196,71 @@ def _fleet_result(
         cycle_ms_median=float(np.median(cycle_ms)),
         cycle_ms_p99=float(np.percentile(cycle_ms, 99)),
     )
+
+
+FleetJob = tuple[str, int, float | None, ControllerConfig | None]
+
+
+def fly_fleet_job(job: FleetJob) -> FleetResult:
+    """One fleet flight in this process (a worker's task in ``lqgo batch FLEET``)."""
+    from mission.fleets import fleet_missions
+
+    name, seed, noise_scale, controller_config = job
+    return fly_fleet_in_process(fleet_missions(name), seed, controller_config, noise_scale=noise_scale)
+
+
+def fly_fleet_batch(
+    name: str,
+    runs: int,
+    noise_scale: float | None,
+    first_seed: int,
+    workers: int,
+    controller_config: ControllerConfig | None = None,
+) -> tuple[list[FleetResult], dict[str, Any]]:
+    """``runs`` flights of fleet ``name`` with seeds ``first_seed``, ``first_seed + 1``, ... over
+    ``workers`` processes: the results and the statistics (``lqgo batch FLEET``)."""
+    import multiprocessing
+
+    jobs: list[FleetJob] = [(name, first_seed + k, noise_scale, controller_config) for k in range(runs)]
+    start = time.perf_counter()
+    if workers > 1:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            results = pool.map(fly_fleet_job, jobs)
+    else:
+        results = [fly_fleet_job(job) for job in jobs]
+    return results, fleet_statistics(results, first_seed, workers, time.perf_counter() - start)
+
+
+def fleet_statistics(
+    results: list[FleetResult], first_seed: int, workers: int, wall_time_s: float
+) -> dict[str, Any]:
+    """Success (every vehicle at its goal, no collision of any kind), the collision rates, the
+    separation's spread, and ``contact_time_fraction``: of every 10 Hz sample of every flight, the
+    fraction with two vehicles in contact (the observed per-time collision frequency, to set
+    beside p_bar)."""
+    separation = np.array([r.min_separation_m for r in results])
+    samples = np.concatenate([np.array(r.separation[1]) for r in results])
+    times = [v.time_to_goal_s for r in results for v in r.vehicles if v.goal_reached]
+    return {
+        "mission": results[0].name,
+        "vehicles": len(results[0].vehicles),
+        "runs": len(results),
+        "first_seed": first_seed,
+        "noise_scale": results[0].vehicles[0].noise_scale,
+        "success_rate": float(np.mean([r.goal_reached and r.collisions == 0 for r in results])),
+        "goal_rate": float(np.mean([r.goal_reached for r in results])),
+        "collision_rate": float(np.mean([r.collisions > 0 for r in results])),
+        "inter_vehicle_collision_rate": float(np.mean([r.inter_vehicle_collisions > 0 for r in results])),
+        "collisions_total": int(sum(r.collisions for r in results)),
+        "contact_time_fraction": float(np.mean(samples < 0.0)) if samples.size else 0.0,
+        "min_separation_m": {
+            "min": float(separation.min()),
+            "p5": float(np.percentile(separation, 5)),
+            "median": float(np.median(separation)),
+        },
+        "time_to_goal_s_median": float(np.median(times)) if times else None,
+        "cycle_ms_median": float(np.median([r.cycle_ms_median for r in results])),
+        "cycle_ms_p99_max": float(max(r.cycle_ms_p99 for r in results)),
+        "wall_time_s": round(wall_time_s, 2),
+        "workers": workers,
+    }
