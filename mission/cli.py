@@ -1,4 +1,4 @@
-"""``lqgo mission example|validate|upload|show`` and ``lqgo monitor``.
+"""``lqgo mission example|validate|upload|show``, ``lqgo monitor`` and ``lqgo router``.
 
 Exit codes: 0 success; 1 an invalid or rejected mission, or no telemetry; 2 a usage error;
 3 no answer from the companion (timeout) or a Zenoh session that would not open.
@@ -11,6 +11,8 @@ import argparse
 import json
 import signal
 import sys
+import threading
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -29,6 +31,41 @@ def register(subparsers: Any) -> None:
     """Add `lqgo mission ...` and `lqgo monitor` to the lqgo dispatcher."""
     _register_mission(subparsers)
     _register_monitor(subparsers)
+    _register_router(subparsers)
+
+
+def _register_router(subparsers: Any) -> None:
+    router = subparsers.add_parser(
+        "router",
+        help="a Zenoh router for a fleet on several machines (mission/zenoh/fleet-router.json5)",
+        description="Run a Zenoh router until Ctrl-C or SIGTERM: the companions of a fleet flying on "
+        "several machines connect to it (mission/zenoh/fleet-vehicle.json5) to share their predictions. "
+        "docs/zenoh.md, 'Fleets'.",
+    )
+    add_zenoh_arguments(router, "server")
+    router.set_defaults(func=cmd_router)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """Open a session in router mode (the file's mode, else router) and wait."""
+    from mission.zenoh_io import open_session
+
+    settings = replace(settings_from_args(args), mode="router")
+    try:
+        session = open_session(settings)
+    except ZenohSetupError as exc:
+        print(f"lqgo router: {exc}", file=sys.stderr)
+        return EXIT_NO_ANSWER
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(f"lqgo router: Zenoh {settings.describe()}; Ctrl-C stops", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return EXIT_OK
 
 
 def _register_mission(subparsers: Any) -> None:
