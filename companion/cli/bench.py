@@ -22,6 +22,8 @@ def run_bench(args: argparse.Namespace) -> int:
     from companion.tools.rehearsal import RehearsalError, SlowCore
 
     controller_config = controller_config_from(args)
+    if args.neighbours:
+        return _run_neighbours(args, controller_config)
     allowed = os.sched_getaffinity(0)
     try:
         with SlowCore(args.slow_core, args.slow_core_by) as slow:
@@ -56,6 +58,28 @@ def run_bench(args: argparse.Namespace) -> int:
             for key, rows in res.items():
                 print(f"scaling with {key}: " + ", ".join(map(_scaling_point, rows)))
             print("figures: " + ", ".join(str(p) for p in paths))
+    return 0
+
+
+def _run_neighbours(args: argparse.Namespace, controller_config) -> int:
+    """``--neighbours N ...``: the 3-Window cycle with 0 and N neighbours, one run, and the plot."""
+    from companion.tools.bench import bench_neighbours, machine, plot_neighbours
+
+    rows = bench_neighbours(args.neighbours, args.repeat, controller_config)
+    path = plot_neighbours(rows, Path(args.figures))
+    if args.json:
+        print(json.dumps({"machine": machine(), "neighbours": rows, "figure": str(path)}))
+        return 0
+    m = machine()
+    print(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}")
+    print("neighbours  cycle median  cycle p99  select median  median/single  p99/own median")
+    for r in rows:
+        print(
+            f"{r['neighbours']:>10}  {r['cycle_ms_median']:>9.3f} ms  {r['cycle_ms_p99']:>6.3f} ms  "
+            f"{r['select_ms_median']:>10.3f} ms  {r['median_vs_single']:>13.2f}  "
+            f"{r['p99_vs_own_median']:>14.2f}"
+        )
+    print(f"figure: {path}")
     return 0
 
 
@@ -130,6 +154,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=REPEAT,
         metavar="N",
         help="timed selections per scaling point (default %(default)s)",
+    )
+    p.add_argument(
+        "--neighbours",
+        type=positive_int,
+        nargs="+",
+        metavar="N",
+        help="instead: the 3-Window cycle with N other vehicles' predictions each (and none), in one "
+        "run, plotted (bench-neighbours.png)",
     )
     p.add_argument(
         "--figures",

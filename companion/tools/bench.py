@@ -167,9 +167,12 @@ def _bruteforce_cycles(n: int) -> set[int]:
     return set(np.linspace(0, n - 1, min(n, BRUTEFORCE_CYCLES)).round().astype(int).tolist())
 
 
-def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -> Timings:
+def replay_quadrotor(
+    rec: RecordedFlight, repeat: int, controller_config: Any, neighbours: int = 0
+) -> Timings:
     """Replay ``rec`` ``repeat`` times through the EKF and a controller of ``controller_config``
-    (a ControllerConfig; the EKF carries its model's states), timing every phase."""
+    (a ControllerConfig; the EKF carries its model's states), timing every phase; with
+    ``neighbours`` other vehicles' fresh predictions in every cycle (:func:`neighbour_predictions`)."""
     from companion.control.controller import LqgObstacleController
     from companion.estimation.ekf import EKF, EkfConfig, noise_scale_for
     from companion.tools.inprocess import params_for
@@ -196,7 +199,8 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -
                 ekf.process(*sample, c.u)
             t1 = clock()
             x_hat, P = c.x_hat, c.P  # the recorded estimate: every repeat sees the same inputs
-            step = controller.step(x_hat, P, c.time_s)
+            others = neighbour_predictions(neighbours, c.time_s, mission, i) if neighbours else ()
+            step = controller.step(x_hat, P, c.time_s, others)
             t2 = clock()
             encode(step.u, int(1000 * c.measurements[-1].time_s) + 1, params.max_thrust_n)
             t3 = clock()
@@ -223,6 +227,78 @@ def replay_quadrotor(rec: RecordedFlight, repeat: int, controller_config: Any) -
                 _compare(out, args, dict(dt=controller.config.prediction_dt_s, P0=P))
         out.cache_misses.append(controller.lqg.misses)
     return out
+
+
+def neighbour_predictions(count: int, time_s: float, mission: Any, cycle: int) -> tuple:
+    """``count`` other vehicles' predictions as the daemon receives them, fresh at ``time_s``: each
+    at a seeded random place in the lab (the same for a cycle index in every replay), flying a
+    straight line at up to 1 m/s, its covariance growing from 1 cm to 10 cm std over the horizon
+    (about what the paper quadrotor's own prediction does at 1x noise)."""
+    from companion.control.neighbours import SharedPrediction
+
+    rng = np.random.default_rng([count, cycle])
+    lo, hi = np.asarray(mission.world.bounds_lo), np.asarray(mission.world.bounds_hi)
+    times = np.arange(21) * 0.2
+    std = 0.01 + 0.0225 * times
+    cov = (std**2)[:, None, None] * np.eye(3)
+    out = []
+    for k in range(count):
+        start = rng.uniform(lo + 0.5, hi - 0.5)
+        velocity = rng.uniform(-1.0, 1.0, 3) * [1.0, 1.0, 0.2]
+        out.append(SharedPrediction(k + 2, time_s, 0.25, times, start + times[:, None] * velocity, cov))
+    return tuple(out)
+
+
+def bench_neighbours(counts: list[int], repeat: int, controller_config: Any = None) -> list[dict[str, Any]]:
+    """The 3-Window cycle with 0 and each of ``counts`` neighbours, replayed in one run: the
+    cycle's and the selection's median and p99 (ms), and the ratios to the single vehicle's."""
+    from companion.control.controller import ControllerConfig
+
+    config = controller_config or ControllerConfig()
+    rec = record("3-window", config)
+    rows = []
+    for n in [0, *counts]:
+        t = replay_quadrotor(rec, repeat, config, neighbours=n)
+        cycle, select = _stats(t.ms["cycle"]), _stats(t.ms["select"])
+        rows.append(
+            {
+                "neighbours": n,
+                "cycle_ms_median": cycle["median"],
+                "cycle_ms_p99": cycle["p99"],
+                "select_ms_median": select["median"],
+                "unit_ms": round(float(np.median(t.unit_ms)), 5),
+            }
+        )
+    base = rows[0]["cycle_ms_median"]
+    for row in rows:
+        row["median_vs_single"] = round(row["cycle_ms_median"] / base, 2)
+        row["p99_vs_own_median"] = round(row["cycle_ms_p99"] / row["cycle_ms_median"], 2)
+    return rows
+
+
+def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> Path:
+    """Cycle cost against the number of neighbours: ``bench-neighbours.png`` in ``out_dir``."""
+    from companion.tools.plots import pyplot, save
+
+    plt = pyplot()
+    n = np.array([r["neighbours"] for r in rows])
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    ax.plot(n, [r["cycle_ms_median"] for r in rows], "o-", label="cycle, median")
+    ax.plot(n, [r["cycle_ms_p99"] for r in rows], "s--", label="cycle, p99")
+    ax.plot(n, [r["select_ms_median"] for r in rows], "^:", label="selection, median")
+    ax.axhline(33.3, color="tab:red", lw=0.8)
+    ax.text(n[0], 30.5, "33.3 ms camera frame", color="tab:red", fontsize=8)
+    ax.set(
+        xlabel="neighbours (other vehicles' shared predictions)",
+        ylabel="ms",
+        title="3-Window control cycle against neighbours",
+        ylim=(0, max(36.0, 1.1 * max(r["cycle_ms_p99"] for r in rows))),
+    )
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    path = save(fig, out_dir / "bench-neighbours.png")
+    plt.close(fig)
+    return path
 
 
 def replay_planar(rec: RecordedFlight, repeat: int) -> Timings:
