@@ -102,3 +102,30 @@ def test_bad_world_file_is_reported(tmp_path):
         timeout=20,
     )
     assert proc.returncode == 2 and "cannot start" in proc.stderr
+
+
+def test_a_fleet_is_n_vehicles_on_consecutive_ports_with_their_own_seeds(tmp_path):
+    """lqgo sim --vehicles 3: systems 1-3 on --port, --port + 1, --port + 2, seeds 0, 1000, 2000,
+    starts 1.5 m apart; the fleet summary lists each; a --start count that fits no vehicle count
+    is refused with the reason."""
+    from companion.tools.fleet_harness import free_udp_ports
+
+    base, out = free_udp_ports(3), tmp_path / "fleet.json"
+    cmd = [sys.executable, "-m", "companion.cli", "sim", "--vehicles", "3", "--port", str(base)]
+    proc = subprocess.run(
+        [*cmd, "--start", "1", "1", "--duration", "0.2", "--summary-json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f"udp 127.0.0.1:{base}  (system 1:" in proc.stdout
+    assert f"vehicle 3: udp 127.0.0.1:{base + 2}, seed 2000, landed at (4, 1) m" in proc.stdout
+    summary = json.loads(out.read_text())
+    assert [v["vehicle"] for v in summary["vehicles"]] == [1, 2, 3]
+    assert [v["seed"] for v in summary["vehicles"]] == [0, 1000, 2000]
+    assert summary["inter_vehicle_collisions"] == 0 and summary["min_separation_m"] > 0.9
+    bad = subprocess.run(
+        [*cmd, "--start", "1", "1", "--start", "2", "2"], capture_output=True, text=True, timeout=60
+    )
+    assert bad.returncode == 2 and "--start given 2 times for --vehicles 3" in bad.stderr

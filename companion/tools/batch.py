@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import multiprocessing
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -141,6 +141,18 @@ def fly_job(job: Job) -> FlightResult:
     return fly_in_process(mission, physics, controller_config, seed, noise_scale=noise_scale, config=config)
 
 
+def map_jobs(fly: Callable[[Any], Any], jobs: list, workers: int) -> tuple[list, float]:
+    """``fly`` over ``jobs`` in ``workers`` spawned processes (in this one for 1): the results in
+    order, and the wall time it took (s)."""
+    start = time.perf_counter()
+    if workers > 1:
+        with multiprocessing.get_context("spawn").Pool(workers) as pool:
+            results = pool.map(fly, jobs)
+    else:
+        results = [fly(job) for job in jobs]
+    return results, time.perf_counter() - start
+
+
 def fly_batch(
     mission_data: dict[str, Any],
     runs: int,
@@ -158,13 +170,8 @@ def fly_batch(
     jobs: list[Job] = [
         (mission_data, first_seed + k, noise_scale, controller_config, config, physics) for k in range(runs)
     ]
-    start = time.perf_counter()
-    if workers > 1:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            results = pool.map(fly_job, jobs)
-    else:
-        results = [fly_job(job) for job in jobs]
-    stats = _statistics(results, first_seed, controller_config, workers, time.perf_counter() - start)
+    results, wall_time_s = map_jobs(fly_job, jobs, workers)
+    stats = _statistics(results, first_seed, controller_config, workers, wall_time_s)
     conditions = run_conditions(physics.backend, airframe.name, physics.wind)
     return results, {**stats, **conditions, "estimate_wind": controller_config.lqg.wind is not None}
 

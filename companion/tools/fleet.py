@@ -219,16 +219,11 @@ def fly_fleet_batch(
 ) -> tuple[list[FleetResult], dict[str, Any]]:
     """``runs`` flights of fleet ``name`` with seeds ``first_seed``, ``first_seed + 1``, ... over
     ``workers`` processes: the results and the statistics (``lqgo batch FLEET``)."""
-    import multiprocessing
+    from companion.tools.batch import map_jobs
 
     jobs: list[FleetJob] = [(name, first_seed + k, noise_scale, controller_config) for k in range(runs)]
-    start = time.perf_counter()
-    if workers > 1:
-        with multiprocessing.get_context("spawn").Pool(workers) as pool:
-            results = pool.map(fly_fleet_job, jobs)
-    else:
-        results = [fly_fleet_job(job) for job in jobs]
-    return results, fleet_statistics(results, first_seed, workers, time.perf_counter() - start)
+    results, wall_time_s = map_jobs(fly_fleet_job, jobs, workers)
+    return results, fleet_statistics(results, first_seed, workers, wall_time_s)
 
 
 def fleet_statistics(
