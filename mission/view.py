@@ -5,6 +5,8 @@ telemetry and the simulator's truth are stamped), in the paper's world frame (x,
 
 * ``world/obstacles``, ``world/spheres``, ``world/bounds``: the mission's world (static);
   ``world/path`` the guiding path and ``world/goal`` its end (static);
+* ``world/moving``: the moving obstacles (boxes and spheres) where their trajectories put them,
+  every TRAIL_EVERY_S of vehicle time (the companion's knowledge: their mean positions);
 * ``world/path/blocked``: the stretches of the path inside the LQG-Obstacle this cycle (red);
 * ``vehicle/truth``: the simulator's ground truth (its truth component's LOCAL_POSITION_NED),
   and ``vehicle/trail`` the way it came;
@@ -37,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.geometry import Box, Sphere
+from companion.geometry import Box, MovingObstacle, Sphere
 from companion.lqg import GuidingPath
 from mission.schema import Mission
 from mission.zenoh_config import WARNING_EVENTS
@@ -85,6 +87,7 @@ class FlightView:
     _trail: deque[Array] = field(default_factory=lambda: deque(maxlen=TRAIL_POINTS))
     _trail_point_s: float = -np.inf
     _trail_logged_s: float = -np.inf
+    _moving: tuple[MovingObstacle, ...] = ()
     _last_time_s: float | None = None  # the newest vehicle time seen: for events that name none
     _lock: threading.Lock = field(default_factory=threading.Lock)
 
@@ -138,6 +141,9 @@ class FlightView:
             rr.Boxes3D(centers=[(lo + hi) / 2], half_sizes=[(hi - lo) / 2], colors=_GREY),
             static=True,
         )
+        self._moving = world.moving
+        if not world.moving:
+            log("world/moving", rr.Clear(recursive=True), static=True)
         self.path = GuidingPath.of(mission.path, 3)
         log("world/path", rr.LineStrips3D([mission.path], colors=_BLUE, radii=0.01), static=True)
         log(
@@ -164,6 +170,23 @@ class FlightView:
         self.recording.log("vehicle/truth", rr.Points3D([position_m], colors=_GREY, radii=0.06))
         if trail is not None and len(trail) > 1:
             self.recording.log("vehicle/trail", rr.LineStrips3D([trail], colors=_GREY, radii=0.01))
+        if trail is not None and self._moving:
+            self._log_moving(time_s)
+
+    def _log_moving(self, time_s: float) -> None:
+        """The moving obstacles at their mean positions at vehicle time ``time_s``."""
+        import rerun as rr
+
+        placed = [o.placed(time_s) for o in self._moving]
+        boxes = [o for o in placed if isinstance(o, Box)]
+        spheres = [o for o in placed if isinstance(o, Sphere)]
+        if boxes:
+            self.recording.log("world/moving/boxes", _boxes(boxes))
+        if spheres:
+            centers, half = [o.center for o in spheres], [[o.radius] * 3 for o in spheres]
+            self.recording.log(
+                "world/moving/spheres", rr.Ellipsoids3D(centers=centers, half_sizes=half, colors=_ORANGE)
+            )
 
     def state(self, sample: dict[str, Any]) -> None:
         """One telemetry sample of the companion (docs/zenoh.md); a missing or malformed field is

@@ -58,6 +58,11 @@ def test_moving_obstacles_crossing_the_path_are_let_by(tmp_path):
     collisions against where they truly are (in process, a companion blind to them hits two)."""
     summary = fly_end_to_end("crossing-traffic", HarnessConfig(out_dir=tmp_path, quiet=True, seed=1))
     _assert_safe_arrival(summary)
+    from rerun.chunk import RrdReader  # the 3-D view draws them where they are, every 0.5 s
+
+    moving = [c for c in RrdReader(summary["recording"]).stream().to_chunks() if "moving" in c.entity_path]
+    assert {c.entity_path for c in moving} == {"/world/moving/boxes", "/world/moving/spheres"}
+    assert sum(c.num_rows for c in moving) >= 2 * int(summary["sim_time_s"] / 0.5) - 4
 
 
 def test_swap_4_over_udp_and_zenoh_in_lock_step(tmp_path):
