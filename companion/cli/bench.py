@@ -72,12 +72,14 @@ def _run_neighbours(args: argparse.Namespace, controller_config) -> int:
         return 0
     m = machine()
     print(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}")
-    print("neighbours  cycle median  cycle p99  select median  median/single  p99/own median")
+    print(
+        "neighbours  cycle median  cycle p99  select median  median/single  p99/own median  decoding (cores)"
+    )
     for r in rows:
         print(
             f"{r['neighbours']:>10}  {r['cycle_ms_median']:>9.3f} ms  {r['cycle_ms_p99']:>6.3f} ms  "
             f"{r['select_ms_median']:>10.3f} ms  {r['median_vs_single']:>13.2f}  "
-            f"{r['p99_vs_own_median']:>14.2f}"
+            f"{r['p99_vs_own_median']:>14.2f}  {r['decode_core_fraction']:>16.3f}"
         )
     print(f"figure: {path}")
     return 0

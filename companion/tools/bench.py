@@ -253,6 +253,7 @@ def bench_neighbours(counts: list[int], repeat: int, controller_config: Any = No
     """The 3-Window cycle with 0 and each of ``counts`` neighbours, replayed in one run: the
     cycle's and the selection's median and p99 (ms), and the ratios to the single vehicle's."""
     from companion.control.controller import ControllerConfig
+    from mission.examples import load_example
 
     config = controller_config or ControllerConfig()
     rec = record("3-window", config)
@@ -270,10 +271,26 @@ def bench_neighbours(counts: list[int], repeat: int, controller_config: Any = No
             }
         )
     base = rows[0]["cycle_ms_median"]
+    decode_ms = _decode_ms(neighbour_predictions(1, 0.0, load_example("3-window"), 0)[0])
     for row in rows:
         row["median_vs_single"] = round(row["cycle_ms_median"] / base, 2)
         row["p99_vs_own_median"] = round(row["cycle_ms_p99"] / row["cycle_ms_median"], 2)
+        # decoding each neighbour's prediction, 30 times a second, on a Zenoh thread (not the loop's)
+        row["decode_core_fraction"] = round(row["neighbours"] * 30 * decode_ms / 1e3, 4)
     return rows
+
+
+def _decode_ms(prediction: Any, repeat: int = 200) -> float:
+    """The median time to decode and check one shared prediction's wire form (ms)."""
+    from companion.control.neighbours import SharedPrediction
+
+    payload = prediction.to_json()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        SharedPrediction.from_json(payload)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(times))
 
 
 def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> Path:
