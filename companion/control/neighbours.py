@@ -138,6 +138,9 @@ class NeighbourConfig:
     """How other vehicles' predictions are used (module docstring)."""
 
     stale_growth_mps: float = 0.5  # a fresh prediction's std grows this much per second of its age
+    # ... and this much per second ahead of its stamp: the neighbour re-plans every cycle, so where it
+    # will be in t s is less certain than its own noise says (0: take its prediction as it is)
+    intent_growth_mps: float = 0.0
     silent_after_s: float = 1.0  # older than this: a keep-out sphere around its last position
     keep_out_growth_mps: float = 1.0  # the keep-out sphere's radius grows this much per second...
     keep_out_max_m: float = 3.0  # ...up to this much
@@ -158,7 +161,8 @@ def neighbour_obstacle(
         shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
         return MovingObstacle(shape, [now_s], prediction.position_m[None], prediction.cov_m2[:1])
     shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
-    cov = prediction.cov_m2 + (config.stale_growth_mps * age_s) ** 2 * np.eye(3)
+    var = (config.stale_growth_mps * age_s) ** 2 + (config.intent_growth_mps * prediction.times_s) ** 2
+    cov = prediction.cov_m2 + var[:, None, None] * np.eye(3)
     return MovingObstacle(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
 
 
