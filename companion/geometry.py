@@ -255,17 +255,26 @@ class MovingObstacle:
     def dim(self) -> int:
         return self.shape.dim
 
+    @classmethod
+    def unchecked(
+        cls, shape: Obstacle, times_s: Array, translation_m: Array, cov_m2: Array
+    ) -> "MovingObstacle":
+        """One built from arrays already checked (float, finite, shaped, times rising, covariances
+        positive semi-definite: a decoded shared prediction), without checking them again (the
+        control cycle builds one per neighbour)."""
+        obstacle = object.__new__(cls)
+        for name, value in (("shape", shape), ("times_s", times_s), ("translation_m", translation_m)):
+            object.__setattr__(obstacle, name, value)
+        object.__setattr__(obstacle, "cov_m2", cov_m2)
+        return obstacle
+
     def at(self, times_s: ArrayLike) -> tuple[Array, Array]:
         """The mean translations (T, c) and their covariances (T, c, c) at ``times_s`` (T,)."""
         t = np.asarray(times_s, dtype=float).reshape(-1)
-        knots = self.times_s
-        if len(knots) == 1:
-            return np.repeat(self.translation_m, len(t), axis=0), np.repeat(self.cov_m2, len(t), axis=0)
-        j = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-        w = np.clip((t - knots[j]) / (knots[j + 1] - knots[j]), 0.0, 1.0)
-        m = (1.0 - w)[:, None] * self.translation_m[j] + w[:, None] * self.translation_m[j + 1]
-        S = (1.0 - w)[:, None, None] * self.cov_m2[j] + w[:, None, None] * self.cov_m2[j + 1]
-        return m, S
+        knots, c = self.times_s, self.dim
+        flat = np.concatenate([self.translation_m, self.cov_m2.reshape(len(knots), c * c)], axis=1)
+        values = np.array([np.interp(t, knots, column) for column in flat.T]).T  # held at the ends
+        return values[:, :c], values[:, c:].reshape(len(t), c, c)
 
     def placed(self, time_s: float) -> Obstacle:
         """The obstacle at its mean position at ``time_s``."""

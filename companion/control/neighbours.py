@@ -159,11 +159,12 @@ def neighbour_obstacle(
     if age_s > config.silent_after_s:
         grown_m += min(config.keep_out_growth_mps * age_s, config.keep_out_max_m)
         shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
-        return MovingObstacle(shape, [now_s], prediction.position_m[None], prediction.cov_m2[:1])
+        keep_out = (np.array([now_s]), prediction.position_m[None], prediction.cov_m2[:1])
+        return MovingObstacle.unchecked(shape, *keep_out)
     shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
     var = (config.stale_growth_mps * age_s) ** 2 + (config.intent_growth_mps * prediction.times_s) ** 2
     cov = prediction.cov_m2 + var[:, None, None] * np.eye(3)
-    return MovingObstacle(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
+    return MovingObstacle.unchecked(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
 
 
 def encountered(

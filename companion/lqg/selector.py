@@ -325,11 +325,34 @@ class MovingSet:
         """The inflated sphere radii (T, ns) and box face offsets (T, nb, 2c) for the robot's S(t)."""
         radius = self.sphere_radius[None]
         if self.sphere_radius.size:
-            lam = np.linalg.eigvalsh(S[:, None] + self.sphere_cov)[..., -1]  # (T, ns)
+            lam = (
+                largest_eigenvalue_3x3(S[:, None] + self.sphere_cov)
+                if S.shape[-1] == 3
+                else (np.linalg.eigvalsh(S[:, None] + self.sphere_cov)[..., -1])
+            )  # (T, ns)
             radius = radius + k * np.sqrt(np.maximum(lam, 0.0))
         Nrm = self.box_normals
         face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
         return radius, self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
+
+
+def largest_eigenvalue_3x3(M: Array) -> Array:
+    """The largest eigenvalue of each symmetric 3 x 3 matrix of ``M`` (..., 3, 3), in closed form
+    (the trigonometric solution of the characteristic cubic: Smith, Comm. ACM 4(4), 1961), for
+    many small matrices at once, where a batched eigvalsh costs most of a moving-obstacle test."""
+    q = np.trace(M, axis1=-2, axis2=-1) / 3.0
+    off = M[..., 0, 1] ** 2 + M[..., 0, 2] ** 2 + M[..., 1, 2] ** 2
+    d = np.diagonal(M, axis1=-2, axis2=-1) - q[..., None]
+    p = np.sqrt(np.maximum((np.sum(d * d, axis=-1) + 2.0 * off) / 6.0, 0.0))
+    safe_p = np.where(p > 0, p, 1.0)
+    B = (M - q[..., None, None] * np.eye(3)) / safe_p[..., None, None]
+    det = (
+        B[..., 0, 0] * (B[..., 1, 1] * B[..., 2, 2] - B[..., 1, 2] * B[..., 2, 1])
+        - B[..., 0, 1] * (B[..., 1, 0] * B[..., 2, 2] - B[..., 1, 2] * B[..., 2, 0])
+        + B[..., 0, 2] * (B[..., 1, 0] * B[..., 2, 1] - B[..., 1, 1] * B[..., 2, 0])
+    )
+    r = np.clip(det / 2.0, -1.0, 1.0)
+    return np.where(p > 0, q + 2.0 * p * np.cos(np.arccos(r) / 3.0), q)
 
 
 def _sampled(moving: list[MovingObstacle], times_s: Array, dim: int) -> tuple[Array, Array]:
