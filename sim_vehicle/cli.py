@@ -109,12 +109,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "counted (default %(default)s)",
     )
     parser.add_argument(
-        "--fleet",
-        metavar="NAME",
-        help="a shipped fleet scenario (swap-4, crossing-8, ...): its world, its number of vehicles and "
-        "their starts (instead of --world, --vehicles and --start)",
-    )
-    parser.add_argument(
         "--start-yaw",
         type=float,
         default=math.degrees(physics.start_yaw_rad),
@@ -131,10 +125,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def fleet_starts(args: argparse.Namespace) -> list[tuple[float, float]]:
-    """Each vehicle's landed start (x, y, m): the fleet scenario's, the --start flags', or the
-    default start and then 1.5 m apart eastward; ValueError for a count that does not match."""
-    if args.fleet:
-        return [(float(m.start[0]), float(m.start[1])) for m in _fleet(args.fleet)]
+    """Each vehicle's landed start (x, y, m): the --start flags', or the default start and then
+    1.5 m apart eastward; ValueError for a count that does not match."""
     starts = [tuple(xy) for xy in args.start] if args.start else [PhysicsConfig().start_enu_m]
     if len(starts) == 1:
         x, y = starts[0]
@@ -144,12 +136,6 @@ def fleet_starts(args: argparse.Namespace) -> list[tuple[float, float]]:
             f"--start given {len(starts)} times for --vehicles {args.vehicles} (give it once or per vehicle)"
         )
     return starts
-
-
-def _fleet(name: str):
-    from mission.fleets import fleet_missions
-
-    return fleet_missions(name)
 
 
 def physics_config(args: argparse.Namespace, vehicle: int = 1) -> PhysicsConfig:
@@ -172,7 +158,7 @@ def build_server(args: argparse.Namespace, vehicle: int = 1) -> SimVehicleServer
     from sim_vehicle.server import SimVehicleServer
 
     airframe = load_airframe(args.airframe)
-    world = _world(args)
+    world = load_world(args.world) if args.world else World()
     world = replace(world, robot_radius_m=airframe.vehicle_radius_m(world.robot_radius_m))
     params = replace(airframe.params, robot_radius_m=world.robot_radius_m)
     config = ServerConfig(
@@ -195,16 +181,6 @@ def build_server(args: argparse.Namespace, vehicle: int = 1) -> SimVehicleServer
     return SimVehicleServer(sim, config, autopilot)
 
 
-def _world(args: argparse.Namespace) -> World:
-    if args.fleet:
-        return _fleet(args.fleet)[0].world
-    return load_world(args.world) if args.world else World()
-
-
-def vehicle_count(args: argparse.Namespace) -> int:
-    return len(_fleet(args.fleet)) if args.fleet else args.vehicles
-
-
 def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
     host, port = server.address
     sim = server.sim
@@ -213,7 +189,7 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
         if server.config.lockstep
         else "real time"
     )
-    where = args.fleet or args.world
+    where = args.world
     moving = f", {len(sim.world.moving)} moving" if sim.world.moving else ""
     world = f"{where} ({len(sim.world.obstacles)} obstacles{moving})" if where else "empty"
     start_x, start_y = sim.config.start_enu_m
@@ -243,7 +219,7 @@ def _wind(wind: WindConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.fleet or args.vehicles > 1:
+    if args.vehicles > 1:
         return run_fleet(args)
     try:
         server = build_server(args)
@@ -276,13 +252,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_fleet(args: argparse.Namespace) -> int:
-    """``--vehicles N`` / ``--fleet NAME``: N servers stepped together (sim_vehicle.fleet)."""
+    """``--vehicles N``: N servers stepped together (sim_vehicle.fleet)."""
     from sim_vehicle.fleet import FleetServer, write_summary
 
     try:
-        if not 1 <= vehicle_count(args) <= 255:
+        if not 1 <= args.vehicles <= 255:
             raise ValueError(f"--vehicles must be 1-255 (MAVLink system ids), got {args.vehicles}")
-        fleet = FleetServer([build_server(args, k) for k in range(1, vehicle_count(args) + 1)])
+        fleet = FleetServer([build_server(args, k) for k in range(1, args.vehicles + 1)])
     except (OSError, ValueError, KeyError) as exc:
         print(f"sim_vehicle: cannot start: {exc}", file=sys.stderr)
         return 2

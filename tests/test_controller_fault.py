@@ -271,6 +271,7 @@ class RecordingPublisher:
 
 @pytest.mark.parametrize("phase, sent", [("STARTING", "idle"), ("FLYING", "nothing")])
 def test_the_daemons_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends_nothing(phase, sent) -> None:
+    from companion.control.neighbours import NeighbourTable
     from companion.daemon import Companion, CompanionConfig, FaultLog, FlightLog, Phase
     from companion.estimation.ekf import EKF
 
@@ -279,6 +280,7 @@ def test_the_daemons_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends
     companion.log, companion.faults = FlightLog(mission_id="m-1"), FaultLog(report_every_s=1.0)
     companion.ekf = EKF.landed(np.array([9.2, 2.5, 0.0]), 0.0, PARAMS, time_s=2.0)
     companion.telemetry, companion.link = RecordingPublisher(), BrokenLink()
+    companion.neighbours = NeighbourTable(1)  # no other vehicle heard
     companion._frames_streamed, companion._answered_ms = 100, 0  # STARTING: due to ask for OFFBOARD
     companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)  # land detector
     companion._command, companion._frame_owed = None, False  # no command under way

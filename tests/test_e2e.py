@@ -66,7 +66,7 @@ def test_moving_obstacles_crossing_the_path_are_let_by(tmp_path):
 
 
 def test_swap_4_over_udp_and_zenoh_in_lock_step(tmp_path):
-    """Four vehicles of one simulator (lqgo sim --fleet swap-4), four companions sharing their
+    """Four vehicles of one simulator (lqgo sim --vehicles 4), four companions sharing their
     predictions over Zenoh: every vehicle at its goal, no collision of any kind."""
     summary = fly_fleet_end_to_end("swap-4", HarnessConfig(out_dir=tmp_path, quiet=True, timeout_s=150.0))
     assert summary["goal_reached"], summary["vehicles"]

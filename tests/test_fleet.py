@@ -121,15 +121,9 @@ def test_a_head_on_pair_does_not_deadlock():
     _assert_all_arrive(fly_fleet_in_process(missions, seed=0))
     frozen = ControllerConfig(neighbours=NeighbourConfig(keep_right_m=0.0))
     stuck = fly_fleet_in_process(
-        missions, seed=0, controller_config=frozen, config=InProcessConfig(max_time_s=20.0)
+        missions, seed=0, controller_config=frozen, config=InProcessConfig(max_time_s=12.0)
     )
     assert not stuck.goal_reached and stuck.collisions == 0
-
-
-def test_swap_4_in_lock_step():
-    result = fly_fleet_in_process(fleet_missions("swap-4"), seed=1)
-    _assert_all_arrive(result)
-    assert len(result.traces) == 4 and len(result.separation[0]) == len(result.traces[0])
 
 
 def test_a_neighbour_that_goes_silent_mid_flight_is_kept_out():

@@ -37,7 +37,9 @@ if TYPE_CHECKING:
 
 DESCRIPTION = """The companion daemon: flies the vehicle at --vehicle (default udpout to
 --vehicle-host:--vehicle-port) with LQG-Obstacles in the --world map, takes missions over Zenoh
-(`lqgo mission upload`) and publishes telemetry (`lqgo monitor`). Runs until Ctrl-C or SIGTERM.
+(`lqgo mission upload`) and publishes telemetry (`lqgo monitor`). In a fleet it shares its
+prediction on lqgo/<--vehicle-id>/prediction and keeps clear of every other vehicle's (docs/zenoh.md);
+--vehicle-id is also the MAVLink system it flies. Runs until Ctrl-C or SIGTERM.
 Exit codes: 0 stopped, 2 could not start (a bad argument, the vehicle's streams never came, a Zenoh
 endpoint in use), each with one line naming the argument to fix. The vehicle's model (mass, drag,
 rate and thrust constants, limits, camera, noise) is the --airframe file's. Flags left unset keep

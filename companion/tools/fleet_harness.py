@@ -1,6 +1,7 @@
-"""A fleet end to end: ``lqgo sim --fleet NAME`` and one ``lqgo companion --vehicle-id k`` per
-vehicle as separate processes, real MAVLink 2 over UDP (vehicle k on the simulator's port + k - 1)
-and real Zenoh sessions, each mission uploaded as a user would: what ``lqgo fly FLEET`` drives.
+"""A fleet end to end: ``lqgo sim --vehicles N`` (the fleet's world and starts) and one ``lqgo
+companion --vehicle-id k`` per vehicle as separate processes, real MAVLink 2 over UDP (vehicle k
+on the simulator's port + k - 1) and real Zenoh sessions, each mission uploaded as a user would:
+what ``lqgo fly FLEET`` drives.
 
 The companions are Zenoh peers on loopback: companion k listens on its own port and connects to
 companion 1's, and the peers find each other through it (gossip) to share their predictions; the
@@ -76,7 +77,8 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
         f"lqgo fly {name}: {len(missions)} vehicles, noise x{noise:g}, seed {config.seed}, lock-step; "
         f"logs and figures in {run_dir}/"
     )
-    sim = start_process(_sim_command(name, base, noise, run_dir, config), run_dir / "sim.log")
+    sim_cmd = _sim_command(missions, world_file, base, noise, run_dir, config)
+    sim = start_process(sim_cmd, run_dir / "sim.log")
     truths = [TruthRecorder(("127.0.0.1", base + k)) for k in range(len(missions))]
     for truth in truths:
         truth.start()
@@ -105,11 +107,17 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
     return _summary(name, missions, run_dir, replies, truths, exits, config, noise, radius_m)
 
 
-def _sim_command(name: str, base: int, noise: float, run_dir: Path, config: HarnessConfig) -> list[str]:
+def _sim_command(
+    missions: list, world_file: Path, base: int, noise: float, run_dir: Path, config: HarnessConfig
+) -> list[str]:
+    starts = [arg for m in missions for arg in ("--start", f"{m.start[0]:g}", f"{m.start[1]:g}")]
     return lqgo_command(
         "sim",
-        "--fleet",
-        name,
+        "--world",
+        str(world_file),
+        "--vehicles",
+        str(len(missions)),
+        *starts,
         "--port",
         str(base),
         "--noise-scale",
