@@ -722,8 +722,6 @@ class Companion:
         self._answered_ms = max(self._answered_ms, time_boot_ms)
         self._last_send_wall = time.monotonic()
         self._frame_owed = False
-        if self.phase in (Phase.FLYING, Phase.AT_GOAL) and self._last_step is not None:
-            self._share(controller, self._last_step)  # after the setpoint: off its latency
 
     # ----- the fault boundary of a cycle (docs/safety.md, "Never die in flight") ---------------
     def _input(self, controller: LqgObstacleController, time_boot_ms: int) -> Array | None:
@@ -881,6 +879,7 @@ class Companion:
         """The mission controller's input; AT_GOAL (and its event) once the goal is reached."""
         ekf = self.ekf
         step = self._last_step = controller.step(ekf.x, ekf.P, ekf.time_s, self.neighbours.snapshot())
+        self._share(controller, step)  # before the setpoint: the others plan the next frame with it
         if step.fault is not None:
             self._fault("controller", step.fault, "hold")
             return step.u
@@ -897,8 +896,11 @@ class Companion:
         return step.u
 
     def _share(self, controller: LqgObstacleController, step: ControlStep) -> None:
-        """Publish this cycle's prediction toward its target for the other vehicles (flying on the
-        mission, once its setpoint is sent); a failure is logged, never raised (they treat a
+        """Publish this cycle's prediction toward its target for the other vehicles while it flies the
+        mission, before its setpoint (0.3-0.5 ms of its latency: in lock-step the fleet's next frame
+        comes as soon as every setpoint is in, and each vehicle must plan it with the others'
+        predictions of this one; sent after the setpoint they were a cycle late, and swap-4 end to
+        end touched once in three flights). A failure is logged, never raised (the others treat a
         vehicle gone quiet, as one in a failsafe is, as a growing keep-out sphere)."""
         ekf = self.ekf
         try:
