@@ -156,12 +156,12 @@ def neighbour_obstacle(
     ``now_s``: a sphere of its radius plus ``grown_m`` (this vehicle's radius and margin), fresh or
     silent as the module docstring says."""
     age_s = max(0.0, now_s - prediction.time_s)
-    if age_s > config.silent_after_s:
-        grown_m += min(config.keep_out_growth_mps * age_s, config.keep_out_max_m)
-        shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
+    silent = age_s > config.silent_after_s
+    keep_out_m = min(config.keep_out_growth_mps * age_s, config.keep_out_max_m) if silent else 0.0
+    shape = Sphere(np.zeros(3), prediction.radius_m + grown_m + keep_out_m)
+    if silent:
         keep_out = (np.array([now_s]), prediction.position_m[None], prediction.cov_m2[:1])
         return MovingObstacle.unchecked(shape, *keep_out)
-    shape = Sphere(np.zeros(3), prediction.radius_m + grown_m)
     var = (config.stale_growth_mps * age_s) ** 2 + (config.intent_growth_mps * prediction.times_s) ** 2
     cov = prediction.cov_m2 + var[:, None, None] * np.eye(3)
     return MovingObstacle.unchecked(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)

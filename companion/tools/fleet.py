@@ -153,7 +153,7 @@ def fly_fleet_in_process(
             contacts.check(samples[0].time_s, np.array([s.state[quad.P] for s in samples]))
         if frame % sample_every == 0:
             separation[0].append(fleet[0].sim.time_s)
-            separation[1].append(_separation_now(contacts, fleet))
+            separation[1].append(contacts.separation_m(np.array([v.sim.state[quad.P] for v in fleet])))
             for trace, v in zip(traces, fleet):
                 trace.append(tuple(v.sim.state[quad.P].tolist()))
         frame += 1
@@ -163,13 +163,6 @@ def fly_fleet_in_process(
         ):
             break
     return _fleet_result(missions[0].name, seed, fleet, contacts, separation, traces)
-
-
-def _separation_now(contacts: VehicleContacts, fleet: list[_Vehicle]) -> float:
-    P = np.array([v.sim.state[quad.P] for v in fleet])
-    gap = np.linalg.norm(P[:, None] - P[None], axis=2) - (contacts.radii_m[:, None] + contacts.radii_m[None])
-    i, j = np.triu_indices(len(P), k=1)
-    return float(gap[i, j].min()) if len(i) else float("inf")
 
 
 def _fleet_result(

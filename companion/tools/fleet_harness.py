@@ -35,6 +35,7 @@ from companion.tools.plots import fleet_figures
 from mission.fleets import fleet_missions
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import open_session, subscribe_events, upload_mission
+from sim_vehicle.physics.collision import surface_gaps
 
 
 def free_udp_ports(count: int, attempts: int = 50) -> int:
@@ -223,8 +224,8 @@ def _summary(
                 "truth_csv": str(run_dir / f"truth-{k}.csv"),
             }
         )
-    times, traces, apart = _aligned(truths)
-    separation = apart - 2 * radius_m  # surface to surface
+    times, traces = _aligned(truths)
+    separation = surface_gaps(traces, np.full(len(truths), radius_m)).min(axis=-1, initial=np.inf)
     figures = fleet_figures(name, missions, times, traces, separation, run_dir) if len(times) else []
     summary = {
         "mission": name,
@@ -248,14 +249,11 @@ def _summary(
     return summary
 
 
-def _aligned(truths: list[TruthRecorder]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The vehicle times every recorder heard (the fleet steps together: the same stamps), every
-    vehicle's position then (n, N, 3) and the smallest centre distance between two of them (n,)."""
+def _aligned(truths: list[TruthRecorder]) -> tuple[np.ndarray, np.ndarray]:
+    """The vehicle times every recorder heard (the fleet steps together: the same stamps) and every
+    vehicle's position then (n, N, 3)."""
     by_time = [dict(zip(t.times_s, t.positions_m)) for t in truths]
     common = sorted(set.intersection(*(set(d) for d in by_time))) if by_time else []
     if not common:
-        return np.zeros(0), np.zeros((0, len(truths), 3)), np.zeros(0)
-    traces = np.array([[d[t] for d in by_time] for t in common])
-    gaps = np.linalg.norm(traces[:, :, None] - traces[:, None], axis=3)
-    i, j = np.triu_indices(len(truths), k=1)
-    return np.array(common), traces, gaps[:, i, j].min(axis=1) if len(i) else np.full(len(common), np.inf)
+        return np.zeros(0), np.zeros((0, len(truths), 3))
+    return np.array(common), np.array([[d[t] for d in by_time] for t in common])

@@ -107,6 +107,14 @@ class CollisionWorld:
         )
 
 
+def surface_gaps(positions_m: Array, radii_m: Array) -> Array:
+    """The surface-to-surface distance of every pair i < j of spheres of ``radii_m`` (N,) centred at
+    ``positions_m`` (..., N, 3): (..., N (N - 1) / 2), negative where two overlap."""
+    P = np.asarray(positions_m, dtype=float)
+    i, j = np.triu_indices(P.shape[-2], k=1)
+    return np.linalg.norm(P[..., i, :] - P[..., j, :], axis=-1) - (radii_m[i] + radii_m[j])
+
+
 class VehicleContacts:
     """True contacts between the vehicles of a fleet: each vehicle's sphere (its robot radius) at
     its true position, pairs near enough to touch decided by fcl, counted on entering contact, and
@@ -120,15 +128,19 @@ class VehicleContacts:
         self.events: list[dict[str, object]] = []
         self.min_separation_m = float("inf")
 
+    def separation_m(self, positions_m: Array) -> float:
+        """The smallest surface-to-surface distance between two vehicles at ``positions_m`` (N, 3)
+        (inf for one vehicle)."""
+        return float(surface_gaps(positions_m, self.radii_m).min(initial=np.inf))
+
     def check(self, time_s: float, positions_m: Array) -> list[tuple[int, int]]:
         """The pairs (i, j), i < j, 0-based, that came into contact at ``time_s``."""
         P = np.asarray(positions_m, dtype=float)
-        gap = np.linalg.norm(P[:, None] - P[None], axis=2) - (self.radii_m[:, None] + self.radii_m[None])
+        gap = surface_gaps(P, self.radii_m)
+        self.min_separation_m = min(self.min_separation_m, self.separation_m(P))
         i, j = np.triu_indices(len(P), k=1)
-        if len(i):
-            self.min_separation_m = min(self.min_separation_m, float(gap[i, j].min()))
         touching = set()
-        for a, b in zip(i[gap[i, j] < 0.01], j[gap[i, j] < 0.01]):  # fcl decides the near ones
+        for a, b in zip(i[gap < 0.01], j[gap < 0.01]):  # fcl decides the near ones
             self._spheres[a].setTranslation(P[a])
             self._spheres[b].setTranslation(P[b])
             if fcl.collide(self._spheres[a], self._spheres[b], fcl.CollisionRequest(), fcl.CollisionResult()):
