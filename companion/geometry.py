@@ -271,10 +271,15 @@ class MovingObstacle:
     def at(self, times_s: ArrayLike) -> tuple[Array, Array]:
         """The mean translations (T, c) and their covariances (T, c, c) at ``times_s`` (T,)."""
         t = np.asarray(times_s, dtype=float).reshape(-1)
-        knots, c = self.times_s, self.dim
-        flat = np.concatenate([self.translation_m, self.cov_m2.reshape(len(knots), c * c)], axis=1)
-        values = np.array([np.interp(t, knots, column) for column in flat.T]).T  # held at the ends
-        return values[:, :c], values[:, c:].reshape(len(t), c, c)
+        knots = self.times_s
+        if len(knots) == 1:
+            return np.repeat(self.translation_m, len(t), axis=0), np.repeat(self.cov_m2, len(t), axis=0)
+        t = np.clip(t, knots[0], knots[-1])  # held at the ends
+        j = np.minimum(np.searchsorted(knots, t, side="right") - 1, len(knots) - 2)
+        w = (t - knots[j]) / (knots[j + 1] - knots[j])
+        mean = self.translation_m[j] + w[:, None] * (self.translation_m[j + 1] - self.translation_m[j])
+        cov = self.cov_m2[j] + w[:, None, None] * (self.cov_m2[j + 1] - self.cov_m2[j])
+        return mean, cov
 
     def placed(self, time_s: float) -> Obstacle:
         """The obstacle at its mean position at ``time_s``."""

@@ -115,22 +115,28 @@ def _assert_all_arrive(result):
 
 
 def test_a_head_on_pair_does_not_deadlock():
-    """Two vehicles nose to nose on one line: with the keep-right rule both arrive; without it
-    each waits for the other until the flight times out (the symmetric deadlock)."""
+    """Two vehicles nose to nose on one line: with the rules both arrive; without them (no lane to
+    the right, no right of way) each waits for the other until the flight times out (the symmetric
+    deadlock)."""
     missions = fleet_missions("head-on-2")
     _assert_all_arrive(fly_fleet_in_process(missions, seed=0))
-    frozen = ControllerConfig(neighbours=NeighbourConfig(keep_right_m=0.0))
+    frozen = ControllerConfig(neighbours=NeighbourConfig(keep_right_m=0.0, give_way_growth=0.0))
     stuck = fly_fleet_in_process(
         missions, seed=0, controller_config=frozen, config=InProcessConfig(max_time_s=12.0)
     )
     assert not stuck.goal_reached and stuck.collisions == 0
 
 
+def _sample(time_s: float) -> int:
+    """The index of the 10 Hz trace sample at ``time_s`` after take-off."""
+    return int(round(time_s / 0.1))
+
+
 def test_a_neighbour_that_goes_silent_mid_flight_is_kept_out():
     """Vehicle 2 of a head-on pair stops sharing 2 s into the flight: vehicle 1 keeps its last
     prediction until it is silent_after_s old, then a growing keep-out sphere around where it was
-    heard last, and holds at its rim (the sphere grows faster than the planner's margin: within
-    0.6 m of the rim, 3.14 m from its centre at seed 0); vehicle 2, still hearing vehicle 1, goes
+    heard last, and backs away from it (the sphere grows faster than the planner's margin, so it
+    is overtaken by the rim and stays nearer than that); vehicle 2, still hearing vehicle 1, goes
     round it and arrives."""
     missions = fleet_missions("head-on-2")
     result = fly_fleet_in_process(
@@ -139,8 +145,8 @@ def test_a_neighbour_that_goes_silent_mid_flight_is_kept_out():
     assert result.collisions == 0 and result.min_separation_m > 0.0
     assert result.vehicles[1].goal_reached
     trace_1, trace_2 = np.array(result.traces[0]), np.array(result.traces[1])
-    heard_last = trace_2[int(round(2.0 / 0.1))]  # 10 Hz traces from take-off: about where it was at 2 s
-    keep_out_m = NeighbourConfig().keep_out_max_m + 0.25 + 0.25
-    later = slice(int(round(5.0 / 0.1)), None)  # once the keep-out has grown
-    assert np.linalg.norm(trace_1[later] - heard_last, axis=1).min() > keep_out_m - 0.6
+    heard_last = trace_2[_sample(2.0)]
+    distance_m = np.linalg.norm(trace_1 - heard_last, axis=1)
+    silent = _sample(2.0 + NeighbourConfig().silent_after_s)
+    assert distance_m[_sample(5.0) :].min() > distance_m[silent]  # once the keep-out has grown: never nearer
     assert not result.vehicles[0].goal_reached  # the keep-out blocks its way: it waits

@@ -71,6 +71,29 @@ def _blocked_between(exact, brute) -> bool:
     return bool(np.all(gaps[gaps > 0] < 0.011))
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_the_moving_broad_phase_changes_nothing(cell, seed):
+    """Twenty spheres wandering the lab, most far from the path: skipping those whose bounds miss
+    every segment's tube gives the same blocked intervals as testing them all."""
+    model, dx = cell
+    rng = np.random.default_rng(seed)
+    spheres = [
+        MovingObstacle.isotropic(
+            Sphere([0, 0, 0], 0.5),
+            [[0.0, *rng.uniform([0, 0, 0], [10, 5, 3])], [4.0, *rng.uniform([0, 0, 0], [10, 5, 3])]],
+            rng.uniform(0.0, 0.2),
+        )
+        for _ in range(20)
+    ]
+    kwargs = dict(moving=spheres, time_s=0.0)
+    pruned = select_target(model, dx, PATH, [], 0.01, **kwargs)
+    every = select_target(model, dx, PATH, [], 0.01, broad_phase=False, **kwargs)
+    assert pruned.path_param == every.path_param or (
+        np.isnan(pruned.path_param) and np.isnan(every.path_param)
+    )
+    np.testing.assert_allclose(merged_intervals(pruned.blocked), merged_intervals(every.blocked), atol=1e-12)
+
+
 def test_a_still_certain_obstacle_is_the_static_one(cell):
     model, dx = cell
     box = Box(START + [2.0, -0.6, -0.5], START + [2.5, 0.6, 0.5])

@@ -41,7 +41,7 @@ from companion.control.neighbours import (
     SharedPrediction,
     encountered,
     keep_right_lane,
-    neighbour_obstacle,
+    neighbour_obstacles,
 )
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
 from companion.geometry import MovingObstacle, ObstacleUnion, inflate
@@ -264,8 +264,8 @@ class LqgObstacleController:
         model.prediction(self._times)  # cached per model; select_target reuses it
         t2 = time.perf_counter()
         progress = self.progress_m(x_hat[quad.P])
-        others = tuple(
-            neighbour_obstacle(n, time_s, self._grown_m, self.config.neighbours) for n in neighbours
+        others = neighbour_obstacles(
+            self.mission.vehicle, neighbours, time_s, self._grown_m, self.config.neighbours
         )
         path = self._lane(self.window(progress), x_hat[quad.P], progress, time_s, neighbours)
         sel = self._select(model, dx, P, path, time_s, others)

@@ -14,11 +14,19 @@ Gaussian of the two (the moving-obstacle selection of :mod:`companion.lqg.select
   ``keep_out_growth_mps`` per second of silence up to ``keep_out_max_m`` more: a vehicle that
   stopped talking may still be flying.
 
-Who gives way is the keep-right rule (:func:`keep_right_lane`): while another vehicle is within
-``encounter_m`` ahead, a vehicle selects along its guiding path shifted ``keep_right_m`` to its
-right (horizontally). Two vehicles facing each other both move to their own right, so they pass
-left side to left side instead of both swerving the same way or stopping nose to nose; several
-meeting in the middle go round it counter-clockwise, as a roundabout (docs/how-it-works.md).
+Two rules share the avoidance between vehicles (docs/how-it-works.md, "Other vehicles"):
+
+* **keep right** (:func:`keep_right_lane`): while another vehicle is within ``encounter_m`` ahead, a
+  vehicle selects along its guiding path shifted ``keep_right_m`` to its right (horizontally). Two
+  vehicles facing each other both move to their own right, so they pass left side to left side
+  instead of both swerving the same way or stopping nose to nose.
+* **right of way by id**: every vehicle re-plans every cycle, so a prediction is a promise kept for
+  one cycle only; when two vehicles both trust each other's, both may re-plan into the same place.
+  So the one of higher MAVLink system id gives way: it takes the other's prediction as less certain
+  than sent, its standard deviation grown by ``give_way_growth`` per metre the other predicts
+  flying (a hovering vehicle's prediction stays as sent: it is not about to move), while the one
+  of lower id takes it as sent. The yielding vehicle keeps the wider berth, so the two no longer
+  re-plan into each other, and one of them always goes first.
 """
 
 from __future__ import annotations
@@ -138,23 +146,42 @@ class NeighbourConfig:
     """How other vehicles' predictions are used (module docstring)."""
 
     stale_growth_mps: float = 0.5  # a fresh prediction's std grows this much per second of its age
-    # ... and this much per second ahead of its stamp: the neighbour re-plans every cycle, so where it
-    # will be in t s is less certain than its own noise says (0: take its prediction as it is)
-    intent_growth_mps: float = 0.0
     silent_after_s: float = 1.0  # older than this: a keep-out sphere around its last position
     keep_out_growth_mps: float = 1.0  # the keep-out sphere's radius grows this much per second...
     keep_out_max_m: float = 3.0  # ...up to this much
     encounter_m: float = 3.0  # another vehicle this near ahead: keep right
     keep_right_m: float = 0.6  # the lane's offset to the right of the guiding path (m)
     keep_right_hold_s: float = 1.5  # stay in the lane this long after the last encounter
+    # giving way to a vehicle of lower id: its prediction's std grows this much per metre it predicts
+    # flying (it re-plans every cycle; a still vehicle's stays as sent). 0: no right of way
+    give_way_growth: float = 0.2
+
+
+def neighbour_obstacles(
+    vehicle: int,
+    neighbours: Sequence[SharedPrediction],
+    now_s: float,
+    grown_m: float,
+    config: NeighbourConfig,
+) -> tuple[MovingObstacle, ...]:
+    """Every neighbour as vehicle ``vehicle`` avoids it at vehicle time ``now_s``
+    (:func:`neighbour_obstacle`), giving way to those of a lower id (the right of way)."""
+    return tuple(
+        neighbour_obstacle(n, now_s, grown_m, config, give_way=n.vehicle < vehicle) for n in neighbours
+    )
 
 
 def neighbour_obstacle(
-    prediction: SharedPrediction, now_s: float, grown_m: float, config: NeighbourConfig
+    prediction: SharedPrediction,
+    now_s: float,
+    grown_m: float,
+    config: NeighbourConfig,
+    give_way: bool = False,
 ) -> MovingObstacle:
     """The neighbour as a moving obstacle in this vehicle's configuration space at vehicle time
     ``now_s``: a sphere of its radius plus ``grown_m`` (this vehicle's radius and margin), fresh or
-    silent as the module docstring says."""
+    silent as the module docstring says; to ``give_way`` to it, its prediction is taken as less
+    certain by ``give_way_growth`` per metre of its predicted travel."""
     age_s = max(0.0, now_s - prediction.time_s)
     silent = age_s > config.silent_after_s
     keep_out_m = min(config.keep_out_growth_mps * age_s, config.keep_out_max_m) if silent else 0.0
@@ -162,7 +189,10 @@ def neighbour_obstacle(
     if silent:
         keep_out = (np.array([now_s]), prediction.position_m[None], prediction.cov_m2[:1])
         return MovingObstacle.unchecked(shape, *keep_out)
-    var = (config.stale_growth_mps * age_s) ** 2 + (config.intent_growth_mps * prediction.times_s) ** 2
+    var = np.full(len(prediction.times_s), (config.stale_growth_mps * age_s) ** 2)
+    if give_way:
+        travel_m = np.linalg.norm(prediction.mean_m - prediction.mean_m[0], axis=1)
+        var += (config.give_way_growth * travel_m) ** 2
     cov = prediction.cov_m2 + var[:, None, None] * np.eye(3)
     return MovingObstacle.unchecked(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
 

@@ -321,6 +321,26 @@ class MovingSet:
             box_cov=S_b,
         )
 
+    def near(self, tube_lo: Array, tube_hi: Array, S: Array, k: float) -> "MovingSet":
+        """The set without the spheres whose bounds over the horizon (their centres' box grown by
+        radius + kappa sqrt(max trace S + max trace Sigma_j), at least every inflated radius) miss
+        every one of the boxes tube_lo..tube_hi (m, c); the boxes all kept."""
+        if not self.sphere_radius.size:
+            return self
+        trace = np.trace(self.sphere_cov, axis1=2, axis2=3).max(axis=0)  # (ns,)
+        grow = self.sphere_radius + k * np.sqrt(max(float(np.trace(S, axis1=1, axis2=2).max()), 0.0) + trace)
+        lo = self.sphere_center.min(axis=0) - grow[:, None] - _BROAD_SLACK  # (ns, c)
+        hi = self.sphere_center.max(axis=0) + grow[:, None] + _BROAD_SLACK
+        meet = np.all((lo[:, None] < tube_hi[None]) & (hi[:, None] > tube_lo[None]), axis=2).any(axis=1)
+        if meet.all():
+            return self
+        return replace(
+            self,
+            sphere_center=self.sphere_center[:, meet],
+            sphere_radius=self.sphere_radius[meet],
+            sphere_cov=self.sphere_cov[:, meet],
+        )
+
     def chance(self, S: Array, k: float) -> tuple[Array, Array]:
         """The inflated sphere radii (T, ns) and box face offsets (T, nb, 2c) for the robot's S(t)."""
         radius = self.sphere_radius[None]
@@ -458,14 +478,21 @@ class ChanceInputs:
         inside_box = np.all(np.einsum("bfc,nc->nbf", self.moving.box_normals, mu) < margin[t][None], axis=2)
         return np.any(d < radius[t][None], axis=1) | np.any(inside_box, axis=1)
 
-    def moving_intervals(self, start: Array, step: Array) -> tuple[Array, Array, Array]:
-        """Per (time, moving obstacle, segment), every one (moving obstacles are few: no broad
-        phase), the open interval of arc length along the segment inside the inflated obstacle,
-        with the mean along segment j at time t start[t, j] + s step[t, j] (T, m, c): (lo, hi,
-        segment), flattened."""
+    def moving_intervals(
+        self, start: Array, step: Array, lengths: Array, prune: bool = True
+    ) -> tuple[Array, Array, Array]:
+        """Per (time, moving obstacle, segment), the open interval of arc length along the segment
+        inside the inflated obstacle, with the mean along segment j (of length ``lengths[j]``) at
+        time t start[t, j] + s step[t, j] (T, m, c): (lo, hi, segment), flattened. Broad phase
+        (unless not ``prune``): a sphere whose bounds over the horizon miss every segment's tube
+        (:meth:`MovingSet.near`) is skipped."""
         assert self.moving is not None
-        radius, margin = self.moving_chance
         moving, m = self.moving, start.shape[1]
+        if prune:
+            end = start + lengths[None, :, None] * step
+            tube_lo, tube_hi = np.minimum(start, end).min(axis=0), np.maximum(start, end).max(axis=0)
+            moving = moving.near(tube_lo, tube_hi, self.S, self.k)
+        radius, margin = moving.chance(self.S, self.k)
         rel = start[:, None] - moving.sphere_center[:, :, None]  # (T, ns, m, c)
         s_lo, s_hi = _sphere_roots(rel, step[:, None], radius[:, :, None])
         Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
@@ -520,7 +547,7 @@ class ChanceInputs:
         seg = [np.repeat(p[1], p[0][0].shape[1]) for p in parts]
         extra = []
         if self.moving is not None:
-            extra.append(self.moving_intervals(start_t, step_t))
+            extra.append(self.moving_intervals(start_t, step_t, path.lengths, prune))
         if self.inputs is not None:
             extra.append(self.inputs.intervals(path))
         for x_lo, x_hi, x_seg in extra:
