@@ -28,7 +28,9 @@ from mission.examples import example_mission
 from mission.schema import Mission
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import (
+    PREDICTIONS_KEY,
     MissionServer,
+    PredictionExchange,
     TelemetryPublisher,
     current_mission,
     open_session,
@@ -61,6 +63,8 @@ class SecureCompanion:
         config_file = str(CONFIGS / "companion-tls-acl.json5")
         self.session = open_session(ZenohSettings(listen=(endpoint,), config_file=config_file))
         self.accepted: list[Mission] = []
+        self.heard: list[bytes] = []  # other vehicles' predictions that came through
+        self.predictions = PredictionExchange(self.session, 1, self.heard.append)
         self.publisher = TelemetryPublisher(self.session, 1)
         self.server = MissionServer(  # no rate limit: the fuzz must reach the validator every time
             self.session,
@@ -77,20 +81,23 @@ class SecureCompanion:
     def _publish(self) -> None:
         while not self._stop.wait(0.05):
             self.publisher.state({"mode": "MANUAL", "armed": False})
+            self.predictions.share(b"vehicle 1's prediction")
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join()
         self.server.close()
+        self.predictions.close()
         self.publisher.close()
         self.session.close()
 
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A directory with certs/ (CA + companion, operator, viewer) and rogue/ (another CA's "operator")."""
+    """A directory with certs/ (CA + companion, operator, viewer, vehicle) and rogue/ (another CA's
+    "operator")."""
     root = tmp_path_factory.mktemp("zenoh-tls")
-    make_certs(root / "certs", "companion", "operator", "viewer")
+    make_certs(root / "certs", "companion", "operator", "viewer", "vehicle")
     make_certs(root / "rogue", "operator")
     return root
 
@@ -256,3 +263,30 @@ def test_a_client_certificate_cannot_pose_as_the_companion(lab):
         server.close()
         impostor.close()
     assert isinstance(outcome["upload"], TimeoutError) and taken == []
+
+
+@pytest.mark.parametrize("who", ["vehicle", "viewer"])
+def test_only_a_fleet_certificate_puts_predictions(lab, companion, who):
+    """Another vehicle's companion (certificate CN ``vehicle``) shares its prediction with this one;
+    a viewer's put on the same key is dropped by the ACL (a forged prediction could stop a vehicle
+    or lure it); both read this vehicle's own predictions."""
+    server, endpoint = companion
+    config = tool_config(
+        lab, "operator.json5", connect_certificate=f"certs/{who}.pem", connect_private_key=f"certs/{who}.key"
+    )
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(lab)
+        session = open_session(ZenohSettings(connect=(endpoint,), config_file=config))
+    read: list[bytes] = []
+    payload = f"{who}'s prediction".encode()
+    try:
+        subscriber = session.declare_subscriber(PREDICTIONS_KEY, lambda s: read.append(s.payload.to_bytes()))
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not (read and payload in server.heard):
+            session.put("lqgo/2/prediction", payload)
+            time.sleep(0.05)
+        subscriber.undeclare()
+    finally:
+        session.close()
+    assert b"vehicle 1's prediction" in read
+    assert (payload in server.heard) == (who == "vehicle")
