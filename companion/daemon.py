@@ -905,7 +905,7 @@ class Companion:
         ekf = self.ekf
         try:
             shared = controller.shared_prediction(
-                self.config.vehicle_id, ekf.x, ekf.P, step.target, ekf.time_s
+                self.config.vehicle_id, ekf.x, ekf.P, step.target, ekf.time_s, step.waiting
             )
             self.predictions.share(shared.to_json())
         except Exception as exc:

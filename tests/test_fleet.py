@@ -1,27 +1,37 @@
 """Many vehicles (issue 13, parts 2 and 4): the predictions they share, how a neighbour becomes a
 moving obstacle (fresh, stale, silent), the keep-right rule, and fleets flown in process in
-lock-step with true inter-vehicle contacts."""
+lock-step with true inter-vehicle contacts. The rules between vehicles: keep right, the lower id's
+right of way, backing off for a waiting one."""
 
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from companion.control.controller import ControllerConfig
+from companion.control.controller import ControllerConfig, LqgObstacleController
 from companion.control.neighbours import (
     NeighbourConfig,
     SharedPrediction,
+    encountered,
+    gives_way,
     keep_right_lane,
+    keep_right_path,
     neighbour_obstacle,
+    neighbour_obstacles,
 )
+from companion.models import quadrotor as quad
 from companion.tools.fleet import fly_fleet_in_process
 from companion.tools.inprocess import InProcessConfig
+from mission.examples import example_mission
 from mission.fleets import fleet_missions, fleet_names, is_fleet
+from mission.schema import parse_mission
 from sim_vehicle.physics.collision import VehicleContacts
 
 pytestmark = pytest.mark.slow
+PARAMS = quad.QuadrotorParams()
 
 
 def _prediction(vehicle=2, time_s=10.0, position=(5.0, 5.0, 1.2), velocity=(0.0, 0.0, 0.0)):
@@ -39,6 +49,10 @@ def test_a_shared_prediction_round_trips_compactly():
     np.testing.assert_allclose(back.mean_m, p.mean_m, atol=5e-4)
     np.testing.assert_allclose(back.cov_m2, p.cov_m2, atol=1e-7)
     assert len(wire) < 2_000  # 21 points, 30 times a second
+    assert back.waiting is False and SharedPrediction.from_json(replace(p, waiting=True).to_json()).waiting
+    older = json.loads(wire)
+    del older["waiting"]  # optional: a sender that does not say is not waiting
+    assert SharedPrediction.from_json(json.dumps(older)).waiting is False
 
 
 @pytest.mark.parametrize(
@@ -52,6 +66,7 @@ def test_a_shared_prediction_round_trips_compactly():
         (lambda d: d["mean_m"].pop(), "mean_m must have shape"),
         (lambda d: d["cov_m2"].__setitem__(0, [-1, 0, 0, 1, 0, 1]), "positive semi-definite"),
         (lambda d: d.update(mean_m="x"), "mean_m must"),
+        (lambda d: d.update(waiting=1), "waiting must be true or false"),
     ],
 )
 def test_a_bad_shared_prediction_is_refused_with_its_reason(edit, expected):
@@ -85,6 +100,52 @@ def test_keep_right_shifts_each_horizontal_heading_to_its_right():
     np.testing.assert_allclose(lane[2:, 0], [9.6, 9.6])  # north-bound: right is east
     np.testing.assert_allclose(lane[0], path[0])  # a vertex of vertical segments only stays
     np.testing.assert_allclose(lane[:, 2], path[:, 2])
+
+
+def test_right_of_way_goes_to_the_lower_id():
+    """Vehicle 3 takes vehicle 2's prediction as less certain the further it predicts flying, and
+    vehicle 1's as sent; a hovering vehicle's stays as sent for everybody."""
+    config, flying, hovering = NeighbourConfig(), _prediction(2, velocity=(1.0, 0, 0)), _prediction(2)
+    as_sent = neighbour_obstacle(flying, 10.0, 0.3, config)
+    given_way = neighbour_obstacles(3, [flying], 10.0, 0.3, config)[0]
+    assert neighbour_obstacles(1, [flying], 10.0, 0.3, config)[0].at([14.0])[1][0, 0, 0] == pytest.approx(
+        as_sent.at([14.0])[1][0, 0, 0]
+    )
+    extra = given_way.at([14.0])[1][0, 0, 0] - as_sent.at([14.0])[1][0, 0, 0]
+    assert extra == pytest.approx((config.give_way_growth * 4.0) ** 2)  # 4 m predicted: (0.2 x 4)^2
+    still = neighbour_obstacles(3, [hovering], 10.0, 0.3, config)[0]
+    np.testing.assert_allclose(
+        still.at([14.0])[1], neighbour_obstacle(hovering, 10.0, 0.3, config).at([14.0])[1]
+    )
+
+
+def test_who_is_passed_and_who_backs_off():
+    """A parked neighbour (still, not waiting) is gone by, not passed; one flying at this vehicle, or
+    waiting for it, is passed (keep right); a waiting vehicle of lower id near ahead makes this one
+    back off, one of higher id does not."""
+    here, east = np.array([3.0, 5.0, 1.2]), np.array([1.0, 0.0])
+    parked, coming = _prediction(2), _prediction(2, velocity=(-1.0, 0, 0))
+    waiting = replace(parked, waiting=True)
+    assert parked.still and not coming.still
+    assert not encountered(here, east, [parked], 3.0)
+    assert encountered(here, east, [coming], 3.0) and encountered(here, east, [waiting], 3.0)
+    assert not encountered(here, -east, [coming], 3.0)  # behind
+    assert gives_way(3, here, east, [waiting], 3.0) and not gives_way(1, here, east, [waiting], 3.0)
+    assert not gives_way(3, here, east, [coming], 3.0)
+
+
+def test_the_lane_narrows_through_a_window_and_stays_off_the_walls():
+    """3-Window's path: the lane keeps its 0.6 m where the room is open and narrows (never below 0)
+    where a shifted segment would run into a wall's frame; every lane point is out of the walls."""
+    mission = parse_mission(example_mission("3-window"))[0]
+    controller = LqgObstacleController(mission, PARAMS)
+    lane = keep_right_path(controller.guide, controller.obstacles, 0.6)
+    shift = np.array(
+        [np.linalg.norm(p[:2] - controller.path_point(controller.progress_m(p))[:2]) for p in lane.vertices]
+    )
+    assert shift.max() == pytest.approx(0.6, abs=0.05) and shift[1:].min() < 0.3
+    s, points = lane.sample(0.05)
+    assert controller.obstacles.signed_distance(points).min() > 0.0
 
 
 def test_vehicle_contacts_count_entries_and_the_closest_approach():

@@ -40,7 +40,8 @@ from companion.control.neighbours import (
     NeighbourConfig,
     SharedPrediction,
     encountered,
-    keep_right_lane,
+    gives_way,
+    keep_right_path,
     neighbour_obstacles,
 )
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
@@ -110,6 +111,7 @@ class ControlStep:
     predict_ms: float = 0.0  # closed-loop prediction (Eq. 22-24): ~0 unless the model is new
     fault: str | None = None  # why this cycle failed and is a hold (describe_fault); None: a normal cycle
     saturated: bool = False  # u-bar - L dx + E c was outside the vehicle's limits: u is it clamped
+    waiting: bool = False  # another vehicle near, and held short of the way (shared: neighbours.py)
 
 
 class LqgObstacleController:
@@ -139,6 +141,8 @@ class LqgObstacleController:
         self._good: tuple[LinearGaussianModel, Array] = self.lqg.model_for(start)
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
         self._lane_until_s = -math.inf  # keep right until this vehicle time (neighbours.py)
+        # the guiding path's keep-right lane, narrowed where it would run into a wall
+        self._keep_right = keep_right_path(self.guide, self.obstacles, self.config.neighbours.keep_right_m)
         # what the first cycle would build otherwise, here (a daemon builds controllers off its loop)
         self._good[0].prediction(self._times)
         broad_phase(self.obstacles)
@@ -160,11 +164,6 @@ class LqgObstacleController:
     def path_section(self, start_m: float, end_m: float) -> Array:
         """The guiding path from arc length ``start_m`` to ``end_m`` (:meth:`GuidingPath.section`)."""
         return self.guide.section(start_m, end_m)
-
-    def window(self, progress_m: float) -> GuidingPath:
-        """The guiding path from its start to ``lookahead_m`` past ``progress_m``."""
-        lookahead_m = self.config.lookahead_m
-        return self.guide if lookahead_m is None else self.guide.until(progress_m + lookahead_m)
 
     # ----- the world ------------------------------------------------------------------------
     @property
@@ -267,7 +266,7 @@ class LqgObstacleController:
         others = neighbour_obstacles(
             self.mission.vehicle, neighbours, time_s, self._grown_m, self.config.neighbours
         )
-        path = self._lane(self.window(progress), x_hat[quad.P], progress, time_s, neighbours)
+        path, along_m, in_lane = self._path(x_hat[quad.P], progress, time_s, neighbours)
         sel = self._select(model, dx, P, path, time_s, others)
         t3 = time.perf_counter()
         target = self._fallback(sel.target if sel.safe else None, x_hat, time_s)
@@ -275,6 +274,7 @@ class LqgObstacleController:
         return ControlStep(
             u=u,
             saturated=saturated,
+            waiting=self._waiting(sel, along_m, in_lane, progress, x_hat[quad.P], time_s, neighbours),
             target=target,
             selection=sel,
             holding=not sel.safe,
@@ -334,30 +334,58 @@ class LqgObstacleController:
             raise FloatingPointError("non-finite input u")
         return u, saturated
 
-    def _lane(
-        self,
-        window: GuidingPath,
-        position: Array,
-        progress_m: float,
-        time_s: float,
-        neighbours: Sequence[SharedPrediction],
-    ) -> GuidingPath:
-        """``window``, or while another vehicle is near ahead (and ``keep_right_hold_s`` after) its
-        keep-right lane (neighbours.py)."""
+    def _path(
+        self, position: Array, progress_m: float, time_s: float, neighbours: Sequence[SharedPrediction]
+    ) -> tuple[GuidingPath, float, bool]:
+        """What this cycle selects along (neighbours.py): the guiding path, or, while another
+        vehicle is near ahead (and ``keep_right_hold_s`` after), its keep-right lane; up to
+        ``lookahead_m`` past the estimate's progress along it, or, giving way to a waiting vehicle
+        of lower id, only up to ``back_off_m`` behind it. With the progress along it (m), and
+        whether in the lane."""
         rule = self.config.neighbours
         heading = self.guide.direction_at(progress_m)[:2]
         flat_m = float(np.linalg.norm(heading))
-        if flat_m > 1e-6 and encountered(position, heading / flat_m, neighbours, rule.encounter_m):
+        flat = flat_m > 1e-6
+        if flat and encountered(position, heading / flat_m, neighbours, rule.encounter_m):
             self._lane_until_s = time_s + rule.keep_right_hold_s
-        if time_s > self._lane_until_s:
-            return window
-        return GuidingPath.of(keep_right_lane(window.vertices, rule.keep_right_m), 3)
+        in_lane = time_s <= self._lane_until_s
+        path = self._keep_right if in_lane else self.guide
+        along_m = path.project(position) if in_lane else progress_m
+        if flat and gives_way(self.mission.vehicle, position, heading / flat_m, neighbours, rule.encounter_m):
+            return path.until(max(along_m - rule.back_off_m, 0.0)), along_m, in_lane
+        lookahead_m = self.config.lookahead_m
+        return (path if lookahead_m is None else path.until(along_m + lookahead_m)), along_m, in_lane
+
+    def _waiting(
+        self,
+        selection: Selection,
+        along_m: float,
+        in_lane: bool,
+        progress_m: float,
+        position: Array,
+        time_s: float,
+        neighbours: Sequence[SharedPrediction],
+    ) -> bool:
+        """Another vehicle near, short of the path's end, and the target less than ``wait_m`` ahead
+        along the selection's path (or none safe); never while a silent vehicle is near (waiting
+        asks the others to clear the way, and one that cannot hear will not)."""
+        rule = self.config.neighbours
+        if not in_lane or progress_m > self.path_length_m - self.mission.goal_tolerance_m:
+            return False
+        if any(
+            time_s - n.time_s > rule.silent_after_s
+            and np.linalg.norm(n.position_m - position) < rule.encounter_m
+            for n in neighbours
+        ):
+            return False
+        return not selection.safe or selection.path_param < along_m + rule.wait_m
 
     def shared_prediction(
-        self, vehicle_id: int, x_hat: Array, P: Array, target: Array, time_s: float
+        self, vehicle_id: int, x_hat: Array, P: Array, target: Array, time_s: float, waiting: bool = False
     ) -> SharedPrediction:
         """What this vehicle tells the others (neighbours.py): its prediction toward ``target``
-        from the estimate (x_hat, P) at vehicle time ``time_s``, every ``share_every`` grid times."""
+        from the estimate (x_hat, P) at vehicle time ``time_s``, every ``share_every`` grid times,
+        and whether it is ``waiting`` (:attr:`ControlStep.waiting`)."""
         times, mean, cov = self.predicted(x_hat, P, target)
         keep = slice(self.config.share_every - 1, None, self.config.share_every)
         return SharedPrediction(
@@ -367,6 +395,7 @@ class LqgObstacleController:
             times_s=np.concatenate([[0.0], times[keep]]),
             mean_m=np.vstack([x_hat[quad.P][None], mean[keep]]),
             cov_m2=np.concatenate([P[quad.P, quad.P][None], cov[keep]]),
+            waiting=waiting,
         )
 
     def _select(

@@ -40,13 +40,15 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.geometry import MovingObstacle, Sphere
+from companion.geometry import MovingObstacle, ObstacleUnion, Sphere
+from companion.lqg import GuidingPath
 
 Array = NDArray[np.float64]
 
 PREDICTION_VERSION = 1
 MAX_PREDICTION_POINTS = 200
 MAX_PREDICTION_BYTES = 64_000
+STILL_M = 0.1  # a prediction that keeps within this of its start (m) is of a vehicle going nowhere
 _UPPER = np.triu_indices(3)  # the covariance's 6 upper-triangle entries, row by row
 
 
@@ -55,7 +57,8 @@ class SharedPrediction:
     """One vehicle's prediction as it is shared: from its estimate at vehicle time ``time_s`` (s),
     the mean configuration ``mean_m`` (k, 3) and covariance ``cov_m2`` (k, 3, 3) at ``times_s``
     (k,) seconds later (the first 0: the estimate itself), in the world frame (x east, y north,
-    z up; m), and the radius of the vehicle's sphere ``radius_m`` (m)."""
+    z up; m), the radius of the vehicle's sphere ``radius_m`` (m), and whether it is ``waiting``
+    for other vehicles to clear its way."""
 
     vehicle: int
     time_s: float
@@ -63,11 +66,18 @@ class SharedPrediction:
     times_s: Array
     mean_m: Array
     cov_m2: Array
+    waiting: bool = False  # held short of its way by other vehicles (it would go further if it could)
 
     @property
     def position_m(self) -> Array:
         """The estimate's position when the prediction was made."""
         return self.mean_m[0]
+
+    @property
+    def still(self) -> bool:
+        """Whether the prediction stays within ``STILL_M`` of where it starts (a vehicle hovering
+        at its goal or waiting: it means to go nowhere)."""
+        return bool(np.all(np.sum((self.mean_m - self.mean_m[0]) ** 2, axis=1) < STILL_M**2))
 
     def to_json(self) -> bytes:
         """The compact wire form (docs/zenoh.md): positions to the millimetre, covariances as their
@@ -81,6 +91,7 @@ class SharedPrediction:
                 "times_s": np.round(self.times_s, 4).tolist(),
                 "mean_m": np.round(self.mean_m, 3).tolist(),
                 "cov_m2": np.round(self.cov_m2[:, _UPPER[0], _UPPER[1]], 7).tolist(),
+                "waiting": bool(self.waiting),
             },
             separators=(",", ":"),
         ).encode()
@@ -119,7 +130,10 @@ class SharedPrediction:
         cov[:, _UPPER[1], _UPPER[0]] = upper
         if np.any(np.linalg.eigvalsh(cov)[:, 0] < -1e-6):
             raise ValueError("prediction cov_m2 must be positive semi-definite")
-        return cls(vehicle, time_s, radius_m, times, mean, cov)
+        waiting = data.get("waiting", False)  # optional: a sender without it is not waiting
+        if not isinstance(waiting, bool):
+            raise ValueError(f"prediction waiting must be true or false, got {waiting!r:.40}")
+        return cls(vehicle, time_s, radius_m, times, mean, cov, waiting)
 
 
 def _finite(data: dict[str, Any], key: str) -> float:
@@ -152,6 +166,9 @@ class NeighbourConfig:
     encounter_m: float = 3.0  # another vehicle this near ahead: keep right
     keep_right_m: float = 0.6  # the lane's offset to the right of the guiding path (m)
     keep_right_hold_s: float = 1.5  # stay in the lane this long after the last encounter
+    # a vehicle whose target is less than this ahead of it along its path, with another near, waits
+    wait_m: float = 0.3
+    back_off_m: float = 1.0  # giving way to a waiting vehicle of lower id: target this far back (m)
     # giving way to a vehicle of lower id: its prediction's std grows this much per metre it predicts
     # flying (it re-plans every cycle; a still vehicle's stays as sent). 0: no right of way
     give_way_growth: float = 0.2
@@ -200,20 +217,37 @@ def neighbour_obstacle(
 def encountered(
     position_m: Array, heading: Array, neighbours: Sequence[SharedPrediction], encounter_m: float
 ) -> bool:
-    """Whether a neighbour's last position is within ``encounter_m`` of ``position_m`` and ahead of
-    it along the horizontal unit ``heading``."""
-    for n in neighbours:
-        offset = n.position_m - position_m
-        if np.linalg.norm(offset) < encounter_m and float(offset[:2] @ heading) > 0:
-            return True
-    return False
+    """Whether a neighbour that is not parked (one whose prediction is :attr:`~SharedPrediction.still`
+    and that is not ``waiting``: at its goal, a still obstacle to go by, not a vehicle to pass) is
+    within ``encounter_m`` of ``position_m`` and ahead of it along the horizontal unit ``heading``."""
+    return any(_ahead(position_m, heading, n, encounter_m) for n in neighbours if n.waiting or not n.still)
 
 
-def keep_right_lane(vertices: Array, offset_m: float) -> Array:
-    """The polyline ``vertices`` (k, 3) shifted ``offset_m`` to the right of its horizontal heading,
-    each segment parallel to its own (a vertex moves along the bisector of its segments' right
-    normals, by up to twice the offset at a sharp corner); a vertical segment has no right, and a
-    vertex with neither segment horizontal stays."""
+def gives_way(
+    vehicle: int,
+    position_m: Array,
+    heading: Array,
+    neighbours: Sequence[SharedPrediction],
+    encounter_m: float,
+) -> bool:
+    """Whether vehicle ``vehicle`` backs off: a vehicle of lower id within ``encounter_m`` ahead is
+    ``waiting`` for its way to clear (a one-lane passage, with this one in it)."""
+    return any(
+        _ahead(position_m, heading, n, encounter_m) for n in neighbours if n.waiting and n.vehicle < vehicle
+    )
+
+
+def _ahead(position_m: Array, heading: Array, neighbour: SharedPrediction, within_m: float) -> bool:
+    offset = neighbour.position_m - position_m
+    return bool(np.linalg.norm(offset) < within_m and float(offset[:2] @ heading) > 0)
+
+
+def keep_right_lane(vertices: Array, offset_m: float | Array) -> Array:
+    """The polyline ``vertices`` (k, 3) shifted ``offset_m`` (one for all, or one per segment
+    (k - 1,)) to the right of its horizontal heading, each segment parallel to its own (a vertex
+    moves along the bisector of its segments' right normals, by the smaller of their offsets and
+    up to twice that at a sharp corner); a vertical segment has no right, and a vertex with neither
+    segment horizontal stays."""
     d = np.diff(vertices[:, :2], axis=0)
     length = np.linalg.norm(d, axis=1, keepdims=True)
     right = np.where(length > 1e-9, np.column_stack([d[:, 1], -d[:, 0]]) / np.maximum(length, 1e-9), 0.0)
@@ -224,9 +258,56 @@ def keep_right_lane(vertices: Array, offset_m: float) -> Array:
     norm = np.linalg.norm(bisector, axis=1, keepdims=True)
     unit = np.where(norm > 1e-9, bisector / np.maximum(norm, 1e-9), 0.0)
     cos_half = np.maximum(np.sum(unit * after, axis=1, keepdims=True), 0.5)
+    per_segment = np.broadcast_to(np.asarray(offset_m, dtype=float), (len(d),))
+    at_vertex = np.minimum(np.append(per_segment[:1], per_segment), np.append(per_segment, per_segment[-1:]))
     lane = vertices.astype(float).copy()
-    lane[:, :2] += offset_m * unit / cos_half
+    lane[:, :2] += at_vertex[:, None] * unit / cos_half
     return lane
+
+
+def keep_right_path(
+    path: GuidingPath, obstacles: ObstacleUnion, offset_m: float, piece_m: float = 0.5, steps: int = 4
+) -> GuidingPath:
+    """The keep-right lane of the whole of ``path``, narrowed where it would run into the
+    configuration-space ``obstacles`` (3-Window's windows): a segment whose shift by ``offset_m``
+    stays clear (sampled every 5 cm) keeps it; another is cut into pieces of at most ``piece_m``,
+    each shifted by the largest of ``offset_m`` x (steps, ..., 1, 0) / steps that keeps it clear.
+    Built once per mission (the path and the walls do not move)."""
+    vertices, offsets = [path.vertices[0]], []
+    for start, direction, length in zip(path.starts, path.directions, path.lengths):
+        flat_m = float(np.linalg.norm(direction[:2]))
+        right = np.array([direction[1], -direction[0], 0.0]) / max(flat_m, 1e-9)
+        clear = _clear_offset(start, direction, length, right, obstacles, offset_m, steps)
+        pieces = 1 if flat_m < 1e-9 or clear == offset_m else int(np.ceil(length / piece_m))
+        for k in range(pieces):
+            a, b = length * k / pieces, length * (k + 1) / pieces
+            piece_start = start + a * direction
+            vertices.append(start + b * direction)
+            clear = (
+                clear
+                if pieces == 1
+                else _clear_offset(piece_start, direction, b - a, right, obstacles, offset_m, steps)
+            )
+            offsets.append(clear)
+    return GuidingPath.of(keep_right_lane(np.array(vertices), np.array(offsets)), 3)
+
+
+def _clear_offset(
+    start: Array,
+    direction: Array,
+    length: float,
+    right: Array,
+    obstacles: ObstacleUnion,
+    offset_m: float,
+    steps: int,
+) -> float:
+    """The largest of offset_m x (steps, ..., 0) / steps by which the segment, shifted along
+    ``right``, stays out of ``obstacles`` (sampled every 5 cm)."""
+    along = start + np.linspace(0.0, length, max(2, int(np.ceil(length / 0.05)) + 1))[:, None] * direction
+    for offset in offset_m * np.arange(steps, 0, -1) / steps:
+        if not len(obstacles) or np.all(obstacles.signed_distance(along + offset * right) > 0.0):
+            return float(offset)
+    return 0.0
 
 
 class NeighbourTable:

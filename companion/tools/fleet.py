@@ -96,7 +96,9 @@ class _Vehicle:
         t0 = time.perf_counter()
         ekf = self.ekf
         step = self.controller.step(ekf.x, ekf.P, ekf.time_s, neighbours)
-        self.shared = self.controller.shared_prediction(self.k, ekf.x, ekf.P, step.target, ekf.time_s)
+        self.shared = self.controller.shared_prediction(
+            self.k, ekf.x, ekf.P, step.target, ekf.time_s, step.waiting
+        )
         t1 = time.perf_counter()
         period = self.sim.step_period(step.u)
         t2 = time.perf_counter()
