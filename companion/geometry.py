@@ -201,6 +201,26 @@ def inflate(obstacles: Sequence[Obstacle], robot_radius: float) -> list[Obstacle
     return [o.inflated(robot_radius) if robot_radius > 0 else o for o in obstacles]
 
 
+def interpolated(knots: Array, mean: Array, cov: Array, times_s: ArrayLike) -> tuple[Array, Array]:
+    """Piecewise-linear values of g trajectories with k knots each, ``knots`` (g, k) rising, means
+    (g, k, c) and covariances (g, k, c, c), at ``times_s`` (T,): (g, T, c) and (g, T, c, c), held at
+    the end values outside the knots (one knot: constant). All g at once (a fleet's neighbours)."""
+    t = np.asarray(times_s, dtype=float).reshape(-1)
+    g, k = knots.shape
+    if k == 1:
+        return np.repeat(mean, len(t), axis=1), np.repeat(cov, len(t), axis=1)
+    tc = np.clip(t[None], knots[:, :1], knots[:, -1:])  # (g, T)
+    j = np.minimum(np.sum(knots[:, None, :] <= tc[:, :, None], axis=2) - 1, k - 2)
+    rows = np.arange(g)[:, None]
+    t0, t1 = knots[rows, j], knots[rows, j + 1]
+    w = (tc - t0) / (t1 - t0)
+    m0, c0 = mean[rows, j], cov[rows, j]
+    return (
+        m0 + w[..., None] * (mean[rows, j + 1] - m0),
+        c0 + w[..., None, None] * (cov[rows, j + 1] - c0),
+    )
+
+
 @dataclass(frozen=True)
 class MovingObstacle:
     """A sphere or box translated along a trajectory, its position uncertain (Gaussian).
@@ -270,16 +290,8 @@ class MovingObstacle:
 
     def at(self, times_s: ArrayLike) -> tuple[Array, Array]:
         """The mean translations (T, c) and their covariances (T, c, c) at ``times_s`` (T,)."""
-        t = np.asarray(times_s, dtype=float).reshape(-1)
-        knots = self.times_s
-        if len(knots) == 1:
-            return np.repeat(self.translation_m, len(t), axis=0), np.repeat(self.cov_m2, len(t), axis=0)
-        t = np.clip(t, knots[0], knots[-1])  # held at the ends
-        j = np.minimum(np.searchsorted(knots, t, side="right") - 1, len(knots) - 2)
-        w = (t - knots[j]) / (knots[j + 1] - knots[j])
-        mean = self.translation_m[j] + w[:, None] * (self.translation_m[j + 1] - self.translation_m[j])
-        cov = self.cov_m2[j] + w[:, None, None] * (self.cov_m2[j + 1] - self.cov_m2[j])
-        return mean, cov
+        mean, cov = interpolated(self.times_s[None], self.translation_m[None], self.cov_m2[None], times_s)
+        return mean[0], cov[0]
 
     def placed(self, time_s: float) -> Obstacle:
         """The obstacle at its mean position at ``time_s``."""

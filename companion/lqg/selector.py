@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2, norm
 
-from companion.geometry import MovingObstacle, Obstacle, ObstacleUnion, Sphere
+from companion.geometry import MovingObstacle, Obstacle, ObstacleUnion, Sphere, interpolated
 from companion.lqg.closed_loop import ClosedLoopPrediction, InputPrediction, LinearGaussianModel
 
 Array = NDArray[np.float64]
@@ -376,11 +376,20 @@ def largest_eigenvalue_3x3(M: Array) -> Array:
 
 
 def _sampled(moving: list[MovingObstacle], times_s: Array, dim: int) -> tuple[Array, Array]:
-    """The mean translations (T, n, c) and covariances (T, n, c, c) of ``moving`` at ``times_s``."""
-    if not moving:
-        return np.zeros((len(times_s), 0, dim)), np.zeros((len(times_s), 0, dim, dim))
-    means, covs = zip(*(o.at(times_s) for o in moving))
-    return np.stack(means, axis=1), np.stack(covs, axis=1)
+    """The mean translations (T, n, c) and covariances (T, n, c, c) of ``moving`` at ``times_s``,
+    those with as many knots as each other interpolated together (a fleet's neighbours)."""
+    T = len(times_s)
+    means, covs = np.empty((T, len(moving), dim)), np.empty((T, len(moving), dim, dim))
+    groups: dict[int, list[int]] = {}
+    for i, o in enumerate(moving):
+        groups.setdefault(len(o.times_s), []).append(i)
+    for idx in groups.values():
+        knots = np.stack([moving[i].times_s for i in idx])
+        mean = np.stack([moving[i].translation_m for i in idx])
+        cov = np.stack([moving[i].cov_m2 for i in idx])
+        m, S = interpolated(knots, mean, cov, times_s)  # (g, T, ...)
+        means[:, idx], covs[:, idx] = m.transpose(1, 0, 2), S.transpose(1, 0, 2, 3)
+    return means, covs
 
 
 @dataclass(frozen=True)

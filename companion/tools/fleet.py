@@ -26,12 +26,12 @@ from companion.models.airframe import load_airframe
 from companion.tools.inprocess import (
     FlightResult,
     InProcessConfig,
-    _physics,
-    _result,
-    _start_estimator,
-    _update,
+    feed_ekf,
+    flight_physics,
+    flight_result,
     measurements,
     params_for,
+    start_estimator,
 )
 from mission.schema import Mission
 from sim_vehicle.config import FLEET_SEED_STRIDE
@@ -85,7 +85,7 @@ class _Vehicle:
         self.sim = make_physics(params, self.mission.world, physics)
         self.controller = LqgObstacleController(self.mission, self.sim.params, config)
         wind = self.controller.config.lqg.wind
-        self.ekf = _start_estimator(self.sim, InProcessConfig().idle_periods, EkfConfig(wind=wind))
+        self.ekf = start_estimator(self.sim, InProcessConfig().idle_periods, EkfConfig(wind=wind))
         self.start_s = self.sim.time_s
         self.cycle_ms: list[float] = []
         self.holds = self.saturated = 0
@@ -102,7 +102,7 @@ class _Vehicle:
         t1 = time.perf_counter()
         period = self.sim.step_period(step.u)
         t2 = time.perf_counter()
-        _update(ekf, measurements(period), step.u)
+        feed_ekf(ekf, measurements(period), step.u)
         self.cycle_ms.append(1e3 * (time.perf_counter() - t2 + t1 - t0))
         self.holds += step.holding
         self.saturated += step.saturated
@@ -114,12 +114,14 @@ class _Vehicle:
     def result(self) -> FlightResult:
         counts = (self.holds, self.saturated)
         constraint = self.controller.config.constraint
-        return _result(self.mission, self.sim, self.ekf, constraint, self.goal, counts, self.cycle_ms, [])
+        return flight_result(
+            self.mission, self.sim, self.ekf, constraint, self.goal, counts, self.cycle_ms, []
+        )
 
 
 def vehicle_physics(mission: Mission, k: int, seed: int, noise_scale: float | None) -> PhysicsConfig:
     """Vehicle k's physics: its mission's start and noise, seed ``seed + FLEET_SEED_STRIDE * (k - 1)``."""
-    return _physics(mission, None, seed + FLEET_SEED_STRIDE * (k - 1), noise_scale)
+    return flight_physics(mission, None, seed + FLEET_SEED_STRIDE * (k - 1), noise_scale)
 
 
 def fly_fleet_in_process(

@@ -172,20 +172,23 @@ def _usec(time_s: float) -> int:
     return int(round(time_s * 1e6))
 
 
-def _update(ekf: EKF, samples: tuple[Measurement, ...], u: Array) -> None:
+def feed_ekf(ekf: EKF, samples: tuple[Measurement, ...], u: Array) -> None:
+    """One camera period's measurements into the EKF, in order, with the input flown ``u``."""
     for sample in samples:
         ekf.process(*sample, u)
 
 
-def _physics(
+def flight_physics(
     mission: Mission, physics: PhysicsConfig | None, seed: int | None, noise_scale: float | None
 ) -> PhysicsConfig:
+    """The simulator a flight of ``mission`` uses: ``physics`` (default: the mission's own), with
+    ``seed`` and ``noise_scale`` replaced where given."""
     base = physics or mission_physics(mission)
     given = {"seed": seed, "noise_scale": noise_scale}
     return replace(base, **{name: value for name, value in given.items() if value is not None})
 
 
-def _start_estimator(sim: Physics, idle_periods: int, ekf_config: EkfConfig) -> EKF:
+def start_estimator(sim: Physics, idle_periods: int, ekf_config: EkfConfig) -> EKF:
     """The EKF as the daemon starts it: at the first camera fix (height from the altimeter), with
     the heading the autopilot reports, then ``idle_periods`` camera periods on the floor at u = 0."""
     u = np.zeros(quad.N_INPUT)
@@ -202,7 +205,7 @@ def _start_estimator(sim: Physics, idle_periods: int, ekf_config: EkfConfig) -> 
         config=ekf_config,
     )
     for _ in range(idle_periods):
-        _update(ekf, measurements(sim.step_period(u)), u)
+        feed_ekf(ekf, measurements(sim.step_period(u)), u)
     return ekf
 
 
@@ -228,13 +231,13 @@ def fly_in_process(
     position-velocity NEES against the simulator's truth is sampled (:func:`nees`). ``observer``, if
     given, sees every control cycle (:class:`CycleRecord`), outside the timed part of the cycle.
     """
-    physics = _physics(mission, physics, seed, noise_scale)
+    physics = flight_physics(mission, physics, seed, noise_scale)
     params = params_for(mission, load_airframe(physics.airframe))
     world = replace(mission.world, robot_radius_m=params.robot_radius_m)
     mission = replace(mission, world=world, noise_scale=physics.noise_scale)
     sim = make_physics(params, mission.world, physics)
     controller = LqgObstacleController(mission, sim.params, controller_config)
-    ekf = _start_estimator(sim, config.idle_periods, EkfConfig(wind=controller.config.lqg.wind))
+    ekf = start_estimator(sim, config.idle_periods, EkfConfig(wind=controller.config.lqg.wind))
     cycle_ms: list[float] = []
     holds = saturated = 0
     goal: tuple[float, float] | None = None  # (time to goal, true distance to it) when declared
@@ -249,7 +252,7 @@ def fly_in_process(
         before = (ekf.x.copy(), ekf.P.copy(), ekf.time_s) if observer else None
         t2 = time.perf_counter()
         samples = measurements(period)
-        _update(ekf, samples, step.u)
+        feed_ekf(ekf, samples, step.u)
         cycle_ms.append(1e3 * (time.perf_counter() - t2 + t1 - t0))  # the companion's work only
         holds += step.holding
         saturated += step.saturated
@@ -265,12 +268,12 @@ def fly_in_process(
             goal = (sim.time_s - start_s, float(np.linalg.norm(sim.state[quad.P] - mission.goal)))
         if goal is not None and sim.time_s - start_s - goal[0] >= config.hover_after_goal_s:
             break
-    return _result(
+    return flight_result(
         mission, sim, ekf, controller.config.constraint, goal, (holds, saturated), cycle_ms, nees_samples
     )
 
 
-def _result(
+def flight_result(
     mission: Mission,
     sim: Physics,
     ekf: EKF,
