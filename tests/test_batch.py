@@ -121,7 +121,7 @@ def test_a_flight_reaching_its_goal_scores_and_serializes():
 
 def test_a_flight_counts_its_ekf_resets(monkeypatch):
     """Whatever resets the EKF (here: from outside, on three camera periods) is counted per flight."""
-    update, calls = inprocess._update, []
+    update, calls = inprocess.feed_ekf, []
 
     def update_and_reset(ekf, samples, u):
         update(ekf, samples, u)
@@ -129,7 +129,7 @@ def test_a_flight_counts_its_ekf_resets(monkeypatch):
         if len(calls) in (20, 40, 60):
             ekf.reset("test")
 
-    monkeypatch.setattr(inprocess, "_update", update_and_reset)
+    monkeypatch.setattr(inprocess, "feed_ekf", update_and_reset)
     result = fly_in_process(load_example("3-window"), seed=0, config=InProcessConfig(max_time_s=3.0))
     assert result.ekf_resets == 3 and len(result.nees_samples) == 3
 
