@@ -57,14 +57,20 @@ def run_batch(args: argparse.Namespace) -> int:
 
 def _run_fleet_batch(args: argparse.Namespace) -> int:
     """``lqgo batch FLEET``: the fleet flown in process (companion.tools.fleet) over seeds."""
+    from companion.models.airframe import AirframeError
     from companion.tools.fleet import fly_fleet_batch
 
     controller_config = controller_config_from(
         args, constraint=args.constraint, input_limits=args.input_limits
     )
-    results, stats = fly_fleet_batch(
-        args.mission, args.runs, args.noise_scale, args.seed, args.workers, controller_config
-    )
+    physics = PhysicsConfig(backend=args.physics, airframe=args.airframe, wind=wind_config(args))
+    try:
+        results, stats = fly_fleet_batch(
+            args.mission, args.runs, args.noise_scale, args.seed, args.workers, controller_config, physics
+        )
+    except AirframeError as exc:
+        print(f"lqgo batch: {exc}")
+        return 2
     if args.json:
         print(json.dumps(stats))
         return 0
@@ -79,7 +85,8 @@ def _run_fleet_batch(args: argparse.Namespace) -> int:
         {k: 100 * v for k, v in stats.items() if k.endswith(("_rate", "_fraction"))},
     )
     print(
-        f"{stats['mission']} ({stats['vehicles']} vehicles) x{stats['noise_scale']:g}: success "
+        f"{stats['mission']} ({stats['vehicles']} vehicles) x{stats['noise_scale']:g} "
+        f"({stats['physics']} physics, airframe {stats['airframe']}): success "
         f"{pct['success_rate']:.0f}% of {stats['runs']} runs, collision rate {pct['collision_rate']:.0f}% "
         f"({pct['inter_vehicle_collision_rate']:.0f}% between vehicles), in contact "
         f"{pct['contact_time_fraction']:.3f}% of the time, separation min/p5/median "

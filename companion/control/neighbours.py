@@ -35,6 +35,7 @@ import json
 import math
 import threading
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Sequence
 
 import numpy as np
@@ -73,7 +74,7 @@ class SharedPrediction:
         """The estimate's position when the prediction was made."""
         return self.mean_m[0]
 
-    @property
+    @cached_property
     def still(self) -> bool:
         """Whether the prediction stays within ``STILL_M`` of where it starts (a vehicle hovering
         at its goal or waiting: it means to go nowhere)."""
@@ -281,13 +282,14 @@ def keep_right_path(
         pieces = 1 if flat_m < 1e-9 or clear == offset_m else int(np.ceil(length / piece_m))
         for k in range(pieces):
             a, b = length * k / pieces, length * (k + 1) / pieces
-            piece_start = start + a * direction
+            if pieces > 1:
+                clear = _clear_offset(
+                    start + a * direction, direction, b - a, right, obstacles, offset_m, steps
+                )
+            if k > 0 and clear == offsets[-1]:  # a piece of the same segment and shift: one piece
+                vertices[-1] = start + b * direction
+                continue
             vertices.append(start + b * direction)
-            clear = (
-                clear
-                if pieces == 1
-                else _clear_offset(piece_start, direction, b - a, right, obstacles, offset_m, steps)
-            )
             offsets.append(clear)
     return GuidingPath.of(keep_right_lane(np.array(vertices), np.array(offsets)), 3)
 

@@ -308,16 +308,22 @@ class MovingSet:
             if not isinstance(o, MovingObstacle) or o.dim != dim:
                 raise ValueError(f"moving[{i}] must be a {dim}-D MovingObstacle, got {o!r:.80}")
         spheres = [o for o in obs if isinstance(o.shape, Sphere)]
-        boxes = ObstacleUnion.of([o.shape for o in obs if not isinstance(o.shape, Sphere)], dim)
+        moving_boxes = [o for o in obs if not isinstance(o.shape, Sphere)]
         m_s, S_s = _sampled(spheres, times_s, dim)
-        m_b, S_b = _sampled([o for o in obs if not isinstance(o.shape, Sphere)], times_s, dim)
+        m_b, S_b = _sampled(moving_boxes, times_s, dim)
         centers = np.array([o.shape.center for o in spheres]).reshape(len(spheres), dim)
+        if moving_boxes:  # (a fleet's neighbours are all spheres: no union to pack)
+            boxes = ObstacleUnion.of([o.shape for o in moving_boxes], dim)
+            normals = boxes.box_normals
+            offsets = boxes.box_offsets[None] + np.einsum("bfc,tbc->tbf", normals, m_b)
+        else:
+            normals, offsets = np.zeros((0, 2 * dim, dim)), np.zeros((len(times_s), 0, 2 * dim))
         return cls(
             sphere_center=m_s + centers[None],
             sphere_radius=np.array([o.shape.radius for o in spheres]).reshape(len(spheres)),
             sphere_cov=S_s,
-            box_normals=boxes.box_normals,
-            box_offsets=boxes.box_offsets[None] + np.einsum("bfc,tbc->tbf", boxes.box_normals, m_b),
+            box_normals=normals,
+            box_offsets=offsets,
             box_cov=S_b,
         )
 
@@ -351,6 +357,8 @@ class MovingSet:
                 else (np.linalg.eigvalsh(S[:, None] + self.sphere_cov)[..., -1])
             )  # (T, ns)
             radius = radius + k * np.sqrt(np.maximum(lam, 0.0))
+        if not len(self.box_normals):
+            return radius, self.box_offsets
         Nrm = self.box_normals
         face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
         return radius, self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
@@ -488,32 +496,55 @@ class ChanceInputs:
         return np.any(d < radius[t][None], axis=1) | np.any(inside_box, axis=1)
 
     def moving_intervals(
-        self, start: Array, step: Array, lengths: Array, prune: bool = True
+        self, start: Array, step: Array, pad: Array | slice, tube: tuple[Array, Array], prune: bool = True
     ) -> tuple[Array, Array, Array]:
         """Per (time, moving obstacle, segment), the open interval of arc length along the segment
-        inside the inflated obstacle, with the mean along segment j (of length ``lengths[j]``) at
-        time t start[t, j] + s step[t, j] (T, m, c): (lo, hi, segment), flattened. Broad phase
-        (unless not ``prune``): a sphere whose bounds over the horizon miss every segment's tube
-        (:meth:`MovingSet.near`) is skipped."""
+        inside the inflated obstacle, with the mean along segment j at the chunk's time t
+        start[k, t, j] + s step[k, t, j] (K, Tc, m, c; ``pad`` fills the last chunk): (lo, hi,
+        segment), flattened. Broad phase (unless not ``prune``): a sphere whose bounds over the
+        horizon miss every segment's tube is dropped (:meth:`MovingSet.near`), then one whose centre,
+        grown by its inflated radius, misses segment j's tube box in chunk k (``tube``: lo and hi,
+        K, m, c) blocks nothing there and is skipped, as the still obstacles are; boxes (few) are
+        all tested."""
         assert self.moving is not None
-        moving, m = self.moving, start.shape[1]
-        if prune:
-            end = start + lengths[None, :, None] * step
-            tube_lo, tube_hi = np.minimum(start, end).min(axis=0), np.maximum(start, end).max(axis=0)
-            moving = moving.near(tube_lo, tube_hi, self.S, self.k)
-        radius, margin = moving.chance(self.S, self.k)
-        rel = start[:, None] - moving.sphere_center[:, :, None]  # (T, ns, m, c)
-        s_lo, s_hi = _sphere_roots(rel, step[:, None], radius[:, :, None])
-        Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
-        n_alpha = np.einsum("tjc,bcf->tbjf", start, Nrm)  # (T, nb, m, f)
-        p = np.einsum("tjc,bcf->tbjf", step, Nrm)
-        b_lo, b_hi = _slab(margin[:, :, None] - n_alpha, p)
-        seg = [np.broadcast_to(np.arange(m), x.shape).reshape(-1) for x in (s_lo, b_lo)]
-        return (
-            np.concatenate([s_lo.reshape(-1), b_lo.reshape(-1)]),
-            np.concatenate([s_hi.reshape(-1), b_hi.reshape(-1)]),
-            np.concatenate(seg),
+        K, Tc, m, c = start.shape
+        tube_lo, tube_hi = tube
+        moving = (
+            self.moving.near(tube_lo.min(axis=0), tube_hi.max(axis=0), self.S, self.k)
+            if prune
+            else self.moving
         )
+        radius, margin = moving.chance(self.S, self.k)
+        parts = []
+        ns = moving.sphere_radius.size
+        if ns:
+            centre = moving.sphere_center[pad].reshape(K, Tc, ns, c)
+            r = radius[pad].reshape(K, Tc, ns)
+            if prune:
+                lo = (centre - r[..., None]).min(axis=1) - _BROAD_SLACK  # (K, ns, c)
+                hi = (centre + r[..., None]).max(axis=1) + _BROAD_SLACK
+                meet = np.all(
+                    (lo[:, :, None] < tube_hi[:, None]) & (hi[:, :, None] > tube_lo[:, None]), axis=3
+                )
+                k, n, j = np.nonzero(meet)  # over (K, ns, m)
+            else:
+                k, n, j = np.indices((K, ns, m)).reshape(3, -1)
+            s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[k, :, n])  # (P, Tc)
+            parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, Tc)))
+        if len(moving.box_normals):
+            T = len(self.a)
+            start_t, step_t = start.reshape(-1, m, c)[:T], step.reshape(-1, m, c)[:T]  # the grid's own times
+            Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
+            n_alpha = np.einsum("tjc,bcf->tbjf", start_t, Nrm)  # (T, nb, m, f)
+            p = np.einsum("tjc,bcf->tbjf", step_t, Nrm)
+            b_lo, b_hi = _slab(margin[:, :, None] - n_alpha, p)
+            parts.append(
+                (b_lo.reshape(-1), b_hi.reshape(-1), np.broadcast_to(np.arange(m), b_lo.shape).reshape(-1))
+            )
+        if not parts:
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+        los, his, segs = zip(*parts)
+        return np.concatenate(los), np.concatenate(his), np.concatenate(segs)
 
     def blocked_intervals(self, path: GuidingPath, prune: bool = True) -> Array:
         """Open arc-length intervals (k, 2) of the path inside the LQG-Obstacle, exactly per
@@ -556,7 +587,7 @@ class ChanceInputs:
         seg = [np.repeat(p[1], p[0][0].shape[1]) for p in parts]
         extra = []
         if self.moving is not None:
-            extra.append(self.moving_intervals(start_t, step_t, path.lengths, prune))
+            extra.append(self.moving_intervals(start, step, pad, (tube_lo, tube_hi), prune))
         if self.inputs is not None:
             extra.append(self.inputs.intervals(path))
         for x_lo, x_hi, x_seg in extra:

@@ -194,12 +194,14 @@ def replay_quadrotor(
         for i, c in enumerate(rec.cycles):
             ekf.x, ekf.P, ekf.time_s = c.x_before.copy(), c.P_before.copy(), c.time_before_s
             out.unit_ms.append(calibration.local_unit_ms())
+            # untimed: the daemon decodes them on a Zenoh thread (decode_core_fraction) and the loop
+            # only takes the neighbour table's snapshot
+            others = neighbour_predictions(neighbours, c.time_s, mission, i) if neighbours else ()
             t0 = clock()
             for sample in c.measurements:
                 ekf.process(*sample, c.u)
             t1 = clock()
             x_hat, P = c.x_hat, c.P  # the recorded estimate: every repeat sees the same inputs
-            others = neighbour_predictions(neighbours, c.time_s, mission, i) if neighbours else ()
             step = controller.step(x_hat, P, c.time_s, others)
             t2 = clock()
             encode(step.u, int(1000 * c.measurements[-1].time_s) + 1, params.max_thrust_n)

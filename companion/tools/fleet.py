@@ -30,11 +30,12 @@ from companion.tools.inprocess import (
     flight_physics,
     flight_result,
     measurements,
+    mission_physics,
     params_for,
     start_estimator,
 )
 from mission.schema import Mission
-from sim_vehicle.config import FLEET_SEED_STRIDE
+from sim_vehicle.config import FLEET_SEED_STRIDE, run_conditions
 from sim_vehicle.physics import PhysicsConfig, make_physics
 from sim_vehicle.physics.collision import VehicleContacts
 
@@ -119,9 +120,14 @@ class _Vehicle:
         )
 
 
-def vehicle_physics(mission: Mission, k: int, seed: int, noise_scale: float | None) -> PhysicsConfig:
-    """Vehicle k's physics: its mission's start and noise, seed ``seed + FLEET_SEED_STRIDE * (k - 1)``."""
-    return flight_physics(mission, None, seed + FLEET_SEED_STRIDE * (k - 1), noise_scale)
+def vehicle_physics(
+    mission: Mission, k: int, seed: int, noise_scale: float | None, physics: PhysicsConfig = PhysicsConfig()
+) -> PhysicsConfig:
+    """Vehicle k's physics: ``physics``' backend, airframe and wind from its mission's start with its
+    noise, seed ``seed + FLEET_SEED_STRIDE * (k - 1)``."""
+    return flight_physics(
+        mission, mission_physics(mission, physics), seed + FLEET_SEED_STRIDE * (k - 1), noise_scale
+    )
 
 
 def fly_fleet_in_process(
@@ -132,13 +138,15 @@ def fly_fleet_in_process(
     noise_scale: float | None = None,
     config: InProcessConfig = InProcessConfig(),
     silences: dict[int, float] | None = None,
+    physics: PhysicsConfig = PhysicsConfig(),
 ) -> FleetResult:
-    """Fly the fleet ``missions`` (vehicle k flies ``missions[k - 1]``) once (module docstring).
+    """Fly the fleet ``missions`` (vehicle k flies ``missions[k - 1]``) once (module docstring), on
+    ``physics``' backend, airframe and wind.
     ``silences`` {k: t}: vehicle k stops sharing its prediction t s into the flight (its radio
     dies; it flies on, hearing the others), so the others keep the last one it sent."""
     silences = silences or {}
     fleet = [
-        _Vehicle(k, m, vehicle_physics(m, k, seed, noise_scale), controller_config)
+        _Vehicle(k, m, vehicle_physics(m, k, seed, noise_scale, physics), controller_config)
         for k, m in enumerate(missions, start=1)
     ]
     contacts = VehicleContacts([v.sim.params.robot_radius_m for v in fleet])
@@ -195,15 +203,16 @@ def _fleet_result(
     )
 
 
-FleetJob = tuple[str, int, float | None, ControllerConfig | None]
+FleetJob = tuple[str, int, float | None, ControllerConfig | None, PhysicsConfig]
 
 
 def fly_fleet_job(job: FleetJob) -> FleetResult:
     """One fleet flight in this process (a worker's task in ``lqgo batch FLEET``)."""
     from mission.fleets import fleet_missions
 
-    name, seed, noise_scale, controller_config = job
-    return fly_fleet_in_process(fleet_missions(name), seed, controller_config, noise_scale=noise_scale)
+    name, seed, noise_scale, controller_config, physics = job
+    missions = fleet_missions(name)
+    return fly_fleet_in_process(missions, seed, controller_config, noise_scale=noise_scale, physics=physics)
 
 
 def fly_fleet_batch(
@@ -213,14 +222,20 @@ def fly_fleet_batch(
     first_seed: int,
     workers: int,
     controller_config: ControllerConfig | None = None,
+    physics: PhysicsConfig = PhysicsConfig(),
 ) -> tuple[list[FleetResult], dict[str, Any]]:
     """``runs`` flights of fleet ``name`` with seeds ``first_seed``, ``first_seed + 1``, ... over
-    ``workers`` processes: the results and the statistics (``lqgo batch FLEET``)."""
+    ``workers`` processes on ``physics``' backend, airframe and wind: the results and the
+    statistics (``lqgo batch FLEET``)."""
     from companion.tools.batch import map_jobs
 
-    jobs: list[FleetJob] = [(name, first_seed + k, noise_scale, controller_config) for k in range(runs)]
+    airframe = load_airframe(physics.airframe)  # a bad airframe fails here, not in every worker
+    jobs: list[FleetJob] = [
+        (name, first_seed + k, noise_scale, controller_config, physics) for k in range(runs)
+    ]
     results, wall_time_s = map_jobs(fly_fleet_job, jobs, workers)
-    return results, fleet_statistics(results, first_seed, workers, wall_time_s)
+    conditions = run_conditions(physics.backend, airframe.name, physics.wind)
+    return results, {**fleet_statistics(results, first_seed, workers, wall_time_s), **conditions}
 
 
 def fleet_statistics(
