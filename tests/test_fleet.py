@@ -23,11 +23,12 @@ from companion.control.neighbours import (
     neighbour_obstacles,
 )
 from companion.models import quadrotor as quad
-from companion.tools.fleet import fly_fleet_in_process
+from companion.tools.fleet import fly_fleet_in_process, vehicle_physics
 from companion.tools.inprocess import InProcessConfig
 from mission.examples import example_mission
 from mission.fleets import fleet_missions, fleet_names, is_fleet
 from mission.schema import parse_mission
+from sim_vehicle.config import PhysicsConfig
 from sim_vehicle.physics.collision import VehicleContacts
 
 pytestmark = pytest.mark.slow
@@ -146,6 +147,16 @@ def test_the_lane_narrows_through_a_window_and_stays_off_the_walls():
     assert shift.max() == pytest.approx(0.6, abs=0.05) and shift[1:].min() < 0.3
     s, points = lane.sample(0.05)
     assert controller.obstacles.signed_distance(points).min() > 0.0
+
+
+def test_each_vehicle_flies_the_physics_asked_for_from_its_own_start():
+    """``lqgo batch FLEET --physics rotorpy --airframe hummingbird``: every vehicle on that backend
+    and airframe, from its mission's start, with its own seed."""
+    missions = fleet_missions("head-on-2")
+    asked = PhysicsConfig(backend="rotorpy", airframe="hummingbird")
+    second = vehicle_physics(missions[1], 2, 5, None, asked)
+    assert (second.backend, second.airframe, second.seed) == ("rotorpy", "hummingbird", 1005)
+    assert second.start_enu_m == pytest.approx(tuple(missions[1].start[:2]))
 
 
 def test_vehicle_contacts_count_entries_and_the_closest_approach():
