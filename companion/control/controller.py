@@ -43,6 +43,7 @@ from companion.control.neighbours import (
     gives_way,
     keep_right_path,
     neighbour_obstacles,
+    silent_near,
 )
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
 from companion.geometry import MovingObstacle, ObstacleUnion, inflate
@@ -367,16 +368,11 @@ class LqgObstacleController:
         neighbours: Sequence[SharedPrediction],
     ) -> bool:
         """Another vehicle near, short of the path's end, and the target less than ``wait_m`` ahead
-        along the selection's path (or none safe); never while a silent vehicle is near (waiting
-        asks the others to clear the way, and one that cannot hear will not)."""
+        along the selection's path (or none safe); never with a silent vehicle near (neighbours.py)."""
         rule = self.config.neighbours
         if not in_lane or progress_m > self.path_length_m - self.mission.goal_tolerance_m:
             return False
-        if any(
-            time_s - n.time_s > rule.silent_after_s
-            and np.linalg.norm(n.position_m - position) < rule.encounter_m
-            for n in neighbours
-        ):
+        if silent_near(position, neighbours, time_s, rule):
             return False
         return not selection.safe or selection.path_param < along_m + rule.wait_m
 

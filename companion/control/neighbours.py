@@ -27,6 +27,10 @@ Two rules share the avoidance between vehicles (docs/how-it-works.md, "Other veh
   flying (a hovering vehicle's prediction stays as sent: it is not about to move), while the one
   of lower id takes it as sent. The yielding vehicle keeps the wider berth, so the two no longer
   re-plan into each other, and one of them always goes first.
+* **backing off in a one-lane passage**: the lane narrows where it would run into a wall
+  (:func:`keep_right_path`); a vehicle held short of its way with another near shares
+  ``waiting``, and one of higher id within ``encounter_m`` ahead of it backs along its own path
+  (:func:`gives_way`, ``back_off_m``) until the other moves again.
 """
 
 from __future__ import annotations
@@ -235,6 +239,19 @@ def gives_way(
     ``waiting`` for its way to clear (a one-lane passage, with this one in it)."""
     return any(
         _ahead(position_m, heading, n, encounter_m) for n in neighbours if n.waiting and n.vehicle < vehicle
+    )
+
+
+def silent_near(
+    position_m: Array, neighbours: Sequence[SharedPrediction], now_s: float, config: NeighbourConfig
+) -> bool:
+    """Whether a neighbour silent at ``now_s`` (older than ``silent_after_s``) was last heard within
+    ``encounter_m`` of ``position_m``: then this vehicle does not say it is waiting (that one cannot
+    hear it, and the others could back off for ever)."""
+    return any(
+        now_s - n.time_s > config.silent_after_s
+        and np.linalg.norm(n.position_m - position_m) < config.encounter_m
+        for n in neighbours
     )
 
 
