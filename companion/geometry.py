@@ -283,9 +283,9 @@ class MovingObstacle:
         positive semi-definite: a decoded shared prediction), without checking them again (the
         control cycle builds one per neighbour)."""
         obstacle = object.__new__(cls)
-        for name, value in (("shape", shape), ("times_s", times_s), ("translation_m", translation_m)):
+        fields = {"shape": shape, "times_s": times_s, "translation_m": translation_m, "cov_m2": cov_m2}
+        for name, value in fields.items():
             object.__setattr__(obstacle, name, value)
-        object.__setattr__(obstacle, "cov_m2", cov_m2)
         return obstacle
 
     def at(self, times_s: ArrayLike) -> tuple[Array, Array]:

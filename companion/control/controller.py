@@ -347,12 +347,13 @@ class LqgObstacleController:
         heading = self.guide.direction_at(progress_m)[:2]
         flat_m = float(np.linalg.norm(heading))
         flat = flat_m > 1e-6
-        if flat and encountered(position, heading / flat_m, neighbours, rule.encounter_m):
+        unit = heading / max(flat_m, 1e-6)  # horizontal; only used when flat
+        if flat and encountered(position, unit, neighbours, rule.encounter_m):
             self._lane_until_s = time_s + rule.keep_right_hold_s
         in_lane = time_s <= self._lane_until_s
         path = self._keep_right if in_lane else self.guide
         along_m = path.project(position) if in_lane else progress_m
-        if flat and gives_way(self.mission.vehicle, position, heading / flat_m, neighbours, rule.encounter_m):
+        if flat and gives_way(self.mission.vehicle, position, unit, neighbours, rule.encounter_m):
             return path.until(max(along_m - rule.back_off_m, 0.0)), along_m, in_lane
         lookahead_m = self.config.lookahead_m
         return (path if lookahead_m is None else path.until(along_m + lookahead_m)), along_m, in_lane

@@ -79,10 +79,15 @@ class SharedPrediction:
         return self.mean_m[0]
 
     @cached_property
+    def travel_m(self) -> Array:
+        """How far each predicted mean is from the first, the estimate (k,) (m)."""
+        return np.linalg.norm(self.mean_m - self.mean_m[0], axis=1)
+
+    @property
     def still(self) -> bool:
         """Whether the prediction stays within ``STILL_M`` of where it starts (a vehicle hovering
         at its goal or waiting: it means to go nowhere)."""
-        return bool(np.all(np.sum((self.mean_m - self.mean_m[0]) ** 2, axis=1) < STILL_M**2))
+        return bool(self.travel_m.max() < STILL_M)
 
     def to_json(self) -> bytes:
         """The compact wire form (docs/zenoh.md): positions to the millimetre, covariances as their
@@ -213,8 +218,7 @@ def neighbour_obstacle(
         return MovingObstacle.unchecked(shape, *keep_out)
     var = np.full(len(prediction.times_s), (config.stale_growth_mps * age_s) ** 2)
     if give_way:
-        travel_m = np.linalg.norm(prediction.mean_m - prediction.mean_m[0], axis=1)
-        var += (config.give_way_growth * travel_m) ** 2
+        var += (config.give_way_growth * prediction.travel_m) ** 2
     cov = prediction.cov_m2 + var[:, None, None] * np.eye(3)
     return MovingObstacle.unchecked(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
 

@@ -166,14 +166,19 @@ def fly_batch(
     """``runs`` flights with seeds ``first_seed``, ``first_seed + 1``, ... over ``workers`` processes
     (``noise_scale`` None: the mission's) on ``physics``' backend, airframe and wind (its start
     and noise scale are the mission's): the per-run results and the statistics."""
-    airframe = load_airframe(physics.airframe)  # a bad airframe fails here, not in every worker
+    conditions = batch_conditions(physics)
     jobs: list[Job] = [
         (mission_data, first_seed + k, noise_scale, controller_config, config, physics) for k in range(runs)
     ]
     results, wall_time_s = map_jobs(fly_job, jobs, workers)
     stats = _statistics(results, first_seed, controller_config, workers, wall_time_s)
-    conditions = run_conditions(physics.backend, airframe.name, physics.wind)
     return results, {**stats, **conditions, "estimate_wind": controller_config.lqg.wind is not None}
+
+
+def batch_conditions(physics: PhysicsConfig) -> dict[str, Any]:
+    """What a batch on ``physics`` flies in (:func:`~sim_vehicle.config.run_conditions`), its
+    airframe loaded first: a bad airframe fails here, before any worker starts."""
+    return run_conditions(physics.backend, load_airframe(physics.airframe).name, physics.wind)
 
 
 def _statistics(

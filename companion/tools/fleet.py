@@ -35,7 +35,7 @@ from companion.tools.inprocess import (
     start_estimator,
 )
 from mission.schema import Mission
-from sim_vehicle.config import FLEET_SEED_STRIDE, run_conditions
+from sim_vehicle.config import FLEET_SEED_STRIDE
 from sim_vehicle.physics import PhysicsConfig, make_physics
 from sim_vehicle.physics.collision import VehicleContacts
 
@@ -227,14 +227,13 @@ def fly_fleet_batch(
     """``runs`` flights of fleet ``name`` with seeds ``first_seed``, ``first_seed + 1``, ... over
     ``workers`` processes on ``physics``' backend, airframe and wind: the results and the
     statistics (``lqgo batch FLEET``)."""
-    from companion.tools.batch import map_jobs
+    from companion.tools.batch import batch_conditions, map_jobs
 
-    airframe = load_airframe(physics.airframe)  # a bad airframe fails here, not in every worker
+    conditions = batch_conditions(physics)
     jobs: list[FleetJob] = [
         (name, first_seed + k, noise_scale, controller_config, physics) for k in range(runs)
     ]
     results, wall_time_s = map_jobs(fly_fleet_job, jobs, workers)
-    conditions = run_conditions(physics.backend, airframe.name, physics.wind)
     return results, {**fleet_statistics(results, first_seed, workers, wall_time_s), **conditions}
 
 
