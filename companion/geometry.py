@@ -221,6 +221,23 @@ def interpolated(knots: Array, mean: Array, cov: Array, times_s: ArrayLike) -> t
     )
 
 
+def _check_knots(t: Array, m: Array, S: Array, c: int, what: str) -> None:
+    """ValueError unless knots ``t`` (n, k) rise and are finite with (n, k, c) means and positive
+    semi-definite (n, k, c, c) covariances."""
+    n, k = t.shape
+    if k == 0 or m.shape != (n, k, c) or S.shape != (n, k, c, c):
+        raise ValueError(
+            f"{what} needs k knots with (k, {c}) translations and (k, {c}, {c}) "
+            f"covariances; got {t.shape[1:]}, {m.shape[1:]} and {S.shape[1:]}"
+        )
+    if not (np.all(np.isfinite(t)) and np.all(np.isfinite(m)) and np.all(np.isfinite(S))):
+        raise ValueError(f"{what}'s knots must be finite")
+    if np.any(np.diff(t, axis=1) <= 0):
+        raise ValueError(f"{what}'s knot times must increase, got {(t[0] if n == 1 else t).tolist()}")
+    if np.any(np.linalg.eigvalsh(0.5 * (S + np.swapaxes(S, -1, -2)))[..., 0] < -1e-12):
+        raise ValueError(f"{what}'s covariances must be positive semi-definite")
+
+
 @dataclass(frozen=True)
 class MovingObstacle:
     """A sphere or box translated along a trajectory, its position uncertain (Gaussian).
@@ -245,17 +262,7 @@ class MovingObstacle:
         t = np.asarray(self.times_s, dtype=float).reshape(-1)
         m = np.asarray(self.translation_m, dtype=float).reshape(len(t), -1)
         S = np.asarray(self.cov_m2, dtype=float)
-        if len(t) == 0 or m.shape != (len(t), c) or S.shape != (len(t), c, c):
-            raise ValueError(
-                f"a moving obstacle needs k knots with (k, {c}) translations and (k, {c}, {c}) "
-                f"covariances; got {t.shape}, {m.shape} and {S.shape}"
-            )
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(m)) and np.all(np.isfinite(S))):
-            raise ValueError("a moving obstacle's knots must be finite")
-        if np.any(np.diff(t) <= 0):
-            raise ValueError(f"a moving obstacle's knot times must increase, got {t.tolist()}")
-        if np.any(np.linalg.eigvalsh(0.5 * (S + S.transpose(0, 2, 1)))[:, 0] < -1e-12):
-            raise ValueError("a moving obstacle's covariances must be positive semi-definite")
+        _check_knots(t[None], m[None], S[None], c, "a moving obstacle")
         object.__setattr__(self, "times_s", t)
         object.__setattr__(self, "translation_m", m)
         object.__setattr__(self, "cov_m2", S)
@@ -302,3 +309,51 @@ class MovingObstacle:
 
     def inflated(self, margin: float) -> "MovingObstacle":
         return MovingObstacle(self.shape.inflated(margin), self.times_s, self.translation_m, self.cov_m2)
+
+
+@dataclass(frozen=True)
+class MovingSpheres:
+    """n spheres on trajectories of k knots each, stacked (a fleet's neighbours: one set of arrays
+    for them all, not one :class:`MovingObstacle` each). Sphere j, of radius ``radius_m[j]``, is
+    centred at N(m_j(t), Sigma_j(t)) at time t (s, on the caller's clock), m_j and Sigma_j given at
+    the knots ``times_s[j]`` (n, k) as ``center_m`` (n, k, c) and ``cov_m2`` (n, k, c, c), linear
+    between them and held outside (as :class:`MovingObstacle`). Configuration space: the robot
+    radius is in ``radius_m``."""
+
+    radius_m: Array
+    times_s: Array
+    center_m: Array
+    cov_m2: Array
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.radius_m, dtype=float).reshape(-1)
+        t = np.asarray(self.times_s, dtype=float).reshape(len(r), -1)
+        m, S = np.asarray(self.center_m, dtype=float), np.asarray(self.cov_m2, dtype=float)
+        if m.ndim != 3 or m.shape[-1] not in (2, 3):
+            raise ValueError(f"moving spheres' center_m must be (n, k, 2 or 3), got {m.shape}")
+        if not (np.all(np.isfinite(r)) and np.all(r > 0)):
+            raise ValueError("moving spheres' radii must be finite and > 0")
+        _check_knots(t, m, S, m.shape[-1], "a moving sphere")
+        for name, value in (("radius_m", r), ("times_s", t), ("center_m", m), ("cov_m2", S)):
+            object.__setattr__(self, name, value)
+
+    @classmethod
+    def unchecked(cls, radius_m: Array, times_s: Array, center_m: Array, cov_m2: Array) -> "MovingSpheres":
+        """Spheres from arrays already checked (decoded shared predictions), without checking them
+        again (the control cycle builds them every cycle)."""
+        spheres = object.__new__(cls)
+        fields = {"radius_m": radius_m, "times_s": times_s, "center_m": center_m, "cov_m2": cov_m2}
+        for name, value in fields.items():
+            object.__setattr__(spheres, name, value)
+        return spheres
+
+    @property
+    def dim(self) -> int:
+        return self.center_m.shape[-1]
+
+    def __len__(self) -> int:
+        return len(self.radius_m)
+
+    def at(self, times_s: ArrayLike) -> tuple[Array, Array]:
+        """The mean centres (n, T, c) and their covariances (n, T, c, c) at ``times_s`` (T,)."""
+        return interpolated(self.times_s, self.center_m, self.cov_m2, times_s)

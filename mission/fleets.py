@@ -99,11 +99,13 @@ def _flight(world: dict[str, Any], xy: list[tuple[float, float]]) -> dict[str, A
 
 
 def _windows() -> list[dict[str, Any]]:
-    """3-Window's path east to west for two vehicles, and west to east for two more."""
+    """3-Window's path east to west for two vehicles, and west to east for two more, their ends
+    1.1-1.2 m apart at each side (two Hummingbirds' spheres and margins take 0.64 m: at 0.6 m apart
+    one vehicle could not be at its goal while another was still at its start)."""
     shipped = example_mission("3-window")
     inner = [p for p in shipped["path"][2:-1]]  # the windows' approach points, east to west
     missions = []
-    for y, west in ((1.2, False), (3.8, False), (1.8, True), (3.2, True)):
+    for y, west in ((0.8, False), (4.2, False), (1.9, True), (3.1, True)):
         east_end, west_end = [9.2, y, 0.9], [0.8, y, 1.3]
         route = [east_end, *inner, west_end]
         if west:

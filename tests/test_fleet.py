@@ -14,14 +14,14 @@ import pytest
 from companion.control.controller import ControllerConfig, LqgObstacleController
 from companion.control.neighbours import (
     NeighbourConfig,
+    Neighbours,
     SharedPrediction,
-    encountered,
-    gives_way,
+    cruise_start_m,
+    flat_headings,
     keep_right_lane,
     keep_right_path,
-    neighbour_obstacle,
-    neighbour_obstacles,
 )
+from companion.lqg import GuidingPath
 from companion.models import quadrotor as quad
 from companion.tools.fleet import fly_fleet_in_process, vehicle_physics
 from companion.tools.inprocess import InProcessConfig
@@ -79,19 +79,53 @@ def test_a_bad_shared_prediction_is_refused_with_its_reason(edit, expected):
         SharedPrediction.from_json(b"\xff{")
 
 
+def _avoided(vehicle, predictions, now_s, config=NeighbourConfig()):
+    """Each of ``predictions`` as vehicle ``vehicle`` avoids it at ``now_s``: (radius, mean, cov) at
+    the times asked for, one sphere per prediction."""
+    (spheres,) = Neighbours.of(predictions).obstacles(vehicle, now_s, 0.3, config)
+    return lambda times: (spheres.radius_m, *spheres.at(times))
+
+
 def test_a_neighbour_is_fresh_then_stale_then_a_growing_keep_out():
-    config = NeighbourConfig()
     p = _prediction(velocity=(1.0, 0.0, 0.0))
-    fresh = neighbour_obstacle(p, 10.0, 0.3, config)
-    assert fresh.shape.radius == pytest.approx(0.55)
-    np.testing.assert_allclose(fresh.at([11.0])[0], [[6.0, 5.0, 1.2]])
-    stale = neighbour_obstacle(p, 10.5, 0.3, config)  # half a second late: the same mean, less sure
-    np.testing.assert_allclose(stale.at([11.0])[0], fresh.at([11.0])[0])
-    assert stale.at([11.0])[1][0, 0, 0] == pytest.approx(fresh.at([11.0])[1][0, 0, 0] + 0.25**2)
-    silent = [neighbour_obstacle(p, 10.0 + age, 0.3, config) for age in (2.0, 3.0, 30.0)]
-    for keep_out in silent:  # where it was last heard of, whenever asked
-        np.testing.assert_allclose(keep_out.at([10.0, 50.0])[0], [[5.0, 5.0, 1.2]] * 2)
-    assert [o.shape.radius for o in silent] == pytest.approx([2.55, 3.55, 3.55])
+    radius, mean, cov = _avoided(1, [p], 10.0)([11.0])
+    assert radius[0] == pytest.approx(0.55)  # both radii
+    np.testing.assert_allclose(mean[0], [[6.0, 5.0, 1.2]])
+    _, stale_mean, stale_cov = _avoided(1, [p], 10.5)([11.0])  # half a second late: less sure
+    np.testing.assert_allclose(stale_mean, mean)
+    assert stale_cov[0, 0, 0, 0] == pytest.approx(cov[0, 0, 0, 0] + 0.25**2)
+    for age, keep_out_m in ((2.0, 2.55), (3.0, 3.55), (30.0, 3.55)):  # where it was last heard of
+        radius, mean, _ = _avoided(1, [p], 10.0 + age)([10.0, 50.0])
+        assert radius[0] == pytest.approx(keep_out_m)
+        np.testing.assert_allclose(mean[0], [[5.0, 5.0, 1.2]] * 2)
+
+
+def test_neighbours_of_different_knots_and_silences_are_all_avoided():
+    """A fleet of mixed senders (another horizon, one silent): every one is a sphere, in its stack."""
+    short = replace(_prediction(3), times_s=np.arange(0.0, 2.01, 0.2))
+    short = replace(short, mean_m=short.mean_m[:11], cov_m2=short.cov_m2[:11])
+    silent = _prediction(4, time_s=5.0, position=(1.0, 1.0, 1.2))
+    stacks = Neighbours.of([_prediction(2), short, silent]).obstacles(1, 10.0, 0.3, NeighbourConfig())
+    assert sorted(len(s.times_s[0]) for s in stacks) == [1, 11, 21]
+    assert sum(len(s) for s in stacks) == 3
+
+
+def test_ahead_means_the_cruise_heading_from_take_off_on_and_back_off_stops_at_its_top():
+    """On a take-off (vertical) segment "ahead" is the first cruise heading: a climbing vehicle
+    already sees who is in its way; backing off goes no lower than the top of the climb."""
+    path = GuidingPath.of([[1.0, 5.0, 0.0], [1.0, 5.0, 1.2], [9.0, 5.0, 1.2], [9.0, 9.0, 1.2]], 3)
+    np.testing.assert_allclose(flat_headings(path), [[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    assert cruise_start_m(path) == pytest.approx(1.2)
+    assert not flat_headings(GuidingPath.of([[1.0, 5.0, 0.0], [1.0, 5.0, 1.2]], 3)).any()
+
+
+def test_with_no_safe_target_a_vehicle_gets_away_from_the_nearest():
+    here = np.array([3.0, 5.0, 1.2])
+    near = Neighbours.of([_prediction(2, position=(3.6, 5.0, 1.2)), _prediction(3, position=(3.0, 3.0, 1.2))])
+    np.testing.assert_allclose(near.away(here, 0.4), [-1.0, 0.0])  # only the one within 0.4 m of touching
+    both = near.away(here, 2.0)  # both: mostly from the nearer
+    assert both[0] < -0.9 and both[1] > 0
+    assert near.away(here, 0.2) is None
 
 
 def test_keep_right_shifts_each_horizontal_heading_to_its_right():
@@ -105,34 +139,37 @@ def test_keep_right_shifts_each_horizontal_heading_to_its_right():
 
 def test_right_of_way_goes_to_the_lower_id():
     """Vehicle 3 takes vehicle 2's prediction as less certain the further it predicts flying, and
-    vehicle 1's as sent; a hovering vehicle's stays as sent for everybody."""
+    vehicle 1 takes it as sent; a hovering vehicle's stays as sent for everybody."""
     config, flying, hovering = NeighbourConfig(), _prediction(2, velocity=(1.0, 0, 0)), _prediction(2)
-    as_sent = neighbour_obstacle(flying, 10.0, 0.3, config)
-    given_way = neighbour_obstacles(3, [flying], 10.0, 0.3, config)[0]
-    assert neighbour_obstacles(1, [flying], 10.0, 0.3, config)[0].at([14.0])[1][0, 0, 0] == pytest.approx(
-        as_sent.at([14.0])[1][0, 0, 0]
-    )
-    extra = given_way.at([14.0])[1][0, 0, 0] - as_sent.at([14.0])[1][0, 0, 0]
+    as_sent = _avoided(1, [flying], 10.0)([14.0])[2][0, 0, 0, 0]
+    assert as_sent == pytest.approx(flying.cov_m2[-1, 0, 0])
+    extra = _avoided(3, [flying], 10.0)([14.0])[2][0, 0, 0, 0] - as_sent
     assert extra == pytest.approx((config.give_way_growth * 4.0) ** 2)  # 4 m predicted: (0.2 x 4)^2
-    still = neighbour_obstacles(3, [hovering], 10.0, 0.3, config)[0]
     np.testing.assert_allclose(
-        still.at([14.0])[1], neighbour_obstacle(hovering, 10.0, 0.3, config).at([14.0])[1]
+        _avoided(3, [hovering], 10.0)([14.0])[2], _avoided(1, [hovering], 10.0)([14.0])[2]
     )
 
 
 def test_who_is_passed_and_who_backs_off():
     """A parked neighbour (still, not waiting) is gone by, not passed; one flying at this vehicle, or
     waiting for it, is passed (keep right); a waiting vehicle of lower id near ahead makes this one
-    back off, one of higher id does not."""
+    back off, one of higher id does not, and, once backed off for, it is until it has passed."""
     here, east = np.array([3.0, 5.0, 1.2]), np.array([1.0, 0.0])
     parked, coming = _prediction(2), _prediction(2, velocity=(-1.0, 0, 0))
-    waiting = replace(parked, waiting=True)
+    waiting = Neighbours.of([replace(parked, waiting=True)])
     assert parked.still and not coming.still
-    assert not encountered(here, east, [parked], 3.0)
-    assert encountered(here, east, [coming], 3.0) and encountered(here, east, [waiting], 3.0)
-    assert not encountered(here, -east, [coming], 3.0)  # behind
-    assert gives_way(3, here, east, [waiting], 3.0) and not gives_way(1, here, east, [waiting], 3.0)
-    assert not gives_way(3, here, east, [coming], 3.0)
+    assert not Neighbours.of([parked]).encountered(here, east, 3.0)
+    assert Neighbours.of([coming]).encountered(here, east, 3.0) and waiting.encountered(here, east, 3.0)
+    assert not Neighbours.of([coming]).encountered(here, -east, 3.0)  # behind
+    config = NeighbourConfig()
+    assert waiting.yielding_to(3, here, east, 10.0, config) == {2}
+    assert not waiting.yielding_to(1, here, east, 10.0, config)
+    assert not waiting.yielding_to(3, here, east, 12.0, config)  # silent: its "waiting" is stale
+    coming_on = Neighbours.of([coming])
+    assert not coming_on.yielding_to(3, here, east, 10.0, config)  # flying at it: passed, not backed off for
+    assert coming_on.yielding_to(3, here, east, 10.0, config, held=frozenset({2})) == {2}  # until it passes
+    assert not coming_on.yielding_to(3, here, -east, 10.0, config, held=frozenset({2}))
+    assert not Neighbours.of([]).encountered(here, east, 3.0)
 
 
 def test_the_lane_narrows_through_a_window_and_stays_off_the_walls():

@@ -10,8 +10,9 @@ import pytest
 
 from companion.control.controller import LqgObstacleController
 from companion.control.quadrotor_lqg import QuadrotorLqg
-from companion.geometry import Box, MovingObstacle, Sphere
+from companion.geometry import Box, MovingObstacle, MovingSpheres, Sphere
 from companion.lqg import discretize, merged_intervals, select_target, time_grid
+from companion.lqg.selector import largest_eigenvalue_3x3
 from companion.models import quadrotor as quad
 from companion.models import wind as air
 from companion.tools.inprocess import fly_in_process
@@ -74,24 +75,30 @@ def _blocked_between(exact, brute) -> bool:
 @pytest.mark.parametrize("seed", range(4))
 def test_the_moving_broad_phase_changes_nothing(cell, seed):
     """Twenty spheres wandering the lab, most far from the path: skipping those whose bounds miss
-    every segment's tube gives the same blocked intervals as testing them all."""
+    every segment's tube gives the same blocked intervals as testing them all, one by one or
+    stacked in one MovingSpheres (as a fleet's neighbours are)."""
     model, dx = cell
     rng = np.random.default_rng(seed)
+    knots = rng.uniform([0, 0, 0], [10, 5, 3], (20, 2, 3))
+    std = rng.uniform(0.0, 0.2, 20)
     spheres = [
-        MovingObstacle.isotropic(
-            Sphere([0, 0, 0], 0.5),
-            [[0.0, *rng.uniform([0, 0, 0], [10, 5, 3])], [4.0, *rng.uniform([0, 0, 0], [10, 5, 3])]],
-            rng.uniform(0.0, 0.2),
-        )
-        for _ in range(20)
+        MovingObstacle.isotropic(Sphere([0, 0, 0], 0.5), [[0.0, *a], [4.0, *b]], s)
+        for (a, b), s in zip(knots, std)
     ]
-    kwargs = dict(moving=spheres, time_s=0.0)
-    pruned = select_target(model, dx, PATH, [], 0.01, **kwargs)
-    every = select_target(model, dx, PATH, [], 0.01, broad_phase=False, **kwargs)
-    assert pruned.path_param == every.path_param or (
-        np.isnan(pruned.path_param) and np.isnan(every.path_param)
-    )
-    np.testing.assert_allclose(merged_intervals(pruned.blocked), merged_intervals(every.blocked), atol=1e-12)
+    cov = (std**2)[:, None, None, None] * np.eye(3) * np.ones((20, 2, 1, 1))
+    stacked = MovingSpheres(np.full(20, 0.5), np.tile([0.0, 4.0], (20, 1)), knots, cov)
+    runs = [
+        select_target(model, dx, PATH, [], 0.01, moving=moving, time_s=0.0, broad_phase=prune)
+        for moving in (spheres, [stacked])
+        for prune in (True, False)
+    ]
+    for other in runs[1:]:
+        assert other.path_param == runs[0].path_param or (
+            np.isnan(other.path_param) and np.isnan(runs[0].path_param)
+        )
+        np.testing.assert_allclose(
+            merged_intervals(other.blocked), merged_intervals(runs[0].blocked), atol=1e-12
+        )
 
 
 def test_a_still_certain_obstacle_is_the_static_one(cell):
@@ -181,6 +188,10 @@ def test_bad_moving_obstacles_are_refused():
         MovingObstacle.isotropic(Sphere([0, 0, 0], 1.0), [[1.0, 0, 0]])
     with pytest.raises(ValueError, match="semi-definite"):
         MovingObstacle(Sphere([0, 0, 0], 1.0), [0.0], [[0, 0, 0]], [-np.eye(3)])
+    with pytest.raises(ValueError, match="increase"):
+        MovingSpheres([0.5], [[1.0, 1.0]], np.zeros((1, 2, 3)), np.zeros((1, 2, 3, 3)))
+    with pytest.raises(ValueError, match="radii"):
+        MovingSpheres([0.0], [[1.0]], np.zeros((1, 1, 3)), np.zeros((1, 1, 3, 3)))
 
 
 def test_crossing_traffic_needs_the_moving_obstacles(monkeypatch):
@@ -196,3 +207,16 @@ def test_crossing_traffic_needs_the_moving_obstacles(monkeypatch):
 
     monkeypatch.setattr(LqgObstacleController, "__init__", without_moving)
     assert fly_in_process(mission, seed=2).collisions > 0
+
+
+def test_the_closed_form_largest_eigenvalue_is_eigvalsh():
+    """The trigonometric solution against LAPACK on random covariances, from nearly singular to
+    isotropic and zero (p = 0), as the moving-obstacle test meets them."""
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(2000, 3, 3))
+    M = A @ A.transpose(0, 2, 1) * rng.uniform(1e-8, 1.0, (2000, 1, 1))
+    M = np.concatenate([M, [0.01 * np.eye(3), np.diag([1.0, 1.0, 2.0]), np.zeros((3, 3))]])
+    expected = np.linalg.eigvalsh(M)[:, -1]
+    np.testing.assert_allclose(largest_eigenvalue_3x3(M), expected, rtol=1e-9, atol=1e-15)
+    batched = M[:2002].reshape(-1, 7, 3, 3)  # (T, neighbours, 3, 3), as the selector asks
+    np.testing.assert_allclose(largest_eigenvalue_3x3(batched), expected[:2002].reshape(-1, 7))

@@ -38,15 +38,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from companion.control.neighbours import (
     NeighbourConfig,
+    Neighbours,
     SharedPrediction,
-    encountered,
-    gives_way,
+    cruise_start_m,
+    flat_headings,
     keep_right_path,
-    neighbour_obstacles,
-    silent_near,
 )
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
-from companion.geometry import MovingObstacle, ObstacleUnion, inflate
+from companion.geometry import MovingObstacle, MovingSpheres, ObstacleUnion, inflate
 from companion.lqg import GuidingPath, LinearGaussianModel, Selection, select_target, time_grid
 from companion.lqg.selector import broad_phase
 from companion.models import quadrotor as quad
@@ -142,6 +141,8 @@ class LqgObstacleController:
         self._good: tuple[LinearGaussianModel, Array] = self.lqg.model_for(start)
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
         self._lane_until_s = -math.inf  # keep right until this vehicle time (neighbours.py)
+        self._yielding: frozenset[int] = frozenset()  # the vehicles this one backs off for
+        self._headings = flat_headings(self.guide)  # "ahead" along each segment of the path
         # the guiding path's keep-right lane, narrowed where it would run into a wall
         self._keep_right = keep_right_path(self.guide, self.obstacles, self.config.neighbours.keep_right_m)
         # what the first cycle would build otherwise, here (a daemon builds controllers off its loop)
@@ -264,18 +265,21 @@ class LqgObstacleController:
         model.prediction(self._times)  # cached per model; select_target reuses it
         t2 = time.perf_counter()
         progress = self.progress_m(x_hat[quad.P])
-        others = neighbour_obstacles(
-            self.mission.vehicle, neighbours, time_s, self._grown_m, self.config.neighbours
-        )
-        path, along_m, in_lane = self._path(x_hat[quad.P], progress, time_s, neighbours)
+        near = Neighbours.of(neighbours)
+        others = near.obstacles(self.mission.vehicle, time_s, self._grown_m, self.config.neighbours)
+        path, along_m, in_lane = self._path(x_hat[quad.P], progress, time_s, near)
         sel = self._select(model, dx, P, path, time_s, others)
         t3 = time.perf_counter()
-        target = self._fallback(sel.target if sel.safe else None, x_hat, time_s)
+        if sel.safe:
+            target = self._fallback(sel.target, x_hat, time_s)
+        else:  # at its goal a vehicle holds, parked: the others go by it
+            evade = None if self._at_end(progress) else self._evade(model, dx, P, x_hat[quad.P], time_s, near)
+            target = evade if evade is not None else self._fallback(None, x_hat, time_s)
         u, saturated = self._control(model, dx, target)
         return ControlStep(
             u=u,
             saturated=saturated,
-            waiting=self._waiting(sel, along_m, in_lane, progress, x_hat[quad.P], time_s, neighbours),
+            waiting=self._waiting(sel, along_m, in_lane, x_hat[quad.P], time_s, near),
             target=target,
             selection=sel,
             holding=not sel.safe,
@@ -336,46 +340,56 @@ class LqgObstacleController:
         return u, saturated
 
     def _path(
-        self, position: Array, progress_m: float, time_s: float, neighbours: Sequence[SharedPrediction]
+        self, position: Array, progress_m: float, time_s: float, neighbours: Neighbours
     ) -> tuple[GuidingPath, float, bool]:
         """What this cycle selects along (neighbours.py): the guiding path, or, while another
-        vehicle is near ahead (and ``keep_right_hold_s`` after), its keep-right lane; up to
-        ``lookahead_m`` past the estimate's progress along it, or, giving way to a waiting vehicle
-        of lower id, only up to ``back_off_m`` behind it. With the progress along it (m), and
+        vehicle is near ahead (and ``keep_right_hold_s`` after) and this one is not at the path's
+        end (:meth:`_at_end`), its keep-right lane; up to ``lookahead_m`` past the estimate's
+        progress along it, or, backing off for vehicles of lower id (``Neighbours.yielding_to``),
+        its way back from where it is to ``back_off_m`` behind (not below the top of the take-off),
+        so that the furthest safe target is the furthest back. With the progress along it (m), and
         whether in the lane."""
-        rule = self.config.neighbours
-        heading = self.guide.direction_at(progress_m)[:2]
-        flat_m = float(np.linalg.norm(heading))
-        flat = flat_m > 1e-6
-        unit = heading / max(flat_m, 1e-6)  # horizontal; only used when flat
-        if flat and encountered(position, unit, neighbours, rule.encounter_m):
+        rule, at_end = self.config.neighbours, self._at_end(progress_m)
+        heading = self._headings[self.guide.segment_at(progress_m)]
+        ruled = len(neighbours) > 0 and bool(heading.any()) and not at_end
+        if ruled and neighbours.encountered(position, heading, rule.encounter_m):
             self._lane_until_s = time_s + rule.keep_right_hold_s
-        in_lane = time_s <= self._lane_until_s
+        in_lane = time_s <= self._lane_until_s and not at_end
         path = self._keep_right if in_lane else self.guide
         along_m = path.project(position) if in_lane else progress_m
-        if flat and gives_way(self.mission.vehicle, position, unit, neighbours, rule.encounter_m):
-            return path.until(max(along_m - rule.back_off_m, 0.0)), along_m, in_lane
+        self._yielding = (
+            neighbours.yielding_to(self.mission.vehicle, position, heading, time_s, rule, self._yielding)
+            if ruled
+            else frozenset()
+        )
+        if self._yielding:  # the way back, nearest first: the selection takes the furthest back that is safe
+            back_m = max(along_m - rule.back_off_m, cruise_start_m(path))
+            return GuidingPath.of(path.section(along_m, back_m), 3), along_m, in_lane
         lookahead_m = self.config.lookahead_m
         return (path if lookahead_m is None else path.until(along_m + lookahead_m)), along_m, in_lane
+
+    def _at_end(self, progress_m: float) -> bool:
+        """Whether ``progress_m`` is within the goal tolerance of the guiding path's end: there a
+        vehicle neither keeps right, nor waits, nor backs off, nor gets away from others (it stays
+        on its goal, parked, for the others to go by)."""
+        return progress_m > self.path_length_m - self.mission.goal_tolerance_m
 
     def _waiting(
         self,
         selection: Selection,
         along_m: float,
         in_lane: bool,
-        progress_m: float,
         position: Array,
         time_s: float,
-        neighbours: Sequence[SharedPrediction],
+        neighbours: Neighbours,
     ) -> bool:
-        """Another vehicle near, short of the path's end, and the target less than ``wait_m`` ahead
-        along the selection's path (or none safe); never with a silent vehicle near (neighbours.py)."""
+        """In the lane (so another vehicle near, and short of the path's end), and backing off, or
+        the target less than ``wait_m`` ahead along the selection's path (or none safe); never with
+        a silent vehicle near (neighbours.py)."""
         rule = self.config.neighbours
-        if not in_lane or progress_m > self.path_length_m - self.mission.goal_tolerance_m:
+        if not in_lane or neighbours.silent_near(position, time_s, rule):
             return False
-        if silent_near(position, neighbours, time_s, rule):
-            return False
-        return not selection.safe or selection.path_param < along_m + rule.wait_m
+        return bool(self._yielding) or not selection.safe or selection.path_param < along_m + rule.wait_m
 
     def shared_prediction(
         self, vehicle_id: int, x_hat: Array, P: Array, target: Array, time_s: float, waiting: bool = False
@@ -402,7 +416,7 @@ class LqgObstacleController:
         P: Array,
         path: ArrayLike | GuidingPath,
         time_s: float,
-        others: tuple[MovingObstacle, ...] = (),
+        others: tuple[MovingSpheres, ...] = (),
     ) -> Selection:
         config = self.config
         return select_target(
@@ -419,6 +433,30 @@ class LqgObstacleController:
             moving=self.moving + others,
             time_s=time_s,
         )
+
+    def _evade(
+        self,
+        model: LinearGaussianModel,
+        dx: Array,
+        P: Array,
+        position: Array,
+        time_s: float,
+        near: Neighbours,
+    ) -> Array | None:
+        """With no safe target and other vehicles within ``evade_m`` of touching: the furthest point
+        up to ``evade_m`` straight away from them (:meth:`Neighbours.away`, horizontally), inside
+        the world's bounds, that is safe from the walls and the world's moving obstacles (the other
+        vehicles left out: they are what it is getting away from); None if there is none, or no
+        vehicle that near."""
+        rule, world = self.config.neighbours, self.mission.world
+        away = near.away(position, self._grown_m + rule.evade_m)
+        if away is None:
+            return None
+        end = position + rule.evade_m * np.append(away, 0.0)
+        r = self._robot_radius_m
+        end = np.clip(end, np.asarray(world.bounds_lo) + r, np.asarray(world.bounds_hi) - r)
+        selection = self._select(model, dx, P, GuidingPath.of([position, end], 3), time_s)
+        return selection.target if selection.safe else None
 
     def _fallback(self, safe_target: Array | None, x_hat: Array, time_s: float) -> Array:
         """``safe_target`` if there is one; else the last safe one (for a while); else hold."""

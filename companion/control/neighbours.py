@@ -4,7 +4,7 @@ Every cycle each companion publishes its closed-loop prediction toward the targe
 22-24: the mean configuration and its covariance S(t) over the horizon) as a
 :class:`SharedPrediction` on ``lqgo/<vehicle-id>/prediction`` (wire form in docs/zenoh.md). Every
 other companion treats it as a moving sphere of both vehicles' radii whose centre is distributed
-N(mean(t), S(t)) (:func:`neighbour_obstacle`), so its own chance constraint holds on the relative
+N(mean(t), S(t)) (:meth:`Neighbours.obstacles`), so its own chance constraint holds on the relative
 Gaussian of the two (the moving-obstacle selection of :mod:`companion.lqg.selector`):
 
 * **fresh** (younger than ``silent_after_s``): the prediction as published, its covariance grown
@@ -16,10 +16,11 @@ Gaussian of the two (the moving-obstacle selection of :mod:`companion.lqg.select
 
 Two rules share the avoidance between vehicles (docs/how-it-works.md, "Other vehicles"):
 
-* **keep right** (:func:`keep_right_lane`): while another vehicle is within ``encounter_m`` ahead, a
-  vehicle selects along its guiding path shifted ``keep_right_m`` to its right (horizontally). Two
-  vehicles facing each other both move to their own right, so they pass left side to left side
-  instead of both swerving the same way or stopping nose to nose.
+* **keep right** (:func:`keep_right_lane`, :meth:`Neighbours.encountered`): while another vehicle
+  is within ``encounter_m`` ahead, a vehicle selects along its guiding path shifted
+  ``keep_right_m`` to its right (horizontally). Two vehicles facing each other both move to their
+  own right, so they pass left side to left side instead of both swerving the same way or
+  stopping nose to nose.
 * **right of way by id**: every vehicle re-plans every cycle, so a prediction is a promise kept for
   one cycle only; when two vehicles both trust each other's, both may re-plan into the same place.
   So the one of higher MAVLink system id gives way: it takes the other's prediction as less certain
@@ -30,7 +31,8 @@ Two rules share the avoidance between vehicles (docs/how-it-works.md, "Other veh
 * **backing off in a one-lane passage**: the lane narrows where it would run into a wall
   (:func:`keep_right_path`); a vehicle held short of its way with another near shares
   ``waiting``, and one of higher id within ``encounter_m`` ahead of it backs along its own path
-  (:func:`gives_way`, ``back_off_m``) until the other moves again.
+  (:meth:`Neighbours.yielding_to`, ``back_off_m``), no further back than the top of its take-off,
+  until the other has passed it.
 """
 
 from __future__ import annotations
@@ -38,14 +40,14 @@ from __future__ import annotations
 import json
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.geometry import MovingObstacle, ObstacleUnion, Sphere
+from companion.geometry import MovingSpheres, ObstacleUnion
 from companion.lqg import GuidingPath
 
 Array = NDArray[np.float64]
@@ -72,16 +74,17 @@ class SharedPrediction:
     mean_m: Array
     cov_m2: Array
     waiting: bool = False  # held short of its way by other vehicles (it would go further if it could)
+    # how far each predicted mean is from the first, the estimate (k,) (m): worked out when the
+    # prediction is made or decoded (on the daemon's Zenoh thread), not in the control loop
+    travel_m: Array = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "travel_m", np.linalg.norm(self.mean_m - self.mean_m[0], axis=1))
 
     @property
     def position_m(self) -> Array:
         """The estimate's position when the prediction was made."""
         return self.mean_m[0]
-
-    @cached_property
-    def travel_m(self) -> Array:
-        """How far each predicted mean is from the first, the estimate (k,) (m)."""
-        return np.linalg.norm(self.mean_m - self.mean_m[0], axis=1)
 
     @property
     def still(self) -> bool:
@@ -179,89 +182,164 @@ class NeighbourConfig:
     # a vehicle whose target is less than this ahead of it along its path, with another near, waits
     wait_m: float = 0.3
     back_off_m: float = 1.0  # giving way to a waiting vehicle of lower id: target this far back (m)
+    # with no safe target and vehicles near: a target up to this far straight away from them (m)
+    evade_m: float = 0.5
     # giving way to a vehicle of lower id: its prediction's std grows this much per metre it predicts
     # flying (it re-plans every cycle; a still vehicle's stays as sent). 0: no right of way
     give_way_growth: float = 0.2
 
 
-def neighbour_obstacles(
-    vehicle: int,
-    neighbours: Sequence[SharedPrediction],
-    now_s: float,
-    grown_m: float,
-    config: NeighbourConfig,
-) -> tuple[MovingObstacle, ...]:
-    """Every neighbour as vehicle ``vehicle`` avoids it at vehicle time ``now_s``
-    (:func:`neighbour_obstacle`), giving way to those of a lower id (the right of way)."""
-    return tuple(
-        neighbour_obstacle(n, now_s, grown_m, config, give_way=n.vehicle < vehicle) for n in neighbours
-    )
+@dataclass(frozen=True)
+class Neighbours:
+    """One cycle's neighbours (a :meth:`NeighbourTable.snapshot`), their predictions stacked once
+    for the cycle's tests: every rule below is one array operation over all of them."""
+
+    predictions: tuple[SharedPrediction, ...]
+
+    @classmethod
+    def of(cls, predictions: Sequence[SharedPrediction]) -> "Neighbours":
+        return predictions if isinstance(predictions, Neighbours) else cls(tuple(predictions))
+
+    def __len__(self) -> int:
+        return len(self.predictions)
+
+    @cached_property
+    def vehicle(self) -> NDArray[np.int_]:
+        return np.array([p.vehicle for p in self.predictions], dtype=int)
+
+    @cached_property
+    def time_s(self) -> Array:
+        return np.array([p.time_s for p in self.predictions], dtype=float)
+
+    @cached_property
+    def position_m(self) -> Array:
+        """Where each was at its prediction's time (n, 3)."""
+        return np.array([p.position_m for p in self.predictions], dtype=float).reshape(-1, 3)
+
+    @cached_property
+    def waiting(self) -> NDArray[np.bool_]:
+        return np.array([p.waiting for p in self.predictions], dtype=bool)
+
+    @cached_property
+    def travel_xy_m(self) -> Array:
+        """Each one's predicted horizontal travel over its horizon (n, 2) (m)."""
+        return np.array([p.mean_m[-1, :2] - p.mean_m[0, :2] for p in self.predictions]).reshape(-1, 2)
+
+    @cached_property
+    def parked(self) -> NDArray[np.bool_]:
+        """Still (:attr:`SharedPrediction.still`) and not waiting: at its goal, an obstacle to go by."""
+        return np.array([p.still and not p.waiting for p in self.predictions], dtype=bool)
+
+    def obstacles(
+        self, vehicle: int, now_s: float, grown_m: float, config: NeighbourConfig
+    ) -> tuple[MovingSpheres, ...]:
+        """Every neighbour as vehicle ``vehicle`` avoids it at vehicle time ``now_s``: a sphere of
+        its radius plus ``grown_m`` (this vehicle's radius and margin), fresh or silent as the
+        module docstring says, and, giving way to one of a lower id (the right of way), its
+        prediction taken as less certain by ``give_way_growth`` per metre of its predicted travel.
+        One stack per knot count (the silent ones: a single knot)."""
+        if not self.predictions:
+            return ()
+        age_s = np.maximum(0.0, now_s - self.time_s)
+        silent = age_s > config.silent_after_s
+        grown_out_m = np.minimum(config.keep_out_growth_mps * age_s, config.keep_out_max_m)
+        keep_out_m = np.where(silent, grown_out_m, 0.0)
+        radius = np.array([p.radius_m for p in self.predictions]) + grown_m + keep_out_m
+        stacks = []
+        for idx in self._by_knots(np.flatnonzero(~silent)):
+            P = [self.predictions[i] for i in idx]
+            var = (config.stale_growth_mps * age_s[idx, None]) ** 2 + np.where(
+                self.vehicle[idx, None] < vehicle,
+                (config.give_way_growth * np.stack([p.travel_m for p in P])) ** 2,
+                0.0,
+            )  # (g, k)
+            cov = np.stack([p.cov_m2 for p in P]) + var[..., None, None] * np.eye(3)
+            times = self.time_s[idx, None] + np.stack([p.times_s for p in P])
+            stacks.append(MovingSpheres.unchecked(radius[idx], times, np.stack([p.mean_m for p in P]), cov))
+        idx = np.flatnonzero(silent)
+        if idx.size:  # a keep-out around the last position heard, from now on
+            cov = np.stack([self.predictions[i].cov_m2[:1] for i in idx])
+            keep_out = (np.full((idx.size, 1), now_s), self.position_m[idx, None], cov)
+            stacks.append(MovingSpheres.unchecked(radius[idx], *keep_out))
+        return tuple(stacks)
+
+    def _by_knots(self, idx: NDArray[np.int_]) -> list[NDArray[np.int_]]:
+        """``idx`` in groups of predictions with as many knots as each other (a fleet's: one)."""
+        counts = np.array([len(self.predictions[i].times_s) for i in idx], dtype=int)
+        return [idx[counts == k] for k in np.unique(counts)]
+
+    def encountered(self, position_m: Array, heading: Array, encounter_m: float) -> bool:
+        """Whether a neighbour that is not :attr:`parked` is within ``encounter_m`` of
+        ``position_m`` and ahead of it along the horizontal unit ``heading``: keep right."""
+        return bool(np.any(self._ahead(position_m, heading, encounter_m) & ~self.parked))
+
+    def yielding_to(
+        self,
+        vehicle: int,
+        position_m: Array,
+        heading: Array,
+        now_s: float,
+        config: NeighbourConfig,
+        held: frozenset[int] = frozenset(),
+    ) -> frozenset[int]:
+        """The vehicles vehicle ``vehicle`` backs off for: those of lower id, not silent, within
+        ``encounter_m`` ahead, that are ``waiting`` for their way to clear (a one-lane passage, with
+        this one in it) or, backed off for already (``held``: the cycle before's), still coming on
+        toward it. So it backs off until they have passed, not only until they move again."""
+        ahead = self._ahead(position_m, heading, config.encounter_m) & (self.vehicle < vehicle)
+        heard = now_s - self.time_s <= config.silent_after_s
+        coming = self.travel_xy_m @ heading < -STILL_M
+        kept = np.isin(self.vehicle, tuple(held)) & coming
+        return frozenset(self.vehicle[ahead & heard & (self.waiting | kept)].tolist())
+
+    def silent_near(self, position_m: Array, now_s: float, config: NeighbourConfig) -> bool:
+        """Whether a neighbour silent at ``now_s`` (older than ``silent_after_s``) was last heard within
+        ``encounter_m`` of ``position_m``: then this vehicle does not say it is waiting (that one cannot
+        hear it, and the others could back off for ever)."""
+        silent = now_s - self.time_s > config.silent_after_s
+        return bool(np.any(silent & (self._distance_m(position_m) < config.encounter_m)))
+
+    def away(self, position_m: Array, within_m: float) -> Array | None:
+        """The horizontal unit direction away from the neighbours whose spheres come within
+        ``within_m`` of ``position_m`` (each one's push 1 / distance, the nearest the strongest),
+        or None if none is that near (or they push evenly from all sides)."""
+        offset = position_m[:2] - self.position_m[:, :2]  # (n, 2)
+        d2 = np.einsum("nc,nc->n", offset, offset)
+        radius = np.array([p.radius_m for p in self.predictions])
+        near = (self._distance_m(position_m) < within_m + radius) & (d2 > 1e-12)
+        push = np.sum(offset[near] / d2[near, None], axis=0)
+        norm = float(np.linalg.norm(push))
+        return push / norm if norm > 1e-9 else None
+
+    def _distance_m(self, position_m: Array) -> Array:
+        offset = self.position_m - position_m
+        return np.sqrt(np.einsum("nc,nc->n", offset, offset))
+
+    def _ahead(self, position_m: Array, heading: Array, within_m: float) -> NDArray[np.bool_]:
+        """Which neighbours are within ``within_m`` of ``position_m`` and ahead along ``heading``."""
+        ahead = (self.position_m[:, :2] - position_m[:2]) @ heading > 0
+        return ahead & (self._distance_m(position_m) < within_m)
 
 
-def neighbour_obstacle(
-    prediction: SharedPrediction,
-    now_s: float,
-    grown_m: float,
-    config: NeighbourConfig,
-    give_way: bool = False,
-) -> MovingObstacle:
-    """The neighbour as a moving obstacle in this vehicle's configuration space at vehicle time
-    ``now_s``: a sphere of its radius plus ``grown_m`` (this vehicle's radius and margin), fresh or
-    silent as the module docstring says; to ``give_way`` to it, its prediction is taken as less
-    certain by ``give_way_growth`` per metre of its predicted travel."""
-    age_s = max(0.0, now_s - prediction.time_s)
-    silent = age_s > config.silent_after_s
-    keep_out_m = min(config.keep_out_growth_mps * age_s, config.keep_out_max_m) if silent else 0.0
-    shape = Sphere(np.zeros(3), prediction.radius_m + grown_m + keep_out_m)
-    if silent:
-        keep_out = (np.array([now_s]), prediction.position_m[None], prediction.cov_m2[:1])
-        return MovingObstacle.unchecked(shape, *keep_out)
-    var = np.full(len(prediction.times_s), (config.stale_growth_mps * age_s) ** 2)
-    if give_way:
-        var += (config.give_way_growth * prediction.travel_m) ** 2
-    cov = prediction.cov_m2 + var[:, None, None] * np.eye(3)
-    return MovingObstacle.unchecked(shape, prediction.time_s + prediction.times_s, prediction.mean_m, cov)
+def flat_headings(path: GuidingPath) -> Array:
+    """Each segment's horizontal unit heading (m, 2), or, for a vertical one (a take-off), that of
+    the next segment that has one: what "ahead" means for the rules between vehicles anywhere on
+    the path; zero where no segment from there on has one."""
+    flat = path.directions[:, :2]
+    norm = np.linalg.norm(flat, axis=1)
+    heading = np.zeros_like(flat)
+    following = np.zeros(2)
+    for j in range(len(flat) - 1, -1, -1):
+        following = flat[j] / norm[j] if norm[j] > 1e-6 else following
+        heading[j] = following
+    return heading
 
 
-def encountered(
-    position_m: Array, heading: Array, neighbours: Sequence[SharedPrediction], encounter_m: float
-) -> bool:
-    """Whether a neighbour that is not parked (one whose prediction is :attr:`~SharedPrediction.still`
-    and that is not ``waiting``: at its goal, a still obstacle to go by, not a vehicle to pass) is
-    within ``encounter_m`` of ``position_m`` and ahead of it along the horizontal unit ``heading``."""
-    return any(_ahead(position_m, heading, n, encounter_m) for n in neighbours if n.waiting or not n.still)
-
-
-def gives_way(
-    vehicle: int,
-    position_m: Array,
-    heading: Array,
-    neighbours: Sequence[SharedPrediction],
-    encounter_m: float,
-) -> bool:
-    """Whether vehicle ``vehicle`` backs off: a vehicle of lower id within ``encounter_m`` ahead is
-    ``waiting`` for its way to clear (a one-lane passage, with this one in it)."""
-    return any(
-        _ahead(position_m, heading, n, encounter_m) for n in neighbours if n.waiting and n.vehicle < vehicle
-    )
-
-
-def silent_near(
-    position_m: Array, neighbours: Sequence[SharedPrediction], now_s: float, config: NeighbourConfig
-) -> bool:
-    """Whether a neighbour silent at ``now_s`` (older than ``silent_after_s``) was last heard within
-    ``encounter_m`` of ``position_m``: then this vehicle does not say it is waiting (that one cannot
-    hear it, and the others could back off for ever)."""
-    return any(
-        now_s - n.time_s > config.silent_after_s
-        and np.linalg.norm(n.position_m - position_m) < config.encounter_m
-        for n in neighbours
-    )
-
-
-def _ahead(position_m: Array, heading: Array, neighbour: SharedPrediction, within_m: float) -> bool:
-    offset = neighbour.position_m - position_m
-    return bool(np.linalg.norm(offset) < within_m and float(offset[:2] @ heading) > 0)
+def cruise_start_m(path: GuidingPath) -> float:
+    """The arc length where ``path``'s first segment with a horizontal heading begins (the top of
+    the take-off; 0 if none has one): a vehicle backing off goes no further back than this."""
+    flat = np.flatnonzero(np.linalg.norm(path.directions[:, :2], axis=1) > 1e-6)
+    return float(path.offsets[flat[0]]) if flat.size else 0.0
 
 
 def keep_right_lane(vertices: Array, offset_m: float | Array) -> Array:

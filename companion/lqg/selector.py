@@ -28,18 +28,19 @@ import math
 import weakref
 from dataclasses import dataclass, replace
 from functools import cached_property, lru_cache
-from typing import Iterable, Literal
+from typing import Iterable, Literal, Union
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2, norm
 
-from companion.geometry import MovingObstacle, Obstacle, ObstacleUnion, Sphere, interpolated
+from companion.geometry import MovingObstacle, MovingSpheres, Obstacle, ObstacleUnion, Sphere, interpolated
 from companion.lqg.closed_loop import ClosedLoopPrediction, InputPrediction, LinearGaussianModel
 
 Array = NDArray[np.float64]
 Constraint = Literal["halfspace", "ellipsoid"]
 Mode = Literal["continuous", "bruteforce"]
+Moving = Union[MovingObstacle, MovingSpheres]  # obstacles on trajectories, one or stacked
 CONSTRAINTS: tuple[str, ...] = ("halfspace", "ellipsoid")
 MODES: tuple[str, ...] = ("continuous", "bruteforce")
 # The end of a segment is extended by this much (m) so that clipped intervals of neighbouring
@@ -93,14 +94,14 @@ class GuidingPath:
     def point_at(self, s: float) -> Array:
         """pi(s): the point at arc length s (clamped to the path)."""
         s = min(max(float(s), 0.0), self.length)
-        j = self._segment_at(s)
+        j = self.segment_at(s)
         return self.starts[j] + (s - float(self.offsets[j])) * self.directions[j]
 
     def direction_at(self, s: float) -> Array:
         """The unit direction of the segment holding arc length s."""
-        return self.directions[self._segment_at(s)]
+        return self.directions[self.segment_at(s)]
 
-    def _segment_at(self, s: float) -> int:
+    def segment_at(self, s: float) -> int:
         """The index of the segment holding arc length s (the first for s <= 0, the last past the end)."""
         j = int(np.searchsorted(self.offsets, s, side="right")) - 1
         return min(max(j, 0), len(self.lengths) - 1)
@@ -301,40 +302,58 @@ class MovingSet:
     box_cov: Array  # (T, nb, c, c)
 
     @classmethod
-    def of(cls, moving: Iterable[MovingObstacle], times_s: Array, dim: int) -> "MovingSet":
-        """``moving`` at ``times_s`` (T,), on the clock of their knots."""
-        obs = tuple(moving)
-        for i, o in enumerate(obs):
-            if not isinstance(o, MovingObstacle) or o.dim != dim:
-                raise ValueError(f"moving[{i}] must be a {dim}-D MovingObstacle, got {o!r:.80}")
-        spheres = [o for o in obs if isinstance(o.shape, Sphere)]
-        moving_boxes = [o for o in obs if not isinstance(o.shape, Sphere)]
+    def of(
+        cls,
+        moving: Iterable[Moving],
+        times_s: Array,
+        dim: int,
+        within: tuple[Array, Array, float, float] | None = None,
+    ) -> "MovingSet":
+        """``moving`` at ``times_s`` (T,), on the clock of their knots. ``within`` (lo, hi, kappa,
+        trace): a broad phase before any sampling, for stacked spheres (:class:`MovingSpheres`): one
+        whose knots' bounds, grown by its radius + kappa sqrt(trace + its covariance's largest
+        trace), miss the box lo..hi (c,) is left out (a sampled centre stays within its knots'
+        bounds; with ``trace`` the robot's largest trace S(t), the growth bounds the inflation, as in
+        :meth:`near`)."""
+        obs = _validated_moving(moving, dim)
+        spheres = [o for o in obs if isinstance(o, MovingObstacle) and isinstance(o.shape, Sphere)]
+        moving_boxes = [o for o in obs if isinstance(o, MovingObstacle) and not isinstance(o.shape, Sphere)]
         m_s, S_s = _sampled(spheres, times_s, dim)
-        m_b, S_b = _sampled(moving_boxes, times_s, dim)
-        centers = np.array([o.shape.center for o in spheres]).reshape(len(spheres), dim)
+        centers = [m_s + np.array([o.shape.center for o in spheres]).reshape(1, len(spheres), dim)]
+        covs, radii = [S_s], [np.array([o.shape.radius for o in spheres]).reshape(len(spheres))]
+        for group in (o for o in obs if isinstance(o, MovingSpheres)):
+            if within is not None:
+                group = _spheres_within(group, *within)
+            m, S = group.at(times_s)  # (n, T, ...)
+            centers.append(m.transpose(1, 0, 2))
+            covs.append(S.transpose(1, 0, 2, 3))
+            radii.append(group.radius_m)
         if moving_boxes:  # (a fleet's neighbours are all spheres: no union to pack)
+            m_b, S_b = _sampled(moving_boxes, times_s, dim)
             boxes = ObstacleUnion.of([o.shape for o in moving_boxes], dim)
             normals = boxes.box_normals
             offsets = boxes.box_offsets[None] + np.einsum("bfc,tbc->tbf", normals, m_b)
         else:
             normals, offsets = np.zeros((0, 2 * dim, dim)), np.zeros((len(times_s), 0, 2 * dim))
+            S_b = np.zeros((len(times_s), 0, dim, dim))
         return cls(
-            sphere_center=m_s + centers[None],
-            sphere_radius=np.array([o.shape.radius for o in spheres]).reshape(len(spheres)),
-            sphere_cov=S_s,
+            sphere_center=_joined(centers, axis=1),
+            sphere_radius=_joined(radii, axis=0),
+            sphere_cov=_joined(covs, axis=1),
             box_normals=normals,
             box_offsets=offsets,
             box_cov=S_b,
         )
 
-    def near(self, tube_lo: Array, tube_hi: Array, S: Array, k: float) -> "MovingSet":
+    def near(self, tube_lo: Array, tube_hi: Array, trace_S: float, k: float) -> "MovingSet":
         """The set without the spheres whose bounds over the horizon (their centres' box grown by
-        radius + kappa sqrt(max trace S + max trace Sigma_j), at least every inflated radius) miss
-        every one of the boxes tube_lo..tube_hi (m, c); the boxes all kept."""
+        radius + kappa sqrt(``trace_S`` + max trace Sigma_j), with ``trace_S`` the robot's largest
+        trace S(t): at least every inflated radius) miss every one of the boxes tube_lo..tube_hi
+        (m, c); the boxes all kept."""
         if not self.sphere_radius.size:
             return self
         trace = np.trace(self.sphere_cov, axis1=2, axis2=3).max(axis=0)  # (ns,)
-        grow = self.sphere_radius + k * np.sqrt(max(float(np.trace(S, axis1=1, axis2=2).max()), 0.0) + trace)
+        grow = self.sphere_radius + k * np.sqrt(trace_S + trace)
         lo = self.sphere_center.min(axis=0) - grow[:, None] - _BROAD_SLACK  # (ns, c)
         hi = self.sphere_center.max(axis=0) + grow[:, None] + _BROAD_SLACK
         meet = np.all((lo[:, None] < tube_hi[None]) & (hi[:, None] > tube_lo[None]), axis=2).any(axis=1)
@@ -367,20 +386,47 @@ class MovingSet:
 def largest_eigenvalue_3x3(M: Array) -> Array:
     """The largest eigenvalue of each symmetric 3 x 3 matrix of ``M`` (..., 3, 3), in closed form
     (the trigonometric solution of the characteristic cubic: Smith, Comm. ACM 4(4), 1961), for
-    many small matrices at once, where a batched eigvalsh costs most of a moving-obstacle test."""
-    q = np.trace(M, axis1=-2, axis2=-1) / 3.0
-    off = M[..., 0, 1] ** 2 + M[..., 0, 2] ** 2 + M[..., 1, 2] ** 2
-    d = np.diagonal(M, axis1=-2, axis2=-1) - q[..., None]
-    p = np.sqrt(np.maximum((np.sum(d * d, axis=-1) + 2.0 * off) / 6.0, 0.0))
-    safe_p = np.where(p > 0, p, 1.0)
-    B = (M - q[..., None, None] * np.eye(3)) / safe_p[..., None, None]
-    det = (
-        B[..., 0, 0] * (B[..., 1, 1] * B[..., 2, 2] - B[..., 1, 2] * B[..., 2, 1])
-        - B[..., 0, 1] * (B[..., 1, 0] * B[..., 2, 2] - B[..., 1, 2] * B[..., 2, 0])
-        + B[..., 0, 2] * (B[..., 1, 0] * B[..., 2, 1] - B[..., 1, 1] * B[..., 2, 0])
-    )
-    r = np.clip(det / 2.0, -1.0, 1.0)
+    many small matrices at once, where a batched eigvalsh costs most of a moving-obstacle test.
+    With q = tr(M) / 3, p^2 = tr((M - q I)^2) / 6 and r = det(M - q I) / (2 p^3), it is
+    q + 2 p cos(arccos(r) / 3)."""
+    a, b, c = M[..., 0, 0], M[..., 1, 1], M[..., 2, 2]
+    x, y, z = M[..., 0, 1], M[..., 0, 2], M[..., 1, 2]
+    q = (a + b + c) / 3.0
+    a, b, c = a - q, b - q, c - q
+    off = x * x + y * y + z * z
+    p = np.sqrt(np.maximum((a * a + b * b + c * c + 2.0 * off) / 6.0, 0.0))
+    det = a * b * c + 2.0 * x * y * z - a * z * z - b * y * y - c * x * x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.clip(det / (2.0 * p**3), -1.0, 1.0)
     return np.where(p > 0, q + 2.0 * p * np.cos(np.arccos(r) / 3.0), q)
+
+
+def _validated_moving(moving: Iterable[Moving], dim: int) -> tuple[Moving, ...]:
+    obs = tuple(moving)
+    for i, o in enumerate(obs):
+        if not isinstance(o, (MovingObstacle, MovingSpheres)) or o.dim != dim:
+            kinds = "MovingObstacle or MovingSpheres"
+            raise ValueError(f"moving[{i}] must be a {dim}-D {kinds}, got {o!r:.80}")
+    return obs
+
+
+def _spheres_within(spheres: MovingSpheres, lo: Array, hi: Array, k: float, trace: float) -> MovingSpheres:
+    """The spheres of ``spheres`` whose knots' bounds, grown (:meth:`MovingSet.of`), meet lo..hi."""
+    own = np.einsum("nkii->nk", spheres.cov_m2).max(axis=1)
+    reach = (spheres.radius_m + k * np.sqrt(np.maximum(trace + own, 0.0)) + _BROAD_SLACK)[:, None]
+    centre = spheres.center_m
+    meet = np.all((centre.min(axis=1) - reach < hi) & (centre.max(axis=1) + reach > lo), axis=1)
+    if meet.all():
+        return spheres
+    return MovingSpheres.unchecked(
+        spheres.radius_m[meet], spheres.times_s[meet], spheres.center_m[meet], spheres.cov_m2[meet]
+    )
+
+
+def _joined(parts: list[Array], axis: int) -> Array:
+    """``parts`` concatenated along ``axis``, without a copy when there is one."""
+    kept = [p for p in parts if p.shape[axis]] or parts[:1]
+    return kept[0] if len(kept) == 1 else np.concatenate(kept, axis=axis)
 
 
 def _sampled(moving: list[MovingObstacle], times_s: Array, dim: int) -> tuple[Array, Array]:
@@ -413,7 +459,9 @@ class ChanceInputs:
     k: float
     obstacles: ObstacleUnion
     inputs: InputBounds | None = None  # the input limits, if the selection keeps them
-    moving: MovingSet | None = None  # the moving obstacles on the grid, if any
+    # the moving obstacles (configuration space), and the grid's times on their clock, if any
+    moving: tuple[Moving, ...] = ()
+    moving_times_s: Array | None = None
 
     @classmethod
     def of(
@@ -457,10 +505,14 @@ class ChanceInputs:
         return self.obstacles.sphere_radii[None] + self.sphere_inflation[:, None]
 
     @cached_property
+    def moving_set(self) -> MovingSet:
+        """Every moving obstacle sampled at the grid's times."""
+        return MovingSet.of(self.moving, self.moving_times_s, self.a.shape[1])
+
+    @cached_property
     def moving_chance(self) -> tuple[Array, Array]:
         """The moving obstacles' inflated radii (T, ns) and face offsets (T, nb, 2c) (MovingSet.chance)."""
-        assert self.moving is not None
-        return self.moving.chance(self.S, self.k)
+        return self.moving_set.chance(self.S, self.k)
 
     def blocked_points(self, points: Array) -> NDArray[np.bool_]:
         """Which target points lie inside the LQG-Obstacle: the paper's loop over time steps,
@@ -480,7 +532,7 @@ class ChanceInputs:
             if len(centers):
                 d = np.linalg.norm(mu[:, None, :] - centers[None], axis=2)
                 hit |= np.any(d < sphere_radius[t][None], axis=1)
-            if self.moving is not None:
+            if self.moving:
                 hit |= self._moving_hit(t, mu)
             alive[idx[hit]] = False
         if self.inputs is not None:
@@ -489,10 +541,10 @@ class ChanceInputs:
 
     def _moving_hit(self, t: int, mu: Array) -> NDArray[np.bool_]:
         """Which predicted means (n, c) at grid time t are inside an inflated moving obstacle."""
-        assert self.moving is not None
         radius, margin = self.moving_chance
-        d = np.linalg.norm(mu[:, None, :] - self.moving.sphere_center[t][None], axis=2)
-        inside_box = np.all(np.einsum("bfc,nc->nbf", self.moving.box_normals, mu) < margin[t][None], axis=2)
+        moving = self.moving_set
+        d = np.linalg.norm(mu[:, None, :] - moving.sphere_center[t][None], axis=2)
+        inside_box = np.all(np.einsum("bfc,nc->nbf", moving.box_normals, mu) < margin[t][None], axis=2)
         return np.any(d < radius[t][None], axis=1) | np.any(inside_box, axis=1)
 
     def moving_intervals(
@@ -501,19 +553,23 @@ class ChanceInputs:
         """Per (time, moving obstacle, segment), the open interval of arc length along the segment
         inside the inflated obstacle, with the mean along segment j at the chunk's time t
         start[k, t, j] + s step[k, t, j] (K, Tc, m, c; ``pad`` fills the last chunk): (lo, hi,
-        segment), flattened. Broad phase (unless not ``prune``): a sphere whose bounds over the
-        horizon miss every segment's tube is dropped (:meth:`MovingSet.near`), then one whose centre,
-        grown by its inflated radius, misses segment j's tube box in chunk k (``tube``: lo and hi,
-        K, m, c) blocks nothing there and is skipped, as the still obstacles are; boxes (few) are
-        all tested."""
-        assert self.moving is not None
+        segment), flattened. Broad phase (unless not ``prune``): stacked spheres whose knots miss the
+        whole tube are never sampled (:meth:`MovingSet.of`), a sphere whose bounds over the horizon
+        miss every segment's tube is dropped (:meth:`MovingSet.near`), then one whose centre, grown
+        by its inflated radius, misses segment j's tube box in chunk k (``tube``: lo and hi, K, m,
+        c) blocks nothing there and is skipped, as the still obstacles are; boxes (few) are all
+        tested."""
         K, Tc, m, c = start.shape
         tube_lo, tube_hi = tube
-        moving = (
-            self.moving.near(tube_lo.min(axis=0), tube_hi.max(axis=0), self.S, self.k)
-            if prune
-            else self.moving
-        )
+        if prune:
+            lo, hi = tube_lo.min(axis=(0, 1)), tube_hi.max(axis=(0, 1))
+            trace = max(float(np.trace(self.S, axis1=1, axis2=2).max()), 0.0)
+            moving = MovingSet.of(self.moving, self.moving_times_s, c, within=(lo, hi, self.k, trace))
+            moving = moving.near(tube_lo.min(axis=0), tube_hi.max(axis=0), trace, self.k)
+        else:
+            moving = self.moving_set
+        if not (moving.sphere_radius.size or len(moving.box_normals)):
+            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
         radius, margin = moving.chance(self.S, self.k)
         parts = []
         ns = moving.sphere_radius.size
@@ -586,7 +642,7 @@ class ChanceInputs:
         hi = [p[0][1].reshape(-1) for p in parts]
         seg = [np.repeat(p[1], p[0][0].shape[1]) for p in parts]
         extra = []
-        if self.moving is not None:
+        if self.moving:
             extra.append(self.moving_intervals(start, step, pad, (tube_lo, tube_hi), prune))
         if self.inputs is not None:
             extra.append(self.inputs.intervals(path))
@@ -757,7 +813,7 @@ def select_target(
     spacing: float = 0.02,
     broad_phase: bool = True,
     input_limits: InputLimits | None = None,
-    moving: Iterable[MovingObstacle] = (),
+    moving: Iterable[Moving] = (),
     time_s: float = 0.0,
 ) -> Selection:
     """The target c furthest along ``path`` outside the LQG-Obstacle LQG^p_bar(x_hat) (Eq. 25).
@@ -775,7 +831,8 @@ def select_target(
     within its limits with probability at least 1 - ``p_bar`` (at t = 0 and every grid time) blocks
     the targets beyond a pair of half-spaces per input and time, as an obstacle's faces do
     (:class:`InputBounds`). ``moving`` are obstacles on known trajectories with uncertain
-    positions (:class:`~companion.geometry.MovingObstacle`; configuration space, like
+    positions (:class:`~companion.geometry.MovingObstacle`, or many spheres stacked in one
+    :class:`~companion.geometry.MovingSpheres`; configuration space, like
     ``obstacles``), ``time_s`` the time of x_hat on their clock: at grid time t each is tested
     where it is at ``time_s`` + t, with its covariance added to the robot's (:class:`MovingSet`).
     """
@@ -791,11 +848,11 @@ def select_target(
         k_u = kappa(float(p_bar), "halfspace", 1)  # one scalar Gaussian per limit: exact
         bounds = InputBounds.of(model.input_prediction(times), x, input_limits, k_u, P)
         inputs = replace(inputs, inputs=bounds)
-    moving = tuple(moving)
+    moving = _validated_moving(moving, model.c)
     if moving:
         if not math.isfinite(time_s):
             raise ValueError(f"time_s must be finite, got {time_s!r}")
-        inputs = replace(inputs, moving=MovingSet.of(moving, float(time_s) + times, model.c))
+        inputs = replace(inputs, moving=moving, moving_times_s=float(time_s) + times)
     if mode == "continuous":
         blocked = inputs.blocked_intervals(guide, broad_phase)
         s = furthest_free(blocked, guide.length)
