@@ -207,18 +207,18 @@ def interpolated(knots: Array, mean: Array, cov: Array, times_s: ArrayLike) -> t
     the end values outside the knots (one knot: constant). All g at once (a fleet's neighbours)."""
     t = np.asarray(times_s, dtype=float).reshape(-1)
     g, k = knots.shape
+    c = mean.shape[-1]
     if k == 1:
         return np.repeat(mean, len(t), axis=1), np.repeat(cov, len(t), axis=1)
-    tc = np.clip(t[None], knots[:, :1], knots[:, -1:])  # (g, T)
+    tc = np.minimum(np.maximum(t[None], knots[:, :1]), knots[:, -1:])  # (g, T), held at the ends
     j = np.minimum(np.sum(knots[:, None, :] <= tc[:, :, None], axis=2) - 1, k - 2)
     rows = np.arange(g)[:, None]
-    t0, t1 = knots[rows, j], knots[rows, j + 1]
-    w = (tc - t0) / (t1 - t0)
-    m0, c0 = mean[rows, j], cov[rows, j]
-    return (
-        m0 + w[..., None] * (mean[rows, j + 1] - m0),
-        c0 + w[..., None, None] * (cov[rows, j + 1] - c0),
-    )
+    t0 = knots[rows, j]
+    w = ((tc - t0) / (knots[rows, j + 1] - t0))[..., None]
+    both = np.concatenate([mean, cov.reshape(g, k, c * c)], axis=2)  # one interpolation for the two
+    lo = both[rows, j]
+    out = lo + w * (both[rows, j + 1] - lo)
+    return out[..., :c], out[..., c:].reshape(g, len(t), c, c)
 
 
 def _check_knots(t: Array, m: Array, S: Array, c: int, what: str) -> None:

@@ -74,23 +74,22 @@ class SharedPrediction:
     mean_m: Array
     cov_m2: Array
     waiting: bool = False  # held short of its way by other vehicles (it would go further if it could)
-    # how far each predicted mean is from the first, the estimate (k,) (m): worked out when the
-    # prediction is made or decoded (on the daemon's Zenoh thread), not in the control loop
+    # worked out when the prediction is made or decoded (on the daemon's Zenoh thread), not in the
+    # control loop: how far each predicted mean is from the first, the estimate (k,) (m), and
+    # whether it stays within STILL_M of it (a vehicle hovering at its goal or waiting: it means
+    # to go nowhere)
     travel_m: Array = field(init=False, repr=False, compare=False)
+    still: bool = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "travel_m", np.linalg.norm(self.mean_m - self.mean_m[0], axis=1))
+        travel_m = np.linalg.norm(self.mean_m - self.mean_m[0], axis=1)
+        object.__setattr__(self, "travel_m", travel_m)
+        object.__setattr__(self, "still", bool(travel_m.max() < STILL_M))
 
     @property
     def position_m(self) -> Array:
         """The estimate's position when the prediction was made."""
         return self.mean_m[0]
-
-    @property
-    def still(self) -> bool:
-        """Whether the prediction stays within ``STILL_M`` of where it starts (a vehicle hovering
-        at its goal or waiting: it means to go nowhere)."""
-        return bool(self.travel_m.max() < STILL_M)
 
     def to_json(self) -> bytes:
         """The compact wire form (docs/zenoh.md): positions to the millimetre, covariances as their
@@ -316,9 +315,17 @@ class Neighbours:
         return np.sqrt(np.einsum("nc,nc->n", offset, offset))
 
     def _ahead(self, position_m: Array, heading: Array, within_m: float) -> NDArray[np.bool_]:
-        """Which neighbours are within ``within_m`` of ``position_m`` and ahead along ``heading``."""
-        ahead = (self.position_m[:, :2] - position_m[:2]) @ heading > 0
-        return ahead & (self._distance_m(position_m) < within_m)
+        """Which neighbours are within ``within_m`` of ``position_m`` and ahead along ``heading``
+        (worked out once per cycle: the rules ask with the same arguments)."""
+        key = (position_m.tobytes(), heading.tobytes(), within_m)
+        if key not in self._asked:
+            ahead = (self.position_m[:, :2] - position_m[:2]) @ heading > 0
+            self._asked[key] = ahead & (self._distance_m(position_m) < within_m)
+        return self._asked[key]
+
+    @cached_property
+    def _asked(self) -> dict[tuple[bytes, bytes, float], NDArray[np.bool_]]:
+        return {}
 
 
 def flat_headings(path: GuidingPath) -> Array:

@@ -302,28 +302,21 @@ class MovingSet:
     box_cov: Array  # (T, nb, c, c)
 
     @classmethod
-    def of(
-        cls,
-        moving: Iterable[Moving],
-        times_s: Array,
-        dim: int,
-        within: tuple[Array, Array, float, float] | None = None,
-    ) -> "MovingSet":
-        """``moving`` at ``times_s`` (T,), on the clock of their knots. ``within`` (lo, hi, kappa,
-        trace): a broad phase before any sampling, for stacked spheres (:class:`MovingSpheres`): one
-        whose knots' bounds, grown by its radius + kappa sqrt(trace + its covariance's largest
-        trace), miss the box lo..hi (c,) is left out (a sampled centre stays within its knots'
-        bounds; with ``trace`` the robot's largest trace S(t), the growth bounds the inflation, as in
-        :meth:`near`)."""
+    def of(cls, moving: Iterable[Moving], times_s: Array, dim: int) -> "MovingSet":
+        """``moving`` at ``times_s`` (T,), on the clock of their knots."""
         obs = _validated_moving(moving, dim)
         spheres = [o for o in obs if isinstance(o, MovingObstacle) and isinstance(o.shape, Sphere)]
         moving_boxes = [o for o in obs if isinstance(o, MovingObstacle) and not isinstance(o.shape, Sphere)]
-        m_s, S_s = _sampled(spheres, times_s, dim)
-        centers = [m_s + np.array([o.shape.center for o in spheres]).reshape(1, len(spheres), dim)]
-        covs, radii = [S_s], [np.array([o.shape.radius for o in spheres]).reshape(len(spheres))]
+        T = len(times_s)
+        centers: list[Array] = []
+        covs: list[Array] = []
+        radii: list[Array] = []
+        if spheres:
+            m_s, S_s = _sampled(spheres, times_s, dim)
+            centers.append(m_s + np.array([o.shape.center for o in spheres])[None])
+            covs.append(S_s)
+            radii.append(np.array([o.shape.radius for o in spheres]))
         for group in (o for o in obs if isinstance(o, MovingSpheres)):
-            if within is not None:
-                group = _spheres_within(group, *within)
             m, S = group.at(times_s)  # (n, T, ...)
             centers.append(m.transpose(1, 0, 2))
             covs.append(S.transpose(1, 0, 2, 3))
@@ -334,36 +327,15 @@ class MovingSet:
             normals = boxes.box_normals
             offsets = boxes.box_offsets[None] + np.einsum("bfc,tbc->tbf", normals, m_b)
         else:
-            normals, offsets = np.zeros((0, 2 * dim, dim)), np.zeros((len(times_s), 0, 2 * dim))
-            S_b = np.zeros((len(times_s), 0, dim, dim))
+            normals, offsets = np.zeros((0, 2 * dim, dim)), np.zeros((T, 0, 2 * dim))
+            S_b = np.zeros((T, 0, dim, dim))
         return cls(
-            sphere_center=_joined(centers, axis=1),
-            sphere_radius=_joined(radii, axis=0),
-            sphere_cov=_joined(covs, axis=1),
+            sphere_center=_joined(centers, 1, (T, 0, dim)),
+            sphere_radius=_joined(radii, 0, (0,)),
+            sphere_cov=_joined(covs, 1, (T, 0, dim, dim)),
             box_normals=normals,
             box_offsets=offsets,
             box_cov=S_b,
-        )
-
-    def near(self, tube_lo: Array, tube_hi: Array, trace_S: float, k: float) -> "MovingSet":
-        """The set without the spheres whose bounds over the horizon (their centres' box grown by
-        radius + kappa sqrt(``trace_S`` + max trace Sigma_j), with ``trace_S`` the robot's largest
-        trace S(t): at least every inflated radius) miss every one of the boxes tube_lo..tube_hi
-        (m, c); the boxes all kept."""
-        if not self.sphere_radius.size:
-            return self
-        trace = np.trace(self.sphere_cov, axis1=2, axis2=3).max(axis=0)  # (ns,)
-        grow = self.sphere_radius + k * np.sqrt(trace_S + trace)
-        lo = self.sphere_center.min(axis=0) - grow[:, None] - _BROAD_SLACK  # (ns, c)
-        hi = self.sphere_center.max(axis=0) + grow[:, None] + _BROAD_SLACK
-        meet = np.all((lo[:, None] < tube_hi[None]) & (hi[:, None] > tube_lo[None]), axis=2).any(axis=1)
-        if meet.all():
-            return self
-        return replace(
-            self,
-            sphere_center=self.sphere_center[:, meet],
-            sphere_radius=self.sphere_radius[meet],
-            sphere_cov=self.sphere_cov[:, meet],
         )
 
     def chance(self, S: Array, k: float) -> tuple[Array, Array]:
@@ -396,8 +368,8 @@ def largest_eigenvalue_3x3(M: Array) -> Array:
     off = x * x + y * y + z * z
     p = np.sqrt(np.maximum((a * a + b * b + c * c + 2.0 * off) / 6.0, 0.0))
     det = a * b * c + 2.0 * x * y * z - a * z * z - b * y * y - c * x * x
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.clip(det / (2.0 * p**3), -1.0, 1.0)
+    safe_p = np.where(p > 0, p, 1.0)  # p = 0: M = q I, and r does not matter
+    r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
     return np.where(p > 0, q + 2.0 * p * np.cos(np.arccos(r) / 3.0), q)
 
 
@@ -410,23 +382,12 @@ def _validated_moving(moving: Iterable[Moving], dim: int) -> tuple[Moving, ...]:
     return obs
 
 
-def _spheres_within(spheres: MovingSpheres, lo: Array, hi: Array, k: float, trace: float) -> MovingSpheres:
-    """The spheres of ``spheres`` whose knots' bounds, grown (:meth:`MovingSet.of`), meet lo..hi."""
-    own = np.einsum("nkii->nk", spheres.cov_m2).max(axis=1)
-    reach = (spheres.radius_m + k * np.sqrt(np.maximum(trace + own, 0.0)) + _BROAD_SLACK)[:, None]
-    centre = spheres.center_m
-    meet = np.all((centre.min(axis=1) - reach < hi) & (centre.max(axis=1) + reach > lo), axis=1)
-    if meet.all():
-        return spheres
-    return MovingSpheres.unchecked(
-        spheres.radius_m[meet], spheres.times_s[meet], spheres.center_m[meet], spheres.cov_m2[meet]
-    )
-
-
-def _joined(parts: list[Array], axis: int) -> Array:
-    """``parts`` concatenated along ``axis``, without a copy when there is one."""
-    kept = [p for p in parts if p.shape[axis]] or parts[:1]
-    return kept[0] if len(kept) == 1 else np.concatenate(kept, axis=axis)
+def _joined(parts: list[Array], axis: int, empty: tuple[int, ...]) -> Array:
+    """``parts`` concatenated along ``axis``, without a copy when there is one; zeros of shape
+    ``empty`` when there are none."""
+    if not parts:
+        return np.zeros(empty)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=axis)
 
 
 def _sampled(moving: list[MovingObstacle], times_s: Array, dim: int) -> tuple[Array, Array]:
@@ -505,6 +466,11 @@ class ChanceInputs:
         return self.obstacles.sphere_radii[None] + self.sphere_inflation[:, None]
 
     @cached_property
+    def trace_S(self) -> Array:
+        """tr S(t) (T,), clipped at 0."""
+        return np.maximum(np.einsum("tii->t", self.S), 0.0)
+
+    @cached_property
     def moving_set(self) -> MovingSet:
         """Every moving obstacle sampled at the grid's times."""
         return MovingSet.of(self.moving, self.moving_times_s, self.a.shape[1])
@@ -553,41 +519,36 @@ class ChanceInputs:
         """Per (time, moving obstacle, segment), the open interval of arc length along the segment
         inside the inflated obstacle, with the mean along segment j at the chunk's time t
         start[k, t, j] + s step[k, t, j] (K, Tc, m, c; ``pad`` fills the last chunk): (lo, hi,
-        segment), flattened. Broad phase (unless not ``prune``): stacked spheres whose knots miss the
-        whole tube are never sampled (:meth:`MovingSet.of`), a sphere whose bounds over the horizon
-        miss every segment's tube is dropped (:meth:`MovingSet.near`), then one whose centre, grown
-        by its inflated radius, misses segment j's tube box in chunk k (``tube``: lo and hi, K, m,
-        c) blocks nothing there and is skipped, as the still obstacles are; boxes (few) are all
-        tested."""
+        segment), flattened. Broad phase (unless not ``prune``): a sphere whose centre, grown by a
+        bound on its inflated radius over chunk k (radius + kappa sqrt(max trace (S + Sigma_j)) >=
+        radius + kappa sqrt(lambda_max(S + Sigma_j))), misses segment j's tube box in chunk k
+        (``tube``: lo and hi, K, m, c) blocks nothing there and is skipped, as the still obstacles
+        are, and the exact inflation (the eigenvalues) is only worked out if one is left; boxes
+        (few) are all tested."""
         K, Tc, m, c = start.shape
         tube_lo, tube_hi = tube
-        if prune:
-            lo, hi = tube_lo.min(axis=(0, 1)), tube_hi.max(axis=(0, 1))
-            trace = max(float(np.trace(self.S, axis1=1, axis2=2).max()), 0.0)
-            moving = MovingSet.of(self.moving, self.moving_times_s, c, within=(lo, hi, self.k, trace))
-            moving = moving.near(tube_lo.min(axis=0), tube_hi.max(axis=0), trace, self.k)
-        else:
-            moving = self.moving_set
-        if not (moving.sphere_radius.size or len(moving.box_normals)):
-            return np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
-        radius, margin = moving.chance(self.S, self.k)
+        moving = self.moving_set
         parts = []
         ns = moving.sphere_radius.size
         if ns:
             centre = moving.sphere_center[pad].reshape(K, Tc, ns, c)
-            r = radius[pad].reshape(K, Tc, ns)
             if prune:
-                lo = (centre - r[..., None]).min(axis=1) - _BROAD_SLACK  # (K, ns, c)
-                hi = (centre + r[..., None]).max(axis=1) + _BROAD_SLACK
+                trace = (self.trace_S[:, None] + np.einsum("tnii->tn", moving.sphere_cov))[pad]
+                bound = moving.sphere_radius + self.k * np.sqrt(trace.reshape(K, Tc, ns).max(axis=1))
+                lo = centre.min(axis=1) - bound[..., None] - _BROAD_SLACK  # (K, ns, c)
+                hi = centre.max(axis=1) + bound[..., None] + _BROAD_SLACK
                 meet = np.all(
                     (lo[:, :, None] < tube_hi[:, None]) & (hi[:, :, None] > tube_lo[:, None]), axis=3
                 )
                 k, n, j = np.nonzero(meet)  # over (K, ns, m)
             else:
                 k, n, j = np.indices((K, ns, m)).reshape(3, -1)
-            s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[k, :, n])  # (P, Tc)
-            parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, Tc)))
+            if k.size:
+                r = self.moving_chance[0][pad].reshape(K, Tc, ns)
+                s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[k, :, n])
+                parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, Tc)))  # (P Tc,)
         if len(moving.box_normals):
+            margin = self.moving_chance[1]
             T = len(self.a)
             start_t, step_t = start.reshape(-1, m, c)[:T], step.reshape(-1, m, c)[:T]  # the grid's own times
             Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
@@ -624,8 +585,7 @@ class ChanceInputs:
         end = start + path.lengths[None, None, :, None] * step
         tube_lo = np.minimum(start, end).min(axis=1)  # (K, m, c)
         tube_hi = np.maximum(start, end).max(axis=1)
-        trace = np.trace(self.S, axis1=1, axis2=2)[pad].reshape(K, _CHUNK)
-        grow = self.k * np.sqrt(np.maximum(trace.max(axis=1), 0.0)) + _BROAD_SLACK  # (K,)
+        grow = self.k * np.sqrt(self.trace_S[pad].reshape(K, _CHUNK).max(axis=1)) + _BROAD_SLACK  # (K,)
         bp = broad_phase(self.obstacles)
         parts = []
         if len(bp.box_center):
@@ -714,16 +674,17 @@ def _slab(q: Array, p: Array) -> tuple[Array, Array]:
 
 def _sphere_roots(rel: Array, beta: Array, radius: Array) -> tuple[Array, Array]:
     """The open interval of s where |rel + s beta| < radius (the last axis of rel and beta is the
-    configuration's): between the quadratic's roots."""
-    qa = np.sum(beta * beta, axis=-1)
-    qb = 2.0 * np.sum(rel * beta, axis=-1)
-    qc = np.sum(rel * rel, axis=-1) - radius**2
-    disc = qb**2 - 4.0 * qa * qc
+    configuration's): between the roots of qa s^2 + 2 qb s + qc = 0."""
+    qa = np.einsum("...c,...c->...", beta, beta)
+    qb = np.einsum("...c,...c->...", rel, beta)
+    qc = np.einsum("...c,...c->...", rel, rel) - radius**2
+    disc = qb * qb - qa * qc  # a quarter of the discriminant
     root = np.sqrt(np.maximum(disc, 0.0))
     flat = qa < 1e-18  # the mean does not move with s: blocked everywhere or nowhere
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lo = np.where(flat, np.where(qc < 0, -np.inf, np.inf), (-qb - root) / (2.0 * qa))
-        hi = np.where(flat, np.where(qc < 0, np.inf, -np.inf), (-qb + root) / (2.0 * qa))
+    inv = 1.0 / np.where(flat, 1.0, qa)
+    inside = qc < 0
+    lo = np.where(flat, np.where(inside, -np.inf, np.inf), (-qb - root) * inv)
+    hi = np.where(flat, np.where(inside, np.inf, -np.inf), (-qb + root) * inv)
     empty = ~flat & (disc <= 0)
     return np.where(empty, np.inf, lo), np.where(empty, -np.inf, hi)
 

@@ -168,11 +168,12 @@ def _bruteforce_cycles(n: int) -> set[int]:
 
 
 def replay_quadrotor(
-    rec: RecordedFlight, repeat: int, controller_config: Any, neighbours: int = 0
+    rec: RecordedFlight, repeat: int, controller_config: Any, neighbours: int = 0, compare: bool = True
 ) -> Timings:
     """Replay ``rec`` ``repeat`` times through the EKF and a controller of ``controller_config``
     (a ControllerConfig; the EKF carries its model's states), timing every phase; with
-    ``neighbours`` other vehicles' fresh predictions in every cycle (:func:`neighbour_predictions`)."""
+    ``neighbours`` other vehicles' fresh predictions in every cycle (:func:`neighbour_predictions`);
+    in the first replay, unless not ``compare``, against the brute-force selection too."""
     from companion.control.controller import LqgObstacleController
     from companion.estimation.ekf import EKF, EkfConfig, noise_scale_for
     from companion.tools.inprocess import params_for
@@ -214,7 +215,7 @@ def replay_quadrotor(
             ms["control"].append(1e3 * (t2 - t1) - step.relinearize_ms - step.predict_ms - step.select_ms)
             ms["encode"].append(1e3 * (t3 - t2))
             ms["cycle"].append(1e3 * (t3 - t0))
-            if r == 0 and i in brute_at:
+            if compare and r == 0 and i in brute_at:
                 model, x_bar = controller.lqg.model_for(x_hat)
                 dx = controller.lqg.deviation(x_hat, x_bar)
                 args = (
@@ -252,16 +253,24 @@ def neighbour_predictions(count: int, time_s: float, mission: Any, cycle: int) -
 
 
 def bench_neighbours(counts: list[int], repeat: int, controller_config: Any = None) -> list[dict[str, Any]]:
-    """The 3-Window cycle with 0 and each of ``counts`` neighbours, replayed in one run: the
-    cycle's and the selection's median and p99 (ms), and the ratios to the single vehicle's."""
+    """The 3-Window cycle with 0 and each of ``counts`` neighbours, replayed in one run, round
+    robin (each count once per round, ``repeat`` rounds: a drift in the machine's speed falls on
+    every count alike): the cycle's and the selection's median and p99 (ms), and the ratios to the
+    single vehicle's."""
     from companion.control.controller import ControllerConfig
     from mission.examples import load_example
 
     config = controller_config or ControllerConfig()
     rec = record("3-window", config)
+    timings = {n: Timings() for n in [0, *counts]}
+    for _ in range(repeat):
+        for n, into in timings.items():
+            t = replay_quadrotor(rec, 1, config, neighbours=n, compare=False)
+            for phase in ("cycle", "select"):
+                into.ms[phase] += t.ms[phase]
+            into.unit_ms += t.unit_ms
     rows = []
-    for n in [0, *counts]:
-        t = replay_quadrotor(rec, repeat, config, neighbours=n)
+    for n, t in timings.items():
         cycle, select = _stats(t.ms["cycle"]), _stats(t.ms["select"])
         rows.append(
             {
