@@ -196,6 +196,23 @@ def test_each_vehicle_flies_the_physics_asked_for_from_its_own_start():
     assert second.start_enu_m == pytest.approx(tuple(missions[1].start[:2]))
 
 
+def test_with_no_safe_target_and_a_vehicle_touching_close_the_controller_backs_away():
+    """Vehicle 1 of head-on-2 at 4 m along its line, a hovering vehicle 0.5 m ahead of it (inside
+    both spheres and the margin: no target is safe): the target is up to 0.5 m straight back, away
+    from it, not the last safe target or a hold where it is; at its goal it holds, parked."""
+    mission = fleet_missions("head-on-2")[0]
+    controller = LqgObstacleController(mission, PARAMS)
+    P = np.diag(np.r_[np.full(6, 1e-4), np.full(7, 1e-6)])
+    here = quad.hover_state(np.array([4.0, 5.0, 1.2]), 0.0, PARAMS)
+    ahead = _prediction(2, time_s=0.0, position=(4.5, 5.0, 1.2))
+    step = controller.step(here, P, 0.0, [ahead])
+    assert step.holding and step.target[0] == pytest.approx(3.5, abs=0.05)
+    np.testing.assert_allclose(step.target[1:], [5.0, 1.2], atol=0.05)
+    at_goal = quad.hover_state(mission.goal.astype(float), 0.0, PARAMS)
+    parked = controller.step(at_goal, P, 0.1, [replace(ahead, time_s=0.1, mean_m=ahead.mean_m + [4.0, 0, 0])])
+    assert parked.holding and np.linalg.norm(parked.target - mission.goal) < 0.05
+
+
 def test_vehicle_contacts_count_entries_and_the_closest_approach():
     contacts = VehicleContacts([0.25, 0.25, 0.3])
     far = np.array([[0.0, 0, 1], [2.0, 0, 1], [4.0, 0, 1]])

@@ -240,7 +240,7 @@ class Neighbours:
         if not self.predictions:
             return ()
         age_s = np.maximum(0.0, now_s - self.time_s)
-        silent = age_s > config.silent_after_s
+        silent = self.silent(now_s, config)
         grown_out_m = np.minimum(config.keep_out_growth_mps * age_s, config.keep_out_max_m)
         keep_out_m = np.where(silent, grown_out_m, 0.0)
         radius = np.array([p.radius_m for p in self.predictions]) + grown_m + keep_out_m
@@ -286,7 +286,7 @@ class Neighbours:
         this one in it) or, backed off for already (``held``: the cycle before's), still coming on
         toward it. So it backs off until they have passed, not only until they move again."""
         ahead = self._ahead(position_m, heading, config.encounter_m) & (self.vehicle < vehicle)
-        heard = now_s - self.time_s <= config.silent_after_s
+        heard = ~self.silent(now_s, config)
         coming = self.travel_xy_m @ heading < -STILL_M
         kept = np.isin(self.vehicle, tuple(held)) & coming
         return frozenset(self.vehicle[ahead & heard & (self.waiting | kept)].tolist())
@@ -295,8 +295,13 @@ class Neighbours:
         """Whether a neighbour silent at ``now_s`` (older than ``silent_after_s``) was last heard within
         ``encounter_m`` of ``position_m``: then this vehicle does not say it is waiting (that one cannot
         hear it, and the others could back off for ever)."""
-        silent = now_s - self.time_s > config.silent_after_s
-        return bool(np.any(silent & (self._distance_m(position_m) < config.encounter_m)))
+        near = self._distance_m(position_m) < config.encounter_m
+        return bool(np.any(self.silent(now_s, config) & near))
+
+    def silent(self, now_s: float, config: NeighbourConfig) -> NDArray[np.bool_]:
+        """Which neighbours are silent at vehicle time ``now_s``: their prediction older than
+        ``silent_after_s``."""
+        return now_s - self.time_s > config.silent_after_s
 
     def away(self, position_m: Array, within_m: float) -> Array | None:
         """The horizontal unit direction away from the neighbours whose spheres come within
