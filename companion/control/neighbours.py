@@ -55,6 +55,7 @@ Array = NDArray[np.float64]
 PREDICTION_VERSION = 1
 MAX_PREDICTION_POINTS = 200
 MAX_PREDICTION_BYTES = 64_000
+_EYE3 = np.eye(3)
 STILL_M = 0.1  # a prediction that keeps within this of its start (m) is of a vehicle going nowhere
 _UPPER = np.triu_indices(3)  # the covariance's 6 upper-triangle entries, row by row
 
@@ -90,6 +91,16 @@ class SharedPrediction:
     def position_m(self) -> Array:
         """The estimate's position when the prediction was made."""
         return self.mean_m[0]
+
+    @property
+    def travel_xy_m(self) -> Array:
+        """The predicted horizontal travel over the horizon (2,) (m)."""
+        return self.mean_m[-1, :2] - self.mean_m[0, :2]
+
+    def silent_at(self, now_s: float, config: NeighbourConfig) -> bool:
+        """Whether the sender is silent at vehicle time ``now_s``: this, its newest prediction, older
+        than ``silent_after_s``."""
+        return now_s - self.time_s > config.silent_after_s
 
     def to_json(self) -> bytes:
         """The compact wire form (docs/zenoh.md): positions to the millimetre, covariances as their
@@ -190,8 +201,10 @@ class NeighbourConfig:
 
 @dataclass(frozen=True)
 class Neighbours:
-    """One cycle's neighbours (a :meth:`NeighbourTable.snapshot`), their predictions stacked once
-    for the cycle's tests: every rule below is one array operation over all of them."""
+    """One cycle's neighbours (a :meth:`NeighbourTable.snapshot`). The rules ask a few questions of
+    each (where it is, whether it waits): plain Python over a handful of vehicles, cheaper here than
+    numpy calls at several microseconds apiece; their predictions are stacked into arrays once, for
+    the selector (:meth:`obstacles`)."""
 
     predictions: tuple[SharedPrediction, ...]
 
@@ -202,33 +215,6 @@ class Neighbours:
     def __len__(self) -> int:
         return len(self.predictions)
 
-    @cached_property
-    def vehicle(self) -> NDArray[np.int_]:
-        return np.array([p.vehicle for p in self.predictions], dtype=int)
-
-    @cached_property
-    def time_s(self) -> Array:
-        return np.array([p.time_s for p in self.predictions], dtype=float)
-
-    @cached_property
-    def position_m(self) -> Array:
-        """Where each was at its prediction's time (n, 3)."""
-        return np.array([p.position_m for p in self.predictions], dtype=float).reshape(-1, 3)
-
-    @cached_property
-    def waiting(self) -> NDArray[np.bool_]:
-        return np.array([p.waiting for p in self.predictions], dtype=bool)
-
-    @cached_property
-    def travel_xy_m(self) -> Array:
-        """Each one's predicted horizontal travel over its horizon (n, 2) (m)."""
-        return np.array([p.mean_m[-1, :2] - p.mean_m[0, :2] for p in self.predictions]).reshape(-1, 2)
-
-    @cached_property
-    def parked(self) -> NDArray[np.bool_]:
-        """Still (:attr:`SharedPrediction.still`) and not waiting: at its goal, an obstacle to go by."""
-        return np.array([p.still and not p.waiting for p in self.predictions], dtype=bool)
-
     def obstacles(
         self, vehicle: int, now_s: float, grown_m: float, config: NeighbourConfig
     ) -> tuple[MovingSpheres, ...]:
@@ -236,41 +222,22 @@ class Neighbours:
         its radius plus ``grown_m`` (this vehicle's radius and margin), fresh or silent as the
         module docstring says, and, giving way to one of a lower id (the right of way), its
         prediction taken as less certain by ``give_way_growth`` per metre of its predicted travel.
-        One stack per knot count (the silent ones: a single knot)."""
-        if not self.predictions:
-            return ()
-        age_s = np.maximum(0.0, now_s - self.time_s)
-        silent = self.silent(now_s, config)
-        grown_out_m = np.minimum(config.keep_out_growth_mps * age_s, config.keep_out_max_m)
-        keep_out_m = np.where(silent, grown_out_m, 0.0)
-        radius = np.array([p.radius_m for p in self.predictions]) + grown_m + keep_out_m
-        stacks = []
-        for idx in self._by_knots(np.flatnonzero(~silent)):
-            P = [self.predictions[i] for i in idx]
-            var = (config.stale_growth_mps * age_s[idx, None]) ** 2 + np.where(
-                self.vehicle[idx, None] < vehicle,
-                (config.give_way_growth * np.stack([p.travel_m for p in P])) ** 2,
-                0.0,
-            )  # (g, k)
-            cov = np.stack([p.cov_m2 for p in P]) + var[..., None, None] * np.eye(3)
-            times = self.time_s[idx, None] + np.stack([p.times_s for p in P])
-            stacks.append(MovingSpheres.unchecked(radius[idx], times, np.stack([p.mean_m for p in P]), cov))
-        idx = np.flatnonzero(silent)
-        if idx.size:  # a keep-out around the last position heard, from now on
-            cov = np.stack([self.predictions[i].cov_m2[:1] for i in idx])
-            keep_out = (np.full((idx.size, 1), now_s), self.position_m[idx, None], cov)
-            stacks.append(MovingSpheres.unchecked(radius[idx], *keep_out))
+        One stack per knot count, and one of the silent ones."""
+        fresh: dict[int, list[SharedPrediction]] = {}
+        silent: list[SharedPrediction] = []
+        for p in self.predictions:
+            (silent if p.silent_at(now_s, config) else fresh.setdefault(len(p.times_s), [])).append(p)
+        stacks = [_fresh_spheres(group, vehicle, now_s, grown_m, config) for group in fresh.values()]
+        if silent:
+            stacks.append(_keep_out_spheres(silent, now_s, grown_m, config))
         return tuple(stacks)
 
-    def _by_knots(self, idx: NDArray[np.int_]) -> list[NDArray[np.int_]]:
-        """``idx`` in groups of predictions with as many knots as each other (a fleet's: one)."""
-        counts = np.array([len(self.predictions[i].times_s) for i in idx], dtype=int)
-        return [idx[counts == k] for k in np.unique(counts)]
-
     def encountered(self, position_m: Array, heading: Array, encounter_m: float) -> bool:
-        """Whether a neighbour that is not :attr:`parked` is within ``encounter_m`` of
+        """Whether a neighbour that is not parked (its prediction :attr:`~SharedPrediction.still`
+        and not ``waiting``: at its goal, an obstacle to go by) is within ``encounter_m`` of
         ``position_m`` and ahead of it along the horizontal unit ``heading``: keep right."""
-        return bool(np.any(self._ahead(position_m, heading, encounter_m) & ~self.parked))
+        ahead = self._ahead(position_m, heading, encounter_m)
+        return any(a and (p.waiting or not p.still) for p, a in zip(self.predictions, ahead))
 
     def yielding_to(
         self,
@@ -284,53 +251,96 @@ class Neighbours:
         """The vehicles vehicle ``vehicle`` backs off for: those of lower id, not silent, within
         ``encounter_m`` ahead, that are ``waiting`` for their way to clear (a one-lane passage, with
         this one in it) or, backed off for already (``held``: the cycle before's), still coming on
-        toward it. So it backs off until they have passed, not only until they move again."""
-        ahead = self._ahead(position_m, heading, config.encounter_m) & (self.vehicle < vehicle)
-        heard = ~self.silent(now_s, config)
-        coming = self.travel_xy_m @ heading < -STILL_M
-        kept = np.isin(self.vehicle, tuple(held)) & coming
-        return frozenset(self.vehicle[ahead & heard & (self.waiting | kept)].tolist())
+        toward it (predicted to travel more than ``STILL_M`` against ``heading``). So it backs off
+        until they have passed, not only until they move again."""
+        ahead = self._ahead(position_m, heading, config.encounter_m)
+        out = []
+        for p, a in zip(self.predictions, ahead):
+            if not a or p.vehicle >= vehicle or p.silent_at(now_s, config):
+                continue
+            if p.waiting or (p.vehicle in held and float(p.travel_xy_m @ heading) < -STILL_M):
+                out.append(p.vehicle)
+        return frozenset(out)
 
     def silent_near(self, position_m: Array, now_s: float, config: NeighbourConfig) -> bool:
         """Whether a neighbour silent at ``now_s`` (older than ``silent_after_s``) was last heard within
         ``encounter_m`` of ``position_m``: then this vehicle does not say it is waiting (that one cannot
         hear it, and the others could back off for ever)."""
-        near = self._distance_m(position_m) < config.encounter_m
-        return bool(np.any(self.silent(now_s, config) & near))
-
-    def silent(self, now_s: float, config: NeighbourConfig) -> NDArray[np.bool_]:
-        """Which neighbours are silent at vehicle time ``now_s``: their prediction older than
-        ``silent_after_s``."""
-        return now_s - self.time_s > config.silent_after_s
+        here = position_m.tolist()
+        return any(
+            p.silent_at(now_s, config) and _squared(xyz, here) < config.encounter_m**2
+            for p, xyz in zip(self.predictions, self._positions)
+        )
 
     def away(self, position_m: Array, within_m: float) -> Array | None:
         """The horizontal unit direction away from the neighbours whose spheres come within
         ``within_m`` of ``position_m`` (each one's push 1 / distance, the nearest the strongest),
         or None if none is that near (or they push evenly from all sides)."""
-        offset = position_m[:2] - self.position_m[:, :2]  # (n, 2)
-        d2 = np.einsum("nc,nc->n", offset, offset)
-        radius = np.array([p.radius_m for p in self.predictions])
-        near = (self._distance_m(position_m) < within_m + radius) & (d2 > 1e-12)
-        push = np.sum(offset[near] / d2[near, None], axis=0)
-        norm = float(np.linalg.norm(push))
-        return push / norm if norm > 1e-9 else None
+        here = position_m.tolist()
+        push_x = push_y = 0.0
+        for p, xyz in zip(self.predictions, self._positions):
+            dx, dy = here[0] - xyz[0], here[1] - xyz[1]
+            flat = dx * dx + dy * dy
+            if flat > 1e-12 and _squared(xyz, here) < (within_m + p.radius_m) ** 2:
+                push_x, push_y = push_x + dx / flat, push_y + dy / flat
+        norm = math.hypot(push_x, push_y)
+        return np.array([push_x, push_y]) / norm if norm > 1e-9 else None
 
-    def _distance_m(self, position_m: Array) -> Array:
-        offset = self.position_m - position_m
-        return np.sqrt(np.einsum("nc,nc->n", offset, offset))
-
-    def _ahead(self, position_m: Array, heading: Array, within_m: float) -> NDArray[np.bool_]:
+    def _ahead(self, position_m: Array, heading: Array, within_m: float) -> list[bool]:
         """Which neighbours are within ``within_m`` of ``position_m`` and ahead along ``heading``
         (worked out once per cycle: the rules ask with the same arguments)."""
         key = (position_m.tobytes(), heading.tobytes(), within_m)
         if key not in self._asked:
-            ahead = (self.position_m[:, :2] - position_m[:2]) @ heading > 0
-            self._asked[key] = ahead & (self._distance_m(position_m) < within_m)
+            here, (hx, hy) = position_m.tolist(), heading.tolist()
+            self._asked[key] = [
+                (xyz[0] - here[0]) * hx + (xyz[1] - here[1]) * hy > 0 and _squared(xyz, here) < within_m**2
+                for xyz in self._positions
+            ]
         return self._asked[key]
 
     @cached_property
-    def _asked(self) -> dict[tuple[bytes, bytes, float], NDArray[np.bool_]]:
+    def _positions(self) -> list[list[float]]:
+        """Where each was at its prediction's time, as Python floats (x, y, z)."""
+        return [p.position_m.tolist() for p in self.predictions]
+
+    @cached_property
+    def _asked(self) -> dict[tuple[bytes, bytes, float], list[bool]]:
         return {}
+
+
+def _squared(a: Sequence[float], b: Sequence[float]) -> float:
+    """The squared distance between two points (x, y, z)."""
+    return (a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2
+
+
+def _fresh_spheres(
+    P: list[SharedPrediction], vehicle: int, now_s: float, grown_m: float, config: NeighbourConfig
+) -> MovingSpheres:
+    """Fresh predictions with as many knots as each other, stacked: their covariances grown by
+    (``stale_growth_mps`` x age)^2, and by (``give_way_growth`` x travel)^2 for those of lower id
+    than ``vehicle``."""
+    stale = np.array([(config.stale_growth_mps * max(0.0, now_s - p.time_s)) ** 2 for p in P])
+    give_way = np.array([config.give_way_growth**2 if p.vehicle < vehicle else 0.0 for p in P])
+    var = stale[:, None] + give_way[:, None] * np.array([p.travel_m for p in P]) ** 2  # (g, k)
+    cov = np.array([p.cov_m2 for p in P]) + var[..., None, None] * _EYE3
+    times = np.array([p.time_s for p in P])[:, None] + np.array([p.times_s for p in P])
+    radius = np.array([p.radius_m + grown_m for p in P])
+    return MovingSpheres.unchecked(radius, times, np.array([p.mean_m for p in P]), cov)
+
+
+def _keep_out_spheres(
+    P: list[SharedPrediction], now_s: float, grown_m: float, config: NeighbourConfig
+) -> MovingSpheres:
+    """Silent neighbours: keep-out spheres around where each was last heard of, from ``now_s`` on,
+    grown by ``keep_out_growth_mps`` per second of silence up to ``keep_out_max_m``."""
+    grown = [min(config.keep_out_growth_mps * (now_s - p.time_s), config.keep_out_max_m) for p in P]
+    radius = np.array([p.radius_m + grown_m + g for p, g in zip(P, grown)])
+    at = (
+        np.full((len(P), 1), now_s),
+        np.array([p.mean_m[:1] for p in P]),
+        np.array([p.cov_m2[:1] for p in P]),
+    )
+    return MovingSpheres.unchecked(radius, *at)
 
 
 def flat_headings(path: GuidingPath) -> Array:
