@@ -353,8 +353,12 @@ def test_companion_killed_vehicle_lands_and_new_companion_waits_for_a_mission(tm
     assert landed_at[2] < 0.05 and np.linalg.norm(landed_at[:2] - h.mission.goal[:2]) < 0.5, landed_at
     assert landed_time - killed_at < 8.0  # 0.5 s loss timeout + 1.3 m at 0.5 m/s + land detection
     assert np.linalg.norm(at_goal - back[-1]) < 0.3, at_goal  # flown back by the new companion
-    # the new companion armed only after its mission was accepted
-    assert [e["event"] for e in h.progress.events] == ["mission_accepted", "armed", "goal_reached"] * 2
+    # the new companion armed only after its mission was accepted (the mission's events, in order;
+    # an "autopilot" event comes when a companion first hears the vehicle, before or after the
+    # monitor's subscription)
+    lifecycle = {"mission_accepted", "armed", "goal_reached"}
+    events = [e["event"] for e in h.progress.events if e["event"] in lifecycle]
+    assert events == ["mission_accepted", "armed", "goal_reached"] * 2
     assert h.companions[0].returncode == -signal.SIGKILL
 
 
