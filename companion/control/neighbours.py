@@ -14,7 +14,7 @@ Gaussian of the two (the moving-obstacle selection of :mod:`companion.lqg.select
   ``keep_out_growth_mps`` per second of silence up to ``keep_out_max_m`` more: a vehicle that
   stopped talking may still be flying.
 
-Two rules share the avoidance between vehicles (docs/how-it-works.md, "Other vehicles"):
+Three rules share the avoidance between vehicles (docs/how-it-works.md, "Many vehicles"):
 
 * **keep right** (:func:`keep_right_lane`, :meth:`Neighbours.encountered`): while another vehicle
   is within ``encounter_m`` ahead, a vehicle selects along its guiding path shifted
@@ -33,6 +33,10 @@ Two rules share the avoidance between vehicles (docs/how-it-works.md, "Other veh
   ``waiting``, and one of higher id within ``encounter_m`` ahead of it backs along its own path
   (:meth:`Neighbours.yielding_to`, ``back_off_m``), no further back than the top of its take-off,
   until the other has passed it.
+
+With no safe target and a vehicle within ``evade_m`` of touching, the controller flies up to
+``evade_m`` straight away from it (:meth:`Neighbours.away`); at its goal a vehicle does none of
+this: it stays parked, and the others go by it.
 """
 
 from __future__ import annotations
