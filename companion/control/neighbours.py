@@ -352,11 +352,11 @@ def flat_headings(path: GuidingPath) -> Array:
     the next segment that has one: what "ahead" means for the rules between vehicles anywhere on
     the path; zero where no segment from there on has one."""
     flat = path.directions[:, :2]
-    norm = np.linalg.norm(flat, axis=1)
+    norm, horizontal = _horizontal(path)
     heading = np.zeros_like(flat)
     following = np.zeros(2)
     for j in range(len(flat) - 1, -1, -1):
-        following = flat[j] / norm[j] if norm[j] > 1e-6 else following
+        following = flat[j] / norm[j] if horizontal[j] else following
         heading[j] = following
     return heading
 
@@ -364,8 +364,15 @@ def flat_headings(path: GuidingPath) -> Array:
 def cruise_start_m(path: GuidingPath) -> float:
     """The arc length where ``path``'s first segment with a horizontal heading begins (the top of
     the take-off; 0 if none has one): a vehicle backing off goes no further back than this."""
-    flat = np.flatnonzero(np.linalg.norm(path.directions[:, :2], axis=1) > 1e-6)
+    flat = np.flatnonzero(_horizontal(path)[1])
     return float(path.offsets[flat[0]]) if flat.size else 0.0
+
+
+def _horizontal(path: GuidingPath) -> tuple[Array, NDArray[np.bool_]]:
+    """Each segment's horizontal length per metre along it (m,), and whether it has a horizontal
+    heading at all (not a vertical take-off or landing)."""
+    norm = np.linalg.norm(path.directions[:, :2], axis=1)
+    return norm, norm > 1e-6
 
 
 def keep_right_lane(vertices: Array, offset_m: float | Array) -> Array:

@@ -304,7 +304,11 @@ class MovingSet:
     @classmethod
     def of(cls, moving: Iterable[Moving], times_s: Array, dim: int) -> "MovingSet":
         """``moving`` at ``times_s`` (T,), on the clock of their knots."""
-        obs = _validated_moving(moving, dim)
+        return cls._sampled_at(_validated_moving(moving, dim), times_s, dim)
+
+    @classmethod
+    def _sampled_at(cls, obs: tuple[Moving, ...], times_s: Array, dim: int) -> "MovingSet":
+        """:meth:`of` for obstacles already checked (``select_target`` checks them once)."""
         spheres = [o for o in obs if isinstance(o, MovingObstacle) and isinstance(o.shape, Sphere)]
         moving_boxes = [o for o in obs if isinstance(o, MovingObstacle) and not isinstance(o.shape, Sphere)]
         T = len(times_s)
@@ -473,7 +477,7 @@ class ChanceInputs:
     @cached_property
     def moving_set(self) -> MovingSet:
         """Every moving obstacle sampled at the grid's times."""
-        return MovingSet.of(self.moving, self.moving_times_s, self.a.shape[1])
+        return MovingSet._sampled_at(self.moving, self.moving_times_s, self.a.shape[1])
 
     @cached_property
     def moving_chance(self) -> tuple[Array, Array]:
