@@ -103,7 +103,8 @@ def test_a_campaign_on_ray_streams_parquet_rows_and_resumes(tmp_path):
     again = run_campaign(SMALL, out, workers=2, progress=False)
     assert (again.flown, again.skipped) == (0, 2)  # nothing flown twice
     more = run_campaign(Campaign(("3-window",), (1.0,), 3), out, workers=1, progress=False)
-    assert (more.flown, more.skipped) == (1, 2) and len(read_rows(out)) == 3
+    assert (more.flown, more.skipped) == (1, 2)
+    assert [r["seed"] for r in read_rows(out)] == [0, 1, 2]  # the flights' order, not the finishing one
 
 
 def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):

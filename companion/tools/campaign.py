@@ -7,10 +7,11 @@ Ray runs them on this machine's cores (a local cluster of ``workers`` CPUs, by d
 a cluster (``address``). Each finished flight is one row of the Parquet file: the campaign's
 parameters (``CELL_FIELDS``, ``seed``, ``key``) then every field of
 :class:`~companion.tools.inprocess.FlightResult`, plus ``wall_s`` (the task's own time) and
-``error`` (null, or why the flight raised: then ``status`` is ``"error"``). The file is rewritten
-whole, atomically (a temporary file renamed over it), every ``FLUSH_EVERY_S``, so a campaign killed
-at any moment leaves a readable file; run again, it skips every row already there (an ``error``
-row is flown again).
+``error`` (null, or why the flight raised: then ``status`` is ``"error"``). The rows are in the
+campaign's flight order (cell by cell, seed by seed), whatever order the flights finish in, so two
+runs of one campaign give the same file. The file is rewritten whole, atomically (a temporary file
+renamed over it), every ``FLUSH_EVERY_S``, so a campaign killed at any moment leaves a readable
+file; run again, it skips every row already there (an ``error`` row is flown again).
 
 The report (:func:`campaign_report`) gives per cell the success and collision rates with exact
 (Clopper-Pearson) 95 % intervals, and :func:`report_figure` draws them.
@@ -291,7 +292,8 @@ def run_campaign(
         remote = ray.remote(num_cpus=1, max_retries=0)(fly_spec)
         data = {name: ray.put(d) for name, d in missions.items()}
         pending = {remote.remote(spec, data[spec.mission]): spec for spec in specs}
-        failed = _collect(pending, rows, out, progress, len(done), cpus)
+        rank = {spec.key: i for i, spec in enumerate(flights)}
+        failed = _collect(pending, rows, out, progress, len(done), cpus, rank)
     finally:
         ray.shutdown()
     return CampaignRun(out, len(flights), len(done), len(specs), failed, time.monotonic() - started, cpus)
@@ -322,9 +324,11 @@ def _collect(
     progress: bool,
     skipped: int,
     cpus: int,
+    rank: dict[str, int],
 ) -> int:
     """Take the rows as the flights finish (a task whose worker died is an error row), rewriting
-    ``out`` every ``FLUSH_EVERY_S``; the failures."""
+    ``out`` every ``FLUSH_EVERY_S`` in the flights' order (``rank`` by key; rows of other campaigns
+    in the file after them); the failures."""
     import ray
     from tqdm import tqdm
 
@@ -346,12 +350,18 @@ def _collect(
                 f"running {min(len(pending), cpus)}, failed {failed}, from the file {skipped}"
             )
             if ready and (time.monotonic() - flushed >= FLUSH_EVERY_S or not pending):
-                write_rows(out, rows)
+                _write_in_order(out, rows, rank)
                 flushed = time.monotonic()
     finally:
-        write_rows(out, rows)  # Ctrl-C: what finished is kept
+        _write_in_order(out, rows, rank)  # Ctrl-C: what finished is kept
         bar.close()
     return failed
+
+
+def _write_in_order(out: Path, rows: list[dict[str, Any]], rank: dict[str, int]) -> None:
+    """``rows`` sorted by ``rank`` of their key (others after, as they were), written to ``out``."""
+    rows.sort(key=lambda row: rank.get(row["key"], len(rank)))
+    write_rows(out, rows)
 
 
 # ----- the report --------------------------------------------------------------------------------
