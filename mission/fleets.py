@@ -32,6 +32,7 @@ FLEETS: dict[str, str] = {
 CRUISE_M = 1.2  # the fleets' flying height (m)
 ROOM = {"bounds": {"lo": [0.0, 0.0, 0.0], "hi": [10.0, 10.0, 3.0]}, "robot_radius_m": 0.25, "obstacles": []}
 MAX_CROSSING = 32
+EAST_ROW_X_M = 8.3  # windows-4: x of the rows the east ends are reached along (m)
 
 
 def fleet_names() -> list[str]:
@@ -101,13 +102,20 @@ def _flight(world: dict[str, Any], xy: list[tuple[float, float]]) -> dict[str, A
 def _windows() -> list[dict[str, Any]]:
     """3-Window's path east to west for two vehicles, and west to east for two more, their ends
     1.1-1.2 m apart at each side (two Hummingbirds' spheres and margins take 0.64 m: at 0.6 m apart
-    one vehicle could not be at its goal while another was still at its start)."""
+    one vehicle could not be at its goal while another was still at its start). The east ends are
+    reached along their own rows (``EAST_ROW_X_M``, at the end's y), so that no vehicle's path passes
+    within 0.9 m of another's goal: a vehicle parked at its goal never moves aside, and the rules
+    cannot break a deadlock with it (straight from the last window, vehicle 4's path passed 0.63 m
+    from vehicle 3's goal, 0.09 m between two Hummingbirds' spheres, and in wind it hovered short of
+    its own goal). The starts are left at take-off: the west ends keep their straight legs (rows
+    there put the vehicles waiting for the west window in the way of those leaving it).
+    """
     shipped = example_mission("3-window")
     inner = [p for p in shipped["path"][2:-1]]  # the windows' approach points, east to west
     missions = []
     for y, west in ((0.8, False), (4.2, False), (1.9, True), (3.1, True)):
         east_end, west_end = [9.2, y, 0.9], [0.8, y, 1.3]
-        route = [east_end, *inner, west_end]
+        route = [east_end, [EAST_ROW_X_M, y, 0.9], *inner, west_end]
         if west:
             route = route[::-1]
         path = [[*route[0][:2], 0.0], *route]

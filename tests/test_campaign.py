@@ -87,26 +87,6 @@ def test_a_flight_that_raises_is_a_failed_row_with_every_column(tmp_path):
     assert result_fields | set(CELL_FIELDS) | {"key", "error", "wall_s"} == set(good)
 
 
-def test_a_campaign_on_ray_streams_parquet_rows_and_resumes(tmp_path):
-    out = tmp_path / "small.parquet"
-    first = run_campaign(SMALL, out, workers=2, progress=False)
-    assert (first.flown, first.skipped, first.failed, first.workers) == (2, 0, 0, 2)
-    rows = read_rows(out)
-    assert sorted(r["seed"] for r in rows) == [0, 1] and all(r["status"] == "goal_reached" for r in rows)
-    # the same flights as lqgo batch: same seeds, same flight loop, bit for bit the same score
-    _, data = resolve_mission("3-window")
-    batch, _ = fly_batch(data, runs=2, noise_scale=1.0, first_seed=0, workers=1)
-    by_seed = {r["seed"]: r for r in rows}
-    for result in batch:
-        assert by_seed[result.seed]["min_clearance_m"] == result.min_clearance_m
-        assert by_seed[result.seed]["time_to_goal_s"] == result.time_to_goal_s
-    again = run_campaign(SMALL, out, workers=2, progress=False)
-    assert (again.flown, again.skipped) == (0, 2)  # nothing flown twice
-    more = run_campaign(Campaign(("3-window",), (1.0,), 3), out, workers=1, progress=False)
-    assert (more.flown, more.skipped) == (1, 2)
-    assert [r["seed"] for r in read_rows(out)] == [0, 1, 2]  # the flights' order, not the finishing one
-
-
 def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     none_of_50, all_of_50 = Rate.of(0, 50), Rate.of(50, 50)
     assert none_of_50.low == 0.0 and none_of_50.high == pytest.approx(1 - 0.025 ** (1 / 50))
@@ -126,10 +106,11 @@ def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     assert not math.isnan(cell.success.low)
 
 
-def test_a_campaign_runs_on_a_ray_cluster_and_a_local_one_beside_it(tmp_path):
+def test_a_campaign_streams_parquet_rows_on_a_ray_cluster_and_a_local_one_and_resumes(tmp_path):
     """`ray start --head` (a real cluster of one node), the campaign with --address auto (the
     project's code shipped to its workers as py_modules); then a local campaign while that cluster
-    still runs: it starts one of its own, as asked."""
+    still runs: it starts one of its own, as asked, and flies the same rows as the cluster and as
+    `lqgo batch`; run again it flies nothing; with one more seed, on the cluster, only that one."""
     ray = [sys.executable, "-m", "ray.scripts.scripts"]
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     port = free_port(socket.SOCK_STREAM)
@@ -142,13 +123,28 @@ def test_a_campaign_runs_on_a_ray_cluster_and_a_local_one_beside_it(tmp_path):
     )
     assert started.returncode == 0, started.stderr
     try:
-        out = tmp_path / "cluster.parquet"
-        cluster = run_campaign(SMALL, out, address="auto", progress=False)
-        assert (cluster.flown, cluster.failed) == (2, 0) and len(read_rows(out)) == 2
-        local = run_campaign(SMALL, tmp_path / "local.parquet", workers=1, progress=False)
-        assert (local.flown, local.workers) == (2, 1)  # its own cluster of 1 CPU, not the 2-CPU one
-        assert [r["min_clearance_m"] for r in read_rows(out)] == [
-            r["min_clearance_m"] for r in read_rows(tmp_path / "local.parquet")
-        ]
+        on_cluster = tmp_path / "cluster.parquet"
+        cluster = run_campaign(SMALL, on_cluster, address="auto", progress=False)
+        assert (cluster.flown, cluster.failed) == (2, 0) and len(read_rows(on_cluster)) == 2
+        out = tmp_path / "local.parquet"
+        local = run_campaign(SMALL, out, workers=1, progress=False)
+        assert (local.flown, local.skipped, local.failed) == (2, 0, 0)
+        assert local.workers == 1  # its own cluster of 1 CPU, not the 2-CPU one
+        rows = read_rows(out)
+        assert [r["seed"] for r in rows] == [0, 1] and all(r["status"] == "goal_reached" for r in rows)
+        assert [r["min_clearance_m"] for r in read_rows(on_cluster)] == [r["min_clearance_m"] for r in rows]
+        # the same flights as lqgo batch: same seeds, same flight loop, bit for bit the same score
+        _, data = resolve_mission("3-window")
+        batch, _ = fly_batch(data, runs=2, noise_scale=1.0, first_seed=0, workers=1)
+        for result, row in zip(batch, rows):
+            assert (row["min_clearance_m"], row["time_to_goal_s"]) == (
+                result.min_clearance_m,
+                result.time_to_goal_s,
+            )
+        again = run_campaign(SMALL, out, workers=2, progress=False)
+        assert (again.flown, again.skipped) == (0, 2)  # nothing flown twice
+        more = run_campaign(Campaign(("3-window",), (1.0,), 3), out, address="auto", progress=False)
+        assert (more.flown, more.skipped) == (1, 2)
+        assert [r["seed"] for r in read_rows(out)] == [0, 1, 2]  # the flights' order, not the finishing one
     finally:
         subprocess.run(ray + ["stop", "--force"], capture_output=True, env=env, timeout=120)

@@ -234,6 +234,21 @@ def test_fleets_are_named_and_validate():
         fleet_missions("swap-5")
 
 
+@pytest.mark.parametrize("name", fleet_names())
+def test_no_path_passes_near_another_vehicles_goal(name):
+    """A vehicle parked at its goal does not move aside: a path that passes it within two spheres
+    and a margin is a deadlock the rules cannot break (windows-4's first east ends were one).
+    Horizontally, at least 0.9 m, but where the path itself starts (another's goal in a swap)."""
+    missions = fleet_missions(name)
+    for mission in missions:
+        flat = GuidingPath.of(np.asarray(mission.path)[:, :2], 2)
+        for other in missions:
+            goal = np.asarray(other.goal[:2])
+            if other is not mission and np.linalg.norm(goal - mission.path[0][:2]) > 1e-6:
+                gap_m = np.linalg.norm(flat.point_at(flat.project(goal)) - goal)
+                assert gap_m > 0.9, (mission.vehicle, other.vehicle, gap_m)
+
+
 def _assert_all_arrive(result):
     assert result.goal_reached, [v.status for v in result.vehicles]
     assert result.collisions == 0 and result.inter_vehicle_collisions == 0

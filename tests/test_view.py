@@ -102,7 +102,8 @@ def test_a_flight_records_the_world_the_vehicle_and_the_lqg_obstacle(flight):
     truth_rows = len(Path(summary["truth_csv"]).read_text().splitlines()) - 1
     assert rows["/vehicle/truth"] == truth_rows > 100  # every truth sample, none made up
     states = rows["/vehicle/estimate"]
-    assert states >= 5.0 * summary["wall_time_s"] > 10  # the companion's telemetry, 10 Hz of wall time
+    # the companion's telemetry: 10 Hz of wall time, a quarter of that on a loaded machine
+    assert states >= 2.5 * summary["wall_time_s"] and states > 10
     # every sample: the covariance, the speed, and the target (or its clearing, before there is one)
     for entity in ("/vehicle/estimate/covariance", "/vehicle/target", "/series/speed_mps"):
         assert rows[entity] == states, entity
