@@ -204,21 +204,32 @@ def inflate(obstacles: Sequence[Obstacle], robot_radius: float) -> list[Obstacle
 def interpolated(knots: Array, mean: Array, cov: Array, times_s: ArrayLike) -> tuple[Array, Array]:
     """Piecewise-linear values of g trajectories with k knots each, ``knots`` (g, k) rising, means
     (g, k, c) and covariances (g, k, c, c), at ``times_s`` (T,): (g, T, c) and (g, T, c, c), held at
-    the end values outside the knots (one knot: constant). All g at once (a fleet's neighbours)."""
+    the end values outside the knots (one knot: constant). All g at once (a fleet's neighbours),
+    in a fixed handful of numpy calls whatever g and k (each costs microseconds here)."""
     t = np.asarray(times_s, dtype=float).reshape(-1)
     g, k = knots.shape
     c = mean.shape[-1]
     if k == 1:
         return np.repeat(mean, len(t), axis=1), np.repeat(cov, len(t), axis=1)
+    order = np.argsort(t, kind="stable") if np.any(t[1:] < t[:-1]) else None
+    if order is not None:  # the count below needs the times rising
+        t = t[order]
+    T = len(t)
+    # each trajectory's segment at each time: the knots at or before it, less one (0 to k - 2)
+    first = np.searchsorted(t, knots, side="left")  # (g, k): the first time at or after each knot
+    counts = np.bincount((np.arange(g)[:, None] * (T + 1) + first).reshape(-1), minlength=g * (T + 1))
+    j = np.minimum(np.maximum(np.cumsum(counts.reshape(g, T + 1), axis=1)[:, :T] - 1, 0), k - 2)
+    idx = np.arange(g)[:, None] * k + j  # (g, T) into the knots, flattened
     tc = np.minimum(np.maximum(t[None], knots[:, :1]), knots[:, -1:])  # (g, T), held at the ends
-    j = np.minimum(np.sum(knots[:, None, :] <= tc[:, :, None], axis=2) - 1, k - 2)
-    rows = np.arange(g)[:, None]
-    t0 = knots[rows, j]
-    w = ((tc - t0) / (knots[rows, j + 1] - t0))[..., None]
-    both = np.concatenate([mean, cov.reshape(g, k, c * c)], axis=2)  # one interpolation for the two
-    lo = both[rows, j]
-    out = lo + w * (both[rows, j + 1] - lo)
-    return out[..., :c], out[..., c:].reshape(g, len(t), c, c)
+    flat_knots = knots.reshape(-1)
+    t0 = np.take(flat_knots, idx)
+    w = ((tc - t0) / (np.take(flat_knots, idx + 1) - t0))[..., None]
+    both = np.concatenate([mean, cov.reshape(g, k, c * c)], axis=2).reshape(g * k, -1)  # one for the two
+    lo = np.take(both, idx, axis=0)
+    out = lo + w * (np.take(both, idx + 1, axis=0) - lo)
+    if order is not None:
+        out = out[:, np.argsort(order)]
+    return out[..., :c], out[..., c:].reshape(g, T, c, c)
 
 
 def _check_knots(t: Array, m: Array, S: Array, c: int, what: str) -> None:

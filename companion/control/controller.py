@@ -145,6 +145,8 @@ class LqgObstacleController:
         self._headings = flat_headings(self.guide)  # "ahead" along each segment of the path
         # the guiding path's keep-right lane, narrowed where it would run into a wall
         self._keep_right = keep_right_path(self.guide, self.obstacles, self.config.neighbours.keep_right_m)
+        # how far back a vehicle backing off may go along each (the top of its take-off)
+        self._cruise_start_m = {False: cruise_start_m(self.guide), True: cruise_start_m(self._keep_right)}
         # what the first cycle would build otherwise, here (a daemon builds controllers off its loop)
         self._good[0].prediction(self._times)
         broad_phase(self.obstacles)
@@ -363,7 +365,7 @@ class LqgObstacleController:
             else frozenset()
         )
         if self._yielding:  # the way back, nearest first: the selection takes the furthest back that is safe
-            back_m = max(along_m - rule.back_off_m, cruise_start_m(path))
+            back_m = max(along_m - rule.back_off_m, self._cruise_start_m[in_lane])
             return GuidingPath.of(path.section(along_m, back_m), 3), along_m, in_lane
         lookahead_m = self.config.lookahead_m
         return (path if lookahead_m is None else path.until(along_m + lookahead_m)), along_m, in_lane

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import cached_property, lru_cache
 from typing import Iterable, Literal, Union
 
@@ -346,17 +346,19 @@ class MovingSet:
         """The inflated sphere radii (T, ns) and box face offsets (T, nb, 2c) for the robot's S(t)."""
         radius = self.sphere_radius[None]
         if self.sphere_radius.size:
-            lam = (
-                largest_eigenvalue_3x3(S[:, None] + self.sphere_cov)
-                if S.shape[-1] == 3
-                else (np.linalg.eigvalsh(S[:, None] + self.sphere_cov)[..., -1])
-            )  # (T, ns)
-            radius = radius + k * np.sqrt(np.maximum(lam, 0.0))
+            radius = inflated_radius(radius, S[:, None] + self.sphere_cov, k)  # (T, ns)
         if not len(self.box_normals):
             return radius, self.box_offsets
         Nrm = self.box_normals
         face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
         return radius, self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
+
+
+def inflated_radius(radius: Array, cov: Array, k: float) -> Array:
+    """A sphere's radius inflated for the relative Gaussian of covariance ``cov`` (..., c, c):
+    radius + kappa sqrt(lambda_max(cov)) (``radius`` broadcast against ``cov``'s leading axes)."""
+    lam = largest_eigenvalue_3x3(cov) if cov.shape[-1] == 3 else np.linalg.eigvalsh(cov)[..., -1]
+    return radius + k * np.sqrt(np.maximum(lam, 0.0))
 
 
 def largest_eigenvalue_3x3(M: Array) -> Array:
@@ -436,6 +438,9 @@ class ChanceInputs:
         obstacles: ObstacleUnion,
         k: float,
         P0: Array | None,
+        inputs: InputBounds | None = None,
+        moving: tuple[Moving, ...] = (),
+        moving_times_s: Array | None = None,
     ) -> "ChanceInputs":
         return cls(
             a=prediction.mean_offset(x_hat),
@@ -443,6 +448,9 @@ class ChanceInputs:
             S=prediction.position_cov(P0),
             k=float(k),
             obstacles=obstacles,
+            inputs=inputs,
+            moving=moving,
+            moving_times_s=moving_times_s,
         )
 
     def face_margin(self, boxes: NDArray[np.int_] | slice) -> Array:
@@ -527,8 +535,8 @@ class ChanceInputs:
         bound on its inflated radius over chunk k (radius + kappa sqrt(max trace (S + Sigma_j)) >=
         radius + kappa sqrt(lambda_max(S + Sigma_j))), misses segment j's tube box in chunk k
         (``tube``: lo and hi, K, m, c) blocks nothing there and is skipped, as the still obstacles
-        are, and the exact inflation (the eigenvalues) is only worked out if one is left; boxes
-        (few) are all tested."""
+        are, and the exact inflation (the eigenvalues) is only worked out for the (chunk, sphere)
+        pairs left; boxes (few) are all tested."""
         K, Tc, m, c = start.shape
         tube_lo, tube_hi = tube
         moving = self.moving_set
@@ -544,12 +552,18 @@ class ChanceInputs:
                 meet = np.all(
                     (lo[:, :, None] < tube_hi[:, None]) & (hi[:, :, None] > tube_lo[:, None]), axis=3
                 )
-                k, n, j = np.nonzero(meet)  # over (K, ns, m)
             else:
-                k, n, j = np.indices((K, ns, m)).reshape(3, -1)
+                meet = np.ones((K, ns, m), dtype=bool)
+            k, n, j = np.nonzero(meet)  # over (K, ns, m)
             if k.size:
-                r = self.moving_chance[0][pad].reshape(K, Tc, ns)
-                s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[k, :, n])
+                # the exact inflation over the (chunk, sphere) pairs left, each once
+                pk, pn = np.nonzero(meet.any(axis=2))
+                pair = np.empty((K, ns), dtype=np.intp)
+                pair[pk, pn] = np.arange(pk.size)
+                sigma = moving.sphere_cov[pad].reshape(K, Tc, ns, c, c)[pk, :, pn]
+                cov = self.S[pad].reshape(K, Tc, c, c)[pk] + sigma
+                r = inflated_radius(moving.sphere_radius[pn][:, None], cov, self.k)  # (pairs, Tc)
+                s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[pair[k, n]])
                 parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, Tc)))  # (P Tc,)
         if len(moving.box_normals):
             margin = self.moving_chance[1]
@@ -808,16 +822,23 @@ def select_target(
     union = ObstacleUnion.of(obstacles, dim=model.c)
     P = None if P0 is None else np.asarray(P0, dtype=float)
     times = time_grid(horizon, dt)
-    inputs = ChanceInputs.of(model.prediction(times), x, union, kappa(float(p_bar), constraint, model.c), P)
+    bounds = None
     if input_limits is not None:
         k_u = kappa(float(p_bar), "halfspace", 1)  # one scalar Gaussian per limit: exact
         bounds = InputBounds.of(model.input_prediction(times), x, input_limits, k_u, P)
-        inputs = replace(inputs, inputs=bounds)
     moving = _validated_moving(moving, model.c)
-    if moving:
-        if not math.isfinite(time_s):
-            raise ValueError(f"time_s must be finite, got {time_s!r}")
-        inputs = replace(inputs, moving=moving, moving_times_s=float(time_s) + times)
+    if moving and not math.isfinite(time_s):
+        raise ValueError(f"time_s must be finite, got {time_s!r}")
+    inputs = ChanceInputs.of(
+        model.prediction(times),
+        x,
+        union,
+        kappa(float(p_bar), constraint, model.c),
+        P,
+        bounds,
+        moving,
+        float(time_s) + times if moving else None,
+    )
     if mode == "continuous":
         blocked = inputs.blocked_intervals(guide, broad_phase)
         s = furthest_free(blocked, guide.length)
