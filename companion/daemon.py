@@ -83,7 +83,7 @@ from mission.zenoh_io import MissionServer, PredictionExchange, TelemetryPublish
 Array = NDArray[np.float64]
 CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
 REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
-# an overrun's log line (lqgo soak reads it back: companion.tools.soak.overruns_in_log)
+# an overrun's log line (lqgo soak reads it back with this very format: companion.tools.soak.overruns_in_log)
 OVERRUN_LINE = (
     "companion: overrun: %.1f ms since the frame was received, %.1f ms of them computing (EKF %.1f ms, "
     "relinearization %.1f ms, selection %.1f ms, cycle %.1f ms; garbage collector pauses since the last "

@@ -97,9 +97,6 @@ class Sampler:
 STEAL_SAMPLE_S = 0.05  # how often the companion's core's steal time is read
 STEAL_EVENT_MS = 5.0  # steal within one sample at least this long is an event, kept with its time
 _CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")  # /proc/stat's unit
-_OVERRUN_LINE = re.compile(
-    r"^(\S+ \S+) INFO companion: overrun: ([\d.]+) ms since the frame was received, ([\d.]+) ms"
-)
 
 
 def cpu_steal_s(cpu: int | None) -> float | None:
@@ -153,13 +150,24 @@ class StealWatch:
 
 def overruns_in_log(log: Path) -> list[tuple[float, float, float]]:
     """The companion's overrun lines: (UNIX time, ms since the frame's receipt, ms of them computing)."""
+    pattern = _overrun_pattern()
     found = []
     for line in log.read_text(errors="replace").splitlines() if log.exists() else []:
-        match = _OVERRUN_LINE.match(line)
+        match = pattern.match(line)
         if match:
             stamp = datetime.strptime(match[1], "%Y-%m-%d %H:%M:%S,%f").timestamp()
             found.append((stamp, float(match[2]), float(match[3])))
     return found
+
+
+def _overrun_pattern() -> re.Pattern[str]:
+    """The daemon's ``OVERRUN_LINE`` after a log record's date, time and level, its numbers as
+    groups (imported here, not at the top: the daemon brings Zenoh, and ``lqgo soak --help`` must
+    stay light)."""
+    from companion.daemon import OVERRUN_LINE
+
+    number = r"(-?[\d.]+)"
+    return re.compile(r"^(\S+ \S+) INFO " + re.escape(OVERRUN_LINE).replace(re.escape("%.1f"), number))
 
 
 @dataclass
