@@ -302,9 +302,7 @@ class FlightHarness:
     def add_state_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
         """Also call ``listener(state)`` on every telemetry sample of the companion (on a Zenoh
         thread), from now or from entering the ``with`` block, whichever is later."""
-        self._state_listeners.append(listener)
-        if self.session is not None:
-            self._subs.append(subscribe_telemetry(self.session, self.mission.vehicle, listener))
+        self._state_listeners.append(listener)  # the one telemetry subscriber calls it (_on_state)
 
     def __enter__(self) -> "FlightHarness":
         run_dir, mission, config = self.run_dir, self.mission, self.config
@@ -405,15 +403,26 @@ class FlightHarness:
         self._state_listeners.append(self.view.state)
 
     def connect_zenoh(self) -> None:
-        """Open the ground station's Zenoh client session to the companion and subscribe the
-        progress and every state listener (done on entering; again after ``disconnect_zenoh``)."""
+        """Open the ground station's Zenoh client session to the companion and subscribe its events
+        and telemetry once each, for the progress, the view and every state listener (done on
+        entering; again after ``disconnect_zenoh``)."""
         self.session = open_session(ZenohSettings.client(self.endpoint))
         vehicle = self.mission.vehicle
         self._subs = [
-            subscribe_events(self.session, vehicle, self.progress.on_event),
-            *([subscribe_events(self.session, vehicle, self.view.event)] if self.view else []),
-            *(subscribe_telemetry(self.session, vehicle, f) for f in self._state_listeners),
+            subscribe_events(self.session, vehicle, self._on_event),
+            subscribe_telemetry(self.session, vehicle, self._on_state),
         ]
+
+    def _on_event(self, event: dict[str, Any]) -> None:
+        """One status event (on a Zenoh thread): to the progress, and to the view if there is one."""
+        self.progress.on_event(event)
+        if self.view is not None:
+            self.view.event(event)
+
+    def _on_state(self, state: dict[str, Any]) -> None:
+        """One telemetry sample (on a Zenoh thread): to every state listener, in the order added."""
+        for listener in list(self._state_listeners):
+            listener(state)
 
     def disconnect_zenoh(self) -> None:
         """Close the ground station's Zenoh session (the companion keeps flying without it)."""
