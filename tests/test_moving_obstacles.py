@@ -10,7 +10,7 @@ import pytest
 
 from companion.control.controller import LqgObstacleController
 from companion.control.quadrotor_lqg import QuadrotorLqg
-from companion.geometry import Box, MovingObstacle, MovingSpheres, Sphere
+from companion.geometry import Box, MovingObstacle, MovingSpheres, Sphere, interpolated
 from companion.lqg import discretize, merged_intervals, select_target, time_grid
 from companion.lqg.selector import largest_eigenvalue_3x3
 from companion.models import quadrotor as quad
@@ -207,6 +207,25 @@ def test_crossing_traffic_needs_the_moving_obstacles(monkeypatch):
 
     monkeypatch.setattr(LqgObstacleController, "__init__", without_moving)
     assert fly_in_process(mission, seed=2).collisions > 0
+
+
+def test_interpolated_is_np_interp_row_by_row():
+    """Many trajectories of their own knots at once, against np.interp of each column of each: times
+    before, between, on and after the knots, rising or not; one knot holds its value."""
+    rng = np.random.default_rng(3)
+    knots = np.cumsum(rng.uniform(0.05, 0.3, (5, 9)), axis=1) - rng.uniform(0.0, 0.4, (5, 1))
+    mean, cov = rng.normal(size=(5, 9, 3)), rng.normal(size=(5, 9, 3, 3))
+    for times in (np.linspace(-0.5, 3.5, 60), rng.uniform(-0.5, 3.5, 40), knots[2]):
+        m, S = interpolated(knots, mean, cov, times)
+        assert m.shape == (5, len(times), 3) and S.shape == (5, len(times), 3, 3)
+        for g in range(5):
+            expected = [np.interp(times, knots[g], column) for column in mean[g].T]
+            np.testing.assert_allclose(m[g], np.transpose(expected), rtol=1e-12, atol=1e-12)
+            flat = cov[g].reshape(9, 9)
+            expected = [np.interp(times, knots[g], column) for column in flat.T]
+            np.testing.assert_allclose(S[g].reshape(-1, 9), np.transpose(expected), rtol=1e-12, atol=1e-12)
+    held, _ = interpolated(knots[:, :1], mean[:, :1], cov[:, :1], [0.0, 9.0])
+    np.testing.assert_array_equal(held, np.repeat(mean[:, :1], 2, axis=1))
 
 
 def test_the_closed_form_largest_eigenvalue_is_eigvalsh():
