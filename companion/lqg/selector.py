@@ -302,13 +302,9 @@ class MovingSet:
     box_cov: Array  # (T, nb, c, c)
 
     @classmethod
-    def of(cls, moving: Iterable[Moving], times_s: Array, dim: int) -> "MovingSet":
-        """``moving`` at ``times_s`` (T,), on the clock of their knots."""
-        return cls._sampled_at(_validated_moving(moving, dim), times_s, dim)
-
-    @classmethod
-    def _sampled_at(cls, obs: tuple[Moving, ...], times_s: Array, dim: int) -> "MovingSet":
-        """:meth:`of` for obstacles already checked (``select_target`` checks them once)."""
+    def of(cls, obs: tuple[Moving, ...], times_s: Array, dim: int) -> "MovingSet":
+        """``obs`` at ``times_s`` (T,), on the clock of their knots (checked by ``select_target``:
+        :func:`_validated_moving`)."""
         spheres = [o for o in obs if isinstance(o, MovingObstacle) and isinstance(o.shape, Sphere)]
         moving_boxes = [o for o in obs if isinstance(o, MovingObstacle) and not isinstance(o.shape, Sphere)]
         T = len(times_s)
@@ -347,11 +343,16 @@ class MovingSet:
         radius = self.sphere_radius[None]
         if self.sphere_radius.size:
             radius = inflated_radius(radius, S[:, None] + self.sphere_cov, k)  # (T, ns)
+        return radius, self.box_margin(S, k)
+
+    def box_margin(self, S: Array, k: float) -> Array:
+        """The boxes' inflated face offsets (T, nb, 2c) for the robot's S(t):
+        b_i + n_i . m_j(t) + kappa sqrt(n_i^T (S + Sigma_j) n_i)."""
         if not len(self.box_normals):
-            return radius, self.box_offsets
+            return self.box_offsets
         Nrm = self.box_normals
         face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
-        return radius, self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
+        return self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
 
 
 def inflated_radius(radius: Array, cov: Array, k: float) -> Array:
@@ -485,7 +486,7 @@ class ChanceInputs:
     @cached_property
     def moving_set(self) -> MovingSet:
         """Every moving obstacle sampled at the grid's times."""
-        return MovingSet._sampled_at(self.moving, self.moving_times_s, self.a.shape[1])
+        return MovingSet.of(self.moving, self.moving_times_s, self.a.shape[1])
 
     @cached_property
     def moving_chance(self) -> tuple[Array, Array]:
@@ -566,7 +567,7 @@ class ChanceInputs:
                 s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[pair[k, n]])
                 parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, Tc)))  # (P Tc,)
         if len(moving.box_normals):
-            margin = self.moving_chance[1]
+            margin = moving.box_margin(self.S, self.k)  # the spheres' radii: above, pairs only
             T = len(self.a)
             start_t, step_t = start.reshape(-1, m, c)[:T], step.reshape(-1, m, c)[:T]  # the grid's own times
             Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
