@@ -13,7 +13,7 @@ from companion import cli
 from companion.cli import build_parser, main
 from mission.examples import example_mission
 
-HEAVY = ("zenoh", "fcl")  # Eclipse Zenoh and python-fcl: only the commands that talk or collide need them
+HEAVY = ("zenoh", "fcl", "numba")  # only the commands that talk, collide or fly need them
 PROBE = """
 import json, sys
 {preload}
@@ -41,7 +41,7 @@ def mission_file(tmp_path: Path) -> Path:
 
 
 @pytest.mark.parametrize("command", ["keygen", "mission validate", "--help"])
-def test_light_commands_import_neither_zenoh_nor_fcl(command, tmp_path, mission_file):
+def test_light_commands_import_neither_zenoh_nor_fcl_nor_numba(command, tmp_path, mission_file):
     argv = {
         "keygen": ["keygen", str(tmp_path / "k.key")],
         "mission validate": ["mission", "validate", str(mission_file)],
@@ -50,9 +50,9 @@ def test_light_commands_import_neither_zenoh_nor_fcl(command, tmp_path, mission_
     assert probe(*argv) == {"status": 0, "heavy": []}
 
 
-def test_the_probe_sees_zenoh_and_fcl_when_they_are_imported(mission_file):
+def test_the_probe_sees_the_heavy_modules_when_they_are_imported(mission_file):
     """The check above would fail if a module on the way imported them."""
-    preload = "import mission.zenoh_io, sim_vehicle.physics"
+    preload = "import mission.zenoh_io, sim_vehicle.physics, companion.lqg.spheres"
     result = probe("mission", "validate", str(mission_file), preload=preload)
     assert result == {"status": 0, "heavy": sorted(HEAVY)}
 

@@ -12,7 +12,7 @@ from companion.control.controller import LqgObstacleController
 from companion.control.quadrotor_lqg import QuadrotorLqg
 from companion.geometry import Box, MovingObstacle, MovingSpheres, Sphere, interpolated
 from companion.lqg import discretize, merged_intervals, select_target, time_grid
-from companion.lqg.selector import largest_eigenvalue_3x3
+from companion.lqg.spheres import inflated_radii
 from companion.models import quadrotor as quad
 from companion.models import wind as air
 from companion.tools.inprocess import fly_in_process
@@ -228,14 +228,19 @@ def test_interpolated_is_np_interp_row_by_row():
     np.testing.assert_array_equal(held, np.repeat(mean[:, :1], 2, axis=1))
 
 
-def test_the_closed_form_largest_eigenvalue_is_eigvalsh():
-    """The trigonometric solution against LAPACK on random covariances, from nearly singular to
-    isotropic and zero (p = 0), as the moving-obstacle test meets them."""
-    rng = np.random.default_rng(0)
-    A = rng.normal(size=(2000, 3, 3))
+@pytest.mark.parametrize("c", [2, 3, 4])
+def test_the_inflated_radius_is_lapacks_largest_eigenvalue(c):
+    """radius + kappa sqrt(lambda_max(S + Sigma)) in closed form (c = 2, 3) and by LAPACK (c = 4)
+    against eigvalsh, on random covariances from nearly singular to isotropic and zero (p = 0),
+    split between the robot's S(t) and the neighbours' Sigma(t) (T, neighbours), as the selector
+    asks."""
+    rng = np.random.default_rng(c)
+    A = rng.normal(size=(2000, c, c))
     M = A @ A.transpose(0, 2, 1) * rng.uniform(1e-8, 1.0, (2000, 1, 1))
-    M = np.concatenate([M, [0.01 * np.eye(3), np.diag([1.0, 1.0, 2.0]), np.zeros((3, 3))]])
-    expected = np.linalg.eigvalsh(M)[:, -1]
-    np.testing.assert_allclose(largest_eigenvalue_3x3(M), expected, rtol=1e-9, atol=1e-15)
-    batched = M[:2002].reshape(-1, 7, 3, 3)  # (T, neighbours, 3, 3), as the selector asks
-    np.testing.assert_allclose(largest_eigenvalue_3x3(batched), expected[:2002].reshape(-1, 7))
+    M = np.concatenate([M, [0.01 * np.eye(c), np.diag(np.r_[np.ones(c - 1), 2.0]), np.zeros((c, c))]])
+    cov = M[:2002].reshape(-1, 7, c, c)  # (T, neighbours, c, c)
+    S = cov[:, 0] * 0.5  # the robot's part, the same at every neighbour
+    sigma = cov - S[:, None]
+    radius, k = rng.uniform(0.1, 1.0, 7), 2.3
+    expected = radius + k * np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[..., -1], 0.0))
+    np.testing.assert_allclose(inflated_radii(radius, S, sigma, k), expected, rtol=1e-9, atol=1e-12)

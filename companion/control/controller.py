@@ -124,6 +124,8 @@ class LqgObstacleController:
             raise ValueError(f"the quadrotor flies 3-D missions; {mission.name!r} is {mission.dim}-D")
         self.mission = mission
         self.config = config or ControllerConfig()
+        import companion.lqg.spheres  # noqa: F401  compiled: loaded here, not in the first cycle that meets a sphere
+
         # the vehicle is the larger of the world's sphere and the airframe's (docs/airframes.md)
         self._robot_radius_m = max(mission.world.robot_radius_m, params.robot_radius_m)
         grown_m = self._grown_m = self._robot_radius_m + self.config.safety_margin_m

@@ -342,7 +342,9 @@ class MovingSet:
         """The inflated sphere radii (T, ns) and box face offsets (T, nb, 2c) for the robot's S(t)."""
         radius = self.sphere_radius[None]
         if self.sphere_radius.size:
-            radius = inflated_radius(radius, S[:, None] + self.sphere_cov, k)  # (T, ns)
+            from companion.lqg import spheres  # compiled: loaded at the first sphere
+
+            radius = spheres.inflated_radii(self.sphere_radius, S, self.sphere_cov, k)  # (T, ns)
         return radius, self.box_margin(S, k)
 
     def box_margin(self, S: Array, k: float) -> Array:
@@ -353,31 +355,6 @@ class MovingSet:
         Nrm = self.box_normals
         face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
         return self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
-
-
-def inflated_radius(radius: Array, cov: Array, k: float) -> Array:
-    """A sphere's radius inflated for the relative Gaussian of covariance ``cov`` (..., c, c):
-    radius + kappa sqrt(lambda_max(cov)) (``radius`` broadcast against ``cov``'s leading axes)."""
-    lam = largest_eigenvalue_3x3(cov) if cov.shape[-1] == 3 else np.linalg.eigvalsh(cov)[..., -1]
-    return radius + k * np.sqrt(np.maximum(lam, 0.0))
-
-
-def largest_eigenvalue_3x3(M: Array) -> Array:
-    """The largest eigenvalue of each symmetric 3 x 3 matrix of ``M`` (..., 3, 3), in closed form
-    (the trigonometric solution of the characteristic cubic: Smith, Comm. ACM 4(4), 1961), for
-    many small matrices at once, where a batched eigvalsh costs most of a moving-obstacle test.
-    With q = tr(M) / 3, p^2 = tr((M - q I)^2) / 6 and r = det(M - q I) / (2 p^3), it is
-    q + 2 p cos(arccos(r) / 3)."""
-    a, b, c = M[..., 0, 0], M[..., 1, 1], M[..., 2, 2]
-    x, y, z = M[..., 0, 1], M[..., 0, 2], M[..., 1, 2]
-    q = (a + b + c) / 3.0
-    a, b, c = a - q, b - q, c - q
-    off = x * x + y * y + z * z
-    p = np.sqrt(np.maximum((a * a + b * b + c * c + 2.0 * off) / 6.0, 0.0))
-    det = a * b * c + 2.0 * x * y * z - a * z * z - b * y * y - c * x * x
-    safe_p = np.where(p > 0, p, 1.0)  # p = 0: M = q I, and r does not matter
-    r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
-    return np.where(p > 0, q + 2.0 * p * np.cos(np.arccos(r) / 3.0), q)
 
 
 def _validated_moving(moving: Iterable[Moving], dim: int) -> tuple[Moving, ...]:
@@ -527,47 +504,27 @@ class ChanceInputs:
         return np.any(d < radius[t][None], axis=1) | np.any(inside_box, axis=1)
 
     def moving_intervals(
-        self, start: Array, step: Array, pad: Array | slice, tube: tuple[Array, Array], prune: bool = True
+        self, start: Array, step: Array, tube: tuple[Array, Array], prune: bool = True
     ) -> tuple[Array, Array, Array]:
         """Per (time, moving obstacle, segment), the open interval of arc length along the segment
         inside the inflated obstacle, with the mean along segment j at the chunk's time t
-        start[k, t, j] + s step[k, t, j] (K, Tc, m, c; ``pad`` fills the last chunk): (lo, hi,
-        segment), flattened. Broad phase (unless not ``prune``): a sphere whose centre, grown by a
-        bound on its inflated radius over chunk k (radius + kappa sqrt(max trace (S + Sigma_j)) >=
-        radius + kappa sqrt(lambda_max(S + Sigma_j))), misses segment j's tube box in chunk k
-        (``tube``: lo and hi, K, m, c) blocks nothing there and is skipped, as the still obstacles
-        are, and the exact inflation (the eigenvalues) is only worked out for the (chunk, sphere)
-        pairs left; boxes (few) are all tested."""
+        start[k, t, j] + s step[k, t, j] (K, Tc, m, c; the grid's last time fills the last chunk): (lo, hi,
+        segment), flattened. The spheres, with their broad phase against the segments' tube boxes
+        (``tube``: lo and hi, K, m, c), unless not ``prune``, and their exact inflation for the
+        (chunk, sphere) pairs left, are one compiled loop
+        (:func:`companion.lqg.spheres.moving_sphere_intervals`); boxes (few) are all tested."""
         K, Tc, m, c = start.shape
         tube_lo, tube_hi = tube
         moving = self.moving_set
         parts = []
-        ns = moving.sphere_radius.size
-        if ns:
-            centre = moving.sphere_center[pad].reshape(K, Tc, ns, c)
-            if prune:
-                trace = (self.trace_S[:, None] + np.einsum("tnii->tn", moving.sphere_cov))[pad]
-                bound = moving.sphere_radius + self.k * np.sqrt(trace.reshape(K, Tc, ns).max(axis=1))
-                lo = centre.min(axis=1) - bound[..., None] - _BROAD_SLACK  # (K, ns, c)
-                hi = centre.max(axis=1) + bound[..., None] + _BROAD_SLACK
-                meet = np.all(
-                    (lo[:, :, None] < tube_hi[:, None]) & (hi[:, :, None] > tube_lo[:, None]), axis=3
-                )
-            else:
-                meet = np.ones((K, ns, m), dtype=bool)
-            k, n, j = np.nonzero(meet)  # over (K, ns, m)
-            if k.size:
-                # the exact inflation over the (chunk, sphere) pairs left, each once
-                pk, pn = np.nonzero(meet.any(axis=2))
-                pair = np.empty((K, ns), dtype=np.intp)
-                pair[pk, pn] = np.arange(pk.size)
-                sigma = moving.sphere_cov[pad].reshape(K, Tc, ns, c, c)[pk, :, pn]
-                cov = self.S[pad].reshape(K, Tc, c, c)[pk] + sigma
-                r = inflated_radius(moving.sphere_radius[pn][:, None], cov, self.k)  # (pairs, Tc)
-                s_lo, s_hi = _sphere_roots(start[k, :, j] - centre[k, :, n], step[k, :, j], r[pair[k, n]])
-                parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, Tc)))  # (P Tc,)
+        if moving.sphere_radius.size:
+            from companion.lqg import spheres  # compiled: loaded at the first sphere
+
+            spheres_at = (moving.sphere_center, moving.sphere_cov, self.S, self.trace_S, moving.sphere_radius)
+            args = (start, step, tube_lo, tube_hi, *spheres_at, self.k, _BROAD_SLACK, prune)
+            parts.append(spheres.moving_sphere_intervals(*args))
         if len(moving.box_normals):
-            margin = moving.box_margin(self.S, self.k)  # the spheres' radii: above, pairs only
+            margin = moving.box_margin(self.S, self.k)  # the spheres' radii: in the kernel, pairs only
             T = len(self.a)
             start_t, step_t = start.reshape(-1, m, c)[:T], step.reshape(-1, m, c)[:T]  # the grid's own times
             Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
@@ -622,7 +579,7 @@ class ChanceInputs:
         seg = [np.repeat(p[1], p[0][0].shape[1]) for p in parts]
         extra = []
         if self.moving:
-            extra.append(self.moving_intervals(start, step, pad, (tube_lo, tube_hi), prune))
+            extra.append(self.moving_intervals(start, step, (tube_lo, tube_hi), prune))
         if self.inputs is not None:
             extra.append(self.inputs.intervals(path))
         for x_lo, x_hi, x_seg in extra:
@@ -671,13 +628,15 @@ class ChanceInputs:
     def _sphere_intervals(
         self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array | slice
     ) -> tuple[Array, Array]:
-        """|alpha + s beta - center| < radius: the open interval between the quadratic's roots."""
+        """|alpha + s beta - center| < radius: the open interval between the quadratic's roots
+        (compiled: :func:`companion.lqg.spheres.sphere_intervals`)."""
+        from companion.lqg import spheres  # compiled: loaded at the first sphere
+
         K = start.shape[0]
         radius = (
             self.obstacles.sphere_radii[b][:, None] + self.sphere_inflation[pad].reshape(K, _CHUNK)[k]
         )  # (P, Tc)
-        rel = start[k, :, j] - self.obstacles.sphere_centers[b][:, None, :]  # (P, Tc, c)
-        return _sphere_roots(rel, step[k, :, j], radius)
+        return spheres.sphere_intervals(start, step, k, j, self.obstacles.sphere_centers[b], radius)
 
 
 def _slab(q: Array, p: Array) -> tuple[Array, Array]:
@@ -689,23 +648,6 @@ def _slab(q: Array, p: Array) -> tuple[Array, Array]:
     hi = np.min(np.where(p > 0, ratio, np.inf), axis=-1)
     never = np.any((p == 0) & (q <= 0), axis=-1)
     return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)
-
-
-def _sphere_roots(rel: Array, beta: Array, radius: Array) -> tuple[Array, Array]:
-    """The open interval of s where |rel + s beta| < radius (the last axis of rel and beta is the
-    configuration's): between the roots of qa s^2 + 2 qb s + qc = 0."""
-    qa = np.einsum("...c,...c->...", beta, beta)
-    qb = np.einsum("...c,...c->...", rel, beta)
-    qc = np.einsum("...c,...c->...", rel, rel) - radius**2
-    disc = qb * qb - qa * qc  # a quarter of the discriminant
-    root = np.sqrt(np.maximum(disc, 0.0))
-    flat = qa < 1e-18  # the mean does not move with s: blocked everywhere or nowhere
-    inv = 1.0 / np.where(flat, 1.0, qa)
-    inside = qc < 0
-    lo = np.where(flat, np.where(inside, -np.inf, np.inf), (-qb - root) * inv)
-    hi = np.where(flat, np.where(inside, np.inf, -np.inf), (-qb + root) * inv)
-    empty = ~flat & (disc <= 0)
-    return np.where(empty, np.inf, lo), np.where(empty, -np.inf, hi)
 
 
 def _arc_intervals(path: GuidingPath, lo: Array, hi: Array, seg: NDArray[np.int_]) -> Array:
