@@ -12,9 +12,10 @@ than the arithmetic. One loop per kernel does the broad phase, the eigenvalue an
 together, on the grid's own arrays (no padded copies). The static spheres' roots use the same
 scalar code, so each formula has one home.
 
-The signatures are given, so importing this module compiles the kernels, or loads them from
-numba's on-disk cache (``__pycache__``, about 0.2 s): the selector imports it at the first
-sphere, and the daemon before it flies (so no cycle in flight pays for it).
+The signatures are given, so importing this module compiles the kernels (about 6 s, once per
+install: ``python3 tasks.py`` does it at set-up), or loads them from numba's on-disk cache
+(``__pycache__``; about 0.4 s with numba's own import). The selector imports it at the first
+sphere; the controller when it is built, so that no cycle pays for it.
 """
 
 from __future__ import annotations
