@@ -252,6 +252,12 @@ def neighbour_predictions(count: int, time_s: float, mission: Any, cycle: int) -
     return tuple(out)
 
 
+# The fleet's cost targets: with 7 neighbours the cycle's median at most 1.5x the single vehicle's,
+# and every count's p99 at most 3x its own median (docs/results.md, "What a neighbour costs")
+MEDIAN_BOUND_VS_SINGLE = 1.5
+P99_BOUND_VS_OWN_MEDIAN = 3.0
+
+
 def bench_neighbours(counts: list[int], repeat: int, controller_config: Any = None) -> list[dict[str, Any]]:
     """The 3-Window cycle with 0 and each of ``counts`` neighbours, replayed in one run, round
     robin (each count once per round, ``repeat`` rounds: a drift in the machine's speed falls on
@@ -305,12 +311,13 @@ def _decode_ms(prediction: Any, repeat: int = 200) -> float:
 
 
 def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> Path:
-    """Cycle cost against the number of neighbours: ``bench-neighbours.png`` in ``out_dir``."""
+    """Cycle cost against the number of neighbours, in ms and as ratios beside the fleet's cost
+    targets: ``bench-neighbours.png`` in ``out_dir``."""
     from companion.tools.plots import pyplot, save
 
     plt = pyplot()
     n = np.array([r["neighbours"] for r in rows])
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, (ax, rx) = plt.subplots(1, 2, figsize=(11, 4))
     ax.plot(n, [r["cycle_ms_median"] for r in rows], "o-", label="cycle, median")
     ax.plot(n, [r["cycle_ms_p99"] for r in rows], "s--", label="cycle, p99")
     ax.plot(n, [r["select_ms_median"] for r in rows], "^:", label="selection, median")
@@ -322,8 +329,19 @@ def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> 
         title="3-Window control cycle against neighbours",
         ylim=(0, max(36.0, 1.1 * max(r["cycle_ms_p99"] for r in rows))),
     )
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    rx.plot(n, [r["median_vs_single"] for r in rows], "o-", label="median / single vehicle's median")
+    rx.plot(n, [r["p99_vs_own_median"] for r in rows], "s--", label="p99 / own median")
+    rx.axhline(MEDIAN_BOUND_VS_SINGLE, color="tab:blue", lw=0.8, ls=":")
+    rx.axhline(P99_BOUND_VS_OWN_MEDIAN, color="tab:orange", lw=0.8, ls=":")
+    rx.plot([7], [MEDIAN_BOUND_VS_SINGLE], "x", color="tab:red", ms=9, label="target: 7 neighbours, median")
+    for bound in (MEDIAN_BOUND_VS_SINGLE, P99_BOUND_VS_OWN_MEDIAN):
+        rx.text(n[-1], bound, f"{bound}x", va="bottom", ha="right", fontsize=8)
+    top = max(P99_BOUND_VS_OWN_MEDIAN, *(r["median_vs_single"] for r in rows)) + 0.5
+    rx.set(xlabel="neighbours", ylabel="ratio", title="against the cost targets", ylim=(0, top))
+    for a in (ax, rx):
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="center right" if a is ax else "lower right")
+    fig.tight_layout()
     path = save(fig, out_dir / "bench-neighbours.png")
     plt.close(fig)
     return path
