@@ -45,6 +45,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+# the selection's compiled kernels, loaded (on a fresh install: compiled, seconds) before the daemon
+# answers a mission, not while it accepts one; a ground station's `lqgo fly` does it once for all
+# the companions it starts (companion/lqg/spheres.py)
+import companion.lqg.spheres  # noqa: F401
 from companion.control.controller import (
     NUMERICAL_ERRORS,
     ControllerConfig,
