@@ -40,7 +40,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -57,7 +57,7 @@ from companion.control.controller import (
     describe_fault,
 )
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig, clear_columns
-from companion.control.neighbours import NeighbourTable
+from companion.control.neighbours import NeighbourTable, SharedPrediction
 from companion.control.prewarm import PrewarmWorker
 from companion.control.quadrotor_lqg import Key
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
@@ -353,6 +353,8 @@ class Companion:
             descend_after_s=config.camera_descend_s, descent_lookahead_m=config.descent_mps
         )
         self._failsafe: CameraLossFailsafe | None = None  # flying while HOLDING (camera lost)
+        # where the failsafe touched down (position m, its covariance m^2), shared while it sits there
+        self._touchdown: tuple[Array, Array] | None = None
         self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
         self._last_camera_s = 0.0  # vehicle time of the newest camera frame (s)
         self._queued_id: str | None = None  # the pending mission a mission_queued event announced
@@ -586,6 +588,8 @@ class Companion:
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
             self._publish_state()
+            if self.phase == Phase.LANDED and self.status is not None and not self.status.armed:
+                self._share_touchdown()  # no cycles on the floor: at the telemetry's rate
 
     def _watch_link(self, heard: bool, now: float) -> None:
         """In flight, ``link_lost`` after ``link_silent_s`` of wall time without a message from the
@@ -642,8 +646,17 @@ class Companion:
         self._cycle(self._last_imu_ms, ekf_ms, dead_reckoning=True)
 
     def _failsafe_input(self, failsafe: CameraLossFailsafe) -> Array:
-        """The camera-loss failsafe's input; publish its descent, disarm when it asks."""
-        step = failsafe.step(self.ekf.x, self.ekf.P, self.ekf.time_s)
+        """The camera-loss failsafe's input; publish its descent, share its prediction, disarm when it
+        asks."""
+        ekf = self.ekf
+        step = failsafe.step(ekf.x, ekf.P, ekf.time_s)
+        if step.on_floor and self._touchdown is None:
+            self._touchdown = (ekf.x[quad.P].copy(), ekf.P[quad.P, quad.P].copy())
+        if step.target is not None:
+            vehicle_id, target = self.config.vehicle_id, step.target
+            self._share(lambda c: c.shared_prediction(vehicle_id, ekf.x, ekf.P, target, ekf.time_s))
+        else:
+            self._share_touchdown()
         if step.fault is not None:
             self._fault("failsafe", step.fault, "hold")
         if step.descent_from_m is not None:
@@ -882,8 +895,11 @@ class Companion:
     def _mission_input(self, controller: LqgObstacleController) -> Array:
         """The mission controller's input; AT_GOAL (and its event) once the goal is reached."""
         ekf = self.ekf
+        self._touchdown = None  # flying the mission (again): no longer where a failsafe landed it
         step = self._last_step = controller.step(ekf.x, ekf.P, ekf.time_s, self.neighbours.snapshot())
-        self._share(controller, step)  # before the setpoint: the others plan the next frame with it
+        # before the setpoint: the others plan the next frame with it
+        vehicle_id, target, waiting = self.config.vehicle_id, step.target, step.waiting
+        self._share(lambda c: c.shared_prediction(vehicle_id, ekf.x, ekf.P, target, ekf.time_s, waiting))
         if step.fault is not None:
             self._fault("controller", step.fault, "hold")
             return step.u
@@ -899,21 +915,31 @@ class Companion:
             )
         return step.u
 
-    def _share(self, controller: LqgObstacleController, step: ControlStep) -> None:
-        """Publish this cycle's prediction toward its target for the other vehicles while it flies the
-        mission, before its setpoint (0.3-0.5 ms of its latency: in lock-step the fleet's next frame
-        comes as soon as every setpoint is in, and each vehicle must plan it with the others'
+    def _share(self, prediction: Callable[[LqgObstacleController], SharedPrediction]) -> None:
+        """Publish this cycle's ``prediction`` (made with the mission's controller) for the other
+        vehicles, before its setpoint (0.3-0.5 ms of its latency: in lock-step the fleet's next
+        frame comes as soon as every setpoint is in, and each vehicle must plan it with the others'
         predictions of this one; sent after the setpoint they were a cycle late, and swap-4 end to
-        end touched once in three flights). A failure is logged, never raised (the others treat a
-        vehicle gone quiet, as one in a failsafe is, as a growing keep-out sphere)."""
-        ekf = self.ekf
+        end touched once in three flights). While flying the mission: toward the target it chose;
+        in the camera failsafe: toward the failsafe's target (its covariance grows as the EKF
+        coasts), then where it touched down (:meth:`_share_touchdown`). A failure is logged, never
+        raised (the others treat a vehicle gone quiet as a growing keep-out sphere)."""
         try:
-            shared = controller.shared_prediction(
-                self.config.vehicle_id, ekf.x, ekf.P, step.target, ekf.time_s, step.waiting
-            )
-            self.predictions.share(shared.to_json())
+            self.predictions.share(prediction(self._controller).to_json())
         except Exception as exc:
             _log.warning("companion: could not share the prediction: %s", describe_fault(exc))
+
+    def _share_touchdown(self) -> None:
+        """On the floor after the camera failsafe landed it (motors idle, then disarmed): the vehicle
+        stays where it touched down, so it shares that (its estimate and covariance then, held for
+        every time after: a parked vehicle for the others to go by), stamped now. Nothing once it
+        is armed out of the companion's hands, or left its failsafe before touching down (a pilot
+        may fly it: silent, a growing keep-out sphere to the others)."""
+        if self._touchdown is None:
+            return
+        at = self._touchdown
+        vehicle_id, now_s = self.config.vehicle_id, self.ekf.time_s
+        self._share(lambda c: SharedPrediction.parked(vehicle_id, now_s, c.robot_radius_m, *at))
 
     def _start_sequence(self, time_boot_ms: int) -> Array:
         """Stream setpoints, then ask for OFFBOARD, then arm (the vehicle needs a live stream

@@ -24,8 +24,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from udp_proxy import UdpFaultProxy
 
+from companion.control.neighbours import SharedPrediction
 from companion.tools.harness import FlightHarness, HarnessConfig
 from mission.examples import resolve_mission
+from mission.zenoh_io import prediction_key
 from sim_vehicle.link import new_mavlink
 
 pytestmark = pytest.mark.slow
@@ -183,6 +185,22 @@ class Telemetry:
         h.add_state_listener(self.samples.append)
 
 
+class Predictions:
+    """What the companion shares with other vehicles (``lqgo/<id>/prediction``), decoded, with the
+    wall time (time.monotonic) each came in, as another vehicle's companion hears it."""
+
+    def __init__(self, h: FlightHarness):
+        self.heard: list[tuple[float, SharedPrediction]] = []
+        key = prediction_key(h.mission.vehicle)
+        self._sub = h.session.declare_subscriber(
+            key,
+            lambda s: self.heard.append((time.monotonic(), SharedPrediction.from_json(s.payload.to_bytes()))),
+        )
+
+    def since(self, wall: float) -> list[SharedPrediction]:
+        return [p for w, p in list(self.heard) if w > wall]
+
+
 def _speed(h: FlightHarness, t0: float, t1: float) -> float:
     """Mean true horizontal speed between vehicle times t0 and t1 (m/s)."""
     t = np.array(h.truth.times_s)
@@ -231,15 +249,19 @@ def test_camera_drop_half_second_coasts_on_imu_covariance_grows(tmp_path):
 
 def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
     with _harness(tmp_path) as h, GroundStation(("127.0.0.1", h.vehicle_port)) as gs:
-        tel = Telemetry(h)
+        tel, shared = Telemetry(h), Predictions(h)
         assert h.upload(h.data)["accepted"]
         _wait(lambda: _truth_x(h) < 6.6, 60, "the vehicle past the first window", h)
         t_off, off_wall = h.truth.times_s[-1], time.monotonic()
         gs.camera(False)
         _wait(lambda: _events(h, "failsafe"), 20, "the companion's camera failsafe", h)
-        event = _events(h, "failsafe")[0]
+        event, failsafe_wall = _events(h, "failsafe")[0], time.monotonic()
         _wait(lambda: gs.disarmed_since(off_wall), 30, "the vehicle disarmed", h)
         landed_at, landed_time = np.array(h.truth.positions_m[-1]), h.truth.times_s[-1]
+        # on the floor, disarmed: the others still hear where it is (it stays there)
+        disarmed_wall = time.monotonic()
+        _wait(lambda: len(shared.since(disarmed_wall)) >= 10, 10, "the landed vehicle's shared position", h)
+        in_failsafe, parked = shared.since(failsafe_wall), shared.since(disarmed_wall)
         hb_modes = {mode for _, armed, mode in gs.heartbeats if armed}
         # a new mission after the camera is back: the companion re-arms and flies to the goal
         gs.camera(True)
@@ -268,6 +290,19 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
     assert s["vehicle_failsafes"] == 0 and s["collisions"] == 0, s
     assert landed_at[2] < 0.05
     assert any(x["phase"] == "holding" for x in tel.samples)
+    # the failsafe's flight shared as it went, its covariance growing as the EKF coasts on the IMU
+    flying = [p for p in in_failsafe if len(p.times_s) > 1]
+    assert len(flying) > 30, len(flying)
+    assert np.trace(flying[-1].cov_m2[0]) > 4 * np.trace(flying[0].cov_m2[0]), (
+        flying[0].cov_m2[0],
+        flying[-1].cov_m2[0],
+    )
+    # landed: one point, where it touched down, as sure as the estimate was then (truth within 3 sigma)
+    assert all(len(p.times_s) == 1 and p.still for p in parked)
+    assert all(np.array_equal(p.mean_m, parked[0].mean_m) for p in parked)  # the same place, stamped anew
+    assert parked[-1].time_s > parked[0].time_s
+    sigma_m = np.sqrt(np.linalg.eigvalsh(parked[0].cov_m2[0])[-1])
+    assert np.linalg.norm(parked[0].position_m - landed_at) < 3 * sigma_m + 0.02, (parked[0], landed_at)
     actions = [e.get("action") for e in _events(h, "failsafe")]
     assert actions[:3] == ["hold, then descend", "descend", "landed and disarmed"], actions
     assert s["events"].count("armed") == 2, s["events"]  # re-armed for the new mission only

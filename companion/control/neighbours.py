@@ -91,6 +91,15 @@ class SharedPrediction:
         object.__setattr__(self, "travel_m", travel_m)
         object.__setattr__(self, "still", bool(travel_m.max() < STILL_M))
 
+    @classmethod
+    def parked(
+        cls, vehicle: int, time_s: float, radius_m: float, position_m: Array, cov_m2: Array
+    ) -> "SharedPrediction":
+        """A vehicle that stays where it is (on the floor, where its failsafe landed it): one point,
+        its position ``position_m`` (3,) and covariance ``cov_m2`` (3, 3), held for every time after
+        ``time_s`` (the receivers hold a prediction's last point past its horizon)."""
+        return cls(vehicle, float(time_s), float(radius_m), np.zeros(1), position_m[None], cov_m2[None])
+
     @property
     def position_m(self) -> Array:
         """The estimate's position when the prediction was made."""
