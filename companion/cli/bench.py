@@ -10,7 +10,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from companion.argtypes import positive_int
 from companion.cli import add_estimate_wind_argument, add_slow_core_argument, controller_config_from
@@ -18,21 +18,19 @@ from companion.tools.bench import FIGURES_DIR, REPEAT, SCENARIOS
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    from companion.tools.bench import bench_scenario, machine, plot_scaling, scaling
-    from companion.tools.rehearsal import RehearsalError, SlowCore
+    from companion.tools.bench import bench_neighbours, bench_scenario, machine, plot_scaling, scaling
+    from companion.tools.rehearsal import RehearsalError
 
     controller_config = controller_config_from(args)
-    if args.neighbours:
-        return _run_neighbours(args, controller_config)
-    allowed = os.sched_getaffinity(0)
     try:
-        with SlowCore(args.slow_core, args.slow_core_by) as slow:
-            if args.slow_core > 1:
-                slow.pin()
-            try:
-                results = [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
-            finally:
-                os.sched_setaffinity(0, allowed)
+        if args.neighbours:
+            rows = _on_slow_core(
+                args, lambda: bench_neighbours(args.neighbours, args.repeat, controller_config)
+            )
+            return _report_neighbours(args, rows)
+        results = _on_slow_core(
+            args, lambda: [bench_scenario(name, args.repeat, controller_config) for name in args.scenario]
+        )
     except RehearsalError as exc:
         print(f"bench: {exc}", file=sys.stderr)
         return 2
@@ -61,17 +59,33 @@ def run_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_neighbours(args: argparse.Namespace, controller_config) -> int:
-    """``--neighbours N ...``: the 3-Window cycle with 0 and N neighbours, one run, and the plot."""
-    from companion.tools.bench import bench_neighbours, machine, plot_neighbours
+def _on_slow_core(args: argparse.Namespace, work: Callable[[], Any]) -> Any:
+    """``work()``, pinned to the rehearsed slow core (``--slow-core N``: 1/N of one core) if asked,
+    on every core again after."""
+    from companion.tools.rehearsal import SlowCore
 
-    rows = bench_neighbours(args.neighbours, args.repeat, controller_config)
+    allowed = os.sched_getaffinity(0)
+    with SlowCore(args.slow_core, args.slow_core_by) as slow:
+        if args.slow_core > 1:
+            slow.pin()
+        try:
+            return work()
+        finally:
+            os.sched_setaffinity(0, allowed)
+
+
+def _report_neighbours(args: argparse.Namespace, rows: list[dict[str, Any]]) -> int:
+    """``--neighbours N ...``: the 3-Window cycle with 0 and N neighbours, one run, and the plot."""
+    from companion.tools.bench import machine, plot_neighbours
+
     path = plot_neighbours(rows, Path(args.figures))
+    rehearsal = {"slow_core": args.slow_core, "slow_core_by": args.slow_core_by}
     if args.json:
-        print(json.dumps({"machine": machine(), "neighbours": rows, "figure": str(path)}))
+        print(json.dumps({"machine": machine(), **rehearsal, "neighbours": rows, "figure": str(path)}))
         return 0
     m = machine()
-    print(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}")
+    slow = f", on 1/{args.slow_core} of a core ({args.slow_core_by})" if args.slow_core > 1 else ""
+    print(f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, numpy {m['numpy']}{slow}")
     print(
         "neighbours  cycle median  cycle p99  select median  median/single  p99/own median  decoding (cores)"
     )
