@@ -74,3 +74,28 @@ def test_scaling_plots_go_under_runs_unless_told(tmp_path):
     paths = plot_scaling({"obstacles": rows, "segments": rows}, tmp_path / "figs")
     assert sorted(p.name for p in paths) == ["bench-scaling-obstacles.png", "bench-scaling-segments.png"]
     assert all(p.parent == tmp_path / "figs" and p.stat().st_size > 0 for p in paths)
+
+
+def test_bench_neighbours_json_rows_figure_and_the_slow_core(capsys, tmp_path):
+    """`lqgo bench --neighbours`: a row for none and for each count, their ratios to the single
+    vehicle's cycle, the figure, and the rehearsal it ran on (--slow-core is honoured, not ignored)."""
+    argv = ["bench", "--neighbours", "1", "3", "--repeat", "1", "--slow-core", "2", "--json"]
+    assert main([*argv, "--figures", str(tmp_path)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert (out["slow_core"], out["slow_core_by"]) == (2, "load")
+    rows = out["neighbours"]
+    assert [r["neighbours"] for r in rows] == [0, 1, 3]
+    for r in rows:
+        assert 0 < r["select_ms_median"] < r["cycle_ms_median"] <= r["cycle_ms_p99"], r
+        assert r["median_vs_single"] == round(r["cycle_ms_median"] / rows[0]["cycle_ms_median"], 2)
+        assert r["p99_vs_own_median"] >= 1.0
+    assert (
+        rows[0]["decode_core_fraction"]
+        == 0
+        < rows[1]["decode_core_fraction"]
+        < rows[2]["decode_core_fraction"]
+    )
+    assert (
+        out["figure"] == str(tmp_path / "bench-neighbours.png")
+        and (tmp_path / "bench-neighbours.png").stat().st_size
+    )
