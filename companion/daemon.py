@@ -588,8 +588,8 @@ class Companion:
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
             self._publish_state()
-            if self.phase == Phase.LANDED and self.status is not None and not self.status.armed:
-                self._share_touchdown()  # no cycles on the floor: at the telemetry's rate
+            if self.phase != Phase.HOLDING and self.status is not None and not self.status.armed:
+                self._share_touchdown()  # landed (or starting again from there): at the telemetry's rate
 
     def _watch_link(self, heard: bool, now: float) -> None:
         """In flight, ``link_lost`` after ``link_silent_s`` of wall time without a message from the
@@ -930,11 +930,12 @@ class Companion:
             _log.warning("companion: could not share the prediction: %s", describe_fault(exc))
 
     def _share_touchdown(self) -> None:
-        """On the floor after the camera failsafe landed it (motors idle, then disarmed): the vehicle
-        stays where it touched down, so it shares that (its estimate and covariance then, held for
-        every time after: a parked vehicle for the others to go by), stamped now. Nothing once it
-        is armed out of the companion's hands, or left its failsafe before touching down (a pilot
-        may fly it: silent, a growing keep-out sphere to the others)."""
+        """On the floor after the camera failsafe landed it (motors idle, then disarmed, until a
+        mission flies it again): the vehicle stays where it touched down, so it shares that (its
+        estimate and covariance then, held for every time after: a parked vehicle for the others
+        to go by), stamped now. Nothing once it has been armed out of the companion's hands, or if
+        it left its failsafe before touching down (a pilot may fly it: silent, a growing keep-out
+        sphere to the others)."""
         if self._touchdown is None:
             return
         at = self._touchdown
@@ -987,6 +988,10 @@ class Companion:
     def _on_status(self, status: VehicleStatus) -> None:
         was = self.status
         self.status = status
+        if status.armed and was is not None and was.armed and self.phase == Phase.LANDED:
+            # armed out of the companion's hands (two HEARTBEATs in a row: one sent before the
+            # disarm may come after its ACK): it may be flown off
+            self._touchdown = None
         flying = self.phase in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING)
         out_of_offboard = not status.armed or status.mode != status.dialect.rate_mode
         # HEARTBEATs carry no time: one sent before OFFBOARD + arm may arrive after them (a

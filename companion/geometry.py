@@ -337,7 +337,7 @@ class MovingSpheres:
     cov_m2: Array
 
     def __post_init__(self) -> None:
-        r = np.asarray(self.radius_m, dtype=float).reshape(-1)
+        r = np.array(self.radius_m, dtype=float).reshape(-1)  # a writable copy (the compiled selection)
         t = np.asarray(self.times_s, dtype=float).reshape(len(r), -1)
         m, S = np.asarray(self.center_m, dtype=float), np.asarray(self.cov_m2, dtype=float)
         if m.ndim != 3 or m.shape[-1] not in (2, 3):

@@ -2,7 +2,9 @@
 
 Every cycle each companion publishes its closed-loop prediction toward the target it chose (Eq.
 22-24: the mean configuration and its covariance S(t) over the horizon) as a
-:class:`SharedPrediction` on ``lqgo/<vehicle-id>/prediction`` (wire form in docs/zenoh.md). Every
+:class:`SharedPrediction` on ``lqgo/<vehicle-id>/prediction`` (wire form in docs/zenoh.md); in its
+camera failsafe, toward the failsafe's target, and once the failsafe has landed it, where it
+touched down (:meth:`SharedPrediction.parked`). Every
 other companion treats it as a moving sphere of both vehicles' radii whose centre is distributed
 N(mean(t), S(t)) (:meth:`Neighbours.obstacles`), so its own chance constraint holds on the relative
 Gaussian of the two (the moving-obstacle selection of :mod:`companion.lqg.selector`):

@@ -595,7 +595,7 @@ class ChanceInputs:
         """(obstacle, chunk, segment) triples whose bounds center +- ext (n, K, c) meet the tube boxes
         (K, m, c); without ``prune``, all of them."""
         if not prune:
-            return tuple(np.indices((len(center), *tube_lo.shape[:2])).reshape(3, -1))
+            return tuple(np.indices((len(center), *tube_lo.shape[:2]), dtype=np.int64).reshape(3, -1))
         lo, hi = center[:, None, :] - ext, center[:, None, :] + ext  # (n, K, c)
         # First against the box around the whole tube (O(n)), then per chunk and segment.
         near = np.flatnonzero(

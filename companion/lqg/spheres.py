@@ -32,10 +32,10 @@ _jit = numba.njit(cache=True, nogil=True)
 
 @_jit
 def _largest_eigenvalue(S: np.ndarray, g: int, cov: np.ndarray, n: int) -> float:
-    """lambda_max(S[g] + cov[g, n]) of a symmetric c x c sum: in closed form for c = 2 and 3 (the
-    trigonometric solution of the characteristic cubic: Smith, Comm. ACM 4(4), 1961: with
-    q = tr(M) / 3, p^2 = tr((M - q I)^2) / 6 and r = det(M - q I) / (2 p^3), it is
-    q + 2 p cos(arccos(r) / 3)), else by LAPACK."""
+    """lambda_max(S[g] + cov[g, n]) of a symmetric c x c sum: in closed form for c = 2 (the
+    quadratic's larger root) and c = 3 (the trigonometric solution of the characteristic cubic:
+    Smith, Comm. ACM 4(4), 1961: with q = tr(M) / 3, p^2 = tr((M - q I)^2) / 6 and
+    r = det(M - q I) / (2 p^3), it is q + 2 p cos(arccos(r) / 3)), else by LAPACK."""
     c = S.shape[1]
     if c == 2:
         a, b, x = S[g, 0, 0] + cov[g, n, 0, 0], S[g, 1, 1] + cov[g, n, 1, 1], S[g, 0, 1] + cov[g, n, 0, 1]
@@ -50,15 +50,17 @@ def _largest_eigenvalue(S: np.ndarray, g: int, cov: np.ndarray, n: int) -> float
     p = math.sqrt(max((a * a + b * b + d * d + 2.0 * (x * x + y * y + z * z)) / 6.0, 0.0))
     if p <= 0.0:  # M = q I
         return q
+    if p**3 == 0.0:  # p of 1e-108 m^2 or less: q + 2 p bounds every eigenvalue
+        return q + 2.0 * p
     det = a * b * d + 2.0 * x * y * z - a * z * z - b * y * y - d * x * x
     r = min(max(det / (2.0 * p**3), -1.0), 1.0)
     return q + 2.0 * p * math.cos(math.acos(r) / 3.0)
 
 
 @_jit
-def _inflated(radius: float, S: np.ndarray, g: int, cov: np.ndarray, n: int, k: float) -> float:
+def _inflated(radius: float, S: np.ndarray, g: int, cov: np.ndarray, n: int, kappa: float) -> float:
     """radius + kappa sqrt(lambda_max(S(t) + Sigma_n(t))) at grid time g."""
-    return radius + k * math.sqrt(max(_largest_eigenvalue(S, g, cov, n), 0.0))
+    return radius + kappa * math.sqrt(max(_largest_eigenvalue(S, g, cov, n), 0.0))
 
 
 @_jit
@@ -99,7 +101,9 @@ def sphere_intervals(start, step, k, j, centre, radius):
 
 
 @numba.njit((_A4, _A4, _A3, _A3, _A3, _A4, _A3, _A1, _A1, _f8, _f8, nt.boolean), cache=True, nogil=True)
-def moving_sphere_intervals(start, step, tube_lo, tube_hi, centre, cov, S, trace_S, radius, k, slack, prune):
+def moving_sphere_intervals(
+    start, step, tube_lo, tube_hi, centre, cov, S, trace_S, radius, kappa, slack, prune
+):
     """The moving spheres' non-empty intervals (lo, hi, segment), flattened, for the chunked
     means start + s step (K, Tc, m, c) of ``ChanceInputs.moving_intervals``; the sphere n at grid
     time g has mean centre[g, n] (T, ns, c) and covariance cov[g, n], the robot S[g] (its trace
@@ -127,7 +131,7 @@ def moving_sphere_intervals(start, step, tube_lo, tube_hi, centre, cov, S, trace
                     for i in range(c):
                         box_lo[i] = min(box_lo[i], centre[g, n, i])
                         box_hi[i] = max(box_hi[i], centre[g, n, i])
-                grow = radius[n] + k * math.sqrt(trace) + slack
+                grow = radius[n] + kappa * math.sqrt(trace) + slack
             inflated = False
             for j in range(m):
                 if prune:
@@ -138,7 +142,7 @@ def moving_sphere_intervals(start, step, tube_lo, tube_hi, centre, cov, S, trace
                         continue
                 if not inflated:
                     for t in range(Tc):
-                        r[t] = _inflated(radius[n], S, min(kk * Tc + t, T - 1), cov, n, k)
+                        r[t] = _inflated(radius[n], S, min(kk * Tc + t, T - 1), cov, n, kappa)
                     inflated = True
                 for t in range(Tc):
                     g = min(kk * Tc + t, T - 1)
@@ -150,12 +154,12 @@ def moving_sphere_intervals(start, step, tube_lo, tube_hi, centre, cov, S, trace
 
 
 @numba.njit((_A1, _A3, _A4, _f8), cache=True, nogil=True)
-def inflated_radii(radius, S, cov, k):
+def inflated_radii(radius, S, cov, kappa):
     """Every moving sphere's inflated radius (T, ns) at every grid time:
     radius_n + kappa sqrt(lambda_max(S(t) + Sigma_n(t))), with cov (T, ns, c, c)."""
     T, ns = cov.shape[0], radius.shape[0]
     out = np.empty((T, ns))
     for g in range(T):
         for n in range(ns):
-            out[g, n] = _inflated(radius[n], S, g, cov, n, k)
+            out[g, n] = _inflated(radius[n], S, g, cov, n, kappa)
     return out

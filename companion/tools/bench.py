@@ -333,10 +333,16 @@ def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> 
     rx.plot(n, [r["p99_vs_own_median"] for r in rows], "s--", label="p99 / own median")
     rx.axhline(MEDIAN_BOUND_VS_SINGLE, color="tab:blue", lw=0.8, ls=":")
     rx.axhline(P99_BOUND_VS_OWN_MEDIAN, color="tab:orange", lw=0.8, ls=":")
-    rx.plot([7], [MEDIAN_BOUND_VS_SINGLE], "x", color="tab:red", ms=9, label="target: 7 neighbours, median")
+    if 7 in n:
+        rx.plot(
+            [7], [MEDIAN_BOUND_VS_SINGLE], "x", color="tab:red", ms=9, label="target: 7 neighbours, median"
+        )
     for bound in (MEDIAN_BOUND_VS_SINGLE, P99_BOUND_VS_OWN_MEDIAN):
         rx.text(n[-1], bound, f"{bound}x", va="bottom", ha="right", fontsize=8)
-    top = max(P99_BOUND_VS_OWN_MEDIAN, *(r["median_vs_single"] for r in rows)) + 0.5
+    top = (
+        max(P99_BOUND_VS_OWN_MEDIAN, *(max(r["median_vs_single"], r["p99_vs_own_median"]) for r in rows))
+        + 0.5
+    )
     rx.set(xlabel="neighbours", ylabel="ratio", title="against the cost targets", ylim=(0, top))
     for a in (ax, rx):
         a.grid(alpha=0.3)
