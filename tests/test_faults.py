@@ -308,6 +308,43 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
     assert s["events"].count("armed") == 2, s["events"]  # re-armed for the new mission only
 
 
+def test_a_landed_vehicle_armed_by_someone_else_is_no_longer_shared_as_parked(tmp_path):
+    """After the camera failsafe landed it, the vehicle is shared where it touched down; once a
+    ground station arms it (a pilot may fly it off), the companion stops, and does not start again
+    when it is disarmed: that spot is no longer known to be where it is."""
+    with _harness(tmp_path) as h, GroundStation(("127.0.0.1", h.vehicle_port)) as gs:
+        shared = Predictions(h)
+        assert h.upload(h.data)["accepted"]
+        _wait(
+            lambda: h.truth.positions_m and h.truth.positions_m[-1][2] > 0.8, 60, "the vehicle in the air", h
+        )
+        off_wall = time.monotonic()
+        gs.camera(False)
+        _wait(lambda: gs.disarmed_since(off_wall), 40, "the failsafe's landing", h)
+        disarmed_wall = time.monotonic()
+        _wait(lambda: len(shared.since(disarmed_wall)) >= 5, 10, "the landed vehicle's shared position", h)
+        mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        assert (
+            gs.command(mavlink2.MAV_CMD_DO_SET_MODE, mode, 1, 0).result == mavlink2.MAV_RESULT_ACCEPTED
+        )  # MANUAL
+        assert gs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink2.MAV_RESULT_ACCEPTED
+        armed_wall = time.monotonic()
+        _wait(
+            lambda: sum(a for w, a, _ in gs.heartbeats if w > armed_wall) >= 3,
+            10,
+            "three armed HEARTBEATs",
+            h,
+        )
+        assert gs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink2.MAV_RESULT_ACCEPTED
+        quiet_from = time.monotonic()
+        _wait(lambda: sum(not a for w, a, _ in gs.heartbeats if w > quiet_from) >= 3, 10, "disarmed again", h)
+        heard_armed = shared.since(
+            armed_wall + 1.5
+        )  # a HEARTBEAT's period after the arm: the companion knows
+    assert all(len(p.times_s) == 1 for p in shared.since(disarmed_wall)), "parked shares only, on the floor"
+    assert heard_armed == [], f"{len(heard_armed)} parked shares after someone else armed the vehicle"
+
+
 def _kill_companion_and_land(h: FlightHarness, gs: GroundStation) -> tuple[float, np.ndarray, float]:
     """SIGKILL the companion; wait for the vehicle's AUTO.LAND and disarm.
 
