@@ -40,7 +40,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -589,7 +589,7 @@ class Companion:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
             self._publish_state()
             if self.phase != Phase.HOLDING and self.status is not None and not self.status.armed:
-                self._share_touchdown()  # landed (or starting again from there): at the telemetry's rate
+                self._share(None)  # landed (or starting again from there): at the telemetry's rate
 
     def _watch_link(self, heard: bool, now: float) -> None:
         """In flight, ``link_lost`` after ``link_silent_s`` of wall time without a message from the
@@ -652,11 +652,7 @@ class Companion:
         step = failsafe.step(ekf.x, ekf.P, ekf.time_s)
         if step.on_floor and self._touchdown is None:
             self._touchdown = (ekf.x[quad.P].copy(), ekf.P[quad.P, quad.P].copy())
-        if step.target is not None:
-            vehicle_id, target = self.config.vehicle_id, step.target
-            self._share(lambda c: c.shared_prediction(vehicle_id, ekf.x, ekf.P, target, ekf.time_s))
-        else:
-            self._share_touchdown()
+        self._share(step.target)  # None on the floor: where it touched down
         if step.fault is not None:
             self._fault("failsafe", step.fault, "hold")
         if step.descent_from_m is not None:
@@ -897,9 +893,7 @@ class Companion:
         ekf = self.ekf
         self._touchdown = None  # flying the mission (again): no longer where a failsafe landed it
         step = self._last_step = controller.step(ekf.x, ekf.P, ekf.time_s, self.neighbours.snapshot())
-        # before the setpoint: the others plan the next frame with it
-        vehicle_id, target, waiting = self.config.vehicle_id, step.target, step.waiting
-        self._share(lambda c: c.shared_prediction(vehicle_id, ekf.x, ekf.P, target, ekf.time_s, waiting))
+        self._share(step.target, step.waiting)  # before the setpoint: the others plan the next frame with it
         if step.fault is not None:
             self._fault("controller", step.fault, "hold")
             return step.u
@@ -915,32 +909,33 @@ class Companion:
             )
         return step.u
 
-    def _share(self, prediction: Callable[[LqgObstacleController], SharedPrediction]) -> None:
-        """Publish this cycle's ``prediction`` (made with the mission's controller) for the other
-        vehicles, before its setpoint (0.3-0.5 ms of its latency: in lock-step the fleet's next
-        frame comes as soon as every setpoint is in, and each vehicle must plan it with the others'
-        predictions of this one; sent after the setpoint they were a cycle late, and swap-4 end to
-        end touched once in three flights). While flying the mission: toward the target it chose;
-        in the camera failsafe: toward the failsafe's target (its covariance grows as the EKF
-        coasts), then where it touched down (:meth:`_share_touchdown`). A failure is logged, never
-        raised (the others treat a vehicle gone quiet as a growing keep-out sphere)."""
+    def _share(self, target: Array | None, waiting: bool = False) -> None:
+        """Publish this cycle's prediction for the other vehicles, before its setpoint (0.3-0.5 ms
+        of its latency: in lock-step the fleet's next frame comes as soon as every setpoint is in,
+        and each vehicle must plan it with the others' predictions of this one; sent after the
+        setpoint they were a cycle late, and swap-4 end to end touched once in three flights).
+
+        Toward ``target``: the one the mission's selection chose, or the camera failsafe's (its
+        covariance grows as the EKF coasts). With none: on the floor after the failsafe landed it
+        (motors idle, then disarmed, until a mission flies it again) the vehicle stays where it
+        touched down, so it shares that (its estimate and covariance then, held for every time
+        after: a parked vehicle for the others to go by), stamped now; nothing once it has been
+        armed out of the companion's hands, or if it left its failsafe before touching down (a
+        pilot may fly it: silent, a growing keep-out sphere to the others). A failure is logged,
+        never raised (the others treat a vehicle gone quiet as a growing keep-out sphere)."""
+        ekf, vehicle_id, controller = self.ekf, self.config.vehicle_id, self._controller
         try:
-            self.predictions.share(prediction(self._controller).to_json())
+            if target is not None:
+                shared = controller.shared_prediction(vehicle_id, ekf.x, ekf.P, target, ekf.time_s, waiting)
+            elif self._touchdown is not None:
+                shared = SharedPrediction.parked(
+                    vehicle_id, ekf.time_s, controller.robot_radius_m, *self._touchdown
+                )
+            else:
+                return
+            self.predictions.share(shared.to_json())
         except Exception as exc:
             _log.warning("companion: could not share the prediction: %s", describe_fault(exc))
-
-    def _share_touchdown(self) -> None:
-        """On the floor after the camera failsafe landed it (motors idle, then disarmed, until a
-        mission flies it again): the vehicle stays where it touched down, so it shares that (its
-        estimate and covariance then, held for every time after: a parked vehicle for the others
-        to go by), stamped now. Nothing once it has been armed out of the companion's hands, or if
-        it left its failsafe before touching down (a pilot may fly it: silent, a growing keep-out
-        sphere to the others)."""
-        if self._touchdown is None:
-            return
-        at = self._touchdown
-        vehicle_id, now_s = self.config.vehicle_id, self.ekf.time_s
-        self._share(lambda c: SharedPrediction.parked(vehicle_id, now_s, c.robot_radius_m, *at))
 
     def _start_sequence(self, time_boot_ms: int) -> Array:
         """Stream setpoints, then ask for OFFBOARD, then arm (the vehicle needs a live stream

@@ -778,9 +778,9 @@ def select_target(
         union,
         kappa(float(p_bar), constraint, model.c),
         P,
-        bounds,
-        moving,
-        float(time_s) + times if moving else None,
+        inputs=bounds,
+        moving=moving,
+        moving_times_s=float(time_s) + times if moving else None,
     )
     if mode == "continuous":
         blocked = inputs.blocked_intervals(guide, broad_phase)

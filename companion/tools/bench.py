@@ -254,6 +254,7 @@ def neighbour_predictions(count: int, time_s: float, mission: Any, cycle: int) -
 
 # The fleet's cost targets: with 7 neighbours the cycle's median at most 1.5x the single vehicle's,
 # and every count's p99 at most 3x its own median (docs/results.md, "What a neighbour costs")
+TARGET_NEIGHBOURS = 7
 MEDIAN_BOUND_VS_SINGLE = 1.5
 P99_BOUND_VS_OWN_MEDIAN = 3.0
 
@@ -333,10 +334,9 @@ def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> 
     rx.plot(n, [r["p99_vs_own_median"] for r in rows], "s--", label="p99 / own median")
     rx.axhline(MEDIAN_BOUND_VS_SINGLE, color="tab:blue", lw=0.8, ls=":")
     rx.axhline(P99_BOUND_VS_OWN_MEDIAN, color="tab:orange", lw=0.8, ls=":")
-    if 7 in n:
-        rx.plot(
-            [7], [MEDIAN_BOUND_VS_SINGLE], "x", color="tab:red", ms=9, label="target: 7 neighbours, median"
-        )
+    if TARGET_NEIGHBOURS in n:
+        label = f"target: {TARGET_NEIGHBOURS} neighbours, median"
+        rx.plot([TARGET_NEIGHBOURS], [MEDIAN_BOUND_VS_SINGLE], "x", color="tab:red", ms=9, label=label)
     for bound in (MEDIAN_BOUND_VS_SINGLE, P99_BOUND_VS_OWN_MEDIAN):
         rx.text(n[-1], bound, f"{bound}x", va="bottom", ha="right", fontsize=8)
     top = (
