@@ -14,7 +14,7 @@ import pytest
 from companion.cli import main
 from companion.cli.companion import EXIT_CANNOT_START
 from companion.tools.fleet_harness import fly_fleet_end_to_end
-from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, free_port
+from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, free_port, read_json
 from mission.examples import resolve_mission
 from mission.zenoh_io import current_mission
 from sim_vehicle.config import WindConfig
@@ -22,10 +22,24 @@ from sim_vehicle.config import WindConfig
 pytestmark = pytest.mark.slow
 
 
+def _flight_report(summary):
+    """What a failed flight's assertion prints in full: the summary, the simulator's clock (frames
+    waited out) and the last lines of both logs (pytest shortens a dict's repr to one line)."""
+    run_dir = Path(summary["run_dir"])
+    clock = read_json(run_dir / "sim-summary.json").get("clock")
+    logs = []
+    for name in ("companion.log", "sim.log"):
+        path = run_dir / name
+        lines = path.read_text(errors="replace").splitlines()[-15:] if path.exists() else ["(none)"]
+        logs.append(f"--- {name}, last lines:\n" + "\n".join(lines))
+    return "\n".join([json.dumps(summary, indent=1), f"simulator clock: {clock}", *logs])
+
+
 def _assert_safe_arrival(summary):
-    assert summary["mission_accepted"], summary
-    assert summary["collisions"] == 0, summary
-    assert summary["goal_reached"], summary
+    report = _flight_report(summary) if not (summary["goal_reached"] and summary["collisions"] == 0) else ""
+    assert summary["mission_accepted"], report
+    assert summary["collisions"] == 0, report
+    assert summary["goal_reached"], report
     assert summary["true_distance_at_goal_m"] < 0.3
     assert summary["min_clearance_m"] > 0.0
 
