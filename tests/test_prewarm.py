@@ -8,7 +8,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -55,9 +54,6 @@ def test_a_prewarm_stops_when_told():
 def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted():
     """The daemon's prewarm (companion.control.prewarm): a low-priority process of its own builds
     every cell along the path, and each one adopted is the model the loop would have built."""
-    import concurrent.futures
-    import os
-
     from companion.control.prewarm import PREWARM_NICE, PrewarmWorker
 
     controller, worker = LqgObstacleController(MISSION, PARAMS), PrewarmWorker()
@@ -66,10 +62,7 @@ def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted()
             controller, [k for k in controller.cells_along_path(0.0) if not controller.lqg.known(k)]
         )
         assert queued == len(controller.cells_along_path(0.0)) - 1  # the start's is built already
-        concurrent.futures.wait(worker._futures, timeout=120)
-        deadline = time.monotonic() + 10.0  # a task's cells are adopted just after it is done
-        while controller.lqg.prewarmed < queued and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert worker.wait(120)  # each task's cells are adopted before the next is submitted
         (pid,) = worker._pool._processes
         assert os.getpriority(os.PRIO_PROCESS, pid) == PREWARM_NICE
         assert os.sched_getscheduler(pid) == os.SCHED_OTHER
@@ -89,18 +82,57 @@ def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted()
 
 
 def test_a_new_mission_drops_the_cells_not_built_yet():
-    from companion.control.prewarm import PrewarmWorker
+    """The first mission's chain ends with its task under way (its first, PREWARM_FIRST_CHUNK
+    cells at most); the second's cells are all built."""
+    from companion.control.prewarm import PREWARM_FIRST_CHUNK, PrewarmWorker
 
     worker = PrewarmWorker()
     try:
         first, second = LqgObstacleController(MISSION, PARAMS), LqgObstacleController(MISSION, PARAMS)
         worker.start(first, first.cells_along_path(0.0))
-        pending = list(worker._futures)
-        worker.start(second, second.cells_along_path(0.0))
-        assert sum(f.cancelled() for f in pending) >= len(pending) - 2  # at most the task under way ran on
-        assert worker._futures and not any(f in worker._futures for f in pending)  # the second's queued
+        queued = worker.start(second, second.cells_along_path(0.0))
+        assert worker.wait(120)
     finally:
         worker.close()
+    assert first.lqg.prewarmed <= PREWARM_FIRST_CHUNK < len(first.cells_along_path(0.0))
+    assert second.lqg.prewarmed == queued - 1  # all but the start's cell, built with the controller
+
+
+def test_a_worker_ended_right_after_a_new_mission_breaks_no_thread(monkeypatch):
+    """A mission replaced and the daemon stopping at once, ten times over; then the prewarm process
+    killed (the OOM killer, say): no thread of the daemon dies of it (Python 3.11's executor raised
+    InvalidStateError on its result thread for the replaced mission's cancelled futures, about one
+    time in five), and the next mission gets a new process that builds its cells."""
+    from concurrent.futures.process import _ExecutorManagerThread
+
+    from companion.control.prewarm import PrewarmWorker
+
+    broken: list[BaseException] = []
+    monkeypatch.setattr(threading, "excepthook", lambda args: broken.append(args.exc_value))
+    controllers = [LqgObstacleController(MISSION, PARAMS) for _ in range(3)]
+    before = set(threading.enumerate())
+    for _ in range(10):
+        worker = PrewarmWorker()
+        worker.start(controllers[0], controllers[0].cells_along_path(0.0))
+        worker.start(controllers[1], controllers[1].cells_along_path(0.0))
+        worker.close()
+    worker = PrewarmWorker()
+    try:
+        worker.start(controllers[0], controllers[0].cells_along_path(0.0))
+        worker.start(controllers[1], controllers[1].cells_along_path(0.0))
+        (pid,) = worker._pool._processes
+        os.kill(pid, signal.SIGKILL)
+        assert worker.wait(30)  # the chain ends with the process
+        queued = worker.start(controllers[2], controllers[2].cells_along_path(0.0))
+        assert worker.wait(120)
+        assert pid not in worker._pool._processes
+    finally:
+        worker.close()
+    # the closed executors' result threads see their processes end, and end
+    ours = [t for t in threading.enumerate() if isinstance(t, _ExecutorManagerThread) and t not in before]
+    assert wait_until(lambda: not any(t.is_alive() for t in ours), 30)
+    assert not broken, broken
+    assert controllers[2].lqg.prewarmed == queued - 1
 
 
 def test_the_prewarm_process_dies_with_a_killed_daemon():

@@ -28,6 +28,7 @@ import threading
 import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
@@ -90,14 +91,36 @@ def _build_cells(token: str, setup: LqgSetup | None, keys: list[Key], times: np.
     return built
 
 
+@dataclass(frozen=True)
+class _Chain:
+    """One mission's prewarm: its cells, submitted a task at a time, each next one from the last
+    one's done callback, while ``generation`` is still the worker's."""
+
+    generation: int
+    token: str
+    lqg: QuadrotorLqg
+    setup: LqgSetup
+    keys: list[Key]
+    times: np.ndarray
+
+
 class PrewarmWorker:
     """One low-priority process that builds the flying mission's cells (started by :meth:`spawn`,
-    or on first use)."""
+    or on first use).
+
+    A mission's cells go as a chain of tasks, one in the executor at a time, each submitted by the
+    last one's done callback: a new mission (or :meth:`close`) ends the chain after the task under
+    way, and no future is ever cancelled. (When its process dies, Python 3.11's executor sets an
+    exception on every future it still holds: on a cancelled one that raises InvalidStateError,
+    which ends the executor's result thread with a traceback.)"""
 
     def __init__(self) -> None:
         self._pool: ProcessPoolExecutor | None = None
-        self._futures: list[Future] = []
-        self._lock = threading.Lock()  # missions may be accepted on more than one thread
+        self._generation = 0  # the current mission's chain; a chain of an older one stops
+        self._idle = threading.Event()  # no chain of the current mission left to run
+        self._idle.set()
+        self._lock = threading.RLock()  # missions may be accepted on more than one thread; a done
+        # callback may run at once, on the submitting thread
         self._closed = False
 
     def spawn(self) -> None:
@@ -111,64 +134,83 @@ class PrewarmWorker:
         self._pool.submit(os.getpid)  # starts the process (raises BrokenProcessPool if it died)
 
     def start(self, controller: LqgObstacleController, cells: list[Key]) -> int:
-        """Stop building the last mission's cells; queue ``cells`` of ``controller`` (its
-        ``cells_along_path``, worked out off the loop), in order, at most its prewarm limit. A
-        cell known by then is not rebuilt when it comes back. The cells queued."""
+        """Stop building the last mission's cells (after its task under way); build ``cells`` of
+        ``controller`` (its ``cells_along_path``, worked out off the loop), in order, at most its
+        prewarm limit. A cell known by then is not rebuilt when it comes back. The cells queued."""
         lqg = controller.lqg
         keys = cells[: lqg.prewarm_limit]
         with self._lock:
-            self.cancel()
+            self._generation += 1
             if not keys or self._closed:
+                self._idle.set()
                 return 0
             try:
                 self.spawn()
             except BrokenProcessPool:  # the worker died: a new one
                 self._shutdown()
                 self.spawn()
-            token, setup, times = uuid.uuid4().hex, lqg.worker_setup(), controller.prediction_times
-            start, size = 0, PREWARM_FIRST_CHUNK
-            while start < len(keys):
-                first = setup if start == 0 else None  # pickled once, with the first task
-                future = self._pool.submit(_build_cells, token, first, keys[start : start + size], times)
-                future.add_done_callback(partial(_adopt, lqg))
-                self._futures.append(future)
-                start, size = start + size, min(2 * size, PREWARM_MAX_CHUNK)
+            token, times = uuid.uuid4().hex, controller.prediction_times
+            chain = _Chain(self._generation, token, lqg, lqg.worker_setup(), keys, times)
+            self._idle.clear()
+            self._submit(chain, 0, PREWARM_FIRST_CHUNK)
         return len(keys)
 
-    def cancel(self) -> None:
-        """Drop the cells not built yet (a task under way finishes; its cells are still adopted)."""
-        for future in self._futures:
-            future.cancel()
-        self._futures.clear()
+    def wait(self, timeout_s: float) -> bool:
+        """Wait until the current mission's cells are all built (or its chain ended); False on timeout."""
+        return self._idle.wait(timeout_s)
 
     def close(self) -> None:
-        """Stop for good: drop the queued cells, let the process go (no later :meth:`start` builds)."""
+        """Stop for good: no next task, the process let go (no later :meth:`start` builds)."""
         with self._lock:
             self._closed = True
+            self._generation += 1
             self._shutdown()
 
+    def _submit(self, chain: _Chain, start: int, size: int) -> None:
+        """The task of ``chain.keys[start:start + size]`` (the mission's setup pickled with the first
+        task only); its done callback adopts its cells and submits the next, twice the size, up to
+        ``PREWARM_MAX_CHUNK``. Under ``_lock``."""
+        first = chain.setup if start == 0 else None
+        keys = chain.keys[start : start + size]
+        future = self._pool.submit(_build_cells, chain.token, first, keys, chain.times)
+        future.add_done_callback(partial(self._done, chain, start + size, min(2 * size, PREWARM_MAX_CHUNK)))
+
+    def _done(self, chain: _Chain, start: int, size: int, future: Future) -> None:
+        """A task of ``chain`` ended (on the executor's result thread): its cells into the cache, then
+        the next task while the chain is current and this one succeeded."""
+        ok = _adopt(chain.lqg, future)
+        with self._lock:
+            if chain.generation != self._generation:
+                return  # a newer mission's chain (or close) owns _idle
+            if ok and start < len(chain.keys) and self._pool is not None:
+                try:
+                    self._submit(chain, start, size)
+                    return
+                except (BrokenProcessPool, RuntimeError):  # the worker died, or the pool was shut down
+                    pass
+            self._idle.set()
+
     def _shutdown(self) -> None:
-        """Drop the queued cells and end the process now: a task under way is not waited for (the
-        interpreter's exit would wait for it, and a daemon asked to stop must stop)."""
+        """End the process now: a task under way is not waited for (the interpreter's exit would wait
+        for it, and a daemon asked to stop must stop)."""
         if self._pool is not None:
             processes = list((self._pool._processes or {}).values())  # no public way in Python 3.11
             for process in processes:
-                process.terminate()  # its tasks fail (BrokenProcessPool), quietly (_adopt)
+                process.terminate()  # its task fails (BrokenProcessPool), quietly (_adopt)
             self._pool.shutdown(wait=False)
             self._pool = None
-        self._futures.clear()
+        self._idle.set()
 
 
-def _adopt(lqg: QuadrotorLqg, future: Future) -> None:
-    """A task's cells into the cache (on the executor's thread); a failed task is only a lost head
-    start: the cycle builds what it needs."""
-    if future.cancelled():
-        return
+def _adopt(lqg: QuadrotorLqg, future: Future) -> bool:
+    """A task's cells into the cache (on the executor's thread); whether it succeeded. A failed task
+    is only a lost head start: the cycle builds what it needs."""
     exc = future.exception()
     if isinstance(exc, BrokenProcessPool):  # the worker ended (closed, or died: the next start makes one)
-        return
+        return False
     if exc is not None:
         _log.warning("companion: prewarm task failed: %s: %s", type(exc).__name__, exc)
-        return
+        return False
     for key, model, failure in future.result():
         lqg.adopt(key, model, failure)
+    return True
