@@ -574,6 +574,8 @@ class Companion:
             if self.phase == Phase.HOLDING:
                 self.phase, self._failsafe = Phase.FLYING, None
                 self._event("camera_restored", mission_id=self.log.mission_id, vehicle_time_s=newest.time_s)
+            elif self.phase == Phase.LANDED:
+                self._refine_touchdown()
             self._cycle(newest.time_boot_ms, ekf_ms)
         elif (
             (self.phase == Phase.STARTING or self._frame_owed)
@@ -644,6 +646,16 @@ class Companion:
                 position_m=self.ekf.x[quad.P],
             )
         self._cycle(self._last_imu_ms, ekf_ms, dead_reckoning=True)
+
+    def _refine_touchdown(self) -> None:
+        """Landed where the failsafe put it, the camera back: the touchdown shared becomes the
+        estimate now whenever that is surer (a smaller trace of the position covariance) than the
+        IMU-coasted one the vehicle touched down with. Disarmed on the floor, it has not moved."""
+        if self._touchdown is None:
+            return
+        P = self.ekf.P[quad.P, quad.P]
+        if np.trace(P) < np.trace(self._touchdown[1]):
+            self._touchdown = (self.ekf.x[quad.P].copy(), P.copy())
 
     def _failsafe_input(self, failsafe: CameraLossFailsafe) -> Array:
         """The camera-loss failsafe's input; publish its descent, share its prediction, disarm when it
@@ -919,7 +931,8 @@ class Companion:
         covariance grows as the EKF coasts). With none: on the floor after the failsafe landed it
         (motors idle, then disarmed, until a mission flies it again) the vehicle stays where it
         touched down, so it shares that (its estimate and covariance then, held for every time
-        after: a parked vehicle for the others to go by), stamped now; nothing once it has been
+        after: a parked vehicle for the others to go by; with the camera back, refined:
+        :meth:`_refine_touchdown`), stamped now; nothing once it has been
         armed out of the companion's hands, or if it left its failsafe before touching down (a
         pilot may fly it: silent, a growing keep-out sphere to the others). A failure is logged,
         never raised (the others treat a vehicle gone quiet as a growing keep-out sphere)."""

@@ -263,8 +263,18 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
         _wait(lambda: len(shared.since(disarmed_wall)) >= 10, 10, "the landed vehicle's shared position", h)
         in_failsafe, parked = shared.since(failsafe_wall), shared.since(disarmed_wall)
         hb_modes = {mode for _, armed, mode in gs.heartbeats if armed}
-        # a new mission after the camera is back: the companion re-arms and flies to the goal
+        # the camera back: the spot shared is the camera's fix of it now, surer than the touchdown's
+        camera_wall = time.monotonic()
         gs.camera(True)
+        touchdown_trace = np.trace(parked[0].cov_m2[0])
+        _wait(
+            lambda: any(np.trace(p.cov_m2[0]) < 0.25 * touchdown_trace for p in shared.since(camera_wall)),
+            10,
+            "the landed vehicle's spot refined by the camera",
+            h,
+        )
+        refined = [p for p in shared.since(camera_wall) if np.trace(p.cov_m2[0]) < 0.25 * touchdown_trace][-1]
+        # a new mission after the camera is back: the companion re-arms and flies to the goal
         # from where it landed (next to the second wall, east of it), up and away from the wall: a
         # straight climb so close to it is not safe at p_bar, and the vehicle would rightly stay down
         below = landed_at[:2].round(2).tolist()
@@ -281,6 +291,8 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
         descend_from_m=descend.get("from_m"),
         landed_at_m=landed_at,
         disarmed_vehicle_time_s=landed_time - t_off,
+        parked_sigma_m=[np.sqrt(np.linalg.eigvalsh(p.cov_m2[0])[-1]) for p in (parked[0], refined)],
+        parked_error_m=[np.linalg.norm(p.position_m - landed_at) for p in (parked[0], refined)],
         min_clearance_m=s["min_clearance_m"],
         collisions=s["collisions"],
         vehicle_failsafes=s["vehicle_failsafes"],
@@ -301,8 +313,10 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
     assert all(len(p.times_s) == 1 and p.still for p in parked)
     assert all(np.array_equal(p.mean_m, parked[0].mean_m) for p in parked)  # the same place, stamped anew
     assert parked[-1].time_s > parked[0].time_s
-    sigma_m = np.sqrt(np.linalg.eigvalsh(parked[0].cov_m2[0])[-1])
-    assert np.linalg.norm(parked[0].position_m - landed_at) < 3 * sigma_m + 0.02, (parked[0], landed_at)
+    for spot in (parked[0], refined):
+        sigma_m = np.sqrt(np.linalg.eigvalsh(spot.cov_m2[0])[-1])
+        assert np.linalg.norm(spot.position_m - landed_at) < 3 * sigma_m + 0.02, (spot, landed_at)
+    assert len(refined.times_s) == 1 and refined.still
     actions = [e.get("action") for e in _events(h, "failsafe")]
     assert actions[:3] == ["hold, then descend", "descend", "landed and disarmed"], actions
     assert s["events"].count("armed") == 2, s["events"]  # re-armed for the new mission only
