@@ -123,6 +123,19 @@ def test_3window_in_real_time(tmp_path):
         assert "realtime_refused" in summary["events"]
 
 
+def test_a_flight_cut_short_says_why(tmp_path, capsys):
+    """`lqgo fly` whose --timeout runs out before the goal: exit code 1, and the summary (JSON and
+    text) says why the goal was not reached."""
+    args = ["fly", "3-window", "--timeout", "0.3", "--no-record", "--out", str(tmp_path)]
+    assert main([*args, "--json"]) == 1
+    summary = json.loads(capsys.readouterr().out)
+    assert not summary["goal_reached"] and summary["collisions"] == 0
+    why = "no goal_reached within the 0.3 s (wall) the harness waited (--timeout)"
+    assert summary["why_not_reached"] == why
+    assert main(args) == 1
+    assert f"goal NOT reached\n  why: {why}" in capsys.readouterr().out
+
+
 def test_3window_with_the_ardupilot_personality(tmp_path):
     """`lqgo fly 3-window --autopilot ardupilot`: the companion finds ArduCopter in the HEARTBEAT,
     sets GUID_OPTIONS' thrust bit, flies GUIDED_NOGPS and reaches the goal."""

@@ -456,7 +456,9 @@ def test_companion_killed_at_speed_vehicle_failsafe_avoids_walls(tmp_path):
         assert h.upload(h.data)["accepted"]
         _wait(lambda: _truth_x(h) < 8.7, 60, "the vehicle on its way to the first window", h)
         killed_at, landed_at, landed_time = _kill_companion_and_land(h, gs)
-    sim = _sim_summary(h)
+    sim, summary = _sim_summary(h), h.summary({"accepted": True})
+    assert not summary["goal_reached"]
+    assert summary["why_not_reached"].startswith("the companion stopped early (exit -9)"), summary
     _report(
         "companion killed at speed",
         landed_at_m=landed_at,

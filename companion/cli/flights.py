@@ -122,6 +122,8 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
 
 def _print_summary(s: dict[str, Any]) -> None:
     print(f"\n{s['mission']}: {'GOAL REACHED' if s['goal_reached'] else 'goal NOT reached'}")
+    if s["why_not_reached"]:
+        print(f"  why: {s['why_not_reached']}")
     east, north, up = s["wind_enu_mps"]
     rows = [
         ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),

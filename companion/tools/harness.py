@@ -298,6 +298,8 @@ class FlightHarness:
         self._subs: list[Any] = []
         self.session: Any = None
         self.view: FlightView | None = None
+        self.timed_out_s: float | None = None  # wait_for_goal's timeout, when it ran out
+        self.early_exits: list[str] = []  # a line for each process that ended before the flight (on exit)
 
     def add_state_listener(self, listener: Callable[[dict[str, Any]], None]) -> None:
         """Also call ``listener(state)`` on every telemetry sample of the companion (on a Zenoh
@@ -461,7 +463,8 @@ class FlightHarness:
         return self.companion.poll() is None and self.sim.poll() is None and not self.progress.landed.is_set()
 
     def wait_for_goal(self, timeout_s: float, hover_s: float = 1.0, report=None) -> bool:
-        """Wait for ``goal_reached`` and ``hover_s`` of vehicle time after it; False on timeout."""
+        """Wait for ``goal_reached`` and ``hover_s`` of vehicle time after it; False on timeout
+        (then ``timed_out_s`` is ``timeout_s``) or once a process has ended or the vehicle failed safe."""
         goal_at: float | None = None
         last_line = 0.0
         deadline = time.monotonic() + timeout_s
@@ -475,10 +478,13 @@ class FlightHarness:
                 report("  " + self.progress.line())
                 last_line = time.monotonic()
             time.sleep(0.05)
+        if self.alive() and not self.progress.goal.is_set():
+            self.timed_out_s = timeout_s
         return self.progress.goal.is_set()
 
     def __exit__(self, *exc: object) -> None:
         try:
+            self.early_exits = _early_exits(self)  # before stopping them: which ended on their own
             self.disconnect_zenoh()
             self.sim_exit, self.companion_exit = stop_processes(self.sim, self.companion)
             self.truth.stop()
@@ -532,8 +538,8 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
         )
         if reply.get("accepted"):
             harness.wait_for_goal(config.timeout_s, config.hover_after_goal_s, report=say)
-        for line in _early_exits(harness):
-            say(line)
+    for line in harness.early_exits:
+        say(line)
     return harness.summary(reply)
 
 
@@ -553,6 +559,11 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
     sim_s = read_json(h.run_dir / "sim-summary.json")
     comp_s = read_json(h.run_dir / "companion-summary.json")
     goal_truth_m = _truth_distance_at_goal(h)
+    reached = (
+        bool(comp_s.get("goal_reached"))
+        and goal_truth_m is not None
+        and goal_truth_m < mission.goal_tolerance_m
+    )
     return {
         "mission": mission.name,
         "noise_scale": h.noise,
@@ -560,9 +571,8 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "lockstep": h.config.lockstep,
         "constraint": h.config.constraint,
         "mission_accepted": bool(reply.get("accepted")),
-        "goal_reached": bool(comp_s.get("goal_reached"))
-        and goal_truth_m is not None
-        and goal_truth_m < mission.goal_tolerance_m,
+        "goal_reached": reached,
+        "why_not_reached": None if reached else _why_not_reached(h, reply, comp_s, goal_truth_m),
         "true_distance_at_goal_m": goal_truth_m,
         "time_to_goal_s": comp_s.get("time_to_goal_s"),
         "collisions": sim_s.get("collisions", truth.collisions),
@@ -588,6 +598,36 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "estimate": h.config.estimate,
         "estimate_bias_enu_m": [float(c) for c in h.config.estimate_bias_enu_m],
     }
+
+
+def _why_not_reached(
+    h: FlightHarness, reply: dict[str, Any], comp_s: dict[str, Any], goal_truth_m: float | None
+) -> str:
+    """Why the flight did not reach its goal, in a line (the summary's ``why_not_reached``): the
+    first of a rejected mission, a process that ended on its own, a failsafe, the wait's timeout,
+    the companion's summary, or the truth at the goal."""
+    failsafes = [e for e in h.progress.events if e.get("event") == "failsafe"]
+    tolerance_m = h.mission.goal_tolerance_m
+    if not reply.get("accepted"):
+        return "mission not accepted: " + "; ".join(
+            str(p) for p in reply.get("problems") or ["no reason given"]
+        )
+    if h.early_exits:
+        return "; ".join(h.early_exits)
+    if failsafes:
+        first = failsafes[0]
+        return f"failsafe: {first.get('reason')}" + (f", {first['action']}" if first.get("action") else "")
+    if h.timed_out_s is not None:
+        return f"no goal_reached within the {h.timed_out_s:g} s (wall) the harness waited (--timeout)"
+    if not comp_s:
+        return "the companion left no summary (companion-summary.json): it was killed, or never wrote one"
+    if not comp_s.get("goal_reached"):
+        return f"the companion did not reach the goal (it ended in phase {comp_s.get('phase')})"
+    if goal_truth_m is None:
+        return "no goal_reached event heard, or no ground truth from the simulator to check it by"
+    return (
+        f"the companion declared the goal {goal_truth_m:g} m from it in truth (tolerance {tolerance_m:g} m)"
+    )
 
 
 def _with_vehicle_radius(data: dict[str, Any], airframe: Airframe) -> dict[str, Any]:
