@@ -89,6 +89,7 @@ def test_swap_4_over_udp_and_zenoh_in_lock_step(tmp_path):
     for vehicle in summary["vehicles"]:
         others = sorted(set(range(1, 5)) - {vehicle["vehicle"]})
         assert vehicle["neighbours"]["heard"] == others and vehicle["neighbours"]["predictions_rejected"] == 0
+        assert vehicle["why_not_reached"] is None
     assert {"top_view.png", "separation.png"} <= {Path(p).name for p in summary["figures"]}
 
 
@@ -134,6 +135,14 @@ def test_a_flight_cut_short_says_why(tmp_path, capsys):
     assert summary["why_not_reached"] == why
     assert main(args) == 1
     assert f"goal NOT reached\n  why: {why}" in capsys.readouterr().out
+
+
+def test_a_fleet_cut_short_says_why_for_each_vehicle(tmp_path, capsys):
+    args = ["fly", "head-on-2", "--timeout", "0.5", "--out", str(tmp_path)]
+    assert main([*args, "--json"]) == 1
+    vehicles = json.loads(capsys.readouterr().out)["vehicles"]
+    why = "no goal_reached within the 0.5 s (wall) the harness waited (--timeout)"
+    assert [(v["goal_reached"], v["why_not_reached"]) for v in vehicles] == [(False, why)] * 2
 
 
 def test_3window_with_the_ardupilot_personality(tmp_path):

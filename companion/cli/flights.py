@@ -169,6 +169,8 @@ def _print_fleet_summary(s: dict[str, Any]) -> None:
                 f"{where}, time to goal {_fmt(v['time_to_goal_s'], ' s')}, cycle {cycle}",
             )
         )
+        if v["why_not_reached"]:
+            rows.append(("  why", v["why_not_reached"]))
     for name, value in rows:
         print(f"  {name:<32}{value}")
     for fig in s.get("figures", []):

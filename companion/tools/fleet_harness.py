@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import socket
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +25,13 @@ from companion.tools.harness import (
     HarnessConfig,
     Progress,
     TruthRecorder,
+    early_exits,
     free_port,
     lqgo_command,
     read_json,
     start_process,
     stop_processes,
+    why_not_reached,
 )
 from companion.tools.plots import fleet_figures
 from mission.fleets import fleet_missions
@@ -96,16 +98,24 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
         replies = [_upload(session, k, data, companions[k - 1]) for k, data in enumerate(datas, start=1)]
         accepted = all(r.get("accepted") for r in replies)
         say(f"missions: {sum(bool(r.get('accepted')) for r in replies)} of {len(replies)} accepted")
-        if accepted:
-            _wait_all(progress, [sim, *companions], config.timeout_s, config.hover_after_goal_s, say)
+        timed_out = accepted and _wait_all(
+            progress, [sim, *companions], config.timeout_s, config.hover_after_goal_s, say
+        )
     finally:
+        # before they are stopped: which ended on their own (the simulator's stops every vehicle)
+        sim_early = early_exits([("simulator", sim, "sim.log")], run_dir)
+        stopped_early = [
+            sim_early + early_exits([(f"companion {k}", c, f"companion-{k}.log")], run_dir)
+            for k, c in enumerate(companions, start=1)
+        ]
         for sub in subs:
             sub.undeclare()
         session.close()
         exits = stop_processes(sim, *companions)
         for truth in truths:
             truth.stop()
-    return _summary(name, missions, run_dir, replies, truths, exits, config, noise, radius_m)
+    ended = Ended(exits, stopped_early, progress, config.timeout_s if timed_out else None)
+    return _summary(name, missions, run_dir, replies, truths, ended, config, noise, radius_m)
 
 
 def _sim_command(
@@ -173,18 +183,34 @@ def _upload(
                 return {"accepted": False, "problems": [f"no companion {k} answered: {exc}"]}
 
 
-def _wait_all(progress: list[Progress], procs: list[Any], timeout_s: float, hover_s: float, say) -> None:
-    """Until every vehicle has reported its goal and hovered ``hover_s`` (wall s) after the last."""
+def _wait_all(progress: list[Progress], procs: list[Any], timeout_s: float, hover_s: float, say) -> bool:
+    """Until every vehicle has reported its goal and hovered ``hover_s`` (wall s) after the last,
+    or a process ends; whether ``timeout_s`` ran out first."""
     deadline, last_line, all_at = time.monotonic() + timeout_s, 0.0, None
-    while time.monotonic() < deadline and all(p.poll() is None for p in procs):
+    while all(p.poll() is None for p in procs):
+        if time.monotonic() >= deadline:
+            return True
         if all(p.goal.is_set() for p in progress):
             all_at = all_at or time.monotonic()
             if time.monotonic() - all_at >= hover_s:
-                return
+                return False
         if time.monotonic() - last_line > 2.0:
             say(f"  at goal: {sum(p.goal.is_set() for p in progress)} of {len(progress)}")
             last_line = time.monotonic()
         time.sleep(0.05)
+    return False
+
+
+@dataclass(frozen=True)
+class Ended:
+    """How the fleet's flight ended: the exit codes (simulator first), per vehicle what stopped
+    early (:func:`~companion.tools.harness.early_exits`), its events, and the wait's timeout if it
+    ran out."""
+
+    exits: list[int]
+    stopped_early: list[list[str]]
+    progress: list[Progress]
+    timed_out_s: float | None
 
 
 def _summary(
@@ -193,7 +219,7 @@ def _summary(
     run_dir: Path,
     replies: list[dict[str, Any]],
     truths: list[TruthRecorder],
-    exits: list[int],
+    ended: Ended,
     config: HarnessConfig,
     noise: float,
     radius_m: float,
@@ -205,15 +231,23 @@ def _summary(
         comp = read_json(run_dir / f"companion-{k}-summary.json")
         truth.write_csv(run_dir / f"truth-{k}.csv")
         final = truth.positions_m[-1] if truth.positions_m else None
-        near = (
-            final is not None
-            and float(np.linalg.norm(np.array(final) - mission.goal)) < mission.goal_tolerance_m
+        off_m = None if final is None else float(np.linalg.norm(np.array(final) - mission.goal))
+        reached = bool(comp.get("goal_reached")) and off_m is not None and off_m < mission.goal_tolerance_m
+        truth_problem = (
+            "no ground truth from the simulator"
+            if off_m is None
+            else f"ended {off_m:.3f} m from its goal in truth (tolerance {mission.goal_tolerance_m:g} m)"
+        )
+        events = ended.progress[k - 1].events
+        why = why_not_reached(
+            reply, ended.stopped_early[k - 1], events, ended.timed_out_s, comp, truth_problem
         )
         vehicles.append(
             {
                 "vehicle": k,
                 "mission_accepted": bool(reply.get("accepted")),
-                "goal_reached": bool(comp.get("goal_reached")) and near,
+                "goal_reached": reached,
+                "why_not_reached": None if reached else why,
                 "time_to_goal_s": comp.get("time_to_goal_s"),
                 "collisions": per_sim.get(k, {}).get("collisions"),
                 "min_clearance_m": per_sim.get(k, {}).get("min_clearance_m"),
@@ -239,8 +273,8 @@ def _summary(
         "inter_vehicle_events": sim_s.get("inter_vehicle_events"),
         "sim_time_s": sim_s.get("sim_time_s"),
         "wall_time_s": sim_s.get("wall_time_s"),
-        "sim_exit": exits[0],
-        "companion_exits": exits[1:],
+        "sim_exit": ended.exits[0],
+        "companion_exits": ended.exits[1:],
         "vehicles": vehicles,
         "run_dir": str(run_dir),
         "figures": [str(p) for p in figures],

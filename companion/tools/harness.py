@@ -484,7 +484,9 @@ class FlightHarness:
 
     def __exit__(self, *exc: object) -> None:
         try:
-            self.early_exits = _early_exits(self)  # before stopping them: which ended on their own
+            # before they are stopped: which ended on their own
+            procs = [("companion", self.companion, "companion.log"), ("simulator", self.sim, "sim.log")]
+            self.early_exits = early_exits(procs, self.run_dir)
             self.disconnect_zenoh()
             self.sim_exit, self.companion_exit = stop_processes(self.sim, self.companion)
             self.truth.stop()
@@ -543,13 +545,14 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
     return harness.summary(reply)
 
 
-def _early_exits(h: FlightHarness) -> list[str]:
-    """A line for each process that ended before the flight did, with its log's last line (why)."""
+def early_exits(procs: list[tuple[str, subprocess.Popen, str]], run_dir: Path) -> list[str]:
+    """For each (name, process, log file in ``run_dir``) that has ended, a line with its exit code
+    and its log's last line (why): called before the harness stops them."""
     lines = []
-    for name, proc, log in (("companion", h.companion, "companion.log"), ("simulator", h.sim, "sim.log")):
+    for name, proc, log in procs:
         if proc.poll() is None:
             continue
-        text = (h.run_dir / log).read_text(errors="replace").strip().splitlines() or ["(no output)"]
+        text = (run_dir / log).read_text(errors="replace").strip().splitlines() or ["(no output)"]
         lines.append(f"the {name} stopped early (exit {proc.returncode}): {text[-1]}")
     return lines
 
@@ -603,31 +606,45 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
 def _why_not_reached(
     h: FlightHarness, reply: dict[str, Any], comp_s: dict[str, Any], goal_truth_m: float | None
 ) -> str:
-    """Why the flight did not reach its goal, in a line (the summary's ``why_not_reached``): the
-    first of a rejected mission, a process that ended on its own, a failsafe, the wait's timeout,
-    the companion's summary, or the truth at the goal."""
-    failsafes = [e for e in h.progress.events if e.get("event") == "failsafe"]
+    """The summary's ``why_not_reached`` (:func:`why_not_reached`), the truth checked where the
+    companion declared the goal."""
     tolerance_m = h.mission.goal_tolerance_m
+    truth = (
+        "no goal_reached event heard, or no ground truth from the simulator to check it by"
+        if goal_truth_m is None
+        else f"declared at the goal {goal_truth_m:g} m from it in truth (tolerance {tolerance_m:g} m)"
+    )
+    return why_not_reached(reply, h.early_exits, h.progress.events, h.timed_out_s, comp_s, truth)
+
+
+def why_not_reached(
+    reply: dict[str, Any],
+    stopped_early: list[str],
+    events: list[dict[str, Any]],
+    timed_out_s: float | None,
+    comp_s: dict[str, Any],
+    truth_problem: str,
+) -> str:
+    """Why a vehicle did not reach its goal, in a line: the first of its mission's rejection (the
+    upload's ``reply``), a process that ended on its own (:func:`early_exits`), the companion's
+    first ``failsafe`` event, the harness's wait timing out, its companion's summary (missing, or
+    not at the goal), else ``truth_problem``: what the ground truth says."""
+    failsafes = [e for e in events if e.get("event") == "failsafe"]
     if not reply.get("accepted"):
-        return "mission not accepted: " + "; ".join(
-            str(p) for p in reply.get("problems") or ["no reason given"]
-        )
-    if h.early_exits:
-        return "; ".join(h.early_exits)
+        problems = reply.get("problems") or ["no reason given"]
+        return "mission not accepted: " + "; ".join(str(p) for p in problems)
+    if stopped_early:
+        return "; ".join(stopped_early)
     if failsafes:
         first = failsafes[0]
         return f"failsafe: {first.get('reason')}" + (f", {first['action']}" if first.get("action") else "")
-    if h.timed_out_s is not None:
-        return f"no goal_reached within the {h.timed_out_s:g} s (wall) the harness waited (--timeout)"
+    if timed_out_s is not None:
+        return f"no goal_reached within the {timed_out_s:g} s (wall) the harness waited (--timeout)"
     if not comp_s:
-        return "the companion left no summary (companion-summary.json): it was killed, or never wrote one"
+        return "the companion left no summary: it was killed, or never wrote one"
     if not comp_s.get("goal_reached"):
         return f"the companion did not reach the goal (it ended in phase {comp_s.get('phase')})"
-    if goal_truth_m is None:
-        return "no goal_reached event heard, or no ground truth from the simulator to check it by"
-    return (
-        f"the companion declared the goal {goal_truth_m:g} m from it in truth (tolerance {tolerance_m:g} m)"
-    )
+    return truth_problem
 
 
 def _with_vehicle_radius(data: dict[str, Any], airframe: Airframe) -> dict[str, Any]:
