@@ -152,7 +152,11 @@ class PrewarmWorker:
             token, times = uuid.uuid4().hex, controller.prediction_times
             chain = _Chain(self._generation, token, lqg, lqg.worker_setup(), keys, times)
             self._idle.clear()
-            self._submit(chain, 0, PREWARM_FIRST_CHUNK)
+            try:
+                self._submit(chain, 0, PREWARM_FIRST_CHUNK)
+            except BaseException:  # the worker died since spawn(): no chain (the daemon logs it)
+                self._idle.set()
+                raise
         return len(keys)
 
     def wait(self, timeout_s: float) -> bool:
@@ -178,7 +182,11 @@ class PrewarmWorker:
     def _done(self, chain: _Chain, start: int, size: int, future: Future) -> None:
         """A task of ``chain`` ended (on the executor's result thread): its cells into the cache, then
         the next task while the chain is current and this one succeeded."""
-        ok = _adopt(chain.lqg, future)
+        try:
+            ok = _adopt(chain.lqg, future)
+        except Exception as exc:  # a cell the cache would not take: the chain ends, the cycle builds it
+            _log.warning("companion: prewarm cells not adopted: %s: %s", type(exc).__name__, exc)
+            ok = False
         with self._lock:
             if chain.generation != self._generation:
                 return  # a newer mission's chain (or close) owns _idle

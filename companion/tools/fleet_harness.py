@@ -238,9 +238,10 @@ def _summary(
             if off_m is None
             else f"ended {off_m:.3f} m from its goal in truth (tolerance {mission.goal_tolerance_m:g} m)"
         )
-        events = ended.progress[k - 1].events
+        progress = ended.progress[k - 1]
+        timed_out_s = None if progress.goal.is_set() else ended.timed_out_s  # the wait ran out on it
         why = why_not_reached(
-            reply, ended.stopped_early[k - 1], events, ended.timed_out_s, comp, truth_problem
+            reply, ended.stopped_early[k - 1], progress.events, timed_out_s, comp, truth_problem
         )
         vehicles.append(
             {

@@ -468,6 +468,7 @@ class FlightHarness:
         goal_at: float | None = None
         last_line = 0.0
         deadline = time.monotonic() + timeout_s
+        self.timed_out_s = None
         while time.monotonic() < deadline and self.alive():
             now_s = float(self.progress.state.get("time") or 0.0)
             if self.progress.goal.is_set():
@@ -485,7 +486,9 @@ class FlightHarness:
     def __exit__(self, *exc: object) -> None:
         try:
             # before they are stopped: which ended on their own
-            procs = [("companion", self.companion, "companion.log"), ("simulator", self.sim, "sim.log")]
+            n = len(self.companions) - 1  # the newest companion's log (restart_companion)
+            log = "companion.log" if n == 0 else f"companion-{n}.log"
+            procs = [("companion", self.companion, log), ("simulator", self.sim, "sim.log")]
             self.early_exits = early_exits(procs, self.run_dir)
             self.disconnect_zenoh()
             self.sim_exit, self.companion_exit = stop_processes(self.sim, self.companion)
