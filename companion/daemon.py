@@ -653,9 +653,13 @@ class Companion:
         IMU-coasted one the vehicle touched down with. Disarmed on the floor, it has not moved."""
         if self._touchdown is None:
             return
-        P = self.ekf.P[quad.P, quad.P]
-        if np.trace(P) < np.trace(self._touchdown[1]):
-            self._touchdown = (self.ekf.x[quad.P].copy(), P.copy())
+        now = self._position_estimate()
+        if np.trace(now[1]) < np.trace(self._touchdown[1]):
+            self._touchdown = now
+
+    def _position_estimate(self) -> tuple[Array, Array]:
+        """The estimate's position (m, world) and its covariance (m^2), copied."""
+        return self.ekf.x[quad.P].copy(), self.ekf.P[quad.P, quad.P].copy()
 
     def _failsafe_input(self, failsafe: CameraLossFailsafe) -> Array:
         """The camera-loss failsafe's input; publish its descent, share its prediction, disarm when it
@@ -663,7 +667,7 @@ class Companion:
         ekf = self.ekf
         step = failsafe.step(ekf.x, ekf.P, ekf.time_s)
         if step.on_floor and self._touchdown is None:
-            self._touchdown = (ekf.x[quad.P].copy(), ekf.P[quad.P, quad.P].copy())
+            self._touchdown = self._position_estimate()
         self._share(step.target)  # None on the floor: where it touched down
         if step.fault is not None:
             self._fault("failsafe", step.fault, "hold")

@@ -267,13 +267,12 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
         camera_wall = time.monotonic()
         gs.camera(True)
         touchdown_trace = np.trace(parked[0].cov_m2[0])
-        _wait(
-            lambda: any(np.trace(p.cov_m2[0]) < 0.25 * touchdown_trace for p in shared.since(camera_wall)),
-            10,
-            "the landed vehicle's spot refined by the camera",
-            h,
-        )
-        refined = [p for p in shared.since(camera_wall) if np.trace(p.cov_m2[0]) < 0.25 * touchdown_trace][-1]
+
+        def refined_spots() -> list[SharedPrediction]:
+            return [p for p in shared.since(camera_wall) if np.trace(p.cov_m2[0]) < 0.25 * touchdown_trace]
+
+        _wait(refined_spots, 10, "the landed vehicle's spot refined by the camera", h)
+        refined = refined_spots()[-1]
         # a new mission after the camera is back: the companion re-arms and flies to the goal
         # from where it landed (next to the second wall, east of it), up and away from the wall: a
         # straight climb so close to it is not safe at p_bar, and the vehicle would rightly stay down
@@ -352,9 +351,8 @@ def test_a_landed_vehicle_armed_by_someone_else_is_no_longer_shared_as_parked(tm
         assert gs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mavlink2.MAV_RESULT_ACCEPTED
         quiet_from = time.monotonic()
         _wait(lambda: sum(not a for w, a, _ in gs.heartbeats if w > quiet_from) >= 3, 10, "disarmed again", h)
-        heard_armed = shared.since(
-            armed_wall + 1.5
-        )  # a HEARTBEAT's period after the arm: the companion knows
+        # from a HEARTBEAT's period after the arm: the companion knows by then
+        heard_armed = shared.since(armed_wall + 1.5)
     assert all(len(p.times_s) == 1 for p in shared.since(disarmed_wall)), "parked shares only, on the floor"
     assert heard_armed == [], f"{len(heard_armed)} parked shares after someone else armed the vehicle"
 

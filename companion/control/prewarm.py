@@ -25,7 +25,6 @@ import multiprocessing
 import os
 import signal
 import threading
-import uuid
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -47,7 +46,7 @@ _log = logging.getLogger(__name__)
 Built = tuple[Key, LinearGaussianModel | None, str | None]  # (cell, its model or None, why it failed)
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
-_WORKER_LQG: dict[str, QuadrotorLqg] = {}  # in the worker: the newest mission's, by token
+_WORKER_LQG: dict[int, QuadrotorLqg] = {}  # in the worker: the newest mission's, by its chain's generation
 
 
 def _lower_priority() -> None:
@@ -72,16 +71,16 @@ def _die_with_parent() -> None:
         os._exit(0)
 
 
-def _build_cells(token: str, setup: LqgSetup | None, keys: list[Key], times: np.ndarray) -> list[Built]:
+def _build_cells(generation: int, setup: LqgSetup | None, keys: list[Key], times: np.ndarray) -> list[Built]:
     """In the worker: the models of ``keys`` (with their predictions over ``times``) for the
-    mission ``token``, whose first task brought its ``setup`` (the later ones None: the tasks run
-    in order, on the one process)."""
-    lqg = _WORKER_LQG.get(token)
+    mission of chain ``generation``, whose first task brought its ``setup`` (the later ones None:
+    the tasks run in order, on the one process)."""
+    lqg = _WORKER_LQG.get(generation)
     if lqg is None:
         if setup is None:
-            raise RuntimeError(f"prewarm task for an unknown mission {token}")
+            raise RuntimeError(f"prewarm task for an unknown mission (chain {generation})")
         _WORKER_LQG.clear()
-        lqg = _WORKER_LQG[token] = QuadrotorLqg.from_setup(setup)
+        lqg = _WORKER_LQG[generation] = QuadrotorLqg.from_setup(setup)
     built: list[Built] = []
     for key in keys:
         try:
@@ -96,8 +95,7 @@ class _Chain:
     """One mission's prewarm: its cells, submitted a task at a time, each next one from the last
     one's done callback, while ``generation`` is still the worker's."""
 
-    generation: int
-    token: str
+    generation: int  # also the worker's key for the mission (one worker process per PrewarmWorker)
     lqg: QuadrotorLqg
     setup: LqgSetup
     keys: list[Key]
@@ -149,8 +147,7 @@ class PrewarmWorker:
             except BrokenProcessPool:  # the worker died: a new one
                 self._shutdown()
                 self.spawn()
-            token, times = uuid.uuid4().hex, controller.prediction_times
-            chain = _Chain(self._generation, token, lqg, lqg.worker_setup(), keys, times)
+            chain = _Chain(self._generation, lqg, lqg.worker_setup(), keys, controller.prediction_times)
             self._idle.clear()
             try:
                 self._submit(chain, 0, PREWARM_FIRST_CHUNK)
@@ -176,7 +173,7 @@ class PrewarmWorker:
         ``PREWARM_MAX_CHUNK``. Under ``_lock``."""
         first = chain.setup if start == 0 else None
         keys = chain.keys[start : start + size]
-        future = self._pool.submit(_build_cells, chain.token, first, keys, chain.times)
+        future = self._pool.submit(_build_cells, chain.generation, first, keys, chain.times)
         future.add_done_callback(partial(self._done, chain, start + size, min(2 * size, PREWARM_MAX_CHUNK)))
 
     def _done(self, chain: _Chain, start: int, size: int, future: Future) -> None:

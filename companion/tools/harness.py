@@ -380,7 +380,8 @@ class FlightHarness:
             ("127.0.0.1", udp), key, on_position=self.view.truth if self.view else None
         )
         self.truth.start()
-        self.companion = start_process(comp_cmd, run_dir / "companion.log")
+        self.companion_log = "companion.log"  # the newest companion's (restart_companion: companion-N.log)
+        self.companion = start_process(comp_cmd, run_dir / self.companion_log)
         self.companions = [self.companion]
         # the core the companion has to itself (the rehearsal's), None: wherever the kernel puts it
         self.companion_core = self._slow.core if self._slow is not None else None
@@ -453,7 +454,8 @@ class FlightHarness:
             )
             for a in self._companion_cmd
         ]
-        self.companion = start_process(cmd, self.run_dir / f"companion-{n}.log")
+        self.companion_log = f"companion-{n}.log"
+        self.companion = start_process(cmd, self.run_dir / self.companion_log)
         self.companions.append(self.companion)
         if self._slow is not None:
             self._slow.pin(self.companion.pid)
@@ -486,9 +488,7 @@ class FlightHarness:
     def __exit__(self, *exc: object) -> None:
         try:
             # before they are stopped: which ended on their own
-            n = len(self.companions) - 1  # the newest companion's log (restart_companion)
-            log = "companion.log" if n == 0 else f"companion-{n}.log"
-            procs = [("companion", self.companion, log), ("simulator", self.sim, "sim.log")]
+            procs = [("companion", self.companion, self.companion_log), ("simulator", self.sim, "sim.log")]
             self.early_exits = early_exits(procs, self.run_dir)
             self.disconnect_zenoh()
             self.sim_exit, self.companion_exit = stop_processes(self.sim, self.companion)
