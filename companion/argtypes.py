@@ -8,6 +8,14 @@ import math
 from typing import Any
 
 
+def finite(text: str) -> float:
+    """A finite float (inf and nan refused)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
 def non_negative(text: str) -> float:
     """A finite float >= 0."""
     value = float(text)

@@ -24,7 +24,6 @@ camera frame cannot steer the companion either.
 
 from __future__ import annotations
 
-import math
 import select
 import struct
 import time
@@ -32,15 +31,14 @@ from collections import deque
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Union
+from typing import Any, BinaryIO, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion import frames
 from companion.mavlink import odometry
-from companion.mavlink.autopilots import PX4, AutopilotDialect, dialect_for
+from companion.mavlink.autopilots import PX4, AutopilotDialect
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
@@ -48,11 +46,30 @@ from companion.mavlink.ids import (
     COMPANION_SYSTEM_ID,
     VEHICLE_SYSTEM_ID,
 )
+from companion.mavlink.measurements import (  # noqa: F401 (re-exported: what the link delivers)
+    AttitudeReport,
+    CameraMeasurement,
+    CommandAck,
+    CommandResult,
+    ImuMeasurement,
+    Item,
+    LandedState,
+    NonFiniteField,
+    ParamValue,
+    StatusText,
+    Streams,
+    VehicleReboot,
+    VehicleStatus,
+    attitude_of,
+    camera_of,
+    enum_name,
+    imu_of,
+    status_of,
+)
 from companion.mavlink.odometry import OdometryError, OdometryEstimate
-from companion.mavlink.setpoint import AnsweredFrame, set_attitude_target, wire_setpoint
+from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
-from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_angle, yaw_of
 
 # The commands the companion sends: COMMAND_LONG's command id and parameters (the mode commands
 # are the autopilot's: AutopilotDialect.rate_mode_command)
@@ -83,14 +100,8 @@ class CommandRejected(RuntimeError):
         self.result = result
 
     def __str__(self) -> str:
-        command, result = _enum_name("MAV_CMD", self.command), _enum_name("MAV_RESULT", self.result)
+        command, result = enum_name("MAV_CMD", self.command), enum_name("MAV_RESULT", self.result)
         return f"the vehicle refused {command}: {result}"
-
-
-def _enum_name(enum: str, value: int) -> str:
-    """The MAVLink name of ``value`` in ``enum`` (e.g. MAV_RESULT_DENIED), else the number."""
-    entry = mavlink2.enums[enum].get(value)
-    return entry.name if entry is not None else str(value)
 
 
 @dataclass(frozen=True)
@@ -119,6 +130,10 @@ class LinkConfig:
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
     odometry: bool = False  # read the autopilot's ODOMETRY (else it is ignored, and costs nothing)
     vehicle_system_id: int = VEHICLE_SYSTEM_ID  # the vehicle's MAVLink system (a fleet's vehicle k: k)
+    # where the autopilot's local origin (its home: ODOMETRY's x = y = z = 0) is in the mission's world
+    # (m, ENU; the axes are the same, east north up): the frame change from the autopilot's frame to
+    # the lab's (``--origin``)
+    origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def endpoint(self) -> Endpoint:
@@ -128,92 +143,6 @@ class LinkConfig:
         return Endpoint("udpout", self.vehicle_host, self.vehicle_port)
 
 
-# ----- what the link delivers (paper frames, SI) --------------------------------------------
-@dataclass(frozen=True)
-class CameraMeasurement(AnsweredFrame):
-    """LANDING_TARGET: the ball's normalized image position b (world x east, y north) and radius rho."""
-
-    time_usec: int  # vehicle time of the frame
-    b: Array  # (2,) = tan(angle_x), tan(angle_y)
-    rho_rad: float  # = size_x / 2
-
-    def observation(self) -> tuple[Array, NDArray[np.int_]]:
-        return np.array([self.b[0], self.b[1], self.rho_rad]), CAMERA_COMPONENTS
-
-
-@dataclass(frozen=True)
-class ImuMeasurement:
-    """HIGHRES_IMU: specific force a, magnetic field d, rates g (body FLU) and altimeter eta = p_z."""
-
-    time_usec: int
-    accel_flu_mps2: Array
-    mag_flu_gauss: Array
-    gyro_flu_radps: Array
-    altitude_m: float
-
-    @property
-    def time_s(self) -> float:
-        return self.time_usec * 1e-6
-
-    def observation(self) -> tuple[Array, NDArray[np.int_]]:
-        z = np.concatenate([self.accel_flu_mps2, self.mag_flu_gauss, self.gyro_flu_radps, [self.altitude_m]])
-        return z, IMU_COMPONENTS
-
-
-@dataclass(frozen=True)
-class AttitudeReport:
-    """ATTITUDE: the vehicle's own attitude estimate, as body (FLU) -> world (ENU) rotation."""
-
-    time_boot_ms: int
-    R_enu_flu: Array  # (3, 3)
-    rates_flu_radps: Array
-
-    @property
-    def r(self) -> Array:
-        """The paper's axis-angle attitude."""
-        return axis_angle(self.R_enu_flu)
-
-    @property
-    def yaw_rad(self) -> float:
-        """Heading about world z (up), counter-clockwise from east."""
-        return yaw_of(self.r)
-
-
-@dataclass(frozen=True)
-class VehicleStatus:
-    armed: bool
-    mode: str  # the autopilot's name, e.g. "OFFBOARD", "AUTO.LAND" (PX4), "GUIDED_NOGPS" (ArduPilot)
-    dialect: AutopilotDialect  # from HEARTBEAT.autopilot
-    custom_mode: int
-    base_mode: int
-    system_status: int
-    received_s: float  # local monotonic clock
-
-
-@dataclass(frozen=True)
-class CommandAck:
-    command: int
-    result: int  # MAV_RESULT
-
-
-@dataclass(frozen=True)
-class CommandResult:
-    """The outcome of a command sent with ``VehicleLink.start_command``: its final MAV_RESULT, or
-    None when no final COMMAND_ACK came after every attempt. ``poll`` delivers it."""
-
-    command: int
-    result: int | None
-
-    @property
-    def accepted(self) -> bool:
-        return self.result == mavlink2.MAV_RESULT_ACCEPTED
-
-    def describe(self) -> str:
-        if self.result is None:
-            return f"no COMMAND_ACK for {_enum_name('MAV_CMD', self.command)}"
-        return f"{_enum_name('MAV_CMD', self.command)}: {_enum_name('MAV_RESULT', self.result)}"
-
-
 @dataclass
 class _Outstanding:
     """A command sent with ``start_command`` whose final ACK has not come yet."""
@@ -221,57 +150,6 @@ class _Outstanding:
     params: list[float]
     confirmation: int  # the attempt now under way (COMMAND_LONG's confirmation field)
     deadline_ns: int
-
-
-@dataclass(frozen=True)
-class VehicleReboot:
-    """The vehicle's clock restarted (a reboot) or jumped for good: the link restarted its stamps;
-    the estimator must start over. ``time_usec`` is the new vehicle time."""
-
-    time_usec: int  # 0 for a HEARTBEAT's boot (the new clock is not known yet)
-    cause: str  # "reboot" (time went back), "jump" (forward, confirmed) or "boot" (MAV_STATE_BOOT)
-
-
-@dataclass(frozen=True)
-class StatusText:
-    severity: int
-    text: str
-
-
-@dataclass(frozen=True)
-class ParamValue:
-    """A PARAM_VALUE: the parameter's name, its value as sent (an integer still encoded: decode it
-    with the dialect) and its MAV_PARAM_TYPE."""
-
-    name: str
-    wire_value: float
-    param_type: int
-
-
-Item = Union[
-    CameraMeasurement,
-    ImuMeasurement,
-    AttitudeReport,
-    VehicleStatus,
-    CommandAck,
-    CommandResult,
-    VehicleReboot,
-    StatusText,
-    ParamValue,
-    OdometryEstimate,
-]
-
-
-@dataclass(frozen=True)
-class Streams:
-    """The newest message of each stream seen by ``VehicleLink.connect``: the camera's, or the
-    autopilot's ODOMETRY when connecting for it (the other None)."""
-
-    status: VehicleStatus
-    attitude: AttitudeReport
-    imu: ImuMeasurement
-    camera: CameraMeasurement | None
-    odometry: OdometryEstimate | None = None
 
 
 @dataclass
@@ -290,15 +168,6 @@ class LinkCounters:
     bad_signature: int = 0  # signing on: a signature that does not verify (wrong key, altered frame)
     replayed: int = 0  # signing on: a verified frame whose signing timestamp is not after its stream's last
     future: int = 0  # signing on: a verified frame over a minute ahead of this side's clock (never adopted)
-
-
-class _NonFiniteField(ValueError):
-    """A used field of a received message is NaN or inf."""
-
-
-def _require_finite(*values: float) -> None:
-    if not all(math.isfinite(v) for v in values):
-        raise _NonFiniteField(values)
 
 
 # ----- transport ----------------------------------------------------------------------------
@@ -608,7 +477,7 @@ class VehicleLink:
             return None
         try:
             item = handler(self, msg)
-        except _NonFiniteField:
+        except NonFiniteField:
             self.counters.non_finite += 1
             return None
         return self._fresh(item)
@@ -667,33 +536,16 @@ class VehicleLink:
         return VehicleReboot(int(vehicle_us or 0), cause)
 
     def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
-        _require_finite(msg.angle_x, msg.angle_y, msg.size_x)
-        b = np.array([math.tan(msg.angle_x), math.tan(msg.angle_y)])
-        return CameraMeasurement(msg.time_usec, b, msg.size_x / 2.0)
+        return camera_of(msg)
 
     def _imu(self, msg: mavlink2.MAVLink_highres_imu_message) -> ImuMeasurement:
-        values = (msg.xacc, msg.yacc, msg.zacc, msg.xmag, msg.ymag, msg.zmag, msg.xgyro, msg.ygyro, msg.zgyro)
-        _require_finite(*values, msg.pressure_alt)
-        accel, mag, gyro = (frames.frd_to_flu(np.array(values[i : i + 3])) for i in (0, 3, 6))
-        return ImuMeasurement(msg.time_usec, accel, mag, gyro, float(msg.pressure_alt))
+        return imu_of(msg)
 
     def _attitude(self, msg: mavlink2.MAVLink_attitude_message) -> AttitudeReport:
-        _require_finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-        R_ned_frd = frames.matrix_from_euler(msg.roll, msg.pitch, msg.yaw)
-        rates = frames.frd_to_flu(np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed]))
-        return AttitudeReport(msg.time_boot_ms, frames.attitude_ned_frd_to_enu_flu(R_ned_frd), rates)
+        return attitude_of(msg)
 
     def _heartbeat(self, msg: mavlink2.MAVLink_heartbeat_message) -> VehicleStatus:
-        dialect = dialect_for(msg.autopilot)
-        self.status = VehicleStatus(
-            armed=bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
-            mode=dialect.mode_name(msg.custom_mode),
-            dialect=dialect,
-            custom_mode=msg.custom_mode,
-            base_mode=msg.base_mode,
-            system_status=msg.system_status,
-            received_s=self._clock_ns() * 1e-9,
-        )
+        self.status = status_of(msg, self._clock_ns() * 1e-9)
         return self.status
 
     def _command_ack(self, msg: mavlink2.MAVLink_command_ack_message) -> CommandAck | None:
@@ -715,9 +567,13 @@ class VehicleLink:
             self.counters.ignored += 1
             return None
         try:
-            return odometry.decode(msg)
+            estimate = odometry.decode(msg)
         except OdometryError:
-            raise _NonFiniteField from None
+            raise NonFiniteField from None
+        return odometry.moved(estimate, np.asarray(self.config.origin_enu_m, dtype=float))
+
+    def _extended_sys_state(self, msg: mavlink2.MAVLink_extended_sys_state_message) -> LandedState:
+        return LandedState(msg.landed_state)
 
     def _param_value(self, msg: mavlink2.MAVLink_param_value_message) -> ParamValue:
         return ParamValue(msg.param_id, msg.param_value, msg.param_type)
@@ -741,6 +597,7 @@ class VehicleLink:
         "STATUSTEXT": _statustext,
         "TIMESYNC": _timesync,
         "SYS_STATUS": _unused,
+        "EXTENDED_SYS_STATE": _extended_sys_state,
         "PARAM_VALUE": _param_value,
         "ODOMETRY": _odometry,
     }
@@ -870,7 +727,7 @@ class VehicleLink:
                 and item.result != mavlink2.MAV_RESULT_IN_PROGRESS
             )
 
-        return self._await_answer(send, final_ack, f"COMMAND_ACK for {_enum_name('MAV_CMD', command)}")
+        return self._await_answer(send, final_ack, f"COMMAND_ACK for {enum_name('MAV_CMD', command)}")
 
     def _await_answer(self, send: Callable[[int], None], answers: Callable[[Item], bool], what: str) -> Any:
         """``send(attempt)`` until an item ``answers`` it, waiting ``command_timeout_s`` per attempt

@@ -8,7 +8,6 @@ Zenoh is imported only by the commands that talk to the companion (upload, show,
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 import threading
@@ -16,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from companion.jsonsafe import dumps
 from mission.examples import EXAMPLES, example_names, example_text
 from mission.monitor import TELEMETRY_TIMEOUT_S, run_monitor
 from mission.schema import Mission, MissionError, load_mission
@@ -285,14 +285,13 @@ def summary(mission: Mission) -> str:
 
 def dumps_compact(value: Any, indent: int = 0, width: int = 100) -> str:
     """JSON with objects and long lists broken over lines, short values (points, boxes) on one line."""
-    flat = json.dumps(value)
+    flat = dumps(value)
     if len(flat) + indent <= width or not isinstance(value, (dict, list)) or not value:
         return flat
     pad, inner = " " * indent, " " * (indent + 2)
     if isinstance(value, dict):
         items = [
-            f"{inner}{json.dumps(k)}: {dumps_compact(v, indent + 2, width).lstrip()}"
-            for k, v in value.items()
+            f"{inner}{dumps(k)}: {dumps_compact(v, indent + 2, width).lstrip()}" for k, v in value.items()
         ]
         return "{\n" + ",\n".join(items) + f"\n{pad}}}"
     items = [inner + dumps_compact(v, indent + 2, width).lstrip() for v in value]

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.geometry import Box, MovingObstacle, Obstacle, Sphere
+from companion.jsonsafe import dumps
 from mission.world import World, obstacle_from_dict
 
 SCHEMA_VERSION = 1
@@ -110,7 +111,7 @@ class Mission:
     @property
     def mission_id(self) -> str:
         """A content hash: the same mission always has the same id, a changed one a new id."""
-        canonical = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        canonical = dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()[:12]
 
     def to_dict(self) -> dict[str, Any]:

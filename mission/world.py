@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from companion.geometry import Box, MovingObstacle, Obstacle, Sphere, inflate
+from companion.jsonsafe import dumps
 
 
 @dataclass(frozen=True)
@@ -99,7 +100,7 @@ def world_sha256(world: World) -> str:
     """The first 16 hex digits of the SHA-256 of the world's geometry (bounds, robot radius,
     obstacles, canonical JSON; its name left out): two worlds with the same hash are the same map."""
     geometry = {key: value for key, value in world.to_dict().items() if key != "name"}
-    canonical = json.dumps(geometry, sort_keys=True, separators=(",", ":"))
+    canonical = dumps(geometry, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
 
@@ -130,8 +131,8 @@ def world_problems(known: World, planned: World) -> list[str]:
 
 def _obstacle_key(o: Obstacle | MovingObstacle) -> str:
     """An obstacle as canonical JSON, rounded to the micrometre."""
-    rounded = json.loads(json.dumps(obstacle_to_dict(o)), parse_float=lambda v: round(float(v), 6))
-    return json.dumps(rounded, sort_keys=True, separators=(",", ":"))
+    rounded = json.loads(dumps(obstacle_to_dict(o)), parse_float=lambda v: round(float(v), 6))
+    return dumps(rounded, sort_keys=True, separators=(",", ":"))
 
 
 def obstacle_from_dict(o: dict[str, Any]) -> Obstacle | MovingObstacle:

@@ -31,6 +31,8 @@ WARNING_EVENTS = frozenset(
         "controller_fault",
         "link_lost",
         "ekf_reset",
+        "estimate_contact",
+        "estimate_reset",
     }
 )
 MAX_MESSAGE_BYTES = 1_100_000  # the transport's limit: a mission's 1 MB and room for Zenoh's headers
@@ -109,7 +111,7 @@ class ZenohSettings:
             return not from_file or json.loads(config.get_json(key)) is None
 
         if unset("mode"):
-            config.insert_json5("mode", json.dumps(self.mode))
+            config.insert_json5("mode", json.dumps(self.mode, allow_nan=False))
         if unset("scouting/multicast/enabled"):
             config.insert_json5("scouting/multicast/enabled", "false")
         # a bigger message is refused by the transport before it is buffered whole (Zenoh's default
@@ -121,7 +123,7 @@ class ZenohSettings:
             if from_file and endpoints:
                 _keep_tls(key, json.loads(config.get_json(key)) or [], endpoints)
             if endpoints or not from_file:  # an empty listen list keeps Zenoh off tcp/[::]:0
-                config.insert_json5(key, json.dumps(list(endpoints)))
+                config.insert_json5(key, json.dumps(list(endpoints), allow_nan=False))
         return config
 
     def describe(self) -> str:

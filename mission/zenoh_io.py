@@ -23,15 +23,14 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import re
 import threading
 import time
 from typing import Any, Callable
 
-import numpy as np
 import zenoh
 
+from companion.jsonsafe import dumps
 from mission.schema import Mission, MissionError, parse_mission
 from mission.zenoh_config import (
     DEFAULT_ENDPOINT,
@@ -87,22 +86,9 @@ def connection_summary(session: zenoh.Session) -> str:
 
 
 def to_json(obj: Any) -> str:
-    """JSON text for a payload: numpy values become lists/numbers, NaN and infinities become null."""
-
-    def clean(v: Any) -> Any:
-        if isinstance(v, dict):
-            return {str(k): clean(x) for k, x in v.items()}
-        if isinstance(v, np.ndarray):
-            return clean(v.tolist())  # Python numbers, in one C call
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, np.generic):
-            v = v.item()
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        return v
-
-    return json.dumps(clean(obj), allow_nan=False)
+    """JSON text for a payload: numpy values become lists/numbers, NaN and infinities become null
+    (:func:`companion.jsonsafe.dumps`)."""
+    return dumps(obj)
 
 
 def _versioned(fields: dict[str, Any]) -> dict[str, Any]:

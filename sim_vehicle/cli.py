@@ -8,7 +8,6 @@ configs of :mod:`sim_vehicle.config`.
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import threading
@@ -29,6 +28,7 @@ from sim_vehicle.config import (
     add_autopilot_argument,
     add_estimate_bias_argument,
     add_physics_arguments,
+    start_yaw_rad,
     wind_config,
 )
 from sim_vehicle.personality import default_loss_timeout_s, personality
@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"also serve this MAVLink connection (repeatable): {USAGE}; tcp listens, udpout sends "
         "to a companion that listens (e.g. its --vehicle udpin:0.0.0.0:14540)",
     )
-    add_physics_arguments(parser)
+    add_physics_arguments(parser, yaw_aliases=("--start-yaw",))  # --start-yaw: its older name
     parser.add_argument(
         "--noise-scale",
         type=non_negative,
@@ -109,13 +109,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "counted (default %(default)s)",
     )
     parser.add_argument(
-        "--start-yaw",
-        type=float,
-        default=math.degrees(physics.start_yaw_rad),
-        metavar="DEG",
-        help="start heading, counter-clockwise from east (default %(default)s)",
-    )
-    parser.add_argument(
         "--duration", type=positive, metavar="S", help="stop after S seconds of simulated time"
     )
     parser.add_argument(
@@ -146,7 +139,7 @@ def physics_config(args: argparse.Namespace, vehicle: int = 1) -> PhysicsConfig:
         noise_scale=args.noise_scale,
         seed=args.seed + FLEET_SEED_STRIDE * (vehicle - 1),
         start_enu_m=fleet_starts(args)[vehicle - 1],
-        start_yaw_rad=math.radians(args.start_yaw),
+        start_yaw_rad=start_yaw_rad(args),
         wind=wind_config(args),
         airframe=args.airframe,
     )

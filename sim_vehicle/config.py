@@ -1,16 +1,18 @@
 """The simulated vehicle's configuration: physics (backend, airframe, noise, start, wind) and the server.
 
 Light on purpose (dataclasses only, no physics or collision library), so ``lqgo sim --help`` can
-show the defaults without loading a simulator, and the physics flags that ``lqgo sim``, ``lqgo fly``
-and ``lqgo batch`` share (:func:`add_physics_arguments`) are defined with them.
+show the defaults without loading a simulator, and the physics flags that ``lqgo sim``, ``lqgo fly``,
+``lqgo sweep`` and ``lqgo batch`` share (:func:`add_physics_arguments`) are defined with them.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.argtypes import finite
 from companion.mavlink.autopilots import DIALECTS
 from companion.models.airframe import DEFAULT_AIRFRAME, add_airframe_argument
 
@@ -38,15 +40,24 @@ class WindConfig:
         return not any(self.mean_enu_mps) and self.turbulence == "none"
 
 
-def run_conditions(backend: str, airframe_name: str, wind: WindConfig) -> dict[str, Any]:
+def run_conditions(
+    backend: str, airframe_name: str, wind: WindConfig, start_yaw_rad: float = 0.0
+) -> dict[str, Any]:
     """What a run flew in, as the flight summaries state it (``lqgo fly --json``, ``lqgo batch``):
-    the physics backend, the airframe's name, the mean wind (ENU, m/s) and the turbulence level."""
+    the physics backend, the airframe's name, the mean wind (ENU, m/s), the turbulence level and
+    the start heading (``yaw_deg``, degrees counter-clockwise from east, as ``--yaw`` gave it)."""
     return {
         "physics": backend,
         "airframe": airframe_name,
         "wind_enu_mps": [float(c) for c in wind.mean_enu_mps],
         "turbulence": wind.turbulence,
+        "yaw_deg": yaw_degrees(start_yaw_rad),
     }
+
+
+def yaw_degrees(yaw_rad: float) -> float:
+    """A start heading in degrees, rounded to 1e-9 (so ``--yaw 179`` reads back as 179.0)."""
+    return round(math.degrees(yaw_rad), 9) + 0.0  # + 0.0: no -0.0
 
 
 @dataclass(frozen=True)
@@ -128,8 +139,9 @@ def add_estimate_bias_argument(parser: argparse._ActionsContainer) -> None:
     )
 
 
-def add_physics_arguments(parser: argparse._ActionsContainer) -> None:
-    """--physics, --airframe, --wind and --turbulence: shared by `lqgo sim`, `lqgo fly` and `lqgo batch`."""
+def add_physics_arguments(parser: argparse._ActionsContainer, yaw_aliases: tuple[str, ...] = ()) -> None:
+    """--physics, --airframe, --wind, --turbulence and --yaw: shared by `lqgo sim`, `lqgo fly`, `lqgo
+    sweep` and `lqgo batch`; ``yaw_aliases``: more names for --yaw (`lqgo sim`'s --start-yaw)."""
     physics, wind = PhysicsConfig(), WindConfig()
     parser.add_argument(
         "--physics",
@@ -152,6 +164,21 @@ def add_physics_arguments(parser: argparse._ActionsContainer) -> None:
         default=wind.turbulence,
         help="Dryden gusts on the mean wind, seeded by --seed (default %(default)s)",
     )
+    parser.add_argument(
+        "--yaw",
+        *yaw_aliases,
+        dest="yaw",
+        type=finite,
+        default=math.degrees(physics.start_yaw_rad),
+        metavar="DEG",
+        help="the simulated vehicle's start heading, degrees counter-clockwise from east (the paper "
+        "frame's x); the companion flies from whatever heading it starts at (default %(default)g)",
+    )
+
+
+def start_yaw_rad(args: argparse.Namespace) -> float:
+    """The start heading (rad) the --yaw flag asks for."""
+    return math.radians(args.yaw)
 
 
 def wind_config(args: argparse.Namespace) -> WindConfig:

@@ -13,7 +13,6 @@ as a CRITICAL STATUSTEXT from the ground-truth component and counted in the summ
 
 from __future__ import annotations
 
-import json
 import select
 import threading
 import time
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.jsonsafe import dumps
 from companion.models import quadrotor as quad
 from sim_vehicle.physics.collision import VehicleContacts
 from sim_vehicle.server import MAX_SELECT_S, SimVehicleServer
@@ -98,4 +98,4 @@ class FleetServer:
 
 
 def write_summary(summary: dict[str, Any], path: str | Path) -> None:
-    Path(path).write_text(json.dumps(summary, indent=2) + "\n")
+    Path(path).write_text(dumps(summary, indent=2) + "\n")

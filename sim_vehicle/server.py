@@ -18,7 +18,6 @@ The wire contract is in docs/wire-protocol.md.
 
 from __future__ import annotations
 
-import json
 import math
 import select
 import threading
@@ -30,6 +29,7 @@ from typing import Callable
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from companion.jsonsafe import dumps
 from companion.mavlink import odometry
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
@@ -42,15 +42,15 @@ from companion.mavlink.ids import (
 from companion.mavlink.signing import SigningState
 from companion.mavlink.transport import parse_endpoint
 from sim_vehicle import telemetry
-from sim_vehicle.autopilot import ACCEPTED, Autopilot, Mode, Notice, Outcome, Severity
+from sim_vehicle.autopilot import ACCEPTED, Autopilot, Notice, Outcome, Severity
 from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
 from sim_vehicle.config import ServerConfig
-from sim_vehicle.estimator import EstimatorConfig, OnboardEstimator
+from sim_vehicle.estimator import EstimatorConfig
 from sim_vehicle.link import Address, Source, TransportLink, UdpLink
 from sim_vehicle.params import Param, ParamTable
-from sim_vehicle.personality import personality
 from sim_vehicle.physics import PeriodResult, Physics
 from sim_vehicle.streams import Stream, StreamClock, default_streams
+from sim_vehicle.vehicle import SimulatedVehicle
 
 COLLISION_VALUE_NAME = "COLLIDE"
 FTP_OPCODE_NAK = 129  # MAVFTP's NAK; its first data byte is the error
@@ -79,7 +79,7 @@ class RunSummary:
     schema_version: int = 1
 
     def write(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(asdict(self), indent=2) + "\n")
+        Path(path).write_text(dumps(asdict(self), indent=2) + "\n")
 
 
 @dataclass(frozen=True)
@@ -108,16 +108,10 @@ class SimVehicleServer:
     ) -> None:
         self.sim = sim
         self.config = config or ServerConfig()
-        self.personality = personality(self.config.autopilot)
-        self.autopilot = autopilot or self.personality.make_autopilot(sim.params)
-        # the vehicle's own estimate, for its AUTO modes: a seed stream of its own (the run seed's
-        # fourth child; the physics draws from the first three)
-        estimator_seed = np.random.SeedSequence(sim.config.seed).spawn(4)[3]
         estimator_config = EstimatorConfig(bias_enu_m=self.config.estimate_bias_enu_m)
-        self.estimator = OnboardEstimator(estimator_config, np.random.default_rng(estimator_seed))
-        self._estimate = self.estimator.step(
-            sim.state, sim.camera_period_s, sim.noise_scale
-        )  # of the state now
+        self.vehicle = SimulatedVehicle(sim, self.config.autopilot, estimator_config, autopilot)
+        self.personality, self.autopilot = self.vehicle.personality, self.vehicle.autopilot
+        self.estimator = self.vehicle.estimator
         key = self.config.signing_key
         signing = SigningState(key, allow_unsigned=UNSIGNED_ALLOWED) if key is not None else None
         self.link = UdpLink(
@@ -280,13 +274,9 @@ class SimVehicleServer:
         return self.streams[msg_id].due(time_s, tolerance_s=0.5 * self.sim.substep_s)
 
     def _step_period(self) -> PeriodResult:
-        u, notices = self.autopilot.update(
-            self._estimate, self.sim.time_s, self.sim.landed, self._gcs_silent_s()
-        )
+        result, notices = self.vehicle.step_period(self._gcs_silent_s())
         for notice in notices:
             self._announce(notice)
-        result = self.sim.step_period(u)
-        self._estimate = self.estimator.step(self.sim.state, self.sim.camera_period_s, self.sim.noise_scale)
         self.frames += 1
         self._send_frame(result)
         return result
@@ -379,10 +369,9 @@ class SimVehicleServer:
         usable_mask = msg.type_mask & TYPE_MASK_ATTITUDE_IGNORED and not msg.type_mask & (
             TYPE_MASK_BODY_RATES_IGNORED | TYPE_MASK_THRUST_IGNORED
         )
-        if not (usable_mask and np.all(np.isfinite(rates)) and 0.0 <= msg.thrust <= 1.0):
-            self.link.counters.invalid_field += 1  # NaN fails the thrust range test too
+        if not (usable_mask and self.vehicle.setpoint(np.array(rates), msg.thrust)):
+            self.link.counters.invalid_field += 1
             return
-        self.autopilot.on_setpoint(np.array(rates), msg.thrust, self.sim.time_s)
         self._clock.on_setpoint(msg.time_boot_ms)
 
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
@@ -424,22 +413,17 @@ class SimVehicleServer:
         return Outcome(False, reason)
 
     def _cmd_arm_disarm(self, msg: mavlink2.MAVLink_message) -> Outcome:
-        if msg.param1 == 1.0:
-            return self.autopilot.arm(self.sim.time_s, force=msg.param2 == self.personality.force_arm)
-        if msg.param1 == 0.0:
-            return self.autopilot.disarm(self.sim.landed, force=msg.param2 == self.personality.force_disarm)
-        return self._invalid("ARM_DISARM: param1 must be 1 or 0")
+        outcome = self.vehicle.arm_disarm(msg.param1, msg.param2)
+        return outcome if outcome is not None else self._invalid("ARM_DISARM: param1 must be 1 or 0")
 
     def _cmd_set_mode(self, msg: mavlink2.MAVLink_message) -> Outcome:
         """DO_SET_MODE: param1 the custom-mode flag, param2 (and PX4's param3) the mode."""
-        if not (math.isfinite(msg.param1) and int(msg.param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
-            return self._invalid("DO_SET_MODE: param1 needs the custom-mode flag (1)")
-        return self._switch_mode(self.personality.command_mode(msg.param2, msg.param3), f"{msg.param2:g}")
-
-    def _switch_mode(self, mode: Mode | None, asked: str) -> Outcome:
-        if mode is None:
-            return Outcome(False, f"mode {asked} unsupported: {self.personality.known_modes}")
-        return self.autopilot.set_mode(mode, self.sim.time_s, self.sim.landed)
+        outcome = self.vehicle.do_set_mode(msg.param1, msg.param2, msg.param3)
+        return (
+            outcome
+            if outcome is not None
+            else self._invalid("DO_SET_MODE: param1 needs the custom-mode flag (1)")
+        )
 
     def _on_set_mode(self, msg: mavlink2.MAVLink_message) -> None:
         """SET_MODE (message 11, what MAVProxy's ``mode`` may send): as DO_SET_MODE, acknowledged as
@@ -447,7 +431,9 @@ class SimVehicleServer:
         if not msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             outcome = self._invalid("SET_MODE: base_mode needs the custom-mode flag (1)")
         else:
-            outcome = self._switch_mode(self.personality.custom_mode(msg.custom_mode), str(msg.custom_mode))
+            outcome = self.vehicle.set_mode(
+                self.personality.custom_mode(msg.custom_mode), str(msg.custom_mode)
+            )
         self._acknowledge(msg, self.personality.set_mode_ack, outcome)
 
     def _cmd_takeoff(self, msg: mavlink2.MAVLink_message) -> Outcome:
@@ -531,7 +517,7 @@ class SimVehicleServer:
 
     def _send_extended_sys_state(self) -> None:
         vehicle = self._src.vehicle
-        state = self.autopilot.landed_state(self.sim.landed)
+        state = self.vehicle.landed_state()
         self._send(vehicle, vehicle.mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, state))
 
     def _stream_of(self, msg_id: float) -> Stream | None:

@@ -194,7 +194,7 @@ def test_lqgo_fly_passes_physics_airframe_and_wind_to_the_harness(monkeypatch, c
 
     def fake_fly(name_or_file, config):
         flown.append(config)
-        return {"mission": name_or_file, "goal_reached": True, "collisions": 0}
+        return {"mission": name_or_file, "goal_reached": True, "collisions": 0, "verdict": "SUCCESS"}
 
     monkeypatch.setattr(harness, "fly_end_to_end", fake_fly)
     given = [

@@ -3,13 +3,16 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
+from strict_json import strict_loads
 
 from companion.cli import main
 from companion.geometry import Box
 from companion.tools import inprocess
+from companion.tools.batch import flight_verdict
 from companion.tools.inprocess import CycleRecord, FlightStatus, InProcessConfig, fly_in_process
 from mission.examples import load_example
 from mission.schema import Mission
@@ -43,6 +46,7 @@ STATISTICS_KEYS = (
     "constraint",
     "selector",
     "success_rate",
+    "verdicts",
     "goal_rate",
     "collision_rate",
     "collisions_total",
@@ -66,9 +70,10 @@ STATISTICS_KEYS = (
 
 def test_batch_cli_reports_success_clearance_resets_and_nees(capsys):
     assert main(["batch", "3-window", "--runs", "4", "--workers", "2", "--json"]) == 0
-    stats = json.loads(capsys.readouterr().out)
+    stats = strict_loads(capsys.readouterr().out)
     assert tuple(stats) == STATISTICS_KEYS
     assert stats["runs"] == 4 and stats["success_rate"] == 1.0 and stats["collision_rate"] == 0.0
+    assert stats["verdicts"] == {"SUCCESS": 4, "COLLIDED": 0, "FAILSAFE": 0, "GOAL_NOT_REACHED": 0}
     assert stats["min_clearance_m"]["min"] > 0.0
     resets = stats["ekf_resets_per_flight"]
     assert tuple(resets) == ("mean", "max") and 0 <= resets["mean"] <= resets["max"]
@@ -84,6 +89,8 @@ def test_batch_cli_reports_success_clearance_resets_and_nees(capsys):
 def test_batch_cli_prints_resets_and_the_nees_test(capsys):
     assert main(["batch", "3-window", "--runs", "1", "--workers", "1"]) == 0
     out = capsys.readouterr().out
+    assert out.startswith("seed    0: SUCCESS  goal  collisions 0")
+    assert "verdicts: SUCCESS 1, COLLIDED 0, FAILSAFE 0, GOAL_NOT_REACHED 0" in out
     assert "EKF resets" in out and "NEES (6 DOF" in out and "95% band [" in out
     assert "of sample times in their band" in out
 
@@ -99,6 +106,10 @@ def test_a_flight_reaching_its_goal_scores_and_serializes():
     cycles: list[CycleRecord] = []
     result = fly_in_process(load_example("3-window"), seed=0, observer=cycles.append)
     assert result.status is FlightStatus.GOAL_REACHED and result.goal_reached and result.collisions == 0
+    assert flight_verdict(result).detail == "SUCCESS"
+    assert flight_verdict(replace(result, collisions=3, min_clearance_m=-0.02)).detail == (
+        "COLLIDED (3 contacts, 0.020 m deep)"
+    )
     body = json.loads(json.dumps(result.to_dict(), allow_nan=False))
     assert tuple(body) == RUN_KEYS + ("status",) + ESTIMATOR_RUN_KEYS and body["status"] == "goal_reached"
     assert body["nees_samples"] == list(result.nees_samples) and body["ekf_resets"] == result.ekf_resets
@@ -113,23 +124,29 @@ def test_a_flight_reaching_its_goal_scores_and_serializes():
     assert len(result.nees_samples) == len(once_a_second) == len(cycles) // 30 > 5
     for k, (c, sample) in enumerate(zip(once_a_second, result.nees_samples, strict=True), start=1):
         truth = c.period.truth[-1]
-        assert truth.time_s == c.time_s == pytest.approx(take_off_s + k)
+        assert truth.time_s == pytest.approx(c.time_s, abs=1e-6)  # the wire's whole microseconds
+        assert c.time_s == pytest.approx(take_off_s + k, abs=1e-6)
         e = c.x_hat[:6] - truth.state[:6]
         assert sample == pytest.approx(e @ np.linalg.inv(c.P[:6, :6]) @ e)
     assert result.nees_mean == pytest.approx(np.mean(result.nees_samples))
 
 
 def test_a_flight_counts_its_ekf_resets(monkeypatch):
-    """Whatever resets the EKF (here: from outside, on three camera periods) is counted per flight."""
-    update, calls = inprocess.feed_ekf, []
+    """Whatever resets the EKF (here: from outside, on three camera periods in flight) is counted per
+    flight."""
+    from companion.flight.core import FlightCore
 
-    def update_and_reset(ekf, samples, u):
-        update(ekf, samples, u)
-        calls.append(None)
-        if len(calls) in (20, 40, 60):
-            ekf.reset("test")
+    receive, calls = FlightCore.receive, []
 
-    monkeypatch.setattr(inprocess, "feed_ekf", update_and_reset)
+    def receive_and_reset(core, items):
+        taken = receive(core, items)
+        if core.phase.airborne:
+            calls.append(None)
+            if len(calls) in (20, 40, 60):
+                core.ekf.reset("test")
+        return taken
+
+    monkeypatch.setattr(FlightCore, "receive", receive_and_reset)
     result = fly_in_process(load_example("3-window"), seed=0, config=InProcessConfig(max_time_s=3.0))
     assert result.ekf_resets == 3 and len(result.nees_samples) == 3
 

@@ -1,8 +1,9 @@
 """`lqgo bench` runs and prints well-formed results. No timing assertions: machines are noisy;
 the benchmark prints, docs/benchmarks.md records."""
 
-import json
 import math
+
+from strict_json import strict_loads
 
 from companion.cli import main
 from companion.tools.bench import PHASES, SCENARIOS
@@ -20,7 +21,7 @@ REQUIRED = (
 def test_bench_json_is_one_object_per_scenario(capsys):
     assert main(["bench", "--repeat", "3", "--json"]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
-    results = [json.loads(line) for line in lines]
+    results = [strict_loads(line) for line in lines]
     assert [r["scenario"] for r in results] == list(SCENARIOS)
     for r in results:
         for key in REQUIRED + tuple(f"{p}_ms_{s}" for p in PHASES for s in ("median", "p90", "p99", "max")):
@@ -81,7 +82,7 @@ def test_bench_neighbours_json_rows_figure_and_the_slow_core(capsys, tmp_path):
     vehicle's cycle, the figure, and the rehearsal it ran on (--slow-core is honoured, not ignored)."""
     argv = ["bench", "--neighbours", "1", "3", "--repeat", "1", "--slow-core", "2", "--json"]
     assert main([*argv, "--figures", str(tmp_path)]) == 0
-    out = json.loads(capsys.readouterr().out)
+    out = strict_loads(capsys.readouterr().out)
     assert (out["slow_core"], out["slow_core_by"]) == (2, "load")
     rows = out["neighbours"]
     assert [r["neighbours"] for r in rows] == [0, 1, 3]

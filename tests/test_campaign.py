@@ -81,9 +81,10 @@ def test_a_flight_that_raises_is_a_failed_row_with_every_column(tmp_path):
     assert good["mission"] == str(mission_file) and good["key"] == spec.key  # the campaign's names
     bad = fly_spec(FlightSpec("no-such-mission", 1.0, 0.0, 0.0, 0.0, "none", "paper", "paper", 0))
     assert good["status"] == "goal_reached" and good["error"] is None
-    assert bad["status"] == "error" and "no-such-mission" in bad["error"]
+    assert (good["verdict"], good["verdict_detail"]) == ("SUCCESS", "SUCCESS")
+    assert bad["status"] == "error" and "no-such-mission" in bad["error"] and bad["verdict"] is None
     assert set(bad) == set(good)
-    result_fields = set(FlightResult.__dataclass_fields__)
+    result_fields = set(FlightResult.__dataclass_fields__) | {"verdict", "verdict_detail"}
     assert result_fields | set(CELL_FIELDS) | {"key", "error", "wall_s"} == set(good)
 
 
@@ -95,6 +96,8 @@ def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     rows = [row, {**row, "seed": 1, "status": "collided", "collisions": 2}, {**row, "status": "error"}]
     (cell,) = campaign_report(rows)
     assert (cell.success.count, cell.success.runs, cell.collision.count, cell.errors) == (1, 2, 1, 1)
+    # by verdict, judged from the row's fields (the collided row still says SUCCESS in its column)
+    assert cell.verdicts == {"SUCCESS": 1, "COLLIDED": 1, "FAILSAFE": 0, "GOAL_NOT_REACHED": 0}
     from companion.tools.campaign import write_rows
 
     path = tmp_path / "r.parquet"
@@ -102,6 +105,7 @@ def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     assert main(["campaign", "--report", str(path)]) == 0
     said = capsys.readouterr().out
     assert "3-window x1" in said and "1 failed to run" in said and "95% [" in said
+    assert "verdicts: SUCCESS 1, COLLIDED 1, FAILSAFE 0, GOAL_NOT_REACHED 0" in said
     assert Path(said.split("figure: ")[1].strip()).exists()
     assert not math.isnan(cell.success.low)
 

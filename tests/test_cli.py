@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -100,6 +102,45 @@ def test_companion_flags_left_unset_keep_the_companion_config():
     assert (config.estimate, config.autopilot) == ("odometry", "ardupilot")
 
 
+def _every_parser(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    """(the command words, the parser) of ``lqgo`` and every subcommand under it, sub-subcommands
+    (``lqgo mission upload``, ``lqgo airframe identify``) included."""
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _every_parser(sub, (*path, name))
+
+
+CONFIG_ATTRIBUTE = re.compile(r"\b[A-Z][a-z]+(?:[A-Z][a-z]*)+\.[a-z_]\w*")  # CompanionConfig.vehicle_id
+
+
+def test_every_help_shows_default_values_not_where_they_live():
+    """Each ``--help`` of every subcommand: no default shown as a config attribute, lines joined
+    (argparse wraps "default:" and the name onto two lines)."""
+    helps = {" ".join(path): parser.format_help() for path, parser in _every_parser(build_parser())}
+    assert {"companion", "fly", "sweep", "mission upload", "airframe identify"} <= set(helps)
+    for command, text in helps.items():
+        flat = " ".join(text.split())
+        assert not CONFIG_ATTRIBUTE.search(flat), f"lqgo {command} --help: {CONFIG_ATTRIBUTE.search(flat)[0]}"
+        assert "%(" not in flat and "default: None" not in flat, command
+
+
+def test_the_values_shown_are_the_config_dataclasses_defaults():
+    from companion.daemon import CompanionConfig
+    from companion.tools.harness import HarnessConfig
+
+    helps = {" ".join(path): " ".join(p.format_help().split()) for path, p in _every_parser(build_parser())}
+    daemon, harness = CompanionConfig(), HarnessConfig()
+    assert f"key prefix id (default: {daemon.vehicle_id})" in helps["companion"]
+    assert f"camera frame (s of vehicle time) (default: {daemon.camera_timeout_s})" in helps["companion"]
+    assert f"vehicle's streams (s) (default: {daemon.connect_timeout_s})" in helps["companion"]
+    for command in ("fly", "sweep"):
+        assert f"simulator noise seed (default: {harness.seed})" in helps[command]
+        assert f"summaries and figures (default: {harness.out_dir})" in helps[command]
+    assert f"wall seconds (default: {harness.timeout_s})" in helps["fly"]
+
+
 @pytest.mark.parametrize(
     "flags,estimated",
     [
@@ -130,7 +171,7 @@ def test_fly_flags_left_unset_keep_the_harness_config(monkeypatch, capsys):
 
     def fake_fly(name_or_file, config):
         flown.append(config)
-        return {"mission": name_or_file, "goal_reached": True, "collisions": 0}
+        return {"mission": name_or_file, "goal_reached": True, "collisions": 0, "verdict": "SUCCESS"}
 
     monkeypatch.setattr(harness, "fly_end_to_end", fake_fly)
     assert main(["fly", "3-window", "--json"]) == 0

@@ -29,7 +29,6 @@ import pytest
 from companion.control.controller import ControllerConfig, LqgObstacleController
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig
 from companion.control.quadrotor_lqg import LinearizationError, QuadrotorLqg
-from companion.mavlink.autopilots import PX4
 from companion.models import quadrotor as quad
 from companion.tools.inprocess import FlightStatus, fly_in_process, params_for
 from mission.examples import resolve_mission
@@ -228,9 +227,9 @@ def test_an_in_process_flight_survives_failures_mid_flight_and_reaches_the_goal(
     )
 
 
-# ----- the daemon ------------------------------------------------------------------------------
+# ----- the flight core (the daemon's and the batch's cycle) ---------------------------------------
 def test_faults_are_reported_once_an_episode_per_kind_and_second_and_counted() -> None:
-    from companion.daemon import FaultLog
+    from companion.flight.records import FaultLog
 
     log = FaultLog(report_every_s=1.0)
     due = [log.fault(kind, t) for kind, t in [("a", 0.0), ("a", 0.5), ("b", 0.6), ("b", 1.0), ("b", 1.6)]]
@@ -250,47 +249,33 @@ class BrokenController:
         raise RuntimeError("bug in hold")
 
 
-class BrokenLink:
-    """A vehicle link (to a PX4) with a bug in its commands."""
-
-    dialect = PX4
-
-    def start_command(self, *args: Any) -> None:
-        raise RuntimeError("bug in the link")
-
-
-@dataclass
-class RecordingPublisher:
-    """The daemon's TelemetryPublisher, recording the events it would publish."""
-
-    events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)
-
-    def event(self, name: str, /, **fields: Any) -> None:
-        self.events.append((name, fields))
+def _broken_start(*args: Any) -> None:
+    raise RuntimeError("bug in the start sequence")
 
 
 @pytest.mark.parametrize("phase, sent", [("STARTING", "idle"), ("FLYING", "nothing")])
-def test_the_daemons_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends_nothing(phase, sent) -> None:
-    from companion.control.neighbours import NeighbourTable
-    from companion.daemon import Companion, CompanionConfig, FaultLog, FlightLog, Phase
+def test_the_cores_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends_nothing(
+    phase, sent, monkeypatch
+) -> None:
     from companion.estimation.ekf import EKF
+    from companion.flight.actions import Event
+    from companion.flight.core import FlightConfig, FlightCore
+    from companion.flight.phases import Phase
 
-    companion = Companion.__new__(Companion)  # the cycle's fault boundary alone: no link, no Zenoh
-    companion.config, companion.phase = CompanionConfig(), Phase[phase]
-    companion.log, companion.faults = FlightLog(mission_id="m-1"), FaultLog(report_every_s=1.0)
-    companion.ekf = EKF.landed(np.array([9.2, 2.5, 0.0]), 0.0, PARAMS, time_s=2.0)
-    companion.telemetry, companion.link = RecordingPublisher(), BrokenLink()
-    companion.neighbours = NeighbourTable(1)  # no other vehicle heard
-    companion._frames_streamed, companion._answered_ms = 100, 0  # STARTING: due to ask for OFFBOARD
-    companion._failsafe_config = FailsafeConfig(descend_after_s=3.0, descent_lookahead_m=0.3)  # land detector
-    companion._command, companion._frame_owed = None, False  # no command under way
-    u = companion._input(BrokenController(), 2000)
-    ((name, fields),) = companion.telemetry.events
-    assert name == "controller_fault" and fields["stage"] == "cycle" and fields["count"] == 1
+    core = FlightCore(FlightConfig(), PARAMS)  # the cycle's fault boundary alone
+    core.phase, core.controller = Phase[phase], BrokenController()
+    core.log.mission_id = "m-1"
+    core.ekf = EKF.landed(np.array([9.2, 2.5, 0.0]), 0.0, PARAMS, time_s=2.0)
+    core.last_frame_ms = 2000
+    monkeypatch.setattr(core, "_start_sequence", _broken_start)
+    u = core.input()
+    ((event),) = [a for a in core.take_actions() if isinstance(a, Event)]
+    fields = event.fields
+    assert event.name == "controller_fault" and fields["stage"] == "cycle" and fields["count"] == 1
     assert fields["mission_id"] == "m-1" and fields["vehicle_time_s"] == 2.0
     if sent == "idle":
         np.testing.assert_array_equal(u, np.zeros(quad.N_INPUT))  # never thrust before take-off
-        assert fields["action"] == "idle" and fields["reason"] == "RuntimeError: bug in the link"
+        assert fields["action"] == "idle" and fields["reason"] == "RuntimeError: bug in the start sequence"
     else:
         assert u is None and fields["action"] == "nothing sent"  # the vehicle's own failsafe, if it lasts
         assert fields["reason"] == "RuntimeError: bug in step; then the hold: RuntimeError: bug in hold"
@@ -418,13 +403,13 @@ def test_the_daemon_survives_failures_in_every_layer_and_reaches_the_goal(
     injector = Injector(((6.6, 0.5, 1, ValueError), (4.0, 0.3, 1, RuntimeError)))
     nan_after_s: list[float] = []
     monkeypatch.setattr(EKF, "_predict_step", _nan_once_after(EKF._predict_step, nan_after_s))
-    flying_now = lambda companion: companion.phase is Phase.FLYING  # noqa: E731
+    flying_now = lambda companion: companion.core.phase is Phase.FLYING  # noqa: E731
     monkeypatch.setattr(Companion, "_publish_state", _fail_once(Companion._publish_state, flying_now))
     caplog.set_level(logging.WARNING, logger="companion.daemon")
     with DaemonFlight(tmp_path, ControllerConfig(fault_injector=injector)) as flight:
         assert flight.upload()["accepted"]
         flight.wait_for("armed", 60.0)
-        nan_after_s.append(flight.companion.ekf.time_s + 1.0)  # a NaN in the EKF 1 s after take-off
+        nan_after_s.append(flight.companion.core.ekf.time_s + 1.0)  # a NaN in the EKF 1 s after take-off
         flight.wait_for("goal_reached", 90.0)
         summary_then = flight.companion.summary()
         time.sleep(0.3)  # the daemon flies on, hovering at the goal

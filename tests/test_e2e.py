@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from strict_json import strict_files, strict_loads
 
 from companion.cli import main
 from companion.cli.companion import EXIT_CANNOT_START
@@ -42,11 +43,25 @@ def _assert_safe_arrival(summary):
     assert summary["goal_reached"], report
     assert summary["true_distance_at_goal_m"] < 0.3
     assert summary["min_clearance_m"] > 0.0
+    assert (summary["verdict"], summary["verdict_detail"]) == ("SUCCESS", "SUCCESS")
+
+
+def _assert_standard_json(run_dir: Path) -> dict:
+    """Every JSON file the flight wrote, and the companion's last log line, read strictly: {name: value}."""
+    files = strict_files(run_dir)
+    assert {"summary.json", "sim-summary.json"} <= set(files), sorted(files)
+    for log in run_dir.glob("companion*.log"):
+        stopped = [line for line in log.read_text().splitlines() if line.startswith("companion: stopped; ")]
+        for line in stopped:
+            strict_loads(line.removeprefix("companion: stopped; "))
+    return files
 
 
 def test_3window_reaches_the_goal_without_collision(tmp_path):
     summary = fly_end_to_end("3-window", HarnessConfig(out_dir=tmp_path, quiet=True))
     _assert_safe_arrival(summary)
+    files = _assert_standard_json(Path(summary["run_dir"]))
+    assert files["summary.json"] == strict_loads(json.dumps(summary)) and "companion-summary.json" in files
     assert summary["overruns"] == 0
     assert {"top_view.png", "xyz_over_time.png"} <= {p.split("/")[-1] for p in summary["figures"]}
     # The companion's tlog holds both directions and pymavlink's own tool reads it.
@@ -84,6 +99,10 @@ def test_swap_4_over_udp_and_zenoh_in_lock_step(tmp_path):
     predictions over Zenoh: every vehicle at its goal, no collision of any kind."""
     summary = fly_fleet_end_to_end("swap-4", HarnessConfig(out_dir=tmp_path, quiet=True, timeout_s=150.0))
     assert summary["goal_reached"], summary["vehicles"]
+    assert summary["verdict"] == "SUCCESS" and [v["verdict"] for v in summary["vehicles"]] == ["SUCCESS"] * 4
+    assert {f"companion-{k}-summary.json" for k in range(1, 5)} <= set(
+        _assert_standard_json(Path(summary["run_dir"]))
+    )
     assert summary["collisions"] == 0 and summary["inter_vehicle_collisions"] == 0
     assert summary["min_separation_m"] > 0.0
     for vehicle in summary["vehicles"]:
@@ -93,13 +112,33 @@ def test_swap_4_over_udp_and_zenoh_in_lock_step(tmp_path):
     assert {"top_view.png", "separation.png"} <= {Path(p).name for p in summary["figures"]}
 
 
-def test_the_same_seed_flies_the_same_flight(tmp_path):
-    runs = [
-        fly_end_to_end("s-maze", HarnessConfig(out_dir=tmp_path / str(k), seed=4, quiet=True))
-        for k in range(2)
-    ]
-    assert runs[0]["min_clearance_m"] == runs[1]["min_clearance_m"]
-    assert runs[0]["time_to_goal_s"] == runs[1]["time_to_goal_s"]
+def test_the_batch_flies_the_same_flight_as_the_processes(tmp_path):
+    """``lqgo batch``'s in-process flight is the daemon's flight core against the simulator's
+    vehicle: with the same seed it flies the trajectory the two processes fly in lock-step over
+    UDP (to the wire's float32 rounding, which the in-process wire shares)."""
+    import numpy as np
+
+    from companion.tools.inprocess import InProcessConfig, fly_in_process
+    from mission.examples import load_example
+
+    summary = fly_end_to_end("s-maze", HarnessConfig(out_dir=tmp_path, seed=4, quiet=True))
+    _assert_safe_arrival(summary)
+    truth: dict[int, np.ndarray] = {}
+    result = fly_in_process(
+        load_example("s-maze"),
+        seed=4,
+        config=InProcessConfig(hover_after_goal_s=0.0),
+        observer=lambda c: truth.setdefault(
+            round(1e3 * c.period.truth[-1].time_s), c.period.truth[-1].state[:3]
+        ),
+    )
+    assert result.time_to_goal_s == pytest.approx(summary["time_to_goal_s"], abs=0.034)  # one frame
+    rows = np.loadtxt(Path(summary["run_dir"]) / "truth.csv", delimiter=",", skiprows=1)
+    flown = {round(1e3 * t): xyz for t, *xyz in rows if round(1e3 * t) in truth}
+    assert len(flown) > 100
+    deviation_m = max(float(np.linalg.norm(truth[ms] - np.array(xyz))) for ms, xyz in flown.items())
+    assert deviation_m < 0.01, deviation_m
+    assert result.min_clearance_m == pytest.approx(summary["min_clearance_m"], abs=0.005)
 
 
 @pytest.mark.parametrize("noise", [0.0, 1.0, 2.0, 5.0])
@@ -126,23 +165,36 @@ def test_3window_in_real_time(tmp_path):
 
 def test_a_flight_cut_short_says_why(tmp_path, capsys):
     """`lqgo fly` whose --timeout runs out before the goal: exit code 1, and the summary (JSON and
-    text) says why the goal was not reached."""
+    text, its first line) gives the verdict and why the goal was not reached; the JSON is standard,
+    on stdout and in every file the flight wrote."""
     args = ["fly", "3-window", "--timeout", "0.3", "--no-record", "--out", str(tmp_path)]
     assert main([*args, "--json"]) == 1
-    summary = json.loads(capsys.readouterr().out)
+    summary = strict_loads(capsys.readouterr().out)
     assert not summary["goal_reached"] and summary["collisions"] == 0
     why = "no goal_reached within the 0.3 s (wall) the harness waited (--timeout)"
     assert summary["why_not_reached"] == why
+    assert list(summary)[:2] == ["verdict", "verdict_detail"]
+    assert (summary["verdict"], summary["verdict_detail"]) == (
+        "GOAL_NOT_REACHED",
+        f"GOAL NOT REACHED ({why})",
+    )
+    assert _assert_standard_json(Path(summary["run_dir"]))["summary.json"] == summary
     assert main(args) == 1
-    assert f"goal NOT reached\n  why: {why}" in capsys.readouterr().out
+    text = capsys.readouterr().out.split("\n\n", 1)[1]  # after the progress lines
+    assert text.startswith(f"3-window: GOAL NOT REACHED ({why})\n  goal reached                    no\n")
 
 
 def test_a_fleet_cut_short_says_why_for_each_vehicle(tmp_path, capsys):
     args = ["fly", "head-on-2", "--timeout", "0.5", "--out", str(tmp_path)]
     assert main([*args, "--json"]) == 1
-    vehicles = json.loads(capsys.readouterr().out)["vehicles"]
+    summary = strict_loads(capsys.readouterr().out)
+    vehicles = summary["vehicles"]
     why = "no goal_reached within the 0.5 s (wall) the harness waited (--timeout)"
     assert [(v["goal_reached"], v["why_not_reached"]) for v in vehicles] == [(False, why)] * 2
+    assert [v["verdict_detail"] for v in vehicles] == [f"GOAL NOT REACHED ({why})"] * 2
+    overall = f"GOAL NOT REACHED (2 of 2 vehicles not at their goals; vehicle 1: {why})"
+    assert (summary["verdict"], summary["verdict_detail"]) == ("GOAL_NOT_REACHED", overall)
+    assert _assert_standard_json(Path(summary["run_dir"]))["summary.json"] == summary
 
 
 def test_3window_with_the_ardupilot_personality(tmp_path):

@@ -269,7 +269,7 @@ def test_a_head_on_pair_does_not_deadlock():
 
 
 def _sample(time_s: float) -> int:
-    """The index of the 10 Hz trace sample at ``time_s`` after take-off."""
+    """The index of the 10 Hz trace sample at vehicle time ``time_s``."""
     return int(round(time_s / 0.1))
 
 
@@ -288,6 +288,10 @@ def test_a_neighbour_that_goes_silent_mid_flight_is_kept_out():
     trace_1, trace_2 = np.array(result.traces[0]), np.array(result.traces[1])
     heard_last = trace_2[_sample(2.0)]
     distance_m = np.linalg.norm(trace_1 - heard_last, axis=1)
-    silent = _sample(2.0 + NeighbourConfig().silent_after_s)
-    assert distance_m[_sample(5.0) :].min() > distance_m[silent]  # once the keep-out has grown: never nearer
+    config = NeighbourConfig()
+    silent = _sample(2.0 + config.silent_after_s)
+    nearest = silent + int(distance_m[silent : _sample(6.0)].argmin())
+    assert distance_m[nearest : nearest + _sample(2.0)].max() > distance_m[nearest] + 0.5  # it backs away
+    grown = _sample(2.0 + config.silent_after_s + config.keep_out_max_m / config.keep_out_growth_mps + 1.0)
+    assert distance_m[grown:].min() > config.keep_out_max_m  # the keep-out at its full size: never inside
     assert not result.vehicles[0].goal_reached  # the keep-out blocks its way: it waits

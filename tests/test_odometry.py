@@ -23,12 +23,19 @@ PRM = quad.QuadrotorParams()
 
 
 def _random_estimate(rng: np.random.Generator) -> odometry.OdometryEstimate:
+    """An estimate whose covariance the wire carries whole, as PX4 sends one: variances only,
+    diagonal in NED (position, velocity), an attitude uncertainty the same about every axis, and
+    the body rates' as the decoder states them when unknown."""
     x = np.r_[rng.normal(size=3) * 3, rng.normal(size=3), rng.normal(size=3) * 0.5, rng.normal(size=3) * 0.3]
-    P = np.zeros((12, 12))
-    for block in (np.r_[0:3, 6:9], np.r_[3:6, 9:12]):  # what the wire carries: pose and twist blocks
-        A = rng.normal(size=(6, 6))
-        P[np.ix_(block, block)] = A @ A.T * 0.01
-    return odometry.OdometryEstimate(1_234_567, x, P)
+    variances = np.r_[
+        rng.uniform(1e-4, 1e-1, 6),
+        np.full(3, rng.uniform(1e-5, 1e-3)),
+        [odometry.UNKNOWN_RATE_STD_RADPS**2] * 3,
+    ]
+    order = np.r_[0:3, 3:6, 6:9, 9:12]
+    return odometry.OdometryEstimate(
+        1_234_567, x, np.diag(variances[order]), reset_counter=int(rng.integers(9))
+    )
 
 
 def _wire(msg):
@@ -37,19 +44,23 @@ def _wire(msg):
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_an_estimate_survives_the_wire_in_both_frames(seed):
+def test_an_estimate_survives_the_wire(seed):
     estimate = _random_estimate(np.random.default_rng(seed))
     back = odometry.decode(_wire(odometry.encode(MAV, estimate)))
     assert back.time_usec == estimate.time_usec and back.time_boot_ms == 1235
+    assert back.reset_counter == estimate.reset_counter
     np.testing.assert_allclose(quad.rotation(back.x[6:9]), quad.rotation(estimate.x[6:9]), atol=1e-6)
     np.testing.assert_allclose(
         np.r_[back.x[:6], back.x[9:]], np.r_[estimate.x[:6], estimate.x[9:]], atol=1e-5
     )
-    np.testing.assert_allclose(back.P, estimate.P, atol=1e-6)
+    np.testing.assert_allclose(back.P, estimate.P, rtol=1e-6, atol=1e-12)
 
 
-def test_the_wire_is_ned_frd_as_px4_sends_it():
-    """1 m east, 2 m north, 3 m up, flying east at 1 m/s, yawed 90 degrees left (nose north)."""
+def test_the_wire_is_what_px4_sends():
+    """PX4 v1.17's ODOMETRY (measured on its SITL): frame and child frame LOCAL_NED (the velocity in
+    NED), only the covariances' diagonals (off-diagonal NaN), no variance of the body rates (NaN),
+    quality 0, estimator type 8. 1 m east, 2 m north, 3 m up, flying east at 1 m/s, yawed 90
+    degrees left (nose north)."""
     x = np.zeros(12)
     x[0:3], x[3:6], x[6:9], x[9:12] = (
         [1.0, 2.0, 3.0],
@@ -58,32 +69,40 @@ def test_the_wire_is_ned_frd_as_px4_sends_it():
         [0.1, 0.0, 0.2],
     )
     P = np.diag([0.01, 0.04, 0.09, 1e-4, 1e-4, 4e-4, 1e-4, 1e-4, 1e-4, 1e-6, 1e-6, 1e-6])
-    msg = odometry.encode(MAV, odometry.OdometryEstimate(5_000_000, x, P))
+    msg = _wire(odometry.encode(MAV, odometry.OdometryEstimate(5_000_000, x, P)))
+    assert (msg.frame_id, msg.child_frame_id) == (mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_NED)
+    assert (msg.quality, msg.estimator_type) == (0, mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT)
     assert (msg.x, msg.y, msg.z) == pytest.approx((2.0, 1.0, -3.0))
     assert frames.euler_from_matrix(frames.matrix_from_quaternion(msg.q))[2] == pytest.approx(0.0, abs=1e-9)
-    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)  # east is the body's right
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx((0.0, 1.0, 0.0), abs=1e-9)  # east, in NED
     assert (msg.rollspeed, msg.pitchspeed, msg.yawspeed) == pytest.approx((0.1, 0.0, -0.2))
     pose = odometry.from_upper_triangle(msg.pose_covariance)
     assert np.diag(pose)[:3] == pytest.approx([0.04, 0.01, 0.09])  # north's is y's, east's x's
-    assert (msg.frame_id, msg.child_frame_id) == (mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD)
+    assert np.isnan(pose[0, 1]) and np.isnan(msg.velocity_covariance[15])  # unknown: NaN
+    back = odometry.decode(msg)
+    np.testing.assert_allclose(np.diag(back.P)[9:], [odometry.UNKNOWN_RATE_STD_RADPS**2] * 3)
+    np.testing.assert_allclose(back.x[3:6], [1.0, 0.0, 0.0], atol=1e-6)
 
 
-def test_a_local_ned_velocity_is_read_too_and_bad_messages_are_refused():
+def test_a_body_velocity_is_read_too_and_what_is_no_estimate_is_refused():
     estimate = _random_estimate(np.random.default_rng(9))
     msg = _wire(odometry.encode(MAV, estimate))
-    v_ned = frames.enu_to_ned(estimate.x[3:6])
-    msg.child_frame_id, (msg.vx, msg.vy, msg.vz) = mavlink2.MAV_FRAME_LOCAL_NED, v_ned
+    v_frd = frames.flu_to_frd(quad.rotation(estimate.x[6:9]).T @ estimate.x[3:6])
+    msg.child_frame_id, (msg.vx, msg.vy, msg.vz) = mavlink2.MAV_FRAME_BODY_FRD, v_frd
     np.testing.assert_allclose(odometry.decode(msg).x[3:6], estimate.x[3:6], atol=1e-5)
-    msg.frame_id = mavlink2.MAV_FRAME_LOCAL_ENU
-    with pytest.raises(odometry.OdometryError, match="frames"):
-        odometry.decode(msg)
-    unknown = _wire(odometry.encode(MAV, estimate))
-    unknown.pose_covariance[0] = math.nan  # MAVLink: the first entry NaN = covariance unknown
-    with pytest.raises(odometry.OdometryError, match="NaN"):
-        odometry.decode(unknown)
-    cross = _wire(odometry.encode(MAV, estimate))
-    cross.pose_covariance[1] = math.nan  # an unknown cross term only: read as 0
-    assert np.all(np.isfinite(odometry.decode(cross).P))
+    refusals = {
+        "frames": lambda m: setattr(m, "frame_id", mavlink2.MAV_FRAME_LOCAL_ENU),
+        "unknown": lambda m: m.pose_covariance.__setitem__(0, math.nan),  # the spec: whole matrix unknown
+        "failed": lambda m: setattr(m, "quality", -1),
+        "infinite": lambda m: m.pose_covariance.__setitem__(1, math.inf),
+        "semi-definite": lambda m: m.pose_covariance.__setitem__(1, 1e30),  # huge, finite: indefinite
+        "negative": lambda m: m.velocity_covariance.__setitem__(0, -1.0),
+    }
+    for reason, spoil in refusals.items():
+        bad = _wire(odometry.encode(MAV, estimate))
+        spoil(bad)
+        with pytest.raises(odometry.OdometryError, match=reason):
+            odometry.decode(bad)
 
 
 def test_quaternions_and_matrices_are_inverse():

@@ -29,15 +29,26 @@ def run(sim, u, seconds):
     return frames
 
 
+def _right_jacobian(r):
+    """J_r(r) = sum_n (-[r])^n / (n + 1)!, summed here (not the model's closed forms); |r| <= 3.5."""
+    K = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    J, term = np.zeros((3, 3)), np.eye(3)
+    for n in range(40):
+        J += term / math.factorial(n + 1)
+        term = -term @ K
+    return J
+
+
 def _vector_form(x, u, wind=np.zeros(3)):
-    """f of Section V-B-2 in vector form, with scipy's rotation: what the scalar model must equal."""
+    """f of Section V-B-2 in vector form, with scipy's rotation and the exact kinematics r' = J_r(r)^-1 w
+    solved for: what the scalar model must equal."""
     v, r, w, phi = x[3:6], x[6:9], x[9:12], x[12]
     e3 = np.array([0.0, 0.0, 1.0])
     return np.concatenate(
         [
             v,
             -G * e3 + (Rotation.from_rotvec(r).as_matrix() @ (e3 * phi) - KV * (v - wind)) / M,
-            w + 0.5 * np.cross(r, w),
+            np.linalg.solve(_right_jacobian(r), w),
             PRM.k_w * (u[:3] - w),
             [PRM.k_phi * (u[3] - phi)],
         ]
@@ -47,8 +58,10 @@ def _vector_form(x, u, wind=np.zeros(3)):
 @settings(max_examples=300)
 @given(st.lists(st.floats(-5, 5, allow_nan=False), min_size=17, max_size=17))
 def test_simulated_dynamics_is_the_paper_model(values):
-    """The simulator integrates companion.models.quadrotor.dynamics (one implementation, scalar)."""
+    """The simulator integrates companion.models.quadrotor.dynamics (one implementation, scalar);
+    the attitude within |r| <= 1.1 pi (the simulator keeps it in the ball; J_r is singular at 2 pi)."""
     x, u = np.array(values[:13]), np.array(values[13:])
+    x[6:9] *= 0.4
     np.testing.assert_allclose(quad.dynamics(x, u, PRM), _vector_form(x, u), rtol=0, atol=1e-12)
 
 
@@ -56,6 +69,7 @@ def test_simulated_dynamics_is_the_paper_model(values):
 @given(st.lists(st.floats(-5, 5, allow_nan=False), min_size=20, max_size=20))
 def test_simulated_dynamics_in_wind_is_the_paper_model_on_the_airspeed(values):
     x, u, wind = np.array(values[:13]), np.array(values[13:17]), np.array(values[17:])
+    x[6:9] *= 0.4  # |r| <= 1.1 pi, as above
     np.testing.assert_allclose(quad.dynamics(x, u, PRM, wind), _vector_form(x, u, wind), rtol=0, atol=1e-12)
 
 
@@ -231,14 +245,16 @@ def test_moving_obstacles_are_where_they_truly_are():
     np.testing.assert_array_equal(again.offsets_m[0], offset)
 
 
-# A seeded still-air run, as the simulator flew it before it had wind (commit b98a31c).
+# A seeded still-air run, as the simulator flew it before it had wind (commit b98a31c), re-pinned
+# when the attitude kinematics became exact (r' = J_r(r)^-1 w for the paper's w + [r] w / 2: at
+# |r| ~ 0.45 the run ends within 1 cm of the old golden values).
 STILL_AIR_GOLDEN = [
-    *(0.06792712988340067, -1.3743483483167647, 1.637627560532857),
-    *(-1.2372484864406557, -3.5541212413818415, 0.26264385728316886),
-    *(0.41268893925411637, -0.17040154027105822, 0.20060934949261602),
+    *(0.0719641676787147, -1.3671001416334336, 1.6395255299955793),
+    *(-1.2298101626897557, -3.5443034869095484, 0.2663338107633597),
+    *(0.4116204854513121, -0.16932109039573875, 0.20210025350137503),
     *(0.2275340194422793, -0.10113722014044366, 0.04565906491778498, 5.149065273785214),
-    *(0.49216337845999886, 1.0175906431880697, 9.844338451914458),  # accelerometer
-    *(-2.0895198060820044, -1.6388375086627842),  # camera b
+    *(0.49120833774937606, 1.014832491382264, 9.846257691240908),  # accelerometer
+    *(-2.0894882327263438, -1.6370855343956094),  # camera b
 ]
 
 

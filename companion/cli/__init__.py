@@ -75,6 +75,37 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
+SHOWN_DEFAULT = "shown_default"  # the attribute of an action that shows_default sets
+
+
+class ShownDefaults(argparse.HelpFormatter):
+    """Help that ends an option's line with ``(default: VALUE)`` where :func:`shows_default` told
+    it where VALUE lives: a config dataclass's field, read only when the help is shown (the class
+    may import what the command alone needs, Zenoh for one), so each default has one home."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = super()._get_help_string(action) or ""
+        where = getattr(action, SHOWN_DEFAULT, None)
+        if where is None:
+            return text
+        value = str(config_default(*where)).replace("%", "%%")  # argparse expands %-fields next
+        return f"{text} (default: {value})"
+
+
+def shows_default(action: argparse.Action, config: str, field: str) -> argparse.Action:
+    """Show ``field``'s default in the ``config`` class ("module:Class") in ``action``'s help (its
+    parser's ``formatter_class`` :class:`ShownDefaults`); the flag itself stays None when unset,
+    so that the config keeps its default."""
+    setattr(action, SHOWN_DEFAULT, (config, field))
+    return action
+
+
+def config_default(config: str, field: str) -> Any:
+    """The default of ``field`` of the dataclass ``config`` ("module:Class"), imported here."""
+    module, name = config.split(":")
+    return getattr(getattr(importlib.import_module(module), name)(), field)
+
+
 def add_slow_core_argument(parser: argparse.ArgumentParser) -> None:
     """``--slow-core N`` and ``--slow-core-by load|quota``: rehearse a companion-class CPU
     (companion.tools.rehearsal, docs/benchmarks.md)."""

@@ -3,20 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 from typing import Any
 
 from companion.cli import add_estimate_wind_argument, add_input_limits_argument, controller_config_from
 from companion.control.controller import ControllerConfig
+from companion.jsonsafe import dumps
 from companion.lqg import CONSTRAINTS
 from mission.fleets import is_fleet
-from sim_vehicle.config import PhysicsConfig, add_physics_arguments, wind_config
+from sim_vehicle.config import PhysicsConfig, add_physics_arguments, start_yaw_rad, wind_config
 
 
 def run_batch(args: argparse.Namespace) -> int:
     from companion.models.airframe import AirframeError
-    from companion.tools.batch import fly_batch, paper_selector
+    from companion.tools.batch import flight_verdict, fly_batch, paper_selector
     from mission.examples import resolve_mission
     from mission.schema import MissionError
 
@@ -27,7 +27,7 @@ def run_batch(args: argparse.Namespace) -> int:
     except MissionError as exc:
         print(f"lqgo batch: {exc}")
         return 2
-    physics = PhysicsConfig(backend=args.physics, airframe=args.airframe, wind=wind_config(args))
+    physics = _physics(args)
     try:
         controller_config = controller_config_from(
             args, constraint=args.constraint, input_limits=args.input_limits
@@ -41,29 +41,32 @@ def run_batch(args: argparse.Namespace) -> int:
         print(f"lqgo batch: {exc}")
         return 2
     if args.json:
-        print(json.dumps(stats))
+        print(dumps(stats))
         return 0
     for r in results:
         nees = "-" if r.nees_mean is None else f"{r.nees_mean:.2f}"
         print(
-            f"seed {r.seed:4d}: {'goal' if r.goal_reached else 'NO GOAL'}  collisions {r.collisions}  "
-            f"clearance {r.min_clearance_m:.3f} m  t_goal {r.time_to_goal_s}  "
+            f"seed {r.seed:4d}: {flight_verdict(r).detail}  {'goal' if r.goal_reached else 'NO GOAL'}  "
+            f"collisions {r.collisions}  clearance {r.min_clearance_m:.3f} m  t_goal {r.time_to_goal_s}  "
             f"EKF resets {r.ekf_resets}  NEES mean {nees}"
         )
     print(_summary_line(stats))
+    print(verdicts_line(stats["verdicts"]))
     print(_estimator_line(stats))
     return 0
 
 
 def _run_fleet_batch(args: argparse.Namespace) -> int:
     """``lqgo batch FLEET``: the fleet flown in process (companion.tools.fleet) over seeds."""
+    from companion.flight.verdict import verdict_counts
     from companion.models.airframe import AirframeError
+    from companion.tools.batch import fleet_verdict
     from companion.tools.fleet import fly_fleet_batch
 
     controller_config = controller_config_from(
         args, constraint=args.constraint, input_limits=args.input_limits
     )
-    physics = PhysicsConfig(backend=args.physics, airframe=args.airframe, wind=wind_config(args))
+    physics = _physics(args)
     try:
         results, stats = fly_fleet_batch(
             args.mission, args.runs, args.noise_scale, args.seed, args.workers, controller_config, physics
@@ -71,13 +74,16 @@ def _run_fleet_batch(args: argparse.Namespace) -> int:
     except AirframeError as exc:
         print(f"lqgo batch: {exc}")
         return 2
+    verdicts = [fleet_verdict(r) for r in results]
+    stats = {**stats, "verdicts": verdict_counts(verdicts)}
     if args.json:
-        print(json.dumps(stats))
+        print(dumps(stats))
         return 0
-    for r in results:
+    for r, verdict in zip(results, verdicts):
         arrived = sum(v.goal_reached for v in r.vehicles)
         print(
-            f"seed {r.seed:4d}: {arrived} of {len(r.vehicles)} at goal  collisions {r.collisions} "
+            f"seed {r.seed:4d}: {verdict.detail}  {arrived} of {len(r.vehicles)} at goal  "
+            f"collisions {r.collisions} "
             f"({r.inter_vehicle_collisions} between vehicles)  min separation {r.min_separation_m:.3f} m"
         )
     s, pct = (
@@ -93,7 +99,23 @@ def _run_fleet_batch(args: argparse.Namespace) -> int:
         f"{s['min']:.3f}/{s['p5']:.3f}/{s['median']:.3f} m, "
         f"{stats['wall_time_s']} s on {stats['workers']} workers"
     )
+    print(verdicts_line(stats["verdicts"]))
     return 0
+
+
+def _physics(args: argparse.Namespace) -> PhysicsConfig:
+    """The simulated vehicle the physics flags ask for: backend, airframe, wind, start heading."""
+    return PhysicsConfig(
+        backend=args.physics,
+        airframe=args.airframe,
+        wind=wind_config(args),
+        start_yaw_rad=start_yaw_rad(args),
+    )
+
+
+def verdicts_line(counts: dict[str, int]) -> str:
+    """``verdicts: SUCCESS 48, COLLIDED 2, FAILSAFE 0, GOAL_NOT_REACHED 0`` (the statistics' ``verdicts``)."""
+    return "verdicts: " + ", ".join(f"{name} {count}" for name, count in counts.items())
 
 
 def _summary_line(stats: dict[str, Any]) -> str:
@@ -101,7 +123,8 @@ def _summary_line(stats: dict[str, Any]) -> str:
     east, north, up = stats["wind_enu_mps"]
     return (
         f"{stats['mission']} x{stats['noise_scale']:g} ({stats['physics']} physics, airframe "
-        f"{stats['airframe']}, wind {east:g} {north:g} {up:g} m/s, turbulence {stats['turbulence']}): "
+        f"{stats['airframe']}, wind {east:g} {north:g} {up:g} m/s, turbulence {stats['turbulence']}, "
+        f"yaw {stats['yaw_deg']:g} deg): "
         f"success {100 * stats['success_rate']:.0f}% of "
         f"{stats['runs']} runs, collision rate {100 * stats['collision_rate']:.0f}%, "
         f"clearance min/p5/median {c['min']:.3f}/{c['p5']:.3f}/{c['median']:.3f} m, "

@@ -6,7 +6,6 @@ What is timed and how: :mod:`companion.tools.bench` (whose module level imports 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -14,6 +13,7 @@ from typing import Any, Callable
 
 from companion.argtypes import positive_int
 from companion.cli import add_estimate_wind_argument, add_slow_core_argument, controller_config_from
+from companion.jsonsafe import dumps
 from companion.tools.bench import FIGURES_DIR, REPEAT, SCENARIOS
 
 
@@ -39,7 +39,7 @@ def run_bench(args: argparse.Namespace) -> int:
         r["slow_core_by"] = args.slow_core_by
     if args.json:
         for r in results:
-            print(json.dumps(r))
+            print(dumps(r))
     else:
         m = machine()
         print(
@@ -51,7 +51,7 @@ def run_bench(args: argparse.Namespace) -> int:
         res = scaling(repeat=args.scaling_repeat)
         paths = plot_scaling(res, Path(args.figures))
         if args.json:
-            print(json.dumps({"scaling": res}))
+            print(dumps({"scaling": res}))
         else:
             for key, rows in res.items():
                 print(f"scaling with {key}: " + ", ".join(map(_scaling_point, rows)))
@@ -81,7 +81,7 @@ def _report_neighbours(args: argparse.Namespace, rows: list[dict[str, Any]]) -> 
     path = plot_neighbours(rows, Path(args.figures))
     rehearsal = {"slow_core": args.slow_core, "slow_core_by": args.slow_core_by}
     if args.json:
-        print(json.dumps({"machine": machine(), **rehearsal, "neighbours": rows, "figure": str(path)}))
+        print(dumps({"machine": machine(), **rehearsal, "neighbours": rows, "figure": str(path)}))
         return 0
     m = machine()
     slow = f", on 1/{args.slow_core} of a core ({args.slow_core_by})" if args.slow_core > 1 else ""

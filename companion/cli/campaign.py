@@ -69,6 +69,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 
 def _report(path: Path, figure: Path | None) -> int:
+    from companion.cli.batch import verdicts_line
     from companion.tools.campaign import campaign_report, cell_name, read_rows, report_figure
 
     if not path.exists():
@@ -83,7 +84,8 @@ def _report(path: Path, figure: Path | None) -> int:
             f"{cell_name(cell.cell)}: {s.runs} flights{errors}\n"
             f"  success   {s.count:5d}  {100 * s.rate:6.2f}%  95% [{100 * s.low:.2f}, {100 * s.high:.2f}]%\n"
             f"  collision {c.count:5d}  {100 * c.rate:6.2f}%  95% [{100 * c.low:.2f}, {100 * c.high:.2f}]%"
-            f"   minimum clearance {clearance}"
+            f"   minimum clearance {clearance}\n"
+            f"  {verdicts_line(cell.verdicts)}"
         )
     figure = figure or path.with_suffix(".png")
     print(f"figure: {report_figure(report, figure)}")

@@ -7,7 +7,6 @@ field's default in CompanionConfig (companion.daemon), LinkConfig or ControllerC
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import signal
 import sys
@@ -17,12 +16,15 @@ from typing import TYPE_CHECKING, Any
 
 from companion.argtypes import given
 from companion.cli import (
+    ShownDefaults,
     add_estimate_wind_argument,
     add_input_limits_argument,
     add_realtime_priority_argument,
     controller_config_from,
+    shows_default,
 )
 from companion.control.controller import ControllerConfig
+from companion.jsonsafe import dumps
 from companion.link import ESTIMATES, LinkConfig
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.autopilots import DIALECTS
@@ -55,6 +57,7 @@ SUMMARY_KEYS = (
     "controller_faults",
 )
 EXIT_CANNOT_START = 2
+DAEMON_CONFIG = "companion.daemon:CompanionConfig"  # where the unset flags' defaults live
 
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
@@ -99,8 +102,14 @@ def run_companion(args: argparse.Namespace) -> int:
         companion.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print("companion: stopped; " + json.dumps({k: summary[k] for k in SUMMARY_KEYS}), flush=True)
+    print(stopped_line(summary), flush=True)
     return 0
+
+
+def stopped_line(summary: dict[str, Any]) -> str:
+    """The last line of ``lqgo companion``: the summary's ``SUMMARY_KEYS`` as standard JSON (null
+    for no value: the cycle times of a companion that never flew)."""
+    return "companion: stopped; " + dumps({k: summary[k] for k in SUMMARY_KEYS})
 
 
 def companion_config(args: argparse.Namespace) -> CompanionConfig:
@@ -114,7 +123,8 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
         vehicle_port=args.vehicle_port,
         tlog_path=Path(args.tlog) if args.tlog else None,
         signing_key=signing_key,
-        **given(vehicle_system_id=args.vehicle_id),  # the MAVLink system of the vehicle it flies
+        # the MAVLink system of the vehicle it flies; the autopilot's origin in the world
+        **given(vehicle_system_id=args.vehicle_id, origin_enu_m=tuple(args.origin) if args.origin else None),
     )
     controller = controller_config_from(
         args, constraint=args.constraint, horizon_s=args.horizon, input_limits=args.input_limits
@@ -154,7 +164,10 @@ def register(subparsers: Any) -> None:
     """Add `lqgo companion` to the lqgo dispatcher."""
     link, controller = LinkConfig(), ControllerConfig()
     c = subparsers.add_parser(
-        "companion", help="run the companion daemon against a vehicle", description=DESCRIPTION
+        "companion",
+        help="run the companion daemon against a vehicle",
+        description=DESCRIPTION,
+        formatter_class=ShownDefaults,
     )
     c.add_argument(
         "--vehicle",
@@ -179,16 +192,29 @@ def register(subparsers: Any) -> None:
         "bit 3 is set if clear); refused if its HEARTBEAT says otherwise (default: whichever it says)",
     )
     c.add_argument(
-        "--estimate",
-        choices=ESTIMATES,
-        help="what to fly on: camera (the paper's EKF of the overhead camera and the IMU) or odometry "
-        "(the autopilot's own estimate and covariance from ODOMETRY, as PX4's EKF2 publishes with "
-        "motion capture or GPS) (default: camera)",
+        "--origin",
+        nargs=3,
+        type=float,
+        metavar=("E", "N", "U"),
+        help="where the autopilot's local origin (its home) is in the mission's world, m east, north, up "
+        "(with --estimate odometry; the axes are the autopilot's; default: 0 0 0, the world's origin at "
+        "the vehicle's home)",
     )
-    c.add_argument(
-        "--vehicle-id",
-        type=int,
-        help="MAVLink system id and Zenoh key prefix id (default: CompanionConfig.vehicle_id)",
+    shows_default(
+        c.add_argument(
+            "--estimate",
+            choices=ESTIMATES,
+            help="what to fly on: camera (the paper's EKF of the overhead camera and the IMU) or odometry "
+            "(the autopilot's own estimate and covariance from ODOMETRY, as PX4's EKF2 publishes with "
+            "motion capture or GPS)",
+        ),
+        DAEMON_CONFIG,
+        "estimate",
+    )
+    shows_default(
+        c.add_argument("--vehicle-id", type=int, help="MAVLink system id and Zenoh key prefix id"),
+        DAEMON_CONFIG,
+        "vehicle_id",
     )
     c.add_argument(
         "--constraint",
@@ -217,26 +243,20 @@ def register(subparsers: Any) -> None:
         default=controller.horizon_s,
         help="LQG-Obstacle prediction horizon (s; default %(default)s)",
     )
-    c.add_argument(
-        "--camera-timeout",
-        type=float,
-        metavar="S",
-        help="hold after this long without a camera frame "
-        "(s of vehicle time; default: CompanionConfig.camera_timeout_s)",
-    )
-    c.add_argument(
-        "--camera-descend",
-        type=float,
-        metavar="S",
-        help="then, still without the camera, descend and disarm after this much longer "
-        "(s; default: CompanionConfig.camera_descend_s)",
-    )
-    c.add_argument(
-        "--connect-timeout",
-        type=float,
-        metavar="S",
-        help="wait this long for the vehicle's streams (s; default: CompanionConfig.connect_timeout_s)",
-    )
+    for flag, field, what in (
+        (
+            "--camera-timeout",
+            "camera_timeout_s",
+            "hold after this long without a camera frame (s of vehicle time)",
+        ),
+        (
+            "--camera-descend",
+            "camera_descend_s",
+            "then, still without the camera, descend and disarm after this much longer (s)",
+        ),
+        ("--connect-timeout", "connect_timeout_s", "wait this long for the vehicle's streams (s)"),
+    ):
+        shows_default(c.add_argument(flag, type=float, metavar="S", help=what), DAEMON_CONFIG, field)
     c.add_argument(
         "--tlog", metavar="FILE", help="record both directions of MAVLink here (mavlogdump.py reads it)"
     )

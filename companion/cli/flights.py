@@ -7,13 +7,14 @@ imports Zenoh: it is imported when a flight starts); the sweep is :mod:`companio
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from companion.argtypes import given, non_negative
-from companion.cli import add_estimate_wind_argument, add_input_limits_argument
+from companion.cli import ShownDefaults, add_estimate_wind_argument, add_input_limits_argument, shows_default
+from companion.flight.verdict import Outcome
+from companion.jsonsafe import dumps
 from companion.link import ESTIMATES
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.signing import SigningKeyError, add_signing_argument
@@ -32,15 +33,17 @@ if TYPE_CHECKING:
 
 _UNSET = "Flags left unset keep HarnessConfig's defaults (companion/tools/harness.py)."
 FLY_DESCRIPTION = f"""Start `lqgo sim` and `lqgo companion` on free loopback ports, upload the mission,
-fly it to the goal and summarize (logs, summary.json and figures in a run folder). Exit code 0 when
-the goal was reached without collisions, 1 otherwise, 2 for a mission, key or airframe that cannot
-be used.
+fly it to the goal and summarize (logs, summary.json and figures in a run folder). The summary starts
+with the flight's verdict: SUCCESS (the goal reached with no contact), COLLIDED, FAILSAFE or
+GOAL_NOT_REACHED, with what happened (`verdict` and `verdict_detail` in the JSON). Exit code 0 for
+SUCCESS, 1 otherwise, 2 for a mission, key or airframe that cannot be used.
 {_UNSET}"""
 SWEEP_DESCRIPTION = f"""Fly one mission end to end at each noise level (one JSON summary line per
 flight) and draw their true xy traces in one figure (Fig. 8b). Exit code 0 when no flight collided.
 {_UNSET}"""
 NOISE_SCALES = (0.0, 1.0, 2.0, 5.0)  # the sweep's default levels, as in Fig. 8b
 EXIT_USAGE = 2
+HARNESS_CONFIG = "companion.tools.harness:HarnessConfig"  # where the unset flags' defaults live
 
 
 def run_fly(args: argparse.Namespace) -> int:
@@ -69,19 +72,19 @@ def run_fly(args: argparse.Namespace) -> int:
         print(f"lqgo fly: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.json:
-        print(json.dumps(summary))
+        print(dumps(summary))
     elif fleet:
         _print_fleet_summary(summary)
     else:
         _print_summary(summary)
-    return 0 if summary["goal_reached"] and summary["collisions"] == 0 else 1
+    return 0 if summary["verdict"] == Outcome.SUCCESS.value else 1
 
 
 def run_sweep(args: argparse.Namespace) -> int:
     from companion.tools.sweep import sweep_noise
 
     def show(summary: dict[str, Any]) -> None:
-        print(json.dumps(summary), flush=True)
+        print(dumps(summary), flush=True)
 
     try:
         result = sweep_noise(args.mission, args.noise_scales, harness_config(args), on_run=show)
@@ -101,6 +104,7 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
         physics=args.physics,
         airframe=args.airframe,
         wind=wind_config(args),
+        yaw_deg=args.yaw,
         autopilot=args.autopilot,
         estimate=args.estimate,
         estimate_bias_enu_m=tuple(args.estimate_bias),
@@ -121,17 +125,18 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
 
 
 def _print_summary(s: dict[str, Any]) -> None:
-    print(f"\n{s['mission']}: {'GOAL REACHED' if s['goal_reached'] else 'goal NOT reached'}")
-    if s["why_not_reached"]:
-        print(f"  why: {s['why_not_reached']}")
+    print(f"\n{s['mission']}: {s['verdict_detail']}")
     east, north, up = s["wind_enu_mps"]
     rows = [
+        ("goal reached", "yes" if s["goal_reached"] else "no"),
+        *_why_not_row(s),
         ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),
         (
             "estimate / its bias",
             f"{s['estimate']} / {' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])} m E N U",
         ),
         ("wind / turbulence", f"{east:g} {north:g} {up:g} m/s E N U / {s['turbulence']}"),
+        ("start heading", f"{s['yaw_deg']:g} deg from east"),
         ("time to goal", _fmt(s["time_to_goal_s"], " s")),
         ("true collisions", _fmt(s["collisions"])),
         ("minimum clearance", _fmt(s["min_clearance_m"], " m")),
@@ -153,28 +158,37 @@ def _print_summary(s: dict[str, Any]) -> None:
 
 def _print_fleet_summary(s: dict[str, Any]) -> None:
     arrived = sum(v["goal_reached"] for v in s["vehicles"])
-    print(f"\n{s['mission']}: {arrived} of {len(s['vehicles'])} vehicles at their goals")
+    print(f"\n{s['mission']}: {s['verdict_detail']}")
     rows = [
+        ("at their goals", f"{arrived} of {len(s['vehicles'])} vehicles"),
         ("true collisions", _fmt(s["collisions"])),
         ("  of them between vehicles", _fmt(s["inter_vehicle_collisions"])),
         ("minimum separation", _fmt(s["min_separation_m"], " m")),
         ("simulated / wall time", f"{_fmt(s['sim_time_s'], ' s')} / {_fmt(s['wall_time_s'], ' s')}"),
     ]
     for v in s["vehicles"]:
-        where = "at its goal" if v["goal_reached"] else "NOT at its goal"
-        cycle = _fmt(v["cycle_ms_median"], " ms")
-        rows.append(
-            (
-                f"vehicle {v['vehicle']}",
-                f"{where}, time to goal {_fmt(v['time_to_goal_s'], ' s')}, cycle {cycle}",
-            )
-        )
-        if v["why_not_reached"]:
-            rows.append(("  why", v["why_not_reached"]))
+        rows.append((f"vehicle {v['vehicle']}", _vehicle_line(v)))
+        rows += [("  " + name, value) for name, value in _why_not_row(v)]
     for name, value in rows:
         print(f"  {name:<32}{value}")
     for fig in s.get("figures", []):
         print(f"  figure: {fig}")
+
+
+def _vehicle_line(v: dict[str, Any]) -> str:
+    """A fleet vehicle's verdict, where it ended when it collided (a collision says nothing of the
+    goal), its time to goal and its cycle."""
+    collided = v["verdict"] == Outcome.COLLIDED.value
+    where = ("at its goal, " if v["goal_reached"] else "NOT at its goal, ") if collided else ""
+    times = f"time to goal {_fmt(v['time_to_goal_s'], ' s')}, cycle {_fmt(v['cycle_ms_median'], ' ms')}"
+    return f"{v['verdict_detail']}, {where}{times}"
+
+
+def _why_not_row(s: dict[str, Any]) -> list[tuple[str, str]]:
+    """Why the goal was not reached, where the verdict's line does not say it (a collision said
+    first): a row, or none."""
+    collided = s["verdict"] == Outcome.COLLIDED.value
+    return [("why not at the goal", s["why_not_reached"])] if s["why_not_reached"] and collided else []
 
 
 def _fmt(v: Any, unit: str = "") -> str:
@@ -188,12 +202,16 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
         help="a shipped mission (3-window, s-maze, crossing-traffic), a mission JSON file, or (lqgo fly) a "
         "fleet: head-on-2, swap-4, crossing-N, windows-4 (one simulator, one companion per vehicle)",
     )
-    p.add_argument("--seed", type=int, help="simulator noise seed (default: HarnessConfig.seed)")
-    p.add_argument(
-        "--constraint", choices=CONSTRAINTS, help="chance constraint (default: HarnessConfig.constraint)"
+    shows_default(p.add_argument("--seed", type=int, help="simulator noise seed"), HARNESS_CONFIG, "seed")
+    shows_default(
+        p.add_argument("--constraint", choices=CONSTRAINTS, help="chance constraint"),
+        HARNESS_CONFIG,
+        "constraint",
     )
-    p.add_argument(
-        "--out", metavar="DIR", help="folder for logs, summaries and figures (default: HarnessConfig.out_dir)"
+    shows_default(
+        p.add_argument("--out", metavar="DIR", help="folder for logs, summaries and figures"),
+        HARNESS_CONFIG,
+        "out_dir",
     )
     add_physics_arguments(p)
     add_autopilot_argument(p)
@@ -215,16 +233,17 @@ def register(subparsers: Any) -> None:
         "fly",
         help="end to end: start the simulator and the companion, fly a mission, summarize",
         description=FLY_DESCRIPTION,
+        formatter_class=ShownDefaults,
     )
     _add_flight_arguments(f)
     f.add_argument("--noise-scale", type=non_negative, help="noise level (default: the mission's)")
     clock = f.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true", help="simulator in lock-step (the default)")
     clock.add_argument("--realtime", action="store_true", help="simulator in real time")
-    f.add_argument(
-        "--timeout",
-        type=float,
-        help="give up after this many wall seconds (default: HarnessConfig.timeout_s)",
+    shows_default(
+        f.add_argument("--timeout", type=float, help="give up after this many wall seconds"),
+        HARNESS_CONFIG,
+        "timeout_s",
     )
     f.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     f.add_argument(
@@ -241,7 +260,10 @@ def register(subparsers: Any) -> None:
     f.set_defaults(func=run_fly)
 
     s = subparsers.add_parser(
-        "sweep", help="fly a mission at several noise levels; Fig. 8b", description=SWEEP_DESCRIPTION
+        "sweep",
+        help="fly a mission at several noise levels; Fig. 8b",
+        description=SWEEP_DESCRIPTION,
+        formatter_class=ShownDefaults,
     )
     _add_flight_arguments(s)
     s.add_argument(

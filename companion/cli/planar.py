@@ -7,7 +7,6 @@ flags, runs them and prints the results (a table, or one JSON line per run with 
 from __future__ import annotations
 
 import argparse
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -15,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from companion.argtypes import positive_int, probability
+from companion.jsonsafe import dumps
 from companion.lqg import CONSTRAINTS
 from companion.tools.planar.flight import PlanarFlightConfig
 from companion.tools.planar.montecarlo import MonteCarloConfig
@@ -54,7 +54,7 @@ def run_planar(args: argparse.Namespace) -> int:
     rows = [_row(name, p, args.constraint, trace) for name, p, trace in runs]
     if args.json:
         for row in rows:
-            print(json.dumps(row))
+            print(dumps(row))
     else:
         _print_table(rows, args.constraint)
         print("figures: " + ", ".join(str(p) for p in written))
@@ -133,7 +133,7 @@ def run_montecarlo(args: argparse.Namespace) -> int:
         )
         results.append(r)
         if args.json:
-            print(json.dumps(r.summary()), flush=True)
+            print(dumps(r.summary()), flush=True)
         else:
             print(
                 f"{constraint}: {r.trials} trials in {r.seconds:.1f} s; max P(collision at t) = "

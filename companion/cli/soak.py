@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import json
 import signal
 import sys
 from pathlib import Path
 
 from companion.cli import add_realtime_priority_argument, add_slow_core_argument
+from companion.jsonsafe import dumps
 from companion.tools.soak import SoakConfig
 
 DEFAULTS = SoakConfig()
@@ -37,7 +37,7 @@ def run_soak(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     s = report.summary()
-    print(json.dumps(s, indent=2))
+    print(dumps(s, indent=2))
     print(f"soak: report {config.out_dir / 'soak.json'}, figure {config.out_dir / 'soak.png'}")
     ok = report.finished and s["collisions"] == 0 and s["goals_reached"] == s["missions_flown"]
     return 0 if ok else 1

@@ -462,6 +462,12 @@ class LqgObstacleController:
         selection = self._select(model, dx, P, GuidingPath.of([position, end], 3), time_s)
         return selection.target if selection.safe else None
 
+    def estimate_jumped(self) -> None:
+        """The estimate was reset (the autopilot's estimator reset, ODOMETRY's ``reset_counter``): the
+        last safe target and the hold point were picked in the estimate before the jump, so neither
+        is flown again; the next cycle selects afresh from the new estimate."""
+        self._hold, self._last_safe = None, None
+
     def _fallback(self, safe_target: Array | None, x_hat: Array, time_s: float) -> Array:
         """``safe_target`` if there is one; else the last safe one (for a while); else hold."""
         if safe_target is not None:

@@ -50,6 +50,16 @@ class FailsafeConfig:
     floor_speed_mps: float = 0.2  # ... and this vertical speed, the vehicle is on the floor
     disarm_retry_s: float = 0.3  # vehicle time between disarm requests on the floor
 
+    def settled(self, P: Array) -> bool:
+        """The estimate's altitude and climb are known well enough to judge the floor by: their
+        standard deviations below half the land detector's thresholds (right after the first fix
+        the estimate is as uncertain as the filter's prior, and one seed's noise may put a landed
+        vehicle above the floor)."""
+        z, vz = quad.P.start + 2, quad.V.start + 2
+        return bool(
+            np.sqrt(P[z, z]) < 0.5 * self.floor_altitude_m and np.sqrt(P[vz, vz]) < 0.5 * self.floor_speed_mps
+        )
+
     def on_floor(self, x_hat: Array) -> bool:
         """The land detector: below ``floor_altitude_m`` and nearly still vertically (the
         altimeter sees the floor)."""

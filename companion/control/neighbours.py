@@ -54,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.geometry import MovingSpheres, ObstacleUnion
+from companion.jsonsafe import dumps
 from companion.lqg import GuidingPath
 
 Array = NDArray[np.float64]
@@ -120,15 +121,15 @@ class SharedPrediction:
     def to_json(self) -> bytes:
         """The compact wire form (docs/zenoh.md): positions to the millimetre, covariances as their
         six upper-triangle entries."""
-        return json.dumps(
+        return dumps(
             {
                 "version": PREDICTION_VERSION,
                 "vehicle": self.vehicle,
                 "time_s": round(float(self.time_s), 4),
                 "radius_m": round(float(self.radius_m), 4),
-                "times_s": np.round(self.times_s, 4).tolist(),
-                "mean_m": np.round(self.mean_m, 3).tolist(),
-                "cov_m2": np.round(self.cov_m2[:, _UPPER[0], _UPPER[1]], 7).tolist(),
+                "times_s": np.round(self.times_s, 4),
+                "mean_m": np.round(self.mean_m, 3),
+                "cov_m2": np.round(self.cov_m2[:, _UPPER[0], _UPPER[1]], 7),
                 "waiting": bool(self.waiting),
             },
             separators=(",", ":"),

@@ -233,9 +233,17 @@ class QuadrotorLqg:
         return model
 
     def deviation(self, x_hat: Array, x_bar: Array) -> Array:
-        """x_hat - x-bar, with the heading deviation wrapped to (-pi, pi]."""
+        """x_hat - x-bar, the attitude taken in x-bar's branch of the axis-angle first.
+
+        Near a heading of pi a rotation has two axis-angle vectors (r and (|r| - 2 pi) r_hat, one
+        each side of the ball's rim), and x_hat's (the EKF keeps |r| <= pi) need not be the one next
+        to x-bar's (0, 0, psi) with psi in (-pi, pi]; subtracting across branches gives a deviation
+        of about 2 pi in yaw and tilts of the wrong sign. So dx[R] = r* - r-bar with r* = r + 2 pi k
+        r_hat, k in {-1, 0, 1}, nearest r-bar (:func:`~companion.models.quadrotor.axis_angle_near`):
+        the deviation in the chart the model is linearized in (Eq. 28 about x-bar).
+        """
         dx = x_hat - x_bar
-        dx[8] = (dx[8] + np.pi) % (2 * np.pi) - np.pi
+        dx[quad.R] = quad.axis_angle_near(x_hat[quad.R], x_bar[quad.R]) - x_bar[quad.R]
         return dx
 
     def control(self, model: LinearGaussianModel, dx: Array, target: Array) -> Array:

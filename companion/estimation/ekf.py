@@ -73,6 +73,7 @@ from companion.models.quadrotor import (
     W,
     camera_observation,
     rotation,
+    wrap_axis_angle,
     yaw_of,
 )
 from companion.models.wind import WIND, WindModel
@@ -220,21 +221,6 @@ class _Group:
     @property
     def key(self) -> bytes:
         return self.index.tobytes()
-
-
-def wrap_axis_angle(r: Array) -> tuple[Array, Array]:
-    """The axis-angle vector of rotation(r) with |r| <= pi, and its Jacobian d r_wrapped / d r.
-
-    Rotations by theta and theta - 2 pi k about the same axis coincide, so r_wrapped = s r with
-    s = 1 - 2 pi k / theta; then d r_wrapped / d r = s I + (2 pi k / theta) r_hat r_hat^T.
-    """
-    theta = float(np.linalg.norm(r))
-    if theta <= math.pi:
-        return r, np.eye(3)
-    k = math.floor((theta + math.pi) / (2.0 * math.pi))
-    c = 2.0 * math.pi * k / theta
-    r_hat = r / theta
-    return (1.0 - c) * r, (1.0 - c) * np.eye(3) + c * np.outer(r_hat, r_hat)
 
 
 def position_from_camera(b: Array, rho_rad: float, params: QuadrotorParams) -> Array:

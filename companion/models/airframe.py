@@ -301,7 +301,7 @@ def _describe(value: Any) -> str:
 
 # ----- writing ----------------------------------------------------------------------------------
 def _toml_string(text: str) -> str:
-    return json.dumps(text)  # a JSON string is a TOML basic string
+    return json.dumps(text, allow_nan=False)  # a JSON string is a TOML basic string
 
 
 def _toml_value(value: Any) -> str:

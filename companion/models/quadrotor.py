@@ -9,9 +9,16 @@ Dynamics (V-B-2), with an optional wind w (world, m/s; zero in the paper) so dra
 airspeed v - w:
     p' = v
     v' = [0 0 -g] + (exp([r]) [0 0 phi] - k_v (v - w)) / m
-    r' = w + [r] w / 2
+    r' = J_r(r)^-1 w = w + [r] w / 2 + c(|r|) [r]^2 w
     w' = k_w (w* - w)
     phi' = k_phi (phi* - phi)
+
+The attitude kinematics are exact: exp([r])' = exp([r]) [w] for body rates w, so r' = J_r(r)^-1 w
+with J_r the right Jacobian of SO(3) (below) and c(theta) = 1 / theta^2 - cot(theta / 2) / (2 theta)
+(1/12 + theta^2/720 + ... near 0). The paper writes r' = w + [r] w / 2, the first-order truncation,
+good only near the identity: at a heading of 180 degrees it turns a roll-rate command 32.5 degrees
+off-axis and 18.5 % too fast. J_r^-1 is regular on the ball |r| <= pi, where the estimator and the
+simulator keep r (:func:`wrap_axis_angle`); it is singular only at |r| = 2 pi.
 
 Observations z = [b (2), rho (1), a (3), d (3), g (3), eta (1)] (13):
     b = (p_xy - cam_xy) / (cam_z - p_z)          overhead camera, normalized image position
@@ -22,7 +29,8 @@ Observations z = [b (2), rho (1), a (3), d (3), g (3), eta (1)] (13):
     eta = p_z                                     altimeter (m above the floor)
 
 Jacobians are analytic (tested against finite differences): the derivative of the rotation
-uses the right Jacobian of SO(3), d(exp([r]) v)/dr = -exp([r]) [v] J_r(r). ``wind_jacobians`` gives
+uses the right Jacobian of SO(3), d(exp([r]) v)/dr = -exp([r]) [v] J_r(r), that of the kinematics
+d(J_r(r)^-1 w)/dr (:func:`attitude_rate_jacobian`). ``wind_jacobians`` gives
 df/dw and dh/dw, for an estimator that carries the wind as a state.
 The same model serves the simulator (truth) and the companion's EKF, as the paper assumes a
 known model; the simulator adds the noise.
@@ -165,26 +173,183 @@ def right_jacobian(r: Array) -> Array:
     return _i_plus(rx, ry, rz, -(1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th))
 
 
+def _kinematics_coefficients(th2: float) -> tuple[float, float]:
+    """(c, d) at theta^2 = ``th2``: c(theta) = 1 / theta^2 - cot(theta / 2) / (2 theta), the [r]^2
+    coefficient of J_r(r)^-1, and d = c'(theta) / theta = -2 / theta^4 + 1 / (4 theta^2 sin^2(theta / 2))
+    + cot(theta / 2) / (2 theta^3), so that dc/dr = d r^T.
+
+    Below theta = 0.5, where the closed forms cancel, their Taylor series (c = -sum_n (-1)^n B_2n
+    theta^(2n - 2) / (2n)!, B the Bernoulli numbers: 1/12 + theta^2/720 + theta^4/30240 + ...; d
+    term by term), to theta^12 and theta^10: 1e-12 relative or better everywhere. cot(theta / 2)
+    rather than (1 + cos) / sin: no 0/0 at pi.
+    """
+    if th2 < 0.25:
+        t = th2
+        c = _C0 + t * (_C1 + t * (_C2 + t * (_C3 + t * (_C4 + t * (_C5 + t * _C6)))))
+        d = _D0 + t * (_D1 + t * (_D2 + t * (_D3 + t * (_D4 + t * _D5))))
+        return c, d
+    th = math.sqrt(th2)
+    s, co = math.sin(0.5 * th), math.cos(0.5 * th)
+    cot_half = co / s
+    c = 1.0 / th2 - cot_half / (2.0 * th)
+    d = -2.0 / (th2 * th2) + 1.0 / (4.0 * th2 * s * s) + cot_half / (2.0 * th2 * th)
+    return c, d
+
+
+# the series of c(theta) and d(theta) in theta^2 (_kinematics_coefficients)
+_C0, _C1, _C2, _C3, _C4 = 1 / 12, 1 / 720, 1 / 30240, 1 / 1209600, 1 / 47900160
+_C5, _C6 = 691 / 1307674368000, 1 / 74724249600
+_D0, _D1, _D2, _D3, _D4, _D5 = (2 * n * c for n, c in enumerate((_C1, _C2, _C3, _C4, _C5, _C6), start=1))
+
+
+def inverse_right_jacobian(r: Array) -> Array:
+    """J_r(r)^-1 = I + [r] / 2 + c(|r|) [r]^2: the exact attitude kinematics r' = J_r(r)^-1 w for
+    body rates w (the module's docstring). Regular for |r| < 2 pi."""
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
+    c, _ = _kinematics_coefficients(rx * rx + ry * ry + rz * rz)
+    return _i_plus(rx, ry, rz, 0.5, c)
+
+
+def attitude_rate_jacobian(r: Array, w: Array) -> Array:
+    """d(J_r(r)^-1 w)/dr (3x3): A[R, R] of the exact kinematics.
+
+    With J_r^-1 w = w + [r] w / 2 + c(|r|) (r (r . w) - |r|^2 w) and dc/dr = d r^T
+    (:func:`_kinematics_coefficients`):
+        d/dr = -[w] / 2 + c ((r . w) I + r w^T - 2 w r^T) + d (r (r . w) - |r|^2 w) r^T.
+    At a hover (w = 0) it vanishes.
+    """
+    return _kinematics_blocks(r, w)[:, :3]
+
+
+def _kinematics_blocks(r: Array, w: Array) -> Array:
+    """[d(J_r(r)^-1 w)/dr, J_r(r)^-1] (3x6): the rows R of A in the columns R and W, in scalars
+    (the EKF builds A every prediction step)."""
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
+    wx, wy, wz = float(w[0]), float(w[1]), float(w[2])
+    th2, rw = rx * rx + ry * ry + rz * rz, rx * wx + ry * wy + rz * wz
+    c, d = _kinematics_coefficients(th2)
+    # d/dr = -[w]/2 + c rw I + c r w^T + e r^T with e = d g - 2 c w, g = [r]^2 w = r rw - th2 w
+    ex = d * (rx * rw - th2 * wx) - 2.0 * c * wx
+    ey = d * (ry * rw - th2 * wy) - 2.0 * c * wy
+    ez = d * (rz * rw - th2 * wz) - 2.0 * c * wz
+    crw, cx, cy, cz = c * rw, c * rx, c * ry, c * rz
+    hx, hy, hz = 0.5 * rx, 0.5 * ry, 0.5 * rz
+    diag = 1.0 - c * th2
+    return np.array(
+        [
+            [
+                crw + cx * wx + ex * rx,
+                0.5 * wz + cx * wy + ex * ry,
+                -0.5 * wy + cx * wz + ex * rz,
+                diag + cx * rx,
+                -hz + cx * ry,
+                hy + cx * rz,
+            ],
+            [
+                -0.5 * wz + cy * wx + ey * rx,
+                crw + cy * wy + ey * ry,
+                0.5 * wx + cy * wz + ey * rz,
+                hz + cy * rx,
+                diag + cy * ry,
+                -hx + cy * rz,
+            ],
+            [
+                0.5 * wy + cz * wx + ez * rx,
+                -0.5 * wx + cz * wy + ez * ry,
+                crw + cz * wz + ez * rz,
+                -hy + cz * rx,
+                hx + cz * ry,
+                diag + cz * rz,
+            ],
+        ]
+    )
+
+
+def wrap_axis_angle(r: Array) -> tuple[Array, Array]:
+    """The axis-angle vector of rotation(r) with |r| <= pi, and its Jacobian d r_wrapped / d r.
+
+    Rotations by theta and theta - 2 pi k about the same axis coincide, so r_wrapped = s r with
+    s = 1 - 2 pi k / theta; then d r_wrapped / d r = s I + (2 pi k / theta) r_hat r_hat^T.
+    """
+    theta = float(np.linalg.norm(r))
+    if theta <= math.pi:
+        return r, np.eye(3)
+    k = math.floor((theta + math.pi) / (2.0 * math.pi))
+    c = 2.0 * math.pi * k / theta
+    r_hat = r / theta
+    return (1.0 - c) * r, (1.0 - c) * np.eye(3) + c * np.outer(r_hat, r_hat)
+
+
+def axis_angle_near(r: Array, r_ref: Array) -> Array:
+    """The axis-angle vector of rotation(r) nearest ``r_ref``: r + 2 pi k r_hat, k in {-1, 0, 1}.
+
+    Near |r| = pi a rotation has two axis-angle vectors about pi apart (r and (|r| - 2 pi) r_hat);
+    a deviation r - r_ref (a linearization about r_ref) is only small, and its tilt only of the
+    right sign, with r in r_ref's branch. With |r|, |r_ref| <= pi, k = 1 is never the nearest.
+    """
+    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
+    th2 = rx * rx + ry * ry + rz * rz
+    if th2 < 1e-24:
+        return np.array([rx, ry, rz])
+    theta, dot = math.sqrt(th2), rx * float(r_ref[0]) + ry * float(r_ref[1]) + rz * float(r_ref[2])
+    # |s r - r_ref|^2 - |r_ref|^2 = s (s theta^2 - 2 r . r_ref) for s = 1 + 2 pi k / theta
+    best, best_scale = th2 - 2.0 * dot, 1.0
+    for k in (-1.0, 1.0):
+        s = 1.0 + 2.0 * math.pi * k / theta
+        if s * (s * th2 - 2.0 * dot) < best:
+            best, best_scale = s * (s * th2 - 2.0 * dot), s
+    if best_scale == 1.0:
+        return np.array([rx, ry, rz])
+    return np.array([best_scale * rx, best_scale * ry, best_scale * rz])
+
+
 def axis_angle(Rm: Array) -> Array:
-    """log of a rotation matrix: the axis-angle vector r with exp([r]) = Rm."""
+    """log of a rotation matrix: the axis-angle vector r with exp([r]) = Rm, |r| <= pi.
+
+    Exact to rounding over the whole ball. Up to theta = 2 pi / 3 (trace >= 0) from theta =
+    arccos((trace - 1) / 2) and the skew part w = vee(Rm - Rm^T) = 2 sin(theta) axis, r = theta /
+    (2 sin theta) w (w / 2 below theta = 1e-8); beyond, where sin(theta) -> 0 makes that quotient
+    lose digits, by :func:`_axis_angle_beyond`. At exactly pi, r and -r are the same rotation:
+    either may be returned.
+    """
+    if float(Rm[0, 0] + Rm[1, 1] + Rm[2, 2]) < 0.0:  # 1 + 2 cos(theta) < 0: theta > 2 pi / 3
+        return _axis_angle_beyond(Rm)
     cos_t = np.clip((np.trace(Rm) - 1.0) / 2.0, -1.0, 1.0)
     theta = float(np.arccos(cos_t))
     w = np.array([Rm[2, 1] - Rm[1, 2], Rm[0, 2] - Rm[2, 0], Rm[1, 0] - Rm[0, 1]])
     if theta < 1e-8:
         return 0.5 * w
-    if np.pi - theta < 1e-6:
-        axis = np.sqrt(np.maximum((np.diag(Rm) + 1.0) / 2.0, 0.0))
-        axis *= np.where(w >= 0, 1.0, -1.0) if np.any(w) else 1.0
-        return theta * axis / np.linalg.norm(axis)
     return theta / (2.0 * np.sin(theta)) * w
 
 
+def _axis_angle_beyond(Rm: Array) -> Array:
+    """axis_angle for theta > 2 pi / 3 (trace < 0), through the quaternion (Shepperd's method).
+
+    The unit quaternion q, scaled by 4 q_k, is read off Rm for k its largest diagonal element:
+    4 q_k^2 = 1 + 2 Rm[k, k] - trace (> 1 here, so no cancellation), the other components from
+    sums (q_k q_j) and differences (q_k q_w) of Rm's off-diagonal pairs. Then theta = 2 atan2(|q_xyz|,
+    |q_w|) in [0, pi] and r = theta q_xyz / |q_xyz|, with the sign of q_w (q and -q are one rotation).
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = Rm.tolist()
+    if m00 >= m11 and m00 >= m22:
+        qx, qy, qz, qw = 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12
+    elif m11 >= m22:
+        qx, qy, qz, qw = m01 + m10, 1.0 + m11 - m00 - m22, m12 + m21, m02 - m20
+    else:
+        qx, qy, qz, qw = m02 + m20, m12 + m21, 1.0 + m22 - m00 - m11, m10 - m01
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz)  # >= 4 q_k^2 > 1
+    scale = math.copysign(2.0 * math.atan2(norm, abs(qw)) / norm, qw)
+    return np.array([scale * qx, scale * qy, scale * qz])
+
+
 def dynamics(x: Array, u: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None) -> Array:
-    """f(x, u): the noise-free state derivative of Section V-B-2.
+    """f(x, u): the noise-free state derivative of Section V-B-2, with the exact kinematics
+    r' = J_r(r)^-1 w (the module's docstring).
 
     Scalar arithmetic (the simulator calls it four times per RK4 sub-step and the EKF once per
     prediction step): the thrust direction is exp([r]) e3 = e3 + a [r] e3 + b [r]^2 e3, and
-    [r] w / 2 is written out. ``tests/test_quadrotor_model.py`` pins it to the vector form.
+    J_r^-1 w = w + [r] w / 2 + c (r (r . w) - |r|^2 w) is written out. ``tests/test_quadrotor_model.py``
+    pins it to the vector form.
     ``wind_enu_mps`` (3, world, m/s; None: still air, the paper's model): the drag acts on the
     airspeed v - wind.
     """
@@ -197,6 +362,8 @@ def dynamics(x: Array, u: Array, params: QuadrotorParams, wind_enu_mps: Array | 
     else:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    c = _kinematics_coefficients(th2)[0]
+    rw = rx * wx + ry * wy + rz * wz
     k_v, inv_m, k_w = params.k_v, 1.0 / params.mass_kg, params.k_w
     return np.array(
         [
@@ -206,9 +373,9 @@ def dynamics(x: Array, u: Array, params: QuadrotorParams, wind_enu_mps: Array | 
             ((a * ry + b * rx * rz) * phi - k_v * ax) * inv_m,
             ((-a * rx + b * ry * rz) * phi - k_v * ay) * inv_m,
             ((1.0 + b * (rz * rz - th2)) * phi - k_v * az) * inv_m - params.gravity_mps2,
-            wx + 0.5 * (ry * wz - rz * wy),
-            wy + 0.5 * (rz * wx - rx * wz),
-            wz + 0.5 * (rx * wy - ry * wx),
+            wx + 0.5 * (ry * wz - rz * wy) + c * (rx * rw - th2 * wx),
+            wy + 0.5 * (rz * wx - rx * wz) + c * (ry * rw - th2 * wy),
+            wz + 0.5 * (rx * wy - ry * wx) + c * (rz * rw - th2 * wz),
             k_w * (ux - wx),
             k_w * (uy - wy),
             k_w * (uz - wz),
@@ -237,19 +404,12 @@ def dynamics_jacobians(
     # Rm [e3 phi] = phi [Rm[:, 1], -Rm[:, 0], 0] (columns)
     Rm_skew = np.zeros((3, 3))
     Rm_skew[:, 0], Rm_skew[:, 1] = Rm[:, 1], -Rm[:, 0]
-    wx, wy, wz = float(x[9]), float(x[10]), float(x[11])
-    rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
     A = np.zeros((N_STATE, N_STATE))
     A[0, 3] = A[1, 4] = A[2, 5] = 1.0
     A[3, 3] = A[4, 4] = A[5, 5] = -params.k_v / m
     A[V, R] = (-phi / m) * (Rm_skew @ right_jacobian(r))
     A[V, PHI] = Rm[:, 2] / m
-    A[R, R] = [[0.0, 0.5 * wz, -0.5 * wy], [-0.5 * wz, 0.0, 0.5 * wx], [0.5 * wy, -0.5 * wx, 0.0]]  # -[w]/2
-    A[R, W] = [
-        [1.0, -0.5 * rz, 0.5 * ry],
-        [0.5 * rz, 1.0, -0.5 * rx],
-        [-0.5 * ry, 0.5 * rx, 1.0],
-    ]  # I + [r]/2
+    A[R, 6:12] = _kinematics_blocks(r, x[W])  # A[R, R] = d(J_r(r)^-1 w)/dr, A[R, W] = J_r(r)^-1
     A[9, 9] = A[10, 10] = A[11, 11] = -params.k_w
     A[PHI, PHI] = -params.k_phi
     B = np.zeros((N_STATE, N_INPUT))

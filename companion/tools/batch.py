@@ -13,12 +13,20 @@ import multiprocessing
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.stats import chi2
 
 from companion.control.controller import ControllerConfig
+from companion.flight.verdict import (
+    Verdict,
+    depth_from_clearance,
+    fleet_verdict_of,
+    in_process_verdict,
+    in_process_why,
+    verdict_counts,
+)
 from companion.models.airframe import load_airframe
 from companion.tools.inprocess import (
     NEES_DOF,
@@ -31,6 +39,9 @@ from companion.tools.inprocess import (
 from mission.schema import parse_mission
 from sim_vehicle.config import PhysicsConfig, WindConfig, run_conditions
 
+if TYPE_CHECKING:
+    from companion.tools.fleet import FleetResult
+
 # The paper's selector as published: no safety margin, the whole path, hold as soon as no
 # target is safe. ``lqgo batch --paper`` flies it for comparison (docs/results.md).
 PAPER_SELECTOR: dict[str, Any] = dict(safety_margin_m=0.0, lookahead_m=None, last_target_s=0.0)
@@ -38,6 +49,29 @@ PAPER_SELECTOR: dict[str, Any] = dict(safety_margin_m=0.0, lookahead_m=None, las
 # One run for a worker process: mission data, seed, noise scale (None: the mission's), the configs
 # (the physics' start and noise scale are the mission's).
 Job = tuple[dict[str, Any], int, float | None, ControllerConfig, InProcessConfig, PhysicsConfig]
+
+
+def flight_verdict(result: FlightResult) -> Verdict:
+    """An in-process flight's verdict (:func:`~companion.flight.verdict.in_process_verdict`)."""
+    return in_process_verdict(
+        result.goal_reached,
+        result.collisions,
+        result.min_clearance_m,
+        result.status.value,
+        result.true_distance_at_goal_m,
+    )
+
+
+def fleet_verdict(result: FleetResult) -> Verdict:
+    """An in-process fleet flight's verdict: every contact (walls and between vehicles), the deepest
+    of the vehicles' clearances and their separation, and why the first vehicle not at its goal is not."""
+    vehicles = result.vehicles
+    return fleet_verdict_of(
+        [v.goal_reached for v in vehicles],
+        [in_process_why(v.status.value, v.true_distance_at_goal_m) for v in vehicles],
+        result.collisions,
+        depth_from_clearance(*(v.min_clearance_m for v in vehicles), result.min_separation_m),
+    )
 
 
 def paper_selector(config: ControllerConfig) -> ControllerConfig:
@@ -178,7 +212,9 @@ def fly_batch(
 def batch_conditions(physics: PhysicsConfig) -> dict[str, Any]:
     """What a batch on ``physics`` flies in (:func:`~sim_vehicle.config.run_conditions`), its
     airframe loaded first: a bad airframe fails here, before any worker starts."""
-    return run_conditions(physics.backend, load_airframe(physics.airframe).name, physics.wind)
+    return run_conditions(
+        physics.backend, load_airframe(physics.airframe).name, physics.wind, physics.start_yaw_rad
+    )
 
 
 def _statistics(
@@ -199,6 +235,7 @@ def _statistics(
         "constraint": controller_config.constraint,
         "selector": selector_name(controller_config),
         "success_rate": float(np.mean([r.status is FlightStatus.GOAL_REACHED for r in results])),
+        "verdicts": verdict_counts(flight_verdict(r) for r in results),
         "goal_rate": float(np.mean([r.goal_reached for r in results])),
         "collision_rate": float(np.mean([r.collisions > 0 for r in results])),
         "collisions_total": int(sum(r.collisions for r in results)),

@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+from companion.flight.verdict import Verdict, in_process_verdict, verdict_counts
 from companion.models.airframe import DEFAULT_AIRFRAME
 from mission.examples import resolve_mission
 
@@ -195,7 +196,7 @@ def fly_spec(spec: FlightSpec, mission_data: dict[str, Any] | None = None) -> di
     """Fly one campaign flight in this process: its row (parameters, then the flight's result).
     ``mission_data``: the mission, read where the campaign started (a worker of a cluster has no
     mission files); None: read here."""
-    from companion.tools.batch import fly_job, job_for
+    from companion.tools.batch import flight_verdict, fly_job, job_for
 
     started = time.perf_counter()
     try:
@@ -210,7 +211,8 @@ def fly_spec(spec: FlightSpec, mission_data: dict[str, Any] | None = None) -> di
     for name in CELL_FIELDS + ("seed",):
         body.pop(name, None)  # the parameters' own values, not the result's echo of them
     wall_s = round(time.perf_counter() - started, 3)
-    return {**asdict(spec), "key": spec.key, **body, "error": None, "wall_s": wall_s}
+    verdict = flight_verdict(result).to_dict()
+    return {**asdict(spec), "key": spec.key, **verdict, **body, "error": None, "wall_s": wall_s}
 
 
 def error_row(spec: FlightSpec, error: str, wall_s: float = 0.0) -> dict[str, Any]:
@@ -230,7 +232,8 @@ def _empty_result() -> dict[str, Any]:
     """A failed flight's result columns (nulls), so that every row has the same columns."""
     from companion.tools.inprocess import FlightResult
 
-    return {f.name: None for f in fields(FlightResult) if f.name not in CELL_FIELDS + ("seed",)}
+    names = [f.name for f in fields(FlightResult) if f.name not in CELL_FIELDS + ("seed",)]
+    return dict.fromkeys(("verdict", "verdict_detail", *names))
 
 
 # ----- the Parquet file --------------------------------------------------------------------------
@@ -391,13 +394,15 @@ class Rate:
 @dataclass(frozen=True)
 class CellReport:
     """One cell's flights: success (goal reached, truth within tolerance, no collision), collision
-    (any true collision), and the flights that failed to run."""
+    (any true collision), the flights that ran by verdict (:data:`~companion.flight.verdict.VERDICTS`,
+    judged from each row's fields), and the flights that failed to run."""
 
     cell: tuple[Any, ...]
     success: Rate
     collision: Rate
     errors: int
     min_clearance_m: float | None
+    verdicts: dict[str, int]
 
 
 def campaign_report(rows: list[dict[str, Any]]) -> list[CellReport]:
@@ -416,9 +421,17 @@ def campaign_report(rows: list[dict[str, Any]]) -> list[CellReport]:
                 Rate.of(sum((r["collisions"] or 0) > 0 for r in ran), len(ran)),
                 len(flights) - len(ran),
                 min(clearance) if clearance else None,
+                verdict_counts(row_verdict(r) for r in ran),
             )
         )
     return report
+
+
+def row_verdict(row: dict[str, Any]) -> Verdict:
+    """The verdict of a row that ran, from its result's fields (a file written before rows had a
+    ``verdict`` is judged as a new one)."""
+    names = ("goal_reached", "collisions", "min_clearance_m", "status", "true_distance_at_goal_m")
+    return in_process_verdict(*(row[name] for name in names))
 
 
 def cell_name(cell: tuple[Any, ...]) -> str:

@@ -1,9 +1,10 @@
-"""A fleet flown in process: N simulated vehicles in one world, each with its own EKF and controller,
-in lock-step, sharing their predictions as the companions do over Zenoh (no sockets).
+"""A fleet flown in process: N simulated vehicles in one world, each flown by the daemon's flight
+core (:class:`companion.tools.inprocess.InProcessVehicle`), in lock-step, sharing their predictions
+as the companions do over Zenoh (the same bytes, no sockets).
 
-Each camera period every vehicle's controller steps with the others' predictions of the period
-before (one cycle old, as a lock-step fleet over Zenoh sees them), then publishes its own
-(:meth:`LqgObstacleController.shared_prediction`); every simulator steps; the vehicles' true
+Each camera period every vehicle's core steps with the others' predictions of the period before
+(one cycle old, as a lock-step fleet over Zenoh sees them), then shares its own; every vehicle
+steps; the vehicles' true
 positions are checked against each other at every truth sample (``VehicleContacts``, python-fcl).
 Vehicle k (1-based) flies the seed ``seed + FLEET_SEED_STRIDE * (k - 1)``: per-vehicle noise, one
 number for the fleet. ``lqgo fly FLEET`` and ``lqgo batch FLEET`` fly fleets this way; the fleet of
@@ -12,31 +13,23 @@ processes (``lqgo sim --vehicles N`` and one ``lqgo companion`` each) is in docs
 
 from __future__ import annotations
 
-import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
-from companion.control.controller import ControllerConfig, LqgObstacleController
-from companion.control.neighbours import SharedPrediction
-from companion.estimation.ekf import EkfConfig
+from companion.control.controller import ControllerConfig
 from companion.models import quadrotor as quad
-from companion.models.airframe import load_airframe
 from companion.tools.inprocess import (
     FlightResult,
     InProcessConfig,
-    feed_ekf,
+    InProcessVehicle,
     flight_physics,
-    flight_result,
-    measurements,
     mission_physics,
-    params_for,
-    start_estimator,
 )
 from mission.schema import Mission
 from sim_vehicle.config import FLEET_SEED_STRIDE
-from sim_vehicle.physics import PhysicsConfig, make_physics
+from sim_vehicle.physics import PhysicsConfig
 from sim_vehicle.physics.collision import VehicleContacts
 
 
@@ -76,50 +69,6 @@ class FleetResult:
         }
 
 
-class _Vehicle:
-    """One vehicle of the fleet: its simulator, EKF and controller, and what it has flown."""
-
-    def __init__(self, k: int, mission: Mission, physics: PhysicsConfig, config: ControllerConfig | None):
-        params = params_for(mission, load_airframe(physics.airframe))
-        world = replace(mission.world, robot_radius_m=params.robot_radius_m)
-        self.k, self.mission = k, replace(mission, world=world, noise_scale=physics.noise_scale)
-        self.sim = make_physics(params, self.mission.world, physics)
-        self.controller = LqgObstacleController(self.mission, self.sim.params, config)
-        wind = self.controller.config.lqg.wind
-        self.ekf = start_estimator(self.sim, InProcessConfig().idle_periods, EkfConfig(wind=wind))
-        self.start_s = self.sim.time_s
-        self.cycle_ms: list[float] = []
-        self.holds = self.saturated = 0
-        self.goal: tuple[float, float] | None = None
-        self.shared: SharedPrediction | None = None
-
-    def cycle(self, neighbours: Sequence[SharedPrediction]):
-        t0 = time.perf_counter()
-        ekf = self.ekf
-        step = self.controller.step(ekf.x, ekf.P, ekf.time_s, neighbours)
-        self.shared = self.controller.shared_prediction(
-            self.k, ekf.x, ekf.P, step.target, ekf.time_s, step.waiting
-        )
-        t1 = time.perf_counter()
-        period = self.sim.step_period(step.u)
-        t2 = time.perf_counter()
-        feed_ekf(ekf, measurements(period), step.u)
-        self.cycle_ms.append(1e3 * (time.perf_counter() - t2 + t1 - t0))
-        self.holds += step.holding
-        self.saturated += step.saturated
-        if self.goal is None and self.controller.at_goal(ekf.x, ekf.P):
-            truth_m = float(np.linalg.norm(self.sim.state[quad.P] - self.mission.goal))
-            self.goal = (self.sim.time_s - self.start_s, truth_m)
-        return period
-
-    def result(self) -> FlightResult:
-        counts = (self.holds, self.saturated)
-        constraint = self.controller.config.constraint
-        return flight_result(
-            self.mission, self.sim, self.ekf, constraint, self.goal, counts, self.cycle_ms, []
-        )
-
-
 def vehicle_physics(
     mission: Mission, k: int, seed: int, noise_scale: float | None, physics: PhysicsConfig = PhysicsConfig()
 ) -> PhysicsConfig:
@@ -142,25 +91,23 @@ def fly_fleet_in_process(
 ) -> FleetResult:
     """Fly the fleet ``missions`` (vehicle k flies ``missions[k - 1]``) once (module docstring), on
     ``physics``' backend, airframe and wind.
-    ``silences`` {k: t}: vehicle k stops sharing its prediction t s into the flight (its radio
+    ``silences`` {k: t}: vehicle k stops sharing its prediction at vehicle time t s (its radio
     dies; it flies on, hearing the others), so the others keep the last one it sent."""
     silences = silences or {}
     fleet = [
-        _Vehicle(k, m, vehicle_physics(m, k, seed, noise_scale, physics), controller_config)
+        InProcessVehicle(
+            m, vehicle_physics(m, k, seed, noise_scale, physics), controller_config, vehicle_id=k
+        )
         for k, m in enumerate(missions, start=1)
     ]
     contacts = VehicleContacts([v.sim.params.robot_radius_m for v in fleet])
-    start_s = fleet[0].start_s
     separation: tuple[list[float], list[float]] = ([], [])
     traces: list[list[tuple[float, ...]]] = [[] for _ in fleet]
     sample_every = max(1, round(0.1 / fleet[0].sim.camera_period_s))
     frame = 0
-    while fleet[0].sim.time_s - start_s < config.max_time_s:
-        shared = [v.shared for v in fleet]
-        periods = [v.cycle([s for s in shared if s is not None and s.vehicle != v.k]) for v in fleet]
-        for v, last in zip(fleet, shared):
-            if v.sim.time_s - start_s > silences.get(v.k, float("inf")):
-                v.shared = last  # what it sent last is all the others have
+    while not all(v.done(config) for v in fleet):
+        periods = [v.cycle()[0] for v in fleet]
+        _exchange(fleet, silences)
         for samples in zip(*(p.truth for p in periods)):
             contacts.check(samples[0].time_s, np.array([s.state[quad.P] for s in samples]))
         if frame % sample_every == 0:
@@ -169,23 +116,33 @@ def fly_fleet_in_process(
             for trace, v in zip(traces, fleet):
                 trace.append(tuple(v.sim.state[quad.P].tolist()))
         frame += 1
-        if all(
-            v.goal is not None and v.sim.time_s - v.start_s - v.goal[0] >= config.hover_after_goal_s
-            for v in fleet
-        ):
-            break
     return _fleet_result(missions[0].name, seed, fleet, contacts, separation, traces)
+
+
+def _exchange(fleet: list[InProcessVehicle], silences: dict[int, float]) -> None:
+    """Every prediction shared this period reaches the others for the next (as in a lock-step
+    fleet over Zenoh: the next frame comes once every setpoint is in), as the bytes each publishes;
+    a vehicle whose radio has died (``silences``) shares nothing more."""
+    for v in fleet:
+        shares, v.shares = v.shares, []
+        if v.sim.time_s > silences.get(v.core.config.vehicle_id, float("inf")):
+            continue
+        for share in shares:
+            payload = share.to_json()
+            for other in fleet:
+                if other is not v:
+                    other.core.neighbours.offer(payload)
 
 
 def _fleet_result(
     name: str,
     seed: int,
-    fleet: list[_Vehicle],
+    fleet: list[InProcessVehicle],
     contacts: VehicleContacts,
     separation: tuple[list[float], list[float]],
     traces: list[list[tuple[float, ...]]],
 ) -> FleetResult:
-    vehicles = tuple(v.result() for v in fleet)
+    vehicles = tuple(v.result([]) for v in fleet)
     cycle_ms = np.concatenate([v.cycle_ms for v in fleet])
     return FleetResult(
         name=name,

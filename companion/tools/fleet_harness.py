@@ -11,7 +11,6 @@ companions meet through a router instead (mission/zenoh/fleet-router.json5, docs
 
 from __future__ import annotations
 
-import json
 import socket
 import time
 from dataclasses import dataclass, replace
@@ -20,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.flight.verdict import Verdict, depth_from_clearance, fleet_verdict_of, verdict_of
+from companion.jsonsafe import dumps
 from companion.models.airframe import load_airframe
 from companion.tools.harness import (
     HarnessConfig,
@@ -73,7 +74,7 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
         data = m.to_dict()
         datas.append({**data, "noise_scale": noise, "world": {**data["world"], "robot_radius_m": radius_m}})
     world_file = run_dir / "world.json"
-    world_file.write_text(json.dumps(datas[0]["world"], indent=2))
+    world_file.write_text(dumps(datas[0]["world"], indent=2))
     base = free_udp_ports(len(missions))
     zenoh = [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}" for _ in missions]
     say(
@@ -139,6 +140,8 @@ def _sim_command(
         config.physics,
         "--airframe",
         config.airframe,
+        "--yaw",
+        repr(float(config.yaw_deg)),
         "--lockstep",
         "--summary-json",
         str(run_dir / "sim-summary.json"),
@@ -240,18 +243,25 @@ def _summary(
         )
         progress = ended.progress[k - 1]
         timed_out_s = None if progress.goal.is_set() else ended.timed_out_s  # the wait ran out on it
-        why = why_not_reached(
-            reply, ended.stopped_early[k - 1], progress.events, timed_out_s, comp, truth_problem
-        )
+        why = None
+        if not reached:
+            why = why_not_reached(
+                reply, ended.stopped_early[k - 1], progress.events, timed_out_s, comp, truth_problem
+            )
+        collisions, clearance_m = (per_sim.get(k, {}).get(key) for key in ("collisions", "min_clearance_m"))
+        failsafes = progress.failsafes()
+        verdict = verdict_of(reached, collisions or 0, depth_from_clearance(clearance_m), why, failsafes)
         vehicles.append(
             {
                 "vehicle": k,
+                **verdict.to_dict(),
                 "mission_accepted": bool(reply.get("accepted")),
                 "goal_reached": reached,
-                "why_not_reached": None if reached else why,
+                "why_not_reached": why,
                 "time_to_goal_s": comp.get("time_to_goal_s"),
-                "collisions": per_sim.get(k, {}).get("collisions"),
-                "min_clearance_m": per_sim.get(k, {}).get("min_clearance_m"),
+                "collisions": collisions,
+                "min_clearance_m": clearance_m,
+                "failsafes": failsafes,
                 "cycle_ms_median": comp.get("cycle_ms_median"),
                 "cycle_ms_p99": comp.get("cycle_ms_p99"),
                 "overruns": comp.get("overruns"),
@@ -263,6 +273,7 @@ def _summary(
     separation = surface_gaps(traces, np.full(len(truths), radius_m)).min(axis=-1, initial=np.inf)
     figures = fleet_figures(name, missions, times, traces, separation, run_dir) if len(times) else []
     summary = {
+        **_fleet_verdict(vehicles, sim_s).to_dict(),
         "mission": name,
         "noise_scale": noise,
         "seed": config.seed,
@@ -280,8 +291,21 @@ def _summary(
         "run_dir": str(run_dir),
         "figures": [str(p) for p in figures],
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (run_dir / "summary.json").write_text(dumps(summary, indent=2))
     return summary
+
+
+def _fleet_verdict(vehicles: list[dict[str, Any]], sim_s: dict[str, Any]) -> Verdict:
+    """The fleet's verdict: every contact the simulator counted (walls and between vehicles), the
+    deepest of the vehicles' clearances and their separation."""
+    clearances = [v["min_clearance_m"] for v in vehicles] + [sim_s.get("min_separation_m")]
+    return fleet_verdict_of(
+        [v["goal_reached"] for v in vehicles],
+        [v["why_not_reached"] for v in vehicles],
+        sim_s.get("collisions") or 0,
+        depth_from_clearance(*clearances),
+        sum(v["failsafes"] for v in vehicles),
+    )
 
 
 def _aligned(truths: list[TruthRecorder]) -> tuple[np.ndarray, np.ndarray]:

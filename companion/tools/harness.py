@@ -10,6 +10,7 @@ progress, stops both at the goal, and summarizes the flight with figures like th
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -26,6 +27,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
 from companion.daemon import Phase
+from companion.flight.verdict import depth_from_clearance, verdict_of
+from companion.jsonsafe import dumps
 from companion.mavlink.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TRUTH_COMPONENT_ID
 from companion.mavlink.signing import SigningMAVLink, SigningState, load_key_file
 from companion.models.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
@@ -49,7 +52,8 @@ class HarnessConfig:
     """One end-to-end flight: the simulator and the companion as processes (``lqgo fly``).
 
     ``physics`` is the simulator's backend; the simulator and the companion read the same
-    ``airframe`` (a shipped name or a TOML file); ``wind`` blows on the simulated vehicle only.
+    ``airframe`` (a shipped name or a TOML file); ``wind`` blows on the simulated vehicle only, which
+    starts facing ``yaw_deg``.
     """
 
     noise_scale: float | None = None  # None: the mission's
@@ -66,6 +70,7 @@ class HarnessConfig:
     physics: str = PhysicsConfig().backend
     airframe: str = DEFAULT_AIRFRAME
     wind: WindConfig = field(default_factory=WindConfig)
+    yaw_deg: float = 0.0  # the simulated vehicle's start heading (degrees counter-clockwise from east)
     # > 1: rehearse a slow companion (companion.tools.rehearsal): its process gets 1/slow_core of one
     # core, by slow_core_by ("load": busy competitors, "quota": a CPU quota); the simulator and this
     # process stay off that core
@@ -228,6 +233,10 @@ class Progress:
         if event.get("event") == "failsafe" and "vehicle in" in str(event.get("reason", "")):
             self.landed.set()
 
+    def failsafes(self) -> int:
+        """The companion's failsafe events heard so far."""
+        return sum(e.get("event") == "failsafe" for e in self.events)
+
     def line(self) -> str:
         s = self.state
         if not s:
@@ -313,7 +322,7 @@ class FlightHarness:
         run_dir.mkdir(parents=True, exist_ok=True)
         self._open_view()
         world_file = run_dir / "mission.json"
-        world_file.write_text(json.dumps(self.data, indent=2))
+        world_file.write_text(dumps(self.data, indent=2))
         udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         self.endpoint = f"tcp/127.0.0.1:{tcp}"
         sim_cmd = lqgo_command(
@@ -339,6 +348,8 @@ class FlightHarness:
             *(repr(float(c)) for c in config.wind.mean_enu_mps),
             "--turbulence",
             config.wind.turbulence,
+            "--yaw",
+            repr(float(config.yaw_deg)),
             "--autopilot",
             config.autopilot,
             "--estimate-bias",
@@ -508,7 +519,7 @@ class FlightHarness:
         if self.truth.positions_m:
             figures = flight_figures(self.mission, self.truth.times_s, self.truth.positions_m, self.run_dir)
             s["figures"] = [str(p) for p in figures + self._wind_figures()]
-        (self.run_dir / "summary.json").write_text(json.dumps(s, indent=2))
+        (self.run_dir / "summary.json").write_text(dumps(s, indent=2))
         return s
 
     def _wind_figures(self) -> list[Path]:
@@ -570,7 +581,12 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         and goal_truth_m is not None
         and goal_truth_m < mission.goal_tolerance_m
     )
+    why = None if reached else _why_not_reached(h, reply, comp_s, goal_truth_m)
+    collisions = sim_s.get("collisions", truth.collisions)
+    depth_m = depth_from_clearance(sim_s.get("min_clearance_m"))
+    verdict = verdict_of(reached, collisions, depth_m, why, h.progress.failsafes())
     return {
+        **verdict.to_dict(),
         "mission": mission.name,
         "noise_scale": h.noise,
         "seed": h.config.seed,
@@ -578,10 +594,10 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "constraint": h.config.constraint,
         "mission_accepted": bool(reply.get("accepted")),
         "goal_reached": reached,
-        "why_not_reached": None if reached else _why_not_reached(h, reply, comp_s, goal_truth_m),
+        "why_not_reached": why,
         "true_distance_at_goal_m": goal_truth_m,
         "time_to_goal_s": comp_s.get("time_to_goal_s"),
-        "collisions": sim_s.get("collisions", truth.collisions),
+        "collisions": collisions,
         "min_clearance_m": sim_s.get("min_clearance_m"),
         "cycle_ms_median": comp_s.get("cycle_ms_median"),
         "cycle_ms_p99": comp_s.get("cycle_ms_p99"),
@@ -599,7 +615,7 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "events": [e.get("event") for e in h.progress.events],
         "wind_estimate_error_mps": _wind_estimate_error_mps(h),
         "run_dir": str(h.run_dir),
-        **run_conditions(h.config.physics, h.airframe.name, h.config.wind),
+        **run_conditions(h.config.physics, h.airframe.name, h.config.wind, math.radians(h.config.yaw_deg)),
         "autopilot": h.config.autopilot,
         "estimate": h.config.estimate,
         "estimate_bias_enu_m": [float(c) for c in h.config.estimate_bias_enu_m],
@@ -669,6 +685,7 @@ def _conditions(h: FlightHarness) -> str:
     parts.append(
         "" if wind.calm else "wind" + ",".join(f"{c:g}" for c in wind.mean_enu_mps) + f"-{wind.turbulence}"
     )
+    parts.append(f"yaw{config.yaw_deg:g}" if config.yaw_deg else "")
     return "".join(f"-{part}" for part in parts if part)
 
 

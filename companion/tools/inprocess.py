@@ -1,19 +1,23 @@
-"""One in-process flight: the simulator, the EKF and the controller in lock-step, no sockets.
+"""One in-process flight: the simulated vehicle and the daemon's flight core in lock-step, no sockets.
 
-As rotorpy's ``simulate()``, :func:`fly_in_process` wires the same physics
-(a :class:`sim_vehicle.physics.Physics` backend) to the same companion code
-(:class:`companion.estimation.ekf.EKF`, :class:`companion.control.controller.LqgObstacleController`)
-as a real flight, one control cycle per camera period (1/30 s):
+As rotorpy's ``simulate()``, :func:`fly_in_process` wires the same physics (a
+:class:`sim_vehicle.physics.Physics` backend, behind the simulator's autopilot:
+:class:`sim_vehicle.vehicle.SimulatedVehicle`) to the same companion code a vehicle flies: the
+flight core (:class:`companion.flight.core.FlightCore`: the phases, the start sequence with its
+OFFBOARD and arm commands, the EKF, the controller, the camera-loss failsafe and the fault
+handling). Their messages go through :class:`Wire`: the simulator's and the companion's own
+encoders and decoders, packed and parsed, so each side sees what the other would send it
+(float32 fields); only the sockets and the wall clock are missing. One control cycle per camera
+period (1/30 s):
 
-1. the controller turns the estimate (x_hat, P) into u = [w* (FLU, rad/s), phi* (N)]: relinearize
+1. the core turns the estimate (x_hat, P) into u = [w* (FLU, rad/s), phi* (N)]: relinearize
    about the nearest hover (Eq. 28-29), select the target outside the LQG-Obstacle along the
    guiding path (Section V-A, Eq. 25) and u = u_bar - L dx + E c (Eq. 19);
-2. the simulator steps one camera period under u (``Physics.step_period``);
+2. the vehicle's autopilot flies the setpoint through one camera period (``step_period``);
 3. that period's IMU samples, then its camera sample, update the EKF with u held (Eq. 26-27), in
    the order the daemon processes them.
 
-The companion side sees only the sensor samples (and, to start its EKF, the heading the autopilot
-reports, as the daemon reads it from ATTITUDE); the simulator's truth is read only to score the
+The companion side sees only the messages; the simulator's truth is read only to score the
 flight and the estimator's honesty (its NEES, :func:`nees`, once per second of flight).
 ``lqgo batch`` flies it over many seeds; ``lqgo bench`` records its cycles through ``observer`` and
 replays them timed.
@@ -28,14 +32,41 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.control.controller import ControllerConfig, ControlStep, LqgObstacleController
-from companion.estimation.ekf import EKF, EkfConfig, noise_scale_for
-from companion.link import CameraMeasurement, ImuMeasurement
+from companion.control.failsafe import clear_columns
+from companion.control.neighbours import SharedPrediction
+from companion.estimation.ekf import EKF
+from companion.flight.actions import Command, Event, Share
+from companion.flight.core import FlightConfig, FlightCore
+from companion.flight.records import AcceptedMission
+from companion.mavlink.ids import (
+    AUTOPILOT_COMPONENT_ID,
+    CAMERA_COMPONENT_ID,
+    COMPANION_COMPONENT_ID,
+    COMPANION_SYSTEM_ID,
+)
+from companion.mavlink.measurements import (
+    CameraMeasurement,
+    CommandResult,
+    ImuMeasurement,
+    Item,
+    LandedState,
+    StatusText,
+    Streams,
+    attitude_of,
+    camera_of,
+    imu_of,
+    status_of,
+)
+from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.models import quadrotor as quad
 from companion.models.airframe import Airframe, load_airframe
 from mission.schema import Mission
+from sim_vehicle import telemetry
 from sim_vehicle.physics import PeriodResult, Physics, PhysicsConfig, make_physics
+from sim_vehicle.vehicle import SimulatedVehicle
 
 Array = NDArray[np.float64]
 
@@ -43,6 +74,8 @@ NEES_PERIOD_S = 1.0  # flight time between two NEES samples: t = 1, 2, ... s aft
 # Position and velocity (quad.P, quad.V): the covariance the LQG-Obstacle's chance constraint uses.
 NEES_STATES = slice(quad.P.start, quad.V.stop)
 NEES_DOF = NEES_STATES.stop - NEES_STATES.start
+STATUS_PERIODS = 30  # camera periods between two HEARTBEATs (1 Hz)
+MAX_START_S = 20.0  # vehicle time a flight may wait for its mission to start, beyond max_time_s
 
 
 @dataclass(frozen=True)
@@ -51,7 +84,6 @@ class InProcessConfig:
 
     max_time_s: float = 60.0  # from take-off; a flight still going then ends as it stands
     hover_after_goal_s: float = 1.0  # flying on after the controller declares the goal
-    idle_periods: int = 10  # camera periods on the floor before take-off, as the daemon streams them
 
 
 class FlightStatus(enum.Enum):
@@ -141,21 +173,13 @@ def mission_physics(mission: Mission, physics: PhysicsConfig = PhysicsConfig()) 
     return replace(physics, noise_scale=mission.noise_scale, start_enu_m=start)
 
 
-def measurements(period: PeriodResult) -> tuple[Measurement, ...]:
-    """A camera period's samples in the daemon's order, IMU then camera, with z laid out as the
-    link's measurements lay it out (:mod:`companion.link`)."""
-    imu = [
-        Measurement(
-            s.time_s,
-            *ImuMeasurement(
-                _usec(s.time_s), s.accel_flu_mps2, s.mag_flu_gauss, s.gyro_flu_radps, s.altitude_m
-            ).observation(),
-        )
-        for s in period.imu
-    ]
-    cam = period.camera
-    camera = CameraMeasurement(_usec(cam.time_s), cam.b, cam.rho_rad)
-    return (*imu, Measurement(cam.time_s, *camera.observation()))
+def measurements(items: list) -> tuple[Measurement, ...]:
+    """The measurements among ``items`` as the EKF takes them, in their order."""
+    return tuple(
+        Measurement(item.time_s, *item.observation())
+        for item in items
+        if isinstance(item, (ImuMeasurement, CameraMeasurement))
+    )
 
 
 def nees(x_hat: Array, P: Array, x_true: Array) -> float:
@@ -168,16 +192,6 @@ def nees(x_hat: Array, P: Array, x_true: Array) -> float:
     return float(e @ np.linalg.solve(P[NEES_STATES, NEES_STATES], e))
 
 
-def _usec(time_s: float) -> int:
-    return int(round(time_s * 1e6))
-
-
-def feed_ekf(ekf: EKF, samples: tuple[Measurement, ...], u: Array) -> None:
-    """One camera period's measurements into the EKF, in order, with the input flown ``u``."""
-    for sample in samples:
-        ekf.process(*sample, u)
-
-
 def flight_physics(
     mission: Mission, physics: PhysicsConfig | None, seed: int | None, noise_scale: float | None
 ) -> PhysicsConfig:
@@ -188,25 +202,192 @@ def flight_physics(
     return replace(base, **{name: value for name, value in given.items() if value is not None})
 
 
-def start_estimator(sim: Physics, idle_periods: int, ekf_config: EkfConfig) -> EKF:
-    """The EKF as the daemon starts it: at the first camera fix (height from the altimeter), with
-    the heading the autopilot reports, then ``idle_periods`` camera periods on the floor at u = 0."""
-    u = np.zeros(quad.N_INPUT)
-    first = sim.step_period(u)
-    yaw_rad = quad.yaw_of(first.truth[-1].state[quad.R])  # what the simulated autopilot's ATTITUDE says
-    ekf = EKF.from_camera(
-        first.camera.b,
-        first.camera.rho_rad,
-        yaw_rad,
-        sim.params,
-        noise_scale_for(sim.noise_scale),
-        time_s=first.camera.time_s,
-        altitude_m=first.imu[-1].altitude_m,
-        config=ekf_config,
-    )
-    for _ in range(idle_periods):
-        feed_ekf(ekf, measurements(sim.step_period(u)), u)
-    return ekf
+class Wire:
+    """The messages between the companion and the simulated vehicle as each side receives them:
+    encoded by the simulator's and the companion's own encoders, packed and parsed (float32 fields,
+    whole microseconds), decoded by the link's decoders; no sockets."""
+
+    def __init__(self, system_id: int) -> None:
+        self.vehicle = mavlink2.MAVLink(None, system_id, AUTOPILOT_COMPONENT_ID)
+        self.camera = mavlink2.MAVLink(None, system_id, CAMERA_COMPONENT_ID)
+        self.companion = mavlink2.MAVLink(None, COMPANION_SYSTEM_ID, COMPANION_COMPONENT_ID)
+        self.system_id = system_id
+
+    @staticmethod
+    def _through(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> mavlink2.MAVLink_message:
+        return mav.decode(bytearray(msg.pack(mav)))
+
+    def frame(self, period: PeriodResult) -> list[Item]:
+        """A camera period's messages in the simulator's order: HIGHRES_IMU per sample, then the
+        camera's LANDING_TARGET, which closes the frame."""
+        imu = [
+            imu_of(self._through(self.vehicle, telemetry.highres_imu(self.vehicle, s))) for s in period.imu
+        ]
+        camera = self._through(self.camera, telemetry.landing_target(self.camera, period.camera))
+        return [*imu, camera_of(camera)]
+
+    def status(self, vehicle: SimulatedVehicle) -> list[Item]:
+        """HEARTBEAT and EXTENDED_SYS_STATE, as the vehicle sends them once a second."""
+        heartbeat = telemetry.heartbeat(self.vehicle, vehicle.personality, vehicle.autopilot)
+        sys_state = self.vehicle.extended_sys_state_encode(
+            mavlink2.MAV_VTOL_STATE_UNDEFINED, vehicle.landed_state()
+        )
+        return [status_of(self._through(self.vehicle, heartbeat), 0.0), LandedState(sys_state.landed_state)]
+
+    def streams(self, period: PeriodResult, vehicle: SimulatedVehicle) -> Streams:
+        """What ``VehicleLink.connect`` returns after the vehicle's first frame."""
+        *imu, camera = self.frame(period)
+        attitude = attitude_of(
+            self._through(self.vehicle, telemetry.attitude(self.vehicle, period.truth[-1]))
+        )
+        return Streams(self.status(vehicle)[0], attitude, imu[-1], camera)
+
+    def setpoint(self, vehicle: SimulatedVehicle, u: Array, time_boot_ms: int) -> None:
+        """SET_ATTITUDE_TARGET answering the frame at ``time_boot_ms``, as the vehicle decodes it."""
+        rates_frd, thrust = wire_setpoint(u, vehicle.sim.params.max_thrust_n)
+        msg = self._through(
+            self.companion,
+            set_attitude_target(self.companion, rates_frd, thrust, time_boot_ms, self.system_id),
+        )
+        vehicle.setpoint(np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]), msg.thrust)
+
+    @staticmethod
+    def command(vehicle: SimulatedVehicle, command: Command) -> CommandResult:
+        """A start or landing command carried out by the vehicle, and its result."""
+        number, *params = (*command.command, 0.0, 0.0, 0.0)
+        number = int(number)
+        if number == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            outcome = vehicle.arm_disarm(params[0], params[1])
+        elif number == mavlink2.MAV_CMD_DO_SET_MODE:
+            outcome = vehicle.do_set_mode(params[0], params[1], params[2])
+        else:
+            return CommandResult(number, mavlink2.MAV_RESULT_UNSUPPORTED)
+        accepted = outcome is not None and outcome.accepted
+        return CommandResult(number, mavlink2.MAV_RESULT_ACCEPTED if accepted else mavlink2.MAV_RESULT_DENIED)
+
+
+class InProcessVehicle:
+    """One vehicle flown in process: the simulated vehicle (physics, its autopilot) and the flight
+    core (the daemon's), in lock-step over :class:`Wire`. ``cycle`` answers the current frame and
+    steps one camera period; ``shares`` collects the predictions the core shared."""
+
+    def __init__(
+        self,
+        mission: Mission,
+        physics: PhysicsConfig,
+        controller_config: ControllerConfig | None = None,
+        *,
+        vehicle_id: int = 1,
+        flight: FlightConfig = FlightConfig(),
+    ) -> None:
+        params = params_for(mission, load_airframe(physics.airframe))
+        world = replace(mission.world, robot_radius_m=params.robot_radius_m)
+        self.mission = replace(mission, world=world, noise_scale=physics.noise_scale)
+        self.sim = make_physics(params, self.mission.world, physics)
+        self.vehicle = SimulatedVehicle(self.sim)
+        self.wire = Wire(vehicle_id)
+        config = replace(flight, vehicle_id=vehicle_id, controller=controller_config or ControllerConfig())
+        self.core = FlightCore(config, self.sim.params)
+        first, _ = self.vehicle.step_period()
+        self.core.start(self.wire.streams(first, self.vehicle))
+        controller = LqgObstacleController(self.mission, self.sim.params, config.controller)
+        self.pending: AcceptedMission | None = AcceptedMission(
+            controller, clear_columns(controller, self.core.failsafe_config)
+        )
+        self.periods = 1
+        self.shares: list[SharedPrediction] = []
+        self.cycle_ms: list[float] = []  # the companion's work per mission cycle (wall clock)
+        self.holds = self.saturated = 0
+        self.goal: tuple[float, float] | None = None  # (time to goal, true distance to it) when declared
+        self.events: list[Event] = []
+        self.unanswered = 0  # frames left unanswered while a mission waited to start
+
+    @property
+    def flying_s(self) -> float:
+        """Vehicle time since the mission started (0 before)."""
+        started = self.core.log.started_time_s
+        return 0.0 if started is None else self.core.ekf.time_s - started
+
+    def cycle(self) -> tuple[PeriodResult, ControlStep | None, tuple[Array, Array, float], list[Item]]:
+        """Answer the current frame (the daemon's cycle), step one camera period, take its messages:
+        the period, the mission step flown through it (None: not the mission's), the estimate before
+        the period's messages and the messages."""
+        t0 = time.perf_counter()
+        u, step = self._answer()
+        work_s = time.perf_counter() - t0
+        if u is not None:
+            self.wire.setpoint(self.vehicle, u, self.core.frame_ms())
+            self.core.answered(u, self.core.frame_ms())
+        elif self.pending is not None:
+            self.unanswered += 1  # a lock-step vehicle would wait here for ever: a deadlock
+        period, notices = self.vehicle.step_period()
+        self.periods += 1
+        items: list[Item] = self.wire.frame(period)
+        if self.periods % STATUS_PERIODS == 0:
+            items = self.wire.status(self.vehicle) + items
+        items += [StatusText(int(n.severity), n.text) for n in notices]
+        ekf = self.core.ekf
+        before = (ekf.x.copy(), ekf.P.copy(), ekf.time_s)
+        t1 = time.perf_counter()
+        self.core.receive(items)
+        work_s += time.perf_counter() - t1
+        self._carry_out()
+        if step is not None:
+            self.cycle_ms.append(1e3 * work_s)
+            self.holds += step.holding
+            self.saturated += step.saturated
+        if self.goal is None and self.core.log.goal_time_s is not None:
+            truth_m = float(np.linalg.norm(self.sim.state[quad.P] - self.mission.goal))
+            self.goal = (self.core.time_to_goal_s(), truth_m)
+        return period, step, before, items
+
+    def _answer(self) -> tuple[Array | None, ControlStep | None]:
+        """The input answering the current frame, as the daemon's loop gets it: the mission taken
+        when it may start, then the core's input; a command's result comes back before the frame
+        is answered (a lock-step vehicle holds its time for it)."""
+        core = self.core
+        if core.take_pending(self.pending, 0.0):
+            self.pending = None
+        self._carry_out()
+        steps_before = core.last_step
+        u = core.input()
+        results = self._carry_out()
+        while u is None and results:
+            core.receive(results)
+            results = self._carry_out()
+            if core.owes_answer():
+                u = core.input()
+                results += self._carry_out()
+        step = core.last_step if core.phase.airborne and core.last_step is not steps_before else None
+        return u, step
+
+    def _carry_out(self) -> list[CommandResult]:
+        """The core's actions: commands carried out by the vehicle (their results returned),
+        predictions collected, events kept."""
+        results = []
+        for action in self.core.take_actions():
+            if isinstance(action, Command):
+                results.append(self.wire.command(self.vehicle, action))
+            elif isinstance(action, Share):
+                self.shares.append(action.prediction)
+            else:
+                self.events.append(action)
+        return results
+
+    def done(self, config: InProcessConfig) -> bool:
+        """At the goal for ``hover_after_goal_s``, or ``max_time_s`` flown (or waited, never started)."""
+        if self.goal is not None:
+            return self.core.ekf.time_s - self.core.log.goal_time_s >= config.hover_after_goal_s
+        return self.flying_s >= config.max_time_s or self.periods * self.sim.camera_period_s > (
+            config.max_time_s + MAX_START_S
+        )
+
+    def result(self, nees_samples: list[float]) -> FlightResult:
+        counts = (self.holds, self.saturated)
+        constraint = self.core.config.controller.constraint
+        return flight_result(
+            self.mission, self.sim, self.core.ekf, constraint, self.goal, counts, self.cycle_ms, nees_samples
+        )
 
 
 def fly_in_process(
@@ -219,7 +400,8 @@ def fly_in_process(
     config: InProcessConfig = InProcessConfig(),
     observer: Callable[[CycleRecord], None] | None = None,
 ) -> FlightResult:
-    """Fly ``mission`` once in-process and score it from the simulator's truth.
+    """Fly ``mission`` once in-process through the daemon's flight core and score it from the
+    simulator's truth.
 
     ``physics`` defaults to the mission's start and noise scale with seed 0 (:func:`mission_physics`);
     ``seed`` and ``noise_scale``, when given, replace the physics' own. The simulator and the
@@ -229,48 +411,32 @@ def fly_in_process(
     and the one the controller plans for: it replaces the mission's ``noise_scale``, as ``lqgo fly
     --noise-scale`` sends the daemon a mission with it. Once per NEES_PERIOD_S of flight the EKF's
     position-velocity NEES against the simulator's truth is sampled (:func:`nees`). ``observer``, if
-    given, sees every control cycle (:class:`CycleRecord`), outside the timed part of the cycle.
+    given, sees every mission cycle (:class:`CycleRecord`), outside the timed part of the cycle.
     """
-    physics = flight_physics(mission, physics, seed, noise_scale)
-    params = params_for(mission, load_airframe(physics.airframe))
-    world = replace(mission.world, robot_radius_m=params.robot_radius_m)
-    mission = replace(mission, world=world, noise_scale=physics.noise_scale)
-    sim = make_physics(params, mission.world, physics)
-    controller = LqgObstacleController(mission, sim.params, controller_config)
-    ekf = start_estimator(sim, config.idle_periods, EkfConfig(wind=controller.config.lqg.wind))
-    cycle_ms: list[float] = []
-    holds = saturated = 0
-    goal: tuple[float, float] | None = None  # (time to goal, true distance to it) when declared
+    flight = InProcessVehicle(mission, flight_physics(mission, physics, seed, noise_scale), controller_config)
     nees_samples: list[float] = []
-    cycles_per_nees = round(NEES_PERIOD_S / sim.camera_period_s)
-    start_s = sim.time_s
-    while sim.time_s - start_s < config.max_time_s:
-        t0 = time.perf_counter()
-        step = controller.step(ekf.x, ekf.P, ekf.time_s)
-        t1 = time.perf_counter()
-        period = sim.step_period(step.u)
-        before = (ekf.x.copy(), ekf.P.copy(), ekf.time_s) if observer else None
-        t2 = time.perf_counter()
-        samples = measurements(period)
-        feed_ekf(ekf, samples, step.u)
-        cycle_ms.append(1e3 * (time.perf_counter() - t2 + t1 - t0))  # the companion's work only
-        holds += step.holding
-        saturated += step.saturated
+    cycles_per_nees = round(NEES_PERIOD_S / flight.sim.camera_period_s)
+    while not flight.done(config):
+        period, step, before, items = flight.cycle()
+        if step is None:
+            continue
+        ekf = flight.core.ekf
         if observer:
             observer(
                 CycleRecord(
-                    len(cycle_ms) - 1, step, period, *before, samples, ekf.x.copy(), ekf.P.copy(), ekf.time_s
+                    len(flight.cycle_ms) - 1,
+                    step,
+                    period,
+                    *before,
+                    measurements(items),
+                    ekf.x.copy(),
+                    ekf.P.copy(),
+                    ekf.time_s,
                 )
             )
-        if len(cycle_ms) % cycles_per_nees == 0:  # the camera sample, so the EKF, is at sim.time_s
-            nees_samples.append(nees(ekf.x, ekf.P, sim.state))
-        if goal is None and controller.at_goal(ekf.x, ekf.P):
-            goal = (sim.time_s - start_s, float(np.linalg.norm(sim.state[quad.P] - mission.goal)))
-        if goal is not None and sim.time_s - start_s - goal[0] >= config.hover_after_goal_s:
-            break
-    return flight_result(
-        mission, sim, ekf, controller.config.constraint, goal, (holds, saturated), cycle_ms, nees_samples
-    )
+        if len(flight.cycle_ms) % cycles_per_nees == 0:  # the camera sample, so the EKF, is at sim.time_s
+            nees_samples.append(nees(ekf.x, ekf.P, flight.sim.state))
+    return flight.result(nees_samples)
 
 
 def flight_result(

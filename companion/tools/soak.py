@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from companion.jsonsafe import dumps
 from companion.scheduling import realtime_args
 
 if TYPE_CHECKING:
@@ -225,7 +226,7 @@ class SoakReport:
             "overrun_lines": self.overrun_lines,
             **({"final": self.final} if self.final else {}),
         }
-        (out / "soak.json").write_text(json.dumps(body, indent=2))
+        (out / "soak.json").write_text(dumps(body, indent=2))
         if len(self.samples) > 1:
             soak_figure(self.samples, out / "soak.png")
 

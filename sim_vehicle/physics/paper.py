@@ -13,6 +13,8 @@ One camera period (1/30 s) is made of ``substeps_per_period`` RK4 sub-steps
     w <- wind at p                            sim_vehicle.physics.wind.WindField (mean + Dryden)
     x <- RK4(f, x, u, dt), w held             f = companion.models.quadrotor.dynamics: drag on v - w
     x <- x + sqrt(M dt) n,  n ~ N(0, I)       motion noise, M = params.M(noise_scale)
+    r <- r (1 - 2 pi / |r|) if |r| > pi       the same rotation, kept in the ball |r| <= pi, where
+                                              the exact kinematics r' = J_r(r)^-1 w are regular
     floor contact                             p_z >= 0; a landed vehicle neither slides nor tips
     collision query                           fcl, counted on entry into contact
 
@@ -27,6 +29,7 @@ seed stream of its own (``wind_seed_sequence``), so turning it on changes no mot
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +43,7 @@ from sim_vehicle.physics.stepping import Floor, SteppedPhysics, rk4_step
 from sim_vehicle.physics.wind import WindField
 
 Array = np.ndarray
+_PI2 = math.pi * math.pi
 
 
 def level_attitude(r: Array) -> Array:
@@ -74,7 +78,7 @@ class QuadrotorSim(SteppedPhysics):
             return x
         x = np.zeros(quad.N_STATE)
         x[0:2] = self.config.start_enu_m
-        x[quad.R] = [0.0, 0.0, self.config.start_yaw_rad]
+        x[quad.R] = [0.0, 0.0, math.remainder(self.config.start_yaw_rad, 2.0 * math.pi)]  # in the ball
         return x
 
     def _set_motion_noise(self, noise_scale: float) -> None:
@@ -98,6 +102,8 @@ class QuadrotorSim(SteppedPhysics):
             f = functools.partial(quad.dynamics, params=self.params, wind_enu_mps=wind)
         x = rk4_step(f, self._x, u, self.substep_s)
         x += self._motion_std * self._motion_rng.standard_normal(quad.N_STATE)
+        if float(x[6] * x[6] + x[7] * x[7] + x[8] * x[8]) > _PI2:  # |r| > pi: the same rotation in the ball
+            x[quad.R] = quad.wrap_axis_angle(x[quad.R])[0]
         self._x = self._apply_floor(x)
         self.substep_index += 1
         return self._check_collision(self._x[quad.P])

@@ -28,6 +28,12 @@ gyro the body rates; the magnetometer R^T k_d; the altimeter p_z; the camera b a
 position, exactly as :func:`companion.models.quadrotor.observe`. Noise is
 ``params.sensor_sigma(noise_scale)`` on the same components as the paper backend.
 
+The motor-speed mode (:meth:`RotorpySim.step_rotor_speeds`) skips the rate loop and the mixer:
+one sub-step with the four rotor speeds given (rotorpy's ``cmd_motor_speeds``), the same wind,
+motion noise, floor and collisions. The real firmware in the loop flies it that way
+(:mod:`sim_vehicle.firmware`: ArduCopter's motor outputs become rotor speeds); the cmd_ctbr path
+above is unchanged by it.
+
 Frames: rotorpy's world is ENU (z up) and its body FLU, the paper's; its quaternion is
 [x, y, z, w] (scalar last) body -> world. :attr:`RotorpySim.state` maps it to the paper's 13-D
 state [p, v, r (axis-angle), w, phi (k_eta sum omega_i^2)].
@@ -49,7 +55,7 @@ from companion.models import quadrotor as quad
 from companion.models.quadrotor import QuadrotorParams
 from mission.world import World
 from sim_vehicle.config import PhysicsConfig
-from sim_vehicle.physics.samples import CollisionEvent
+from sim_vehicle.physics.samples import CameraSample, CollisionEvent
 from sim_vehicle.physics.stepping import Floor, SteppedPhysics, rk4_step
 from sim_vehicle.physics.wind import WindField
 
@@ -58,6 +64,8 @@ Array = np.ndarray
 # rotorpy's 20-D state vector (Multirotor._pack_state; 4 rotors only).
 X, V, Q, W, WIND, ROTORS = slice(0, 3), slice(3, 6), slice(6, 10), slice(10, 13), slice(13, 16), slice(16, 20)
 N_ROTORPY_STATE = 20
+# the control dict key of the motor-speed mode (rotorpy's own name for it): rotor speeds, rad/s
+MOTOR_SPEEDS = "cmd_motor_speeds"
 
 
 def default_vehicle(params: QuadrotorParams) -> dict[str, Any]:
@@ -183,9 +191,7 @@ class RotorpySim(SteppedPhysics):
         mr, s = self.multirotor, self._s.copy()
         s[WIND] = self._wind.velocity_enu_mps(self.time_s, s[X].copy())
         # rotorpy's step(): its rate loop and mixer once per step from the state at its start, clipped
-        cmd = np.clip(
-            mr.get_cmd_motor_speeds(_state_dict(s), control), mr.rotor_speed_min, mr.rotor_speed_max
-        )
+        cmd = np.clip(self._rotor_command(s, control), mr.rotor_speed_min, mr.rotor_speed_max)
         for _ in range(self._rk_steps):
             s = rk4_step(self._f, s, cmd, self._rk_dt)
         s[Q] /= np.linalg.norm(s[Q])
@@ -197,6 +203,29 @@ class RotorpySim(SteppedPhysics):
         self._s = self._apply_floor(s)
         self.substep_index += 1
         return self._check_collision(self._s[X])
+
+    def _rotor_command(self, s: Array, control: dict[str, Any]) -> Array:
+        """The rotor speeds commanded for this sub-step (rad/s, rotorpy's rotor order): given outright
+        in the motor-speed mode, else rotorpy's cmd_ctbr rate loop and mixer on the state ``s``."""
+        if MOTOR_SPEEDS in control:
+            return control[MOTOR_SPEEDS]
+        return self.multirotor.get_cmd_motor_speeds(_state_dict(s), control)
+
+    def step_rotor_speeds(self, cmd_rotor_speeds_radps: Array) -> CollisionEvent | None:
+        """The motor-speed mode: one sub-step (``substep_s``) with the four rotors commanded to
+        these speeds (rad/s, rotorpy's rotor order: ``vehicle["rotor_pos"]`` r1..r4), clipped to the
+        vehicle's ``rotor_speed_min`` / ``rotor_speed_max`` and reached through its motor lag tau_m;
+        wind, motion noise, floor and collisions as in :meth:`step_period`. No rate loop, no mixer:
+        whoever commands the rotors (the real firmware, ``sim_vehicle.firmware``) flies the vehicle.
+        Returns the collision entered during the sub-step, if any."""
+        cmd = np.array(cmd_rotor_speeds_radps, dtype=float)
+        if cmd.shape != (4,) or not np.all(np.isfinite(cmd)):
+            raise ValueError(f"rotor speed commands must be 4 finite numbers (rad/s), got {cmd!r}")
+        return self._substep({MOTOR_SPEEDS: cmd})
+
+    def camera_sample(self) -> CameraSample:
+        """What the overhead camera sees now (b, rho with the camera noise), at :attr:`time_s`."""
+        return self._sample_camera(self.state)
 
     def _body_force_n(self, s: Array) -> Array:
         """rotorpy's rotor and aerodynamic force on the body (N, body frame): all but gravity and floor."""
