@@ -88,8 +88,8 @@ class CompanionConfig:
     vehicle_id: int = _FLIGHT.vehicle_id
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     connect_timeout_s: float = 10.0
-    # the estimate flown on (companion.flight.core.ESTIMATES): "camera", the paper's EKF of the overhead
-    # camera and the IMU, or "odometry", the autopilot's own (ODOMETRY's x-hat and P, the IMU between)
+    # the estimate flown on (companion.mavlink.measurements.ESTIMATES): "camera", the paper's EKF of
+    # the overhead camera and the IMU, or "odometry", the autopilot's own (ODOMETRY's x-hat and P)
     estimate: str = _FLIGHT.estimate
     # the autopilot the vehicle must be ("px4", "ardupilot": companion.mavlink.autopilots); None:
     # whichever its HEARTBEAT says
@@ -200,7 +200,8 @@ class Companion:
         self.params = params or quad.QuadrotorParams()
         self.core = FlightCore(config.flight, self.params)
         self._frame_type = config.flight.frame_type
-        self.link = VehicleLink(replace(config.link, odometry=config.estimate == "odometry"))
+        odometry = config.estimate == "odometry"
+        self.link = VehicleLink(replace(config.link, odometry=odometry, imu_rate_hz=self.params.imu_rate_hz))
         self.session = open_session(config.zenoh)
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         # the other vehicles' predictions (neighbours.py), and this one's shared every cycle

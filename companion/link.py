@@ -24,11 +24,12 @@ camera frame cannot steer the companion either.
 
 from __future__ import annotations
 
+import logging
 import select
 import struct
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any, BinaryIO, Callable
@@ -37,8 +38,8 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
-from companion.mavlink import odometry
-from companion.mavlink.autopilots import PX4, AutopilotDialect
+from companion.mavlink import odometry, streams
+from companion.mavlink.autopilots import ARM_COMMAND, DISARM_COMMAND, PX4, AutopilotDialect
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
@@ -71,15 +72,8 @@ from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
 
-# The commands the companion sends: COMMAND_LONG's command id and parameters (the mode commands
-# are the autopilot's: AutopilotDialect.rate_mode_command)
-# What the companion may fly on (CompanionConfig.estimate): the overhead camera (with the IMU, the
-# paper's EKF), or the autopilot's own estimate (ODOMETRY, LinkConfig.odometry)
-ESTIMATES = ("camera", "odometry")
-ARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-DISARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
-
 Array = NDArray[np.float64]
+_log = logging.getLogger(__name__)
 
 
 class LinkTimeout(TimeoutError):
@@ -134,6 +128,7 @@ class LinkConfig:
     # (m, ENU; the axes are the same, east north up): the frame change from the autopilot's frame to
     # the lab's (``--origin``)
     origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    imu_rate_hz: float = 60.0  # HIGHRES_IMU's rate to ask for, where it is not sent unasked (the model's)
 
     @property
     def endpoint(self) -> Endpoint:
@@ -351,7 +346,18 @@ class VehicleLink:
             wanted[CameraMeasurement] = (
                 f"LANDING_TARGET (sys {self.config.vehicle_system_id} comp {CAMERA_COMPONENT_ID})"
             )
+        requests = {
+            AttitudeReport: streams.ATTITUDE,
+            ImuMeasurement: replace(streams.HIGHRES_IMU, rate_hz=self.config.imu_rate_hz),
+            OdometryEstimate: streams.ODOMETRY,
+        }
+        asker: streams.StreamAsker | None = None
         while len(latest) < len(wanted):
+            if asker is None and VehicleStatus in latest:
+                asker = streams.StreamAsker(self._clock_ns() * 1e-9)
+            if asker is not None:
+                missing = [r for kind, r in requests.items() if kind in wanted and kind not in latest]
+                self._ask_for(*asker.due(self._clock_ns() * 1e-9, missing))
             remaining_s = (deadline_ns - self._clock_ns()) * 1e-9
             if remaining_s <= 0:
                 missing = ", ".join(name for kind, name in wanted.items() if kind not in latest)
@@ -362,9 +368,9 @@ class VehicleLink:
                 )
                 raise LinkTimeout(
                     f"no {missing} from the vehicle at {self.endpoint} within {timeout_s:g} s "
-                    f"(received {heard}; is the simulator running on that port?)"
+                    f"(received {heard}; the missing streams were asked for; is the vehicle on that port?)"
                 )
-            for item in self._receive(remaining_s):
+            for item in self._receive(min(remaining_s, 0.25)):
                 if type(item) in wanted:
                     latest[type(item)] = item
         return Streams(
@@ -374,6 +380,22 @@ class VehicleLink:
             latest.get(CameraMeasurement),
             latest.get(OdometryEstimate),
         )
+
+    def _ask_for(self, intervals: list[streams.StreamRequest], groups: list[int]) -> None:
+        """Ask the autopilot for streams it does not send unasked (companion.mavlink.streams): each
+        message by SET_MESSAGE_INTERVAL (its ACK is not waited for: the stream coming is the
+        answer), and the data-stream groups by REQUEST_DATA_STREAM."""
+        target = (self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID)
+        for request in intervals:
+            command, *params = request.set_message_interval()
+            self._mav.command_long_send(*target, int(command), 0, *params, 0.0, 0.0, 0.0, 0.0, 0.0)
+        for group in groups:
+            self._mav.request_data_stream_send(*target, group, int(streams.ATTITUDE.rate_hz), 1)
+        if intervals or groups:
+            asked = ", ".join(r.name for r in intervals) or "its data streams"
+            _log.info(
+                "link: asked the vehicle for %s%s", asked, f" (data streams {groups})" if groups else ""
+            )
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
         """Everything received, in arrival order; waits up to ``timeout_s`` if nothing is queued.

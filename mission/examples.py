@@ -18,6 +18,9 @@ EXAMPLES: dict[str, str] = {
     "s-maze": "floor in the south-east corner to the air in the north-west, through an S corridor (Fig. 7)",
     "l-corridor": "the planar disc robot of V-B-1 along an L-shaped corridor (2-D)",
     "crossing-traffic": "west to east across two shuttling spheres and a sliding door (moving obstacles)",
+    # planned where a real autopilot's own estimate puts the vehicle: its local origin (home) is the
+    # world's, and the goal's 1 m tolerance holds a GPS-grade estimate's 3 sigma
+    "open-field": "up from the vehicle's home and 4 m east, 4 m north, for an autopilot's own estimate",
 }
 
 

@@ -31,6 +31,7 @@ from sim_vehicle.config import (
     start_yaw_rad,
     wind_config,
 )
+from sim_vehicle.firmware.cli import add_firmware_arguments, run_firmware
 from sim_vehicle.personality import default_loss_timeout_s, personality
 
 if TYPE_CHECKING:
@@ -40,7 +41,8 @@ DESCRIPTION = """Simulated quadrotor behind a MAVLink 2 UDP interface: fly the c
 MAVProxy or a pymavlink script against it. It listens on --host:--port and streams to every
 address that sent it a datagram in the last 5 s. Physics: the paper's model (Section V-B-2,
 the companion's own) or rotorpy's multirotor with aerodynamics (an independent model), in
-still air or in wind with Dryden gusts."""
+still air or in wind with Dryden gusts. With --firmware, the real ArduCopter SITL firmware flies
+rotorpy's multirotor through its motors instead, and the companion connects to the firmware."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -115,6 +117,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--summary-json", metavar="FILE", help="write the run summary (collisions, clearance...) here"
     )
     add_signing_argument(parser)
+    add_firmware_arguments(parser)
 
 
 def fleet_starts(args: argparse.Namespace) -> list[tuple[float, float]]:
@@ -212,6 +215,8 @@ def _wind(wind: WindConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.firmware is not None:
+        return run_firmware(args)
     if args.vehicles > 1:
         return run_fleet(args)
     try:

@@ -35,6 +35,10 @@ class FrameClock(Protocol):
 
     def frame_resent(self, now: float) -> None: ...
 
+    @property
+    def holding(self) -> bool:
+        """Time is held at the first frame (no setpoint has come yet)."""
+
     def stats(self) -> dict[str, object]:
         """Counters for the run summary."""
 
@@ -69,6 +73,10 @@ class RealTimePacer:
     def frame_resent(self, now: float) -> None:
         """A real-time vehicle never repeats a frame."""
 
+    @property
+    def holding(self) -> bool:
+        return False
+
     def stats(self) -> dict[str, object]:
         return {"clock": "realtime", "slips": self.slips}
 
@@ -98,6 +106,10 @@ class LockstepGate:
     def frame_resent(self, now: float) -> None:
         self.frames_resent += 1
         self._last_step = now
+
+    @property
+    def holding(self) -> bool:
+        return not self._started
 
     def frame_stepped(self, now: float, frame_time_boot_ms: int) -> None:
         if self._answered:

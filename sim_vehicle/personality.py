@@ -85,6 +85,12 @@ class Personality:
     custom_mode: Callable[[int], Mode | None]  # SET_MODE / HEARTBEAT custom_mode -> mode
     known_modes: str  # for the refusal of an unknown mode
     healthy_extra: int = 0  # SYS_STATUS health bits beside the sensors'
+    # the autopilot's streams as a new link finds them: sent unasked (PX4 on its onboard link), or only
+    # once asked (ArduPilot: its SR*_ rates are 0), by SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM
+    streams_unasked: bool = True
+    # messages it will not send, however asked (SET_MESSAGE_INTERVAL is DENIED: ArduPilot's ODOMETRY,
+    # which it only receives)
+    never_sends: frozenset[int] = frozenset()
 
     @property
     def name(self) -> str:
@@ -180,6 +186,8 @@ ARDUPILOT_PERSONALITY = Personality(
     custom_mode=_arducopter_mode,
     known_modes=", ".join(f"{m.label} ({int(m)})" for m in ArduCopterMode),
     healthy_extra=mavlink2.MAV_SYS_STATUS_GEOFENCE,  # ArduPilot: no fence breached (none present)
+    streams_unasked=False,  # ArduCopter 4.6.2 (measured): HEARTBEAT, TIMESYNC and STATUSTEXT until asked
+    never_sends=frozenset({mavlink2.MAVLINK_MSG_ID_ODOMETRY}),
 )
 PERSONALITIES = {p.name: p for p in (PX4_PERSONALITY, ARDUPILOT_PERSONALITY)}
 

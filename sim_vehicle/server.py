@@ -49,7 +49,7 @@ from sim_vehicle.estimator import EstimatorConfig
 from sim_vehicle.link import Address, Source, TransportLink, UdpLink
 from sim_vehicle.params import Param, ParamTable
 from sim_vehicle.physics import PeriodResult, Physics
-from sim_vehicle.streams import Stream, StreamClock, default_streams
+from sim_vehicle.streams import DATA_STREAM_GROUPS, Stream, StreamClock, default_streams, quiet_until_asked
 from sim_vehicle.vehicle import SimulatedVehicle
 
 COLLISION_VALUE_NAME = "COLLIDE"
@@ -133,6 +133,8 @@ class SimVehicleServer:
             for url in self.config.serve
         ]
         self.streams: dict[int, Stream] = default_streams(sim.params.imu_rate_hz, sim.params.camera_rate_hz)
+        if not self.personality.streams_unasked:
+            quiet_until_asked(self.streams)
         self.params = ParamTable(
             [
                 *self.personality.parameters(self.autopilot),
@@ -149,6 +151,7 @@ class SimVehicleServer:
         self._src = _Sources.of_vehicle(self.config.system_id, signing)
         self._collision_events: list[dict[str, object]] = []
         self._last_frame: list[tuple[Source, mavlink2.MAVLink_message]] = []  # messages of the newest frame
+        self._last_result: PeriodResult | None = None  # the newest frame's physics
         self._wall_start = time.monotonic()
         self._clock: FrameClock = self._new_clock(self._wall_start)
         self._cpu_mark = (time.monotonic(), time.process_time())
@@ -166,6 +169,7 @@ class SimVehicleServer:
             "COMMAND_INT": self._on_command_int,
             "HEARTBEAT": self._on_heartbeat,
             "FILE_TRANSFER_PROTOCOL": self._on_file_transfer,
+            "REQUEST_DATA_STREAM": self._on_request_data_stream,
         }
 
     def _new_clock(self, now: float) -> FrameClock:
@@ -275,6 +279,7 @@ class SimVehicleServer:
 
     def _step_period(self) -> PeriodResult:
         result, notices = self.vehicle.step_period(self._gcs_silent_s())
+        self._last_result = result
         for notice in notices:
             self._announce(notice)
         self.frames += 1
@@ -528,11 +533,45 @@ class SimVehicleServer:
 
     def _cmd_set_message_interval(self, msg: mavlink2.MAVLink_message) -> Outcome:
         stream = self._stream_of(msg.param1)
-        if stream is None:
+        if stream is None or stream.msg_id in self.personality.never_sends:
             return Outcome(False, f"SET_MESSAGE_INTERVAL: {msg.param1:g} not streamed")
         if not math.isfinite(msg.param2):
             return self._invalid("SET_MESSAGE_INTERVAL: bad interval")
-        return stream.set_interval(msg.param2, self._stream_now(stream))
+        was_on = stream.interval_s is not None
+        outcome = stream.set_interval(msg.param2, self._stream_now(stream))
+        if not was_on and stream.interval_s is not None:
+            self._refresh_held_frame({stream.msg_id})
+        return outcome
+
+    def _on_request_data_stream(self, msg: mavlink2.MAVLink_message) -> None:
+        """REQUEST_DATA_STREAM (66, ArduPilot's older stream request; no ACK): a group's messages at
+        ``req_message_rate`` Hz (start_stop 0: off), as far as the simulator streams them."""
+        if msg.req_stream_id == mavlink2.MAV_DATA_STREAM_ALL:
+            ids = [i for group in DATA_STREAM_GROUPS.values() for i in group]
+        else:
+            ids = list(DATA_STREAM_GROUPS.get(msg.req_stream_id, ()))
+        on = msg.start_stop and msg.req_message_rate > 0
+        enabled = {i for i in ids if self.streams[i].interval_s is None} if on else set()
+        for msg_id in ids:
+            stream = self.streams[msg_id]
+            interval_us = max(1e6 / msg.req_message_rate, 1e6 * stream.min_interval_s) if on else -1
+            stream.set_interval(interval_us, self._stream_now(stream))
+        self._refresh_held_frame(enabled)
+
+    def _refresh_held_frame(self, enabled: set[int]) -> None:
+        """Streams turned on while a lock-step clock holds the first frame (no setpoint yet, as a
+        companion asking for its streams finds it): the held frame, sent again until then, gains
+        their messages of that frame, before the camera's, which closes it."""
+        result = self._last_result
+        if result is None or not self._clock.holding:
+            return
+        vehicle = self._src.vehicle
+        extra: list[tuple[Source, mavlink2.MAVLink_message]] = []
+        if mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU in enabled:
+            extra += [(vehicle, telemetry.highres_imu(vehicle.mav, s)) for s in result.imu]
+        if mavlink2.MAVLINK_MSG_ID_ATTITUDE in enabled:
+            extra.append((vehicle, telemetry.attitude(vehicle.mav, result.truth[-1])))
+        self._last_frame = extra + self._last_frame
 
     def _cmd_get_message_interval(self, msg: mavlink2.MAVLink_message) -> Outcome:
         stream = self._stream_of(msg.param1)

@@ -80,3 +80,32 @@ def default_streams(imu_rate_hz: float, camera_rate_hz: float) -> dict[int, Stre
         Stream("NAMED_VALUE_INT", mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, 1.0, frame, StreamClock.SIM),
     ]
     return {s.msg_id: s for s in streams}
+
+
+# the autopilot's own streams (not the camera's or the truth monitor's): quiet until asked on a
+# personality that does not stream unasked
+AUTOPILOT_STREAMS = frozenset(
+    {
+        mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+        mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+        mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,
+        mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+        mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+    }
+)
+# REQUEST_DATA_STREAM's groups, as ArduPilot fills them (of the messages the simulator streams;
+# HIGHRES_IMU is in none: ArduPilot sends it only when asked by SET_MESSAGE_INTERVAL)
+DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: (
+        mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+        mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+    ),
+    mavlink2.MAV_DATA_STREAM_EXTRA1: (mavlink2.MAVLINK_MSG_ID_ATTITUDE,),
+}
+
+
+def quiet_until_asked(streams: dict[int, Stream]) -> None:
+    """The autopilot's streams off (interval None) until a SET_MESSAGE_INTERVAL or a
+    REQUEST_DATA_STREAM turns them on, as ArduPilot's are on a new link."""
+    for msg_id in AUTOPILOT_STREAMS:
+        streams[msg_id].interval_s = None

@@ -180,6 +180,27 @@ def test_axis_angle_near_picks_the_nearest_equivalent():
     np.testing.assert_array_equal(q.axis_angle_near(np.zeros(3), np.array([0.0, 0.0, math.pi])), np.zeros(3))
 
 
+@pytest.mark.parametrize("airframe", ["paper", "hummingbird"])
+def test_every_heading_has_a_model_near_the_floor(airframe):
+    """No heading bin on the circle without a linearized model, with the wind state (the Hummingbird's
+    default), from the floor to take-off height: each cell solved cold (no warm start), as the
+    first cell a flight meets is. Before scipy's CARE fell back to an unbalanced solve, 15 (paper)
+    and 84 (Hummingbird) of these 219 failed: a vehicle facing that way held where it was."""
+    from companion.control.quadrotor_lqg import QuadrotorLqgConfig
+    from companion.models import wind as air
+    from companion.models.airframe import load_airframe
+    from companion.models.wind import WindModel
+
+    params, wind = load_airframe(airframe).params, WindModel()
+    for yaw_bin in range(-36, 37):
+        for z_cell in (-1, 0, 2):
+            lqg = QuadrotorLqg(params, 1.0, QuadrotorLqgConfig(wind=wind))
+            lqg._build(
+                (yaw_bin, 18, 1, z_cell),
+                air.hover_state(np.zeros(3), math.radians(5 * yaw_bin), params, wind),
+            )
+
+
 # ----- the paper simulator keeps its attitude in the ball ------------------------------------------
 def test_the_paper_simulator_yaws_through_pi_level_and_in_the_ball():
     """A yaw-rate command from a heading of 170 degrees: the heading passes pi, the attitude stays in

@@ -312,3 +312,31 @@ def test_path_until_is_the_path_cut_there(end_m):
     model, x = planar_model(), np.array([0.5, 0.5, 0.0, 0.0])
     a, b = (select_target(model, x, p, CORRIDOR, 0.03) for p in (cut, rebuilt.vertices))
     assert a.safe == b.safe and a.path_param == pytest.approx(b.path_param, abs=1e-9)
+
+
+def test_a_riccati_equation_scipy_cannot_balance_is_solved_unbalanced(monkeypatch):
+    """scipy's balanced CARE can fail to reorder a well-posed pencil ("too far from generalized Schur
+    form", seen for the wind-state quadrotor at some headings): both gains then solve it unbalanced."""
+    import scipy.linalg as sla
+
+    from companion.lqg import gains
+
+    solve = sla.solve_continuous_are
+    calls = []
+
+    def balanced_fails(a, b, q, r, e=None, s=None, balanced=True):
+        calls.append(balanced)
+        if balanced:
+            raise np.linalg.LinAlgError("Reordering of (A, B) failed because the transformed matrix pair")
+        return solve(a, b, q, r, balanced=False)
+
+    expected_L, expected_K = (
+        lqr_gains(A1, B1, C1, [[4.0]], [[0.5]]),
+        kalman_gain(A1, C1, np.diag([0.0, 0.2]), [[0.05]]),
+    )
+    monkeypatch.setattr(gains.sla, "solve_continuous_are", balanced_fails)
+    for got, want in zip(lqr_gains(A1, B1, C1, [[4.0]], [[0.5]]), expected_L):
+        np.testing.assert_allclose(got, want, rtol=1e-9)
+    for got, want in zip(kalman_gain(A1, C1, np.diag([0.0, 0.2]), [[0.05]]), expected_K):
+        np.testing.assert_allclose(got, want, rtol=1e-9)
+    assert calls == [True, False, True, False]

@@ -20,8 +20,8 @@ def sample_path(mission: Mission, step: float = 0.01) -> list[np.ndarray]:
 
 
 def test_names():
-    assert example_names() == ["3-window", "s-maze", "l-corridor", "crossing-traffic"]
-    with pytest.raises(KeyError, match="known: 3-window, s-maze, l-corridor, crossing-traffic"):
+    assert example_names() == ["3-window", "s-maze", "l-corridor", "crossing-traffic", "open-field"]
+    with pytest.raises(KeyError, match="known: 3-window, s-maze, l-corridor, crossing-traffic, open-field"):
         example_mission("4-window")
 
 

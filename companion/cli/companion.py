@@ -25,9 +25,10 @@ from companion.cli import (
 )
 from companion.control.controller import ControllerConfig
 from companion.jsonsafe import dumps
-from companion.link import ESTIMATES, LinkConfig
+from companion.link import LinkConfig
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.autopilots import DIALECTS
+from companion.mavlink.measurements import ESTIMATES
 from companion.mavlink.signing import SigningKeyError, add_signing_argument, load_key_file
 from companion.mavlink.transport import USAGE, EndpointError, parse_endpoint
 from companion.models.airframe import Airframe, AirframeError, add_airframe_argument, load_airframe

@@ -15,8 +15,8 @@ from companion.argtypes import given, non_negative
 from companion.cli import ShownDefaults, add_estimate_wind_argument, add_input_limits_argument, shows_default
 from companion.flight.verdict import Outcome
 from companion.jsonsafe import dumps
-from companion.link import ESTIMATES
 from companion.lqg import CONSTRAINTS
+from companion.mavlink.measurements import ESTIMATES
 from companion.mavlink.signing import SigningKeyError, add_signing_argument
 from companion.models.airframe import AirframeError
 from mission.fleets import is_fleet

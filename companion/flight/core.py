@@ -42,7 +42,7 @@ from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.flight.actions import Action, Command, Event, Share
 from companion.flight.phases import TRANSITIONS, IllegalTransition, Phase
 from companion.flight.records import AcceptedMission, FaultLog, FlightLog
-from companion.mavlink.autopilots import PX4, AutopilotDialect
+from companion.mavlink.autopilots import ARM_COMMAND, DISARM_COMMAND, PX4, AutopilotDialect
 from companion.mavlink.measurements import (
     CameraMeasurement,
     CommandResult,
@@ -60,11 +60,6 @@ from mission.schema import Mission
 
 Array = NDArray[np.float64]
 CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
-ARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-DISARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
-# What the companion may fly on (FlightConfig.estimate): the overhead camera (with the IMU, the
-# paper's EKF), or the autopilot's own estimate (ODOMETRY)
-ESTIMATES = ("camera", "odometry")
 Frame = CameraMeasurement | OdometryEstimate
 # the IMU's accelerometer and gyro alone: what it adds to an autopilot's own estimate (its magnetometer
 # and barometer are in that estimate already, and a real barometer's altitude is not the height above
@@ -79,7 +74,7 @@ class FlightConfig:
 
     vehicle_id: int = 1
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    estimate: str = "camera"  # one of ESTIMATES
+    estimate: str = "camera"  # one of companion.mavlink.measurements.ESTIMATES
     camera_timeout_s: float = 1.0  # vehicle time without a camera frame before HOLDING (+ failsafe event)
     camera_descend_s: float = 3.0  # vehicle time HOLDING without the camera before descending to the floor
     descent_lookahead_m: float = 0.3  # the descent's target at most this far (m) ahead of the estimate

@@ -1,7 +1,7 @@
 """LQR gains L, E (Eq. 6-7) and the steady-state Kalman gain K, P (Eq. 17-18).
 
-Both Riccati equations are solved with scipy's continuous-time ARE solver. Errors name the
-argument or the mode that is at fault, so a model author can fix the weights.
+Both Riccati equations are solved with scipy's continuous-time ARE solver (:func:`solve_care`).
+Errors name the argument or the mode that is at fault, so a model author can fix the weights.
 """
 
 from __future__ import annotations
@@ -66,6 +66,22 @@ def _states_of(direction: Array) -> list[int]:
     return [int(s) for s in np.flatnonzero(direction > 0.3 * direction.max())]
 
 
+def solve_care(a: Array, b: Array, q: Array, r: Array) -> Array:
+    """X solving a^T X + X a - X b r^-1 b^T X + q = 0 (scipy's solve_continuous_are), balanced first
+    and, should that fail, unbalanced.
+
+    scipy balances the Hamiltonian pencil before its ordered Schur form; on some well-posed
+    problems (a stabilizable, detectable quadrotor with a wind state, at some headings and heights)
+    the balanced pencil's reordering fails, "too far from generalized Schur form", where the
+    unbalanced one solves to a residual of 1e-12. A problem with no stabilizing solution fails both
+    (the LinAlgError or ValueError of the second).
+    """
+    try:
+        return sla.solve_continuous_are(a, b, q, r)
+    except (np.linalg.LinAlgError, ValueError):
+        return sla.solve_continuous_are(a, b, q, r, balanced=False)
+
+
 def lqr_gains(
     A: ArrayLike, B: ArrayLike, C: ArrayLike, Q: ArrayLike, R: ArrayLike, Q_x: ArrayLike | None = None
 ) -> tuple[Array, Array]:
@@ -108,7 +124,7 @@ def lqr_gains(
             f"(an extra state cost x^T Q_x x), or include it in C and Q."
         )
     try:
-        S = sla.solve_continuous_are(A, B, state_cost, R)
+        S = solve_care(A, B, state_cost, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ValueError(f"no stabilizing LQR solution for this (A, B, Q, R): {exc}") from exc
     L = np.linalg.solve(R, B.T @ S)
@@ -141,7 +157,7 @@ def kalman_gain(A: ArrayLike, H: ArrayLike, M: ArrayLike, N: ArrayLike) -> tuple
             f"component(s) {_states_of(v)} is not seen by the measurements"
         )
     try:
-        P = sla.solve_continuous_are(A.T, H.T, M, N)
+        P = solve_care(A.T, H.T, M, N)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise ValueError(f"no stabilizing Kalman solution: (A, H) must be detectable ({exc})") from exc
     P = 0.5 * (P + P.T)

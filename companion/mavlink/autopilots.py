@@ -63,6 +63,12 @@ class RequiredBits:
     why: str
 
 
+# the commands the companion sends either autopilot: COMMAND_LONG's command id and parameters (the
+# mode commands are each autopilot's: AutopilotDialect.rate_mode_command)
+ARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+DISARM_COMMAND = (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0.0)
+
+
 @dataclass(frozen=True)
 class AutopilotDialect:
     """How one autopilot family names and switches modes and encodes integer parameters."""

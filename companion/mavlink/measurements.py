@@ -23,6 +23,9 @@ from companion.mavlink.setpoint import AnsweredFrame
 from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_angle, yaw_of
 
 Array = NDArray[np.float64]
+# What the companion may fly on (--estimate): the overhead camera's frames (with the IMU: the paper's
+# EKF), or the autopilot's own estimate (its ODOMETRY, the IMU between)
+ESTIMATES = ("camera", "odometry")
 
 
 def enum_name(enum: str, value: int) -> str:

@@ -77,7 +77,7 @@ class HarnessConfig:
     slow_core: int = 1
     slow_core_by: str = "load"
     autopilot: str = "px4"  # the simulator's personality; the companion is told to expect it
-    estimate: str = "camera"  # what the companion flies on (companion.link.ESTIMATES)
+    estimate: str = "camera"  # what the companion flies on (companion.mavlink.measurements.ESTIMATES)
     # the vehicle's own estimate's unreported error (world ENU, m): what a lying estimator costs
     estimate_bias_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     record: bool = True  # the flight's Rerun recording, run_dir/flight.rrd (mission.view)

@@ -134,7 +134,10 @@ class FirmwareConfig:
 def free_instance(first: int = 1, last: int = 99, host: str = "127.0.0.1") -> int:
     """The first instance number from ``first`` whose TCP and UDP ports are all free now."""
     for instance in range(first, last + 1):
-        tcp = [base + PORT_STRIDE * instance for base in (MAVLINK_BASE_PORT, SERIAL1_BASE_PORT, SERIAL1_BASE_PORT + 1)]
+        tcp = [
+            base + PORT_STRIDE * instance
+            for base in (MAVLINK_BASE_PORT, SERIAL1_BASE_PORT, SERIAL1_BASE_PORT + 1)
+        ]
         udp = [base + PORT_STRIDE * instance for base in (JSON_BASE_PORT, *OTHER_UDP_BASE_PORTS)]
         if all(_port_free(host, p, socket.SOCK_STREAM) for p in tcp) and all(
             _port_free(host, p, socket.SOCK_DGRAM) for p in udp
@@ -153,15 +156,18 @@ def _port_free(host: str, port: int, kind: int) -> bool:
 
 
 def firmware_physics(
-    params: QuadrotorParams, world: World, config: PhysicsConfig, physics_rate_hz: float = DEFAULT_PHYSICS_RATE_HZ
+    params: QuadrotorParams,
+    world: World,
+    config: PhysicsConfig,
+    physics_rate_hz: float = DEFAULT_PHYSICS_RATE_HZ,
 ) -> RotorpySim:
     """rotorpy's vehicle of ``config.airframe`` with one sub-step per firmware frame: the physics
     rate must be a whole number of sub-steps per camera period and per IMU period."""
     substeps = physics_rate_hz / params.camera_rate_hz
     if abs(substeps - round(substeps)) > 1e-9 or (physics_rate_hz / params.imu_rate_hz) % 1 > 1e-9:
         raise ValueError(
-            f"the physics rate ({physics_rate_hz:g} Hz) must be a multiple of the camera ({params.camera_rate_hz:g} "
-            f"Hz) and IMU ({params.imu_rate_hz:g} Hz) rates"
+            f"the physics rate ({physics_rate_hz:g} Hz) must be a multiple of the camera "
+            f"({params.camera_rate_hz:g} Hz) and IMU ({params.imu_rate_hz:g} Hz) rates"
         )
     config = replace(config, backend="rotorpy", substeps_per_period=int(round(substeps)))
     return RotorpySim(params, world, config, vehicle=firmware_vehicle(params, config.airframe))
@@ -179,7 +185,9 @@ def firmware_vehicle(params: QuadrotorParams, airframe: str) -> dict[str, Any]:
     section = load_airframe(airframe).rotorpy
     if section is None or "rotor_speed_max" not in dict(section.overrides):
         low = float(vehicle.get("rotor_speed_min", 0.0))
-        vehicle["rotor_speed_max"] = math.sqrt(low * low + params.max_thrust_n / (4.0 * float(vehicle["k_eta"])))
+        vehicle["rotor_speed_max"] = math.sqrt(
+            low * low + params.max_thrust_n / (4.0 * float(vehicle["k_eta"]))
+        )
     return vehicle
 
 
@@ -189,7 +197,9 @@ class ArduCopterProcess:
     def __init__(self, config: FirmwareConfig) -> None:
         self.config = config
         self._temporary = config.work_dir is None
-        self.work_dir = Path(tempfile.mkdtemp(prefix="lqgo-arducopter-")) if self._temporary else Path(config.work_dir)
+        self.work_dir = (
+            Path(tempfile.mkdtemp(prefix="lqgo-arducopter-")) if self._temporary else Path(config.work_dir)
+        )
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -216,22 +226,37 @@ class ArduCopterProcess:
     def start(self, parameters: Mapping[str, float]) -> None:
         """Write the bridge's parameters (then the config's own) and start the binary."""
         self.work_dir.mkdir(parents=True, exist_ok=True)
-        lines = [f"{name} {value:g}" for name, value in {**parameters, **dict(self.config.parameters)}.items()]
-        (self.work_dir / BRIDGE_PARM).write_text("# written by lqgo's firmware bridge\n" + "\n".join(lines) + "\n")
+        lines = [
+            f"{name} {value:g}" for name, value in {**parameters, **dict(self.config.parameters)}.items()
+        ]
+        (self.work_dir / BRIDGE_PARM).write_text(
+            "# written by lqgo's firmware bridge\n" + "\n".join(lines) + "\n"
+        )
         with self.log_path.open("wb") as log:
             self.proc = subprocess.Popen(
-                self.command(), cwd=self.work_dir, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+                self.command(),
+                cwd=self.work_dir,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
             )
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    def terminate(self) -> None:
+        """Ask the firmware to exit (SIGTERM). It exits only while its physics answers: blocked on a
+        missing answer it never looks, so stop it before the bridge."""
+        if self.alive():
+            assert self.proc is not None
+            self.proc.send_signal(signal.SIGTERM)
 
     def stop(self) -> int | None:
         """SIGTERM, then SIGKILL after a few seconds; remove a temporary working directory."""
         code = None
         if self.proc is not None:
             if self.proc.poll() is None:
-                self.proc.send_signal(signal.SIGTERM)
+                self.terminate()
                 try:
                     self.proc.wait(STOP_TIMEOUT_S)
                 except subprocess.TimeoutExpired:
@@ -283,7 +308,13 @@ class FirmwareLoop:
         return self.config.mavlink_url
 
     def start(self) -> FirmwareLoop:
-        self.process.start(self.bridge.firmware_parameters())
+        """Start the firmware and the bridge's thread (OSError, all closed again, if the binary won't run)."""
+        try:
+            self.process.start(self.bridge.firmware_parameters())
+        except BaseException:
+            self.bridge.close()
+            self.process.stop()
+            raise
         self._thread = threading.Thread(target=self._run, name="firmware-bridge", daemon=True)
         self._thread.start()
         return self
@@ -303,7 +334,10 @@ class FirmwareLoop:
         return self._thread is not None and self._thread.is_alive()
 
     def stop(self) -> BridgeSummary:
-        """Stop the bridge, then the firmware (it is never left running), and clean up."""
+        """Stop the firmware (the bridge answers it until it has exited), then the bridge; clean up."""
+        self.process.terminate()
+        if self._thread is not None:
+            self._thread.join(STOP_TIMEOUT_S)
         self._stop.set()
         if self._thread is not None:
             self._thread.join()

@@ -70,7 +70,9 @@ class TruthLog:
 
     def write_csv(self, path: str | Path) -> None:
         """As the flight harness writes truth.csv: time_s, x_m, y_m, z_m (world ENU: x east, y north)."""
-        rows = [f"{t:.4f},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" for t, p in zip(self.times_s, self.positions_enu_m)]
+        rows = [
+            f"{t:.4f},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" for t, p in zip(self.times_s, self.positions_enu_m)
+        ]
         Path(path).write_text("time_s,x_m,y_m,z_m\n" + "".join(row + "\n" for row in rows))
 
 
@@ -109,7 +111,9 @@ class FirmwareBridge:
         self.motor_output = self.config.motor_output
         mr = sim.multirotor
         self._speed_range_radps = (float(mr.rotor_speed_min), float(mr.rotor_speed_max))
-        self._truth_every = round(sim.params.camera_rate_hz * sim.config.substeps_per_period / sim.params.imu_rate_hz)
+        self._truth_every = round(
+            sim.params.camera_rate_hz * sim.config.substeps_per_period / sim.params.imu_rate_hz
+        )
         self._camera_every = sim.config.substeps_per_period
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((self.config.host, self.config.json_port))
@@ -245,9 +249,13 @@ class FirmwareBridge:
 
     def _on_collision(self, event: CollisionEvent) -> None:
         position = [float(v) for v in event.position_enu_m]
-        self._collision_events.append({"number": event.number, "time_s": event.time_s, "position_enu_m": position})
+        self._collision_events.append(
+            {"number": event.number, "time_s": event.time_s, "position_enu_m": position}
+        )
         if self.truth_link is not None:
-            msg = telemetry.named_value_int(self._truth_source.mav, event.time_s, COLLISION_VALUE_NAME, event.number)
+            msg = telemetry.named_value_int(
+                self._truth_source.mav, event.time_s, COLLISION_VALUE_NAME, event.number
+            )
             self.truth_link.send(self._truth_source.pack(msg), time.monotonic())
 
     def _service(self, now: float) -> None:
@@ -283,4 +291,3 @@ class FirmwareBridge:
         self.sock.close()
         if self.truth_link is not None:
             self.truth_link.close()
-

@@ -4,7 +4,8 @@
 (``libraries/SITL/SIM_Motor.cpp``), the one its thrust linearization (``AP_MotorsMulticopter``)
 inverts exactly. A motor's PWM p (us) is first a command c between the spin limits,
 
-    c = clip((p - p_lo) / (p_hi - p_lo), 0, 1),   p_lo, p_hi = MOT_PWM_MIN + (MOT_PWM_MAX - MOT_PWM_MIN) * (MOT_SPIN_MIN, MOT_SPIN_MAX)
+    c = clip((p - p_lo) / (p_hi - p_lo), 0, 1)
+    p_lo, p_hi = MOT_PWM_MIN + (MOT_PWM_MAX - MOT_PWM_MIN) * (MOT_SPIN_MIN, MOT_SPIN_MAX)
 
 then a fraction of the rotor's thrust range through the thrust curve, f = (1 - e) c + e c^2 with
 e = MOT_THST_EXPO, and last a rotor speed between the vehicle's limits (rotorpy's
@@ -69,12 +70,22 @@ class Frame:
 QUAD_X = Frame(
     "quad X",
     1,
-    (FrameMotor(1, 45.0, False), FrameMotor(2, -135.0, False), FrameMotor(3, -45.0, True), FrameMotor(4, 135.0, True)),
+    (
+        FrameMotor(1, 45.0, False),
+        FrameMotor(2, -135.0, False),
+        FrameMotor(3, -45.0, True),
+        FrameMotor(4, 135.0, True),
+    ),
 )
 QUAD_PLUS = Frame(
     "quad plus",
     0,
-    (FrameMotor(1, 90.0, False), FrameMotor(2, -90.0, False), FrameMotor(3, 0.0, True), FrameMotor(4, 180.0, True)),
+    (
+        FrameMotor(1, 90.0, False),
+        FrameMotor(2, -90.0, False),
+        FrameMotor(3, 0.0, True),
+        FrameMotor(4, 180.0, True),
+    ),
 )
 QUAD_FRAMES = (QUAD_X, QUAD_PLUS)
 BEARING_TOLERANCE_DEG = 10.0
@@ -92,7 +103,9 @@ class MotorOutput:
 
     def __post_init__(self) -> None:
         if not (self.pwm_min_us < self.pwm_max_us and 0.0 <= self.spin_min < self.spin_max <= 1.0):
-            raise ValueError(f"need MOT_PWM_MIN < MOT_PWM_MAX and 0 <= MOT_SPIN_MIN < MOT_SPIN_MAX <= 1: {self}")
+            raise ValueError(
+                f"need MOT_PWM_MIN < MOT_PWM_MAX and 0 <= MOT_SPIN_MIN < MOT_SPIN_MAX <= 1: {self}"
+            )
         if not 0.0 <= self.thrust_expo <= 1.0:
             raise ValueError(f"MOT_THST_EXPO must be in [0, 1], got {self.thrust_expo}")
 

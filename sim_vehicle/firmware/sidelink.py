@@ -4,8 +4,9 @@ The overhead camera speaks here as system 1, component 100 (``CAMERA_COMPONENT_I
 LANDING_TARGET carries no target, so ArduPilot's MAVLink routing (``MAVLink_routing``) forwards it
 to every other channel on which it has heard a system, the companion's SERIAL0 among them
 (measured on ArduCopter 4.6.2: docs/sim_vehicle.md, "The real firmware in the loop"). The link
-also asks for AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE) and the banner (MAV_CMD_DO_SEND_BANNER), and keeps the STATUSTEXTs the firmware
-broadcasts (its banner, "EKF3 IMU0 origin set", PreArm reasons...) with the physics time heard.
+also asks for AUTOPILOT_VERSION (MAV_CMD_REQUEST_MESSAGE) and the banner (MAV_CMD_DO_SEND_BANNER)
+and keeps the STATUSTEXTs the firmware broadcasts (its banner, "EKF3 IMU0 origin set", PreArm
+reasons...) with the physics time they were heard at.
 
 SERIAL1 exists only once the firmware has booted, so the link connects when the port opens and
 reconnects if the firmware drops it; until then what is sent is counted as dropped. It never
@@ -44,7 +45,9 @@ class FirmwareVersion:
     def of_message(cls, msg: mavlink2.MAVLink_autopilot_version_message) -> FirmwareVersion:
         v = int(msg.flight_sw_version)
         custom = bytes(msg.flight_custom_version).rstrip(b"\0").decode("ascii", "replace")
-        return cls(v >> 24, (v >> 16) & 0xFF, (v >> 8) & 0xFF, FIRMWARE_TYPES.get(v & 0xFF, str(v & 0xFF)), custom)
+        return cls(
+            v >> 24, (v >> 16) & 0xFF, (v >> 8) & 0xFF, FIRMWARE_TYPES.get(v & 0xFF, str(v & 0xFF)), custom
+        )
 
     @property
     def number(self) -> str:

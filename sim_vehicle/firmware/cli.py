@@ -1,0 +1,205 @@
+"""`lqgo sim --firmware FILE`: the real ArduCopter firmware flying the simulator's physics.
+
+The flags are defined here without loading the physics (``lqgo sim --help`` stays light); the
+run (:func:`run_firmware`) builds the vehicle as ``lqgo sim`` does (airframe, world, start, seed,
+noise, wind), boots the firmware behind it (:class:`~sim_vehicle.firmware.arducopter.FirmwareLoop`)
+and prints where the companion connects.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+from dataclasses import replace
+from pathlib import Path
+
+from companion.argtypes import positive
+from companion.mavlink.ids import CAMERA_COMPONENT_ID, TRUTH_COMPONENT_ID
+from companion.models.airframe import load_airframe
+from mission.world import World, load_world
+
+DEFAULT_PHYSICS_RATE_HZ = 1200.0  # as sim_vehicle.firmware.arducopter (not imported: it loads rotorpy)
+FIRMWARE_LOG_NAME = "firmware.log"  # as sim_vehicle.firmware.arducopter.FIRMWARE_LOG
+MIN_PHYSICS_RATE_HZ = 720.0  # ArduCopter refuses to arm with its gyro below 1.8 x its 400 Hz loop
+
+
+def add_firmware_arguments(parser: argparse.ArgumentParser) -> None:
+    """--firmware and what goes with it (the rest of `lqgo sim`'s flags apply where they make sense)."""
+    group = parser.add_argument_group(
+        "the real firmware in the loop",
+        "with --firmware the vehicle is ArduCopter SITL flying rotorpy's multirotor through its motors "
+        "(--physics is ignored), lock-step; the companion connects to the firmware's own MAVLink port "
+        "tcp:127.0.0.1:5760+10*INSTANCE, and --host:--port (UDP) carries only the ground truth "
+        "(docs/sim_vehicle.md, 'The real firmware in the loop')",
+    )
+    group.add_argument(
+        "--firmware",
+        nargs="?",
+        const="",
+        metavar="FILE",
+        help="ArduCopter SITL binary (./waf configure --board sitl && ./waf copter); without FILE, "
+        "$LQGO_ARDUCOPTER",
+    )
+    group.add_argument(
+        "--firmware-params",
+        metavar="FILE",
+        help="its default parameters (ArduPilot's Tools/autotest/default_params/copter.parm; default "
+        "$LQGO_ARDUCOPTER_PARAMS, else the one copter*.parm beside the binary)",
+    )
+    group.add_argument(
+        "--instance",
+        type=int,
+        default=0,
+        metavar="N",
+        help="firmware instance: its ports are 5760/5762 (TCP) and 9002 (UDP) + 10 N (default %(default)s)",
+    )
+    group.add_argument(
+        "--physics-rate",
+        type=positive,
+        default=DEFAULT_PHYSICS_RATE_HZ,
+        metavar="HZ",
+        help=f"physics steps per second, one per servo frame; a multiple of 60, at least "
+        f"{MIN_PHYSICS_RATE_HZ:g} (default %(default)g, ArduPilot's SIM_RATE_HZ)",
+    )
+    group.add_argument(
+        "--firmware-dir",
+        metavar="DIR",
+        help="keep the firmware's working directory here (eeprom.bin, logs/ with its DataFlash logs, "
+        "firmware.log; default: a temporary one, removed at the end)",
+    )
+    group.add_argument("--truth-csv", metavar="FILE", help="write the true path here (time_s, x_m, y_m, z_m)")
+
+
+def firmware_problem(args: argparse.Namespace) -> str | None:
+    """Why the flags cannot run the firmware in the loop, or None."""
+    if args.vehicles != 1:
+        return "--firmware flies one vehicle (run one firmware instance per vehicle)"
+    if args.serve or args.signing_key:
+        return (
+            "--serve and --signing-key are the firmware's business with --firmware (its SERIALn, its signing)"
+        )
+    rate = args.physics_rate
+    if rate < MIN_PHYSICS_RATE_HZ or abs(rate / 60.0 - round(rate / 60.0)) > 1e-9:
+        return (
+            f"--physics-rate must be a multiple of 60 Hz and at least {MIN_PHYSICS_RATE_HZ:g}, got {rate:g}"
+        )
+    if not 0 <= args.instance <= 99:
+        return f"--instance must be 0-99, got {args.instance}"
+    return None
+
+
+def build_loop(args: argparse.Namespace):  # -> FirmwareLoop (imported here: rotorpy, fcl)
+    """The firmware and the physics the flags ask for, not started."""
+    from sim_vehicle.cli import physics_config
+    from sim_vehicle.firmware.arducopter import (
+        FirmwareConfig,
+        FirmwareLoop,
+        firmware_physics,
+        locate_firmware,
+    )
+
+    airframe = load_airframe(args.airframe)
+    world = load_world(args.world) if args.world else World()
+    world = replace(world, robot_radius_m=airframe.vehicle_radius_m(world.robot_radius_m))
+    params = replace(airframe.params, robot_radius_m=world.robot_radius_m)
+    sim = firmware_physics(params, world, physics_config(args), args.physics_rate)
+    config = FirmwareConfig(
+        files=locate_firmware(args.firmware or None, args.firmware_params),
+        instance=args.instance,
+        physics_rate_hz=args.physics_rate,
+        work_dir=Path(args.firmware_dir) if args.firmware_dir else None,
+        host=args.host,
+    )
+    return FirmwareLoop(sim, config, truth_port=args.port, duration_s=args.duration)
+
+
+def banner(loop, args: argparse.Namespace) -> str:
+    """Where everything is: the companion's port first."""
+    sim, bridge, config = loop.bridge.sim, loop.bridge, loop.config
+    truth_host, truth_port = bridge.truth_address
+    start_x, start_y = sim.config.start_enu_m
+    world = f"{args.world} ({len(sim.world.obstacles)} obstacles)" if args.world else "empty"
+    wind = sim.config.wind
+    air = (
+        "still air"
+        if wind.calm
+        else f"wind {tuple(wind.mean_enu_mps)} m/s E N U, turbulence {wind.turbulence}"
+    )
+    return "\n".join(
+        [
+            f"sim_vehicle: ArduCopter SITL in the loop ({config.files.binary.name}, "
+            f"instance {config.instance}), lock-step: rotorpy's multirotor through its motors at "
+            f"{1 / sim.substep_s:.0f} Hz",
+            f"  companion / ground station: {config.mavlink_url}  (the firmware's SERIAL0; "
+            f"mavproxy.py --master={config.mavlink_url})",
+            f"  camera: LANDING_TARGET from system 1 component {CAMERA_COMPONENT_ID} into SERIAL1 "
+            f"(tcp {config.host}:{config.port(5762)}), routed by the firmware to the companion's link",
+            f"  ground truth: udp {truth_host}:{truth_port} (component {TRUTH_COMPONENT_ID}, to whoever "
+            "sends a HEARTBEAT)",
+            f"  vehicle: airframe {sim.config.airframe}, {bridge.motor_map.frame.name}, rotors to "
+            f"{sim.multirotor.rotor_speed_max:.0f} rad/s, hover thrust {bridge.hover_thrust:.3f}; {air}",
+            f"  noise scale {sim.noise_scale:g}, seed {sim.config.seed}; world {world}; landed at "
+            f"({start_x:g}, {start_y:g}) m facing {math.degrees(sim.config.start_yaw_rad):g} deg from east",
+            f"  firmware working directory {loop.process.work_dir} "
+            f"({'kept' if config.work_dir else 'removed at the end'}; its console in {FIRMWARE_LOG_NAME})",
+            "  the firmware arms about 25 s after boot (its EKF and pre-arm checks); Ctrl-C stops",
+        ]
+    )
+
+
+def run_firmware(args: argparse.Namespace) -> int:
+    problem = firmware_problem(args)
+    if problem is not None:
+        print(f"sim_vehicle: cannot start: {problem}", file=sys.stderr)
+        return 2
+    from sim_vehicle.firmware.arducopter import FirmwareNotFound
+
+    try:
+        loop = build_loop(args)
+    except (FirmwareNotFound, OSError, ValueError, KeyError) as exc:
+        print(f"sim_vehicle: cannot start: {exc}", file=sys.stderr)
+        return 2
+    try:
+        loop.start()
+    except OSError as exc:
+        print(f"sim_vehicle: cannot start the firmware: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        print(banner(loop, args), flush=True)
+        while not stop.is_set() and loop.running:
+            stop.wait(0.2)
+        died = not loop.process.alive()
+        tail = loop.process.log_tail() if died else ""
+        summary = loop.stop()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return report(loop, summary, args, tail)
+
+
+def report(loop, summary, args: argparse.Namespace, firmware_tail: str) -> int:
+    """Print the outcome, write the summary and the truth; 1 if the firmware stopped on its own."""
+    clearance = "n/a" if summary.min_clearance_m is None else f"{summary.min_clearance_m:.3f} m"
+    print(
+        f"sim_vehicle: stopped at t={summary.sim_time_s:.2f} s physics ({summary.wall_time_s:.2f} s wall, "
+        f"{summary.physics_frames} frames, {summary.camera_sent} of {summary.camera_frames} camera frames "
+        f"sent): {summary.collisions} collisions, min clearance {clearance}; firmware {summary.firmware}",
+        flush=True,
+    )
+    if args.summary_json:
+        summary.write(args.summary_json)
+        print(f"sim_vehicle: summary written to {args.summary_json}", flush=True)
+    if args.truth_csv:
+        loop.bridge.truth.write_csv(args.truth_csv)
+        print(f"sim_vehicle: truth written to {args.truth_csv}", flush=True)
+    if firmware_tail:
+        print(
+            f"sim_vehicle: the firmware stopped on its own; its last lines:\n{firmware_tail}", file=sys.stderr
+        )
+        return 1
+    return 0
