@@ -225,6 +225,9 @@ class Companion:
         self._received_cpu_s = 0.0  # the loop thread's CPU time then (s)
         self._backlog_wall = 0.0  # when the backlog was received
         self._link_lost_at: float | None = None  # set while the vehicle is silent (link_lost)
+        # the thrust (N) a setpoint's 1.0 stands for: the model's maximum, or where the autopilot's own
+        # hover thrust parameter puts the model's hover (MPC_THR_HOVER, MOT_THST_HOVER)
+        self._wire_max_thrust_n = self.params.max_thrust_n
 
     # ----- missions (called on Zenoh's threads) ---------------------------------------------
     def _accept(self, mission: Mission) -> None:
@@ -288,9 +291,28 @@ class Companion:
                 f"not {wanted}"
             )
         changed = self.link.ensure_bits()
+        values = self.link.read_params((dialect.hover_thrust_param, *dialect.failsafe_params))
+        hover = values.get(dialect.hover_thrust_param)
+        if hover is not None and 0.05 <= hover <= 0.95:
+            # the autopilot's hover thrust (0..1) is where the companion's model hovers: its thrust scale
+            self._wire_max_thrust_n = self.params.hover_thrust_n / hover
         self._event(
-            "autopilot", name=dialect.name, rate_mode=dialect.rate_mode, params_set="; ".join(changed)
+            "autopilot",
+            name=dialect.name,
+            rate_mode=dialect.rate_mode,
+            params_set="; ".join(changed),
+            hover_thrust=hover,
+            thrust_scale=round(self.params.max_thrust_n / self._wire_max_thrust_n, 4),
         )
+        if dialect.describe_loss is not None:
+            on_loss, risky = dialect.describe_loss(values)
+            fields = {name: values.get(name) for name in dialect.failsafe_params}
+            level = logging.WARNING if risky else logging.INFO
+            self._publish_event(
+                Event(
+                    "failsafe_settings", dict(on_companion_loss=on_loss, risky=risky, **fields), None, level
+                )
+            )
 
     # ----- the loop -------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> dict[str, Any]:
@@ -398,7 +420,7 @@ class Companion:
             self._send(u, time_boot_ms)
 
     def _send(self, u: np.ndarray, time_boot_ms: int) -> None:
-        self.link.send_input(u, time_boot_ms, self.params.max_thrust_n)
+        self.link.send_input(u, time_boot_ms, self._wire_max_thrust_n)
         self.core.answered(u, time_boot_ms)
         self._last_send_wall = time.monotonic()
 

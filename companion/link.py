@@ -697,6 +697,27 @@ class VehicleLink:
             changed.append(f"{required.name} {old} -> {kept}")
         return changed
 
+    def read_params(self, names: tuple[str, ...], timeout_s: float = 1.0) -> dict[str, float]:
+        """The values of the parameters ``names`` the vehicle answers within ``timeout_s`` (one
+        PARAM_REQUEST_READ each, all at once; integers decoded by the dialect); those it does not
+        know are left out. Other messages received meanwhile are kept for the next ``poll``."""
+        for name in names:
+            self._mav.param_request_read_send(
+                self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID, name.encode("ascii"), -1
+            )
+        values: dict[str, float] = {}
+        deadline_ns = self._clock_ns() + int(timeout_s * 1e9)
+        while len(values) < len(names) and (remaining_s := (deadline_ns - self._clock_ns()) * 1e-9) > 0:
+            for item in self._receive(remaining_s):
+                if isinstance(item, ParamValue) and item.name in names:
+                    real = item.param_type == mavlink2.MAV_PARAM_TYPE_REAL32
+                    values[item.name] = (
+                        item.wire_value if real else self.dialect.param_from_wire(item.wire_value)
+                    )
+                else:
+                    self._pending.append(item)
+        return values
+
     def read_param(self, name: str) -> ParamValue:
         """PARAM_REQUEST_READ ``name``; its PARAM_VALUE (resent like a command; LinkTimeout if none)."""
 

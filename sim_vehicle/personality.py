@@ -98,6 +98,14 @@ class Personality:
 
 
 # ----- PX4 --------------------------------------------------------------------------------
+def _hover_thrust(name: str, ap: Autopilot) -> Param:
+    """The vehicle's hover thrust, 0..1 of its maximum (PX4's MPC_THR_HOVER, ArduCopter's
+    MOT_THST_HOVER: what the autopilot has learnt of it; here the simulated airframe's own). Setting
+    it changes nothing the simulator flies."""
+    hover = ap.params.hover_thrust_n / ap.params.max_thrust_n
+    return Param(name, lambda: hover, lambda _value: None, 0.0, 1.0)
+
+
 def _px4_parameters(ap: Autopilot) -> list[Param]:
     actions = tuple(int(a) for a in OffboardLossAction)
     return [
@@ -106,6 +114,7 @@ def _px4_parameters(ap: Autopilot) -> list[Param]:
             "COM_OBL_RC_ACT", ap, "loss_action", 0, 5, OffboardLossAction, param_type=_INT32, allowed=actions
         ),
         _param("MIS_TAKEOFF_ALT", ap, "takeoff_altitude_m", 0.2, 10.0),
+        _hover_thrust("MPC_THR_HOVER", ap),
     ]
 
 
@@ -155,6 +164,7 @@ def _ardupilot_parameters(ap: Autopilot) -> list[Param]:
         _param("SYSID_MYGCS", ap, "gcs_system_id", 1, 255, int, param_type=_INT16),
         _param("DISARM_DELAY", ap, "disarm_delay_s", 0, 127, float, param_type=_INT8),
         _param("ARMING_CHECK", ap, "arming_checks", 0, 2**31 - 1, int, param_type=_INT32),
+        _hover_thrust("MOT_THST_HOVER", ap),
     ]
 
 

@@ -64,6 +64,7 @@ STATISTICS_KEYS = (
     "airframe",
     "wind_enu_mps",
     "turbulence",
+    "yaw_deg",
     "estimate_wind",
 )
 

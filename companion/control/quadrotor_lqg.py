@@ -6,9 +6,11 @@ is still air), so u = u-bar - L dx leans into the estimated wind, and the closed
 grows with its uncertainty.
 
 The nearest steady state of an estimate x_hat is the hover x-bar = (p, 0, (0, 0, psi), 0, m g):
-level, still, at the estimate's heading psi (rounded to ``yaw_step_rad``). f does not depend
-on p, so A, B (Eq. 28) are the same for every position, and the model is written in absolute
-position: the state deviation is x - x-bar(p = 0), its configuration C (x - x-bar) is the
+level, still, at the estimate's heading psi in (-pi, pi] (rounded to ``yaw_step_rad``); the
+deviation from it takes the estimate's attitude in x-bar's branch of the axis-angle (``deviation``),
+so that every heading, pi included, linearizes alike. f does not depend on p, so A, B (Eq. 28)
+are the same for every position, and the model is written in absolute position: the state
+deviation is x - x-bar(p = 0), its configuration C (x - x-bar) is the
 position itself, and targets and obstacles stay in world coordinates. H (Eq. 29) depends on
 the position relative to the overhead camera, so the Kalman gain, and with it the closed-loop
 prediction, is cached per cell of ``position_step_m``; the LQR gains (A, B only) per heading bin.

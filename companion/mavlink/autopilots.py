@@ -80,6 +80,11 @@ class AutopilotDialect:
     mode_name: Callable[[int], str]  # HEARTBEAT custom_mode -> name
     bytewise_params: bool  # integer parameters travel bytewise (PX4) or cast (ArduPilot)
     required_bits: tuple[RequiredBits, ...] = ()
+    hover_thrust_param: str = ""  # the autopilot's hover thrust, 0..1 (the companion's thrust scale)
+    # what the autopilot does when the companion's setpoints stop: the parameters that decide it,
+    # and the sentence that says it from their values (:func:`on_companion_loss`)
+    failsafe_params: tuple[str, ...] = ()
+    describe_loss: Callable[[dict[str, float]], tuple[str, bool]] | None = None
 
     def param_to_wire(self, value: int) -> float:
         """An integer parameter's value as PARAM_SET / PARAM_VALUE carry it."""
@@ -94,6 +99,38 @@ def _set_mode(*params: float) -> tuple[float, ...]:
     return (mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, *params)
 
 
+def _px4_loss(values: dict[str, float]) -> tuple[str, bool]:
+    """PX4 (measured on v1.17 SITL): COM_OF_LOSS_T after the last setpoint it leaves OFFBOARD for
+    COM_OBL_RC_ACT's mode if an RC link is there, else NAV_RCL_ACT's (with no RC: Return)."""
+    after = values.get("COM_OF_LOSS_T")
+    rc = _PX4_OBL_RC_ACT.get(int(values["COM_OBL_RC_ACT"])) if "COM_OBL_RC_ACT" in values else None
+    no_rc = _PX4_NAV_RCL_ACT.get(int(values["NAV_RCL_ACT"])) if "NAV_RCL_ACT" in values else None
+    when = f"{after:g} s after the last setpoint" if after is not None else "after COM_OF_LOSS_T"
+    text = (
+        f"if the companion stops, PX4 leaves OFFBOARD {when} for {rc or 'COM_OBL_RC_ACT (unknown)'} "
+        f"with an RC link, else for {no_rc or 'NAV_RCL_ACT (unknown)'}"
+    )
+    risky = no_rc == "disabled" or after is None or after > 2.0
+    return text, risky
+
+
+_PX4_OBL_RC_ACT = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land", 5: "Hold"}
+_PX4_NAV_RCL_ACT = {0: "disabled", 1: "Hold", 2: "Return", 3: "Land", 5: "Terminate", 6: "Disarm"}
+
+
+def _ardupilot_loss(values: dict[str, float]) -> tuple[str, bool]:
+    """ArduCopter: GUID_TIMEOUT after the last setpoint it levels and holds its altitude; the
+    ground-station failsafe (FS_GCS_ENABLE, on the companion's HEARTBEAT as SYSID_MYGCS) lands or
+    returns it once the companion's HEARTBEATs stop, if enabled."""
+    timeout = values.get("GUID_TIMEOUT")
+    gcs = int(values["FS_GCS_ENABLE"]) if "FS_GCS_ENABLE" in values else None
+    when = f"{timeout:g} s after the last setpoint" if timeout is not None else "after GUID_TIMEOUT"
+    then = {None: "FS_GCS_ENABLE unknown", 0: "no ground-station failsafe (FS_GCS_ENABLE 0): it hovers on"}
+    action = then.get(gcs, f"its ground-station failsafe (FS_GCS_ENABLE {gcs}) once the HEARTBEATs stop")
+    text = f"if the companion stops, ArduCopter levels and holds its altitude {when}; then {action}"
+    return text, gcs in (None, 0)
+
+
 PX4 = AutopilotDialect(
     name="px4",
     mav_autopilot=mavlink2.MAV_AUTOPILOT_PX4,
@@ -101,6 +138,9 @@ PX4 = AutopilotDialect(
     rate_mode_command=_set_mode(PX4_MAIN_MODE_OFFBOARD),
     mode_name=px4_mode_name,
     bytewise_params=True,
+    hover_thrust_param="MPC_THR_HOVER",
+    failsafe_params=("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT"),
+    describe_loss=_px4_loss,
 )
 ARDUPILOT = AutopilotDialect(
     name="ardupilot",
@@ -116,6 +156,9 @@ ARDUPILOT = AutopilotDialect(
             "SET_ATTITUDE_TARGET's thrust is a thrust, not a climb rate",
         ),
     ),
+    hover_thrust_param="MOT_THST_HOVER",
+    failsafe_params=("GUID_TIMEOUT", "FS_GCS_ENABLE"),
+    describe_loss=_ardupilot_loss,
 )
 DIALECTS = {d.name: d for d in (PX4, ARDUPILOT)}
 

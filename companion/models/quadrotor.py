@@ -269,7 +269,9 @@ def wrap_axis_angle(r: Array) -> tuple[Array, Array]:
     """The axis-angle vector of rotation(r) with |r| <= pi, and its Jacobian d r_wrapped / d r.
 
     Rotations by theta and theta - 2 pi k about the same axis coincide, so r_wrapped = s r with
-    s = 1 - 2 pi k / theta; then d r_wrapped / d r = s I + (2 pi k / theta) r_hat r_hat^T.
+    s = 1 - 2 pi k / theta; then d r_wrapped / d r = s I + (2 pi k / theta) r_hat r_hat^T. The EKF
+    wraps its estimate (and maps P through the Jacobian) after every step, the paper simulator its
+    state after every sub-step.
     """
     theta = float(np.linalg.norm(r))
     if theta <= math.pi:
@@ -283,9 +285,10 @@ def wrap_axis_angle(r: Array) -> tuple[Array, Array]:
 def axis_angle_near(r: Array, r_ref: Array) -> Array:
     """The axis-angle vector of rotation(r) nearest ``r_ref``: r + 2 pi k r_hat, k in {-1, 0, 1}.
 
-    Near |r| = pi a rotation has two axis-angle vectors about pi apart (r and (|r| - 2 pi) r_hat);
-    a deviation r - r_ref (a linearization about r_ref) is only small, and its tilt only of the
-    right sign, with r in r_ref's branch. With |r|, |r_ref| <= pi, k = 1 is never the nearest.
+    Near |r| = pi a rotation has two axis-angle vectors near the ball's rim, 2 pi apart (r and
+    (|r| - 2 pi) r_hat, one each side); a deviation r - r_ref (a linearization about r_ref) is only
+    small, and its tilt only of the right sign, with r in r_ref's branch. With |r|, |r_ref| <= pi,
+    k = 1 is never the nearest.
     """
     rx, ry, rz = float(r[0]), float(r[1]), float(r[2])
     th2 = rx * rx + ry * ry + rz * rz

@@ -6,12 +6,14 @@
 logs/ there) as
 
     arducopter --model JSON:127.0.0.1 --speedup 1 --defaults PARM,lqgo-bridge.parm -I I --serial0 tcp:0
+               --home -35.363262,149.165237,0,0
 
 and answers its servo frames on a thread until stopped. ``lqgo-bridge.parm`` is what the physics
 says the vehicle is (frame, motor output model, hover thrust, physics rate:
 ``FirmwareBridge.firmware_parameters``), after the stock defaults so it has the last word;
 ``--serial0 tcp:0`` makes SERIAL0 (the companion's port, TCP 5760 + 10 * I) not wait for a client,
-so the firmware boots (and its EKF converges) before the companion connects.
+so the firmware boots (and its EKF converges) before the companion connects. Home is the physics'
+origin (world ENU (0, 0, 0) = NED (0, 0, 0)), at sea level (:data:`DEFAULT_HOME`).
 
 Ports of instance I: the companion's MAVLink ``tcp:127.0.0.1:5760+10*I`` (SERIAL0), the camera's
 ``5762+10*I`` (SERIAL1), the physics ``udp 9002+10*I``; the firmware also binds UDP 5501 + 10 * I
@@ -56,6 +58,10 @@ JSON_BASE_PORT = 9002  # the physics, UDP
 OTHER_UDP_BASE_PORTS = (5501, 9005)  # RC input, IRLock: bound by the firmware too
 PORT_STRIDE = 10  # ports of instance I: base + 10 * I
 DEFAULT_PHYSICS_RATE_HZ = 1200.0  # ArduPilot's SIM_RATE_HZ default for copters
+# The firmware's home (lat deg, lon deg, alt m AMSL, heading deg): ArduPilot's SITL default place
+# (CMAC), at sea level: rotorpy's thrust knows no air density, and at CMAC's 584 m the firmware's
+# air-density compensation would raise every thrust setpoint by ~6 % (hover 0.47 instead of 0.50)
+DEFAULT_HOME = (-35.363262, 149.165237, 0.0, 0.0)
 STOP_TIMEOUT_S = 5.0
 
 
@@ -117,6 +123,7 @@ class FirmwareConfig:
     work_dir: Path | None = None  # kept; None: a temporary directory, removed at the end
     parameters: tuple[tuple[str, float], ...] = ()  # more defaults, after the bridge's
     host: str = "127.0.0.1"
+    home: tuple[float, float, float, float] = DEFAULT_HOME  # the physics' origin: lat, lon, alt (m), heading
 
     def port(self, base: int) -> int:
         return base + PORT_STRIDE * self.instance
@@ -221,6 +228,8 @@ class ArduCopterProcess:
             str(c.instance),
             "--serial0",
             "tcp:0",
+            "--home",
+            ",".join(f"{v:.7f}".rstrip("0").rstrip(".") for v in c.home),
         ]
 
     def start(self, parameters: Mapping[str, float]) -> None:
