@@ -200,8 +200,8 @@ class Companion:
         self.params = params or quad.QuadrotorParams()
         self.core = FlightCore(config.flight, self.params)
         self._frame_type = config.flight.frame_type
-        odometry = config.estimate == "odometry"
-        self.link = VehicleLink(replace(config.link, odometry=odometry, imu_rate_hz=self.params.imu_rate_hz))
+        link = replace(config.link, estimate=config.estimate, imu_rate_hz=self.params.imu_rate_hz)
+        self.link = VehicleLink(link)
         self.session = open_session(config.zenoh)
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         # the other vehicles' predictions (neighbours.py), and this one's shared every cycle

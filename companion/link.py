@@ -25,6 +25,7 @@ camera frame cannot steer the companion either.
 from __future__ import annotations
 
 import logging
+import math
 import select
 import struct
 import time
@@ -76,6 +77,10 @@ Array = NDArray[np.float64]
 _log = logging.getLogger(__name__)
 
 
+class _Quaternion:
+    """A key for the ATTITUDE_QUATERNION stream, which the link keeps for itself (no item)."""
+
+
 class LinkTimeout(TimeoutError):
     """The vehicle did not answer in time; the message names the endpoint and what was missing."""
 
@@ -122,7 +127,10 @@ class LinkConfig:
     tlog_path: Path | None = None
     tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
     signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
-    odometry: bool = False  # read the autopilot's ODOMETRY (else it is ignored, and costs nothing)
+    # what the companion flies on (companion.mavlink.measurements.ESTIMATES): "camera" (the
+    # autopilot's estimate is ignored, and costs nothing), "odometry" (ODOMETRY), "autopilot" (PX4's
+    # ODOMETRY; ArduPilot's LOCAL_POSITION_NED with its ATTITUDE_QUATERNION)
+    estimate: str = "camera"
     vehicle_system_id: int = VEHICLE_SYSTEM_ID  # the vehicle's MAVLink system (a fleet's vehicle k: k)
     # where the autopilot's local origin (its home: ODOMETRY's x = y = z = 0) is in the mission's world
     # (m, ENU; the axes are the same, east north up): the frame change from the autopilot's frame to
@@ -300,6 +308,9 @@ class VehicleLink:
         self._system_status: int | None = None  # the autopilot's last HEARTBEAT system_status
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
+        # the newest ATTITUDE_QUATERNION (q w, x, y, z NED/FRD; body rates FRD), for ArduPilot's estimate
+        self._attitude_q: tuple[float, ...] | None = None
+        self._streams_asked = False
         self._next_timesync_ns = 0
 
     @property
@@ -327,7 +338,8 @@ class VehicleLink:
     # ----- receiving ------------------------------------------------------------------------
     def connect(self, timeout_s: float = 5.0) -> Streams:
         """Wait for the vehicle's HEARTBEAT and its ATTITUDE, HIGHRES_IMU and LANDING_TARGET streams
-        (with ``LinkConfig.odometry``: ODOMETRY instead of LANDING_TARGET).
+        (flying on the autopilot's estimate, ``LinkConfig.estimate``: that instead of LANDING_TARGET),
+        asking for those it does not send unasked.
 
         Raises LinkTimeout naming the endpoint and the missing streams. Messages seen while
         waiting are not returned by later ``poll`` calls; the newest of each is in the result.
@@ -340,23 +352,35 @@ class VehicleLink:
             AttitudeReport: f"ATTITUDE {autopilot}",
             ImuMeasurement: f"HIGHRES_IMU {autopilot}",
         }
-        if self.config.odometry:
-            wanted[OdometryEstimate] = f"ODOMETRY {autopilot}"
+        if self.config.estimate != "camera":
+            wanted[OdometryEstimate] = (
+                f"the autopilot's estimate (ODOMETRY or LOCAL_POSITION_NED) {autopilot}"
+            )
         else:
             wanted[CameraMeasurement] = (
                 f"LANDING_TARGET (sys {self.config.vehicle_system_id} comp {CAMERA_COMPONENT_ID})"
             )
-        requests = {
+        requests: dict[type, streams.StreamRequest] = {
+            LandedState: streams.EXTENDED_SYS_STATE,
             AttitudeReport: streams.ATTITUDE,
             ImuMeasurement: replace(streams.HIGHRES_IMU, rate_hz=self.config.imu_rate_hz),
             OdometryEstimate: streams.ODOMETRY,
         }
         asker: streams.StreamAsker | None = None
-        while len(latest) < len(wanted):
+        while not all(kind in latest for kind in wanted):
             if asker is None and VehicleStatus in latest:
                 asker = streams.StreamAsker(self._clock_ns() * 1e-9)
             if asker is not None:
-                missing = [r for kind, r in requests.items() if kind in wanted and kind not in latest]
+                if self._local_position_wanted:
+                    requests[OdometryEstimate] = streams.LOCAL_POSITION_NED
+                    requests[_Quaternion] = streams.ATTITUDE_QUATERNION
+                missing = [
+                    r
+                    for kind, r in requests.items()
+                    if kind in (*wanted, _Quaternion, LandedState) and kind not in latest
+                ]
+                if self._attitude_q is not None:
+                    missing = [r for r in missing if r is not streams.ATTITUDE_QUATERNION]
                 self._ask_for(*asker.due(self._clock_ns() * 1e-9, missing))
             remaining_s = (deadline_ns - self._clock_ns()) * 1e-9
             if remaining_s <= 0:
@@ -371,7 +395,7 @@ class VehicleLink:
                     f"(received {heard}; the missing streams were asked for; is the vehicle on that port?)"
                 )
             for item in self._receive(min(remaining_s, 0.25)):
-                if type(item) in wanted:
+                if type(item) in wanted or isinstance(item, LandedState):
                     latest[type(item)] = item
         return Streams(
             latest[VehicleStatus],
@@ -393,9 +417,10 @@ class VehicleLink:
             self._mav.request_data_stream_send(*target, group, int(streams.ATTITUDE.rate_hz), 1)
         if intervals or groups:
             asked = ", ".join(r.name for r in intervals) or "its data streams"
-            _log.info(
-                "link: asked the vehicle for %s%s", asked, f" (data streams {groups})" if groups else ""
-            )
+            also = f" (data streams {groups})" if groups else ""
+            level = logging.DEBUG if self._streams_asked else logging.INFO  # its repeats: DEBUG
+            self._streams_asked = True
+            _log.log(level, "link: asked the vehicle for %s%s", asked, also)
 
     def poll(self, timeout_s: float = 0.0) -> list[Item]:
         """Everything received, in arrival order; waits up to ``timeout_s`` if nothing is queued.
@@ -582,17 +607,52 @@ class VehicleLink:
     def _statustext(self, msg: mavlink2.MAVLink_statustext_message) -> StatusText:
         return StatusText(msg.severity, msg.text)
 
+    @property
+    def _odometry_wanted(self) -> bool:
+        """The autopilot's estimate is read from ODOMETRY: --estimate odometry, or autopilot on PX4."""
+        estimate = self.config.estimate
+        return estimate == "odometry" or (estimate == "autopilot" and not self._local_position_wanted)
+
+    @property
+    def _local_position_wanted(self) -> bool:
+        """The autopilot's estimate is LOCAL_POSITION_NED with ATTITUDE_QUATERNION: --estimate
+        autopilot on ArduPilot (it only receives ODOMETRY)."""
+        return self.config.estimate == "autopilot" and self.dialect.name == "ardupilot"
+
     def _odometry(self, msg: mavlink2.MAVLink_odometry_message) -> OdometryEstimate | None:
-        """The autopilot's estimate (when ``LinkConfig.odometry``); in frames it cannot read:
-        ignored, not finite: non_finite."""
-        if not (self.config.odometry and odometry.readable_frames(msg)):
+        """The autopilot's estimate (when ``_odometry_wanted``); in frames it cannot read: ignored,
+        not finite or no covariance: non_finite."""
+        if not (self._odometry_wanted and odometry.readable_frames(msg)):
             self.counters.ignored += 1
             return None
         try:
             estimate = odometry.decode(msg)
         except OdometryError:
             raise NonFiniteField from None
+        return self._in_world(estimate)
+
+    def _in_world(self, estimate: OdometryEstimate) -> OdometryEstimate:
+        """The autopilot's estimate in the mission's world (``LinkConfig.origin_enu_m``)."""
         return odometry.moved(estimate, np.asarray(self.config.origin_enu_m, dtype=float))
+
+    def _attitude_quaternion(self, msg: mavlink2.MAVLink_attitude_quaternion_message) -> None:
+        """Kept for the next LOCAL_POSITION_NED (flying on ArduPilot's estimate); not an item."""
+        values = (msg.q1, msg.q2, msg.q3, msg.q4, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        if self._local_position_wanted and all(math.isfinite(v) for v in values):
+            self._attitude_q = values
+
+    def _local_position(self, msg: mavlink2.MAVLink_local_position_ned_message) -> OdometryEstimate | None:
+        """ArduPilot's estimate: LOCAL_POSITION_NED with the newest ATTITUDE_QUATERNION, the stated
+        covariance (companion.mavlink.odometry.from_local_position); else ignored."""
+        if not self._local_position_wanted or self._attitude_q is None:
+            self.counters.ignored += 1
+            return None
+        values = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        if not all(math.isfinite(v) for v in values):
+            raise NonFiniteField(values)
+        q, rates = self._attitude_q[:4], self._attitude_q[4:]
+        estimate = odometry.from_local_position(msg.time_boot_ms, values[:3], values[3:], q, rates)
+        return self._in_world(estimate)
 
     def _extended_sys_state(self, msg: mavlink2.MAVLink_extended_sys_state_message) -> LandedState:
         return LandedState(msg.landed_state)
@@ -622,6 +682,8 @@ class VehicleLink:
         "EXTENDED_SYS_STATE": _extended_sys_state,
         "PARAM_VALUE": _param_value,
         "ODOMETRY": _odometry,
+        "ATTITUDE_QUATERNION": _attitude_quaternion,
+        "LOCAL_POSITION_NED": _local_position,
     }
 
     # ----- sending --------------------------------------------------------------------------

@@ -32,6 +32,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
+from companion.geometry import Box
 from companion.models import quadrotor as quad
 from companion.models.airframe import load_airframe
 from mission.world import World
@@ -183,7 +184,7 @@ def test_the_bridge_answers_each_frame_over_udp_and_a_repeated_one_unstepped():
         lines = []
         for count in (0, 1, 1, 2):
             firmware.sendto(ServoFrame(1200, count, (1000,) * 16).pack(), bridge.json_address)
-            bridge._drain()
+            bridge.answer_pending()
             lines.append(firmware.recv(4096))
     finally:
         firmware.close()
@@ -193,6 +194,39 @@ def test_the_bridge_answers_each_frame_over_udp_and_a_repeated_one_unstepped():
     assert first["timestamp"] == pytest.approx(1 / 1200) and last["timestamp"] == pytest.approx(3 / 1200)
     assert last["position"] == pytest.approx([3.0, 2.0, 0.0])  # landed where it started, NED
     assert last["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -9.81])  # on the floor: -g in FRD
+
+
+def test_the_bridge_counts_collisions_with_the_world_and_streams_the_truth():
+    """Full throttle from the floor into a box 1 m up: one contact, in the summary and on the truth
+    link (LOCAL_POSITION_NED and COLLIDE from component 25, as sim_vehicle.server sends them)."""
+    world = World(obstacles=(Box([0.0, 0.0, 1.0], [2.0, 2.0, 2.0]),))
+    sim = paper_sim(world, start_enu_m=(1.0, 1.0), noise_scale=0.0)
+    bridge = FirmwareBridge(sim, BridgeConfig(json_port=0, serial1_port=1, truth_port=0))
+    monitor = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    monitor.bind(("127.0.0.1", 0))
+    monitor.settimeout(0.5)
+    mav = mavlink2.MAVLink(None, 255, 190)
+    try:
+        beat = mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        monitor.sendto(beat.pack(mav), bridge.truth_address)
+        time.sleep(0.05)
+        bridge.service_links(time.monotonic())  # the monitor's HEARTBEAT makes it a peer
+        for count in range(1200):  # 1 s
+            bridge.step_frame(ServoFrame(1200, count, (2000,) * 4 + (0,) * 12))
+        heard = []
+        while True:
+            try:
+                heard += mav.parse_buffer(monitor.recv(65536)) or []
+            except socket.timeout:
+                break
+        summary = bridge.summary()
+    finally:
+        monitor.close()
+        bridge.close()
+    assert summary.collisions == 1 and summary.collision_events[0]["position_enu_m"][2] > 0.5
+    kinds = {(m.get_type(), m.get_srcComponent()) for m in heard}
+    assert {("LOCAL_POSITION_NED", 25), ("WIND_COV", 25), ("NAMED_VALUE_INT", 25)} <= kinds
+    assert len(bridge.truth.times_s) == 60  # every IMU period (60 Hz)
 
 
 # ---------------------------------------------------------------------- finding the firmware
@@ -233,6 +267,7 @@ class Seen:
     armed_boot_s: float | None = None
     boot_s: float = 0.0  # the newest ATTITUDE's
     attitudes: int = 0
+    flying_attitudes: int = 0
     max_tilt_deg: float = 0.0
     altitudes_m: list[float] = field(default_factory=list)  # the truth's, while flying
     hover_thrusts: list[float] = field(default_factory=list)
@@ -296,6 +331,7 @@ class Client:
             seen.boot_s = msg.time_boot_ms * 1e-3
             seen.attitudes += 1
             if self.flying:
+                seen.flying_attitudes += 1
                 seen.max_tilt_deg = max(seen.max_tilt_deg, math.degrees(max(abs(msg.roll), abs(msg.pitch))))
         elif kind == "STATUSTEXT":
             seen.statustexts.append(msg.text)
@@ -443,9 +479,10 @@ def test_the_firmware_boots_sets_its_ekf_origin_and_arms_in_guided_nogps(armed):
 def test_it_climbs_holds_and_lands_level_on_thrust_setpoints(flight):
     assert max(flight.altitudes_m) > 1.2, "it never climbed: the motors or their mapping are wrong"
     assert flight.altitudes_m[-1] < 0.1
+    assert flight.flying_attitudes > 200  # 50 Hz over the ~12 s flight
     assert flight.max_tilt_deg < 5.0, f"tilted {flight.max_tilt_deg:.1f} deg: a wrong motor order flips it"
     assert len(flight.hover_thrusts) > 10
-    assert 0.4 < float(np.mean(flight.hover_thrusts)) < 0.6  # the physics' 0.5, less ArduPilot's air density
+    assert float(np.mean(flight.hover_thrusts)) == pytest.approx(0.5, abs=0.03)  # measured 0.494
 
 
 @needs_firmware
@@ -468,7 +505,8 @@ def test_the_run_ends_with_its_summary_truth_and_no_firmware_left(flight, loop):
     assert loop.proc.wait(30) == 0, loop.log.read_text()
     summary = json.loads(loop.summary.read_text())
     assert summary["firmware"].startswith("ArduCopter V")  # "ArduCopter V4.6.2"
-    assert summary["collisions"] == 0 and summary["frame"] == "quad X"
+    assert summary["collisions"] == 0 and summary["frame"] == "quad X" and summary["failure"] is None
+    assert any(t["text"] == "EKF3 IMU0 origin set" for t in summary["statustexts"])
     assert summary["camera_sent"] > 0.9 * summary["camera_frames"]
     rows = np.loadtxt(loop.truth_csv, delimiter=",", skiprows=1)
     assert rows[:, 3].max() > 1.2 and rows[0, 1:3] == pytest.approx([1.0, 1.0])

@@ -120,7 +120,7 @@ def test_the_vehicle_publishes_its_estimate_and_the_link_reads_it_when_asked():
     bias = (0.3, 0.0, 0.0)
     config = ServerConfig(port=0, lockstep=True, lockstep_wait_s=0.2, estimate_bias_enu_m=bias)
     with served(SimVehicleServer(sim, config)) as server:  # landed, disarmed: the truth stays put
-        with VehicleLink(LinkConfig(vehicle_port=server.address[1], odometry=True)) as link:
+        with VehicleLink(LinkConfig(vehicle_port=server.address[1], estimate="odometry")) as link:
             streams = link.connect(5.0)
         assert streams.camera is None and streams.odometry is not None
         estimate, truth = streams.odometry, server.sim.state

@@ -205,9 +205,11 @@ def register(subparsers: Any) -> None:
         c.add_argument(
             "--estimate",
             choices=ESTIMATES,
-            help="what to fly on: camera (the paper's EKF of the overhead camera and the IMU) or odometry "
+            help="what to fly on: camera (the paper's EKF of the overhead camera and the IMU), odometry "
             "(the autopilot's own estimate and covariance from ODOMETRY, as PX4's EKF2 publishes with "
-            "motion capture or GPS)",
+            "motion capture or GPS) or autopilot (the autopilot's estimate as its firmware publishes it: "
+            "PX4's ODOMETRY, ArduPilot's LOCAL_POSITION_NED and ATTITUDE_QUATERNION with a stated "
+            "covariance); in the autopilot's frame, its home at --origin",
         ),
         DAEMON_CONFIG,
         "estimate",

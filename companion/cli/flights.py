@@ -219,8 +219,8 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
         "--estimate",
         choices=ESTIMATES,
         default="camera",
-        help="what the companion flies on: the camera (the paper's EKF) or the autopilot's ODOMETRY "
-        "(default %(default)s)",
+        help="what the companion flies on: the camera (the paper's EKF), the autopilot's ODOMETRY, or "
+        "the autopilot's estimate as its firmware publishes it (lqgo companion --help) (default %(default)s)",
     )
     add_estimate_bias_argument(p)
     add_estimate_wind_argument(p)

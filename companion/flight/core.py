@@ -84,9 +84,14 @@ class FlightConfig:
     fault_report_s: float = 1.0  # a fault that persists is reported at most this often
 
     @property
+    def on_autopilot(self) -> bool:
+        """Flying on the autopilot's own estimate (--estimate odometry or autopilot)."""
+        return self.estimate != "camera"
+
+    @property
     def frame_type(self) -> type:
-        """What a control cycle answers: the camera's frames, or the autopilot's ODOMETRY."""
-        return OdometryEstimate if self.estimate == "odometry" else CameraMeasurement
+        """What a control cycle answers: the camera's frames, or the autopilot's estimate."""
+        return OdometryEstimate if self.on_autopilot else CameraMeasurement
 
     @property
     def failsafe(self) -> FailsafeConfig:
@@ -303,7 +308,7 @@ class FlightCore:
         landed = self.landed_state
         if landed not in (None, mavlink2.MAV_LANDED_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_ON_GROUND):
             return f"the autopilot says the vehicle is not on the ground{take_over}"
-        if self.config.estimate == "odometry" and landed == mavlink2.MAV_LANDED_STATE_ON_GROUND:
+        if self.config.on_autopilot and landed == mavlink2.MAV_LANDED_STATE_ON_GROUND:
             return None  # flying on the autopilot's estimate: its land detector is the authority
         if not self.failsafe_config.settled(self.ekf.P):
             return "the estimate is settling after its first fix: it starts once its altitude is known"
@@ -584,7 +589,7 @@ class FlightCore:
         """z and its components; flying on the autopilot's estimate, the IMU's accelerometer and gyro
         only (INERTIAL_COMPONENTS)."""
         z, components = item.observation()
-        if isinstance(item, ImuMeasurement) and self.config.estimate == "odometry":
+        if isinstance(item, ImuMeasurement) and self.config.on_autopilot:
             keep = np.isin(components, INERTIAL_COMPONENTS)
             return z[keep], components[keep]
         return z, components

@@ -24,8 +24,9 @@ from companion.models.quadrotor import CAMERA_COMPONENTS, IMU_COMPONENTS, axis_a
 
 Array = NDArray[np.float64]
 # What the companion may fly on (--estimate): the overhead camera's frames (with the IMU: the paper's
-# EKF), or the autopilot's own estimate (its ODOMETRY, the IMU between)
-ESTIMATES = ("camera", "odometry")
+# EKF); the autopilot's ODOMETRY (the IMU between); or the autopilot's own estimate as each firmware
+# publishes it (PX4: ODOMETRY; ArduPilot: LOCAL_POSITION_NED and ATTITUDE_QUATERNION)
+ESTIMATES = ("camera", "odometry", "autopilot")
 
 
 def enum_name(enum: str, value: int) -> str:

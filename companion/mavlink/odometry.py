@@ -196,3 +196,36 @@ def moved(estimate: OdometryEstimate, origin_enu_m: Array) -> OdometryEstimate:
     x = estimate.x.copy()
     x[0:3] += origin_enu_m
     return OdometryEstimate(estimate.time_usec, x, estimate.P, estimate.reset_counter)
+
+
+# The covariance stated for an estimate the autopilot sends without one (ArduPilot's LOCAL_POSITION_NED
+# and ATTITUDE_QUATERNION: its EKF_STATUS_REPORT carries innovation test ratios, not variances):
+# standard deviations of EKF3 with GPS in SITL's quiet conditions, stated, not measured per flight
+STATED_POSITION_STD_M = 0.2
+STATED_VELOCITY_STD_MPS = 0.1
+STATED_ATTITUDE_STD_RAD = 0.02
+
+
+def from_local_position(
+    time_boot_ms: int,
+    position_ned_m: Array,
+    velocity_ned_mps: Array,
+    q_ned_frd: Array,
+    rates_frd_radps: Array,
+) -> OdometryEstimate:
+    """An autopilot's estimate from LOCAL_POSITION_NED (position, velocity) and the newest
+    ATTITUDE_QUATERNION (attitude, body rates), in the paper's frames, with the stated covariance."""
+    R = frames.attitude_ned_frd_to_enu_flu(frames.matrix_from_quaternion(q_ned_frd))
+    x = np.r_[
+        frames.ned_to_enu(np.asarray(position_ned_m, dtype=float)),
+        frames.ned_to_enu(np.asarray(velocity_ned_mps, dtype=float)),
+        axis_angle(R),
+        frames.frd_to_flu(np.asarray(rates_frd_radps, dtype=float)),
+    ]
+    std = np.r_[
+        [STATED_POSITION_STD_M] * 3,
+        [STATED_VELOCITY_STD_MPS] * 3,
+        [STATED_ATTITUDE_STD_RAD] * 3,
+        [UNKNOWN_RATE_STD_RADPS] * 3,
+    ]
+    return OdometryEstimate(int(time_boot_ms) * 1000, x, np.diag(std**2))

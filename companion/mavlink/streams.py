@@ -70,3 +70,11 @@ class StreamAsker:
             self._fell_back = True
             return [], sorted({r.data_stream for r in missing})
         return [], []
+
+
+LOCAL_POSITION_NED = StreamRequest(
+    "LOCAL_POSITION_NED", mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 30.0, mavlink2.MAV_DATA_STREAM_POSITION
+)
+ATTITUDE_QUATERNION = StreamRequest(
+    "ATTITUDE_QUATERNION", mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50.0, mavlink2.MAV_DATA_STREAM_EXTRA1
+)

@@ -171,13 +171,17 @@ def firmware_physics(
     """rotorpy's vehicle of ``config.airframe`` with one sub-step per firmware frame: the physics
     rate must be a whole number of sub-steps per camera period and per IMU period."""
     substeps = physics_rate_hz / params.camera_rate_hz
-    if abs(substeps - round(substeps)) > 1e-9 or (physics_rate_hz / params.imu_rate_hz) % 1 > 1e-9:
+    if not (_whole(substeps) and _whole(physics_rate_hz / params.imu_rate_hz)):
         raise ValueError(
             f"the physics rate ({physics_rate_hz:g} Hz) must be a multiple of the camera "
             f"({params.camera_rate_hz:g} Hz) and IMU ({params.imu_rate_hz:g} Hz) rates"
         )
     config = replace(config, backend="rotorpy", substeps_per_period=int(round(substeps)))
     return RotorpySim(params, world, config, vehicle=firmware_vehicle(params, config.airframe))
+
+
+def _whole(x: float) -> bool:
+    return round(x) >= 1 and abs(x - round(x)) < 1e-9
 
 
 def firmware_vehicle(params: QuadrotorParams, airframe: str) -> dict[str, Any]:
@@ -191,10 +195,7 @@ def firmware_vehicle(params: QuadrotorParams, airframe: str) -> dict[str, Any]:
     vehicle = rotorpy_vehicle(airframe) or default_vehicle(params)
     section = load_airframe(airframe).rotorpy
     if section is None or "rotor_speed_max" not in dict(section.overrides):
-        low = float(vehicle.get("rotor_speed_min", 0.0))
-        vehicle["rotor_speed_max"] = math.sqrt(
-            low * low + params.max_thrust_n / (4.0 * float(vehicle["k_eta"]))
-        )
+        vehicle["rotor_speed_max"] = math.sqrt(params.max_thrust_n / (4.0 * float(vehicle["k_eta"])))
     return vehicle
 
 
@@ -205,7 +206,9 @@ class ArduCopterProcess:
         self.config = config
         self._temporary = config.work_dir is None
         self.work_dir = (
-            Path(tempfile.mkdtemp(prefix="lqgo-arducopter-")) if self._temporary else Path(config.work_dir)
+            Path(tempfile.mkdtemp(prefix="lqgo-arducopter-"))
+            if self._temporary
+            else Path(config.work_dir).expanduser().resolve()
         )
         self.proc: subprocess.Popen[bytes] | None = None
 
@@ -287,8 +290,9 @@ class FirmwareLoop:
     """The firmware and the bridge behind it, as one unit: start, fly, stop.
 
     ``with FirmwareLoop(sim, config) as loop:`` boots the firmware against ``sim``; the companion
-    (or a test) connects to ``loop.mavlink_url``; leaving the block stops both and
-    :meth:`stop` returns the run's :class:`BridgeSummary` (``loop.bridge.truth`` the true path).
+    (or a test) connects to ``loop.mavlink_url``; leaving the block stops both, and
+    ``loop.summary`` is then the run's :class:`BridgeSummary` (``loop.bridge.truth`` the true path;
+    :meth:`stop` stops earlier and returns the same).
     """
 
     def __init__(
@@ -310,7 +314,8 @@ class FirmwareLoop:
         self.process = ArduCopterProcess(config)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._summary: BridgeSummary | None = None
+        self._summary: BridgeSummary | None = None  # the bridge thread's
+        self.summary: BridgeSummary | None = None  # the run's, once stopped
 
     @property
     def mavlink_url(self) -> str:
@@ -343,17 +348,21 @@ class FirmwareLoop:
         return self._thread is not None and self._thread.is_alive()
 
     def stop(self) -> BridgeSummary:
-        """Stop the firmware (the bridge answers it until it has exited), then the bridge; clean up."""
+        """Stop the firmware (the bridge answers it until it has exited), then the bridge; clean up.
+        Once stopped, the same summary again (``summary`` holds it too)."""
+        if self.summary is not None:
+            return self.summary
+        self.bridge.stopping = True
         self.process.terminate()
         if self._thread is not None:
             self._thread.join(STOP_TIMEOUT_S)
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
-        summary = self._summary or self.bridge.summary()
+        self.summary = self._summary or self.bridge.summary()
         self.bridge.close()
         self.process.stop()
-        return summary
+        return self.summary
 
     def __enter__(self) -> FirmwareLoop:
         return self.start()

@@ -37,6 +37,7 @@ from sim_vehicle.physics import CollisionEvent, TruthSample
 from sim_vehicle.physics.rotorpy_backend import RotorpySim
 
 SERVICE_S = 0.02  # wall time between services of the side and truth links
+FIRST_FRAME_TIMEOUT_S = 15.0  # wall time for the firmware's first servo frame (it sends one within ~0.1 s)
 MAX_SELECT_S = 0.1  # wake at least this often (stop requests, a firmware that exited)
 COLLISION_VALUE_NAME = "COLLIDE"  # the truth stream's collision counter (as sim_vehicle.server's)
 # ArduPilot keeps MOT_THST_HOVER within these (AP_MotorsMulticopter: THST_HOVER_MIN / _MAX)
@@ -95,6 +96,7 @@ class BridgeSummary:
     firmware_version: dict[str, object] | None
     frame: str  # the ArduPilot frame the rotors matched, e.g. "quad X"
     statustexts: list[dict[str, object]]  # the firmware's STATUSTEXTs with the physics time heard
+    failure: str | None = None  # why the run stopped early (the firmware exited or never answered)
     schema_version: int = 1
 
     def write(self, path: str | Path) -> None:
@@ -135,6 +137,8 @@ class FirmwareBridge:
         self._reply: bytes | None = None
         self._wall_start = time.monotonic()
         self._wall_end: float | None = None
+        self.failure: str | None = None  # why the run stopped early, if it did
+        self.stopping = False  # set by whoever stops the firmware on purpose: its exit is no failure
 
     # ------------------------------------------------------------------ what the firmware must say
     @property
@@ -167,25 +171,37 @@ class FirmwareBridge:
 
     # ------------------------------------------------------------------ the loop
     def run(self, stop: threading.Event, alive: Callable[[], bool] | None = None) -> BridgeSummary:
-        """Answer the firmware until ``stop`` is set, ``duration_s`` of physics time has passed or
-        ``alive()`` says the firmware has gone."""
+        """Answer the firmware until ``stop`` is set, ``duration_s`` of physics time has passed,
+        ``alive()`` says the firmware has gone or it never sent a frame (``failure`` says which)."""
         self._wall_start = time.monotonic()
         next_service = 0.0
         duration = self.config.duration_s
         while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
             readable, _, _ = select.select([self.sock], [], [], MAX_SELECT_S)
             if readable:
-                self._drain()
+                self.answer_pending()
             now = time.monotonic()
             if now >= next_service:
-                self._service(now)
+                self.service_links(now)
                 next_service = now + SERVICE_S
-                if alive is not None and not alive():
+                if self._ended(now, alive):
                     break
         self._wall_end = time.monotonic()
         return self.summary()
 
-    def _drain(self) -> None:
+    def _ended(self, now: float, alive: Callable[[], bool] | None) -> bool:
+        """Whether the firmware has gone: exited, or never sent a frame. ``failure`` says why,
+        unless it was stopped on purpose (``stopping``)."""
+        if alive is not None and not alive():
+            self.failure = None if self.stopping else "the firmware exited"
+            return True
+        if self.physics_frames == 0 and now - self._wall_start > FIRST_FRAME_TIMEOUT_S:
+            self.failure = f"no servo frame from the firmware within {FIRST_FRAME_TIMEOUT_S:g} s"
+            return True
+        return False
+
+    def answer_pending(self) -> None:
+        """Answer every servo frame waiting on the socket."""
         while True:
             try:
                 data, addr = self.sock.recvfrom(2048)
@@ -258,7 +274,8 @@ class FirmwareBridge:
             )
             self.truth_link.send(self._truth_source.pack(msg), time.monotonic())
 
-    def _service(self, now: float) -> None:
+    def service_links(self, now: float) -> None:
+        """Connect and read the side link; admit monitors to the truth link (wall time ``now``)."""
         self.side.service(now, self.sim.time_s)
         if self.truth_link is not None:
             self.truth_link.receive(now)  # monitors' HEARTBEATs make them peers
@@ -284,6 +301,7 @@ class FirmwareBridge:
             firmware_version=None if version is None else asdict(version),
             frame=self.motor_map.frame.name,
             statustexts=[asdict(t) for t in side.statustexts],
+            failure=self.failure,
         )
 
     def close(self) -> None:

@@ -15,11 +15,16 @@ import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion.argtypes import positive
 from companion.mavlink.ids import CAMERA_COMPONENT_ID, TRUTH_COMPONENT_ID
 from companion.models.airframe import load_airframe
 from mission.world import World, load_world
+
+if TYPE_CHECKING:
+    from sim_vehicle.firmware.arducopter import FirmwareLoop
+    from sim_vehicle.firmware.bridge import BridgeSummary
 
 DEFAULT_PHYSICS_RATE_HZ = 1200.0  # as sim_vehicle.firmware.arducopter (not imported: it loads rotorpy)
 FIRMWARE_LOG_NAME = "firmware.log"  # as sim_vehicle.firmware.arducopter.FIRMWARE_LOG
@@ -91,8 +96,8 @@ def firmware_problem(args: argparse.Namespace) -> str | None:
     return None
 
 
-def build_loop(args: argparse.Namespace):  # -> FirmwareLoop (imported here: rotorpy, fcl)
-    """The firmware and the physics the flags ask for, not started."""
+def build_loop(args: argparse.Namespace) -> FirmwareLoop:
+    """The firmware and the physics the flags ask for, not started (rotorpy and fcl load here)."""
     from sim_vehicle.cli import physics_config
     from sim_vehicle.firmware.arducopter import (
         FirmwareConfig,
@@ -116,7 +121,7 @@ def build_loop(args: argparse.Namespace):  # -> FirmwareLoop (imported here: rot
     return FirmwareLoop(sim, config, truth_port=args.port, duration_s=args.duration)
 
 
-def banner(loop, args: argparse.Namespace) -> str:
+def banner(loop: FirmwareLoop, args: argparse.Namespace) -> str:
     """Where everything is: the companion's port first."""
     sim, bridge, config = loop.bridge.sim, loop.bridge, loop.config
     truth_host, truth_port = bridge.truth_address
@@ -173,8 +178,8 @@ def run_firmware(args: argparse.Namespace) -> int:
         print(banner(loop, args), flush=True)
         while not stop.is_set() and loop.running:
             stop.wait(0.2)
-        died = not loop.process.alive()
-        tail = loop.process.log_tail() if died else ""
+        failed = loop.bridge.failure is not None
+        tail = loop.process.log_tail() if failed else ""
         summary = loop.stop()
     finally:
         for sig, handler in previous.items():
@@ -182,8 +187,9 @@ def run_firmware(args: argparse.Namespace) -> int:
     return report(loop, summary, args, tail)
 
 
-def report(loop, summary, args: argparse.Namespace, firmware_tail: str) -> int:
-    """Print the outcome, write the summary and the truth; 1 if the firmware stopped on its own."""
+def report(loop: FirmwareLoop, summary: BridgeSummary, args: argparse.Namespace, firmware_tail: str) -> int:
+    """Print the outcome, write the summary and the truth; 1 if the firmware failed (exited early or
+    never answered), with the end of its console output."""
     clearance = "n/a" if summary.min_clearance_m is None else f"{summary.min_clearance_m:.3f} m"
     print(
         f"sim_vehicle: stopped at t={summary.sim_time_s:.2f} s physics ({summary.wall_time_s:.2f} s wall, "
@@ -197,9 +203,7 @@ def report(loop, summary, args: argparse.Namespace, firmware_tail: str) -> int:
     if args.truth_csv:
         loop.bridge.truth.write_csv(args.truth_csv)
         print(f"sim_vehicle: truth written to {args.truth_csv}", flush=True)
-    if firmware_tail:
-        print(
-            f"sim_vehicle: the firmware stopped on its own; its last lines:\n{firmware_tail}", file=sys.stderr
-        )
+    if summary.failure is not None:
+        print(f"sim_vehicle: {summary.failure}; its last lines:\n{firmware_tail}", file=sys.stderr)
         return 1
     return 0
