@@ -39,7 +39,8 @@ from companion.control.failsafe import clear_columns
 from companion.control.prewarm import PrewarmWorker
 from companion.control.quadrotor_lqg import Key
 from companion.flight.actions import Action, Command, Event, Share
-from companion.flight.core import CAMERA_PERIOD_S, FlightConfig, FlightCore
+from companion.flight.config import CAMERA_PERIOD_S, FlightConfig
+from companion.flight.core import FlightCore
 from companion.flight.phases import Phase
 from companion.flight.records import AcceptedMission, FaultLog
 from companion.flight.report import flight_summary, state_sample

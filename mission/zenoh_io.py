@@ -122,6 +122,12 @@ class TelemetryPublisher:
         self._events.undeclare()
 
 
+def key_vehicle(key: str) -> int | None:
+    """The vehicle id of a key ``lqgo/<id>/...``; None if it names none."""
+    parts = key.split("/")
+    return int(parts[1]) if len(parts) > 2 and parts[1].isdigit() else None
+
+
 class PredictionExchange:
     """Shares this vehicle's prediction on ``lqgo/<id>/prediction`` and hands every other vehicle's
     payload to ``on_prediction(payload)`` (on a Zenoh thread; it must not raise). Samples are sent
@@ -129,7 +135,7 @@ class PredictionExchange:
     next cycle's anyway."""
 
     def __init__(
-        self, session: zenoh.Session, vehicle_id: int, on_prediction: Callable[[bytes], None]
+        self, session: zenoh.Session, vehicle_id: int, on_prediction: Callable[[bytes, int | None], None]
     ) -> None:
         own = prediction_key(vehicle_id)
         self._publisher = session.declare_publisher(
@@ -137,8 +143,9 @@ class PredictionExchange:
         )
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if str(sample.key_expr) != own:
-                on_prediction(sample.payload.to_bytes())
+            key = str(sample.key_expr)
+            if key != own:  # the key's vehicle: the payload must be that vehicle's (its ACL: its own key)
+                on_prediction(sample.payload.to_bytes(), key_vehicle(key))
 
         self._subscriber = session.declare_subscriber(PREDICTIONS_KEY, on_sample)
 

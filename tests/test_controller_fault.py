@@ -259,7 +259,8 @@ def test_the_cores_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends_n
 ) -> None:
     from companion.estimation.ekf import EKF
     from companion.flight.actions import Event
-    from companion.flight.core import FlightConfig, FlightCore
+    from companion.flight.config import FlightConfig
+    from companion.flight.core import FlightCore
     from companion.flight.phases import Phase
 
     core = FlightCore(FlightConfig(), PARAMS)  # the cycle's fault boundary alone

@@ -19,7 +19,8 @@ from companion.control.failsafe import clear_columns
 from companion.daemon import Companion, CompanionConfig
 from companion.estimation.ekf import EKF
 from companion.flight.actions import Event
-from companion.flight.core import FlightConfig, FlightCore
+from companion.flight.config import FlightConfig
+from companion.flight.core import FlightCore
 from companion.flight.phases import Phase
 from companion.flight.records import AcceptedMission
 from companion.link import VehicleStatus

@@ -62,6 +62,12 @@ Array = NDArray[np.float64]
 PREDICTION_VERSION = 1
 MAX_PREDICTION_POINTS = 200
 MAX_PREDICTION_BYTES = 64_000
+# every number of a prediction bounded, so no kernel's arithmetic can overflow on one (a mean of 1e200
+# passes a finite check, and (1e200 - x) ** 2 does not): positions within this of the origin (m),
+# variances under this (m^2), a horizon at most this long (s)
+MAX_POSITION_M = 1e4
+MAX_VARIANCE_M2 = 1e4
+MAX_HORIZON_S = 60.0
 _EYE3 = np.eye(3)
 STILL_M = 0.1  # a prediction that keeps within this of its start (m) is of a vehicle going nowhere
 _UPPER = np.triu_indices(3)  # the covariance's 6 upper-triangle entries, row by row
@@ -162,8 +168,14 @@ class SharedPrediction:
         k = len(times)
         if not 1 <= k <= MAX_PREDICTION_POINTS or times[0] != 0 or np.any(np.diff(times) <= 0):
             raise ValueError(f"prediction times_s must rise from 0 in 1-{MAX_PREDICTION_POINTS} points")
+        if times[-1] > MAX_HORIZON_S:
+            raise ValueError(f"prediction times_s must end within {MAX_HORIZON_S:g} s")
         mean = _array(data, "mean_m", (k, 3))
         upper = _array(data, "cov_m2", (k, 6))
+        if np.any(np.abs(mean) > MAX_POSITION_M) or np.any(np.abs(upper) > MAX_VARIANCE_M2):
+            raise ValueError(
+                f"prediction mean_m or cov_m2 out of bounds ({MAX_POSITION_M:g} m, {MAX_VARIANCE_M2:g} m^2)"
+            )
         cov = np.zeros((k, 3, 3))
         cov[:, _UPPER[0], _UPPER[1]] = upper
         cov[:, _UPPER[1], _UPPER[0]] = upper
@@ -200,6 +212,11 @@ class NeighbourConfig:
 
     stale_growth_mps: float = 0.5  # a fresh prediction's std grows this much per second of its age
     silent_after_s: float = 1.0  # older than this: a keep-out sphere around its last position
+    # A prediction stamped further than this from the receiver's own clock (s) is refused: a sender
+    # that claims to be far in the future must not make every later real prediction "older"
+    clock_window_s: float = 5.0
+    # older than this (s), a neighbour is forgotten: its keep-out has stood a minute at full size
+    forget_after_s: float = 60.0
     keep_out_growth_mps: float = 1.0  # the keep-out sphere's radius grows this much per second...
     keep_out_max_m: float = 3.0  # ...up to this much
     encounter_m: float = 3.0  # another vehicle this near ahead: keep right
@@ -462,17 +479,25 @@ class NeighbourTable:
     latest reason in ``last_problem``), never raised; one older than the vehicle's newest is
     ignored; this vehicle's own id is never a neighbour."""
 
-    def __init__(self, vehicle_id: int) -> None:
+    def __init__(self, vehicle_id: int, config: NeighbourConfig = NeighbourConfig()) -> None:
         self.vehicle_id = vehicle_id
+        self.config = config
         self._lock = threading.Lock()
         self._latest: dict[int, SharedPrediction] = {}
+        self._now_s: float | None = None  # the receiver's vehicle time, from its last snapshot
         self.received = 0
         self.rejected = 0
         self.last_problem: str | None = None
 
-    def offer(self, payload: bytes) -> None:
+    def offer(self, payload: bytes, sender: int | None = None) -> None:
+        """Take a prediction published on vehicle ``sender``'s key (None: not known, in tests). It
+        is refused (counted, the reason kept, never raised) if it does not decode, names another
+        vehicle than its key, or is stamped further than ``clock_window_s`` from this vehicle's
+        clock; one older than the neighbour's newest is ignored, unless it is older by more than the
+        window: the sender restarted (its clock went back), and its new predictions count."""
         try:
             prediction = SharedPrediction.from_json(payload)
+            self._check(prediction, sender)
         except ValueError as exc:
             with self._lock:
                 self.rejected += 1
@@ -481,10 +506,30 @@ class NeighbourTable:
         with self._lock:
             self.received += 1
             held = self._latest.get(prediction.vehicle)
-            if prediction.vehicle != self.vehicle_id and (held is None or prediction.time_s >= held.time_s):
+            restarted = held is not None and prediction.time_s < held.time_s - self.config.clock_window_s
+            if held is None or prediction.time_s >= held.time_s or restarted:
                 self._latest[prediction.vehicle] = prediction
 
-    def snapshot(self) -> tuple[SharedPrediction, ...]:
-        """Every neighbour's newest prediction, by vehicle id."""
+    def _check(self, prediction: SharedPrediction, sender: int | None) -> None:
+        if sender is not None and prediction.vehicle != sender:
+            raise ValueError(f"prediction of vehicle {prediction.vehicle} on vehicle {sender}'s key")
+        if prediction.vehicle == self.vehicle_id:
+            raise ValueError(f"prediction claims to be this vehicle ({self.vehicle_id})")
+        now_s = self._now_s
+        if now_s is not None and abs(prediction.time_s - now_s) > self.config.clock_window_s:
+            raise ValueError(
+                f"prediction of vehicle {prediction.vehicle} stamped {prediction.time_s:.3g} s, this "
+                f"vehicle's clock is {now_s:.3f} s (window {self.config.clock_window_s:g} s)"
+            )
+
+    def snapshot(self, now_s: float | None = None) -> tuple[SharedPrediction, ...]:
+        """Every neighbour's newest prediction, by vehicle id; with the receiver's vehicle time
+        ``now_s``, those silent for ``forget_after_s`` are forgotten (and the clock is kept, for
+        checking what is offered next)."""
         with self._lock:
+            if now_s is not None:
+                self._now_s = now_s
+                forget = [k for k, p in self._latest.items() if now_s - p.time_s > self.config.forget_after_s]
+                for k in forget:
+                    del self._latest[k]
             return tuple(self._latest[k] for k in sorted(self._latest))

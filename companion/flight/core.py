@@ -23,7 +23,7 @@ that succeeds. The EKF never holds a non-finite estimate; each reset is an ``ekf
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -31,15 +31,22 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.control.controller import (
-    ControllerConfig,
     ControlStep,
     LqgObstacleController,
     describe_fault,
 )
-from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig
+from companion.control.failsafe import CameraLossFailsafe
 from companion.control.neighbours import NeighbourTable, SharedPrediction
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.flight.actions import Action, Command, Event, Share
+from companion.flight.config import (
+    BOOTING,
+    CAMERA_PERIOD_S,
+    CONTACT_CHECK_S,
+    INERTIAL_COMPONENTS,
+    RETRY_AFTER_S,
+    FlightConfig,
+)
 from companion.flight.phases import TRANSITIONS, IllegalTransition, Phase
 from companion.flight.records import AcceptedMission, FaultLog, FlightLog
 from companion.mavlink.autopilots import ARM_COMMAND, DISARM_COMMAND, PX4, AutopilotDialect
@@ -59,45 +66,7 @@ from companion.models import quadrotor as quad
 from mission.schema import Mission
 
 Array = NDArray[np.float64]
-CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
 Frame = CameraMeasurement | OdometryEstimate
-# the IMU's accelerometer and gyro alone: what it adds to an autopilot's own estimate (its magnetometer
-# and barometer are in that estimate already, and a real barometer's altitude is not the height above
-# the floor)
-INERTIAL_COMPONENTS = np.r_[quad.Z_G.start : quad.Z_G.stop]
-CONTACT_CHECK_S = 0.1  # vehicle time between two checks of the estimate against the obstacles
-
-
-@dataclass(frozen=True)
-class FlightConfig:
-    """What one vehicle's flight needs to know (the daemon's part of ``CompanionConfig``)."""
-
-    vehicle_id: int = 1
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    estimate: str = "camera"  # one of companion.mavlink.measurements.ESTIMATES
-    camera_timeout_s: float = 1.0  # vehicle time without a camera frame before HOLDING (+ failsafe event)
-    camera_descend_s: float = 3.0  # vehicle time HOLDING without the camera before descending to the floor
-    descent_lookahead_m: float = 0.3  # the descent's target at most this far (m) ahead of the estimate
-    start_frames: int = 10  # setpoint frames streamed before asking for OFFBOARD
-    ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
-    warm_wait_s: float = 1.0  # a mission swapped in at a hover waits at most this (runner's clock)
-    fault_report_s: float = 1.0  # a fault that persists is reported at most this often
-
-    @property
-    def on_autopilot(self) -> bool:
-        """Flying on the autopilot's own estimate (--estimate odometry or autopilot)."""
-        return self.estimate != "camera"
-
-    @property
-    def frame_type(self) -> type:
-        """What a control cycle answers: the camera's frames, or the autopilot's estimate."""
-        return OdometryEstimate if self.on_autopilot else CameraMeasurement
-
-    @property
-    def failsafe(self) -> FailsafeConfig:
-        return FailsafeConfig(
-            descend_after_s=self.camera_descend_s, descent_lookahead_m=self.descent_lookahead_m
-        )
 
 
 def _kind_of(reason: str) -> str:
@@ -112,7 +81,8 @@ class FlightCore:
         self.config, self.params = config, params
         self.dialect: AutopilotDialect = PX4  # the vehicle's, from its first HEARTBEAT (start)
         self.failsafe_config = config.failsafe
-        self.neighbours = NeighbourTable(config.vehicle_id)  # the others' predictions (neighbours.py)
+        # the others' predictions (neighbours.py)
+        self.neighbours = NeighbourTable(config.vehicle_id, config.controller.neighbours)
         self.phase = Phase.IDLE
         self.log = FlightLog()
         self.faults = FaultLog(config.fault_report_s)  # cycles flown as a hold because they failed
@@ -138,6 +108,7 @@ class FlightCore:
         self._queued: tuple[str, str] | None = None  # (mission id, reason) a mission_queued announced
         self._actions: list[Action] = []
         self._contact_checked_s = -float("inf")
+        self._retry_at_s = -float("inf")  # a refused start command is asked again from this vehicle time
         self._reset_counter: int | None = None  # the autopilot's estimator resets (ODOMETRY)
         self._in_contact = False
 
@@ -402,15 +373,25 @@ class FlightCore:
         thrust in the air (a ``take_over_airborne`` mission); never zero thrust in the air."""
         idle = self._resting_input()
         self._frames_streamed += self.last_frame_ms > self.answered_ms  # count frames, not repeats
-        if self._frames_streamed >= self.config.start_frames and self.command is None:
+        streamed = self._frames_streamed >= self.config.start_frames
+        if streamed and self.command is None and self._autopilot_ready():
             self._send_command(self.dialect.rate_mode, self.dialect.rate_mode_command)
         return idle
+
+    def _autopilot_ready(self) -> bool:
+        """The autopilot may be asked for its rate mode: it has finished booting (HEARTBEAT's
+        system_status past BOOT and CALIBRATING: ArduCopter acknowledges a mode set before it is
+        ready, then resets it to STABILIZE), and a refusal's RETRY_AFTER_S has passed (ArduCopter
+        refuses to arm for about 26 s after boot, saying why in its PreArm STATUSTEXTs)."""
+        booting = self.status is not None and self.status.system_status in BOOTING
+        return not booting and self.ekf.time_s >= self._retry_at_s
 
     def _mission_input(self, controller: LqgObstacleController) -> Array:
         """The mission controller's input; AT_GOAL (and its event) once the goal is reached."""
         ekf = self.ekf
         self._touchdown = None  # flying the mission (again): no longer where a failsafe landed it
-        step = self.last_step = controller.step(ekf.x, ekf.P, ekf.time_s, self.neighbours.snapshot())
+        neighbours = self.neighbours.snapshot(ekf.time_s)
+        step = self.last_step = controller.step(ekf.x, ekf.P, ekf.time_s, neighbours)
         self._share(step.target, step.waiting)  # before the setpoint: the others plan the next frame with it
         self._watch_contact(controller)
         if step.fault is not None:
@@ -503,7 +484,8 @@ class FlightCore:
             fields = {"reason": result.describe()} if result.result is None else {"result": result.result}
             self._event("command_failed", command=name, **fields)
             if name != "disarm" and result.result is not None:
-                self._frames_streamed = 0  # refused: stream again before asking again
+                self._frames_streamed = 0  # refused: stream again before asking again, and not at once
+                self._retry_at_s = self.ekf.time_s + RETRY_AFTER_S
             return
         if name == self.dialect.rate_mode and self.phase == Phase.STARTING:
             self._send_command("arm", ARM_COMMAND)

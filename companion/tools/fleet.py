@@ -131,7 +131,7 @@ def _exchange(fleet: list[InProcessVehicle], silences: dict[int, float]) -> None
             payload = share.to_json()
             for other in fleet:
                 if other is not v:
-                    other.core.neighbours.offer(payload)
+                    other.core.neighbours.offer(payload, v.core.config.vehicle_id)
 
 
 def _fleet_result(

@@ -39,7 +39,8 @@ from companion.control.failsafe import clear_columns
 from companion.control.neighbours import SharedPrediction
 from companion.estimation.ekf import EKF
 from companion.flight.actions import Command, Event, Share
-from companion.flight.core import FlightConfig, FlightCore
+from companion.flight.config import FlightConfig
+from companion.flight.core import FlightCore
 from companion.flight.records import AcceptedMission
 from companion.mavlink.ids import (
     AUTOPILOT_COMPONENT_ID,
