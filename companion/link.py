@@ -136,6 +136,8 @@ class LinkConfig:
     # (m, ENU; the axes are the same, east north up): the frame change from the autopilot's frame to
     # the lab's (``--origin``)
     origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # udpin: a vehicle silent this long (wall s) may be found at a new address (its source port changed)
+    readopt_after_s: float = 1.0
     imu_rate_hz: float = 60.0  # HIGHRES_IMU's rate to ask for, where it is not sent unasked (the model's)
 
     @property
@@ -171,6 +173,7 @@ class LinkCounters:
     bad_signature: int = 0  # signing on: a signature that does not verify (wrong key, altered frame)
     replayed: int = 0  # signing on: a verified frame whose signing timestamp is not after its stream's last
     future: int = 0  # signing on: a verified frame over a minute ahead of this side's clock (never adopted)
+    tlog_errors: int = 0  # tlog writes that failed (a full disk): the flight goes on without them
 
 
 # ----- transport ----------------------------------------------------------------------------
@@ -233,18 +236,42 @@ class _Connection:
         self._counters.datagrams_received += len(chunks)
         return chunks
 
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        """The vehicle's address as the connection knows it (udpin: None until one is adopted)."""
+        return getattr(self._transport, "peer", ())
+
+    def strangers(self) -> list[tuple[bytes, tuple[str, int]]]:
+        """udpin: the datagrams of senders not adopted (kept unread), with their senders."""
+        take = getattr(self._transport, "take_strangers", None)
+        return take() if take is not None else []
+
+    def adopt(self, sender: tuple[str, int]) -> None:
+        self._transport.adopt(sender)  # type: ignore[attr-defined]
+
     def record(self, frame: bytes) -> None:
         if self._tlog is not None:
-            self._tlog.write(frame)
+            try:
+                self._tlog.write(frame)
+            except OSError as exc:  # a full disk costs the log, never the flight
+                self._counters.tlog_errors += 1
+                if self._counters.tlog_errors == 1:
+                    _log.warning("link: the tlog cannot be written (%s); the flight goes on", exc)
 
     def flush(self) -> None:
         if self._tlog is not None:
-            self._tlog.flush()
+            try:
+                self._tlog.flush()
+            except OSError:
+                self._counters.tlog_errors += 1
 
     def close(self) -> None:
         self._transport.close()
         if self._tlog is not None:
-            self._tlog.close()
+            try:
+                self._tlog.close()
+            except OSError:  # what could not be flushed is lost with the log, not the close
+                self._counters.tlog_errors += 1
             self._tlog = None
 
 
@@ -311,6 +338,7 @@ class VehicleLink:
         # the newest ATTITUDE_QUATERNION (q w, x, y, z NED/FRD; body rates FRD), for ArduPilot's estimate
         self._attitude_q: tuple[float, ...] | None = None
         self._streams_asked = False
+        self._peer_heard_ns = 0  # when the adopted vehicle last sent (udpin's re-adoption)
         self._next_timesync_ns = 0
 
     @property
@@ -479,9 +507,15 @@ class VehicleLink:
             now_ns = self._clock_ns()
             wait_ns = max(min(deadline_ns, self._next_heartbeat_ns, self._next_timesync_ns) - now_ns, 0)
             datagrams = self._transport.receive(wait_ns * 1e-9)
-            if datagrams or now_ns + wait_ns >= deadline_ns:
+            strangers = self._transport.strangers()
+            if datagrams or strangers or now_ns + wait_ns >= deadline_ns:
                 break
-        return [item for datagram in datagrams for item in self._decode(datagram)]
+        if datagrams:
+            self._peer_heard_ns = self._clock_ns()
+        items = [item for datagram in datagrams for item in self._decode(datagram)]
+        return items + [
+            item for datagram, sender in strangers for item in self._from_stranger(datagram, sender)
+        ]
 
     def _new_parser(self) -> mavlink2.MAVLink:
         parser = SigningMAVLink(None, signing=self._signing)
@@ -491,8 +525,30 @@ class VehicleLink:
     def _decode(self, chunk: bytes) -> list[Item]:
         """The items of a datagram, or of a chunk of a byte stream (whose parser keeps a frame
         split across chunks for the next one)."""
+        return self._items(self._parser.parse_buffer(chunk) or [])
+
+    def _from_stranger(self, datagram: bytes, sender: tuple[str, int]) -> list[Item]:
+        """A datagram from a sender ``udpin`` has not adopted: if no vehicle is adopted yet, or the
+        adopted one has been silent for ``readopt_after_s``, and the datagram holds a well-formed
+        (with signing: verified) frame of the vehicle's autopilot, its sender is the vehicle from now
+        on and the datagram is read; else it is dropped unread (``other_address``)."""
+        silent_s = (self._clock_ns() - self._peer_heard_ns) * 1e-9
+        may_adopt = self._transport.peer is None or silent_s > self.config.readopt_after_s
+        # parsed by a parser of its own (a stranger's bytes never touch the vehicle's stream), which
+        # verifies signatures with the link's signing state when signing is on
+        msgs = (self._new_parser().parse_buffer(datagram) or []) if may_adopt else []
+        vehicle = (self.config.vehicle_system_id, AUTOPILOT_COMPONENT_ID)
+        good = [m for m in msgs if not isinstance(m, mavlink2.MAVLink_bad_data)]
+        if not any((m.get_srcSystem(), m.get_srcComponent()) == vehicle for m in good):
+            self.counters.other_address += 1
+            return []
+        self._transport.adopt(sender)
+        self._peer_heard_ns = self._clock_ns()
+        return self._items(msgs)
+
+    def _items(self, msgs: list[mavlink2.MAVLink_message]) -> list[Item]:
         items, stream = [], self._transport.stream
-        for msg in self._parser.parse_buffer(chunk) or []:
+        for msg in msgs:
             if isinstance(msg, mavlink2.MAVLink_bad_data):
                 if not count_rejection(self.counters, msg):
                     self.counters.malformed += 1

@@ -30,6 +30,7 @@ from sim_vehicle.config import (
     add_physics_arguments,
     start_yaw_rad,
     wind_config,
+    yaw_degrees,
 )
 from sim_vehicle.firmware.cli import add_firmware_arguments, run_firmware
 from sim_vehicle.personality import default_loss_timeout_s, personality
@@ -200,7 +201,7 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
             f"airframe {sim.config.airframe}, robot radius {sim.world.robot_radius_m:g} m",
             f"  wind {_wind(sim.config.wind)}",
             f"  noise scale {sim.noise_scale:g}, seed {sim.config.seed}; world {world}; "
-            f"landed at ({start_x:g}, {start_y:g}) m",
+            f"landed at ({start_x:g}, {start_y:g}) m facing {yaw_degrees(sim.config.start_yaw_rad):g} deg",
             f"  MAVLink 2 signing: {'on, key ' + args.signing_key if args.signing_key else 'off'}",
             f"  connect: mavproxy.py --master=udpout:{host}:{port}    Ctrl-C stops",
         ]

@@ -277,9 +277,15 @@ def _fly(mission, backend, airframe, yaw_deg, seed=0):
     )
 
 
+# the paper backend and rotorpy's Hummingbird with its airframe file (the 180-degree flights in every
+# run, the rest slow); rotorpy's Hummingbird flown with the default `paper` airframe (the wrong drag
+# and lag: slower and closer to the walls whatever the heading, 1 to 7 cm on 3-Window), slow
+QUICK = {("paper", "paper", 180.0), ("rotorpy", "hummingbird", 180.0)}
 FLIGHTS = [
-    pytest.param(mission, backend, airframe, yaw, marks=() if yaw == 180.0 else pytest.mark.slow)
-    for backend, airframe in (("paper", "paper"), ("rotorpy", "hummingbird"))
+    pytest.param(
+        mission, backend, airframe, yaw, marks=() if (backend, airframe, yaw) in QUICK else pytest.mark.slow
+    )
+    for backend, airframe in (("paper", "paper"), ("rotorpy", "hummingbird"), ("rotorpy", "paper"))
     for mission in ("3-window", "s-maze")
     for yaw in (180.0, 179.0, -179.0, 90.0)
 ]
@@ -289,4 +295,5 @@ FLIGHTS = [
 def test_a_vehicle_flies_the_mission_from_any_heading(mission, backend, airframe, yaw_deg):
     result = _fly(mission, backend, airframe, yaw_deg)
     assert result.goal_reached and result.status.value == "goal_reached"
-    assert result.collisions == 0 and result.min_clearance_m > 0.05
+    margin_m = 0.0 if (backend, airframe) == ("rotorpy", "paper") else 0.05
+    assert result.collisions == 0 and result.min_clearance_m > margin_m

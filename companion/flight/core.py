@@ -23,6 +23,7 @@ that succeeds. The EKF never holds a non-finite estimate; each reset is an ``ekf
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import replace
 from typing import Any
 
@@ -67,6 +68,10 @@ from mission.schema import Mission
 
 Array = NDArray[np.float64]
 Frame = CameraMeasurement | OdometryEstimate
+# The model's earth field stands unless the first fix measures one further from it than this many
+# of the magnetometer's sigmas, and than this fraction of the field (FlightCore._field_at_start)
+FIELD_TOLERANCE_SIGMA = 4.0
+FIELD_TOLERANCE = 0.02
 
 
 def _kind_of(reason: str) -> str:
@@ -126,6 +131,7 @@ class FlightCore:
         if streams.odometry is not None:
             self.ekf = EKF.from_odometry(streams.odometry, self.params, noise_scale, config=config)
         else:
+            self.params = self._field_at_start(streams)
             cam = streams.camera
             self.ekf = EKF.from_camera(
                 cam.b,
@@ -139,6 +145,44 @@ class FlightCore:
             )
         frame = streams.odometry or streams.camera
         self.last_frame_ms, self.last_camera_s = frame.time_boot_ms, frame.time_s
+
+    def _field_at_start(self, streams: Streams) -> quad.QuadrotorParams:
+        """The params the camera EKF flies with: the model's, or with the earth's field calibrated
+        at the first fix when the magnetometer measures one the model's cannot explain.
+
+        The first fix's field (body), turned into the world by the autopilot's attitude
+        (ATTITUDE), is the field the vehicle sits in. If it is further from the model's
+        (``k_d_gauss``) than the magnetometer's noise explains (``FIELD_TOLERANCE_SIGMA`` of its
+        sigma at the planned noise, at least ``FIELD_TOLERANCE`` of the model's field), it becomes
+        the world's field, and the magnetometer's sigma scales with its magnitude (the model's
+        relative noise, so also a field in other units: ArduPilot's HIGHRES_IMU sends micro-gauss).
+        A ``field_calibrated`` event says so. The heading is then the autopilot's, as the EKF's
+        start heading is (the overhead camera sees no heading)."""
+        params = self.params
+        model = params.k_d
+        measured = streams.attitude.R_enu_flu @ np.asarray(streams.imu.mag_flu_gauss, dtype=float)
+        noise = max(self.config.ekf_noise_scale, 1.0)
+        sigma_norm = float(np.linalg.norm(params.sensor_std[quad.Z_D])) * noise
+        model_norm = float(np.linalg.norm(model))
+        tolerance = max(FIELD_TOLERANCE_SIGMA * sigma_norm, FIELD_TOLERANCE * model_norm)
+        off = float(np.linalg.norm(measured - model))
+        scale = float(np.linalg.norm(measured)) / model_norm
+        if not (np.all(np.isfinite(measured)) and scale > 0.0) or off <= tolerance:
+            return params
+        sensor_std = params.sensor_std.copy()
+        sensor_std[quad.Z_D] *= scale
+        east, north, up = measured / np.linalg.norm(measured)
+        self._event(
+            "field_calibrated",
+            field_enu=np.round(measured, 6),
+            model_field_enu=model,
+            magnitude_vs_model=round(scale, 6),
+            declination_deg=round(math.degrees(math.atan2(east, north)), 2),
+            inclination_deg=round(math.degrees(math.atan2(-up, math.hypot(east, north))), 2),
+            attitude_yaw_deg=round(math.degrees(streams.attitude.yaw_rad), 2),
+            vehicle_time_s=round(streams.imu.time_s, 3),
+        )
+        return replace(params, k_d_gauss=tuple(float(c) for c in measured), sensor_std=sensor_std)
 
     def receive(self, items: list[Item]) -> tuple[Frame | None, int]:
         """Take what the link delivered, in order: the newest frame not yet answered (None: none,

@@ -2,9 +2,13 @@
 
 ``udpout:HOST:PORT``  send to HOST:PORT from a local port of our own, read only what comes back
                       from that address (the companion's default: ``udpout:127.0.0.1:14560``);
-``udpin:ADDR:PORT``   listen on ADDR:PORT; the first sender is the peer, and only its datagrams
-                      are read from then on (PX4 SITL sends to a companion's 14540 this way);
-``tcp:HOST:PORT``     a TCP client of HOST:PORT (a server for ``lqgo sim --serve``);
+``udpin:ADDR:PORT``   listen on ADDR:PORT; the peer is the sender the link adopts: the first that
+                      sends a well-formed (and, with signing, verified) frame of the vehicle's
+                      autopilot, and a new one if the peer has gone silent (PX4 SITL sends to a
+                      companion's 14540 this way); other senders' datagrams are never read as the
+                      vehicle's;
+``tcp:HOST:PORT``     a TCP client of HOST:PORT (a server for ``lqgo sim --serve``), reconnecting
+                      with backoff when the peer closes;
 ``serial:DEVICE:BAUD`` a UART, e.g. ``serial:/dev/ttyAMA0:921600`` (pyserial), as a companion
                       computer reaches its flight controller.
 
@@ -16,14 +20,19 @@ kind is non-blocking: ``receive`` returns what is waiting, ``fileno`` is what ``
 from __future__ import annotations
 
 import ipaddress
+import logging
 import socket
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
 
 KINDS = ("udpout", "udpin", "tcp", "serial")
 USAGE = "udpout:HOST:PORT, udpin:ADDR:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD"
 MAX_READ = 65535
+MAX_STRANGERS = 64  # datagrams from senders not (yet) adopted, kept for the link to look at
+RECONNECT_FIRST_S, RECONNECT_MAX_S = 0.2, 5.0  # a closed TCP peer is tried again after these, doubling
+_log = logging.getLogger(__name__)
 
 
 class EndpointError(ValueError):
@@ -119,12 +128,13 @@ class _Udp:
                 data, sender = self._sock.recvfrom(MAX_READ)
             except (BlockingIOError, ConnectionRefusedError):
                 return datagrams
-            if self.peer is None:
-                self.peer = sender[:2]  # udpin: the first sender is the peer
             if sender[:2] != self.peer:
-                self.foreign += 1  # not the peer: dropped unread
+                self._stranger(data, sender[:2])
                 continue
             datagrams.append(data)
+
+    def _stranger(self, data: bytes, sender: tuple[str, int]) -> None:
+        self.foreign += 1  # not the peer: dropped unread
 
     def close(self) -> None:
         self._sock.close()
@@ -140,10 +150,30 @@ class UdpOut(_Udp):
 
 
 class UdpIn(_Udp):
-    """Listen on ADDR:PORT; the first sender is the peer."""
+    """Listen on ADDR:PORT. Datagrams from anyone but the peer are kept (the newest MAX_STRANGERS),
+    unread, for the link (``take_strangers``): it adopts a sender (``adopt``) once one of its frames
+    is the vehicle's; until then nothing is sent and nothing is read as the vehicle's."""
 
     def __init__(self, address: str, port: int) -> None:
         super().__init__((address, port), None)
+        self._strangers: deque[tuple[bytes, tuple[str, int]]] = deque(maxlen=MAX_STRANGERS)
+
+    def _stranger(self, data: bytes, sender: tuple[str, int]) -> None:
+        self._strangers.append((data, sender))
+
+    def take_strangers(self) -> list[tuple[bytes, tuple[str, int]]]:
+        """The datagrams of senders not adopted since the last call, with their senders."""
+        strangers = list(self._strangers)
+        self._strangers.clear()
+        return strangers
+
+    def adopt(self, sender: tuple[str, int]) -> None:
+        """``sender`` is the vehicle from now on (the link saw its frames)."""
+        if sender != self.peer:
+            _log.info(
+                "link: the vehicle is at %s:%d%s", *sender, "" if self.peer is None else f" (was {self.peer})"
+            )
+        self.peer = sender
 
 
 class _Stream:
@@ -159,38 +189,87 @@ class _Stream:
 
 class TcpClient(_Stream):
     """A TCP client; it keeps trying to connect for ``connect_timeout_s`` (the vehicle, or a
-    simulator started a moment before, may not listen yet)."""
+    simulator started a moment before, may not listen yet). When the peer closes (or the connection
+    fails), it says so in the log and connects again, first after RECONNECT_FIRST_S, then at
+    doubling intervals up to RECONNECT_MAX_S, saying so once it is back (``reconnects``); meanwhile
+    nothing is read and what is sent is dropped. It never raises into the caller's loop."""
 
     def __init__(self, host: str, port: int, connect_timeout_s: float = 5.0) -> None:
+        self._address = (host, port)
+        self.reconnects = 0
+        self._idle_r, self._idle_w = socket.socketpair()  # what select waits on while disconnected
         deadline = time.monotonic() + connect_timeout_s
         while True:
             try:
-                self._sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+                self._sock: socket.socket | None = self._connect(connect_timeout_s)
                 break
             except ConnectionRefusedError:
                 if time.monotonic() >= deadline:
+                    self.close()
                     raise
                 time.sleep(0.1)
-        self._sock.setblocking(False)
-        self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._retry_at, self._backoff_s = 0.0, RECONNECT_FIRST_S
+
+    def _connect(self, timeout_s: float) -> socket.socket:
+        sock = socket.create_connection(self._address, timeout=timeout_s)
+        sock.setblocking(False)
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        return sock
 
     def fileno(self) -> int:
-        return self._sock.fileno()
+        """The socket; while disconnected, one that never reads (the reconnect is tried on send:
+        the link sends a HEARTBEAT every second)."""
+        return self._sock.fileno() if self._sock is not None else self._idle_r.fileno()
 
     def send(self, data: bytes) -> None:
-        self._sock.sendall(data)
+        if self._sock is None and not self._reconnect():
+            return
+        try:
+            self._sock.sendall(data)
+        except OSError as exc:
+            self._lost(f"sending failed: {exc}")
 
     def _read(self) -> bytes:
+        if self._sock is None and not self._reconnect():
+            return b""
         try:
             data = self._sock.recv(MAX_READ)
         except BlockingIOError:
             return b""
+        except OSError as exc:
+            self._lost(str(exc))
+            return b""
         if not data:
-            raise ConnectionError("the TCP peer closed the connection")
+            self._lost("the peer closed the connection")
         return data
 
+    def _lost(self, why: str) -> None:
+        _log.warning("link: TCP %s:%d lost (%s); reconnecting", *self._address, why)
+        if self._sock is not None:
+            self._sock.close()
+        self._sock = None
+        self._retry_at, self._backoff_s = time.monotonic() + RECONNECT_FIRST_S, RECONNECT_FIRST_S
+
+    def _reconnect(self) -> bool:
+        """One attempt, when due; True if connected again."""
+        if time.monotonic() < self._retry_at:
+            return False
+        try:
+            self._sock = self._connect(0.1)
+        except OSError:
+            self._backoff_s = min(2.0 * self._backoff_s, RECONNECT_MAX_S)
+            self._retry_at = time.monotonic() + self._backoff_s
+            return False
+        self.reconnects += 1
+        _log.warning("link: TCP %s:%d reconnected (reconnect %d)", *self._address, self.reconnects)
+        return True
+
     def close(self) -> None:
-        self._sock.close()
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+        self._idle_r.close()
+        self._idle_w.close()
 
 
 class TcpServer(_Stream):
