@@ -33,6 +33,7 @@ WARNING_EVENTS = frozenset(
         "ekf_reset",
         "estimate_contact",
         "estimate_reset",
+        "mission_dropped",
     }
 )
 MAX_MESSAGE_BYTES = 1_100_000  # the transport's limit: a mission's 1 MB and room for Zenoh's headers

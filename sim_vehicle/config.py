@@ -66,7 +66,8 @@ class PhysicsConfig:
 
     ``substeps_per_period`` RK4 sub-steps make one camera period (1 / camera_rate_hz); the
     default 8 gives 240 Hz physics. The vehicle starts landed at ``start_enu_m`` (z = 0) with
-    heading ``start_yaw_rad`` (counter-clockwise from east) unless ``initial_state`` (13,) is given.
+    heading ``start_yaw_rad`` (counter-clockwise from east, any value: ``--yaw`` in degrees) unless
+    ``initial_state`` (13,) is given.
     ``airframe`` names the airframe file (a shipped name or a path, :mod:`companion.models.airframe`)
     the vehicle's parameters come from; the rotorpy backend flies its ``[rotorpy]`` section.
     """

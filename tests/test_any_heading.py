@@ -297,3 +297,15 @@ def test_a_vehicle_flies_the_mission_from_any_heading(mission, backend, airframe
     assert result.goal_reached and result.status.value == "goal_reached"
     margin_m = 0.0 if (backend, airframe) == ("rotorpy", "paper") else 0.05
     assert result.collisions == 0 and result.min_clearance_m > margin_m
+
+
+@pytest.mark.slow
+def test_the_real_daemon_flies_a_backwards_start_without_an_airframe_file(tmp_path):
+    """`lqgo fly 3-window --physics rotorpy --yaw 180`: the simulator and the companion as processes
+    (the daemon a user runs, the default `paper` airframe: no file for this vehicle), facing backwards."""
+    from companion.tools.harness import HarnessConfig, fly_end_to_end
+
+    config = HarnessConfig(out_dir=tmp_path, quiet=True, physics="rotorpy", yaw_deg=180.0, record=False)
+    summary = fly_end_to_end("3-window", config)
+    assert summary["verdict"] == "SUCCESS", summary["verdict_detail"]
+    assert summary["yaw_deg"] == 180.0 and summary["collisions"] == 0 and summary["goal_reached"]

@@ -245,3 +245,39 @@ def test_every_shipped_fleet_starts_within_the_bound_over_seeds():
                 if armed_s is None or armed_s > START_BOUND_S:
                     late.append((name, seed, k, armed_s))
     assert late == []
+
+
+def test_a_spoofed_boot_then_the_next_sample_restarts_the_clock_instead_of_integrating_the_gap(monkeypatch):
+    """A BOOT HEARTBEAT (unsigned, anyone can send one) restarts the filter's clock at 0; the next
+    IMU sample, 600 s later on the vehicle's clock, restarts it there: not 36,000 RK4 steps."""
+    from companion.estimation.ekf import EKF as Filter
+    from companion.link import ImuMeasurement, VehicleReboot
+
+    steps = []
+    step = Filter._predict_step
+    monkeypatch.setattr(Filter, "_predict_step", lambda self, u, dt: (steps.append(dt), step(self, u, dt)))
+    core = _core(Phase.FLYING, altitude_m=1.0, armed=True, mode="OFFBOARD")
+    core.receive([VehicleReboot(time_usec=0, cause="boot")])
+    z = core.ekf.x  # an IMU sample at rest, its values as the model predicts them
+    imu = ImuMeasurement(600_000_000, np.array([0.0, 0.0, 9.81]), np.zeros(3), np.zeros(3), float(z[2]))
+    core.receive([imu])
+    assert core.ekf.time_s == 600.0 and len(steps) < 100
+    assert any("gap" in a.fields.get("cause", "") for a in core.take_actions() if isinstance(a, Event))
+
+
+def test_a_queued_mission_is_dropped_when_someone_else_arms_the_vehicle_or_when_it_has_waited_too_long():
+    from companion.flight.config import QUEUE_EXPIRY_S
+
+    core = _core(Phase.IDLE, altitude_m=1.5, armed=False, mode="MANUAL")  # settled, 1.5 m up: waits
+    pending = _pend(core)
+    assert not core.take_pending(pending, 0.0)
+    core.receive([_status(True, "POSCTL")])  # a pilot arms it while the mission waits
+    assert core.take_pending(pending, 0.0) and core.phase is Phase.IDLE  # let go of, never started
+    (dropped,) = _events(core, "mission_dropped")
+    assert "someone else armed" in dropped["reason"]
+    later = _pend(core)
+    core.receive([_status(False, "MANUAL")])
+    assert not core.take_pending(later, 0.0)
+    core.ekf.time_s += QUEUE_EXPIRY_S + 0.1
+    assert core.take_pending(later, 0.0) and core.controller is None
+    assert "waited over" in _events(core, "mission_dropped")[0]["reason"]

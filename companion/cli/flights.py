@@ -61,6 +61,11 @@ def run_fly(args: argparse.Namespace) -> int:
         live_view=args.rerun,
     )
     fleet = is_fleet(args.mission)
+    if fleet and args.firmware is not None:
+        print(
+            "lqgo fly: --firmware flies one vehicle, not a fleet (one firmware per vehicle)", file=sys.stderr
+        )
+        return EXIT_USAGE
     try:
         if fleet:
             from companion.tools.fleet_harness import fly_fleet_end_to_end
@@ -68,7 +73,7 @@ def run_fly(args: argparse.Namespace) -> int:
             summary = fly_fleet_end_to_end(args.mission, config)
         else:
             summary = fly_end_to_end(args.mission, config)
-    except (MissionError, SigningKeyError, AirframeError) as exc:
+    except (MissionError, SigningKeyError, AirframeError, *_firmware_errors(args)) as exc:
         print(f"lqgo fly: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.json:
@@ -88,11 +93,23 @@ def run_sweep(args: argparse.Namespace) -> int:
 
     try:
         result = sweep_noise(args.mission, args.noise_scales, harness_config(args), on_run=show)
-    except (MissionError, AirframeError) as exc:
+    except (MissionError, AirframeError, *_firmware_errors(args)) as exc:
         print(f"lqgo sweep: {exc}", file=sys.stderr)
         return EXIT_USAGE
     print(f"figure: {result.figure}", file=sys.stderr)
     return 0 if result.collision_free else 1
+
+
+def _firmware_errors(args: argparse.Namespace) -> tuple[type[Exception], ...]:
+    """What a flight with ``--firmware`` cannot be set up for (exit 2): no firmware where it points
+    (FirmwareNotFound), or a flag it cannot fly with (HarnessError). Imported only with --firmware
+    (the firmware's module loads rotorpy)."""
+    if args.firmware is None:
+        return ()
+    from companion.tools.harness import HarnessError
+    from sim_vehicle.firmware.arducopter import FirmwareNotFound
+
+    return (FirmwareNotFound, HarnessError)
 
 
 def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
@@ -109,6 +126,8 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
         estimate=args.estimate,
         estimate_bias_enu_m=tuple(args.estimate_bias),
     )
+    if args.firmware is not None:
+        conditions["firmware"] = args.firmware
     flag = {True: ("--estimate-wind",), False: ("--no-estimate-wind",), None: ()}
     # unset: the companion's airframe decides the wind state; the selector's input limits off
     companion_args = flag[args.estimate_wind] + (("--input-limits",) if args.input_limits else ())
@@ -131,6 +150,7 @@ def _print_summary(s: dict[str, Any]) -> None:
         ("goal reached", "yes" if s["goal_reached"] else "no"),
         *_why_not_row(s),
         ("physics / airframe / autopilot", f"{s['physics']} / {s['airframe']} / {s['autopilot']}"),
+        *([("firmware", s["firmware"])] if s.get("firmware") else []),
         (
             "estimate / its bias",
             f"{s['estimate']} / {' '.join(f'{c:g}' for c in s['estimate_bias_enu_m'])} m E N U",
@@ -146,6 +166,7 @@ def _print_summary(s: dict[str, Any]) -> None:
         ),
         ("overruns / skipped frames", f"{_fmt(s['overruns'])} / {_fmt(s['skipped_frames'])}"),
         ("failsafes (companion / vehicle)", f"{_fmt(s['failsafes'])} / {_fmt(s['vehicle_failsafes'])}"),
+        ("EKF resets", _fmt(s.get("ekf_resets"))),
         ("simulated / wall time", f"{_fmt(s['sim_time_s'], ' s')} / {_fmt(s['wall_time_s'], ' s')}"),
     ]
     for name, value in rows:
@@ -225,6 +246,16 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
     add_estimate_bias_argument(p)
     add_estimate_wind_argument(p)
     add_input_limits_argument(p)
+    p.add_argument(
+        "--firmware",
+        nargs="?",
+        const="",
+        metavar="FILE",
+        help="fly the real ArduCopter SITL firmware (FILE, default $LQGO_ARDUCOPTER; its parameters "
+        "$LQGO_ARDUCOPTER_PARAMS or the copter*.parm beside it) in front of rotorpy's physics, the "
+        "companion on the firmware's own MAVLink port (--physics and --autopilot are then rotorpy and "
+        "ardupilot; it arms about 25 s after boot; docs/sim_vehicle.md, 'The real firmware in the loop')",
+    )
 
 
 def register(subparsers: Any) -> None:

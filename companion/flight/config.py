@@ -21,6 +21,10 @@ CAMERA_PERIOD_S = 1.0 / 30.0  # the overhead camera's frame period
 INERTIAL_COMPONENTS = np.r_[quad.Z_G.start : quad.Z_G.stop]
 RETRY_AFTER_S = 1.0  # vehicle time after a refused OFFBOARD/GUIDED_NOGPS or arm before asking again
 BOOTING = (mavlink2.MAV_STATE_UNINIT, mavlink2.MAV_STATE_BOOT, mavlink2.MAV_STATE_CALIBRATING)
+# a measurement this much newer (vehicle s) than the estimate restarts the filter's clock there (its
+# position and velocity back to their prior uncertainty) instead of predicting across the gap
+MAX_PREDICTION_GAP_S = 0.5
+QUEUE_EXPIRY_S = 120.0  # vehicle time a mission may wait to start (mission_queued) before it is dropped
 CONTACT_CHECK_S = 0.1  # vehicle time between two checks of the estimate against the obstacles
 
 

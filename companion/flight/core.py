@@ -45,6 +45,8 @@ from companion.flight.config import (
     CAMERA_PERIOD_S,
     CONTACT_CHECK_S,
     INERTIAL_COMPONENTS,
+    MAX_PREDICTION_GAP_S,
+    QUEUE_EXPIRY_S,
     RETRY_AFTER_S,
     FlightConfig,
 )
@@ -115,6 +117,8 @@ class FlightCore:
         self._contact_checked_s = -float("inf")
         self._retry_at_s = -float("inf")  # a refused start command is asked again from this vehicle time
         self._reset_counter: int | None = None  # the autopilot's estimator resets (ODOMETRY)
+        self._queued_since_s: float | None = None  # vehicle time the waiting mission was first queued
+        self._armed_by_others = False  # the vehicle was armed (not by the companion) while it waited
         self._in_contact = False
 
     # ----- the runner's side ------------------------------------------------------------------
@@ -275,11 +279,19 @@ class FlightCore:
         flies the old world's fallback and descent; the mission waits until the camera is back or
         the vehicle has landed), and from the floor only with the vehicle known to be on the floor
         and disarmed, unless the upload says ``take_over_airborne`` (docs/safety.md). A mission that
-        has to wait is queued (a ``mission_queued`` event per reason) and re-checked every cycle.
-        True if it was taken. ``now_s``: the runner's clock, for a hover's warm wait."""
+        has to wait is queued (a ``mission_queued`` event per reason) and re-checked every cycle;
+        it is dropped (``mission_dropped``) once it has waited QUEUE_EXPIRY_S, or if someone else
+        arms the vehicle meanwhile (a pilot took it: the mission must not fly the moment they
+        disarm). True if it was taken or dropped (the runner lets go of it). ``now_s``: the
+        runner's clock, for a hover's warm wait."""
         if pending is None or self.ekf is None:
             return False
         controller, columns = pending.controller, pending.columns
+        dropped = self._drop_reason(controller.mission)
+        if dropped is not None:
+            self._event("mission_dropped", mission_id=controller.mission.mission_id, reason=dropped)
+            self._queued = self._queued_since_s = None
+            return True
         if self.phase == Phase.AT_GOAL and not pending.warm(now_s, self.config.warm_wait_s):
             return False  # hovering: the next mission starts once its first models are built, not before
         wait = self.start_blocked(controller.mission)
@@ -337,9 +349,21 @@ class FlightCore:
         the core answers them at rest (a disarmed vehicle flies no setpoint)."""
         return self._queued is not None and self.status is not None and not self.status.armed
 
+    def _drop_reason(self, mission: Mission) -> str | None:
+        """Why a queued ``mission`` is dropped now, or None."""
+        if self._queued is None or self._queued[0] != mission.mission_id:
+            return None
+        if self._armed_by_others:
+            return "someone else armed the vehicle while the mission waited: upload it again"
+        if self.ekf.time_s - self._queued_since_s > QUEUE_EXPIRY_S:
+            return f"it waited over {QUEUE_EXPIRY_S:g} s to start: upload it again"
+        return None
+
     def _queue(self, mission: Mission, reason: str) -> None:
         if self.log.queued_time_s is None:
             self.log.queued_time_s = self.ekf.time_s
+        if self._queued is None or self._queued[0] != mission.mission_id:
+            self._queued_since_s, self._armed_by_others = self.ekf.time_s, False
         if self._queued != (mission.mission_id, reason):
             self._queued = (mission.mission_id, reason)
             self._event("mission_queued", mission_id=mission.mission_id, reason=reason)
@@ -561,6 +585,8 @@ class FlightCore:
     def _on_status(self, status: VehicleStatus) -> None:
         was = self.status
         self.status = status
+        if self._queued is not None and status.armed and was is not None and not was.armed:
+            self._armed_by_others = True  # armed while a mission waited: not by the companion
         if status.armed and was is not None and was.armed and self.phase.waiting:
             # armed out of the companion's hands (two HEARTBEATs in a row: one sent before the
             # disarm may come after its ACK): it may be flown off
@@ -602,6 +628,11 @@ class FlightCore:
     def _estimate(self, item: ImuMeasurement | CameraMeasurement | OdometryEstimate) -> None:
         """Feed a measurement to the EKF (the autopilot's estimate is adopted); an exception in it
         resets the filter (it stays finite)."""
+        gap_s = item.time_s - self.ekf.time_s
+        if gap_s > MAX_PREDICTION_GAP_S:
+            # a gap the IMU did not fill (a clock restart whose new time came later, a spoofed BOOT
+            # HEARTBEAT, a link down): restart there rather than integrate it (at 600 s, 36,000 steps)
+            self.ekf.restart_clock(item.time_s, f"a gap of {gap_s:.3g} s in the measurements")
         try:
             if isinstance(item, OdometryEstimate):
                 self._odometry_reset(item)

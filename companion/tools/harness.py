@@ -12,13 +12,14 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -82,6 +83,30 @@ class HarnessConfig:
     estimate_bias_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     record: bool = True  # the flight's Rerun recording, run_dir/flight.rrd (mission.view)
     live_view: bool = False  # stream it to a Rerun viewer spawned for the flight as well
+    # the real ArduCopter SITL firmware in front of the physics (`lqgo sim --firmware`): its binary,
+    # "" for $LQGO_ARDUCOPTER; None: the project's simulator. It flies rotorpy's multirotor as
+    # ArduPilot (``physics`` and ``autopilot`` are then rotorpy and ardupilot); the companion
+    # connects to its own MAVLink port (docs/sim_vehicle.md, "The real firmware in the loop")
+    firmware: str | None = None
+    firmware_connect_timeout_s: float = 60.0  # wall: the companion's wait for the firmware's streams
+
+
+FIRMWARE_PHYSICS, FIRMWARE_AUTOPILOT = "rotorpy", "ardupilot"  # what a firmware flight flies
+
+
+class HarnessError(ValueError):
+    """A flight the harness cannot set up as configured (before any process starts)."""
+
+
+def flown_config(config: HarnessConfig) -> HarnessConfig:
+    """``config`` as it will be flown: with the firmware, rotorpy's physics, ArduPilot, lock-step (the
+    firmware and its physics always are). HarnessError for what the firmware cannot do: signing (its
+    signing is its own, set up in its parameters)."""
+    if config.firmware is None:
+        return config
+    if config.signing_key is not None:
+        raise HarnessError("--signing-key: the firmware signs by its own parameters, not lqgo's key")
+    return replace(config, physics=FIRMWARE_PHYSICS, autopilot=FIRMWARE_AUTOPILOT, lockstep=True)
 
 
 @dataclass
@@ -291,7 +316,10 @@ class FlightHarness:
         has the robot radius the airframe makes it (:meth:`Airframe.vehicle_radius_m`); a bad
         airframe raises :class:`~companion.models.airframe.AirframeError` here, before any process starts."""
         self.vehicle_proxy = vehicle_proxy
+        config = flown_config(config)
         self.mission, self.config = mission, config
+        # the firmware's binary and parameters, found now: a missing one fails before any process starts
+        self.firmware_files = None if config.firmware is None else _firmware_files(config.firmware)
         self.airframe = load_airframe(config.airframe)
         self.noise = float(data["noise_scale"])
         self.data = _with_vehicle_radius(data, self.airframe)
@@ -316,74 +344,21 @@ class FlightHarness:
         self._state_listeners.append(listener)  # the one telemetry subscriber calls it (_on_state)
 
     def __enter__(self) -> "FlightHarness":
-        run_dir, mission, config = self.run_dir, self.mission, self.config
+        run_dir, config = self.run_dir, self.config
         # first: a rehearsal that cannot be set up (RehearsalError) leaves no process behind
         self._slow = SlowCore(config.slow_core, config.slow_core_by).start() if config.slow_core > 1 else None
         run_dir.mkdir(parents=True, exist_ok=True)
         self._open_view()
         world_file = run_dir / "mission.json"
         world_file.write_text(dumps(self.data, indent=2))
+        if self.firmware_files is not None:
+            self._prepare_firmware()
         udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         self.endpoint = f"tcp/127.0.0.1:{tcp}"
-        sim_cmd = lqgo_command(
-            "sim",
-            "--world",
-            str(world_file),
-            "--port",
-            str(udp),
-            "--noise-scale",
-            f"{self.noise:g}",
-            "--seed",
-            str(config.seed),
-            "--start",
-            f"{mission.start[0]:g}",
-            f"{mission.start[1]:g}",
-            "--summary-json",
-            str(run_dir / "sim-summary.json"),
-            "--physics",
-            config.physics,
-            "--airframe",
-            config.airframe,
-            "--wind",
-            *(repr(float(c)) for c in config.wind.mean_enu_mps),
-            "--turbulence",
-            config.wind.turbulence,
-            "--yaw",
-            repr(float(config.yaw_deg)),
-            "--autopilot",
-            config.autopilot,
-            "--estimate-bias",
-            *(repr(float(c)) for c in config.estimate_bias_enu_m),
-            *(["--lockstep"] if config.lockstep else []),
-        )
-        comp_cmd = lqgo_command(
-            "companion",
-            "--vehicle-port",
-            str(udp),
-            "--listen",
-            self.endpoint,
-            "--constraint",
-            config.constraint,
-            "--summary-json",
-            str(run_dir / "companion-summary.json"),
-            "--tlog",
-            str(run_dir / "flight.tlog"),
-            "--airframe",
-            config.airframe,
-            "--autopilot",
-            config.autopilot,
-            "--estimate",
-            config.estimate,
-            "--world",
-            str(world_file),  # the vehicle's own map: the one the simulator flies (docs/safety.md)
-        )
-        if config.signing_key is not None:
-            sim_cmd += ["--signing-key", str(config.signing_key)]
-            comp_cmd += ["--signing-key", str(config.signing_key)]
-        comp_cmd += list(config.companion_args)
+        sim_cmd, comp_cmd = self.sim_command(world_file, udp), self.companion_command(world_file, udp)
         self.sim = start_process(sim_cmd + list(config.sim_args), run_dir / "sim.log")
         self.vehicle_port = udp
-        if self.vehicle_proxy is not None:
+        if self.vehicle_proxy is not None and self.firmware_files is None:
             comp_cmd[comp_cmd.index("--vehicle-port") + 1] = str(self.vehicle_proxy(("127.0.0.1", udp)))
         self._companion_cmd = comp_cmd
         key = None if config.signing_key is None else load_key_file(config.signing_key)
@@ -403,6 +378,109 @@ class FlightHarness:
         self.connect_zenoh()
         self.started = time.monotonic()
         return self
+
+    def _prepare_firmware(self) -> None:
+        """The firmware's instance (the first whose ports are all free: its MAVLink port
+        ``firmware_url``) and its working directory, run_dir/firmware, emptied: the firmware keeps
+        its parameters in eeprom.bin there, and each flight boots it as new."""
+        from sim_vehicle.firmware.arducopter import MAVLINK_BASE_PORT, PORT_STRIDE, free_instance
+
+        self.firmware_instance = free_instance()
+        self.firmware_url = f"tcp:127.0.0.1:{MAVLINK_BASE_PORT + PORT_STRIDE * self.firmware_instance}"
+        self.firmware_dir = self.run_dir / "firmware"
+        shutil.rmtree(self.firmware_dir, ignore_errors=True)
+
+    def sim_command(self, world_file: Path, udp: int) -> list[str]:
+        """The simulator's argv: ``lqgo sim`` on UDP ``udp`` or, with the firmware, ``lqgo sim
+        --firmware`` (the firmware's MAVLink on its instance's TCP port, the truth on ``udp``)."""
+        config, mission, run_dir = self.config, self.mission, self.run_dir
+        common = [
+            "--world",
+            str(world_file),
+            "--port",
+            str(udp),
+            "--noise-scale",
+            f"{self.noise:g}",
+            "--seed",
+            str(config.seed),
+            "--start",
+            f"{mission.start[0]:g}",
+            f"{mission.start[1]:g}",
+            "--summary-json",
+            str(run_dir / "sim-summary.json"),
+            "--airframe",
+            config.airframe,
+            "--wind",
+            *(repr(float(c)) for c in config.wind.mean_enu_mps),
+            "--turbulence",
+            config.wind.turbulence,
+            "--yaw",
+            repr(float(config.yaw_deg)),
+        ]
+        if self.firmware_files is not None:
+            files = self.firmware_files
+            firmware = [
+                "--firmware",
+                str(files.binary),
+                "--firmware-params",
+                str(files.defaults),
+                "--instance",
+                str(self.firmware_instance),
+                "--firmware-dir",
+                str(self.firmware_dir),  # its console, eeprom.bin, DataFlash logs, kept with the flight
+                "--truth-csv",
+                str(run_dir / "sim-truth.csv"),  # every IMU period's truth, as the bridge recorded it
+            ]
+            return lqgo_command("sim", *common, *firmware)
+        cmd = lqgo_command(
+            "sim",
+            *common,
+            "--physics",
+            config.physics,
+            "--autopilot",
+            config.autopilot,
+            "--estimate-bias",
+            *(repr(float(c)) for c in config.estimate_bias_enu_m),
+            *(["--lockstep"] if config.lockstep else []),
+        )
+        return cmd + (["--signing-key", str(config.signing_key)] if config.signing_key is not None else [])
+
+    def companion_command(self, world_file: Path, udp: int) -> list[str]:
+        """The companion's argv: on the simulator's UDP port ``udp`` or, with the firmware, on the
+        firmware's own MAVLink port (TCP), given the firmware's time to boot, and flying on its
+        estimate from where the firmware booted (its EKF's origin: the mission's start)."""
+        config, run_dir = self.config, self.run_dir
+        if self.firmware_files is None:
+            vehicle = ["--vehicle-port", str(udp)]
+        else:
+            vehicle = ["--vehicle", self.firmware_url]
+            vehicle += ["--connect-timeout", f"{config.firmware_connect_timeout_s:g}"]
+            if config.estimate != "camera":
+                start_x, start_y = self.mission.start[0], self.mission.start[1]
+                vehicle += ["--origin", f"{start_x:g}", f"{start_y:g}", "0"]
+        cmd = lqgo_command(
+            "companion",
+            *vehicle,
+            "--listen",
+            self.endpoint,
+            "--constraint",
+            config.constraint,
+            "--summary-json",
+            str(run_dir / "companion-summary.json"),
+            "--tlog",
+            str(run_dir / "flight.tlog"),
+            "--airframe",
+            config.airframe,
+            "--autopilot",
+            config.autopilot,
+            "--estimate",
+            config.estimate,
+            "--world",
+            str(world_file),  # the vehicle's own map: the one the simulator flies (docs/safety.md)
+        )
+        if config.signing_key is not None:
+            cmd += ["--signing-key", str(config.signing_key)]
+        return cmd + list(config.companion_args)
 
     def _open_view(self) -> None:
         """The flight's Rerun view (mission.view): recorded to run_dir/flight.rrd unless
@@ -540,9 +618,15 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
     data = {**data, "noise_scale": noise}
     say = (lambda *a: None) if config.quiet else (lambda *a: print(*a, flush=True))
     harness = FlightHarness(mission, data, config)
+    flown, files = harness.config, harness.firmware_files
+    vehicle = (
+        f"{flown.physics} physics"
+        if files is None
+        else f"the firmware {files.binary.name} flying {flown.physics} physics (it arms ~25 s after boot)"
+    )
     say(
-        f"lqgo fly {mission.name}: noise x{noise:g}, seed {config.seed}, "
-        f"{'lock-step' if config.lockstep else 'real time'}, {config.physics} physics, "
+        f"lqgo fly {mission.name}: noise x{noise:g}, seed {flown.seed}, "
+        f"{'lock-step' if flown.lockstep else 'real time'}, {vehicle}, "
         f"airframe {harness.airframe.name}; logs and figures in {harness.run_dir}/"
     )
     with harness:
@@ -557,6 +641,14 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
     for line in harness.early_exits:
         say(line)
     return harness.summary(reply)
+
+
+def _firmware_files(binary: str) -> Any:
+    """The firmware's binary (``binary``, "" for $LQGO_ARDUCOPTER) and default parameters
+    (:func:`sim_vehicle.firmware.arducopter.locate_firmware`; FirmwareNotFound says what is missing)."""
+    from sim_vehicle.firmware.arducopter import locate_firmware
+
+    return locate_firmware(binary or None)
 
 
 def early_exits(procs: list[tuple[str, subprocess.Popen, str]], run_dir: Path) -> list[str]:
@@ -608,6 +700,7 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "bunched_frames": comp_s.get("bunched_frames"),
         "failsafes": comp_s.get("failsafes"),
         "vehicle_failsafes": sim_s.get("failsafes"),
+        "ekf_resets": (comp_s.get("ekf") or {}).get("resets"),
         "sim_time_s": sim_s.get("sim_time_s"),
         "wall_time_s": sim_s.get("wall_time_s"),
         "companion_exit": h.companion_exit,
@@ -617,6 +710,8 @@ def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
         "run_dir": str(h.run_dir),
         **run_conditions(h.config.physics, h.airframe.name, h.config.wind, math.radians(h.config.yaw_deg)),
         "autopilot": h.config.autopilot,
+        # the firmware's own words for what it is ("ArduCopter V4.6.2"; None: the project's simulator)
+        "firmware": sim_s.get("firmware"),
         "estimate": h.config.estimate,
         "estimate_bias_enu_m": [float(c) for c in h.config.estimate_bias_enu_m],
     }
@@ -676,8 +771,11 @@ def _with_vehicle_radius(data: dict[str, Any], airframe: Airframe) -> dict[str, 
 def _conditions(h: FlightHarness) -> str:
     """The run folder's suffix for what differs from the paper's still-air flight ("" for none)."""
     config, wind = h.config, h.config.wind
-    parts = [config.physics if config.physics != PhysicsConfig().backend else ""]
-    parts.append(config.autopilot if config.autopilot != HarnessConfig().autopilot else "")
+    if config.firmware is not None:  # rotorpy's physics and ArduPilot, both implied by the firmware
+        parts = ["firmware"]
+    else:
+        parts = [config.physics if config.physics != PhysicsConfig().backend else ""]
+        parts.append(config.autopilot if config.autopilot != HarnessConfig().autopilot else "")
     parts.append(config.estimate if config.estimate != HarnessConfig().estimate else "")
     bias = config.estimate_bias_enu_m
     parts.append("bias" + ",".join(f"{c:g}" for c in bias) if any(bias) else "")
