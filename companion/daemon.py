@@ -44,7 +44,7 @@ from companion.flight.core import FlightCore
 from companion.flight.phases import Phase
 from companion.flight.records import AcceptedMission, FaultLog
 from companion.flight.report import flight_summary, state_sample
-from companion.jsonsafe import dumps
+from companion.jsonsafe import dumps, printable
 from companion.link import CommandResult, ImuMeasurement, LinkConfig, VehicleLink
 from companion.models import quadrotor as quad
 from companion.scheduling import CollectorPauses, enter_realtime, freeze_long_lived, promote_loop
@@ -72,7 +72,7 @@ def _loggable(value: Any) -> str:
         return str(np.round(np.asarray(value, dtype=float), 3).tolist())
     if isinstance(value, float):
         return f"{value:.3f}"
-    return str(value)
+    return printable(str(value))
 
 
 class AutopilotMismatch(RuntimeError):
@@ -507,7 +507,7 @@ class Companion:
         warning for the events that mean trouble, WARNING_EVENTS). Failing to publish is logged,
         never raised (the cycle that reports it must go on)."""
         if event.line is not None:
-            _log.log(event.level, "%s", event.line)
+            _log.log(event.level, "%s", printable(event.line))
         else:
             level = logging.WARNING if event.name in WARNING_EVENTS else event.level
             detail = ", ".join(f"{key}={_loggable(value)}" for key, value in event.fields.items())

@@ -30,7 +30,7 @@ from typing import Any, Callable
 
 import zenoh
 
-from companion.jsonsafe import dumps
+from companion.jsonsafe import dumps, printable
 from mission.schema import Mission, MissionError, parse_mission
 from mission.zenoh_config import (
     DEFAULT_ENDPOINT,
@@ -230,7 +230,7 @@ class MissionServer:
             _log.info("mission %s accepted: %r", mission_id, mission.name)
         else:
             more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
-            _log.warning("mission rejected: %s%s", problems[0] if problems else "?", more)
+            _log.warning("mission rejected: %s%s", printable(problems[0]) if problems else "?", more)
         if self._publisher is None:
             return
         try:
@@ -262,7 +262,7 @@ class MissionServer:
         wait_s = self._admit(_source_of(query))
         if wait_s > 0.0:
             problem = f"mission: too many uploads from this session; retry in {wait_s:.1f} s"
-            _log.warning("mission rejected: %s", problem)
+            _log.warning("mission rejected: %s", printable(problem))
             _reply(query, _versioned({"accepted": False, "mission_id": None, "problems": [problem]}))
             return
         try:

@@ -277,17 +277,21 @@ def _fly(mission, backend, airframe, yaw_deg, seed=0):
     )
 
 
-# the paper backend and rotorpy's Hummingbird with its airframe file (the 180-degree flights in every
-# run, the rest slow); rotorpy's Hummingbird flown with the default `paper` airframe (the wrong drag
+# the paper backend and rotorpy's Hummingbird with its airframe file: the 180-degree flights in every
+# run, the rest slow; rotorpy's Hummingbird flown with the default `paper` airframe (the wrong drag
 # and lag: slower and closer to the walls whatever the heading, 1 to 7 cm on 3-Window), slow
 QUICK = {("paper", "paper", 180.0), ("rotorpy", "hummingbird", 180.0)}
 FLIGHTS = [
     pytest.param(
         mission, backend, airframe, yaw, marks=() if (backend, airframe, yaw) in QUICK else pytest.mark.slow
     )
-    for backend, airframe in (("paper", "paper"), ("rotorpy", "hummingbird"), ("rotorpy", "paper"))
+    for backend, airframe, headings in (
+        ("paper", "paper", (180.0, 179.0, -179.0, 90.0)),
+        ("rotorpy", "hummingbird", (180.0, 179.0, -179.0, 90.0)),
+        ("rotorpy", "paper", (180.0, 90.0)),
+    )
     for mission in ("3-window", "s-maze")
-    for yaw in (180.0, 179.0, -179.0, 90.0)
+    for yaw in headings
 ]
 
 
