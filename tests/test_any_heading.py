@@ -279,7 +279,7 @@ def _fly(mission, backend, airframe, yaw_deg, seed=0):
 
 # the paper backend and rotorpy's Hummingbird with its airframe file: the 180-degree flights in every
 # run, the rest slow; rotorpy's Hummingbird flown with the default `paper` airframe (the wrong drag
-# and lag: slower and closer to the walls whatever the heading, 1 to 7 cm on 3-Window), slow
+# and lag: slower and closer to the walls whatever the heading, 2 to 7 cm on 3-Window), slow
 QUICK = {("paper", "paper", 180.0), ("rotorpy", "hummingbird", 180.0)}
 FLIGHTS = [
     pytest.param(
