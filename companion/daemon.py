@@ -240,7 +240,7 @@ class Companion:
         problems = [] if known is None else world_problems(known, mission.world)
         if problems:
             raise MissionError(problems)
-        controller = LqgObstacleController(mission, self.params, self.config.controller)
+        controller = LqgObstacleController(mission, self.params, self.config.controller, self._yaw_rad())
         columns = clear_columns(controller, self.core.failsafe_config)
         accepted = AcceptedMission(controller, columns, self._start_prewarm(controller), time.monotonic())
         with self._lock:
@@ -270,16 +270,20 @@ class Companion:
         queued, takes the prewarm from the one flying, which has been building its cells since it was
         accepted). A failure here only loses the head start: the cycle builds what it needs. The
         cells of the path's first stretch (``CompanionConfig.warm_cells``), queued first."""
-        ekf = self.core.ekf
-        yaw_rad = quad.yaw_of(ekf.x[quad.R]) if ekf is not None else 0.0
         try:
-            cells = controller.cells_along_path(yaw_rad if math.isfinite(yaw_rad) else 0.0)
+            cells = controller.cells_along_path(self._yaw_rad())
             queued = self._prewarm.start(controller, cells)
         except Exception as exc:  # only a lost head start: the cycle builds what it needs
             _log.warning("companion: prewarm not started: %s", describe_fault(exc))
             return ()
         _log.info("companion: prewarming %d models along %s", queued, controller.mission.name or "the path")
         return tuple(cells[: min(queued, self.config.warm_cells)])
+
+    def _yaw_rad(self) -> float:
+        """The estimate's heading (rad, counter-clockwise from east), 0 before there is one."""
+        ekf = self.core.ekf
+        yaw_rad = quad.yaw_of(ekf.x[quad.R]) if ekf is not None else 0.0
+        return yaw_rad if math.isfinite(yaw_rad) else 0.0
 
     def _prepare_autopilot(self) -> None:
         """Check the autopilot is the one asked for (``CompanionConfig.autopilot``) and set what it

@@ -118,7 +118,11 @@ class LqgObstacleController:
     """Flies one mission: relinearize, select, control."""
 
     def __init__(
-        self, mission: Mission, params: quad.QuadrotorParams, config: ControllerConfig | None = None
+        self,
+        mission: Mission,
+        params: quad.QuadrotorParams,
+        config: ControllerConfig | None = None,
+        start_yaw_rad: float = 0.0,
     ) -> None:
         if mission.dim != 3:
             raise ValueError(f"the quadrotor flies 3-D missions; {mission.name!r} is {mission.dim}-D")
@@ -137,9 +141,11 @@ class LqgObstacleController:
         self._times = time_grid(self.config.horizon_s, self.config.prediction_dt_s)
         self._hold: Array | None = None
         self._last_safe: tuple[Array, float] | None = None  # (target, estimate's time) of the last safe pick
-        # The model at the path's start: a mission this controller cannot linearize is refused,
-        # and a hold always has a last good model (updated by every relinearization that succeeds).
-        start = air.hover_state(self.path_point(0.0), 0.0, params, self.config.lqg.wind)
+        # The model at the path's start, at the heading the vehicle has there (``start_yaw_rad``, rad
+        # counter-clockwise from east): a mission this controller cannot linearize is refused, and a
+        # hold always has a last good model (updated by every relinearization that succeeds); built
+        # at another heading, a hold before the first relinearization would fly wrong tilt gains
+        start = air.hover_state(self.path_point(0.0), start_yaw_rad, params, self.config.lqg.wind)
         self._good: tuple[LinearGaussianModel, Array] = self.lqg.model_for(start)
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
         self._lane_until_s = -math.inf  # keep right until this vehicle time (neighbours.py)

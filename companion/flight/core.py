@@ -73,7 +73,10 @@ Frame = CameraMeasurement | OdometryEstimate
 # The model's earth field stands unless the first fix measures one further from it than this many
 # of the magnetometer's sigmas, and than this fraction of the field (FlightCore._field_at_start)
 FIELD_TOLERANCE_SIGMA = 4.0
-FIELD_TOLERANCE = 0.02
+# at least this fraction of the model's field: a single sample at the missions' highest noise (10x: a
+# sigma near 10 % of the field per axis) never comes near it, a field of another place or in other
+# units does
+FIELD_TOLERANCE = 0.35
 
 
 def _kind_of(reason: str) -> str:

@@ -92,6 +92,12 @@ class HarnessConfig:
 
 
 FIRMWARE_PHYSICS, FIRMWARE_AUTOPILOT = "rotorpy", "ardupilot"  # what a firmware flight flies
+# Vehicle time (s after boot) from which the firmware's attitude can be the companion's heading
+# reference (its estimate starts from ATTITUDE's yaw, and its field calibration from ATTITUDE):
+# measured on ArduCopter 4.6.2, DCM reports from 2 s, EKF3 takes over at 3.9 s reporting yaw 0 until it
+# has aligned its yaw at 5.4 s. The harness starts the companion after this (arming waits ~24 s anyway)
+FIRMWARE_ATTITUDE_READY_S = 8.0
+FIRMWARE_BOOT_WAIT_S = 60.0  # wall: the most the harness waits for that much vehicle time
 
 
 class HarnessError(ValueError):
@@ -366,6 +372,8 @@ class FlightHarness:
             ("127.0.0.1", udp), key, on_position=self.view.truth if self.view else None
         )
         self.truth.start()
+        if self.firmware_files is not None:
+            self._wait_for_vehicle_time(FIRMWARE_ATTITUDE_READY_S, FIRMWARE_BOOT_WAIT_S)
         self.companion_log = "companion.log"  # the newest companion's (restart_companion: companion-N.log)
         self.companion = start_process(comp_cmd, run_dir / self.companion_log)
         self.companions = [self.companion]
@@ -389,6 +397,16 @@ class FlightHarness:
         self.firmware_url = f"tcp:127.0.0.1:{MAVLINK_BASE_PORT + PORT_STRIDE * self.firmware_instance}"
         self.firmware_dir = self.run_dir / "firmware"
         shutil.rmtree(self.firmware_dir, ignore_errors=True)
+
+    def _wait_for_vehicle_time(self, time_s: float, wall_s: float) -> None:
+        """Wait until the truth stream's vehicle time reaches ``time_s``, the simulator ends, or
+        ``wall_s`` of wall time passes (the flight then goes on and says what went wrong)."""
+        deadline = time.monotonic() + wall_s
+        while time.monotonic() < deadline and self.sim.poll() is None:
+            times_s = self.truth.times_s
+            if times_s and times_s[-1] >= time_s:
+                return
+            time.sleep(0.05)
 
     def sim_command(self, world_file: Path, udp: int) -> list[str]:
         """The simulator's argv: ``lqgo sim`` on UDP ``udp`` or, with the firmware, ``lqgo sim

@@ -291,7 +291,8 @@ class InProcessVehicle:
         self.core = FlightCore(config, self.sim.params)
         first, _ = self.vehicle.step_period()
         self.core.start(self.wire.streams(first, self.vehicle))
-        controller = LqgObstacleController(self.mission, self.sim.params, config.controller)
+        yaw_rad = quad.yaw_of(self.core.ekf.x[quad.R])
+        controller = LqgObstacleController(self.mission, self.sim.params, config.controller, yaw_rad)
         self.pending: AcceptedMission | None = AcceptedMission(
             controller, clear_columns(controller, self.core.failsafe_config)
         )

@@ -62,6 +62,13 @@ DEFAULT_PHYSICS_RATE_HZ = 1200.0  # ArduPilot's SIM_RATE_HZ default for copters
 # (CMAC), at sea level: rotorpy's thrust knows no air density, and at CMAC's 584 m the firmware's
 # air-density compensation would raise every thrust setpoint by ~6 % (hover 0.47 instead of 0.50)
 DEFAULT_HOME = (-35.363262, 149.165237, 0.0, 0.0)
+# The earth field's declination there (degrees east of true north), as the firmware's own world
+# magnetic model simulates its compass: measured, the field at DEFAULT_HOME read by the resting
+# vehicle facing east, atan2(east, north) = atan2(0.0527, 0.2322) G. Set as COMPASS_DEC (with
+# COMPASS_AUTODEC 0), as a lab without GPS sets its site's: else the firmware's heading is the
+# magnetic one (12.8 deg off) until its simulated GPS is found (~9 s after boot), then swings by
+# 17 deg over 10 s and is still 2-4 deg off a minute later (measured on 4.6.2)
+DEFAULT_HOME_DECLINATION_DEG = 12.797
 STOP_TIMEOUT_S = 5.0
 
 
@@ -124,6 +131,15 @@ class FirmwareConfig:
     parameters: tuple[tuple[str, float], ...] = ()  # more defaults, after the bridge's
     host: str = "127.0.0.1"
     home: tuple[float, float, float, float] = DEFAULT_HOME  # the physics' origin: lat, lon, alt (m), heading
+    # the site's declination (deg east) the firmware is told (COMPASS_DEC, COMPASS_AUTODEC 0); None:
+    # its own, from its world magnetic model once its GPS has a fix. Another home needs its own value
+    declination_deg: float | None = DEFAULT_HOME_DECLINATION_DEG
+
+    def site_parameters(self) -> dict[str, float]:
+        """What the site sets in the firmware: its declination (``declination_deg``), if given."""
+        if self.declination_deg is None:
+            return {}
+        return {"COMPASS_DEC": round(math.radians(self.declination_deg), 5), "COMPASS_AUTODEC": 0}
 
     def port(self, base: int) -> int:
         return base + PORT_STRIDE * self.instance
@@ -324,7 +340,7 @@ class FirmwareLoop:
     def start(self) -> FirmwareLoop:
         """Start the firmware and the bridge's thread (OSError, all closed again, if the binary won't run)."""
         try:
-            self.process.start(self.bridge.firmware_parameters())
+            self.process.start({**self.bridge.firmware_parameters(), **self.config.site_parameters()})
         except BaseException:
             self.bridge.close()
             self.process.stop()
