@@ -64,7 +64,9 @@ class SecureCompanion:
         self.session = open_session(ZenohSettings(listen=(endpoint,), config_file=config_file))
         self.accepted: list[Mission] = []
         self.heard: list[bytes] = []  # other vehicles' predictions that came through
-        self.predictions = PredictionExchange(self.session, 1, self.heard.append)
+        self.predictions = PredictionExchange(
+            self.session, 1, lambda payload, _sender: self.heard.append(payload)
+        )
         self.publisher = TelemetryPublisher(self.session, 1)
         self.server = MissionServer(  # no rate limit: the fuzz must reach the validator every time
             self.session,

@@ -42,6 +42,13 @@ MAX_SELECT_S = 0.1  # wake at least this often (stop requests, a firmware that e
 COLLISION_VALUE_NAME = "COLLIDE"  # the truth stream's collision counter (as sim_vehicle.server's)
 # ArduPilot keeps MOT_THST_HOVER within these (AP_MotorsMulticopter: THST_HOVER_MIN / _MAX)
 THST_HOVER_RANGE = (0.125, 0.6875)
+# The thrust the companion asks for (SET_ATTITUDE_TARGET with GUID_OPTIONS bit 3) is the thrust the
+# rotors give, as MotorOutput makes it linear, only without two corrections ArduCopter applies on top:
+# battery-voltage compensation (the stock copter.parm's MOT_BAT_VOLT_MAX 12.8 V against its simulated
+# 12.6 V battery raised every thrust by ~3 %: the companion's EKF, which takes the thrust from the
+# setpoint, then read 0.13 m/s^2 more lift at hover than it predicted and sat 2 cm low) and angle
+# boost (throttle / cos(tilt): the companion's controller tilts its thrust vector itself)
+THRUST_AS_ASKED = {"MOT_BAT_VOLT_MAX": 0.0, "ATC_ANGLE_BOOST": 0.0}
 
 
 @dataclass(frozen=True)
@@ -157,6 +164,7 @@ class FirmwareBridge:
             **self.motor_map.parameters(),
             **self.motor_output.parameters(),
             "MOT_THST_HOVER": round(hover, 4),
+            **THRUST_AS_ASKED,
             "SIM_RATE_HZ": round(1.0 / self.sim.substep_s),
         }
 
