@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 # the selection's compiled kernels, loaded (on a fresh install: compiled, seconds) before the daemon
 # answers a mission, not while it accepts one; a ground station's `lqgo fly` does it once for all
@@ -53,6 +54,8 @@ from mission.world import World, world_problems
 from mission.zenoh_config import WARNING_EVENTS, ZenohSettings
 from mission.zenoh_io import MissionServer, PredictionExchange, TelemetryPublisher, open_session
 
+# the flight's milestones a ground station is told of as STATUSTEXT, beside WARNING_EVENTS
+GROUND_STATION_EVENTS = frozenset({"autopilot", "armed", "goal_reached", "camera_restored", "link_restored"})
 REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
 # an overrun's log line (lqgo soak reads it back with this very format: companion.tools.soak.overruns_in_log)
 OVERRUN_LINE = (
@@ -73,6 +76,13 @@ def _loggable(value: Any) -> str:
     if isinstance(value, float):
         return f"{value:.3f}"
     return printable(str(value))
+
+
+def _mav_state(phase: Phase) -> int:
+    """The companion's HEARTBEAT system_status in ``phase``."""
+    if phase is Phase.HOLDING:
+        return mavlink2.MAV_STATE_CRITICAL
+    return mavlink2.MAV_STATE_ACTIVE if phase.airborne else mavlink2.MAV_STATE_STANDBY
 
 
 class AutopilotMismatch(RuntimeError):
@@ -516,10 +526,28 @@ class Companion:
             level = logging.WARNING if event.name in WARNING_EVENTS else event.level
             detail = ", ".join(f"{key}={_loggable(value)}" for key, value in event.fields.items())
             _log.log(level, "companion: %s: %s", event.name, detail)
+        self._tell_ground_station(event)
         try:
             self.telemetry.event(event.name, **event.fields)
         except Exception as exc:  # Zenoh gone: the log line has been written
             _log.warning("companion: could not publish %s: %s", event.name, describe_fault(exc))
+
+    def _tell_ground_station(self, event: Event) -> None:
+        """What a ground station beside the companion sees of it on the MAVLink link (the autopilot
+        routes it): the events that mean trouble, and the flight's milestones, as STATUSTEXT
+        ("lqgo NAME: detail", at most two a second), and its state in its HEARTBEAT (ACTIVE while it
+        flies, CRITICAL in a failsafe, STANDBY else). Never raises."""
+        try:
+            self.link.state = _mav_state(self.core.phase)
+            warning = event.name in WARNING_EVENTS
+            if not (warning or event.name in GROUND_STATION_EVENTS) or event.name == "vehicle_text":
+                return  # (the vehicle's own texts reach the ground station from the vehicle)
+            fields = event.fields
+            detail = fields.get("reason") or fields.get("action") or fields.get("mission_id") or ""
+            severity = mavlink2.MAV_SEVERITY_WARNING if warning else mavlink2.MAV_SEVERITY_INFO
+            self.link.send_statustext(severity, printable(f"lqgo {event.name}: {detail}"))
+        except Exception as exc:
+            _log.warning("companion: could not tell the ground station: %s", describe_fault(exc))
 
     def _loop_fault(self, exc: Exception) -> None:
         """An exception escaped an iteration (outside a cycle's input): count, log, publish."""

@@ -138,6 +138,7 @@ class LinkConfig:
     origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # udpin: a vehicle silent this long (wall s) may be found at a new address (its source port changed)
     readopt_after_s: float = 1.0
+    statustext_per_s: float = 2.0  # the companion's STATUSTEXTs to the ground station, at most
     imu_rate_hz: float = 60.0  # HIGHRES_IMU's rate to ask for, where it is not sent unasked (the model's)
 
     @property
@@ -174,6 +175,7 @@ class LinkCounters:
     replayed: int = 0  # signing on: a verified frame whose signing timestamp is not after its stream's last
     future: int = 0  # signing on: a verified frame over a minute ahead of this side's clock (never adopted)
     tlog_errors: int = 0  # tlog writes that failed (a full disk): the flight goes on without them
+    statustext_dropped: int = 0  # the companion's STATUSTEXTs over the rate limit
 
 
 # ----- transport ----------------------------------------------------------------------------
@@ -339,6 +341,9 @@ class VehicleLink:
         self._attitude_q: tuple[float, ...] | None = None
         self._streams_asked = False
         self._peer_heard_ns = 0  # when the adopted vehicle last sent (udpin's re-adoption)
+        self._next_statustext_ns = 0
+        # the companion's state in its HEARTBEAT (MAV_STATE): what a ground station shows for it
+        self.state = mavlink2.MAV_STATE_STANDBY
         self._next_timesync_ns = 0
 
     @property
@@ -751,13 +756,25 @@ class VehicleLink:
                 mavlink2.MAV_AUTOPILOT_INVALID,
                 0,
                 0,
-                mavlink2.MAV_STATE_ACTIVE,
+                self.state,
             )
             self._next_heartbeat_ns = now_ns + int(self.config.heartbeat_period_s * 1e9)
             self._transport.flush()
         if now_ns >= self._next_timesync_ns:
             self._mav.timesync_send(0, now_ns)
             self._next_timesync_ns = now_ns + int(self.config.timesync_period_s * 1e9)
+
+    def send_statustext(self, severity: int, text: str) -> bool:
+        """A STATUSTEXT from the companion (component 191), for the ground station the autopilot
+        routes it to: at most ``statustext_per_s`` a second (a radio link is narrow), the text cut
+        to MAVLink's 50 characters; False if it was dropped for the rate (counted)."""
+        now_ns = self._clock_ns()
+        if now_ns < self._next_statustext_ns:
+            self.counters.statustext_dropped += 1
+            return False
+        self._next_statustext_ns = now_ns + int(1e9 / self.config.statustext_per_s)
+        self._mav.statustext_send(severity, text.encode("ascii", "replace")[:50])
+        return True
 
     def send_setpoint(self, rates_frd_radps: Array, thrust_norm: float, time_boot_ms: int) -> None:
         """SET_ATTITUDE_TARGET, type_mask 128: body rates (FRD, rad/s) and thrust 0..1.

@@ -529,3 +529,25 @@ def test_only_the_vehicles_address_is_read() -> None:
         finally:
             other.close()
         assert not any(isinstance(i, L.StatusText) for i in items)
+
+
+def test_the_companion_tells_the_ground_station_in_statustext_at_a_bounded_rate() -> None:
+    with FakeVehicle() as vehicle, _link(vehicle.port) as link:
+        link.connect(2.0)
+        assert link.send_statustext(mavlink2.MAV_SEVERITY_WARNING, "lqgo failsafe: camera lost" + "x" * 60)
+        assert not link.send_statustext(mavlink2.MAV_SEVERITY_INFO, "lqgo armed")  # within the rate
+        link.state = mavlink2.MAV_STATE_CRITICAL
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not any(m.get_type() == "STATUSTEXT" for m in vehicle.received):
+            link.poll(0.05)
+        texts = [m for m in vehicle.received if m.get_type() == "STATUSTEXT"]
+        assert [(t.severity, t.text) for t in texts] == [(4, ("lqgo failsafe: camera lost" + "x" * 60)[:50])]
+        assert texts[0].get_srcComponent() == 191 and link.counters.statustext_dropped == 1
+
+        def critical() -> bool:  # the next HEARTBEAT (1 Hz) carries the state
+            link.poll(0.05)
+            return any(m.get_type() == "HEARTBEAT" and m.system_status == 4 for m in vehicle.received)
+
+        deadline = time.monotonic() + 5.0
+        while not critical():
+            assert time.monotonic() < deadline, "no HEARTBEAT with MAV_STATE_CRITICAL"
