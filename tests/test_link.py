@@ -546,7 +546,10 @@ def test_the_companion_tells_the_ground_station_in_statustext_at_a_bounded_rate(
 
         def critical() -> bool:  # the next HEARTBEAT (1 Hz) carries the state
             link.poll(0.05)
-            return any(m.get_type() == "HEARTBEAT" and m.system_status == 4 for m in vehicle.received)
+            return any(
+                m.get_type() == "HEARTBEAT" and m.system_status == mavlink2.MAV_STATE_CRITICAL
+                for m in vehicle.received
+            )
 
         deadline = time.monotonic() + 5.0
         while not critical():
