@@ -71,6 +71,7 @@ from companion.mavlink.measurements import (  # noqa: F401 (re-exported: what th
 from companion.mavlink.odometry import OdometryError, OdometryEstimate
 from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
+from companion.mavlink.stamps import StampFilter
 from companion.mavlink.transport import Endpoint, open_transport, parse_endpoint
 
 Array = NDArray[np.float64]
@@ -329,12 +330,9 @@ class VehicleLink:
         self._parser = self._new_parser()
         self._pending: deque[Item] = deque()
         self._outstanding: dict[int, _Outstanding] = {}  # command id -> its attempt (start_command)
-        self._last_stamp: dict[type, int] = {}  # newest vehicle time per measurement stream
-        self._odd_stamps: dict[
-            type, list[int]
-        ] = {}  # consecutive stamps (us) far behind or ahead, per stream
-        self._vehicle_us: int | None = None  # the vehicle's clock: the newest stamp of any stream (us)
-        self._system_status: int | None = None  # the autopilot's last HEARTBEAT system_status
+        self._stamps = StampFilter(
+            config.max_time_jump_s, config.reboot_backstep_s, config.clock_confirm_frames
+        )
         self._clock = _ClockSync(config.timesync_gain, config.timesync_max_rtt_s)
         self._next_heartbeat_ns = 0
         # the newest ATTITUDE_QUATERNION (q w, x, y, z NED/FRD; body rates FRD), for ArduPilot's estimate
@@ -591,57 +589,20 @@ class VehicleLink:
         return self._fresh(item)
 
     def _booted(self, system_status: int) -> list[Item]:
-        """A HEARTBEAT saying MAV_STATE_BOOT after one that did not: the autopilot rebooted, so
-        the stamps restart now, before its new clock's first measurement is taken as stale."""
-        was, self._system_status = self._system_status, system_status
-        if system_status != mavlink2.MAV_STATE_BOOT or was in (None, mavlink2.MAV_STATE_BOOT):
-            return []
-        return [self._restart_stamps({}, None, "boot")]
+        reboot = self._stamps.booted(system_status)
+        return [] if reboot is None else [self._counted(reboot)]
 
     def _fresh(self, item: Item | None) -> Item | None:
-        """Drop a measurement whose vehicle time is not after the last one of its stream, or is too
-        far ahead of the vehicle's clock (the newest time of any stream: a camera back after a gap
-        is on time); a run of them that agree on a new timeline restarts the stamps
-        (``LinkConfig``: the vehicle's clock) and delivers a VehicleReboot instead."""
-        stamp = getattr(item, "time_usec", None)
-        us_per_unit = 1
-        if stamp is None:
-            stamp, us_per_unit = getattr(item, "time_boot_ms", None), 1000
-        if stamp is None:
-            return item
-        stream, last = type(item), self._last_stamp.get(type(item))
-        stamp_us, config = stamp * us_per_unit, self.config
-        behind = last is not None and stamp_us < last * us_per_unit - config.reboot_backstep_s * 1e6
-        ahead = self._vehicle_us is not None and stamp_us > self._vehicle_us + config.max_time_jump_s * 1e6
-        if not (behind or ahead):
-            self._odd_stamps.pop(stream, None)
-            if last is not None and stamp <= last:
-                self.counters.stale += 1
-                return None
-            self._last_stamp[stream] = stamp
-            self._vehicle_us = max(self._vehicle_us or 0, stamp_us)
-            return item
-        odd = self._odd_stamps.setdefault(stream, [])
-        if odd and not 0 < stamp_us - odd[-1] <= config.max_time_jump_s * 1e6:
-            odd.clear()  # not one new timeline: start counting again
-        odd.append(stamp_us)
-        if len(odd) < config.clock_confirm_frames:
-            if behind:
-                self.counters.stale += 1
-            else:
-                self.counters.time_jump += 1
+        """``item`` as the vehicle's clock admits it (companion.mavlink.stamps)."""
+        if item is None:
             return None
-        return self._restart_stamps({stream: stamp}, stamp_us, "reboot" if behind else "jump")
+        return self._counted(self._stamps.admit(item))
 
-    def _restart_stamps(
-        self, last_stamp: dict[type, int], vehicle_us: int | None, cause: str
-    ) -> VehicleReboot:
-        """Every stream starts over on the vehicle's new clock (``last_stamp``: what is known of it,
-        ``vehicle_us`` its time or None), counted; the VehicleReboot that says so."""
-        self._last_stamp, self._vehicle_us = last_stamp, vehicle_us
-        self._odd_stamps.clear()
-        self.counters.reboots += 1
-        return VehicleReboot(int(vehicle_us or 0), cause)
+    def _counted(self, item: Item | None) -> Item | None:
+        """The stamp filter's counts into the link's."""
+        counts, c = self._stamps.counts, self.counters
+        c.stale, c.time_jump, c.reboots = counts.stale, counts.time_jump, counts.reboots
+        return item
 
     def _camera(self, msg: mavlink2.MAVLink_landing_target_message) -> CameraMeasurement:
         return camera_of(msg)
