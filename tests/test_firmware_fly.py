@@ -7,10 +7,11 @@ model's field) and leaves it where it agrees; the harness builds `lqgo sim --fir
 companion's argv for it; `lqgo fly` refuses what the firmware cannot fly.
 
 With it (``LQGO_ARDUCOPTER``, as tests/sitl.py finds it; skipped without), 3-Window and S-Maze to
-the goal with no contact, the firmware's version in the summary. Each flight costs about 60 s of
-wall time on 2 cores: the firmware arms ~24 s of physics after boot (its EKF and pre-arm checks),
-holds its motors 2.5 s more (ArduCopter's arming delay and spool-up), flies ~15 s, and its physics
-runs at about 0.7 of real time beside the companion.
+the goal with no contact on the airframe `lqgo fly --firmware` flies (the companion's fit of the
+Hummingbird the firmware flies), the firmware's version in the summary. Each flight costs about
+50 s of wall time on 2 cores: the firmware allows arming ~23 s of physics after boot (its EKF and
+pre-arm checks), holds its motors 2.6 s more (ArduCopter's arming delay and spool-up), the flight
+takes 10-18 s, and the physics runs at about 0.8 of real time beside the companion.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl import arducopter_binary
 
-from companion.cli import main
+from companion.cli import build_parser, main
+from companion.cli.flights import FIRMWARE_AIRFRAME, harness_config
 from companion.flight.actions import Event
 from companion.flight.config import FlightConfig
 from companion.flight.core import FlightCore
@@ -142,6 +144,16 @@ def test_the_harness_builds_the_firmware_flight(tmp_path: Path, fake_firmware: P
     assert "--vehicle-port" not in companion
 
 
+def test_lqgo_fly_firmware_takes_the_companions_fit_of_the_vehicle_the_firmware_flies():
+    """`lqgo fly --firmware` flies the hummingbird airframe unless --airframe says otherwise; without
+    --firmware the default stays the paper's."""
+    parse = build_parser().parse_args
+    assert harness_config(parse(["fly", "3-window", "--firmware"])).airframe == FIRMWARE_AIRFRAME
+    assert harness_config(parse(["fly", "3-window", "--firmware", "--airframe", "paper"])).airframe == "paper"
+    assert harness_config(parse(["fly", "3-window"])).airframe == "paper"
+    assert harness_config(parse(["fly", "3-window"])).firmware is None
+
+
 def test_the_firmware_flies_without_lqgos_signing(tmp_path: Path, fake_firmware: Path):
     key = tmp_path / "key"
     key.write_text("ab" * 32)
@@ -164,7 +176,8 @@ def test_lqgo_fly_refuses_what_the_firmware_cannot_fly(tmp_path: Path, capsys):
 @pytest.mark.parametrize("mission", ["3-window", "s-maze"])
 def test_the_real_firmware_flies_the_mission_to_the_goal(tmp_path: Path, mission: str):
     binary, _ = arducopter_binary()  # skips, saying what it needs, without the firmware
-    summary = fly_end_to_end(mission, HarnessConfig(out_dir=tmp_path, quiet=True, firmware=str(binary)))
+    config = HarnessConfig(out_dir=tmp_path, quiet=True, firmware=str(binary), airframe=FIRMWARE_AIRFRAME)
+    summary = fly_end_to_end(mission, config)
     run_dir = Path(summary["run_dir"])
     report = "\n".join(
         [json.dumps(summary, indent=1)]

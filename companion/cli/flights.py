@@ -18,7 +18,7 @@ from companion.jsonsafe import dumps
 from companion.lqg import CONSTRAINTS
 from companion.mavlink.measurements import ESTIMATES
 from companion.mavlink.signing import SigningKeyError, add_signing_argument
-from companion.models.airframe import AirframeError
+from companion.models.airframe import DEFAULT_AIRFRAME, AirframeError
 from mission.fleets import is_fleet
 from mission.schema import MissionError
 from sim_vehicle.config import (
@@ -44,6 +44,12 @@ flight) and draw their true xy traces in one figure (Fig. 8b). Exit code 0 when 
 NOISE_SCALES = (0.0, 1.0, 2.0, 5.0)  # the sweep's default levels, as in Fig. 8b
 EXIT_USAGE = 2
 HARNESS_CONFIG = "companion.tools.harness:HarnessConfig"  # where the unset flags' defaults live
+# the airframe a --firmware flight flies unless --airframe says otherwise: with any airframe without a
+# [rotorpy] section (the paper's too) the firmware flies rotorpy's Hummingbird (firmware_vehicle), and
+# this is the companion's fit of it (measured on 3-Window: 14-15 cm of clearance over 3 seeds; with the
+# paper's model one contact in 5 flights, 1.5-8 cm in the others; docs/results.md, "The real firmware
+# in the loop")
+FIRMWARE_AIRFRAME = "hummingbird"
 
 
 def run_fly(args: argparse.Namespace) -> int:
@@ -128,6 +134,8 @@ def harness_config(args: argparse.Namespace, **fields: Any) -> HarnessConfig:
     )
     if args.firmware is not None:
         conditions["firmware"] = args.firmware
+        if args.airframe is None:  # the vehicle the firmware flies, as the companion's model of it
+            conditions["airframe"] = FIRMWARE_AIRFRAME
     flag = {True: ("--estimate-wind",), False: ("--no-estimate-wind",), None: ()}
     # unset: the companion's airframe decides the wind state; the selector's input limits off
     companion_args = flag[args.estimate_wind] + (("--input-limits",) if args.input_limits else ())
@@ -235,6 +243,7 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
         "out_dir",
     )
     add_physics_arguments(p)
+    _airframe_default_follows_firmware(p)
     add_autopilot_argument(p)
     p.add_argument(
         "--estimate",
@@ -255,6 +264,17 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
         "$LQGO_ARDUCOPTER_PARAMS or the copter*.parm beside it) in front of rotorpy's physics, the "
         "companion on the firmware's own MAVLink port (--physics and --autopilot are then rotorpy and "
         "ardupilot; it arms about 25 s after boot; docs/sim_vehicle.md, 'The real firmware in the loop')",
+    )
+
+
+def _airframe_default_follows_firmware(p: argparse.ArgumentParser) -> None:
+    """--airframe unset is None here: HarnessConfig's default, or with --firmware FIRMWARE_AIRFRAME."""
+    (action,) = [a for a in p._actions if "--airframe" in a.option_strings]
+    action.default = None
+    action.help = (
+        f"{action.help.split(' (default')[0]} (default {DEFAULT_AIRFRAME}; with --firmware "
+        f"{FIRMWARE_AIRFRAME}: the firmware flies rotorpy's Hummingbird, and {FIRMWARE_AIRFRAME} is the "
+        "companion's fit of it)"
     )
 
 
