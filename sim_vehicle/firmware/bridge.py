@@ -48,7 +48,7 @@ THST_HOVER_RANGE = (0.125, 0.6875)
 # 12.6 V battery raised every thrust by ~3 %: the companion's EKF, which takes the thrust from the
 # setpoint, then read 0.13 m/s^2 more lift at hover than it predicted and sat 2 cm low) and angle
 # boost (throttle / cos(tilt): the companion's controller tilts its thrust vector itself)
-THRUST_AS_ASKED = {}
+THRUST_AS_ASKED = {"MOT_BAT_VOLT_MAX": 0.0, "ATC_ANGLE_BOOST": 0.0}
 
 
 @dataclass(frozen=True)
