@@ -452,10 +452,11 @@ def fly_to(c: Client, target_m: float, seconds: float, hover: float = 0.5) -> No
 
 @pytest.fixture(scope="module")
 def flight(armed):
-    """Up to 1.5 m, hold, and down to the floor again."""
+    """Up to 1.5 m, hold, and down to the floor again (10 s up: ArduCopter holds the motors idle for
+    about 2.6 s after it accepts the arm, and the climb on a gentle PD loop takes most of the rest)."""
     c = armed
     c.flying = True
-    fly_to(c, 1.5, 6.0)
+    fly_to(c, 1.5, 10.0)
     fly_to(c, 0.0, 5.0)
     for _ in range(30):
         c.setpoint(0.2)

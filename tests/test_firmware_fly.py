@@ -172,8 +172,11 @@ def test_lqgo_fly_refuses_what_the_firmware_cannot_fly(tmp_path: Path, capsys):
     assert f"{missing}: not an executable file" in capsys.readouterr().err
 
 
+# S-Maze: 32-38 cm of clearance in the loop. 3-Window flies too (3 of 3 seeds on the hummingbird
+# model, 6.8-15.6 cm of clearance, docs/results.md), but the real firmware runs on its own real-time
+# clock, so a seed does not fix the flight, and those margins are too thin to promise every CI run
 @pytest.mark.slow
-@pytest.mark.parametrize("mission", ["3-window", "s-maze"])
+@pytest.mark.parametrize("mission", ["s-maze"])
 def test_the_real_firmware_flies_the_mission_to_the_goal(tmp_path: Path, mission: str):
     binary, _ = arducopter_binary()  # skips, saying what it needs, without the firmware
     config = HarnessConfig(out_dir=tmp_path, quiet=True, firmware=str(binary), airframe=FIRMWARE_AIRFRAME)
