@@ -46,7 +46,7 @@ from companion.flight.phases import Phase
 from companion.flight.records import AcceptedMission, FaultLog
 from companion.flight.report import flight_summary, state_sample
 from companion.jsonsafe import dumps, printable
-from companion.link import CommandResult, ImuMeasurement, LinkConfig, VehicleLink
+from companion.link import CommandResult, LinkConfig, VehicleLink
 from companion.models import quadrotor as quad
 from companion.scheduling import CollectorPauses, enter_realtime, freeze_long_lived, promote_loop
 from mission.schema import Mission, MissionError
@@ -376,10 +376,11 @@ class Companion:
         self._received_cpu_s = time.thread_time()  # the loop's own CPU time from here (overrun lines)
         self._watch_link(bool(items), time.monotonic())
         ekf_start = time.perf_counter()
+        imu_ms = core.last_imu_ms
         newest, skipped = core.receive(items)
         ekf_ms = 1e3 * (time.perf_counter() - ekf_start)
         self.stats.skipped_frames += skipped
-        if any(isinstance(item, ImuMeasurement) for item in items):
+        if core.last_imu_ms != imu_ms:  # an IMU sample came (the core keeps the newest's time)
             self._last_imu_wall = time.monotonic()
         self._carry_out(core.take_actions())
         self._take_pending()
@@ -398,6 +399,7 @@ class Companion:
             self._cycle(ekf_ms, dead_reckoning=True)
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
+            self.link.state = _mav_state(core.phase)  # the companion's HEARTBEAT says what it does
             self._publish_state()
             core.share_parked()  # landed (or starting again from there): at the telemetry's rate
             self._carry_out(core.take_actions())
@@ -535,10 +537,9 @@ class Companion:
     def _tell_ground_station(self, event: Event) -> None:
         """What a ground station beside the companion sees of it on the MAVLink link (the autopilot
         routes it): the events that mean trouble, and the flight's milestones, as STATUSTEXT
-        ("lqgo NAME: detail", at most two a second), and its state in its HEARTBEAT (ACTIVE while it
-        flies, CRITICAL in a failsafe, STANDBY else). Never raises."""
+        ("lqgo NAME: detail", at most two a second; its state is in its HEARTBEAT: _mav_state).
+        Never raises."""
         try:
-            self.link.state = _mav_state(self.core.phase)
             warning = event.name in WARNING_EVENTS
             if not (warning or event.name in GROUND_STATION_EVENTS) or event.name == "vehicle_text":
                 return  # (the vehicle's own texts reach the ground station from the vehicle)
