@@ -29,8 +29,21 @@ COMMAND_MODULES: tuple[str, ...] = (
     "companion.cli.airframe",  # lqgo airframe identify, lqgo airframe show
     "companion.cli.replay",  # lqgo replay
 )
+# The optional extras (pyproject.toml) and the modules each brings: a companion board installs lqgo
+# alone (the daemon and its CLI); a command that needs an extra it lacks says which to install
+EXTRA_OF_MODULE: dict[str, str] = {
+    "fcl": "sim",  # python-fcl: the simulator's collisions
+    "rotorpy": "sim",
+    "matplotlib": "sim",  # the flights' figures
+    "rerun": "view",  # rerun-sdk: the 3-D view and recordings
+    "ray": "campaign",
+    "pyarrow": "campaign",
+    "tqdm": "campaign",
+    "pyulog": "logs",  # PX4's .ulg logs (lqgo airframe identify)
+}
 EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 EXIT_READER_GONE = 1  # stdout's reader went away (`lqgo mission show | head`), as Python exits on EPIPE
+EXIT_MISSING_EXTRA = 2  # a usage error, as argparse's: the command needs an extra not installed
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,7 +66,22 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         _discard_stdout()
         return EXIT_READER_GONE
+    except ModuleNotFoundError as exc:
+        extra = EXTRA_OF_MODULE.get((exc.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(missing_extra(exc.name or "", extra, argv), file=sys.stderr)
+        return EXIT_MISSING_EXTRA
     return status
+
+
+def missing_extra(module: str, extra: str, argv: list[str] | None) -> str:
+    """What to tell a user whose command needs ``module``, which comes with lqgo[``extra``]."""
+    command = " ".join(["lqgo", *(sys.argv[1:] if argv is None else argv)[:1]])
+    return (
+        f"{command}: needs {module!r}, an optional dependency: install it with "
+        f"pip install 'lqgo[{extra}]' (a companion board needs none of the extras; README, 'Install')"
+    )
 
 
 def _run(argv: list[str] | None) -> int:
