@@ -47,6 +47,11 @@ def run(args: list[str]) -> int:
     return subprocess.call(args, cwd=ROOT)
 
 
+# The suite on two workers (pytest-xdist), each test group that shares a resource on one of them
+# (tests/conftest.py); given pytest arguments of its own (-n 0, a file), the caller decides
+WORKERS = ["-n", "2", "--dist", "loadgroup"]
+
+
 def test(pytest_args: list[str]) -> int:
     """Lint and format check (ruff, configured in pyproject.toml), then pytest; fails if either does."""
     ruff = [str(BIN / "ruff")]
@@ -56,7 +61,8 @@ def test(pytest_args: list[str]) -> int:
             "ruff: fix the findings above (`.venv/bin/ruff check --fix . && .venv/bin/ruff format .`)",
             flush=True,
         )
-    return run([str(BIN / "python"), "-m", "pytest", "-q", *pytest_args]) or lint
+    workers = [] if pytest_args else WORKERS
+    return run([str(BIN / "python"), "-m", "pytest", "-q", *workers, *pytest_args]) or lint
 
 
 def main(argv: list[str]) -> int:

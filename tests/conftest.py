@@ -1,4 +1,19 @@
 """Imported before every test module: ``companion`` first, so that its BLAS setting holds before a
-test module imports numpy (as the ``lqgo`` command has it)."""
+test module imports numpy (as the ``lqgo`` command has it).
+
+The suite runs on two pytest-xdist workers (``python3 tasks.py test``: ``--dist loadgroup``); the
+tests that start the real autopilot firmware share its instances' fixed ports (ArduCopter's TCP
+5760 + 10 i, PX4's 4560 + i and 14540 + i), so they are one group, run by one worker in turn."""
+
+import pytest
 
 import companion  # noqa: F401
+
+SERIAL_GROUPS = {"test_firmware_": "firmware"}  # a test file's name prefix -> its xdist group
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        for prefix, group in SERIAL_GROUPS.items():
+            if item.path.name.startswith(prefix):
+                item.add_marker(pytest.mark.xdist_group(group))
