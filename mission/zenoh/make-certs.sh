@@ -1,17 +1,45 @@
 #!/bin/sh
 # Make a throwaway certificate authority and one certificate per identity for Zenoh TLS (mTLS).
-#   sh mission/zenoh/make-certs.sh DIR [NAME[:server|:client]...]   (default: companion operator viewer)
-# Writes DIR/ca.pem, DIR/ca.key and DIR/NAME.pem, DIR/NAME.key for each NAME, the certificate's
-# common name being NAME (the identity Zenoh's access control matches, `cert_common_names`).
-# Two profiles: a server certificate (extendedKeyUsage serverAuth, valid for 127.0.0.1 and
-# localhost: the companion's listening address must match it) for the side that listens, and a
-# client certificate (clientAuth only, no address) for every tool that connects, so a stolen
-# operator key cannot pose as the companion. `companion` is a server unless told otherwise; every
-# other NAME a client. Files are owner-only (umask 077). Needs the openssl command (1.1.1 or later).
+#   sh mission/zenoh/make-certs.sh [--host HOST]... [--vehicles N] DIR [NAME[:server|:client]...]
+# Writes DIR/ca.pem, DIR/ca.key (once: a later run reuses the CA) and DIR/NAME.pem, DIR/NAME.key
+# for each NAME, the certificate's common name being NAME (the identity Zenoh's access control
+# matches, `cert_common_names`). With no NAME and no --vehicles: companion operator viewer.
+# --vehicles N adds a fleet's identities: router (a server), vehicle-1 .. vehicle-N, operator and
+# viewer (clients: a vehicle's companion connects to the router, fleet-vehicle.json5).
+# Two profiles: a server certificate (extendedKeyUsage serverAuth) for the side that listens, and a
+# client certificate (clientAuth only, no address) for every side that connects, so a stolen
+# operator or vehicle key cannot pose as the companion or the router. A certificate that listens
+# is valid for localhost, 127.0.0.1 and every --host (an IP address or a DNS name: the address
+# the others connect to, which TLS checks against it); make one per host with its own --host.
+# `companion` and `router` are servers, every other NAME a client, unless told.
+# Files are owner-only (umask 077). Needs the openssl command (1.1.1 or later).
 # For a lab: keep ca.key offline; for a real deployment use your organisation's CA.
 set -eu
-dir=${1:?usage: make-certs.sh DIR [NAME...]}
+usage="usage: make-certs.sh [--host HOST]... [--vehicles N] DIR [NAME[:server|:client]...]"
+sans="DNS:localhost,IP:127.0.0.1" vehicles=0
+while [ "$#" -gt 0 ]; do
+    case $1 in
+        --host) [ "$#" -ge 2 ] || { echo "$usage" >&2; exit 2; }
+            case $2 in
+                *[!0-9.]*) case $2 in *:*) sans="$sans,IP:$2" ;; *) sans="$sans,DNS:$2" ;; esac ;;
+                *) sans="$sans,IP:$2" ;;
+            esac
+            shift 2 ;;
+        --vehicles) [ "$#" -ge 2 ] || { echo "$usage" >&2; exit 2; }
+            case $2 in ''|*[!0-9]*) echo "make-certs.sh: --vehicles takes a count, not $2" >&2; exit 2 ;; esac
+            vehicles=$2
+            shift 2 ;;
+        -*) echo "$usage" >&2; exit 2 ;;
+        *) break ;;
+    esac
+done
+dir=${1:?$usage}
 shift
+if [ "$vehicles" -gt 0 ]; then
+    k=$vehicles
+    while [ "$k" -ge 1 ]; do set -- "vehicle-$k" "$@"; k=$((k - 1)); done
+    set -- router "$@" operator viewer
+fi
 [ "$#" -gt 0 ] || set -- companion operator viewer
 days=${LQGO_CERT_DAYS:-365}
 mkdir -p "$dir"
@@ -23,12 +51,14 @@ if [ ! -f "$dir/ca.pem" ]; then
 fi
 server="$dir/.server.cnf" client="$dir/.client.cnf"
 printf '%s\n' "basicConstraints=critical,CA:FALSE" "keyUsage=critical,digitalSignature,keyEncipherment" \
-    "extendedKeyUsage=serverAuth" "subjectAltName=DNS:localhost,IP:127.0.0.1" > "$server"
+    "extendedKeyUsage=serverAuth" "subjectAltName=$sans" > "$server"
 printf '%s\n' "basicConstraints=critical,CA:FALSE" "keyUsage=critical,digitalSignature" \
     "extendedKeyUsage=clientAuth" > "$client"
 for spec in "$@"; do
     name=${spec%%:*} profile=${spec#*:}
-    [ "$profile" != "$spec" ] || { [ "$name" = companion ] && profile=server || profile=client; }
+    if [ "$profile" = "$spec" ]; then
+        case $name in companion|router) profile=server ;; *) profile=client ;; esac
+    fi
     case $profile in server) ext=$server ;; client) ext=$client ;;
         *) echo "make-certs.sh: $spec: the profile is server or client" >&2; exit 2 ;; esac
     openssl req -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -keyout "$dir/$name.key" \
@@ -36,6 +66,7 @@ for spec in "$@"; do
     openssl x509 -req -in "$dir/$name.csr" -CA "$dir/ca.pem" -CAkey "$dir/ca.key" -CAcreateserial \
         -days "$days" -out "$dir/$name.pem" -extfile "$ext" 2>/dev/null
     rm -f "$dir/$name.csr"
-    echo "$dir/$name.pem (CN=$name, $profile)"
+    case $profile in server) where=", $sans" ;; *) where="" ;; esac
+    echo "$dir/$name.pem (CN=$name, $profile$where)"
 done
 rm -f "$server" "$client"
