@@ -6,6 +6,7 @@ ArduPilot personality, which is quiet until asked as ArduCopter 4.6.2 is, over r
 from __future__ import annotations
 
 import pytest
+from commanding import result_of
 from pymavlink.dialects.v20 import common as mavlink2
 from serving import served
 
@@ -53,8 +54,8 @@ def test_the_simulated_ardupilot_never_sends_odometry():
     with served(_ardupilot()) as server:
         with VehicleLink(LinkConfig(vehicle_port=server.address[1])) as link:
             link.connect(10.0)
-            ack = link._await_ack(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, [331.0, 33333.0] + [0.0] * 5)
-    assert ack.result == mavlink2.MAV_RESULT_DENIED
+            refused, _ = result_of(link, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 331.0, 33333.0)
+    assert refused.result == mavlink2.MAV_RESULT_DENIED
 
 
 @pytest.mark.parametrize(

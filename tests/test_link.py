@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from commanding import poll_for_result, result_of
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
@@ -256,16 +257,16 @@ def test_setpoint_on_the_wire() -> None:
     assert second.thrust == pytest.approx(0.5) and second.time_boot_ms == 1267
 
 
-def test_arm_and_offboard_return_the_accepted_ack() -> None:
+def test_arm_and_offboard_end_in_accepted_results_the_other_items_kept() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
         time.sleep(5 * CAMERA_PERIOD_S)  # frames queue up in the socket ahead of the ACK
-        assert link.arm() == L.CommandAck(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
-        assert link.set_rate_mode() == L.CommandAck(
-            mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_ACCEPTED
-        )
-        assert link.disarm().command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
-        assert any(isinstance(i, L.CameraMeasurement) for i in link.poll())  # kept while waiting
+        arm, seen = result_of(link, *L.ARM_COMMAND)
+        assert arm == L.CommandResult(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
+        assert any(isinstance(i, L.CameraMeasurement) for i in seen)  # delivered beside the result
+        mode, _ = result_of(link, *PX4.rate_mode_command)
+        assert mode == L.CommandResult(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_RESULT_ACCEPTED)
+        assert result_of(link, *L.DISARM_COMMAND)[0].accepted
     arm_cmd, mode_cmd, disarm_cmd = vehicle.received_of("COMMAND_LONG")[:3]
     assert (arm_cmd.command, arm_cmd.param1) == (400, 1.0)
     assert (arm_cmd.target_system, arm_cmd.target_component) == (1, 1)
@@ -282,15 +283,14 @@ REFUSALS = [
 
 
 @pytest.mark.parametrize("result", REFUSALS, ids=lambda r: mavlink2.enums["MAV_RESULT"][r].name)
-def test_a_refused_command_raises_naming_the_command_and_the_result(result: int) -> None:
+def test_a_refused_command_ends_in_a_result_naming_the_command_and_the_result(result: int) -> None:
     name = mavlink2.enums["MAV_RESULT"][result].name
     with FakeVehicle(ack_results=(result,)) as vehicle, _link(vehicle.port) as link:
         link.connect(timeout_s=2.0)
-        for command, code in ((link.arm, 400), (link.set_rate_mode, 176), (link.disarm, 400)):
-            with pytest.raises(L.CommandRejected) as refused:
-                command()
-            assert (refused.value.command, refused.value.result) == (code, result)
-            assert str(refused.value) == f"the vehicle refused {mavlink2.enums['MAV_CMD'][code].name}: {name}"
+        for command in (L.ARM_COMMAND, PX4.rate_mode_command, L.DISARM_COMMAND):
+            refused, _ = result_of(link, *command)
+            assert refused == L.CommandResult(int(command[0]), result) and not refused.accepted
+            assert refused.describe() == f"{mavlink2.enums['MAV_CMD'][int(command[0])].name}: {name}"
     assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 0, 0]  # an answer: no retry
 
 
@@ -301,34 +301,11 @@ def test_in_progress_is_not_an_answer_the_final_ack_is() -> None:
         _link(vehicle.port) as link,
     ):
         link.connect(timeout_s=2.0)
-        assert link.arm() == L.CommandAck(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
+        assert result_of(link, *L.ARM_COMMAND)[0].accepted
         vehicle.ack_results = (in_progress, mavlink2.MAV_RESULT_DENIED)
-        with pytest.raises(L.CommandRejected, match="MAV_CMD_COMPONENT_ARM_DISARM: MAV_RESULT_DENIED"):
-            link.disarm()
+        refused, _ = result_of(link, *L.DISARM_COMMAND)
+        assert refused.describe() == "MAV_CMD_COMPONENT_ARM_DISARM: MAV_RESULT_DENIED"
     assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 0]  # no resend: in progress
-
-
-def test_command_without_ack_retries_then_times_out() -> None:
-    with (
-        FakeVehicle(answer_commands=False) as vehicle,
-        _link(vehicle.port, command_timeout_s=0.05, command_retries=2) as link,
-    ):
-        link.connect(timeout_s=2.0)
-        with pytest.raises(L.LinkTimeout, match="COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM.*3 attempts"):
-            link.arm()
-    assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 1, 2]
-
-
-def _poll_for_result(link: L.VehicleLink, timeout_s: float = 2.0) -> tuple[L.CommandResult, list]:
-    """Poll as the control loop does (never longer than 50 ms a call) until a CommandResult comes."""
-    deadline, seen = time.monotonic() + timeout_s, []
-    while time.monotonic() < deadline:
-        items = link.poll(0.05)
-        seen += items
-        results = [i for i in items if isinstance(i, L.CommandResult)]
-        if results:
-            return results[0], seen
-    raise AssertionError("no CommandResult")
 
 
 def test_a_command_started_without_waiting_ends_in_a_result_poll_delivers() -> None:
@@ -337,12 +314,12 @@ def test_a_command_started_without_waiting_ends_in_a_result_poll_delivers() -> N
         start = time.perf_counter()
         link.start_command(*L.ARM_COMMAND)
         assert time.perf_counter() - start < 0.01  # sent, not awaited
-        result, _ = _poll_for_result(link)
+        result, _ = poll_for_result(link)
         assert result == L.CommandResult(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, mavlink2.MAV_RESULT_ACCEPTED)
         assert result.accepted
         vehicle.ack_results = (mavlink2.MAV_RESULT_IN_PROGRESS, mavlink2.MAV_RESULT_DENIED)
         link.start_command(*PX4.rate_mode_command)
-        refused, _ = _poll_for_result(link)
+        refused, _ = poll_for_result(link)
         assert not refused.accepted and refused.describe() == "MAV_CMD_DO_SET_MODE: MAV_RESULT_DENIED"
 
 
@@ -353,7 +330,7 @@ def test_a_command_started_without_an_answer_is_resent_then_ends_without_a_resul
     ):
         link.connect(timeout_s=2.0)
         link.start_command(*L.DISARM_COMMAND)
-        result, _ = _poll_for_result(link)
+        result, _ = poll_for_result(link)
         assert result == L.CommandResult(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, None)
         assert result.describe() == "no COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM"
     assert [m.confirmation for m in vehicle.received_of("COMMAND_LONG")] == [0, 1, 2]

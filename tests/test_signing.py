@@ -16,12 +16,13 @@ from typing import Iterator
 
 import numpy as np
 import pytest
+from commanding import accepted
 from pymavlink.dialects.v20 import common as mavlink2
 from serving import served
 from waiting import wait_until
 
 from companion import cli
-from companion.link import LinkConfig, LinkTimeout, VehicleLink
+from companion.link import ARM_COMMAND, DISARM_COMMAND, LinkConfig, LinkTimeout, VehicleLink
 from companion.mavlink.ids import COMPANION_COMPONENT_ID
 from companion.mavlink.signing import (
     SigningKeyError,
@@ -180,8 +181,8 @@ def test_signed_companion_arms_and_flies(tmp_path: Path) -> None:
     ):
         link.connect(3.0)
         climb(link, 0.3)
-        link.set_rate_mode()  # each raises CommandRejected if refused
-        link.arm()
+        accepted(link, *link.dialect.rate_mode_command)  # each an AssertionError if refused
+        accepted(link, *ARM_COMMAND)
         climb(link, 1.0)
         assert server.sim.state[2] > 0.05  # airborne (paper frame z up)
         counters = server.link.counters
@@ -218,9 +219,9 @@ def test_a_captured_signed_arm_command_replayed_is_rejected(tmp_path: Path) -> N
     with signed_vehicle() as server:
         with VehicleLink(LinkConfig(vehicle_port=server.address[1], signing_key=KEY, tlog_path=tlog)) as link:
             link.connect(3.0)
-            link.arm()
+            accepted(link, *ARM_COMMAND)
             assert server.autopilot.armed
-            link.disarm()
+            accepted(link, *DISARM_COMMAND)
             assert not server.autopilot.armed
         arm_frame = next(frame for frame in tlog_frames(tlog) if is_arm(frame))
         intruder = Intruder(server)
@@ -250,7 +251,9 @@ def test_a_forged_future_timestamp_does_not_lock_the_companion_out() -> None:
             intruder.close()
         with VehicleLink(LinkConfig(vehicle_port=server.address[1], signing_key=KEY)) as link:
             link.connect(3.0)
-            link.arm()  # accepted: the forged timestamp did not advance the companion's stream
+            accepted(
+                link, *ARM_COMMAND
+            )  # accepted: the forged timestamp did not advance the companion's stream
         assert server.link.counters.replayed == 0
 
 
@@ -270,7 +273,9 @@ def test_a_verified_frame_far_in_the_future_is_refused_and_never_adopted() -> No
         assert not server.autopilot.armed and server.link.counters.replayed == 0
         with VehicleLink(LinkConfig(vehicle_port=server.address[1], signing_key=KEY)) as link:
             link.connect(3.0)
-            link.arm()  # accepted: the future timestamp was not adopted by the vehicle's clock
+            accepted(
+                link, *ARM_COMMAND
+            )  # accepted: the future timestamp was not adopted by the vehicle's clock
             assert server.autopilot.armed
         assert server.link.counters.replayed == 0
 

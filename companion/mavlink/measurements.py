@@ -49,21 +49,24 @@ class CameraMeasurement(AnsweredFrame):
 
 @dataclass(frozen=True)
 class ImuMeasurement:
-    """HIGHRES_IMU: specific force a, magnetic field d, rates g (body FLU) and altimeter eta = p_z."""
+    """HIGHRES_IMU: specific force a, magnetic field d, rates g (body FLU) and altimeter eta = p_z
+    (SCALED_IMU and ArduPilot's RAW_IMU carry no altimeter: ``altitude_m`` None, no eta)."""
 
     time_usec: int
     accel_flu_mps2: Array
     mag_flu_gauss: Array
     gyro_flu_radps: Array
-    altitude_m: float
+    altitude_m: float | None
 
     @property
     def time_s(self) -> float:
         return self.time_usec * 1e-6
 
     def observation(self) -> tuple[Array, NDArray[np.int_]]:
-        z = np.concatenate([self.accel_flu_mps2, self.mag_flu_gauss, self.gyro_flu_radps, [self.altitude_m]])
-        return z, IMU_COMPONENTS
+        z = np.concatenate([self.accel_flu_mps2, self.mag_flu_gauss, self.gyro_flu_radps])
+        if self.altitude_m is None:
+            return z, IMU_COMPONENTS[:-1]
+        return np.append(z, self.altitude_m), IMU_COMPONENTS
 
 
 @dataclass(frozen=True)
@@ -203,6 +206,25 @@ def imu_of(msg: mavlink2.MAVLink_highres_imu_message) -> ImuMeasurement:
     _require_finite(*values, msg.pressure_alt)
     accel, mag, gyro = (frames.frd_to_flu(np.array(values[i : i + 3])) for i in (0, 3, 6))
     return ImuMeasurement(msg.time_usec, accel, mag, gyro, float(msg.pressure_alt))
+
+
+# SCALED_IMU's units to SI: mG (of standard gravity), mrad/s, mgauss
+MILLI_G_MPS2, MILLI = 9.80665e-3, 1e-3
+
+
+def scaled_imu_of(
+    msg: mavlink2.MAVLink_scaled_imu_message | mavlink2.MAVLink_raw_imu_message,
+) -> ImuMeasurement:
+    """SCALED_IMU (accel mG, gyro mrad/s, field mgauss, FRD; time_boot_ms), or ArduPilot's RAW_IMU,
+    which ArduPilot fills in the same units (time_usec; companion.mavlink.imu_source): FLU, SI
+    and gauss here, without an altimeter (neither carries one)."""
+    values = (msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro, msg.xmag, msg.ymag, msg.zmag)
+    scale = (MILLI_G_MPS2, MILLI, MILLI)
+    accel, gyro, mag = (
+        frames.frd_to_flu(np.array(values[i : i + 3], dtype=float)) * scale[i // 3] for i in (0, 3, 6)
+    )
+    time_usec = msg.time_usec if hasattr(msg, "time_usec") else msg.time_boot_ms * 1000
+    return ImuMeasurement(time_usec, accel, mag, gyro, None)
 
 
 def attitude_of(msg: mavlink2.MAVLink_attitude_message) -> AttitudeReport:

@@ -78,3 +78,10 @@ LOCAL_POSITION_NED = StreamRequest(
 ATTITUDE_QUATERNION = StreamRequest(
     "ATTITUDE_QUATERNION", mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 50.0, mavlink2.MAV_DATA_STREAM_EXTRA1
 )
+# the IMU where HIGHRES_IMU is refused (companion.mavlink.imu_source)
+SCALED_IMU = StreamRequest(
+    "SCALED_IMU", mavlink2.MAVLINK_MSG_ID_SCALED_IMU, 50.0, mavlink2.MAV_DATA_STREAM_RAW_SENSORS
+)
+RAW_IMU = StreamRequest(
+    "RAW_IMU", mavlink2.MAVLINK_MSG_ID_RAW_IMU, 50.0, mavlink2.MAV_DATA_STREAM_RAW_SENSORS
+)
