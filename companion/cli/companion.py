@@ -124,6 +124,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
         vehicle_port=args.vehicle_port,
         tlog_path=Path(args.tlog) if args.tlog else None,
         signing_key=signing_key,
+        airframe=args.airframe,  # the companion's LQGO_AIRFRAME parameter
         # the MAVLink system of the vehicle it flies; the autopilot's origin in the world
         **given(vehicle_system_id=args.vehicle_id, origin_enu_m=tuple(args.origin) if args.origin else None),
     )
