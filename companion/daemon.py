@@ -400,6 +400,7 @@ class Companion:
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
             self.link.state = _mav_state(core.phase)  # the companion's HEARTBEAT says what it does
+            self.link.own_params.show_p_bar(core.controller.mission.p_bar if core.controller else None)
             self._publish_state()
             core.share_parked()  # landed (or starting again from there): at the telemetry's rate
             self._carry_out(core.take_actions())
