@@ -259,11 +259,12 @@ def _add_flight_arguments(p: argparse.ArgumentParser) -> None:
         "--firmware",
         nargs="?",
         const="",
-        metavar="FILE",
-        help="fly the real ArduCopter SITL firmware (FILE, default $LQGO_ARDUCOPTER; its parameters "
-        "$LQGO_ARDUCOPTER_PARAMS or the copter*.parm beside it) in front of rotorpy's physics, the "
-        "companion on the firmware's own MAVLink port (--physics and --autopilot are then rotorpy and "
-        "ardupilot; it arms about 25 s after boot; docs/sim_vehicle.md, 'The real firmware in the loop')",
+        metavar="FILE|FOLDER",
+        help="fly the real firmware in front of rotorpy's physics, lock-step: ArduCopter SITL (FILE, "
+        "default $LQGO_ARDUCOPTER; its parameters $LQGO_ARDUCOPTER_PARAMS or the copter*.parm beside "
+        "it; it arms about 25 s after boot) or PX4 SITL (FOLDER with bin/px4 and etc/, from make "
+        "px4_sitl_default), the companion on the firmware's own MAVLink port (--physics and --autopilot "
+        "are then rotorpy and ardupilot or px4; docs/sim_vehicle.md, 'The real firmware in the loop')",
     )
 
 
@@ -308,7 +309,7 @@ def register(subparsers: Any) -> None:
         help="do not record the flight's Rerun view to RUN_DIR/flight.rrd (recorded by default)",
     )
     add_signing_argument(f)
-    f.set_defaults(func=run_fly)
+    f.set_defaults(func=run_fly, extras=("sim",))
 
     s = subparsers.add_parser(
         "sweep",
@@ -325,4 +326,4 @@ def register(subparsers: Any) -> None:
         metavar="SCALE",
         help="noise levels, times the realistic level (default: %(default)s)",
     )
-    s.set_defaults(func=run_sweep)
+    s.set_defaults(func=run_sweep, extras=("sim",))

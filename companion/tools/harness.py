@@ -83,15 +83,16 @@ class HarnessConfig:
     estimate_bias_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     record: bool = True  # the flight's Rerun recording, run_dir/flight.rrd (mission.view)
     live_view: bool = False  # stream it to a Rerun viewer spawned for the flight as well
-    # the real ArduCopter SITL firmware in front of the physics (`lqgo sim --firmware`): its binary,
-    # "" for $LQGO_ARDUCOPTER; None: the project's simulator. It flies rotorpy's multirotor as
-    # ArduPilot (``physics`` and ``autopilot`` are then rotorpy and ardupilot); the companion
-    # connects to its own MAVLink port (docs/sim_vehicle.md, "The real firmware in the loop")
+    # the real firmware in front of the physics (`lqgo sim --firmware`): ArduCopter SITL's binary
+    # ("" for $LQGO_ARDUCOPTER) or a PX4 SITL folder; None: the project's simulator. It flies
+    # rotorpy's multirotor (``physics`` and ``autopilot`` are then rotorpy and ardupilot or px4); the
+    # companion connects to its own MAVLink port (docs/sim_vehicle.md, "The real firmware in the loop")
     firmware: str | None = None
     firmware_connect_timeout_s: float = 60.0  # wall: the companion's wait for the firmware's streams
 
 
 FIRMWARE_PHYSICS, FIRMWARE_AUTOPILOT = "rotorpy", "ardupilot"  # what a firmware flight flies
+PX4_AUTOPILOT = "px4"  # ...when the firmware is a PX4 folder
 # Vehicle time (s after boot) from which the firmware's attitude can be the companion's heading
 # reference (its estimate starts from ATTITUDE's yaw, and its field calibration from ATTITUDE):
 # measured on ArduCopter 4.6.2, DCM reports from 2 s, EKF3 takes over at 3.9 s reporting yaw 0 until it
@@ -112,7 +113,13 @@ def flown_config(config: HarnessConfig) -> HarnessConfig:
         return config
     if config.signing_key is not None:
         raise HarnessError("--signing-key: the firmware signs by its own parameters, not lqgo's key")
-    return replace(config, physics=FIRMWARE_PHYSICS, autopilot=FIRMWARE_AUTOPILOT, lockstep=True)
+    autopilot = PX4_AUTOPILOT if _is_px4(config.firmware) else FIRMWARE_AUTOPILOT
+    return replace(config, physics=FIRMWARE_PHYSICS, autopilot=autopilot, lockstep=True)
+
+
+def _is_px4(firmware: str) -> bool:
+    """A folder is PX4's SITL build; a file (or "", $LQGO_ARDUCOPTER) ArduCopter's binary."""
+    return bool(firmware) and Path(firmware).expanduser().is_dir()
 
 
 @dataclass
@@ -389,12 +396,19 @@ class FlightHarness:
 
     def _prepare_firmware(self) -> None:
         """The firmware's instance (the first whose ports are all free: its MAVLink port
-        ``firmware_url``) and its working directory, run_dir/firmware, emptied: the firmware keeps
-        its parameters in eeprom.bin there, and each flight boots it as new."""
-        from sim_vehicle.firmware.arducopter import MAVLINK_BASE_PORT, PORT_STRIDE, free_instance
+        ``firmware_url``, PX4's offboard link or ArduCopter's SERIAL0) and its working directory,
+        run_dir/firmware, emptied: the firmware keeps its parameters there (eeprom.bin,
+        parameters.bson), and each flight boots it as new."""
+        if self.config.autopilot == PX4_AUTOPILOT:
+            from sim_vehicle.firmware.px4 import OFFBOARD_BASE_PORT, free_px4_instance
 
-        self.firmware_instance = free_instance()
-        self.firmware_url = f"tcp:127.0.0.1:{MAVLINK_BASE_PORT + PORT_STRIDE * self.firmware_instance}"
+            self.firmware_instance = free_px4_instance()
+            self.firmware_url = f"udpin:0.0.0.0:{OFFBOARD_BASE_PORT + self.firmware_instance}"
+        else:
+            from sim_vehicle.firmware.arducopter import MAVLINK_BASE_PORT, PORT_STRIDE, free_instance
+
+            self.firmware_instance = free_instance()
+            self.firmware_url = f"tcp:127.0.0.1:{MAVLINK_BASE_PORT + PORT_STRIDE * self.firmware_instance}"
         self.firmware_dir = self.run_dir / "firmware"
         shutil.rmtree(self.firmware_dir, ignore_errors=True)
 
@@ -437,11 +451,13 @@ class FlightHarness:
         ]
         if self.firmware_files is not None:
             files = self.firmware_files
+            which = (
+                ["--firmware", str(files.folder)]
+                if config.autopilot == PX4_AUTOPILOT
+                else ["--firmware", str(files.binary), "--firmware-params", str(files.defaults)]
+            )
             firmware = [
-                "--firmware",
-                str(files.binary),
-                "--firmware-params",
-                str(files.defaults),
+                *which,
                 "--instance",
                 str(self.firmware_instance),
                 "--firmware-dir",
@@ -640,7 +656,8 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
     vehicle = (
         f"{flown.physics} physics"
         if files is None
-        else f"the firmware {files.binary.name} flying {flown.physics} physics (it arms ~25 s after boot)"
+        else f"the firmware {files.binary.name} ({flown.autopilot}) flying {flown.physics} physics"
+        + (" (it arms ~25 s after boot)" if flown.autopilot == FIRMWARE_AUTOPILOT else "")
     )
     say(
         f"lqgo fly {mission.name}: noise x{noise:g}, seed {flown.seed}, "
@@ -661,12 +678,17 @@ def fly_end_to_end(name_or_file: str, config: HarnessConfig) -> dict[str, Any]:
     return harness.summary(reply)
 
 
-def _firmware_files(binary: str) -> Any:
-    """The firmware's binary (``binary``, "" for $LQGO_ARDUCOPTER) and default parameters
-    (:func:`sim_vehicle.firmware.arducopter.locate_firmware`; FirmwareNotFound says what is missing)."""
+def _firmware_files(firmware: str) -> Any:
+    """PX4's folder (:func:`sim_vehicle.firmware.px4.locate_px4`), or ArduCopter's binary
+    (``firmware``, "" for $LQGO_ARDUCOPTER) and default parameters
+    (:func:`sim_vehicle.firmware.arducopter.locate_firmware`); FirmwareNotFound says what is missing."""
+    if _is_px4(firmware):
+        from sim_vehicle.firmware.px4 import locate_px4
+
+        return locate_px4(firmware)
     from sim_vehicle.firmware.arducopter import locate_firmware
 
-    return locate_firmware(binary or None)
+    return locate_firmware(firmware or None)
 
 
 def early_exits(procs: list[tuple[str, subprocess.Popen, str]], run_dir: Path) -> list[str]:
@@ -789,8 +811,8 @@ def _with_vehicle_radius(data: dict[str, Any], airframe: Airframe) -> dict[str, 
 def _conditions(h: FlightHarness) -> str:
     """The run folder's suffix for what differs from the paper's still-air flight ("" for none)."""
     config, wind = h.config, h.config.wind
-    if config.firmware is not None:  # rotorpy's physics and ArduPilot, both implied by the firmware
-        parts = ["firmware"]
+    if config.firmware is not None:  # rotorpy's physics and the autopilot, implied by the firmware
+        parts = ["firmware" + ("-px4" if config.autopilot == PX4_AUTOPILOT else "")]
     else:
         parts = [config.physics if config.physics != PhysicsConfig().backend else ""]
         parts.append(config.autopilot if config.autopilot != HarnessConfig().autopilot else "")

@@ -218,11 +218,13 @@ def firmware_vehicle(params: QuadrotorParams, airframe: str) -> dict[str, Any]:
 class ArduCopterProcess:
     """The firmware as a child process in a working directory of its own."""
 
-    def __init__(self, config: FirmwareConfig) -> None:
+    TEMPORARY_PREFIX = "lqgo-arducopter-"
+
+    def __init__(self, config: Any) -> None:
         self.config = config
         self._temporary = config.work_dir is None
         self.work_dir = (
-            Path(tempfile.mkdtemp(prefix="lqgo-arducopter-"))
+            Path(tempfile.mkdtemp(prefix=self.TEMPORARY_PREFIX))
             if self._temporary
             else Path(config.work_dir).expanduser().resolve()
         )
@@ -302,32 +304,20 @@ class ArduCopterProcess:
             return ""
 
 
-class FirmwareLoop:
-    """The firmware and the bridge behind it, as one unit: start, fly, stop.
+class BridgeLoop:
+    """A firmware process and the bridge behind it, as one unit: start, fly, stop (whichever
+    firmware: :class:`FirmwareLoop` is ArduCopter's, :class:`~sim_vehicle.firmware.px4.Px4Loop` PX4's).
 
-    ``with FirmwareLoop(sim, config) as loop:`` boots the firmware against ``sim``; the companion
-    (or a test) connects to ``loop.mavlink_url``; leaving the block stops both, and
-    ``loop.summary`` is then the run's :class:`BridgeSummary` (``loop.bridge.truth`` the true path;
-    :meth:`stop` stops earlier and returns the same).
+    ``with loop:`` boots the firmware against the bridge's physics; the companion (or a test)
+    connects to ``loop.mavlink_url``; leaving the block stops both, and ``loop.summary`` is then the
+    run's :class:`BridgeSummary` (``loop.bridge.truth`` the true path; :meth:`stop` stops earlier
+    and returns the same).
     """
 
-    def __init__(
-        self,
-        sim: RotorpySim,
-        config: FirmwareConfig,
-        truth_port: int | None = None,
-        duration_s: float | None = None,
-    ) -> None:
+    def __init__(self, config: Any, bridge: Any, process: Any) -> None:
         self.config = config
-        bridge_config = BridgeConfig(
-            host=config.host,
-            json_port=config.port(JSON_BASE_PORT),
-            serial1_port=config.port(SERIAL1_BASE_PORT),
-            truth_port=truth_port,
-            duration_s=duration_s,
-        )
-        self.bridge = FirmwareBridge(sim, bridge_config)
-        self.process = ArduCopterProcess(config)
+        self.bridge = bridge
+        self.process = process
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._summary: BridgeSummary | None = None  # the bridge thread's
@@ -337,10 +327,14 @@ class FirmwareLoop:
     def mavlink_url(self) -> str:
         return self.config.mavlink_url
 
-    def start(self) -> FirmwareLoop:
+    def firmware_parameters(self) -> dict[str, float]:
+        """What the firmware is told at its start (the bridge's vehicle, the site)."""
+        raise NotImplementedError
+
+    def start(self) -> BridgeLoop:
         """Start the firmware and the bridge's thread (OSError, all closed again, if the binary won't run)."""
         try:
-            self.process.start({**self.bridge.firmware_parameters(), **self.config.site_parameters()})
+            self.process.start(self.firmware_parameters())
         except BaseException:
             self.bridge.close()
             self.process.stop()
@@ -380,8 +374,31 @@ class FirmwareLoop:
         self.process.stop()
         return self.summary
 
-    def __enter__(self) -> FirmwareLoop:
+    def __enter__(self) -> BridgeLoop:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class FirmwareLoop(BridgeLoop):
+    """ArduCopter and the JSON bridge behind it: ``with FirmwareLoop(sim, config) as loop:``."""
+
+    def __init__(
+        self,
+        sim: RotorpySim,
+        config: FirmwareConfig,
+        truth_port: int | None = None,
+        duration_s: float | None = None,
+    ) -> None:
+        bridge_config = BridgeConfig(
+            host=config.host,
+            json_port=config.port(JSON_BASE_PORT),
+            serial1_port=config.port(SERIAL1_BASE_PORT),
+            truth_port=truth_port,
+            duration_s=duration_s,
+        )
+        super().__init__(config, FirmwareBridge(sim, bridge_config), ArduCopterProcess(config))
+
+    def firmware_parameters(self) -> dict[str, float]:
+        return {**self.bridge.firmware_parameters(), **self.config.site_parameters()}

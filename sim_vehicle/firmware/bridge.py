@@ -1,5 +1,9 @@
 """The physics behind the firmware: one rotorpy sub-step per servo frame, in lock-step.
 
+:class:`PhysicsBridge` is what every firmware's bridge shares: the vehicle, its truth, collisions,
+camera and summary around the physics steps; :class:`FirmwareBridge` is ArduCopter's (its JSON
+interface), :class:`~sim_vehicle.firmware.hil.HilBridge` PX4's (its simulator MAVLink interface).
+
 For every 40-byte servo frame the firmware sends (:mod:`sim_vehicle.firmware.jsonlink`), the
 bridge turns the four motor PWMs into rotor speeds (:mod:`sim_vehicle.firmware.motors`), steps
 :class:`~sim_vehicle.physics.rotorpy_backend.RotorpySim` one sub-step in its motor-speed mode
@@ -104,35 +108,34 @@ class BridgeSummary:
     frame: str  # the ArduPilot frame the rotors matched, e.g. "quad X"
     statustexts: list[dict[str, object]]  # the firmware's STATUSTEXTs with the physics time heard
     failure: str | None = None  # why the run stopped early (the firmware exited or never answered)
+    # PX4 (lock-step HIL): sensor frames it left unanswered for a second of wall time, flown on the
+    # last controls (0 in a healthy run; ArduCopter resends instead: repeated_frames)
+    unanswered_frames: int = 0
     schema_version: int = 1
 
     def write(self, path: str | Path) -> None:
         Path(path).write_text(dumps(asdict(self), indent=2) + "\n")
 
 
-class FirmwareBridge:
-    """rotorpy's vehicle in its motor-speed mode behind the firmware's JSON interface."""
+class PhysicsBridge:
+    """rotorpy's vehicle behind a firmware: what every bridge does around the physics steps (truth,
+    camera, collisions, the side link's service, the summary), whatever the firmware's interface."""
 
-    def __init__(self, sim: RotorpySim, config: BridgeConfig | None = None) -> None:
+    def __init__(
+        self, sim: RotorpySim, side: SideLink, host: str, truth_port: int | None, duration_s: float | None
+    ) -> None:
         self.sim = sim
-        self.config = config or BridgeConfig()
-        self.motor_map: MotorMap = rotor_channels(sim.vehicle)
-        self.motor_output = self.config.motor_output
+        self.side = side
+        self.duration_s = duration_s
         mr = sim.multirotor
         self._speed_range_radps = (float(mr.rotor_speed_min), float(mr.rotor_speed_max))
         self._truth_every = round(
             sim.params.camera_rate_hz * sim.config.substeps_per_period / sim.params.imu_rate_hz
         )
         self._camera_every = sim.config.substeps_per_period
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((self.config.host, self.config.json_port))
-        self.sock.setblocking(False)
-        self.side = SideLink(self.config.host, self.config.serial1_port)
         self.truth = TruthLog()
         self.truth_link = (
-            None
-            if self.config.truth_port is None
-            else UdpLink(self.config.host, self.config.truth_port, VEHICLE_SYSTEM_ID, TRUTH_COMPONENT_ID)
+            None if truth_port is None else UdpLink(host, truth_port, VEHICLE_SYSTEM_ID, TRUTH_COMPONENT_ID)
         )
         self._truth_source = Source(VEHICLE_SYSTEM_ID, TRUTH_COMPONENT_ID)
         self.physics_frames = 0
@@ -140,14 +143,16 @@ class FirmwareBridge:
         self.camera_frames = 0
         self.camera_sent = 0
         self._collision_events: list[dict[str, object]] = []
-        self._last_count: int | None = None
-        self._reply: bytes | None = None
         self._wall_start = time.monotonic()
         self._wall_end: float | None = None
         self.failure: str | None = None  # why the run stopped early, if it did
         self.stopping = False  # set by whoever stops the firmware on purpose: its exit is no failure
 
-    # ------------------------------------------------------------------ what the firmware must say
+    @property
+    def frame(self) -> str:
+        """The rotor layout the firmware was told (the summary's ``frame``)."""
+        raise NotImplementedError
+
     @property
     def hover_thrust(self) -> float:
         """The normalized thrust that holds this vehicle in still air (thrust linear between the
@@ -156,46 +161,20 @@ class FirmwareBridge:
         low, high = (4.0 * k_eta * w * w for w in self._speed_range_radps)
         return (self.sim.hover_thrust_n - low) / (high - low)
 
-    def firmware_parameters(self) -> dict[str, float]:
-        """The parameters that make the firmware fly this vehicle: its frame (the rotor layout), the
-        motor output model, the hover thrust (clamped to ArduPilot's range) and the physics rate."""
-        hover = min(max(self.hover_thrust, THST_HOVER_RANGE[0]), THST_HOVER_RANGE[1])
-        return {
-            **self.motor_map.parameters(),
-            **self.motor_output.parameters(),
-            "MOT_THST_HOVER": round(hover, 4),
-            **THRUST_AS_ASKED,
-            "SIM_RATE_HZ": round(1.0 / self.sim.substep_s),
-        }
-
-    @property
-    def json_address(self) -> tuple[str, int]:
-        host, port = self.sock.getsockname()
-        return host, port
-
     @property
     def truth_address(self) -> tuple[str, int] | None:
         return None if self.truth_link is None else self.truth_link.address
 
-    # ------------------------------------------------------------------ the loop
-    def run(self, stop: threading.Event, alive: Callable[[], bool] | None = None) -> BridgeSummary:
-        """Answer the firmware until ``stop`` is set, ``duration_s`` of physics time has passed,
-        ``alive()`` says the firmware has gone or it never sent a frame (``failure`` says which)."""
-        self._wall_start = time.monotonic()
-        next_service = 0.0
-        duration = self.config.duration_s
-        while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
-            readable, _, _ = select.select([self.sock], [], [], MAX_SELECT_S)
-            if readable:
-                self.answer_pending()
-            now = time.monotonic()
-            if now >= next_service:
-                self.service_links(now)
-                next_service = now + SERVICE_S
-                if self._ended(now, alive):
-                    break
-        self._wall_end = time.monotonic()
-        return self.summary()
+    def _stepped(self, event: CollisionEvent | None) -> None:
+        """After one physics sub-step: count it, and its collision, truth and camera frame if due."""
+        self.physics_frames += 1
+        if event is not None:
+            self._on_collision(event)
+        index = self.sim.substep_index
+        if index % self._truth_every == 0:
+            self._on_truth(TruthSample(self.sim.time_s, self.sim.state, self.sim.wind_enu_mps))
+        if index % self._camera_every == 0:
+            self._on_camera()
 
     def _ended(self, now: float, alive: Callable[[], bool] | None) -> bool:
         """Whether the firmware has gone: exited, or never sent a frame. ``failure`` says why,
@@ -207,54 +186,6 @@ class FirmwareBridge:
             self.failure = f"no servo frame from the firmware within {FIRST_FRAME_TIMEOUT_S:g} s"
             return True
         return False
-
-    def answer_pending(self) -> None:
-        """Answer every servo frame waiting on the socket."""
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(2048)
-            except BlockingIOError:
-                return
-            except OSError as exc:  # ICMP from a firmware that went away
-                if exc.errno in (errno.ECONNREFUSED, errno.EHOSTUNREACH):
-                    continue
-                raise
-            self._answer(data, addr)
-
-    def _answer(self, data: bytes, addr: tuple[str, int]) -> None:
-        frame = ServoFrame.parse(data)
-        if frame is None:
-            return
-        if frame.frame_count == self._last_count and self._reply is not None:
-            self.repeated_frames += 1
-        else:
-            self._last_count = frame.frame_count
-            self._reply = self.step_frame(frame).line()
-        try:
-            self.sock.sendto(self._reply, addr)
-        except OSError:  # the firmware gone: it resends its frame when it is back
-            pass
-
-    def step_frame(self, frame: ServoFrame) -> PhysicsState:
-        """One physics sub-step under the frame's motor PWMs; the state the firmware gets back."""
-        rotor_pwm_us = self.motor_map.rotor_pwm_us(frame.pwm_us)
-        speeds_radps = self.motor_output.rotor_speeds_radps(rotor_pwm_us, *self._speed_range_radps)
-        event = self.sim.step_rotor_speeds(speeds_radps)
-        self.physics_frames += 1
-        if event is not None:
-            self._on_collision(event)
-        index = self.sim.substep_index
-        if index % self._truth_every == 0:
-            self._on_truth(TruthSample(self.sim.time_s, self.sim.state, self.sim.wind_enu_mps))
-        if index % self._camera_every == 0:
-            self._on_camera()
-        return self.state()
-
-    def state(self) -> PhysicsState:
-        """The vehicle's state now, as the firmware reads it."""
-        s = self.sim.rotorpy_state
-        accel = self.sim.specific_force_flu_mps2()
-        return PhysicsState.of_enu_flu(self.sim.time_s, s["w"], accel, s["x"], s["v"], s["q"])
 
     # ------------------------------------------------------------------ around the steps
     def _on_truth(self, sample: TruthSample) -> None:
@@ -307,13 +238,115 @@ class FirmwareBridge:
             seed=sim.config.seed,
             firmware=side.firmware,
             firmware_version=None if version is None else asdict(version),
-            frame=self.motor_map.frame.name,
+            frame=self.frame,
             statustexts=[asdict(t) for t in side.statustexts],
             failure=self.failure,
         )
 
     def close(self) -> None:
+        """Close the side and truth links (a subclass closes its own sockets too)."""
         self.side.close()
-        self.sock.close()
         if self.truth_link is not None:
             self.truth_link.close()
+
+
+class FirmwareBridge(PhysicsBridge):
+    """rotorpy's vehicle in its motor-speed mode behind the firmware's JSON interface."""
+
+    def __init__(self, sim: RotorpySim, config: BridgeConfig | None = None) -> None:
+        self.config = config or BridgeConfig()
+        side = SideLink(self.config.host, self.config.serial1_port)
+        super().__init__(sim, side, self.config.host, self.config.truth_port, self.config.duration_s)
+        self.motor_map: MotorMap = rotor_channels(sim.vehicle)
+        self.motor_output = self.config.motor_output
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((self.config.host, self.config.json_port))
+        self.sock.setblocking(False)
+        self._last_count: int | None = None
+        self._reply: bytes | None = None
+
+    @property
+    def frame(self) -> str:
+        return self.motor_map.frame.name
+
+    # ------------------------------------------------------------------ what the firmware must say
+    def firmware_parameters(self) -> dict[str, float]:
+        """The parameters that make the firmware fly this vehicle: its frame (the rotor layout), the
+        motor output model, the hover thrust (clamped to ArduPilot's range) and the physics rate."""
+        hover = min(max(self.hover_thrust, THST_HOVER_RANGE[0]), THST_HOVER_RANGE[1])
+        return {
+            **self.motor_map.parameters(),
+            **self.motor_output.parameters(),
+            "MOT_THST_HOVER": round(hover, 4),
+            **THRUST_AS_ASKED,
+            "SIM_RATE_HZ": round(1.0 / self.sim.substep_s),
+        }
+
+    @property
+    def json_address(self) -> tuple[str, int]:
+        host, port = self.sock.getsockname()
+        return host, port
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, stop: threading.Event, alive: Callable[[], bool] | None = None) -> BridgeSummary:
+        """Answer the firmware until ``stop`` is set, ``duration_s`` of physics time has passed,
+        ``alive()`` says the firmware has gone or it never sent a frame (``failure`` says which)."""
+        self._wall_start = time.monotonic()
+        next_service = 0.0
+        duration = self.duration_s
+        while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
+            readable, _, _ = select.select([self.sock], [], [], MAX_SELECT_S)
+            if readable:
+                self.answer_pending()
+            now = time.monotonic()
+            if now >= next_service:
+                self.service_links(now)
+                next_service = now + SERVICE_S
+                if self._ended(now, alive):
+                    break
+        self._wall_end = time.monotonic()
+        return self.summary()
+
+    def answer_pending(self) -> None:
+        """Answer every servo frame waiting on the socket."""
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except BlockingIOError:
+                return
+            except OSError as exc:  # ICMP from a firmware that went away
+                if exc.errno in (errno.ECONNREFUSED, errno.EHOSTUNREACH):
+                    continue
+                raise
+            self._answer(data, addr)
+
+    def _answer(self, data: bytes, addr: tuple[str, int]) -> None:
+        frame = ServoFrame.parse(data)
+        if frame is None:
+            return
+        if frame.frame_count == self._last_count and self._reply is not None:
+            self.repeated_frames += 1
+        else:
+            self._last_count = frame.frame_count
+            self._reply = self.step_frame(frame).line()
+        try:
+            self.sock.sendto(self._reply, addr)
+        except OSError:  # the firmware gone: it resends its frame when it is back
+            pass
+
+    def step_frame(self, frame: ServoFrame) -> PhysicsState:
+        """One physics sub-step under the frame's motor PWMs; the state the firmware gets back."""
+        rotor_pwm_us = self.motor_map.rotor_pwm_us(frame.pwm_us)
+        speeds_radps = self.motor_output.rotor_speeds_radps(rotor_pwm_us, *self._speed_range_radps)
+        self._stepped(self.sim.step_rotor_speeds(speeds_radps))
+        return self.state()
+
+    def state(self) -> PhysicsState:
+        """The vehicle's state now, as the firmware reads it."""
+        s = self.sim.rotorpy_state
+        accel = self.sim.specific_force_flu_mps2()
+        return PhysicsState.of_enu_flu(self.sim.time_s, s["w"], accel, s["x"], s["v"], s["q"])
+
+    def close(self) -> None:
+        super().close()
+        self.sock.close()

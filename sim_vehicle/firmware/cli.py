@@ -1,9 +1,10 @@
-"""`lqgo sim --firmware FILE`: the real ArduCopter firmware flying the simulator's physics.
+"""`lqgo sim --firmware FILE|FOLDER`: the real firmware flying the simulator's physics, lock-step:
+ArduCopter SITL (a FILE, its binary) or PX4 SITL (a FOLDER with ``bin/px4`` and ``etc/``).
 
 The flags are defined here without loading the physics (``lqgo sim --help`` stays light); the
 run (:func:`run_firmware`) builds the vehicle as ``lqgo sim`` does (airframe, world, start, seed,
-noise, wind), boots the firmware behind it (:class:`~sim_vehicle.firmware.arducopter.FirmwareLoop`)
-and prints where the companion connects.
+noise, wind), boots the firmware behind it (:class:`~sim_vehicle.firmware.arducopter.FirmwareLoop`,
+:class:`~sim_vehicle.firmware.px4.Px4Loop`) and prints where the companion connects.
 """
 
 from __future__ import annotations
@@ -23,10 +24,13 @@ from companion.models.airframe import load_airframe
 from mission.world import World, load_world
 
 if TYPE_CHECKING:
-    from sim_vehicle.firmware.arducopter import FirmwareLoop
+    from sim_vehicle.firmware.arducopter import BridgeLoop
     from sim_vehicle.firmware.bridge import BridgeSummary
 
 DEFAULT_PHYSICS_RATE_HZ = 1200.0  # as sim_vehicle.firmware.arducopter (not imported: it loads rotorpy)
+PX4_PHYSICS_RATE_HZ = 300.0  # as sim_vehicle.firmware.px4: one HIL_SENSOR per step
+PX4_MIN_PHYSICS_RATE_HZ = 240.0  # PX4's simulators send 250 Hz; its EKF2 and rate loop expect about that
+PX4_MAX_INSTANCE = 9  # from 10, PX4 sends every instance's offboard link to one port
 FIRMWARE_LOG_NAME = "firmware.log"  # as sim_vehicle.firmware.arducopter.FIRMWARE_LOG
 MIN_PHYSICS_RATE_HZ = 720.0  # ArduCopter refuses to arm with its gyro below 1.8 x its 400 Hz loop
 
@@ -35,18 +39,20 @@ def add_firmware_arguments(parser: argparse.ArgumentParser) -> None:
     """--firmware and what goes with it (the rest of `lqgo sim`'s flags apply where they make sense)."""
     group = parser.add_argument_group(
         "the real firmware in the loop",
-        "with --firmware the vehicle is ArduCopter SITL flying rotorpy's multirotor through its motors "
-        "(--physics is ignored), lock-step; the companion connects to the firmware's own MAVLink port "
-        "tcp:127.0.0.1:5760+10*INSTANCE, and --host:--port (UDP) carries only the ground truth "
+        "with --firmware the vehicle is ArduCopter SITL (FILE) or PX4 SITL (FOLDER) flying rotorpy's "
+        "multirotor through its motors (--physics is ignored), lock-step; the companion connects to the "
+        "firmware's own MAVLink port (ArduCopter: tcp:127.0.0.1:5760+10*INSTANCE; PX4: its offboard "
+        "link, udpin:0.0.0.0:14540+INSTANCE), and --host:--port (UDP) carries only the ground truth "
         "(docs/sim_vehicle.md, 'The real firmware in the loop')",
     )
     group.add_argument(
         "--firmware",
         nargs="?",
         const="",
-        metavar="FILE",
-        help="ArduCopter SITL binary (./waf configure --board sitl && ./waf copter); without FILE, "
-        "$LQGO_ARDUCOPTER",
+        metavar="FILE|FOLDER",
+        help="ArduCopter SITL binary (./waf configure --board sitl && ./waf copter), or a PX4 SITL folder "
+        "(bin/px4 and etc/: PX4-Autopilot's build/px4_sitl_default after make px4_sitl_default); "
+        "without either, $LQGO_ARDUCOPTER",
     )
     group.add_argument(
         "--firmware-params",
@@ -59,23 +65,38 @@ def add_firmware_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         default=0,
         metavar="N",
-        help="firmware instance: its ports are 5760/5762 (TCP) and 9002 (UDP) + 10 N (default %(default)s)",
+        help="firmware instance: ArduCopter's ports are 5760/5762 (TCP) and 9002 (UDP) + 10 N; PX4's "
+        "(N 0-9) 4560 (TCP), 14540, 14280 and 14030 (UDP) + N (default %(default)s)",
     )
     group.add_argument(
         "--physics-rate",
         type=positive,
-        default=DEFAULT_PHYSICS_RATE_HZ,
+        default=None,
         metavar="HZ",
-        help=f"physics steps per second, one per servo frame; a multiple of 60, at least "
-        f"{MIN_PHYSICS_RATE_HZ:g} (default %(default)g, ArduPilot's SIM_RATE_HZ)",
+        help=f"physics steps per second, a multiple of 60: ArduCopter one per servo frame, at least "
+        f"{MIN_PHYSICS_RATE_HZ:g} (default {DEFAULT_PHYSICS_RATE_HZ:g}, ArduPilot's SIM_RATE_HZ); PX4 one "
+        f"per HIL_SENSOR, at least {PX4_MIN_PHYSICS_RATE_HZ:g} (default {PX4_PHYSICS_RATE_HZ:g})",
     )
     group.add_argument(
         "--firmware-dir",
         metavar="DIR",
-        help="keep the firmware's working directory here (eeprom.bin, logs/ with its DataFlash logs, "
-        "firmware.log; default: a temporary one, removed at the end)",
+        help="keep the firmware's working directory here (firmware.log; ArduCopter's eeprom.bin and "
+        "DataFlash logs/, PX4's parameters.bson and log/ with its ULog; default: a temporary one, "
+        "removed at the end)",
     )
     group.add_argument("--truth-csv", metavar="FILE", help="write the true path here (time_s, x_m, y_m, z_m)")
+
+
+def is_px4(args: argparse.Namespace) -> bool:
+    """Whether --firmware names a folder (PX4's); a file, or none ($LQGO_ARDUCOPTER), is ArduCopter's."""
+    return bool(args.firmware) and Path(args.firmware).expanduser().is_dir()
+
+
+def physics_rate_hz(args: argparse.Namespace) -> float:
+    """--physics-rate, or the firmware's default."""
+    if args.physics_rate is not None:
+        return float(args.physics_rate)
+    return PX4_PHYSICS_RATE_HZ if is_px4(args) else DEFAULT_PHYSICS_RATE_HZ
 
 
 def firmware_problem(args: argparse.Namespace) -> str | None:
@@ -86,19 +107,31 @@ def firmware_problem(args: argparse.Namespace) -> str | None:
         return (
             "--serve and --signing-key are the firmware's business with --firmware (its SERIALn, its signing)"
         )
-    rate = args.physics_rate
-    if rate < MIN_PHYSICS_RATE_HZ or abs(rate / 60.0 - round(rate / 60.0)) > 1e-9:
-        return (
-            f"--physics-rate must be a multiple of 60 Hz and at least {MIN_PHYSICS_RATE_HZ:g}, got {rate:g}"
-        )
-    if not 0 <= args.instance <= 99:
-        return f"--instance must be 0-99, got {args.instance}"
+    rate, least = physics_rate_hz(args), PX4_MIN_PHYSICS_RATE_HZ if is_px4(args) else MIN_PHYSICS_RATE_HZ
+    if rate < least or abs(rate / 60.0 - round(rate / 60.0)) > 1e-9:
+        return f"--physics-rate must be a multiple of 60 Hz and at least {least:g}, got {rate:g}"
+    last = PX4_MAX_INSTANCE if is_px4(args) else 99
+    if not 0 <= args.instance <= last:
+        return f"--instance must be 0-{last}, got {args.instance}"
     return None
 
 
-def build_loop(args: argparse.Namespace) -> FirmwareLoop:
+def build_loop(args: argparse.Namespace) -> BridgeLoop:
     """The firmware and the physics the flags ask for, not started (rotorpy and fcl load here)."""
     from sim_vehicle.cli import physics_config
+
+    airframe = load_airframe(args.airframe)
+    world = load_world(args.world) if args.world else World()
+    world = replace(world, robot_radius_m=airframe.vehicle_radius_m(world.robot_radius_m))
+    params = replace(airframe.params, robot_radius_m=world.robot_radius_m)
+    work_dir = Path(args.firmware_dir) if args.firmware_dir else None
+    rate = physics_rate_hz(args)
+    if is_px4(args):
+        from sim_vehicle.firmware.px4 import Px4Config, Px4Loop, locate_px4, px4_physics
+
+        sim = px4_physics(params, world, physics_config(args), rate)
+        px4 = Px4Config(locate_px4(args.firmware), args.instance, rate, work_dir=work_dir, host=args.host)
+        return Px4Loop(sim, px4, truth_port=args.port, duration_s=args.duration)
     from sim_vehicle.firmware.arducopter import (
         FirmwareConfig,
         FirmwareLoop,
@@ -106,22 +139,18 @@ def build_loop(args: argparse.Namespace) -> FirmwareLoop:
         locate_firmware,
     )
 
-    airframe = load_airframe(args.airframe)
-    world = load_world(args.world) if args.world else World()
-    world = replace(world, robot_radius_m=airframe.vehicle_radius_m(world.robot_radius_m))
-    params = replace(airframe.params, robot_radius_m=world.robot_radius_m)
-    sim = firmware_physics(params, world, physics_config(args), args.physics_rate)
+    sim = firmware_physics(params, world, physics_config(args), rate)
     config = FirmwareConfig(
         files=locate_firmware(args.firmware or None, args.firmware_params),
         instance=args.instance,
-        physics_rate_hz=args.physics_rate,
-        work_dir=Path(args.firmware_dir) if args.firmware_dir else None,
+        physics_rate_hz=rate,
+        work_dir=work_dir,
         host=args.host,
     )
     return FirmwareLoop(sim, config, truth_port=args.port, duration_s=args.duration)
 
 
-def banner(loop: FirmwareLoop, args: argparse.Namespace) -> str:
+def banner(loop: BridgeLoop, args: argparse.Namespace) -> str:
     """Where everything is: the companion's port first."""
     sim, bridge, config = loop.bridge.sim, loop.bridge, loop.config
     truth_host, truth_port = bridge.truth_address
@@ -133,26 +162,51 @@ def banner(loop: FirmwareLoop, args: argparse.Namespace) -> str:
         if wind.calm
         else f"wind {tuple(wind.mean_enu_mps)} m/s E N U, turbulence {wind.turbulence}"
     )
+    lines = _px4_lines(loop) if is_px4(args) else _arducopter_lines(loop)
     return "\n".join(
         [
-            f"sim_vehicle: ArduCopter SITL in the loop ({config.files.binary.name}, "
-            f"instance {config.instance}), lock-step: rotorpy's multirotor through its motors at "
-            f"{1 / sim.substep_s:.0f} Hz",
-            f"  companion / ground station: {config.mavlink_url}  (the firmware's SERIAL0; "
-            f"mavproxy.py --master={config.mavlink_url})",
-            f"  camera: LANDING_TARGET from system 1 component {CAMERA_COMPONENT_ID} into SERIAL1 "
-            f"(tcp {config.host}:{config.port(5762)}), routed by the firmware to the companion's link",
+            *lines[:2],
             f"  ground truth: udp {truth_host}:{truth_port} (component {TRUTH_COMPONENT_ID}, to whoever "
             "sends a HEARTBEAT)",
-            f"  vehicle: airframe {sim.config.airframe}, {bridge.motor_map.frame.name}, rotors to "
+            f"  vehicle: airframe {sim.config.airframe}, {bridge.frame}, rotors to "
             f"{sim.multirotor.rotor_speed_max:.0f} rad/s, hover thrust {bridge.hover_thrust:.3f}; {air}",
             f"  noise scale {sim.noise_scale:g}, seed {sim.config.seed}; world {world}; landed at "
             f"({start_x:g}, {start_y:g}) m facing {math.degrees(sim.config.start_yaw_rad):g} deg from east",
             f"  firmware working directory {loop.process.work_dir} "
             f"({'kept' if config.work_dir else 'removed at the end'}; its console in {FIRMWARE_LOG_NAME})",
-            "  the firmware arms about 25 s after boot (its EKF and pre-arm checks); Ctrl-C stops",
+            lines[2],
         ]
     )
+
+
+def _arducopter_lines(loop: BridgeLoop) -> list[str]:
+    sim, config = loop.bridge.sim, loop.config
+    return [
+        f"sim_vehicle: ArduCopter SITL in the loop ({config.files.binary.name}, "
+        f"instance {config.instance}), lock-step: rotorpy's multirotor through its motors at "
+        f"{1 / sim.substep_s:.0f} Hz",
+        f"  companion / ground station: {config.mavlink_url}  (the firmware's SERIAL0; "
+        f"mavproxy.py --master={config.mavlink_url})\n"
+        f"  camera: LANDING_TARGET from system 1 component {CAMERA_COMPONENT_ID} into SERIAL1 "
+        f"(tcp {config.host}:{config.port(5762)}), routed by the firmware to the companion's link",
+        "  the firmware arms about 25 s after boot (its EKF and pre-arm checks); Ctrl-C stops",
+    ]
+
+
+def _px4_lines(loop: BridgeLoop) -> list[str]:
+    sim, config, bridge = loop.bridge.sim, loop.config, loop.bridge
+    host, port = bridge.simulator_address
+    return [
+        f"sim_vehicle: PX4 SITL in the loop ({config.files.folder}, instance {config.instance}, "
+        f"airframe 10016_none_iris), lock-step: rotorpy's multirotor through its motors, one "
+        f"HIL_SENSOR per step at {1 / sim.substep_s:.0f} Hz (simulator_mavlink, tcp {host}:{port})",
+        f"  companion: {config.mavlink_url}  (PX4's offboard link; a ground station: udp 18570+N "
+        f"-> 14550)\n"
+        f"  camera: LANDING_TARGET from system 1 component {CAMERA_COMPONENT_ID} into PX4's "
+        f"onboard-payload link (udp {config.host}:{bridge.side.address[1]}), forwarded by PX4 to the "
+        "offboard link once the companion has spoken there",
+        "  PX4 arms a few seconds after boot (EKF2's tilt and yaw alignment); Ctrl-C stops",
+    ]
 
 
 def run_firmware(args: argparse.Namespace) -> int:
@@ -187,7 +241,7 @@ def run_firmware(args: argparse.Namespace) -> int:
     return report(loop, summary, args, tail)
 
 
-def report(loop: FirmwareLoop, summary: BridgeSummary, args: argparse.Namespace, firmware_tail: str) -> int:
+def report(loop: BridgeLoop, summary: BridgeSummary, args: argparse.Namespace, firmware_tail: str) -> int:
     """Print the outcome, write the summary and the truth; 1 if the firmware failed (exited early or
     never answered), with the end of its console output."""
     clearance = "n/a" if summary.min_clearance_m is None else f"{summary.min_clearance_m:.3f} m"

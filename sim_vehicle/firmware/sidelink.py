@@ -187,3 +187,91 @@ class SideLink:
                     VEHICLE_SYSTEM_ID, AUTOPILOT_COMPONENT_ID, command, 0, param1, 0, 0, 0, 0, 0, 0
                 )
             )
+
+
+PX4_VERSION_TYPES = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: ""}  # "" for a release
+
+
+class UdpSideLink(SideLink):
+    """The same link over UDP, as PX4 SITL offers it: its onboard-payload MAVLink port ("Onboard
+    link to camera", UDP 14280 + instance, answering to 14030 + instance, bound here), started with
+    forwarding (``-f``), so the camera's LANDING_TARGET reaches the companion's offboard link.
+
+    The link counts as connected once PX4 has been heard on it (before that, what is sent is
+    dropped and counted); PX4 sends no banner, so the firmware is named from AUTOPILOT_VERSION.
+    """
+
+    def __init__(self, host: str, port: int, local_port: int, component: int = CAMERA_COMPONENT_ID) -> None:
+        super().__init__(host, port, component)
+        self.local_address = (host, local_port)
+        self._udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._udp.bind(self.local_address)  # taken now: a busy port fails before the firmware starts
+        self._udp.connect(self.address)  # PX4 sends from this port: only its datagrams arrive
+        self._udp.setblocking(False)
+
+    @property
+    def firmware(self) -> str | None:
+        """The firmware's name and version, e.g. "PX4 v1.17.0" (a pre-release with its type, "PX4
+        v1.17.0-rc"), from AUTOPILOT_VERSION; None until heard."""
+        v = self.version
+        if v is None:
+            return None
+        return f"PX4 v{v.number}" + (f"-{v.release_type}" if v.release_type else "")
+
+    def service(self, wall_s: float, time_s: float) -> None:
+        self._read(time_s)
+        if self._sock is not None and self.version is None and wall_s >= self._next_version_request_s:
+            self._request_version()
+            self._next_version_request_s = wall_s + VERSION_REQUEST_S
+
+    def close(self) -> None:
+        self._sock = None
+        self._udp.close()
+
+    def _disconnect(self) -> None:
+        """A send refused (ICMP: PX4 gone): send again once heard again; the socket stays."""
+        self._sock = None
+
+    def _read(self, time_s: float) -> None:
+        while True:
+            try:
+                data = self._udp.recv(65536)
+            except BlockingIOError:
+                return
+            except ConnectionRefusedError:  # ICMP: PX4 not (yet, or no longer) on its port
+                continue
+            if self._sock is None:  # first heard: from now on, send
+                self._sock = self._udp
+                self.counters.connections += 1
+            for msg in parse_counted(self._parser, data, self.counters.packets, stream=False):
+                self._handle(msg, time_s)
+
+    def _handle(self, msg: mavlink2.MAVLink_message, time_s: float) -> None:
+        if msg.get_type() == "AUTOPILOT_VERSION":
+            v = int(msg.flight_sw_version)
+            self.version = FirmwareVersion(
+                v >> 24,
+                (v >> 16) & 0xFF,
+                (v >> 8) & 0xFF,
+                PX4_VERSION_TYPES.get(v & 0xFF, str(v & 0xFF)),
+                bytes(msg.flight_custom_version)[::-1].hex(),  # PX4: the commit's bytes, little-endian
+            )
+        else:
+            super()._handle(msg, time_s)
+
+    def _request_version(self) -> None:
+        self.send(
+            mavlink2.MAVLink_command_long_message(
+                VEHICLE_SYSTEM_ID,
+                AUTOPILOT_COMPONENT_ID,
+                mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
