@@ -35,6 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 # answers a mission, not while it accepts one; a ground station's `lqgo fly` does it once for all
 # the companions it starts (companion/lqg/spheres.py)
 import companion.lqg.spheres  # noqa: F401
+from companion.acceptance import check_acceptance_budget
 from companion.control.controller import ControllerConfig, LqgObstacleController, describe_fault
 from companion.control.failsafe import clear_columns
 from companion.control.prewarm import PrewarmWorker
@@ -217,12 +218,20 @@ class Companion:
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         # the other vehicles' predictions (neighbours.py), and this one's shared every cycle
         self.predictions = PredictionExchange(self.session, config.vehicle_id, self.core.neighbours.offer)
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # _pending and the known world, between the loop and acceptance
+        # one acceptance at a time, check to act: the world a mission is checked against is the one it
+        # replaces (--world-from-mission), and _pending and the prewarm belong to the same mission
+        self._accepting = threading.Lock()
         # the newest accepted mission (its controller and descent columns: failsafe.clear_columns),
         # computed when it is accepted, never in the control cycle
         self._pending: AcceptedMission | None = None
         self.server = MissionServer(
-            self.session, config.vehicle_id, self._accept, self._current, self.telemetry
+            self.session,
+            config.vehicle_id,
+            self._accept,
+            self._current,
+            self.telemetry,
+            operator_only=config.zenoh.operator_only_uploads(config.vehicle_id),
         )
         self.stats = CycleStats()
         self.loop_faults = FaultLog(config.fault_report_s)  # exceptions that escaped an iteration (wall s)
@@ -240,23 +249,27 @@ class Companion:
         # hover thrust parameter puts the model's hover (MPC_THR_HOVER, MOT_THST_HOVER)
         self._wire_max_thrust_n = self.params.max_thrust_n
 
-    # ----- missions (called on Zenoh's threads) ---------------------------------------------
+    # ----- missions (called on the mission server's worker thread) ---------------------------
     def _accept(self, mission: Mission) -> None:
-        """Check a mission against the vehicle's world and build its controller (its first model
-        and gains: one that cannot be controlled is refused here); the loop takes it. Raises
-        MissionError, with every reason, for a mission whose world does not keep the known one."""
-        with self._lock:
-            known = self._known_world
-        problems = [] if known is None else world_problems(known, mission.world)
-        if problems:
-            raise MissionError(problems)
-        controller = LqgObstacleController(mission, self.params, self.config.controller, self._yaw_rad())
-        columns = clear_columns(controller, self.core.failsafe_config)
-        accepted = AcceptedMission(controller, columns, self._start_prewarm(controller), time.monotonic())
-        with self._lock:
-            self._pending = accepted
-            if self.config.world_from_mission:
-                self._known_world = mission.world  # it keeps the one before: the map only grows
+        """Check a mission's cost (companion/acceptance.py) and that it keeps the vehicle's world,
+        then build its controller (its first model and gains: one that cannot be controlled is
+        refused here) and descent columns and start its prewarm; the loop takes it. One acceptance
+        at a time, from check to act. Raises MissionError, with every reason, for a mission too
+        costly to accept or whose world does not keep the known one."""
+        with self._accepting:
+            check_acceptance_budget(mission, self.core.failsafe_config.search_step_m)
+            with self._lock:
+                known = self._known_world
+            problems = [] if known is None else world_problems(known, mission.world)
+            if problems:
+                raise MissionError(problems)
+            controller = LqgObstacleController(mission, self.params, self.config.controller, self._yaw_rad())
+            columns = clear_columns(controller, self.core.failsafe_config)
+            accepted = AcceptedMission(controller, columns, self._start_prewarm(controller), time.monotonic())
+            with self._lock:
+                self._pending = accepted
+                if self.config.world_from_mission:
+                    self._known_world = mission.world  # it keeps the one before: the map only grows
 
     def _current(self) -> Mission | None:
         """The newest accepted mission (about to fly, or flying)."""
@@ -611,7 +624,8 @@ class Companion:
         }
 
     def close(self) -> None:
-        self.session.close()  # first: no mission can be accepted (and prewarmed) after this
+        self.server.close()  # first: no mission is accepted (and prewarmed) after this; its worker done
+        self.session.close()
         self._prewarm.close()
         self.link.close()
         self.collector.remove()

@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import json
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
+
+from mission.zenoh_security import operator_only_uploads, refuse_plain_exposure
 
 if TYPE_CHECKING:
     import zenoh
@@ -84,12 +86,16 @@ class ZenohSettings:
     ``connect`` only, with multicast scouting off. With ``config_file`` (JSON5, e.g. for TLS and
     access control): the file is the base; ``listen``/``connect``, when non-empty, replace the
     file's endpoints; ``mode`` and scouting apply only where the file does not set them.
+
+    A plain endpoint beyond loopback (to listen on or connect to) is refused unless ``insecure``
+    (``--insecure``): :func:`mission.zenoh_security.refuse_plain_exposure`.
     """
 
     mode: str = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     config_file: str | None = None
+    insecure: bool = False
 
     @classmethod
     def server(cls, endpoint: str = DEFAULT_ENDPOINT) -> "ZenohSettings":
@@ -102,7 +108,27 @@ class ZenohSettings:
         return cls(connect=(endpoint,))
 
     def to_config(self) -> zenoh.Config:
-        """The Zenoh configuration; raises ``zenoh.ZError`` for a config file Zenoh cannot read."""
+        """The Zenoh configuration; raises ``zenoh.ZError`` for a config file Zenoh cannot read and
+        ValueError for one this project refuses (a plain endpoint beyond loopback, a TLS endpoint
+        replaced by a plain one)."""
+        config = self._merged()
+        refuse_plain_exposure(_reader(config), _mode(config), self.insecure)
+        return config
+
+    def operator_only_uploads(self, vehicle_id: int) -> bool:
+        """Whether only the operator's certificate (or the fleet router's) can upload to vehicle
+        ``vehicle_id`` with these settings (:func:`mission.zenoh_security.operator_only_uploads`)."""
+        import zenoh
+
+        config = self._merged()
+        return operator_only_uploads(
+            _reader(config),
+            _mode(config),
+            mission_key(vehicle_id),
+            lambda a, b: zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b)),
+        )
+
+    def _merged(self) -> zenoh.Config:
         import zenoh
 
         config = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
@@ -138,6 +164,15 @@ class ZenohSettings:
         return ", ".join(parts)
 
 
+def _reader(config: zenoh.Config) -> Any:
+    """``key -> value`` of a Zenoh config (None for an unset key)."""
+    return lambda key: json.loads(config.get_json(key))
+
+
+def _mode(config: zenoh.Config) -> str:
+    return json.loads(config.get_json("mode")) or "peer"
+
+
 def _keep_tls(key: str, configured: list, given: tuple[str, ...]) -> None:
     """``--listen``/``--connect`` replace the config file's endpoints; refuse to replace a TLS one
     by a plain one (a silent downgrade of the file's security)."""
@@ -167,7 +202,8 @@ class ZenohSetupError(RuntimeError):
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, role: Role) -> None:
-    """The Zenoh flags every lqgo command shares: ``--zenoh-config``, ``--listen``, ``--connect``.
+    """The Zenoh flags every lqgo command shares: ``--zenoh-config``, ``--listen``, ``--connect``,
+    ``--insecure``.
 
     With none of them, a server listens on and a client connects to ``DEFAULT_ENDPOINT``.
     """
@@ -190,6 +226,12 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, role: Role) -> None:
         default=[],
         help=f"endpoint to connect to, e.g. {DEFAULT_ENDPOINT} (repeatable)",
     )
+    group.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow a plain (not tls/) endpoint beyond loopback: anyone on that network can upload "
+        "missions and forge predictions (docs/safety.md)",
+    )
     parser.set_defaults(zenoh_role=role)
 
 
@@ -198,4 +240,6 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
     listen, connect = tuple(args.listen), tuple(args.connect)
     if not (args.zenoh_config or listen or connect):
         return ZenohSettings.server() if args.zenoh_role == "server" else ZenohSettings.client()
-    return ZenohSettings(listen=listen, connect=connect, config_file=args.zenoh_config)
+    return ZenohSettings(
+        listen=listen, connect=connect, config_file=args.zenoh_config, insecure=args.insecure
+    )

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import re
 import threading
 import time
@@ -48,6 +49,12 @@ from mission.zenoh_config import (
 _log = logging.getLogger(__name__)
 
 PAYLOAD_SCHEMA_VERSION = 1
+TAKE_OVER_REFUSED = (
+    "take_over_airborne: refused: this companion cannot tell the operator's uploads from anyone's; it "
+    "takes a vehicle in the air only over TLS with client certificates and an access-control list that "
+    "lets only the operator's certificate (CN operator) or the fleet router upload "
+    "(mission/zenoh/companion-tls-acl.json5, fleet-vehicle.json5)"
+)
 Listener = Callable[[dict[str, Any]], None]  # called with each JSON object received
 
 
@@ -157,6 +164,26 @@ class PredictionExchange:
         self._publisher.undeclare()
 
 
+class TokenBucket:
+    """At most ``burst`` at once, refilled at ``per_s``: ``take()`` is 0 when one is taken, else the
+    seconds until one is there (nothing taken). Thread-safe."""
+
+    def __init__(self, per_s: float, burst: int, clock: Callable[[], float] = time.monotonic) -> None:
+        self._per_s, self._burst, self._clock = per_s, float(burst), clock
+        self._tokens, self._at = float(burst), clock()
+        self._lock = threading.Lock()
+
+    def take(self) -> float:
+        now = self._clock()
+        with self._lock:
+            self._tokens = min(self._burst, self._tokens + (now - self._at) * self._per_s)
+            self._at = now
+            if self._tokens >= 1.0:
+                self._tokens -= 1.0
+                return 0.0
+            return (1.0 - self._tokens) / self._per_s
+
+
 class MissionServer:
     """The companion's mission queryables: upload (validated) and current mission.
 
@@ -165,9 +192,22 @@ class MissionServer:
     reaches ``on_accept``, so the flying mission stays. Handlers never raise into Zenoh.
     ``publisher``, when given, gets a ``mission_accepted`` / ``mission_rejected`` event per upload.
 
-    Uploads are rate-limited per sending session (Zenoh's source id of the query): a token bucket
-    of ``upload_burst`` uploads refilled at ``uploads_per_s``; one over it is rejected unread with
-    the time to wait, and counted (``rate_limited``), so a flood cannot keep the validator busy.
+    Off Zenoh's threads: the upload callback only takes a token and queues the query (at most
+    ``max_waiting`` waiting; one more is rejected at once, ``busy``); one worker thread validates
+    and calls ``on_accept``, one upload at a time, and replies when done (within the uploader's
+    timeout: the companion bounds the work of acceptance, companion/acceptance.py).
+
+    Rate limits (token buckets, ``rate_limited`` counts what they turned away, unread): uploads
+    ``upload_burst`` at once then ``uploads_per_s``; current-mission queries ``current_burst``
+    then ``currents_per_s``, answered from the reply serialized once per mission. Each is one
+    bucket for every peer: Zenoh's Python API tells a queryable nothing of who asks that the asker
+    cannot invent (``source_info`` is the querier's own claim, unset by ``session.get``), so the
+    buckets are per queryable; with the shipped TLS + ACL configs only the operator's certificate
+    (or the fleet router, for the operator) reaches the upload queryable at all, so its bucket is
+    the operator's, and a viewer's flood of current-mission queries drains only that bucket.
+
+    ``operator_only`` (the session's settings admit only the operator's certificate to uploads:
+    ``ZenohSettings.operator_only_uploads``): without it a ``take_over_airborne`` mission is rejected.
     """
 
     def __init__(
@@ -179,15 +219,25 @@ class MissionServer:
         publisher: TelemetryPublisher | None = None,
         uploads_per_s: float = 2.0,
         upload_burst: int = 5,
+        currents_per_s: float = 20.0,
+        current_burst: int = 40,
+        operator_only: bool = False,
+        max_waiting: int = 4,
     ) -> None:
         self.vehicle_id = int(vehicle_id)
         self._on_accept, self._current, self._publisher = on_accept, current, publisher
+        self.operator_only = operator_only
         self._lock = threading.Lock()
         self.accepted = 0
         self.rejected = 0
         self.rate_limited = 0
-        self._rate, self._burst = uploads_per_s, upload_burst
-        self._buckets: dict[str, tuple[float, float]] = {}  # source -> (tokens, at monotonic s)
+        self.busy = 0  # uploads turned away because max_waiting were waiting
+        self._uploads = TokenBucket(uploads_per_s, upload_burst)
+        self._currents = TokenBucket(currents_per_s, current_burst)
+        self._cached: tuple[Mission | None, str] | None = None  # (mission, its reply's JSON)
+        self._waiting: queue.Queue[tuple[zenoh.Query, bytes] | None] = queue.Queue(max_waiting)
+        self._worker = threading.Thread(target=self._work, name="mission-accept", daemon=True)
+        self._worker.start()
         self._queryables = [
             session.declare_queryable(mission_key(vehicle_id), self._handle_upload),
             session.declare_queryable(current_mission_key(vehicle_id), self._handle_current),
@@ -221,6 +271,8 @@ class MissionServer:
             return None, [
                 f"vehicle: the mission is for vehicle {mission.vehicle}, this is vehicle {self.vehicle_id}"
             ]
+        if mission is not None and mission.take_over_airborne and not self.operator_only:
+            return None, [TAKE_OVER_REFUSED]
         return mission, problems
 
     def _announce(self, mission: Mission | None, mission_id: str | None, problems: list[str]) -> None:
@@ -243,61 +295,78 @@ class MissionServer:
         except Exception:
             pass
 
-    def _admit(self, source: str) -> float:
-        """0 if ``source`` may upload now (a token taken), else the seconds until it may."""
-        now = time.monotonic()
+    def _refuse(self, query: zenoh.Query, problem: str, counter: str) -> None:
+        """Reject an upload unread: logged, counted in ``counter``, answered."""
+        _log.warning("mission rejected: %s", printable(problem))
         with self._lock:
-            tokens, at = self._buckets.get(source, (float(self._burst), now))
-            tokens = min(float(self._burst), tokens + (now - at) * self._rate)
-            if tokens >= 1.0:
-                self._buckets[source] = (tokens - 1.0, now)
-                return 0.0
-            self._buckets[source] = (tokens, now)
-            if len(self._buckets) > 1024:  # bounded: forget the oldest sources
-                del self._buckets[next(iter(self._buckets))]
-            self.rate_limited += 1
-            return (1.0 - tokens) / self._rate
+            setattr(self, counter, getattr(self, counter) + 1)
+        _reply(query, _versioned({"accepted": False, "mission_id": None, "problems": [problem]}))
 
     def _handle_upload(self, query: zenoh.Query) -> None:
-        wait_s = self._admit(_source_of(query))
+        """Zenoh's callback: a token, then the query waits for the worker; returns at once."""
+        wait_s = self._uploads.take()
         if wait_s > 0.0:
-            problem = f"mission: too many uploads from this session; retry in {wait_s:.1f} s"
-            _log.warning("mission rejected: %s", printable(problem))
-            _reply(query, _versioned({"accepted": False, "mission_id": None, "problems": [problem]}))
+            self._refuse(query, f"mission: too many uploads; retry in {wait_s:.1f} s", "rate_limited")
             return
         try:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            reply = self.review(payload)
-        except Exception as exc:  # never let a bad upload take the companion down
-            with self._lock:
-                self.rejected += 1
-            problem = f"mission: internal error while checking it ({type(exc).__name__}: {exc})"
-            reply = _versioned({"accepted": False, "mission_id": None, "problems": [problem]})
-        _reply(query, reply)
+            self._waiting.put_nowait((query, payload))
+        except queue.Full:
+            waiting = self._waiting.maxsize
+            self._refuse(query, f"mission: the companion is still checking {waiting} uploads; retry", "busy")
+        except Exception as exc:  # a payload Zenoh could not hand over: reject, never raise into Zenoh
+            self._refuse(query, f"mission: unreadable upload ({type(exc).__name__}: {exc})", "rejected")
+
+    def _work(self) -> None:
+        """The worker: one upload at a time, replied to when checked (None stops it)."""
+        while (item := self._waiting.get()) is not None:
+            query, payload = item
+            try:
+                reply = self.review(payload)
+            except Exception as exc:  # never let a bad upload take the worker down
+                with self._lock:
+                    self.rejected += 1
+                problem = f"mission: internal error while checking it ({type(exc).__name__}: {exc})"
+                reply = _versioned({"accepted": False, "mission_id": None, "problems": [problem]})
+            _reply(query, reply)
+            try:
+                query.drop()  # the final answer: the uploader's get ends now
+            except Exception:  # already gone
+                pass
 
     def _handle_current(self, query: zenoh.Query) -> None:
+        wait_s = self._currents.take()
+        if wait_s > 0.0:
+            with self._lock:
+                self.rate_limited += 1
+            error = f"too many current-mission queries; retry in {wait_s:.1f} s"
+            _reply(query, _versioned({"mission_id": None, "mission": None, "error": error}))
+            return
         try:
             mission = self._current()
-            reply = _versioned(
-                {
-                    "mission_id": mission.mission_id if mission else None,
-                    "mission": mission.to_dict() if mission else None,
-                }
-            )
+            cached = self._cached
+            if cached is None or cached[0] is not mission:  # serialized once per mission
+                fields = {"mission_id": mission.mission_id if mission else None}
+                cached = (
+                    mission,
+                    to_json(_versioned({**fields, "mission": mission.to_dict() if mission else None})),
+                )
+                self._cached = cached
+            text = cached[1]
         except Exception as exc:
-            reply = _versioned({"mission_id": None, "mission": None, "error": f"{type(exc).__name__}: {exc}"})
-        _reply(query, reply)
+            text = to_json(
+                _versioned({"mission_id": None, "mission": None, "error": f"{type(exc).__name__}: {exc}"})
+            )
+        try:
+            query.reply(query.key_expr, text)
+        except Exception:  # the asker went away
+            pass
 
     def close(self) -> None:
         for q in self._queryables:
             q.undeclare()
-
-
-def _source_of(query: zenoh.Query) -> str:
-    """The sending session's id (Zenoh's source info), or "unknown" when the query has none."""
-    info = query.source_info
-    source = getattr(info, "source_id", None) if info is not None else None
-    return str(getattr(source, "zid", source)) if source is not None else "unknown"
+        self._waiting.put(None)
+        self._worker.join()
 
 
 def _reply(query: zenoh.Query, reply: dict[str, Any]) -> None:

@@ -58,6 +58,7 @@ class FakeCompanion:
         return self.accepted[-1] if self.accepted else None
 
     def close(self) -> None:
+        self.server.close()
         self.session.close()
 
 
@@ -319,22 +320,6 @@ def test_cli_monitor_once(companion, endpoint, capsys):
 def test_cli_monitor_without_telemetry(endpoint, capsys):
     assert main(["monitor", "--once", "--connect", endpoint, "--timeout", "0.2"]) == 1
     assert "no telemetry on lqgo/1/telemetry/state within 0.2 s" in capsys.readouterr().err
-
-
-def test_uploads_are_rate_limited_per_session_and_the_limit_refills(endpoint, client):
-    session = open_session(ZenohSettings.server(endpoint))
-    taken: list[Mission] = []
-    server = MissionServer(session, 1, taken.append, lambda: None, uploads_per_s=2.0, upload_burst=3)
-    try:
-        mission = example_mission("3-window")
-        replies = [upload_mission(client, 1, mission, 3.0) for _ in range(4)]
-        assert [r["accepted"] for r in replies] == [True, True, True, False]
-        assert replies[3]["problems"][0].startswith("mission: too many uploads from this session; retry in")
-        assert server.rate_limited == 1 and len(taken) == 3  # the fourth was not even read
-        time.sleep(0.6)  # one token back
-        assert upload_mission(client, 1, mission, 3.0)["accepted"]
-    finally:
-        session.close()
 
 
 def test_a_payload_over_the_transport_limit_never_reaches_the_validator(companion, client):

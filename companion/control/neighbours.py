@@ -69,6 +69,7 @@ MAX_POSITION_M = 1e4
 MAX_VARIANCE_M2 = 1e4
 MAX_HORIZON_S = 60.0
 _EYE3 = np.eye(3)
+LANE_SAMPLE_M = 0.05  # keep_right_path tries a shifted segment at points this far apart
 STILL_M = 0.1  # a prediction that keeps within this of its start (m) is of a vehicle going nowhere
 _UPPER = np.triu_indices(3)  # the covariance's 6 upper-triangle entries, row by row
 
@@ -432,7 +433,7 @@ def keep_right_path(
 ) -> GuidingPath:
     """The keep-right lane of the whole of ``path``, narrowed where it would run into the
     configuration-space ``obstacles`` (3-Window's windows): a segment whose shift by ``offset_m``
-    stays clear (sampled every 5 cm) keeps it; another is cut into pieces of at most ``piece_m``,
+    stays clear (sampled every ``LANE_SAMPLE_M``) keeps it; another is cut into pieces of at most ``piece_m``,
     each shifted by the largest of ``offset_m`` x (steps, ..., 1, 0) / steps that keeps it clear.
     Built once per mission (the path and the walls do not move)."""
     vertices, offsets = [path.vertices[0]], []
@@ -455,6 +456,14 @@ def keep_right_path(
     return GuidingPath.of(keep_right_lane(np.array(vertices), np.array(offsets)), 3)
 
 
+def keep_right_evaluations(path_length_m: float, segments: int, obstacles: int, steps: int = 4) -> int:
+    """An upper bound on the point-to-obstacle distances :func:`keep_right_path` computes: every
+    segment sampled every ``LANE_SAMPLE_M`` (2 points at least) at up to ``steps`` shifts, once
+    whole and once more in pieces, against every obstacle."""
+    samples = path_length_m / LANE_SAMPLE_M + 3 * segments
+    return int(np.ceil(2 * samples * steps * obstacles))
+
+
 def _clear_offset(
     start: Array,
     direction: Array,
@@ -465,8 +474,9 @@ def _clear_offset(
     steps: int,
 ) -> float:
     """The largest of offset_m x (steps, ..., 0) / steps by which the segment, shifted along
-    ``right``, stays out of ``obstacles`` (sampled every 5 cm)."""
-    along = start + np.linspace(0.0, length, max(2, int(np.ceil(length / 0.05)) + 1))[:, None] * direction
+    ``right``, stays out of ``obstacles`` (sampled every ``LANE_SAMPLE_M``)."""
+    samples = max(2, int(np.ceil(length / LANE_SAMPLE_M)) + 1)
+    along = start + np.linspace(0.0, length, samples)[:, None] * direction
     for offset in offset_m * np.arange(steps, 0, -1) / steps:
         if not len(obstacles) or np.all(obstacles.signed_distance(along + offset * right) > 0.0):
             return float(offset)
