@@ -296,7 +296,7 @@ def register(subparsers: Any) -> None:
         "sim", help="run the simulated quadrotor (MAVLink 2 over UDP)", description=DESCRIPTION
     )
     add_arguments(parser)
-    parser.set_defaults(func=run)
+    parser.set_defaults(func=run, extras=("sim",))  # lqgo[sim] (the lqgo command checks)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import os
 import sys
 from typing import Any  # noqa: E402
@@ -90,7 +91,27 @@ def _run(argv: list[str] | None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    lacking = _lacking_extra(getattr(args, "extras", ()))
+    if lacking is not None:
+        print(missing_extra(*lacking, argv), file=sys.stderr)
+        return EXIT_MISSING_EXTRA
     return int(args.func(args) or 0)
+
+
+def _lacking_extra(extras: tuple[str, ...]) -> tuple[str, str] | None:
+    """The first (module, extra) of the command's ``extras`` (its parser's ``extras`` default) that
+    is not installed, before the command does anything."""
+    for module, extra in EXTRA_OF_MODULE.items():
+        if extra in extras and not _installed(module):
+            return module, extra
+    return None
+
+
+def _installed(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
 
 
 def _discard_stdout() -> None:

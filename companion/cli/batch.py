@@ -168,4 +168,4 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_physics_arguments(p)
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
-    p.set_defaults(func=run_batch)
+    p.set_defaults(func=run_batch, extras=("sim",))

@@ -185,4 +185,4 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="where the scaling plots go (default %(default)s)",
     )
-    p.set_defaults(func=run_bench)
+    p.set_defaults(func=run_bench, extras=("sim",))

@@ -106,4 +106,4 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--figure", metavar="FILE.png", help="with --report: where the figure goes (default beside it)"
     )
-    p.set_defaults(func=run_campaign_command)
+    p.set_defaults(func=run_campaign_command, extras=("sim", "campaign"))

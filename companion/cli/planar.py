@@ -177,7 +177,7 @@ def register(subparsers: Any) -> None:
         help="seconds per run before giving up (default %(default)s)",
     )
     p.add_argument("--json", action="store_true", help="one JSON line per run")
-    p.set_defaults(func=run_planar)
+    p.set_defaults(func=run_planar, extras=("sim",))
 
     m = subparsers.add_parser(
         "montecarlo", help="Fig. 6: collision probability of many noisy trials vs p_bar"
@@ -213,7 +213,7 @@ def register(subparsers: Any) -> None:
     m.add_argument("--json", action="store_true", help="print one JSON object per constraint")
     _out_argument(m)
     m.add_argument("--no-figure", action="store_true")
-    m.set_defaults(func=run_montecarlo)
+    m.set_defaults(func=run_montecarlo, extras=("sim",))
 
 
 def _out_argument(parser: argparse.ArgumentParser) -> None:

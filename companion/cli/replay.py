@@ -53,4 +53,4 @@ def register(subparsers: Any) -> None:
         "--out", metavar="FILE.rrd", help="the recording (default: FILE.replay.rrd beside it)"
     )
     parser.add_argument("--rerun", action="store_true", help="show it in a Rerun viewer as well")
-    parser.set_defaults(func=run_replay)
+    parser.set_defaults(func=run_replay, extras=("view",))

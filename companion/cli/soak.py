@@ -56,4 +56,4 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_slow_core_argument(p)
     add_realtime_priority_argument(p, "the companion")
-    p.set_defaults(func=run_soak)
+    p.set_defaults(func=run_soak, extras=("sim",))
