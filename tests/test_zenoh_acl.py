@@ -60,8 +60,8 @@ class SecureCompanion:
     """The companion's Zenoh side (mission queryables, telemetry at 20 Hz) from the shipped TLS+ACL config."""
 
     def __init__(self, endpoint: str) -> None:
-        config_file = str(CONFIGS / "companion-tls-acl.json5")
-        self.session = open_session(ZenohSettings(listen=(endpoint,), config_file=config_file))
+        settings = ZenohSettings(listen=(endpoint,), config_file=str(CONFIGS / "companion-tls-acl.json5"))
+        self.session = open_session(settings)
         self.accepted: list[Mission] = []
         self.heard: list[bytes] = []  # other vehicles' predictions that came through
         self.predictions = PredictionExchange(
@@ -75,6 +75,7 @@ class SecureCompanion:
             lambda: self.accepted[-1] if self.accepted else None,
             uploads_per_s=1e3,
             upload_burst=1000,
+            operator_only=settings.operator_only_uploads(1),
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._publish, daemon=True)
@@ -96,10 +97,10 @@ class SecureCompanion:
 
 @pytest.fixture(scope="module")
 def lab(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A directory with certs/ (CA + companion, operator, viewer, vehicle) and rogue/ (another CA's
-    "operator")."""
+    """A directory with certs/ (CA + companion, operator, viewer, vehicle-2) and rogue/ (another
+    CA's "operator")."""
     root = tmp_path_factory.mktemp("zenoh-tls")
-    make_certs(root / "certs", "companion", "operator", "viewer", "vehicle")
+    make_certs(root / "certs", "companion", "operator", "viewer", "vehicle-2")
     make_certs(root / "rogue", "operator")
     return root
 
@@ -267,11 +268,12 @@ def test_a_client_certificate_cannot_pose_as_the_companion(lab):
     assert isinstance(outcome["upload"], TimeoutError) and taken == []
 
 
-@pytest.mark.parametrize("who", ["vehicle", "viewer"])
-def test_only_a_fleet_certificate_puts_predictions(lab, companion, who):
-    """Another vehicle's companion (certificate CN ``vehicle``) shares its prediction with this one;
-    a viewer's put on the same key is dropped by the ACL (a forged prediction could stop a vehicle
-    or lure it); both read this vehicle's own predictions."""
+@pytest.mark.parametrize("who", ["vehicle-2", "viewer", "operator"])
+def test_nobody_puts_predictions_into_a_single_companion(lab, companion, who):
+    """A single companion (companion-tls-acl.json5) takes no prediction from anyone (a fleet meets
+    through its router, where vehicle-K may put only its own: tests/test_fleet_zenoh.py), and every
+    certificate reads its own. Event-driven: the forged put is sent before a current-mission query
+    on the same link, so it would have arrived before the query's answer."""
     server, endpoint = companion
     config = tool_config(
         lab, "operator.json5", connect_certificate=f"certs/{who}.pem", connect_private_key=f"certs/{who}.key"
@@ -279,16 +281,27 @@ def test_only_a_fleet_certificate_puts_predictions(lab, companion, who):
     with pytest.MonkeyPatch.context() as mp:
         mp.chdir(lab)
         session = open_session(ZenohSettings(connect=(endpoint,), config_file=config))
-    read: list[bytes] = []
+    read = threading.Event()
     payload = f"{who}'s prediction".encode()
     try:
-        subscriber = session.declare_subscriber(PREDICTIONS_KEY, lambda s: read.append(s.payload.to_bytes()))
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline and not (read and payload in server.heard):
-            session.put("lqgo/2/prediction", payload)
-            time.sleep(0.05)
+        subscriber = session.declare_subscriber(
+            PREDICTIONS_KEY,
+            lambda s: read.set() if s.payload.to_bytes() == b"vehicle 1's prediction" else None,
+        )
+        assert read.wait(30.0)  # this companion's own prediction reaches every reader
+        session.put("lqgo/2/prediction", payload)
+        assert "mission" in current_mission(session, 1, timeout_s=10.0)
         subscriber.undeclare()
     finally:
         session.close()
-    assert b"vehicle 1's prediction" in read
-    assert (payload in server.heard) == (who == "vehicle")
+    assert payload not in server.heard
+
+
+def test_the_operator_takes_a_vehicle_in_the_air_over_tls(lab, companion, operator_session):
+    """Over TLS + the ACL the uploads are the operator's: a take_over_airborne mission is accepted
+    (over plain loopback it is refused: tests/test_mission_acceptance.py)."""
+    server, _ = companion
+    assert server.server.operator_only
+    mission = {**example_mission("3-window"), "take_over_airborne": True}
+    assert upload_mission(operator_session, 1, mission, timeout_s=10.0)["accepted"] is True
+    assert server.accepted[-1].take_over_airborne
