@@ -142,16 +142,13 @@ class _Problems(list[str]):
 def parse_mission(data: dict[str, Any] | str | bytes) -> tuple[Mission | None, list[str]]:
     """Parse and check a mission (a dict, or JSON text/bytes): ``(mission, [])`` or ``(None, problems)``.
 
-    Never raises. The problem list names every problem found (at most ``MAX_LISTED_PROBLEMS``,
-    then a count of the rest).
+    Bad input never raises: every problem is listed (at most ``MAX_LISTED_PROBLEMS``, then a count
+    of the rest). An exception is a bug of the validator, and is left to surface (fuzzing finds it;
+    the companion's mission server catches, counts and reports it as an internal error).
     """
     problems = _Problems()
-    try:
-        obj = _decode(data, problems)
-        mission = None if problems else _check_mission(obj, problems)
-    except Exception as exc:  # a guarantee to network callers: a bug here must not crash them
-        problems.add("mission", f"could not be checked ({type(exc).__name__}: {exc})")
-        mission = None
+    obj = _decode(data, problems)
+    mission = None if problems else _check_mission(obj, problems)
     if problems:
         return None, _truncated(problems)
     return mission, []

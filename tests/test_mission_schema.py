@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from companion.geometry import Box, Sphere
 from mission.examples import example_mission
 from mission.schema import (
+    MAX_LISTED_PROBLEMS,
     MAX_OBSTACLES,
     MAX_PAYLOAD_BYTES,
     MAX_WAYPOINTS,
@@ -315,8 +316,13 @@ def test_fuzz_a_mutated_mission_never_raises(good, data):
         node = node[k]
     node[key] = data.draw(json_values)
     for payload in (mission, json.dumps(mission)):
-        result, problems = parse_mission(payload)
-        assert (result is None) == bool(problems)
+        result, problems = parse_mission(payload)  # no catch-all: a validator bug raises here
+        if result is None:
+            assert 0 < len(problems) <= MAX_LISTED_PROBLEMS + 1
+            assert all(isinstance(p, str) and ": " in p and "\n" not in p for p in problems), problems
+        else:  # a mutation that leaves a valid mission: it is that mission, and says so again
+            assert problems == []
+            assert parse_mission(result.to_dict())[0].mission_id == result.mission_id
 
 
 def test_a_moving_obstacle_round_trips_and_may_cross_the_path(good):
