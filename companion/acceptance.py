@@ -10,10 +10,11 @@ the point-to-obstacle distances first (:func:`acceptance_evaluations`) and rejec
 ``ACCEPT_BUDGET`` with the count and the budget (:func:`check_acceptance_budget`), before it builds
 anything.
 
-The budget: 5 million distances, about 1 s of acceptance on the development machine (a 25 m
-zig-zag 2 m high among 256 boxes: 1.1 s, ``python -m companion.acceptance``; the examples need at
-most 0.16 million, 3-Window). It leaves a 10 m x 5 m lab's missions a wide margin and keeps the
-upload's answer well inside the tools' 5 s query timeout.
+The budget: 5 million distances. Measured (the zig-zags of tests/test_mission_acceptance.py, the
+controller and the columns built as the daemon builds them, on the 2-core development machine at
+a load average of 12): an 18.5 m zig-zag 2 m up among 256 boxes counts 4.7 million and took
+0.87 s; 3-Window, the costliest example, counts 0.15 million and took 0.16 s. That leaves a lab's
+missions a wide margin and the upload's answer well inside the tools' 5 s query timeout.
 """
 
 from __future__ import annotations
