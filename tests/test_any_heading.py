@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from companion.cli import build_parser
-from companion.control.quadrotor_lqg import QuadrotorLqg
+from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
 from companion.models import quadrotor as q
 from sim_vehicle.config import PhysicsConfig, WindConfig
 from sim_vehicle.physics import QuadrotorSim
@@ -139,7 +139,7 @@ def test_the_deviation_takes_the_attitude_in_the_bins_branch(yaw_deg, tilt):
     """Near a heading of pi, x-hat's attitude and its other axis-angle vector give the same deviation,
     small, the same rotation as x-hat's about x-bar, and its tilt has the sign the model's v'
     has: the linearization's f(x-bar) + A dx is the vehicle's own acceleration."""
-    lqg = QuadrotorLqg(PRM, 1.0)
+    lqg = QuadrotorLqg(PRM, 1.0, QuadrotorLqgConfig(disturbance=None))  # the paper's 13 states
     x_hat = q.hover_state(np.array([2.0, 1.0, 1.0]), 0.0, PRM)
     x_hat[q.R] = _attitude(yaw_deg, *tilt)
     twin = x_hat.copy()
@@ -163,7 +163,7 @@ def test_the_deviation_takes_the_attitude_in_the_bins_branch(yaw_deg, tilt):
 
 def test_the_deviation_is_the_plain_difference_away_from_pi():
     """Everywhere the branches do not meet, the deviation is x-hat - x-bar bit for bit."""
-    lqg = QuadrotorLqg(PRM, 1.0)
+    lqg = QuadrotorLqg(PRM, 1.0, QuadrotorLqgConfig(disturbance=None))  # the paper's 13 states
     rng = np.random.default_rng(3)
     for yaw_deg in (0.0, 30.0, -90.0, 150.0):
         x_hat = q.hover_state(rng.normal(size=3), 0.0, PRM) + 0.05 * rng.normal(size=q.N_STATE)
@@ -183,11 +183,13 @@ def test_axis_angle_near_picks_the_nearest_equivalent():
 @pytest.mark.parametrize("airframe", ["paper", "hummingbird"])
 def test_every_heading_has_a_model_near_the_floor(airframe):
     """No heading bin on the circle without a linearized model, with the wind state (the Hummingbird's
-    default), from the floor to take-off height: each cell solved cold (no warm start), as the
-    first cell a flight meets is. Before scipy's CARE fell back to an unbalanced solve, 15 (paper)
-    and 84 (Hummingbird) of these 219 failed: a vehicle facing that way held where it was."""
+    default) and the disturbance (every airframe's), from the floor to take-off height: each cell
+    solved cold (no warm start), as the first cell a flight meets is. Before scipy's CARE fell
+    back to an unbalanced solve, 15 (paper) and 84 (Hummingbird) of these 219 failed: a vehicle
+    facing that way held where it was; with the disturbance's slow modes, 1-7 of them failed until
+    the model folded the states only the priors tell apart and a failed cold solve fell back to
+    Newton-Kleinman (QuadrotorLqg._cold_kalman)."""
     from companion.control.quadrotor_lqg import QuadrotorLqgConfig
-    from companion.models import wind as air
     from companion.models.airframe import load_airframe
     from companion.models.wind import WindModel
 
@@ -195,10 +197,7 @@ def test_every_heading_has_a_model_near_the_floor(airframe):
     for yaw_bin in range(-36, 37):
         for z_cell in (-1, 0, 2):
             lqg = QuadrotorLqg(params, 1.0, QuadrotorLqgConfig(wind=wind))
-            lqg._build(
-                (yaw_bin, 18, 1, z_cell),
-                air.hover_state(np.zeros(3), math.radians(5 * yaw_bin), params, wind),
-            )
+            lqg._build((yaw_bin, 18, 1, z_cell))
 
 
 # ----- the paper simulator keeps its attitude in the ball ------------------------------------------

@@ -46,11 +46,11 @@ class FailingLqg(QuadrotorLqg):
         self.fail_west_of_m = fail_west_of_m
         self.builds: list[tuple[int, int, int, int]] = []
 
-    def _build(self, key: tuple[int, int, int, int], x_bar: np.ndarray) -> Any:
+    def _build(self, key: tuple[int, int, int, int]) -> Any:
         self.builds.append(key)
         if (key[1] + 1) * self.config.position_step_m <= self.fail_west_of_m:
             raise ValueError(KALMAN_FAILURE)
-        return super()._build(key, x_bar)
+        return super()._build(key)
 
 
 def flying(position: tuple[float, float, float], velocity=(-1.0, 0.0, 0.0)) -> np.ndarray:

@@ -35,7 +35,7 @@ def test_jacobians_match_finite_differences():
 
 def test_still_air_is_the_paper_model():
     x = W.hover_state(np.array([1.0, 2.0, 1.0]), 0.2, PARAMS, WIND)
-    x_q, w = W.split(x)
+    x_q, w = x[: quad.N_STATE], x[W.WIND]
     assert not w.any()
     u = quad.hover_input(PARAMS)
     assert np.array_equal(W.dynamics(x, u, PARAMS, WIND)[: quad.N_STATE], quad.dynamics(x_q, u, PARAMS))

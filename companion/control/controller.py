@@ -145,7 +145,7 @@ class LqgObstacleController:
         # counter-clockwise from east): a mission this controller cannot linearize is refused, and a
         # hold always has a last good model (updated by every relinearization that succeeds); built
         # at another heading, a hold before the first relinearization would fly wrong tilt gains
-        start = air.hover_state(self.path_point(0.0), start_yaw_rad, params, self.config.lqg.wind)
+        start = air.hover_state(self.path_point(0.0), start_yaw_rad, params, self.config.lqg.states)
         self._good: tuple[LinearGaussianModel, Array] = self.lqg.model_for(start)
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
         self._lane_until_s = -math.inf  # keep right until this vehicle time (neighbours.py)
@@ -203,7 +203,7 @@ class LqgObstacleController:
         offsets = sorted(itertools.product(span, repeat=3), key=lambda o: sum(map(abs, o)))  # nearest first
         keys: dict[tuple[int, int, int, int], None] = {}
         for s_m in np.arange(0.0, self.path_length_m + 1e-9, lqg.config.position_step_m / 2):
-            hover = air.hover_state(self.path_point(s_m), yaw_rad, lqg.params, lqg.config.wind)
+            hover = air.hover_state(self.path_point(s_m), yaw_rad, lqg.params, lqg.config.states)
             yaw_bin, *cell = lqg.steady_state(hover)[1]
             for offset in offsets:
                 keys.setdefault((yaw_bin, *(c + o for c, o in zip(cell, offset))), None)
@@ -323,7 +323,7 @@ class LqgObstacleController:
         model, x_bar = self._good
         prediction = model.prediction(self._times)
         mean = prediction.mean_offset(self.lqg.deviation(x_hat, x_bar)) + prediction.CG @ target
-        return self._times, mean, prediction.position_cov(P)
+        return self._times, mean, prediction.position_cov(self.lqg.model_cov(P))
 
     def at_goal(self, x_hat: Array, P: Array) -> bool:
         """Nearly still, and within the goal tolerance even 3 standard deviations off the estimate
@@ -438,7 +438,7 @@ class LqgObstacleController:
             config.horizon_s,
             config.constraint,
             dt=config.prediction_dt_s,
-            P0=P,
+            P0=self.lqg.model_cov(P),
             input_limits=self.lqg.input_limits if config.input_limits else None,
             moving=self.moving + others,
             time_s=time_s,

@@ -3,7 +3,16 @@
 With ``QuadrotorLqgConfig.wind`` the model is the paper's 13 states and the wind (16,
 :mod:`companion.models.wind`): the wind deviation is the estimate's wind itself (the steady state
 is still air), so u = u-bar - L dx leans into the estimated wind, and the closed-loop prediction
-grows with its uncertainty.
+grows with its uncertainty. ``QuadrotorLqgConfig.disturbance`` (on by default) adds the external
+acceleration and the thrust scale (:mod:`companion.models.disturbance`) the same way: the steady
+state is the file's vehicle (no force, scale 1), the LQR feeds the estimated ones forward, and
+``setpoint`` makes the thrust scale's feed-forward exact beyond the linearization. The model does
+not carry the estimate's states one for one (:func:`model_view`): in the paper's drag model the
+wind's force and the external acceleration are the same column of A and H, and a vertical force
+is, at a hover, a thrust scale; states that only the filter's priors tell apart make the Riccati
+solves ill-conditioned (7 of 219 cold solves of the paper airframe failed with all three), so the
+model carries their sums: the horizontal unmodelled force and the vertical one as a thrust scale,
+with the estimate's mean and covariance mapped through the same matrix.
 
 The nearest steady state of an estimate x_hat is the hover x-bar = (p, 0, (0, 0, psi), 0, m g):
 level, still, at the estimate's heading psi in (-pi, pi] (rounded to ``yaw_step_rad``); the
@@ -35,17 +44,21 @@ import time
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.lqg import InputLimits, LinearGaussianModel, lqr_gains
-from companion.lqg.gains import kalman_gain_near
+from companion.lqg.gains import kalman_gain, kalman_gain_near
 from companion.models import quadrotor as quad
 from companion.models import wind as air
+from companion.models.disturbance import DisturbanceModel
 
 Array = NDArray[np.float64]
 Key = tuple[int, int, int, int]  # (heading bin, cell x, cell y, cell z)
+KLEINMAN_COLD_ITERATIONS = 40  # Newton-Kleinman steps from the paper's solution (_cold_kalman)
+MIN_THRUST_SCALE = 0.2  # the thrust scale a setpoint divides by is at least this (a wild estimate's)
 PREWARM_HEADROOM = 64  # cache entries prewarm leaves free (a 0.5 m cell's model is ~85 KB)
 
 
@@ -58,6 +71,45 @@ class LqgSetup:
     noise_scale: float
     config: "QuadrotorLqgConfig"
     reference_kalman: tuple[Array, Array] | None
+
+
+@dataclass(frozen=True)
+class ModelView:
+    """How the model's states come from the estimate's: x_model = T x_estimate, P_model = T P T^T.
+
+    ``linearized`` is the layout A, B and H are computed in, ``keep`` the states of it the model
+    keeps, ``scale`` the thrust scale's index in the model (None: not a state)."""
+
+    linearized: air.States
+    keep: NDArray[np.int_]
+    T: Array
+    scale: int | None
+
+
+def model_view(params: quad.QuadrotorParams, estimate: air.States) -> ModelView:
+    """The model's view of an estimate laid out as ``estimate``: without a disturbance, the
+    estimate's own states; with one, the paper's 13, the horizontal force a_x + (k_v / m) w_x,
+    a_y + (k_v / m) w_y (the wind's drag and the external acceleration, world ENU, m/s^2) and the
+    thrust scale theta + (a_z + (k_v / m) w_z) / g (a vertical force per unit mass a is, at a
+    hover, a thrust scale of 1 + a / g): 16 states."""
+    n = estimate.n
+    if estimate.disturbance is None:
+        return ModelView(estimate, np.arange(n), np.eye(n), None)
+    linearized = air.States(None, estimate.disturbance)
+    force = linearized.force
+    keep = np.r_[np.arange(quad.N_STATE), force.start, force.start + 1, linearized.scale]
+    T = np.zeros((len(keep), n))
+    T[: quad.N_STATE, : quad.N_STATE] = np.eye(quad.N_STATE)
+    scale, g = len(keep) - 1, params.gravity_mps2
+    e = estimate.force.start
+    T[quad.N_STATE, e] = T[quad.N_STATE + 1, e + 1] = 1.0
+    T[scale, estimate.scale], T[scale, e + 2] = 1.0, 1.0 / g
+    if estimate.wind is not None:
+        drag = params.k_v / params.mass_kg  # the wind's force per unit mass, per m/s (the paper's drag)
+        w = air.WIND.start
+        T[quad.N_STATE, w] = T[quad.N_STATE + 1, w + 1] = drag
+        T[scale, w + 2] = drag / g
+    return ModelView(linearized, keep, T, scale)
 
 
 class LinearizationError(ValueError):
@@ -77,7 +129,15 @@ class QuadrotorLqgConfig:
     # the air mass the model carries (companion.models.wind): the LQR feeds the estimated wind
     # forward, and the prediction carries its uncertainty and gusts
     wind: air.WindModel | None = None  # the same as the EKF's (EkfConfig.wind); None: the paper's 13 states
+    # what the airframe file gets wrong (companion.models.disturbance), on for every airframe: the
+    # same as the EKF's (EkfConfig.disturbance); None: not estimated (the behaviour before issue 26)
+    disturbance: DisturbanceModel | None = DisturbanceModel()
     cache_size: int = 512  # models kept (least recently used dropped); as many failed cells remembered
+
+    @cached_property
+    def states(self) -> air.States:
+        """The states beyond the paper's 13: the wind's and the disturbance's, as configured."""
+        return air.States(self.wind, self.disturbance)
 
 
 class QuadrotorLqg:
@@ -102,14 +162,16 @@ class QuadrotorLqg:
         self.prewarmed = 0  # cells built by prewarm, ahead of need
         self._lock = threading.Lock()  # the cache, shared with a prewarm worker
         c = self.config
-        n = air.state_dim(c.wind)
+        self.view = model_view(params, c.states)
+        n = len(self.view.keep)
         self.C = np.hstack([np.eye(3), np.zeros((3, n - 3))])
         self.Q = c.q_position * np.eye(3)
         self.R = np.diag([c.r_rate] * 3 + [c.r_thrust])
         Q_x = np.zeros((n, n))
         Q_x[8, 8] = c.q_yaw
         self.Q_x = Q_x
-        self.M = air.motion_noise(params, self.noise_scale, c.wind)
+        T = self.view.T
+        self.M = T @ air.motion_noise(params, self.noise_scale, c.states) @ T.T
         # With no motion noise the estimate is exact (P = 0, K = 0) and N only needs to be valid.
         self.N = params.N(self.noise_scale if self.noise_scale > 0 else 1.0)
         self.u_bar = quad.hover_input(params)
@@ -122,7 +184,7 @@ class QuadrotorLqg:
         c = self.config
         yaw_bin = int(np.round(quad.yaw_of(x_hat[quad.R]) / c.yaw_step_rad))
         cell = tuple(int(v) for v in np.floor(x_hat[quad.P] / c.position_step_m))
-        x_bar = air.hover_state(np.zeros(3), yaw_bin * c.yaw_step_rad, self.params, c.wind)
+        x_bar = self._hover(yaw_bin * c.yaw_step_rad)[self.view.keep]
         return x_bar, (yaw_bin, *cell)
 
     def model_for(self, x_hat: Array) -> tuple[LinearGaussianModel, Array]:
@@ -138,7 +200,7 @@ class QuadrotorLqg:
             if key in self._failed:
                 raise LinearizationError(self._failed[key])
             self.misses += 1
-        return self._built(key, x_bar), x_bar
+        return self._built(key), x_bar
 
     def prewarm(self, keys: Iterable[Key], times: Array, stop: threading.Event | None = None) -> int:
         """Build the models of ``keys`` not cached yet, with their closed-loop predictions over
@@ -174,10 +236,14 @@ class QuadrotorLqg:
     def build_cell(self, key: Key, times: Array) -> LinearGaussianModel:
         """The model of the cell ``key`` with its closed-loop prediction over ``times``, built now and
         remembered (or its failure: LinearizationError)."""
-        x_bar = air.hover_state(np.zeros(3), key[0] * self.config.yaw_step_rad, self.params, self.config.wind)
-        model = self._built(key, x_bar)
+        model = self._built(key)
         model.prediction(times)
         return model
+
+    def _hover(self, yaw_rad: float) -> Array:
+        """x-bar(p = 0) at heading ``yaw_rad`` in the linearization's layout (the model's states and
+        those it folds, at the file's vehicle: no force, scale 1)."""
+        return air.hover_state(np.zeros(3), yaw_rad, self.params, self.view.linearized)
 
     def worker_setup(self) -> "LqgSetup":
         """What another process needs to build this object's cells bit for bit (:meth:`from_setup`)."""
@@ -201,10 +267,10 @@ class QuadrotorLqg:
             _remember(self._cache, key, model, self.config.cache_size)
             self.prewarmed += 1
 
-    def _built(self, key: Key, x_bar: Array) -> LinearGaussianModel:
+    def _built(self, key: Key) -> LinearGaussianModel:
         """Build the cell ``key`` (outside the lock) and remember it, or its failure."""
         try:
-            model = self._build(key, x_bar)
+            model = self._build(key)
         except (ArithmeticError, ValueError) as exc:  # LinAlgError is a ValueError
             reason = f"no model for cell {key}: {type(exc).__name__}: {exc}"
             with self._lock:
@@ -214,25 +280,42 @@ class QuadrotorLqg:
             _remember(self._cache, key, model, self.config.cache_size)
         return model
 
-    def _build(self, key: Key, x_bar: Array) -> LinearGaussianModel:
+    def _build(self, key: Key) -> LinearGaussianModel:
         """A, B, H at the centre of the cell ``key``, with the LQR gains of its heading bin and
         its Kalman gain (solved now: a failure raises here, not on first use)."""
         centre = (np.array(key[1:]) + 0.5) * self.config.position_step_m
-        x_lin = x_bar.copy()
+        x_lin = self._hover(key[0] * self.config.yaw_step_rad)
         x_lin[quad.P] = centre
-        A, B = air.dynamics_jacobians(x_lin, self.u_bar, self.params, self.config.wind)
-        H = air.observation_jacobian(x_lin, self.params)
+        keep = self.view.keep
+        A, B = air.dynamics_jacobians(x_lin, self.u_bar, self.params, self.view.linearized)
+        A, B, H = A[np.ix_(keep, keep)], B[keep], air.observation_jacobian(x_lin, self.params)[:, keep]
         lqr = self._lqr.get(key[0])
         if lqr is None:
             lqr = self._lqr[key[0]] = lqr_gains(A, B, self.C, self.Q, self.R, self.Q_x)
         ref = self._reference_kalman
-        kalman = None if ref is None else kalman_gain_near(A, H, self.M, self.N, ref[1])
+        kalman = self._cold_kalman(A, H) if ref is None else kalman_gain_near(A, H, self.M, self.N, ref[1])
         model = LinearGaussianModel(
             A, B, self.C, self.Q, self.R, H, self.M, self.N, Q_x=self.Q_x, known_lqr=lqr, known_kalman=kalman
         )
         if ref is None:
             self._reference_kalman = model.kalman
         return model
+
+    def _cold_kalman(self, A: Array, H: Array) -> tuple[Array, Array]:
+        """The Kalman gain of a first cell (Eq. 17-18), solved cold. With the disturbance's slow
+        modes the Hamiltonian's reordering can fail on a well-posed model ("too far from generalized
+        Schur form"); then Newton-Kleinman from the paper's 13 states' solution, the added states
+        at zero covariance: A - K H is block-triangular there (nothing drives the added states),
+        so the start is stabilizing and Kleinman's iterates converge to the stabilizing solution."""
+        try:
+            return kalman_gain(A, H, self.M, self.N)
+        except ValueError:
+            if self.view.scale is None:
+                raise
+        n, q = len(A), quad.N_STATE
+        guess = np.zeros((n, n))
+        guess[:q, :q] = kalman_gain(A[:q, :q], H[:, :q], self.M[:q, :q], self.N)[1]
+        return kalman_gain_near(A, H, self.M, self.N, guess, max_iterations=KLEINMAN_COLD_ITERATIONS)
 
     def deviation(self, x_hat: Array, x_bar: Array) -> Array:
         """x_hat - x-bar, the attitude taken in x-bar's branch of the axis-angle first.
@@ -244,9 +327,29 @@ class QuadrotorLqg:
         r_hat, k in {-1, 0, 1}, nearest r-bar (:func:`~companion.models.quadrotor.axis_angle_near`):
         the deviation in the chart the model is linearized in (Eq. 28 about x-bar).
         """
-        dx = x_hat - x_bar
+        dx = self.view.T @ self.full_state(x_hat) - x_bar
         dx[quad.R] = quad.axis_angle_near(x_hat[quad.R], x_bar[quad.R]) - x_bar[quad.R]
         return dx
+
+    def full_state(self, x_hat: Array) -> Array:
+        """x_hat with the model's states it lacks (an estimate of the paper's 13, or with the wind
+        alone, before the disturbance) at the file's vehicle: no wind, no force, scale 1."""
+        n = self.config.states.n
+        if len(x_hat) == n:
+            return x_hat
+        return np.concatenate(
+            [x_hat, air.hover_state(np.zeros(3), 0.0, self.params, self.config.states)[len(x_hat) :]]
+        )
+
+    def model_cov(self, P: Array) -> Array:
+        """The estimate's covariance P in the model's states (T P T^T, :func:`model_view`), the
+        states :meth:`full_state` adds known exactly (zero variance)."""
+        n, T = self.config.states.n, self.view.T
+        if len(P) < n:
+            full = np.zeros((n, n))
+            full[: len(P), : len(P)] = P
+            P = full
+        return P if self.view.scale is None else T @ P @ T.T
 
     def control(self, model: LinearGaussianModel, dx: Array, target: Array) -> Array:
         """u = u-bar - L dx + E c (Eq. 19 about the steady state), clamped to the vehicle's limits."""
@@ -254,8 +357,18 @@ class QuadrotorLqg:
 
     def setpoint(self, model: LinearGaussianModel, dx: Array, target: Array) -> tuple[Array, bool]:
         """:meth:`control`'s u, and whether it was clamped (u-bar - L dx + E c outside the vehicle's
-        limits: a saturated setpoint)."""
+        limits: a saturated setpoint).
+
+        With the thrust scale theta = 1 + dtheta a state, the linear model (about theta = 1) means
+        the vehicle to make the thrust phi* + phi-bar dtheta; it makes theta phi*, so the thrust
+        sent is (phi* + phi-bar dtheta) / theta: exact at any scale (the LQR's feed-forward of a
+        thrust scale, which enters in the input's own channel, is phi* = phi-bar (1 - dtheta),
+        giving phi-bar / theta, the hover thrust of the vehicle flown), where the linear u alone
+        is off by phi-bar dtheta^2 (5 % of the hover thrust for a vehicle 30 % heavier)."""
         u = self.u_bar + model.control(dx, target)
+        if self.view.scale is not None:
+            d_theta = float(dx[self.view.scale])
+            u[3] = (u[3] + self.u_bar[3] * d_theta) / max(1.0 + d_theta, MIN_THRUST_SCALE)
         saturated = bool(np.any((u < self._u_lo) | (u > self._u_hi)))
         return np.clip(u, self._u_lo, self._u_hi, out=u), saturated
 

@@ -56,11 +56,13 @@ from scipy.stats import chi2
 
 from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
+from companion.models.disturbance import DisturbanceModel
 from companion.models.quadrotor import (
     CAMERA_COMPONENTS,
     IMU_COMPONENTS,
     N_INPUT,
     N_OBS,
+    N_STATE,
     PHI,
     Z_A,
     Z_D,
@@ -76,7 +78,7 @@ from companion.models.quadrotor import (
     wrap_axis_angle,
     yaw_of,
 )
-from companion.models.wind import WIND, WindModel
+from companion.models.wind import WIND, States, WindModel
 
 Array = NDArray[np.float64]
 Components = Sequence[int] | NDArray[np.bool_] | NDArray[np.int_]
@@ -126,8 +128,14 @@ class EkfConfig:
     # None: the paper's 13 states alone. The CLI's default is the airframe's (``estimate_wind``);
     # docs/wind.md measures both and says why the paper's airframe flies without it.
     wind: WindModel | None = None
-    # Dead reckoning: without a camera fix for this long (s, vehicle time) the wind is held, as
-    # the air mass persists when it is only unobserved: no decay, no process noise. The
+    # What the airframe file gets wrong as four more states (companion.models.disturbance): an
+    # external acceleration (world ENU) and a thrust scale, observed by the camera and the
+    # accelerometer whatever the drag model; their prior stds are the model's sigmas. None: not
+    # estimated. The flight core's default is on (QuadrotorLqgConfig.disturbance), for every airframe.
+    disturbance: DisturbanceModel | None = None
+    # Dead reckoning: without a camera fix for this long (s, vehicle time) the wind and the
+    # disturbance are held, as the air mass (and the vehicle) persist when they are only
+    # unobserved: no decay, no process noise. The
     # accelerometer reads the airspeed, so the ground velocity then stays known to the wind's
     # uncertainty at the last fix (else P would grow with the whole wind prior in seconds).
     wind_held_after_s: float = 0.2
@@ -144,7 +152,6 @@ class EkfConfig:
 # p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
 _RESTING_PINNED = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11])
 _MOVING = np.r_[P, V]  # the states a reset puts back to the prior
-_WIND_STATES = np.arange(WIND.start, WIND.stop)  # the wind state's indices (with EkfConfig.wind)
 _STILL = np.r_[R, W, PHI]  # the others: a reset caps their variance at the prior
 # The sensors behind z: the camera (b and rho), accelerometer, magnetometer, gyro, altimeter.
 _SENSORS = (CAMERA_COMPONENTS, *(np.arange(N_OBS)[s] for s in (Z_A, Z_D, Z_G)), np.array([Z_ETA]))
@@ -254,9 +261,10 @@ class EKF:
     ) -> None:
         x0 = np.asarray(x0, dtype=float)
         P0 = np.asarray(P0, dtype=float)
-        n = air.state_dim(config.wind)
+        self.states = layout = States(config.wind, config.disturbance)
+        n = layout.n
         if x0.shape != (n,) or P0.shape != (n, n):
-            what = "with the wind state" if config.wind is not None else "without a wind state"
+            what = f"for {n - N_STATE} states beyond the paper's 13"
             raise ValueError(f"x0 must be ({n},) and P0 ({n}, {n}) {what}; got {x0.shape}, {P0.shape}")
         self.x: Array = x0.copy()
         self.P: Array = 0.5 * (P0 + P0.T)
@@ -265,7 +273,7 @@ class EKF:
         self.noise_scale = float(noise_scale)
         self.config = config
         self.counters = EkfCounters()
-        self._M_diag = np.diag(air.motion_noise(params, noise_scale, config.wind)).copy()  # M is diagonal
+        self._M_diag = np.diag(air.motion_noise(params, noise_scale, layout)).copy()  # M is diagonal
         self._sensor_var = params.sensor_sigma(noise_scale) ** 2
         self._eye = np.eye(n)
         self._prior_var = np.diag(self._prior_cov(config)).copy()  # no inflation goes past it
@@ -273,8 +281,10 @@ class EKF:
         self._groups: dict[bytes, _Group] = {}
         self._resting = False  # on the floor without lift (see _apply_floor)
         self._last_fix_s = self.time_s  # of the last camera update applied (dead reckoning since)
-        # the prediction's wind model and M's diagonal while aided, and while dead reckoning
-        held = None if config.wind is None else replace(config.wind, time_constant_s=math.inf)
+        # the states beyond the paper's 13 (the wind, the disturbance): unobserved on the floor
+        self._added = np.arange(N_STATE, n)
+        # the prediction's model and M's diagonal while aided, and while dead reckoning
+        held = _held(layout)
         self._held = (held, np.diag(air.motion_noise(params, noise_scale, held)).copy())
         self._health: dict[bytes, _Health] = {}
         self.process_noise_scale = 1.0  # s of the adapted M = s M (EkfConfig.noise_adapt_gain)
@@ -287,6 +297,7 @@ class EKF:
     @classmethod
     def _prior_cov(cls, config: EkfConfig) -> Array:
         c = config
+        d = c.disturbance
         std = np.concatenate(
             [
                 np.full(3, c.prior_position_std_m),
@@ -295,6 +306,7 @@ class EKF:
                 np.full(3, c.prior_rate_std_radps),
                 [c.prior_thrust_std_n],
                 [] if c.wind is None else np.full(air.N_WIND, c.wind.std_mps),
+                [] if d is None else [*d.force_std, d.scale_std],
             ]
         )
         return np.diag(std**2)
@@ -315,7 +327,7 @@ class EKF:
         The prior mean is the model's steady state x-bar (hover thrust); the thrust prior is
         wide enough for motors idling on the floor, which the accelerometer then reveals.
         """
-        x0 = air.hover_state(np.asarray(position_guess_m, dtype=float), yaw_rad, params, config.wind)
+        x0 = air.hover_state(np.asarray(position_guess_m, dtype=float), yaw_rad, params, _layout(config))
         return cls(x0, cls._prior_cov(config), time_s, params, noise_scale, config)
 
     @classmethod
@@ -343,7 +355,7 @@ class EKF:
         if altitude_m is not None:
             depth = params.camera[2] - altitude_m
             p0 = np.array([params.camera[0] + b[0] * depth, params.camera[1] + b[1] * depth, altitude_m])
-        x0 = air.hover_state(p0, yaw_rad, params, config.wind)
+        x0 = air.hover_state(p0, yaw_rad, params, _layout(config))
         P0 = cls._prior_cov(config)
         H_inv = np.linalg.inv(air.observation_jacobian(x0, params)[rows][:, P])
         var = params.sensor_sigma(noise_scale)[rows] ** 2
@@ -361,7 +373,7 @@ class EKF:
     ) -> EKF:
         """The autopilot's estimate (ODOMETRY) as x-hat and P, at its time: the thrust (and any
         wind state) from the prior of a vehicle at rest, which the accelerometer then corrects."""
-        x0 = air.hover_state(estimate.x[P], yaw_of(estimate.x[R]), params, config.wind)
+        x0 = air.hover_state(estimate.x[P], yaw_of(estimate.x[R]), params, _layout(config))
         ekf = cls(x0, cls._prior_cov(config), estimate.time_s, params, noise_scale, config)
         ekf.adopt(estimate, np.zeros(N_INPUT))
         return ekf
@@ -408,21 +420,22 @@ class EKF:
         self._renormalize_attitude()
 
     def _predict_step(self, u: Array, dt: float) -> None:
-        wind, M_diag = self._wind_model()
-        A_dt = air.dynamics_jacobians(self.x, u, self.params, wind)[0] * dt
+        model, M_diag = self._prediction_model()
+        A_dt = air.dynamics_jacobians(self.x, u, self.params, model)[0] * dt
         A_dt2 = A_dt @ A_dt
         Phi = self._eye + A_dt + 0.5 * A_dt2 + (A_dt2 @ A_dt) / 6.0
         G = self._eye + 0.5 * A_dt
-        xdot = air.dynamics(self.x, u, self.params, wind)
+        xdot = air.dynamics(self.x, u, self.params, model)
         self.x = self.x + dt * (xdot + A_dt @ (xdot / 2.0 + A_dt @ (xdot / 6.0 + A_dt @ xdot / 24.0)))
         P_new = Phi @ self.P @ Phi.T + (G * M_diag) @ G.T * (self.process_noise_scale * dt)
         self.P = 0.5 * (P_new + P_new.T)
 
-    def _wind_model(self) -> tuple[WindModel | None, Array]:
-        """The wind model and M's diagonal of this prediction: the configured ones, or, dead
-        reckoning (no camera fix for ``wind_held_after_s``), the wind held (``EkfConfig``)."""
+    def _prediction_model(self) -> tuple[States, Array]:
+        """The added states' model and M's diagonal of this prediction: the configured ones, or,
+        dead reckoning (no camera fix for ``wind_held_after_s``), the wind and the disturbance held
+        (``EkfConfig``)."""
         dead_reckoning = self.time_s - self._last_fix_s > self.config.wind_held_after_s
-        return self._held if dead_reckoning else (self.config.wind, self._M_diag)
+        return self._held if dead_reckoning else (self.states, self._M_diag)
 
     def _apply_floor(self) -> None:
         """The floor (p_z = 0), which the paper's f does not know: as the vehicle meets it.
@@ -444,22 +457,27 @@ class EKF:
         x[V], x[W] = 0.0, 0.0
         x[R] = [0.0, 0.0, yaw_of(x[R])]
         self._decouple(_RESTING_PINNED, self.config.resting_std**2)
-        if self.config.wind is not None:  # unobserved on the floor (_observation): nothing ties it to x
-            self._decouple(_WIND_STATES, np.diag(self.P)[_WIND_STATES])  # a copy: kept as they are
+        if self._added.size:  # unobserved on the floor (_observation): nothing ties them to x
+            self._decouple(self._added, np.diag(self.P)[self._added])  # a copy: kept as they are
 
     def _observation(self, group: _Group) -> tuple[Array, Array]:
         """h(x-hat) and H = dh/dx for the observation components of ``group`` (Eq. 27, 29).
 
-        A vehicle resting on the floor reads no drag: the floor holds it against the wind, so its
-        accelerometer sees neither the wind nor its absence, and the wind is not observed there
-        (else the filter would learn still air, confidently, before every take-off)."""
+        A vehicle resting on the floor reads no drag: the floor holds it against the wind (and any
+        other force), so its accelerometer sees neither the wind nor the external acceleration, and
+        they are not observed there (else the filter would learn still air, confidently, before
+        every take-off); nor is the thrust scale (``_apply_floor`` keeps it apart)."""
         if group.name == "camera":  # the camera's rows alone: the position's (camera_observation)
             return camera_observation(self.x, self.params)
         index = group.index
-        floor_holds = self._resting and self.config.wind is not None
+        layout = self.states
+        floor_holds = self._resting and self._added.size > 0
         x = self.x.copy() if floor_holds else self.x
-        if floor_holds:
-            x[WIND] = 0.0  # with v = 0: no drag in h
+        if floor_holds:  # with v = 0: no drag in h, and no external force
+            if layout.wind is not None:
+                x[WIND] = 0.0
+            if layout.force is not None:
+                x[layout.force] = 0.0
         if group.name == "imu":  # the IMU's rows alone (imu_observation), in the message's order
             rows = index - IMU_COMPONENTS[0]
             h, H = air.imu_observation(x, self.params)
@@ -467,7 +485,7 @@ class EKF:
         else:
             h, H = air.observe(x, self.params)[index], air.observation_jacobian(x, self.params)[index]
         if floor_holds:
-            H[:, WIND] = 0.0
+            H[:, self._added] = 0.0
         return h, H
 
     # ----- update ---------------------------------------------------------------------------
@@ -660,11 +678,11 @@ class EKF:
         """The states the observation components ``index`` depend on, and those whose derivative
         drives them (one step of A), from the Jacobians' structure at a generic state."""
         x, u = (
-            _generic_state(self.params, self.config.wind),
+            _generic_state(self.params, self.states),
             np.array([0.1, -0.1, 0.1, self.params.hover_thrust_n]),
         )
         seen = np.any(air.observation_jacobian(x, self.params)[index] != 0.0, axis=0)
-        A = air.dynamics_jacobians(x, u, self.params, self.config.wind)[0]
+        A = air.dynamics_jacobians(x, u, self.params, self.states)[0]
         return np.flatnonzero(seen | np.any(A[seen] != 0.0, axis=0))
 
     def _renormalize_attitude(self) -> None:
@@ -681,6 +699,15 @@ class EKF:
     def wind_enu_mps(self) -> Array | None:
         """The estimated wind (world ENU, m/s); None without a wind state."""
         return None if self.config.wind is None else self.x[WIND].copy()
+
+    def disturbance(self) -> tuple[Array, float, Array] | None:
+        """The estimated external acceleration (world ENU, m/s^2), thrust scale, and the standard
+        deviations of the four (m/s^2 and -); None without a disturbance state."""
+        layout = self.states
+        if layout.force is None:
+            return None
+        index = np.r_[layout.force, layout.scale]
+        return self.x[layout.force].copy(), float(self.x[layout.scale]), np.sqrt(np.diag(self.P)[index])
 
     def position_cov(self) -> Array:
         """Covariance (3x3, m^2) of the position p."""
@@ -707,8 +734,25 @@ def _group_name(index: NDArray[np.int_]) -> str:
     return f"z{sorted(index.tolist())}"
 
 
-def _generic_state(params: QuadrotorParams, wind: WindModel | None) -> Array:
+def _generic_state(params: QuadrotorParams, layout: States) -> Array:
     """A hover state with every component non-zero, so no Jacobian entry vanishes by accident."""
-    x = air.hover_state(np.array([1.0, 2.0, 0.5]), 0.3, params, wind)
+    x = air.hover_state(np.array([1.0, 2.0, 0.5]), 0.3, params, layout)
     x[V], x[R], x[W] = [0.3, -0.2, 0.1], [0.1, -0.15, 0.3], [0.2, -0.1, 0.1]
+    if layout.force is not None:
+        x[layout.force], x[layout.scale] = [0.1, -0.2, 0.3], 1.1
     return x
+
+
+def _layout(config: EkfConfig) -> States:
+    return States(config.wind, config.disturbance)
+
+
+def _held(layout: States) -> States:
+    """``layout`` with the wind and the disturbance held: no decay, no process noise (dead reckoning)."""
+    wind, disturbance = layout.wind, layout.disturbance
+    return States(
+        None if wind is None else replace(wind, time_constant_s=math.inf),
+        None
+        if disturbance is None
+        else replace(disturbance, force_time_constant_s=math.inf, scale_time_constant_s=math.inf),
+    )

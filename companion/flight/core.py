@@ -134,7 +134,8 @@ class FlightCore:
         """The filter at the first frame: at the camera's fix, or the autopilot's estimate."""
         self.status, self.dialect = streams.status, streams.status.dialect
         noise_scale = noise_scale_for(self.config.ekf_noise_scale)
-        config = EkfConfig(wind=self.config.controller.lqg.wind)  # the controller's model's states
+        lqg = self.config.controller.lqg
+        config = EkfConfig(wind=lqg.wind, disturbance=lqg.disturbance)  # the controller's model's states
         if streams.odometry is not None:
             self.ekf = EKF.from_odometry(streams.odometry, self.params, noise_scale, config=config)
         else:

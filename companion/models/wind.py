@@ -1,9 +1,12 @@
-"""The quadrotor with the air mass as three more states: the model the companion estimates and
-controls with, so that it can fly in wind (and absorb any other steady force the model lacks).
+"""The quadrotor with more states than the paper's 13: the air mass (three) and the disturbance
+(four, :mod:`companion.models.disturbance`), the model the companion estimates and controls with,
+so that it flies in wind and flies a vehicle its file does not describe exactly.
 
 State x = [x_q (13, the paper's state, :mod:`companion.models.quadrotor`), w (3, wind, world
-ENU, m/s)]. The quadrotor's drag acts on the airspeed v - w; the accelerometer reads it. The
-wind is a first-order Gauss-Markov process (as EKF2 and EKF3 model wind, a slowly varying state):
+ENU, m/s; with a wind model), a_ext (3, external acceleration, world ENU, m/s^2) and theta (thrust
+scale; with a disturbance model)]; :class:`States` gives the layout. The quadrotor's drag acts on
+the airspeed v - w; the accelerometer reads it, and a_ext. The wind is a first-order Gauss-Markov
+process (as EKF2 and EKF3 model wind, a slowly varying state):
 
     w' = -w / tau + n_w,    n_w ~ N(0, (2 sigma^2 / tau) I)
 
@@ -13,23 +16,29 @@ LQR (Eq. 6-7, stabilizability) and the Kalman gain (Eq. 17-18, detectability) of
 core exist for the augmented model. The LQR then feeds the estimated wind forward (the
 controller leans into it: offset-free to within the model's linearization), and the closed-loop
 prediction of the LQG-Obstacle (Eq. 22-24) carries the wind's uncertainty and its gusts, so
-gusts and a poorly known wind grow the obstacle.
+gusts and a poorly known wind grow the obstacle. The disturbance's two states are the same kind
+of process (their module's docstring).
+
+Every function takes the augmentation as ``model``: a :class:`States`, or a
+:class:`WindModel` / None for the wind alone / the paper's 13 states.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.models import quadrotor as quad
+from companion.models.disturbance import N_DISTURBANCE, N_FORCE, DisturbanceModel
 
 Array = NDArray[np.float64]
 
 N_WIND = 3
-N_STATE = quad.N_STATE + N_WIND  # 16
-WIND = slice(quad.N_STATE, N_STATE)
+N_STATE = quad.N_STATE + N_WIND  # 16 with the wind alone
+WIND = slice(quad.N_STATE, N_STATE)  # the wind's place whenever there is a wind state
 
 
 @dataclass(frozen=True)
@@ -49,80 +58,198 @@ class WindModel:
         return 2.0 * self.std_mps**2 / self.time_constant_s
 
 
-def state_dim(wind: WindModel | None) -> int:
-    """16 with the wind as a state, 13 for the paper's model alone (``wind`` None)."""
-    return quad.N_STATE if wind is None else N_STATE
+@dataclass(frozen=True)
+class States:
+    """The augmentation: the wind (None: none) and the disturbance (None: none) after the paper's
+    13 states, in that order."""
+
+    wind: WindModel | None = None
+    disturbance: DisturbanceModel | None = None
+
+    @cached_property
+    def n(self) -> int:
+        """The state's length: 13, 16, 17 or 20."""
+        added = N_WIND * (self.wind is not None) + N_DISTURBANCE * (self.disturbance is not None)
+        return quad.N_STATE + added
+
+    @cached_property
+    def force(self) -> slice | None:
+        """a_ext's slice (world ENU, m/s^2), None without a disturbance."""
+        if self.disturbance is None:
+            return None
+        start = quad.N_STATE + N_WIND * (self.wind is not None)
+        return slice(start, start + N_FORCE)
+
+    @cached_property
+    def scale(self) -> int | None:
+        """theta's index, None without a disturbance."""
+        return None if self.force is None else self.force.stop
 
 
-def split(x: Array) -> tuple[Array, Array | None]:
-    """(the quadrotor's 13-D state, the wind (3,), None for a 13-D state) of a state."""
-    return x[: quad.N_STATE], (x[WIND] if len(x) > quad.N_STATE else None)
+def states(model: States | WindModel | None) -> States:
+    """``model`` as a :class:`States` (a WindModel or None: the wind alone, or nothing)."""
+    return model if isinstance(model, States) else States(wind=model)
 
 
-def dynamics(x: Array, u: Array, params: quad.QuadrotorParams, wind: WindModel | None) -> Array:
-    """f(x, u) of the augmented state (16,); the paper's f for a 13-D state."""
-    x_q, w = split(x)
-    if w is None:
-        return quad.dynamics(x_q, u, params)
-    return np.concatenate([quad.dynamics(x_q, u, params, w), -w / wind.time_constant_s])
+def state_dim(model: States | WindModel | None) -> int:
+    """The augmented state's length (13 for the paper's model alone)."""
+    return states(model).n
+
+
+def _parts(x: Array, s: States) -> tuple[Array, Array | None, Array | None, float]:
+    """(x_q, wind or None, a_ext or None, theta (1 without a disturbance)) of x."""
+    wind = x[WIND] if s.wind is not None else None
+    if s.force is None:
+        return x[: quad.N_STATE], wind, None, 1.0
+    return x[: quad.N_STATE], wind, x[s.force], float(x[s.scale])
+
+
+def _scaled_input(u: Array, theta: float) -> Array:
+    """u with its thrust scaled by theta: what the vehicle makes of u."""
+    if theta == 1.0:
+        return u
+    scaled = np.array(u, dtype=float)
+    scaled[3] *= theta
+    return scaled
+
+
+def dynamics(x: Array, u: Array, params: quad.QuadrotorParams, model: States | WindModel | None) -> Array:
+    """f(x, u) of the augmented state; the paper's f for a 13-D state."""
+    s = states(model)
+    x_q, w, a_ext, theta = _parts(x, s)
+    f = quad.dynamics(x_q, _scaled_input(u, theta), params, w)
+    if s.n == quad.N_STATE:
+        return f
+    out = np.empty(s.n)
+    out[: quad.N_STATE] = f
+    if s.wind is not None:
+        out[WIND] = -w / s.wind.time_constant_s
+    if a_ext is not None:
+        out[3:6] += a_ext
+        out[s.force] = -a_ext / s.disturbance.force_time_constant_s
+        out[s.scale] = -(theta - 1.0) / s.disturbance.scale_time_constant_s
+    return out
 
 
 def dynamics_jacobians(
-    x: Array, u: Array, params: quad.QuadrotorParams, wind: WindModel | None
+    x: Array, u: Array, params: quad.QuadrotorParams, model: States | WindModel | None
 ) -> tuple[Array, Array]:
-    """A = df/dx (16x16) and B = df/du (16x4) of the augmented model (Eq. 28 with the wind)."""
-    x_q, w = split(x)
-    if w is None:
-        return quad.dynamics_jacobians(x_q, u, params)
-    A_q, B_q = quad.dynamics_jacobians(x_q, u, params, w)
-    F_w, _ = quad.wind_jacobians(x_q, params)
-    A = np.zeros((N_STATE, N_STATE))
+    """A = df/dx and B = df/du (n x 4) of the augmented model (Eq. 28 with the added states)."""
+    s = states(model)
+    x_q, _, a_ext, theta = _parts(x, s)
+    A_q, B_q = quad.dynamics_jacobians(x_q, u, params)
+    if s.n == quad.N_STATE:
+        return A_q, B_q
+    A = np.zeros((s.n, s.n))
     A[: quad.N_STATE, : quad.N_STATE] = A_q
-    A[: quad.N_STATE, WIND] = F_w
-    A[WIND, WIND] = -np.eye(N_WIND) / wind.time_constant_s
-    return A, np.vstack([B_q, np.zeros((N_WIND, quad.N_INPUT))])
+    B = np.zeros((s.n, quad.N_INPUT))
+    B[: quad.N_STATE] = B_q
+    if s.wind is not None:
+        A[: quad.N_STATE, WIND] = quad.wind_jacobians(x_q, params)[0]
+        A[WIND, WIND] = -np.eye(N_WIND) / s.wind.time_constant_s
+    if a_ext is not None:
+        d = s.disturbance
+        A[quad.V, s.force] = np.eye(N_FORCE)
+        A[s.force, s.force] = -np.eye(N_FORCE) / d.force_time_constant_s
+        A[quad.PHI, s.scale] = params.k_phi * float(u[3])
+        A[s.scale, s.scale] = -1.0 / d.scale_time_constant_s
+        B[quad.PHI, 3] *= theta
+    return A, B
+
+
+def _accel_force(x_q: Array, a_ext: Array) -> tuple[Array, Array, Array]:
+    """The accelerometer's reading of a_ext: exp([r])^T a_ext (3,), its derivative in r (3x3) and
+    in a_ext (exp([r])^T)."""
+    Rt = quad.rotation(x_q[quad.R]).T
+    return Rt @ a_ext, Rt @ quad.skew(a_ext) @ quad.right_jacobian(-x_q[quad.R]), Rt
 
 
 def observe(x: Array, params: quad.QuadrotorParams) -> Array:
-    """h(x) (13,): the paper's observations with the accelerometer reading the airspeed's drag."""
-    x_q, w = split(x)
-    return quad.observe(x_q, params, w)
+    """h(x) (13,): the paper's observations with the accelerometer reading the airspeed's drag
+    and a_ext (the added states by x's length, :func:`layout_of`)."""
+    s = layout_of(x)
+    x_q, w, a_ext, _ = _parts(x, s)
+    h = quad.observe(x_q, params, w)
+    if a_ext is not None:
+        h[quad.Z_A] += _accel_force(x_q, a_ext)[0]
+    return h
 
 
 def observation_jacobian(x: Array, params: quad.QuadrotorParams) -> Array:
-    """H = dh/dx (13x16) of the augmented model (Eq. 29 with the wind); 13x13 for a 13-D state."""
-    x_q, w = split(x)
-    if w is None:
-        return quad.observation_jacobian(x_q, params)
-    _, H_w = quad.wind_jacobians(x_q, params)
-    return np.hstack([quad.observation_jacobian(x_q, params, w), H_w])
+    """H = dh/dx (13 x n) of the augmented model (Eq. 29 with the added states)."""
+    s = layout_of(x)
+    x_q, w, a_ext, _ = _parts(x, s)
+    H_q = quad.observation_jacobian(x_q, params, w)
+    if s.n == quad.N_STATE:
+        return H_q
+    H = np.zeros((quad.N_OBS, s.n))
+    H[:, : quad.N_STATE] = H_q
+    if w is not None:
+        H[:, WIND] = quad.wind_jacobians(x_q, params)[1]
+    if a_ext is not None:
+        _, dr, da = _accel_force(x_q, a_ext)
+        H[quad.Z_A, quad.R] += dr
+        H[quad.Z_A, s.force] = da
+    return H
 
 
 def imu_observation(x: Array, params: quad.QuadrotorParams) -> tuple[Array, Array]:
-    """h (10,) and H (10 x 16, or 10 x 13 for a 13-D state) of the IMU's components alone
-    (:func:`companion.models.quadrotor.imu_observation`, with the wind's columns)."""
-    x_q, w = split(x)
-    h, H = quad.imu_observation(x_q, params, w)
-    if w is None:
-        return h, H
-    _, H_w = quad.wind_jacobians(x_q, params)
-    return h, np.hstack([H, H_w[quad.IMU_COMPONENTS]])
+    """h (10,) and H (10 x n) of the IMU's components alone
+    (:func:`companion.models.quadrotor.imu_observation`, with the added states' columns)."""
+    s = layout_of(x)
+    x_q, w, a_ext, _ = _parts(x, s)
+    h, H_q = quad.imu_observation(x_q, params, w)
+    if s.n == quad.N_STATE:
+        return h, H_q
+    H = np.zeros((len(quad.IMU_COMPONENTS), s.n))
+    H[:, : quad.N_STATE] = H_q
+    if w is not None:
+        H[:, WIND] = quad.wind_jacobians(x_q, params)[1][quad.IMU_COMPONENTS]
+    if a_ext is not None:
+        reading, dr, da = _accel_force(x_q, a_ext)
+        rows = slice(quad.Z_A.start - 3, quad.Z_A.stop - 3)
+        h[rows] += reading
+        H[rows, quad.R] += dr
+        H[rows, s.force] = da
+    return h, H
 
 
-def motion_noise(params: quad.QuadrotorParams, noise_scale: float, wind: WindModel | None) -> Array:
-    """M: the quadrotor's motion noise at ``noise_scale`` and, with a wind state, the wind's n_w."""
-    if wind is None:
-        return params.M(noise_scale)
-    M = np.zeros((N_STATE, N_STATE))
+def layout_of(x: Array) -> States:
+    """The layout of a state by its length (13, 16, 17 or 20; the observations depend on the
+    layout alone, not on the added states' time constants)."""
+    n = len(x)
+    wind = WindModel() if n in (N_STATE, N_STATE + N_DISTURBANCE) else None
+    disturbance = DisturbanceModel() if n in (quad.N_STATE + N_DISTURBANCE, N_STATE + N_DISTURBANCE) else None
+    layout = States(wind, disturbance)
+    if layout.n != n:
+        raise ValueError(f"a state has 13, 16, 17 or 20 components, got {n}")
+    return layout
+
+
+def motion_noise(params: quad.QuadrotorParams, noise_scale: float, model: States | WindModel | None) -> Array:
+    """M: the quadrotor's motion noise at ``noise_scale`` and the added states' process noise."""
+    s = states(model)
+    M = np.zeros((s.n, s.n))
     M[: quad.N_STATE, : quad.N_STATE] = params.M(noise_scale)
-    # a noise-free plan (noise scale 0, the paper's maximum-likelihood runs) knows the air mass too
-    M[WIND, WIND] = (wind.noise_density if noise_scale > 0 else 0.0) * np.eye(N_WIND)
+    # a noise-free plan (noise scale 0, the paper's maximum-likelihood runs) knows them too
+    on = noise_scale > 0
+    if s.wind is not None:
+        M[WIND, WIND] = (s.wind.noise_density if on else 0.0) * np.eye(N_WIND)
+    if s.disturbance is not None:
+        M[s.force, s.force] = np.diag(s.disturbance.force_noise_density if on else np.zeros(N_FORCE))
+        M[s.scale, s.scale] = s.disturbance.scale_noise_density if on else 0.0
+        M[quad.PHI, quad.PHI] += s.disturbance.thrust_noise_density_n2ps if on else 0.0
     return M
 
 
 def hover_state(
-    position: Array, yaw_rad: float, params: quad.QuadrotorParams, wind: WindModel | None
+    position: Array, yaw_rad: float, params: quad.QuadrotorParams, model: States | WindModel | None
 ) -> Array:
-    """The steady state in still air: the paper's hover, and no wind if the wind is a state."""
-    x = quad.hover_state(position, yaw_rad, params)
-    return x if wind is None else np.concatenate([x, np.zeros(N_WIND)])
+    """The steady state of a vehicle its file describes, in still air: the paper's hover, no wind,
+    no external force, thrust scale 1."""
+    s = states(model)
+    x = np.zeros(s.n)
+    x[: quad.N_STATE] = quad.hover_state(position, yaw_rad, params)
+    if s.scale is not None:
+        x[s.scale] = 1.0
+    return x

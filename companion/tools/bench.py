@@ -185,7 +185,7 @@ def replay_quadrotor(
     out = Timings()
     brute_at = _bruteforce_cycles(len(rec.cycles))
     clock, calibration = time.perf_counter, Calibration()
-    ekf_config = EkfConfig(wind=controller_config.lqg.wind)
+    ekf_config = EkfConfig(wind=controller_config.lqg.wind, disturbance=controller_config.lqg.disturbance)
     noise_scale = noise_scale_for(rec.noise_scale)
     c0 = rec.cycles[0]
     for r in range(repeat):
@@ -521,12 +521,12 @@ def _scaling_setup():
 
     params = quad.QuadrotorParams()
     controller = LqgObstacleController(load_example("3-window"), params)
-    wind = controller.lqg.config.wind
-    x_hat = air.hover_state(np.zeros(3), 0.0, params, wind)
+    layout = controller.lqg.config.states
+    x_hat = air.hover_state(np.zeros(3), 0.0, params, layout)
     x_hat[3] = 0.5  # moving east at 0.5 m/s
     model, x_bar = controller.lqg.model_for(x_hat)
     model.prediction(time_grid(4.0, 0.05))
-    n_other = air.state_dim(wind) - 6
+    n_other = layout.n - 6
     P = np.diag(np.r_[np.full(3, 1e-4), np.full(3, 1e-3), np.full(n_other, 1e-4)])
     return model, controller.lqg.deviation(x_hat, x_bar), P
 
