@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 import shutil
 import signal
 import subprocess
@@ -23,6 +22,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from sim_vehicle.firmware.px4 import command_links
 
 PX4_ENV = "LQGO_PX4"
 ARDUCOPTER_ENV, ARDUCOPTER_PARAMS_ENV = "LQGO_ARDUCOPTER", "LQGO_ARDUCOPTER_PARAMS"
@@ -36,18 +37,6 @@ def px4_folder() -> Path:
     if not folder or not (Path(folder) / "bin" / "px4").exists():
         pytest.skip(f"set {PX4_ENV} to a PX4 v1.17 SITL folder (bin/px4, etc/) to fly the real PX4 firmware")
     return Path(folder)
-
-
-def _command_links(folder: Path, work: Path) -> Path:
-    """``work/bin`` with the px4 binary, px4-alias.sh and a px4-<module> link for every alias in it."""
-    bin_dir = work / "bin"
-    bin_dir.mkdir(parents=True)
-    for name in ("px4", "px4-alias.sh"):  # the start-up script sources px4-alias.sh from PATH
-        shutil.copy2(folder / "bin" / name, bin_dir / name)
-    aliases = (folder / "bin" / "px4-alias.sh").read_text()
-    for module in re.findall(r"^alias (\w+)=", aliases, flags=re.MULTILINE):
-        (bin_dir / f"px4-{module}").symlink_to("px4")
-    return bin_dir
 
 
 def arducopter_binary() -> tuple[Path, Path]:
@@ -108,7 +97,7 @@ def px4_sih(instance: int = 0) -> Iterator[Path]:
     onboard link: udpin:0.0.0.0:14540 + instance), for the length of the block: the log's path."""
     folder = px4_folder()
     work = Path(tempfile.mkdtemp(prefix="lqgo-px4-"))
-    bin_dir = _command_links(folder, work)
+    bin_dir = command_links(folder, work)
     env = {**os.environ, "PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim"}
     env["PATH"] = f"{bin_dir}:{env.get('PATH', '')}"
     command = [str(bin_dir / "px4"), "-d", "-i", str(instance), "-w", str(work), str(folder / "etc")]
