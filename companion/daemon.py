@@ -24,6 +24,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,7 @@ from companion.flight.report import flight_summary, state_sample
 from companion.jsonsafe import dumps, printable
 from companion.link import CommandResult, LinkConfig, VehicleLink
 from companion.models import quadrotor as quad
+from companion.overruns import OVERRUN_LOG_SIZE, Overrun
 from companion.scheduling import CollectorPauses, enter_realtime, freeze_long_lived, promote_loop
 from mission.schema import Mission, MissionError
 from mission.world import World, world_problems
@@ -58,12 +60,6 @@ from mission.zenoh_io import MissionServer, PredictionExchange, TelemetryPublish
 # the flight's milestones a ground station is told of as STATUSTEXT, beside WARNING_EVENTS
 GROUND_STATION_EVENTS = frozenset({"autopilot", "armed", "goal_reached", "camera_restored", "link_restored"})
 REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
-# an overrun's log line (lqgo soak reads it back with this very format: companion.tools.soak.overruns_in_log)
-OVERRUN_LINE = (
-    "companion: overrun: %.1f ms since the frame was received, %.1f ms of them computing (EKF %.1f ms, "
-    "relinearization %.1f ms, selection %.1f ms, cycle %.1f ms; garbage collector pauses since the last "
-    "cycle %.1f ms)"
-)
 _EDGES_MS = np.geomspace(1e-3, 1e4, 1401)  # cycle-time histogram bin edges (ms)
 _LOOP_FAULT_PAUSE_S = 0.01  # after an exception escaped an iteration: no busy loop if it repeats
 _REPEAT_ANSWER_S = 0.5  # wall time after which a waiting vehicle's current frame is answered again
@@ -160,6 +156,8 @@ class CycleStats:
     # bunched, not the companion late (their setpoint was not sent either)
     bunched_frames: int = 0
     count: int = 0
+    # the newest overruns (companion.overruns; the summary's overrun_log, read by lqgo soak)
+    overrun_log: deque[Overrun] = field(default_factory=lambda: deque(maxlen=OVERRUN_LOG_SIZE))
     last_ms: float | None = None
     max_ms: float = float("nan")
     _cycle_hist: np.ndarray = field(default_factory=lambda: np.zeros(len(_EDGES_MS) + 1, dtype=np.int64))
@@ -456,19 +454,22 @@ class Companion:
         self._last_send_wall = time.monotonic()
 
     def _log_overrun(self, since_ms: float, ekf_ms: float, cycle_ms: float, paused_before_ms: float) -> None:
-        """CPU time well short of the wall time: the loop was held off its core (preempted, the
-        hypervisor's steal) or waited for the interpreter's lock, rather than computing."""
+        """An overrun, logged and kept for the summary (``companion.overruns``). CPU time well short
+        of the wall time: the loop was held off its core (preempted, the hypervisor's steal) or
+        waited for the interpreter's lock, rather than computing."""
         step = self.core.last_step
-        _log.info(
-            OVERRUN_LINE,
-            since_ms,
-            1e3 * (time.thread_time() - self._received_cpu_s),
-            ekf_ms,
-            step.relinearize_ms if step else 0.0,
-            step.select_ms if step else 0.0,
-            cycle_ms,
-            self.collector.paused_ms - paused_before_ms,
+        overrun = Overrun(
+            time=time.time(),
+            late_ms=since_ms,
+            computing_ms=1e3 * (time.thread_time() - self._received_cpu_s),
+            ekf_ms=ekf_ms,
+            relinearize_ms=step.relinearize_ms if step else 0.0,
+            select_ms=step.select_ms if step else 0.0,
+            cycle_ms=cycle_ms,
+            gc_ms=self.collector.paused_ms - paused_before_ms,
         )
+        self.stats.overrun_log.append(overrun)
+        _log.info("%s", overrun.line())
 
     def _carry_out(self, actions: list[Action]) -> None:
         """The core's actions, in order: commands to the vehicle, shared predictions, events."""
@@ -612,6 +613,7 @@ class Companion:
             "cycle_ms_max": s.max_ms,
             "ekf_ms_median": s.percentile(50, of_ekf=True),
             "overruns": s.overruns,
+            "overrun_log": [o.record() for o in s.overrun_log],  # the newest OVERRUN_LOG_SIZE
             "skipped_frames": s.skipped_frames,
             "bunched_frames": s.bunched_frames,
             "loop_faults": self.loop_faults.count,

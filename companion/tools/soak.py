@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import threading
 import time
 from dataclasses import dataclass, field
-from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -149,26 +147,12 @@ class StealWatch:
                 self.events.append((time.time(), stolen_ms))
 
 
-def overruns_in_log(log: Path) -> list[tuple[float, float, float]]:
-    """The companion's overrun lines: (UNIX time, ms since the frame's receipt, ms of them computing)."""
-    pattern = _overrun_pattern()
-    found = []
-    for line in log.read_text(errors="replace").splitlines() if log.exists() else []:
-        match = pattern.match(line)
-        if match:
-            stamp = datetime.strptime(match[1], "%Y-%m-%d %H:%M:%S,%f").timestamp()
-            found.append((stamp, float(match[2]), float(match[3])))
-    return found
-
-
-def _overrun_pattern() -> re.Pattern[str]:
-    """The daemon's ``OVERRUN_LINE`` after a log record's date, time and level, its numbers as
-    groups (imported here, not at the top: the daemon brings Zenoh, and ``lqgo soak --help`` must
-    stay light)."""
-    from companion.daemon import OVERRUN_LINE
-
-    number = r"(-?[\d.]+)"
-    return re.compile(r"^(\S+ \S+) INFO " + re.escape(OVERRUN_LINE).replace(re.escape("%.1f"), number))
+def overruns_in_summary(summary: Path) -> list[dict[str, float]]:
+    """The companion's overruns as it kept them in its summary (``overrun_log``: the newest
+    ``companion.overruns.OVERRUN_LOG_SIZE``, each with its UNIX time and where its time went); none
+    if it wrote no summary."""
+    data = json.loads(summary.read_text()) if summary.exists() else {}
+    return list(data.get("overrun_log") or [])
 
 
 @dataclass
@@ -178,7 +162,7 @@ class SoakReport:
     missions: list[dict[str, Any]] = field(default_factory=list)
     finished: bool = False
     final: dict[str, Any] = field(default_factory=dict)  # the processes' own summaries, at the end
-    # each overrun of the companion's log with the steal on its core around it (attribute_overruns)
+    # each overrun the companion kept (its summary's overrun_log) with the steal on its core around it
     overrun_lines: list[dict[str, float]] = field(default_factory=list)
     steal_ms_total: float | None = None
 
@@ -377,7 +361,7 @@ def soak(config: SoakConfig = SoakConfig(), say: Callable[[str], None] = print) 
         steal.stop()
     report.finished = time.monotonic() >= end
     _add_final_summaries(report, harness.run_dir)
-    attribute_overruns(report, steal, harness.run_dir / "companion.log")
+    attribute_overruns(report, steal, harness.run_dir / "companion-summary.json")
     report.write()
     return report
 
@@ -419,10 +403,16 @@ def _add_final_summaries(report: SoakReport, run_dir: Path) -> None:
     }
 
 
-def attribute_overruns(report: SoakReport, steal: StealWatch, log: Path) -> None:
-    """Each overrun the companion logged, with the steal sampled on its core around it."""
+def attribute_overruns(report: SoakReport, steal: StealWatch, summary: Path) -> None:
+    """Each overrun the companion kept (its summary's ``overrun_log``), with the steal sampled on its
+    core around it."""
     report.steal_ms_total = round(steal.total_ms, 1)
     report.overrun_lines = [
-        {"time": t, "late_ms": late, "computing_ms": computing, "steal_ms": round(steal.near(t), 1)}
-        for t, late, computing in overruns_in_log(log)
+        {
+            "time": o["time"],
+            "late_ms": o["late_ms"],
+            "computing_ms": o["computing_ms"],
+            "steal_ms": round(steal.near(o["time"]), 1),
+        }
+        for o in overruns_in_summary(summary)
     ]
