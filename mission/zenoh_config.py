@@ -128,6 +128,17 @@ class ZenohSettings:
             lambda a, b: zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b)),
         )
 
+    def _mode_described(self) -> str:
+        """The mode the session opens in: the config file's where it sets one (it wins)."""
+        if self.config_file is None:
+            return self.mode
+        try:
+            import zenoh
+
+            return json.loads(zenoh.Config.from_file(self.config_file).get_json("mode")) or self.mode
+        except Exception:  # an unreadable file: the session's own error will say why
+            return self.mode
+
     def _merged(self) -> zenoh.Config:
         import zenoh
 
@@ -154,7 +165,7 @@ class ZenohSettings:
         return config
 
     def describe(self) -> str:
-        parts = [self.mode]
+        parts = [self._mode_described()]
         if self.listen:
             parts.append("listening on " + ", ".join(self.listen))
         if self.connect:
