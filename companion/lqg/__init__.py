@@ -17,14 +17,13 @@ from companion.lqg.closed_loop import (
     van_loan,
 )
 from companion.lqg.gains import kalman_gain, lqr_gains
+from companion.lqg.input_limits import InputBounds, InputLimits
+from companion.lqg.moving import MovingSet
+from companion.lqg.path import GuidingPath
 from companion.lqg.selector import (
     CONSTRAINTS,
     MODES,
     ChanceInputs,
-    GuidingPath,
-    InputBounds,
-    InputLimits,
-    MovingSet,
     Selection,
     furthest_free,
     kappa,

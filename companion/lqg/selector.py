@@ -28,19 +28,21 @@ import math
 import weakref
 from dataclasses import dataclass
 from functools import cached_property, lru_cache
-from typing import Iterable, Literal, Union
+from typing import Iterable, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2, norm
 
-from companion.geometry import MovingObstacle, MovingSpheres, Obstacle, ObstacleUnion, Sphere, interpolated
-from companion.lqg.closed_loop import ClosedLoopPrediction, InputPrediction, LinearGaussianModel
+from companion.geometry import Obstacle, ObstacleUnion
+from companion.lqg.closed_loop import ClosedLoopPrediction, LinearGaussianModel
+from companion.lqg.input_limits import InputBounds, InputLimits
+from companion.lqg.moving import Moving, MovingSet, validated_moving
+from companion.lqg.path import GuidingPath
 
 Array = NDArray[np.float64]
 Constraint = Literal["halfspace", "ellipsoid"]
 Mode = Literal["continuous", "bruteforce"]
-Moving = Union[MovingObstacle, MovingSpheres]  # obstacles on trajectories, one or stacked
 CONSTRAINTS: tuple[str, ...] = ("halfspace", "ellipsoid")
 MODES: tuple[str, ...] = ("continuous", "bruteforce")
 # The end of a segment is extended by this much (m) so that clipped intervals of neighbouring
@@ -56,99 +58,6 @@ def kappa(p_bar: float, constraint: str, dim: int) -> float:
     if constraint == "halfspace":
         return float(max(0.0, norm.ppf(1.0 - p_bar)))
     raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {constraint!r}")
-
-
-@dataclass(frozen=True)
-class GuidingPath:
-    """A polyline pi in configuration space, parametrized by arc length s (m)."""
-
-    vertices: Array  # (m + 1, c)
-    starts: Array  # (m, c) segment start points
-    directions: Array  # (m, c) unit directions
-    lengths: Array  # (m,)
-    offsets: Array  # (m,) arc length at each segment start
-
-    @classmethod
-    def of(cls, path: ArrayLike, dim: int) -> "GuidingPath":
-        V = np.asarray(path, dtype=float)
-        if V.ndim == 1 and V.size == dim:
-            V = V[None, :]
-        if V.ndim != 2 or V.shape[0] == 0 or V.shape[1] != dim:
-            raise ValueError(f"path must be a non-empty list of {dim}-D points, got shape {V.shape}")
-        if not np.all(np.isfinite(V)):
-            raise ValueError("path must be finite (no NaN or inf)")
-        keep = np.concatenate([[True], np.linalg.norm(np.diff(V, axis=0), axis=1) > 1e-12])
-        V = V[keep]
-        if len(V) == 1:  # a single point: one zero-length segment
-            V = np.vstack([V, V])
-        delta = np.diff(V, axis=0)
-        lengths = np.linalg.norm(delta, axis=1)
-        directions = delta / np.where(lengths > 0, lengths, 1.0)[:, None]
-        offsets = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
-        return cls(V, V[:-1], directions, lengths, offsets)
-
-    @property
-    def length(self) -> float:
-        return float(self.offsets[-1] + self.lengths[-1])
-
-    def point_at(self, s: float) -> Array:
-        """pi(s): the point at arc length s (clamped to the path)."""
-        s = min(max(float(s), 0.0), self.length)
-        j = self.segment_at(s)
-        return self.starts[j] + (s - float(self.offsets[j])) * self.directions[j]
-
-    def direction_at(self, s: float) -> Array:
-        """The unit direction of the segment holding arc length s."""
-        return self.directions[self.segment_at(s)]
-
-    def segment_at(self, s: float) -> int:
-        """The index of the segment holding arc length s (the first for s <= 0, the last past the end)."""
-        j = int(np.searchsorted(self.offsets, s, side="right")) - 1
-        return min(max(j, 0), len(self.lengths) - 1)
-
-    def until(self, end_m: float) -> "GuidingPath":
-        """The path from its start to arc length ``end_m`` (clamped): its own segments up to there,
-        the last one cut, with no geometry recomputed (the selector's window, every cycle)."""
-        if end_m >= self.length:
-            return self
-        end_m = max(float(end_m), 0.0)
-        j = max(int(np.searchsorted(self.offsets, end_m, side="left")) - 1, 0)  # at a vertex: the one before
-        last = self.starts[j] + (end_m - float(self.offsets[j])) * self.directions[j]
-        lengths = self.lengths[: j + 1].copy()
-        lengths[j] = end_m - float(self.offsets[j])
-        vertices = np.vstack([self.vertices[: j + 1], last[None]])
-        keep = slice(0, j + 1)
-        return GuidingPath(vertices, self.starts[keep], self.directions[keep], lengths, self.offsets[keep])
-
-    def section(self, start_m: float, end_m: float) -> Array:
-        """The polyline from arc length ``start_m`` to ``end_m`` (backwards when ``end_m <
-        start_m``): both end points and the vertices strictly between them. From the start to (or
-        past) the end it is the path's own vertices."""
-        if start_m <= 0.0 and end_m >= self.length:
-            return self.vertices
-        ends = self.offsets + self.lengths  # arc length of each vertex after the first
-        lo, hi = min(start_m, end_m), max(start_m, end_m)
-        inner = self.vertices[1:][(lo < ends) & (ends < hi)]
-        return np.vstack(
-            [
-                self.point_at(start_m)[None],
-                inner if start_m <= end_m else inner[::-1],
-                self.point_at(end_m)[None],
-            ]
-        )
-
-    def sample(self, spacing: float) -> tuple[Array, Array]:
-        """Arc lengths every ``spacing`` m (and the end point) and the points there."""
-        s = np.append(np.arange(0.0, self.length, spacing), self.length)
-        return s, np.array([self.point_at(v) for v in s])
-
-    def project(self, point: ArrayLike) -> float:
-        """Arc length of the path point nearest to ``point``."""
-        p = np.asarray(point, dtype=float)
-        along = np.clip(np.einsum("mc,mc->m", p - self.starts, self.directions), 0.0, self.lengths)
-        dist = np.linalg.norm(self.starts + along[:, None] * self.directions - p, axis=1)
-        j = int(np.argmin(dist))
-        return float(self.offsets[j] + along[j])
 
 
 @dataclass(frozen=True)
@@ -219,176 +128,6 @@ def broad_phase(obstacles: ObstacleUnion) -> BroadPhase:
 _CHUNK = 10
 # Slack (m) on the broad-phase overlap tests, so round-off never prunes a touching pair.
 _BROAD_SLACK = 1e-6
-
-
-@dataclass(frozen=True)
-class InputLimits:
-    """lo <= u <= hi: the limits of the model's input u, each to be kept with probability at least
-    1 - p_bar at t = 0 (the input commanded now) and at every grid time of the prediction. For a
-    model linearized about an input u-bar, the vehicle's limits less u-bar."""
-
-    lo: Array  # (m,)
-    hi: Array  # (m,)
-
-    def __post_init__(self) -> None:
-        lo, hi = (np.asarray(v, dtype=float).reshape(-1) for v in (self.lo, self.hi))
-        if lo.shape != hi.shape or not np.all(lo < hi):
-            raise ValueError(f"input limits need lo < hi, input by input; got {lo} and {hi}")
-        object.__setattr__(self, "lo", lo)
-        object.__setattr__(self, "hi", hi)
-
-
-@dataclass(frozen=True)
-class InputBounds:
-    """The input limits as the selector tests them: the mean input a_u(t) + UG(t) c must stay
-    within [lo + kappa sigma_i(t), hi - kappa sigma_i(t)] (T + 1, m), a pair of half-spaces in c
-    per input and time (the chance constraint of a scalar Gaussian, exact)."""
-
-    a: Array  # (T + 1, m)
-    UG: Array  # (T + 1, m, c)
-    lo: Array  # (T + 1, m)
-    hi: Array  # (T + 1, m)
-
-    @classmethod
-    def of(cls, prediction: InputPrediction, x_hat: Array, limits: InputLimits, k: float, P0: Array | None):
-        if prediction.UG.shape[1] != limits.lo.size:
-            raise ValueError(
-                f"input limits for {limits.lo.size} inputs, the model has {prediction.UG.shape[1]}"
-            )
-        sigma = np.sqrt(np.maximum(np.diagonal(prediction.cov(P0), axis1=1, axis2=2), 0.0))
-        return cls(prediction.mean_offset(x_hat), prediction.UG, limits.lo + k * sigma, limits.hi - k * sigma)
-
-    def violated(self, points: Array) -> NDArray[np.bool_]:
-        """Which target points (n, c) break a limit at some time."""
-        mu = self.a[:, None, :] + np.einsum("tmc,nc->tnm", self.UG, points)  # (T + 1, n, m)
-        return np.any((mu > self.hi[:, None]) | (mu < self.lo[:, None]), axis=(0, 2))
-
-    def intervals(self, path: GuidingPath) -> tuple[Array, Array, NDArray[np.int_]]:
-        """Per (time, input, bound, segment), the open interval of arc length s along the segment
-        (from its start) where the mean input a + UG (start + s d) = alpha + beta s is out of its
-        bound: (lo, hi, segment)."""
-        alpha = self.a[:, :, None] + np.einsum("tmc,jc->tmj", self.UG, path.starts)  # (T + 1, m, J)
-        beta = np.einsum("tmc,jc->tmj", self.UG, path.directions)
-        los, his = [], []
-        for sign, bound in ((1.0, self.hi), (-1.0, self.lo)):  # out: sign (alpha + beta s - bound) > 0
-            A, B = sign * (alpha - bound[:, :, None]), sign * beta
-            with np.errstate(divide="ignore", invalid="ignore"):
-                root = -A / B
-            always = np.where(A > 0, -np.inf, np.inf)  # B = 0: out everywhere, or nowhere
-            los.append(np.where(B > 0, root, np.where(B < 0, -np.inf, always)))
-            his.append(np.where(B > 0, np.inf, np.where(B < 0, root, -always)))
-        segments = np.broadcast_to(np.arange(len(path.lengths)), alpha.shape)
-        return (
-            np.concatenate([x.reshape(-1) for x in los]),
-            np.concatenate([x.reshape(-1) for x in his]),
-            np.concatenate([segments.reshape(-1)] * 2),
-        )
-
-
-@dataclass(frozen=True)
-class MovingSet:
-    """Moving obstacles sampled at the prediction's T grid times: each sphere's mean centre
-    m_j(t) (T, ns, c), each box's face offsets b_i + n_i . m_j(t) (T, nb, 2c) (its normals do not
-    turn), and every obstacle's position covariance Sigma_j(t). The chance constraint tests the
-    relative Gaussian of the robot and the obstacle, N(mean - m_j(t), S(t) + Sigma_j(t)), with the
-    static obstacles' formulas: a sphere inflated by kappa sqrt(lambda_max(S + Sigma_j)), a face by
-    kappa sqrt(n^T (S + Sigma_j) n)."""
-
-    sphere_center: Array  # (T, ns, c)
-    sphere_radius: Array  # (ns,)
-    sphere_cov: Array  # (T, ns, c, c)
-    box_normals: Array  # (nb, 2c, c)
-    box_offsets: Array  # (T, nb, 2c)
-    box_cov: Array  # (T, nb, c, c)
-
-    @classmethod
-    def of(cls, obs: tuple[Moving, ...], times_s: Array, dim: int) -> "MovingSet":
-        """``obs`` at ``times_s`` (T,), on the clock of their knots (checked by ``select_target``:
-        :func:`_validated_moving`)."""
-        spheres = [o for o in obs if isinstance(o, MovingObstacle) and isinstance(o.shape, Sphere)]
-        moving_boxes = [o for o in obs if isinstance(o, MovingObstacle) and not isinstance(o.shape, Sphere)]
-        T = len(times_s)
-        centers: list[Array] = []
-        covs: list[Array] = []
-        radii: list[Array] = []
-        if spheres:
-            m_s, S_s = _sampled(spheres, times_s, dim)
-            centers.append(m_s + np.array([o.shape.center for o in spheres])[None])
-            covs.append(S_s)
-            radii.append(np.array([o.shape.radius for o in spheres]))
-        for group in (o for o in obs if isinstance(o, MovingSpheres)):
-            m, S = group.at(times_s)  # (n, T, ...)
-            centers.append(m.transpose(1, 0, 2))
-            covs.append(S.transpose(1, 0, 2, 3))
-            radii.append(group.radius_m)
-        if moving_boxes:  # (a fleet's neighbours are all spheres: no union to pack)
-            m_b, S_b = _sampled(moving_boxes, times_s, dim)
-            boxes = ObstacleUnion.of([o.shape for o in moving_boxes], dim)
-            normals = boxes.box_normals
-            offsets = boxes.box_offsets[None] + np.einsum("bfc,tbc->tbf", normals, m_b)
-        else:
-            normals, offsets = np.zeros((0, 2 * dim, dim)), np.zeros((T, 0, 2 * dim))
-            S_b = np.zeros((T, 0, dim, dim))
-        return cls(
-            sphere_center=_joined(centers, 1, (T, 0, dim)),
-            sphere_radius=_joined(radii, 0, (0,)),
-            sphere_cov=_joined(covs, 1, (T, 0, dim, dim)),
-            box_normals=normals,
-            box_offsets=offsets,
-            box_cov=S_b,
-        )
-
-    def chance(self, S: Array, k: float) -> tuple[Array, Array]:
-        """The inflated sphere radii (T, ns) and box face offsets (T, nb, 2c) for the robot's S(t)."""
-        radius = self.sphere_radius[None]
-        if self.sphere_radius.size:
-            from companion.lqg import spheres  # compiled: loaded at the first sphere
-
-            radius = spheres.inflated_radii(self.sphere_radius, S, self.sphere_cov, k)  # (T, ns)
-        return radius, self.box_margin(S, k)
-
-    def box_margin(self, S: Array, k: float) -> Array:
-        """The boxes' inflated face offsets (T, nb, 2c) for the robot's S(t):
-        b_i + n_i . m_j(t) + kappa sqrt(n_i^T (S + Sigma_j) n_i)."""
-        if not len(self.box_normals):
-            return self.box_offsets
-        Nrm = self.box_normals
-        face_var = np.einsum("bfc,tbcd,bfd->tbf", Nrm, S[:, None] + self.box_cov, Nrm)
-        return self.box_offsets + k * np.sqrt(np.maximum(face_var, 0.0))
-
-
-def _validated_moving(moving: Iterable[Moving], dim: int) -> tuple[Moving, ...]:
-    obs = tuple(moving)
-    for i, o in enumerate(obs):
-        if not isinstance(o, (MovingObstacle, MovingSpheres)) or o.dim != dim:
-            kinds = "MovingObstacle or MovingSpheres"
-            raise ValueError(f"moving[{i}] must be a {dim}-D {kinds}, got {o!r:.80}")
-    return obs
-
-
-def _joined(parts: list[Array], axis: int, empty: tuple[int, ...]) -> Array:
-    """``parts`` concatenated along ``axis``, without a copy when there is one; zeros of shape
-    ``empty`` when there are none."""
-    if not parts:
-        return np.zeros(empty)
-    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=axis)
-
-
-def _sampled(moving: list[MovingObstacle], times_s: Array, dim: int) -> tuple[Array, Array]:
-    """The mean translations (T, n, c) and covariances (T, n, c, c) of ``moving`` at ``times_s``,
-    those with as many knots as each other interpolated together (a fleet's neighbours)."""
-    T = len(times_s)
-    means, covs = np.empty((T, len(moving), dim)), np.empty((T, len(moving), dim, dim))
-    groups: dict[int, list[int]] = {}
-    for i, o in enumerate(moving):
-        groups.setdefault(len(o.times_s), []).append(i)
-    for idx in groups.values():
-        knots = np.stack([moving[i].times_s for i in idx])
-        mean = np.stack([moving[i].translation_m for i in idx])
-        cov = np.stack([moving[i].cov_m2 for i in idx])
-        m, S = interpolated(knots, mean, cov, times_s)  # (g, T, ...)
-        means[:, idx], covs[:, idx] = m.transpose(1, 0, 2), S.transpose(1, 0, 2, 3)
-    return means, covs
 
 
 @dataclass(frozen=True)
@@ -769,7 +508,7 @@ def select_target(
     if input_limits is not None:
         k_u = kappa(float(p_bar), "halfspace", 1)  # one scalar Gaussian per limit: exact
         bounds = InputBounds.of(model.input_prediction(times), x, input_limits, k_u, P)
-    moving = _validated_moving(moving, model.c)
+    moving = validated_moving(moving, model.c)
     if moving and not math.isfinite(time_s):
         raise ValueError(f"time_s must be finite, got {time_s!r}")
     inputs = ChanceInputs.of(

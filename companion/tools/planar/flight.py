@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from companion.geometry import Obstacle, ObstacleUnion
 from companion.lqg import LinearGaussianModel, psd_factor, select_target, van_loan
-from companion.lqg.selector import GuidingPath
+from companion.lqg.path import GuidingPath
 
 Array = NDArray[np.float64]
 
