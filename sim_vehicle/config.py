@@ -61,6 +61,24 @@ def yaw_degrees(yaw_rad: float) -> float:
 
 
 @dataclass(frozen=True)
+class AirframeScales:
+    """How far the simulated vehicle is off its airframe file, which the companion flies with
+    (``lqgo batch`` / ``lqgo campaign`` ``--mass-scale``, ``--drag-scale``, ``--rate-scale``):
+    mass (and inertia), drag and body-rate response times these; applied by
+    :mod:`sim_vehicle.physics.airframe_scales`."""
+
+    mass_scale: float = 1.0
+    drag_scale: float = 1.0
+    rate_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("mass_scale", "drag_scale", "rate_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+
+
+@dataclass(frozen=True)
 class PhysicsConfig:
     """Integration, noise and start configuration of one simulated run.
 
@@ -81,6 +99,7 @@ class PhysicsConfig:
     backend: str = "paper"  # one of PHYSICS_BACKENDS
     wind: WindConfig = field(default_factory=WindConfig)
     airframe: str = DEFAULT_AIRFRAME
+    airframe_scales: AirframeScales = field(default_factory=AirframeScales)  # the vehicle vs its file
 
 
 # A fleet's vehicle k flies the seed ``seed + FLEET_SEED_STRIDE * (k - 1)``: per-vehicle noise, one

@@ -12,6 +12,7 @@ from companion.jsonsafe import dumps
 from companion.lqg import CONSTRAINTS
 from mission.fleets import is_fleet
 from sim_vehicle.config import PhysicsConfig, add_physics_arguments, start_yaw_rad, wind_config
+from sim_vehicle.physics.airframe_scales import add_airframe_scale_arguments, airframe_scales_from
 
 
 def run_batch(args: argparse.Namespace) -> int:
@@ -110,6 +111,7 @@ def _physics(args: argparse.Namespace) -> PhysicsConfig:
         airframe=args.airframe,
         wind=wind_config(args),
         start_yaw_rad=start_yaw_rad(args),
+        airframe_scales=airframe_scales_from(args),
     )
 
 
@@ -124,13 +126,19 @@ def _summary_line(stats: dict[str, Any]) -> str:
     return (
         f"{stats['mission']} x{stats['noise_scale']:g} ({stats['physics']} physics, airframe "
         f"{stats['airframe']}, wind {east:g} {north:g} {up:g} m/s, turbulence {stats['turbulence']}, "
-        f"yaw {stats['yaw_deg']:g} deg): "
+        f"yaw {stats['yaw_deg']:g} deg{_scales_text(stats['airframe_scales'])}): "
         f"success {100 * stats['success_rate']:.0f}% of "
         f"{stats['runs']} runs, collision rate {100 * stats['collision_rate']:.0f}%, "
         f"clearance min/p5/median {c['min']:.3f}/{c['p5']:.3f}/{c['median']:.3f} m, "
         f"setpoints saturated {100 * stats['saturated_fraction']:.2f}%, "
         f"{stats['wall_time_s']} s on {stats['workers']} workers"
     )
+
+
+def _scales_text(scales: dict[str, float]) -> str:
+    """``, vehicle mass x1.3 drag x2 of the file`` for a simulated vehicle off its file ('' if not)."""
+    off = [f"{name.split('_')[0]} x{value:g}" for name, value in scales.items() if value != 1.0]
+    return f", vehicle {' '.join(off)} of the file" if off else ""
 
 
 def _estimator_line(stats: dict[str, Any]) -> str:
@@ -167,5 +175,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the paper's selector: no safety margin, whole path, hold at once (for comparison)",
     )
     add_physics_arguments(p)
+    add_airframe_scale_arguments(p)
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     p.set_defaults(func=run_batch, extras=("sim",))

@@ -64,13 +64,14 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 def _report(path: Path, figure: Path | None) -> int:
     from companion.cli.batch import verdicts_line
-    from companion.tools.campaign import campaign_report, cell_name, read_rows, report_figure
+    from companion.tools.campaign import campaign_report, cell_name, pooled_report, read_rows, report_figure
 
     if not path.exists():
         print(f"lqgo campaign: no such file {path}", file=sys.stderr)
         return 2
-    report = campaign_report(read_rows(path))
-    for cell in report:
+    rows = read_rows(path)
+    report = campaign_report(rows)
+    for cell in report + ([pooled_report(rows)] if len(report) > 1 else []):
         s, c = cell.success, cell.collision
         errors = f", {cell.errors} failed to run" if cell.errors else ""
         clearance = "-" if cell.min_clearance_m is None else f"{cell.min_clearance_m:.3f} m"

@@ -12,7 +12,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -37,7 +37,7 @@ from companion.tools.inprocess import (
     mission_physics,
 )
 from mission.schema import parse_mission
-from sim_vehicle.config import PhysicsConfig, WindConfig, run_conditions
+from sim_vehicle.config import AirframeScales, PhysicsConfig, WindConfig, run_conditions
 
 if TYPE_CHECKING:
     from companion.tools.fleet import FleetResult
@@ -153,9 +153,13 @@ def job_for(
     backend: str,
     wind: WindConfig,
     data: dict[str, Any] | None = None,
+    *,
+    scales: AirframeScales = AirframeScales(),
+    yaw_rad: float = 0.0,
 ) -> Job:
     """The job of one flight of a shipped or file ``mission`` (its ``data`` if already read) on
-    ``backend`` physics, ``airframe`` and ``wind``, with the controller the airframe asks for (its
+    ``backend`` physics, ``airframe`` and ``wind``, the simulated vehicle ``scales`` off the
+    airframe and starting at heading ``yaw_rad``, with the controller the airframe asks for (its
     ``estimate_wind``) and the default flight length (``lqgo campaign``'s flights)."""
     from companion.control.quadrotor_lqg import QuadrotorLqgConfig
     from companion.models.wind import WindModel
@@ -163,7 +167,9 @@ def job_for(
 
     data = resolve_mission(mission)[1] if data is None else data
     lqg = QuadrotorLqgConfig(wind=WindModel() if load_airframe(airframe).estimate_wind else None)
-    physics = PhysicsConfig(backend=backend, airframe=airframe, wind=wind)
+    physics = PhysicsConfig(
+        backend=backend, airframe=airframe, wind=wind, airframe_scales=scales, start_yaw_rad=yaw_rad
+    )
     return data, seed, noise_scale, ControllerConfig(lqg=lqg), InProcessConfig(), physics
 
 
@@ -210,11 +216,13 @@ def fly_batch(
 
 
 def batch_conditions(physics: PhysicsConfig) -> dict[str, Any]:
-    """What a batch on ``physics`` flies in (:func:`~sim_vehicle.config.run_conditions`), its
+    """What a batch on ``physics`` flies in (:func:`~sim_vehicle.config.run_conditions`) and how far
+    the simulated vehicle is off its airframe (``airframe_scales``: mass, drag, rate), its
     airframe loaded first: a bad airframe fails here, before any worker starts."""
-    return run_conditions(
+    conditions = run_conditions(
         physics.backend, load_airframe(physics.airframe).name, physics.wind, physics.start_yaw_rad
     )
+    return {**conditions, "airframe_scales": asdict(physics.airframe_scales)}
 
 
 def _statistics(

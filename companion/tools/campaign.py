@@ -1,7 +1,10 @@
 """``lqgo campaign FILE.toml``: Monte-Carlo campaigns on Ray, one task per in-process flight.
 
 A campaign is the product of missions x noise scales x winds x turbulence levels x airframes x
-physics backends (a *cell*) x seeds 0 to N-1. Every flight is the flight loop of ``lqgo batch``
+physics backends x the simulated vehicle's mass, drag and rate scales against its airframe file
+(``mass_scales``, ``drag_scales``, ``rate_scales``: the companion flies the file) x start
+headings (``yaws_deg``, degrees counter-clockwise from east) (a *cell*) x seeds 0 to N-1.
+Every flight is the flight loop of ``lqgo batch``
 (:func:`companion.tools.batch.fly_job`, i.e. :func:`~companion.tools.inprocess.fly_in_process`);
 Ray runs them on this machine's cores (a local cluster of ``workers`` CPUs, by default all) or on
 a cluster (``address``). Each finished flight is one row of the Parquet file: the campaign's
@@ -41,10 +44,19 @@ CELL_FIELDS: tuple[str, ...] = (
     "turbulence",
     "airframe",
     "physics",
+    "mass_scale",
+    "drag_scale",
+    "rate_scale",
+    "yaw_deg",
 )
+# the axes of a campaign file beyond the required ones, and their defaults
+SCALE_AXES = {"mass_scales": "mass_scale", "drag_scales": "drag_scale", "rate_scales": "rate_scale"}
 FLUSH_EVERY_S = 10.0  # the Parquet file is rewritten at most this often while flights finish
 CONFIDENCE = 0.95
-KNOWN_KEYS = frozenset({"missions", "noise_scales", "seeds", "winds", "turbulence", "airframes", "physics"})
+KNOWN_KEYS = frozenset(
+    {"missions", "noise_scales", "seeds", "winds", "turbulence", "airframes", "physics", "yaws_deg"}
+    | SCALE_AXES.keys()
+)
 
 
 class CampaignError(ValueError):
@@ -62,15 +74,28 @@ class Campaign:
     turbulence: tuple[str, ...] = ("none",)
     airframes: tuple[str, ...] = (DEFAULT_AIRFRAME,)
     physics: tuple[str, ...] = ("paper",)
+    mass_scales: tuple[float, ...] = (1.0,)
+    drag_scales: tuple[float, ...] = (1.0,)
+    rate_scales: tuple[float, ...] = (1.0,)
+    yaws_deg: tuple[float, ...] = (0.0,)
 
     def flights(self) -> list["FlightSpec"]:
         """Every flight, cell by cell (in the order the lists give them), seeds in order."""
         cells = itertools.product(
-            self.missions, self.noise_scales, self.winds, self.turbulence, self.airframes, self.physics
+            self.missions,
+            self.noise_scales,
+            self.winds,
+            self.turbulence,
+            self.airframes,
+            self.physics,
+            self.mass_scales,
+            self.drag_scales,
+            self.rate_scales,
+            self.yaws_deg,
         )
         return [
-            FlightSpec(mission, noise, *wind, turbulence, airframe, physics, seed)
-            for mission, noise, wind, turbulence, airframe, physics in cells
+            FlightSpec(mission, noise, *wind, turbulence, airframe, physics, seed, mass, drag, rate, yaw)
+            for mission, noise, wind, turbulence, airframe, physics, mass, drag, rate, yaw in cells
             for seed in range(self.seeds)
         ]
 
@@ -88,6 +113,10 @@ class FlightSpec:
     airframe: str
     physics: str
     seed: int
+    mass_scale: float = 1.0  # the simulated vehicle's against its airframe file's
+    drag_scale: float = 1.0
+    rate_scale: float = 1.0
+    yaw_deg: float = 0.0  # the start heading, degrees counter-clockwise from east
 
     @property
     def key(self) -> str:
@@ -126,6 +155,11 @@ def campaign_from(data: dict[str, Any], where: str = "campaign") -> Campaign:
     turbulence = _strings(data, "turbulence", problems, TURBULENCE_LEVELS)
     airframes = _strings(data, "airframes", problems)
     physics = _strings(data, "physics", problems, PHYSICS_BACKENDS)
+    scales = {
+        key: _list(data, key, problems, lambda v: _number(v) is not None and v > 0, "numbers > 0")
+        for key in SCALE_AXES
+    }
+    yaws = _list(data, "yaws_deg", problems, lambda v: _number(v) is not None, "numbers (degrees)")
     for name in missions:
         try:
             resolve_mission(name)
@@ -143,6 +177,11 @@ def campaign_from(data: dict[str, Any], where: str = "campaign") -> Campaign:
         turbulence=tuple(turbulence) if "turbulence" in data else defaults.turbulence,
         airframes=tuple(airframes) if "airframes" in data else defaults.airframes,
         physics=tuple(physics) if "physics" in data else defaults.physics,
+        **{
+            key: tuple(float(v) for v in values) if key in data else getattr(defaults, key)
+            for key, values in scales.items()
+        },
+        yaws_deg=tuple(float(v) for v in yaws) if "yaws_deg" in data else defaults.yaws_deg,
     )
 
 
@@ -197,12 +236,21 @@ def fly_spec(spec: FlightSpec, mission_data: dict[str, Any] | None = None) -> di
     ``mission_data``: the mission, read where the campaign started (a worker of a cluster has no
     mission files); None: read here."""
     from companion.tools.batch import flight_verdict, fly_job, job_for
+    from sim_vehicle.config import AirframeScales
 
     started = time.perf_counter()
     try:
         wind = _wind(spec)
         job = job_for(
-            spec.mission, spec.seed, spec.noise_scale, spec.airframe, spec.physics, wind, mission_data
+            spec.mission,
+            spec.seed,
+            spec.noise_scale,
+            spec.airframe,
+            spec.physics,
+            wind,
+            mission_data,
+            scales=AirframeScales(spec.mass_scale, spec.drag_scale, spec.rate_scale),
+            yaw_rad=math.radians(spec.yaw_deg),
         )
         result = fly_job(job)
     except Exception as exc:  # a flight that raises is a failed row, never the campaign's end
@@ -406,25 +454,32 @@ class CellReport:
 
 
 def campaign_report(rows: list[dict[str, Any]]) -> list[CellReport]:
-    """Per cell (``CELL_FIELDS``, in the order first met), over its flights that ran."""
+    """Per cell (``CELL_FIELDS``, in the order first met), over its flights that ran (a file written
+    before a field was a cell's reads as its default: scale 1, heading 0)."""
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+    defaults = {"mass_scale": 1.0, "drag_scale": 1.0, "rate_scale": 1.0, "yaw_deg": 0.0}
     for row in rows:
-        cells.setdefault(tuple(row[name] for name in CELL_FIELDS), []).append(row)
-    report = []
-    for cell, flights in cells.items():
-        ran = [r for r in flights if r["status"] != "error"]
-        clearance = [r["min_clearance_m"] for r in ran if r["min_clearance_m"] is not None]
-        report.append(
-            CellReport(
-                cell,
-                Rate.of(sum(r["status"] == "goal_reached" for r in ran), len(ran)),
-                Rate.of(sum((r["collisions"] or 0) > 0 for r in ran), len(ran)),
-                len(flights) - len(ran),
-                min(clearance) if clearance else None,
-                verdict_counts(row_verdict(r) for r in ran),
-            )
-        )
-    return report
+        cell = tuple(row.get(name, defaults.get(name)) for name in CELL_FIELDS)
+        cells.setdefault(cell, []).append(row)
+    return [_cell_report(cell, flights) for cell, flights in cells.items()]
+
+
+def pooled_report(rows: list[dict[str, Any]]) -> CellReport:
+    """Every flight of the file as one cell (``cell`` empty): the campaign's overall rates."""
+    return _cell_report((), rows)
+
+
+def _cell_report(cell: tuple[Any, ...], flights: list[dict[str, Any]]) -> CellReport:
+    ran = [r for r in flights if r["status"] != "error"]
+    clearance = [r["min_clearance_m"] for r in ran if r["min_clearance_m"] is not None]
+    return CellReport(
+        cell,
+        Rate.of(sum(r["status"] == "goal_reached" for r in ran), len(ran)),
+        Rate.of(sum((r["collisions"] or 0) > 0 for r in ran), len(ran)),
+        len(flights) - len(ran),
+        min(clearance) if clearance else None,
+        verdict_counts(row_verdict(r) for r in ran),
+    )
 
 
 def row_verdict(row: dict[str, Any]) -> Verdict:
@@ -436,9 +491,18 @@ def row_verdict(row: dict[str, Any]) -> Verdict:
 
 def cell_name(cell: tuple[Any, ...]) -> str:
     """``3-window x1, wind 0 0 0 m/s, turbulence none, paper airframe, paper physics``."""
-    mission, noise, east, north, up, turbulence, airframe, physics = cell
+    if not cell:
+        return "all flights"
+    mission, noise, east, north, up, turbulence, airframe, physics, mass, drag, rate, yaw = cell
     wind = f"wind {east:g} {north:g} {up:g} m/s"
-    return f"{mission} x{noise:g}, {wind}, turbulence {turbulence}, {airframe} airframe, {physics} physics"
+    named = (("mass", mass), ("drag", drag), ("rate", rate))
+    scales = " ".join(f"{name} x{value:g}" for name, value in named if value != 1)
+    vehicle = f", vehicle {scales} of the file" if scales else ""
+    heading = f", yaw {yaw:g} deg" if yaw else ""
+    return (
+        f"{mission} x{noise:g}, {wind}, turbulence {turbulence}, {airframe} airframe, {physics} physics"
+        f"{vehicle}{heading}"
+    )
 
 
 def report_figure(report: list[CellReport], path: Path) -> Path:

@@ -288,11 +288,11 @@ class InProcessVehicle:
         self.vehicle = SimulatedVehicle(self.sim)
         self.wire = Wire(vehicle_id)
         config = replace(flight, vehicle_id=vehicle_id, controller=controller_config or ControllerConfig())
-        self.core = FlightCore(config, self.sim.params)
+        self.core = FlightCore(config, params)  # the file's vehicle, whatever the simulated one is
         first, _ = self.vehicle.step_period()
         self.core.start(self.wire.streams(first, self.vehicle))
         yaw_rad = quad.yaw_of(self.core.ekf.x[quad.R])
-        controller = LqgObstacleController(self.mission, self.sim.params, config.controller, yaw_rad)
+        controller = LqgObstacleController(self.mission, params, config.controller, yaw_rad)
         self.pending: AcceptedMission | None = AcceptedMission(
             controller, clear_columns(controller, self.core.failsafe_config)
         )

@@ -22,6 +22,7 @@ from companion.models.airframe import load_airframe
 from companion.models.quadrotor import QuadrotorParams
 from mission.world import World
 from sim_vehicle.config import PHYSICS_BACKENDS, PhysicsConfig
+from sim_vehicle.physics.airframe_scales import scaled_params, scaled_rotorpy
 from sim_vehicle.physics.paper import QuadrotorSim
 from sim_vehicle.physics.samples import CameraSample, CollisionEvent, ImuSample, PeriodResult, TruthSample
 
@@ -75,13 +76,17 @@ class Physics(Protocol):
 
 
 def make_physics(params: QuadrotorParams, world: World, config: PhysicsConfig) -> Physics:
-    """The backend ``config.backend`` names, for the vehicle ``params`` in ``world``."""
+    """The backend ``config.backend`` names, for the vehicle ``params`` in ``world``, that much
+    off them as ``config.airframe_scales`` says (:mod:`sim_vehicle.physics.airframe_scales`; the
+    backend's ``params`` are then the vehicle's, not the file's)."""
+    error = config.airframe_scales
     if config.backend == "paper":
-        return QuadrotorSim(params, world, config)
+        return QuadrotorSim(scaled_params(params, error), world, config)
     if config.backend == "rotorpy":
-        from sim_vehicle.physics.rotorpy_backend import RotorpySim  # rotorpy is imported only when used
+        from sim_vehicle.physics.rotorpy_backend import RotorpySim, default_vehicle  # imported only when used
 
-        return RotorpySim(params, world, config, vehicle=rotorpy_vehicle(config.airframe))
+        vehicle = rotorpy_vehicle(config.airframe) or default_vehicle(params)
+        return RotorpySim(params, world, config, vehicle=scaled_rotorpy(vehicle, error))
     raise ValueError(f"unknown physics backend {config.backend!r}; known: {', '.join(PHYSICS_BACKENDS)}")
 
 
