@@ -7,6 +7,7 @@ mission, and take_over_airborne only over the operator's certificate."""
 from __future__ import annotations
 
 import json
+import socket
 import threading
 from typing import Iterator
 
@@ -255,3 +256,70 @@ def test_take_over_airborne_needs_the_operators_certificate(sessions):
     finally:
         trusted.close()
     assert reply["accepted"] is True and taken[0].take_over_airborne
+
+
+# ----- the daemon's accept lock ------------------------------------------------------------------
+
+
+def test_two_acceptances_at_once_are_one_after_the_other_in_the_daemon(monkeypatch):
+    """--world-from-mission's check-then-act: mission A (the map plus a box) is held inside its
+    acceptance, after its world check; mission B (the map without A's box) is accepted meanwhile
+    on another thread. Under the accept lock B is checked against A's world, so it is refused, and
+    the pending mission, its prewarm and the known world are all A's. (Without the lock B was
+    checked against the old map and accepted: the pending mission B's, the map B's.)"""
+    import companion.daemon as daemon
+    from companion.daemon import Companion, CompanionConfig
+    from companion.link import LinkConfig
+    from companion.tools.harness import free_port
+
+    base = example_mission("3-window")
+    box = {"type": "box", "lo": [9.5, 4.5, 2.5], "hi": [9.8, 4.8, 2.8]}  # off the path
+    a = _parsed(
+        {**base, "name": "A", "world": {**base["world"], "obstacles": [*base["world"]["obstacles"], box]}}
+    )
+    b = _parsed({**base, "name": "B"})
+    b_checked = threading.Event()
+    real_problems, real_columns = daemon.world_problems, daemon.clear_columns
+
+    def world_problems(known, world):
+        if threading.current_thread().name == "B":
+            b_checked.set()
+        return real_problems(known, world)
+
+    def clear_columns(controller, config):
+        if controller.mission.name == "A":
+            b_checked.wait(2.0)  # let B run its check, if nothing holds it back
+        return real_columns(controller, config)
+
+    monkeypatch.setattr(daemon, "world_problems", world_problems)
+    monkeypatch.setattr(daemon, "clear_columns", clear_columns)
+    config = CompanionConfig(
+        link=LinkConfig(vehicle_port=free_port(socket.SOCK_DGRAM)),
+        zenoh=ZenohSettings.server(free_endpoint()),
+        world=b.world,
+        world_from_mission=True,
+    )
+    companion = Companion(config)
+    outcome: dict[str, object] = {}
+
+    def accept(mission: Mission) -> None:
+        try:
+            companion._accept(mission)
+            outcome[mission.name] = "accepted"
+        except MissionError as exc:
+            outcome[mission.name] = exc.problems
+
+    try:
+        threads = [threading.Thread(target=accept, args=(m,), name=m.name) for m in (a, b)]
+        threads[0].start()
+        while not companion._accepting.locked():  # A is inside its acceptance
+            threading.Event().wait(0.001)
+        threads[1].start()
+        for t in threads:
+            t.join()
+        assert outcome["A"] == "accepted"
+        assert outcome["B"] != "accepted" and any("obstacle" in p for p in outcome["B"]), outcome
+        assert companion._pending.controller.mission.name == "A"
+        assert companion._known_world is a.world
+    finally:
+        companion.close()
