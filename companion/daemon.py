@@ -619,6 +619,9 @@ class Companion:
             "loop_faults": self.loop_faults.count,
             "missions_accepted": self.server.accepted,
             "missions_rejected": self.server.rejected,
+            # turned away unread: over a rate limit (uploads, current-mission queries), or while 4 waited
+            "missions_rate_limited": self.server.rate_limited,
+            "missions_busy": self.server.busy,
             "link": asdict(self.link.counters),
             "scheduling": self.scheduling,
             "autopilot": self.link.dialect.name,
