@@ -440,9 +440,10 @@ def armed(loop):
 
 
 def fly_to(c: Client, target_m: float, seconds: float, hover: float = 0.5) -> None:
-    """Hold ``target_m`` (true altitude) with a PD loop on the thrust at 30 Hz, as a companion would."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    """Hold ``target_m`` (true altitude) with a PD loop on the thrust at 30 Hz, as a companion would,
+    for ``seconds`` of the firmware's clock (its ATTITUDE time: the physics', whatever the load)."""
+    end_s, deadline = c.seen.boot_s + seconds, time.monotonic() + 20 * seconds
+    while c.seen.boot_s < end_s and time.monotonic() < deadline:
         thrust = float(np.clip(hover + 0.12 * (target_m - c.z_m) - 0.15 * c.vz_mps, 0.25, 0.8))
         c.setpoint(thrust)
         if target_m > 0 and abs(target_m - c.z_m) < 0.15 and abs(c.vz_mps) < 0.2:

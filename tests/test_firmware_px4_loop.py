@@ -60,7 +60,7 @@ needs_px4 = pytest.mark.skipif(
     reason=f"needs PX4 SITL: set {ENV_FOLDER} to a PX4 v1.17 SITL folder (bin/px4 and etc/, from make "
     "px4_sitl_default); .ci/run does when it is there",
 )
-OFFBOARD = 6  # PX4's main mode
+OFFBOARD, AUTO, AUTO_RTL = 6, 4, 5  # PX4's main modes and AUTO's RTL sub-mode
 
 
 def hummingbird_sim(**config):
@@ -301,12 +301,37 @@ def test_px4_arms_in_offboard_and_climbs_level_on_thrust_setpoints(px4_loop):
     start_z = loop.bridge.sim.state[2]
     c.fly(loop.bridge.hover_thrust + 0.08, 2.5, loop, tilts)
     climbed_m = loop.bridge.sim.state[2] - start_z
-    c.fly(loop.bridge.hover_thrust - 0.1, 1.5, loop, tilts)
+    c.fly(loop.bridge.hover_thrust - 0.03, 1.0, loop, tilts)  # slowing, still airborne
     assert climbed_m > 0.5, f"climbed {climbed_m:.2f} m"
     # rates held at zero, not the attitude: the tilt wanders with the noise; a wrong rotor geometry
     # or spin flips the vehicle on lift-off
     assert max(tilts) < 30.0, f"tilted {max(tilts):.1f} deg"
     assert loop.bridge.unanswered_frames == 0
+
+
+@needs_px4
+def test_when_the_setpoints_stop_px4_leaves_offboard_for_return_as_the_companion_says(px4_loop):
+    """What the companion's failsafe_settings event says of PX4 (COM_OF_LOSS_T 1 s, no RC:
+    NAV_RCL_ACT Return), on PX4's clock: OFFBOARD held while the setpoints come, AUTO.RTL after
+    they stop (the ~0.5 s beyond COM_OF_LOSS_T is commander's own hysteresis, as measured on SIH)."""
+    loop, c = px4_loop
+    tilts: list[float] = []
+    c.fly(loop.bridge.hover_thrust, 1.0, loop, tilts)
+    assert c.armed and c.mode == OFFBOARD
+    last_setpoint_s = loop.bridge.sim.time_s
+    modes: list[tuple[float, int, int]] = []
+
+    def record() -> bool:
+        hb = c.heartbeat
+        modes.append((loop.bridge.sim.time_s, (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF))
+        return modes[-1][1:] == (AUTO, AUTO_RTL)
+
+    deadline = time.monotonic() + 60.0
+    while not record() and loop.bridge.sim.time_s < last_setpoint_s + 5.0 and time.monotonic() < deadline:
+        c.pump(0.01)
+    left_s = next((t for t, main, _ in modes if main != OFFBOARD), None)
+    assert left_s is not None and modes[-1][1:] == (AUTO, AUTO_RTL), modes[-5:]
+    assert 1.0 <= left_s - last_setpoint_s <= 2.5
 
 
 @needs_px4
