@@ -39,6 +39,7 @@ from mission.world import World
 from sim_vehicle.config import PhysicsConfig
 from sim_vehicle.firmware.arducopter import FirmwareNotFound
 from sim_vehicle.firmware.hil import (
+    DEFAULT_HOME,
     HOME_FIELD_NED_GAUSS,
     HilBridge,
     HilConfig,
@@ -146,9 +147,8 @@ def test_px4_reads_a_resting_vehicle_and_the_bridge_waits_for_its_answer():
         assert first.abs_pressure == pytest.approx(isa_pressure_hpa(0.0), abs=1e-3)
         assert [s.time_usec for s in sensors[:3]] == [round(k * sim.substep_s * 1e6) for k in (1, 2, 3)]
         north_m = sim.config.start_enu_m[1]  # the world's origin is the home
-        assert gps[0].fix_type == 3 and gps[0].lat == round(
-            (47.397742 + math.degrees(north_m / 6371000.0)) * 1e7
-        )
+        lat_deg = DEFAULT_HOME[0] + math.degrees(north_m / 6371000.0)
+        assert gps[0].fix_type == 3 and gps[0].lat == round(lat_deg * 1e7)
         controls = mav.hil_actuator_controls_encode(0, [0.0] * 16, 129, 1)
         px4.sendall(controls.pack(mav))
         read(0.1)

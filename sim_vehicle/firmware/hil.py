@@ -60,17 +60,20 @@ STATE_RATE_HZ = 50.0
 ANSWER_TIMEOUT_S = 1.0  # wall: a step PX4 never answered goes on with its last controls (counted)
 EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH
 ARMED_FLAG = 128  # HIL_ACTUATOR_CONTROLS.mode: MAV_MODE_FLAG_SAFETY_ARMED
-# The simulator's place (lat deg, lon deg, alt m AMSL): PX4's own SIH default home (SIH_LOC_LAT0,
-# SIH_LOC_LON0), Zurich, but at sea level (SIH: 489 m): PX4's HIGHRES_IMU.pressure_alt is the
-# barometric altitude AMSL, and the companion's camera EKF reads that field as the height above the
-# floor (ArduPilot's is relative to its ground), so a home at 489 m puts its altimeter 489 m off
-# and every camera fix is gated (measured: EKF resets every second, the mission never starts)
-DEFAULT_HOME = (47.397742, 8.545594, 0.0)
+# The simulator's place (lat deg, lon deg, alt m AMSL): a site in Wiltshire, England, where PX4's
+# world magnetic model gives the earth field the companion's airframes assume (k_d: 0.2 G north,
+# 0.45 G down), as a real vehicle's companion is configured for its site; at sea level: PX4's
+# HIGHRES_IMU.pressure_alt is the barometric altitude AMSL, and the companion's camera EKF reads that
+# field as the height above the floor (ArduPilot's is relative to its ground), so a home at 489 m
+# put its altimeter 489 m off and every camera fix was gated (EKF resets every second, the mission
+# never started). At PX4's own SIH home (Zurich: 3.75 deg east, 0.48 G) the model's field is 0.03 G
+# off, the magnetometer was gated on the floor (NIS 26-49) and reset the estimate twice a second
+DEFAULT_HOME = (51.4, -1.9, 0.0)
 # The earth field there as PX4's world magnetic model gives it (gauss, NED): measured, PX4 v1.17's
-# SIH at that home resting level, HIGHRES_IMU's field turned to NED by ATTITUDE (739 samples, 0.0005
-# G standard error): declination 3.75 deg, inclination 63.3 deg, 0.4815 G. EKF2 checks the field
-# against the model (strength, inclination) and takes the declination from it
-HOME_FIELD_NED_GAUSS = (0.2158, 0.0141, 0.4302)
+# SIH at that place resting level (SIH_LOC_LAT0/LON0), HIGHRES_IMU's field turned to NED by ATTITUDE
+# (743 samples, 0.0006 G standard error): declination 0.6 deg, inclination 66.1 deg, 0.489 G. EKF2
+# checks the field against the model (strength, inclination) and takes the declination from it
+HOME_FIELD_NED_GAUSS = (0.1983, 0.0021, 0.4474)
 
 
 def home_field_enu_gauss() -> tuple[float, float, float]:
