@@ -292,6 +292,8 @@ class SimVehicleServer:
         for imu, state in zip(result.imu, result.truth):
             if self._stream_due(mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu.time_s):
                 self._send_frame_message(vehicle, telemetry.highres_imu(vehicle.mav, imu))
+            if self._stream_due(mavlink2.MAVLINK_MSG_ID_SCALED_IMU, imu.time_s):
+                self._send_frame_message(vehicle, telemetry.scaled_imu(vehicle.mav, imu))
             if self._stream_due(mavlink2.MAVLINK_MSG_ID_ATTITUDE, state.time_s):
                 self._send_frame_message(vehicle, telemetry.attitude(vehicle.mav, state))
         for state in result.truth:
@@ -569,6 +571,8 @@ class SimVehicleServer:
         extra: list[tuple[Source, mavlink2.MAVLink_message]] = []
         if mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU in enabled:
             extra += [(vehicle, telemetry.highres_imu(vehicle.mav, s)) for s in result.imu]
+        if mavlink2.MAVLINK_MSG_ID_SCALED_IMU in enabled:
+            extra += [(vehicle, telemetry.scaled_imu(vehicle.mav, s)) for s in result.imu]
         if mavlink2.MAVLINK_MSG_ID_ATTITUDE in enabled:
             extra.append((vehicle, telemetry.attitude(vehicle.mav, result.truth[-1])))
         self._last_frame = extra + self._last_frame

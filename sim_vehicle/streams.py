@@ -73,13 +73,16 @@ def default_streams(imu_rate_hz: float, camera_rate_hz: float) -> dict[int, Stre
         Stream("SYS_STATUS", mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 1.0, 0.1, StreamClock.WALL),
         Stream("EXTENDED_SYS_STATE", mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0, 0.1, StreamClock.WALL),
         Stream("HIGHRES_IMU", mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, imu, imu, StreamClock.SIM),
+        Stream("SCALED_IMU", mavlink2.MAVLINK_MSG_ID_SCALED_IMU, imu, imu, StreamClock.SIM),
         Stream("ATTITUDE", mavlink2.MAVLINK_MSG_ID_ATTITUDE, frame, imu, StreamClock.SIM),
         Stream("ODOMETRY", mavlink2.MAVLINK_MSG_ID_ODOMETRY, frame, frame, StreamClock.SIM),
         Stream("LANDING_TARGET", mavlink2.MAVLINK_MSG_ID_LANDING_TARGET, frame, frame, StreamClock.SIM),
         Stream("LOCAL_POSITION_NED", mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, frame, imu, StreamClock.SIM),
         Stream("NAMED_VALUE_INT", mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_INT, 1.0, frame, StreamClock.SIM),
     ]
-    return {s.msg_id: s for s in streams}
+    by_id = {s.msg_id: s for s in streams}
+    by_id[mavlink2.MAVLINK_MSG_ID_SCALED_IMU].interval_s = None  # only when asked (HIGHRES_IMU's fallback)
+    return by_id
 
 
 # the autopilot's own streams (not the camera's or the truth monitor's): quiet until asked on a
@@ -101,6 +104,7 @@ DATA_STREAM_GROUPS: dict[int, tuple[int, ...]] = {
         mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
     ),
     mavlink2.MAV_DATA_STREAM_EXTRA1: (mavlink2.MAVLINK_MSG_ID_ATTITUDE,),
+    mavlink2.MAV_DATA_STREAM_RAW_SENSORS: (mavlink2.MAVLINK_MSG_ID_SCALED_IMU,),
 }
 
 

@@ -54,6 +54,15 @@ def highres_imu(mav: mavlink2.MAVLink, s: ImuSample) -> mavlink2.MAVLink_message
     )
 
 
+def scaled_imu(mav: mavlink2.MAVLink, s: ImuSample) -> mavlink2.MAVLink_message:
+    """SCALED_IMU, HIGHRES_IMU's samples in MAVLink's integer units: mG, mrad/s, mgauss (FRD), no
+    altimeter; for an autopilot that refuses HIGHRES_IMU (ArduCopter 4.5.5)."""
+    a, g, d = (frames.flu_to_frd(v) for v in (s.accel_flu_mps2, s.gyro_flu_radps, s.mag_flu_gauss))
+    milli = [v / 9.80665e-3 for v in a] + [v * 1e3 for v in g] + [v * 1e3 for v in d]
+    clipped = [int(round(max(-32768.0, min(32767.0, v)))) for v in milli]
+    return mav.scaled_imu_encode(msec(s.time_s), *clipped)
+
+
 def attitude(mav: mavlink2.MAVLink, t: TruthSample) -> mavlink2.MAVLink_message:
     """Roll, pitch, yaw of the FRD body in NED and the FRD body rates (rad, rad/s)."""
     R_ned_frd = frames.attitude_enu_flu_to_ned_frd(quad.rotation(t.state[quad.R]))
