@@ -275,9 +275,9 @@ def px4_loop(tmp_path_factory):
 @needs_px4
 def test_px4_boots_on_the_bridge_and_its_ekf2_finds_the_vehicle_where_it_rests(px4_loop):
     loop, c = px4_loop
-    assert c.pump(30, lambda: c.heartbeat is not None and c.odometry is not None and c.landing_targets > 0)
+    assert c.pump(120, lambda: c.heartbeat is not None and c.odometry is not None and c.landing_targets > 0)
     assert c.heartbeat.autopilot == mavlink2.MAV_AUTOPILOT_PX4
-    assert c.pump(60, lambda: loop.bridge.sim.time_s > 12.0)  # EKF2's GPS checks take 10 s
+    assert c.pump(300, lambda: loop.bridge.sim.time_s > 12.0)  # EKF2's GPS checks take 10 s
     c.pump(1.0)
     odo = c.odometry
     assert odo.frame_id == mavlink2.MAV_FRAME_LOCAL_NED
@@ -326,7 +326,7 @@ def test_when_the_setpoints_stop_px4_leaves_offboard_for_return_as_the_companion
         modes.append((loop.bridge.sim.time_s, (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF))
         return modes[-1][1:] == (AUTO, AUTO_RTL)
 
-    deadline = time.monotonic() + 60.0
+    deadline = time.monotonic() + 300.0  # wall: only a give-up (a loaded machine runs PX4 at 0.25x)
     while not record() and loop.bridge.sim.time_s < last_setpoint_s + 5.0 and time.monotonic() < deadline:
         c.pump(0.01)
     left_s = next((t for t, main, _ in modes if main != OFFBOARD), None)
@@ -337,7 +337,9 @@ def test_when_the_setpoints_stop_px4_leaves_offboard_for_return_as_the_companion
 @needs_px4
 @pytest.mark.slow
 def test_lqgo_fly_s_maze_on_px4_reaches_the_goal_without_contact(tmp_path: Path):
-    config = HarnessConfig(out_dir=tmp_path, quiet=True, firmware=PX4, airframe="hummingbird")
+    config = HarnessConfig(
+        out_dir=tmp_path, quiet=True, firmware=PX4, airframe="hummingbird", timeout_s=900.0
+    )
     summary = fly_end_to_end("s-maze", config)
     run_dir = Path(summary["run_dir"])
     report = (

@@ -559,7 +559,10 @@ class FlightHarness:
         self._subs, self.session = [], None
 
     def upload(self, data: dict[str, Any] | bytes, wait_s: float = 30.0) -> dict[str, Any]:
-        """Upload a mission, retrying while the companion starts up."""
+        """Upload a mission, retrying while the companion starts up (with the firmware, also while
+        it waits for the firmware's streams: up to its --connect-timeout more)."""
+        if self.firmware_files is not None:
+            wait_s += self.config.firmware_connect_timeout_s
         deadline = time.monotonic() + wait_s
         while True:
             try:
