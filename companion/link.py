@@ -491,6 +491,8 @@ class VehicleLink:
         self.counters.param_refused += refused or not replies
         for reply in replies:
             self._mav.param_value_send(*reply.fields)
+        if refused and replies:  # the ground station's user is told why the value did not change
+            self.send_statustext(mavlink2.MAV_SEVERITY_WARNING, f"lqgo: {replies[0].name} is read-only")
         return True
 
     def _imu(self, msg: mavlink2.MAVLink_highres_imu_message) -> ImuMeasurement | None:

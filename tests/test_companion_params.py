@@ -106,10 +106,13 @@ def test_the_link_answers_a_ground_stations_requests_routed_to_it_over_udp():
         vehicle.sendto(GCS.param_set_encode(1, 191, b"LQGO_AIRFRAME", 1.0, 9).pack(GCS), companion)
         for _ in range(20):
             link.poll(0.05)
-        answers = [m for m in _frames(vehicle, 0.3) if m.get_type() == "PARAM_VALUE"]
+        frames = _frames(vehicle, 0.3)
+        answers = [m for m in frames if m.get_type() == "PARAM_VALUE"]
         counters = link.counters
     assert [(m.get_srcSystem(), m.get_srcComponent()) for m in answers] == [(1, COMPANION_COMPONENT_ID)] * 6
     assert [m.param_id for m in answers[:5]] == NAMES and answers[5].param_id == "LQGO_AIRFRAME"
     assert answers[0].param_value == 0.0 and answers[5].param_value == 0.0  # paper, kept
     assert (counters.param_requests, counters.param_refused) == (2, 1)
     assert counters.ignored == 0  # answered, not dropped as another system's
+    told = [m.text for m in frames if m.get_type() == "STATUSTEXT"]
+    assert told == ["lqgo: LQGO_AIRFRAME is read-only"]  # why the ground station's set did not take

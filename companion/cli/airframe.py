@@ -1,7 +1,8 @@
-"""`lqgo airframe identify TLOG` (fit a vehicle's constants from a recorded flight) and
+"""`lqgo airframe identify LOG` (fit a vehicle's constants from a recorded flight) and
 `lqgo airframe show NAME|FILE` (an airframe as the companion reads it); docs/airframes.md.
 
-The fits (:mod:`companion.tools.identify`: numpy, scipy, pymavlink) are imported when they run.
+The fits (:mod:`companion.tools.identify`: numpy, scipy, pymavlink; a PX4 ULog: pyulog) are
+imported when they run.
 """
 
 from __future__ import annotations
@@ -21,27 +22,31 @@ from companion.models.airframe import (
 )
 
 IDENTIFY_DESCRIPTION = """Fit the paper model's drag k_v, rate constant k_w, thrust constant k_phi and
-thrust scale max_thrust_n to a recorded flight (a tlog: `lqgo fly` writes runs/<run>/flight.tlog,
-`lqgo companion --tlog FILE` any flight) by least squares on the IMU, the camera and the setpoints,
-print each fit with its residuals and write an airframe file with the base airframe's other values.
-Exit code 0 when written, 2 when the tlog or the base cannot be used."""
+thrust scale max_thrust_n to a recorded flight by least squares, print each fit with its residuals
+and write an airframe file with the base airframe's other values. The flight: a tlog (`lqgo fly`
+writes runs/<run>/flight.tlog, `lqgo companion --tlog FILE` any flight: the IMU, the camera and the
+companion's setpoints), or the autopilot's own log: an ArduPilot DataFlash log (.bin: IMU, ATT,
+XKF1, RATE, CTUN) or a PX4 ULog (.ulg: sensor_combined, vehicle_attitude, vehicle_local_position,
+vehicle_rates_setpoint), whose velocity is the autopilot's estimate and whose commands are its own
+rate targets and thrust. Exit code 0 when written, 2 when the log or the base cannot be used."""
 SHOW_DESCRIPTION = "Print an airframe as the companion reads it: every value, defaults filled in."
 EXIT_UNUSABLE = 2
 
 
 def run_identify(args: argparse.Namespace) -> int:
     from companion.tools import identify as ident
+    from companion.tools.flight_logs import read_log
 
-    out = Path(args.out) if args.out else Path(args.tlog).with_name("identified.toml")
+    out = Path(args.out) if args.out else Path(args.log).with_name("identified.toml")
     try:
         base = load_airframe(args.base)
-        result = ident.identify(ident.read_tlog(args.tlog), base)
-        text = ident.airframe_file(result, ident.identified_airframe(result, base, out.stem, args.tlog), base)
+        result = ident.identify(read_log(args.log), base)
+        text = ident.airframe_file(result, ident.identified_airframe(result, base, out.stem, args.log), base)
         parse_airframe(tomllib.loads(text), out)  # what is written must load
     except (ident.IdentifyError, AirframeError) as exc:
         print(f"lqgo airframe identify: {exc}", file=sys.stderr)
         return EXIT_UNUSABLE
-    print(f"lqgo airframe identify {args.tlog}:")
+    print(f"lqgo airframe identify {args.log}:")
     print(ident.report(result, base))
     out.write_text(text)
     print(f"written: {out}   (fly it: lqgo fly MISSION --airframe {out})")
@@ -63,11 +68,15 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser("airframe", help="airframes: identify a vehicle from a flight, show one")
     sub = parser.add_subparsers(dest="airframe_command", metavar="COMMAND", required=True)
     identify = sub.add_parser(
-        "identify", help="fit drag, rate and thrust constants from a tlog", description=IDENTIFY_DESCRIPTION
+        "identify",
+        help="fit drag, rate and thrust constants from a flight's log",
+        description=IDENTIFY_DESCRIPTION,
     )
-    identify.add_argument("tlog", metavar="TLOG", help="the recorded flight (runs/<run>/flight.tlog)")
     identify.add_argument(
-        "--out", metavar="FILE", help="the airframe file to write (default: identified.toml next to the tlog)"
+        "log", metavar="LOG", help="the recorded flight: a .tlog (runs/<run>/flight.tlog), .bin or .ulg"
+    )
+    identify.add_argument(
+        "--out", metavar="FILE", help="the airframe file to write (default: identified.toml next to the log)"
     )
     identify.add_argument(
         "--base",

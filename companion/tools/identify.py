@@ -88,6 +88,10 @@ class Recording:
     setpoint_s: Array  # (j,) vehicle time of the frame each setpoint answers
     rates_flu_radps: Array  # (j, 3) w*
     thrust_norm: Array  # (j,) 0..1
+    # the autopilot's own velocity estimate (a firmware's log: companion.tools.flight_logs), used
+    # instead of the camera's positions when given (camera_s and b are then empty)
+    velocity_s: Array | None = None  # (l,)
+    velocity_enu_mps: Array | None = None  # (l, 3)
 
 
 @dataclass(frozen=True)
@@ -184,10 +188,15 @@ def _attitude_matrix(msg) -> Array:
     return frames.attitude_ned_frd_to_enu_flu(frames.matrix_from_euler(msg.roll, msg.pitch, msg.yaw))
 
 
-def _recording(streams: dict[str, list], path: str | Path) -> Recording:
+def require_streams(streams: dict[str, list], path: str | Path) -> None:
+    """IdentifyError naming the streams with fewer than MIN_STRETCH samples."""
     missing = [name for name, rows in streams.items() if len(rows) < MIN_STRETCH]
     if missing:
         raise IdentifyError(f"{path}: too few {', '.join(missing)} messages to identify from")
+
+
+def _recording(streams: dict[str, list], path: str | Path) -> Recording:
+    require_streams(streams, path)
     imu, camera, attitude, setpoint = (streams[k] for k in ("imu", "camera", "attitude", "setpoint"))
     times = {name: np.array([t for t, _ in rows]) for name, rows in streams.items()}
     return Recording(
@@ -227,6 +236,9 @@ def _timeline(rec: Recording, params: QuadrotorParams, config: IdentifyConfig) -
 
 
 def _nearest_attitude(rec: Recording, t: Array, gap_s: float) -> Array:
+    """The attitude nearest each time ``t``: NaN farther than ``gap_s``, or than 0.6 of the
+    attitude's own step where that is slower (a firmware's log: ATT at 10 Hz, its IMU at 25 Hz)."""
+    gap_s = max(gap_s, 0.6 * float(np.median(np.diff(rec.attitude_s))))
     j = np.clip(np.searchsorted(rec.attitude_s, t), 1, rec.attitude_s.size - 1)
     j = np.where(np.abs(rec.attitude_s[j - 1] - t) <= np.abs(rec.attitude_s[j] - t), j - 1, j)
     R = rec.R_enu_flu[j].copy()
@@ -238,6 +250,8 @@ def _velocity_at(rec: Recording, params: QuadrotorParams, window_s: float, t: Ar
     """World velocity at the times ``t`` from the camera's positions (NaN outside the camera's
     stretches): p_xy = cam_xy + b (cam_z - p_z), p_z the altimeter, each stretch differentiated by
     a quadratic Savitzky-Golay filter of ``window_s``."""
+    if rec.velocity_s is not None and rec.velocity_enu_mps is not None:
+        return _interpolated(rec.velocity_s, rec.velocity_enu_mps, t)
     cam = params.camera
     z = np.interp(rec.camera_s, rec.imu_s, rec.altitude_m)
     p = np.column_stack([cam[:2] + rec.b * (cam[2] - z)[:, None], z])
@@ -251,6 +265,14 @@ def _velocity_at(rec: Recording, params: QuadrotorParams, window_s: float, t: Ar
         v_cam = savgol_filter(p[stretch], window, 2, deriv=1, delta=dt, axis=0)
         inside = (t >= ts[0]) & (t <= ts[-1])
         v[inside] = np.column_stack([np.interp(t[inside], ts, v_cam[:, i]) for i in range(3)])
+    return v
+
+
+def _interpolated(ts: Array, values: Array, t: Array) -> Array:
+    """``values`` (n, 3) at ``ts`` linearly at ``t`` (NaN outside ``ts`` and across gaps of 0.5 s)."""
+    v = np.column_stack([np.interp(t, ts, values[:, i]) for i in range(values.shape[1])])
+    j = np.clip(np.searchsorted(ts, t), 1, ts.size - 1)
+    v[(t < ts[0]) | (t > ts[-1]) | (ts[j] - ts[j - 1] > 0.5)] = np.nan
     return v
 
 
@@ -333,6 +355,8 @@ def _output_error_fit(
     """The constants x (x[0] the rate k) for which x' = k (command(x) - x), simulated over each
     stretch of flight from its first measured value, best matches ``measured`` (least squares)."""
     stretches = _stretches(tl.t, tl.usable)
+    if not stretches:
+        raise IdentifyError(f"no stretch of {MIN_STRETCH} usable samples in a row for the {name} fit")
     y = np.concatenate([measured[s][1:] for s in stretches])
 
     def residuals(x: Array) -> Array:
@@ -374,7 +398,7 @@ def identify(rec: Recording, base: Airframe, config: IdentifyConfig = IdentifyCo
     if tl.usable.sum() < MIN_STRETCH:
         raise IdentifyError(
             f"only {int(tl.usable.sum())} usable IMU samples: no flight above "
-            f"{config.min_altitude_m:g} m under the companion's setpoints in this tlog"
+            f"{config.min_altitude_m:g} m under the companion's (or the autopilot's) commands in this log"
         )
     drag, wind = _fit_drag(tl, params.mass_kg)
     rate = _fit_rate(tl, params.k_w)
