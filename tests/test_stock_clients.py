@@ -76,10 +76,11 @@ def test_mavsdk_discovers_arms_hovers_offboard_stops_to_hold_and_lands():
 class MavproxyConsole:
     """``mavproxy.py`` as a user runs it, its console on pipes: lines typed, lines read."""
 
-    def __init__(self, port: int, cwd: Path) -> None:
+    def __init__(self, port: int, cwd: Path, master: str | None = None) -> None:
+        """MAVProxy on ``master`` (default: udpout to the simulator's ``port``)."""
         mavproxy = Path(sys.executable).with_name("mavproxy.py")
         self.proc = subprocess.Popen(
-            [str(mavproxy), f"--master=udpout:127.0.0.1:{port}", "--nowait"],
+            [str(mavproxy), f"--master={master or f'udpout:127.0.0.1:{port}'}", "--nowait"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
@@ -103,6 +104,15 @@ class MavproxyConsole:
         self.proc.stdin.write(command + "\n")
         self.proc.stdin.flush()
         return mark
+
+    def value(self, name: str, after: int) -> str | None:
+        """The value ``param show`` printed for ``name`` after line ``after`` ("NAME  VALUE", maybe
+        after prompts such as "STABILIZE> ")."""
+        for line in self.lines[after:]:
+            words = line.split()
+            if name in words[:-1]:
+                return words[words.index(name) + 1]
+        return None
 
     def saw(self, text: str, after: int = 0, timeout_s: float = 10.0) -> bool:
         """``text`` appears in a line read after line ``after`` within ``timeout_s``."""
