@@ -382,8 +382,12 @@ class EKF:
         """Take the autopilot's estimate (``--estimate odometry``): predict to its time under u (the
         thrust, and any wind state, move on with the model), then the twelve kinematic states
         and their covariance are the autopilot's, and their cross terms with the rest, which
-        ODOMETRY does not carry, are zero."""
+        ODOMETRY does not carry, are zero. The states beyond the kinematic ones (the wind, the
+        disturbance) are first corrected by the autopilot's velocity as a measurement
+        (:meth:`_observe_added`): a disturbance observer on the autopilot's estimate, so the
+        controller stays offset-free on it."""
         self.predict(estimate.time_s, u)
+        self._observe_added(estimate)
         k = slice(0, N_KINEMATIC)
         x, P_new = self.x.copy(), self.P.copy()
         x[k] = estimate.x
@@ -395,6 +399,26 @@ class EKF:
         self.x, self.P = x, P_new
         self._last_fix_s = self.time_s  # dead reckoning counts from the last fix
         self._renormalize_attitude()
+
+    def _observe_added(self, estimate: OdometryEstimate) -> None:
+        """The Kalman update of the added states alone by the autopilot's velocity v_ap (covariance
+        R its block): K = P[a, V] S^-1 with S = P[V, V] + R, x[a] += K (v_ap - v), P[a, a] -= K S K^T.
+        The velocity and the rest are then the autopilot's (``adopt``), so only these rows are kept;
+        the prediction since the last estimate correlated them with the velocity through the force
+        (and the thrust scale through the thrust)."""
+        added = self._added
+        if not added.size:
+            return
+        S = self.P[V, V] + estimate.P[V, V]
+        try:
+            gain = np.linalg.solve(S, self.P[V][:, added]).T  # P[a, V] S^-1 (S symmetric)
+        except np.linalg.LinAlgError:
+            return
+        x, P_aa = self.x.copy(), self.P[np.ix_(added, added)] - gain @ self.P[V][:, added]
+        x[added] += gain @ (estimate.x[V] - self.x[V])
+        if _finite(x, P_aa):
+            self.x = x
+            self.P[np.ix_(added, added)] = 0.5 * (P_aa + P_aa.T)
 
     # ----- prediction -----------------------------------------------------------------------
     def predict(self, time_s: float, u: Array) -> None:
@@ -708,6 +732,11 @@ class EKF:
             return None
         index = np.r_[layout.force, layout.scale]
         return self.x[layout.force].copy(), float(self.x[layout.scale]), np.sqrt(np.diag(self.P)[index])
+
+    def camera_nis_mean(self) -> float:
+        """The camera's mean NIS per component over its last ``nis_window`` updates (1 for a
+        consistent filter)."""
+        return self._health[CAMERA_COMPONENTS.tobytes()].nis_mean
 
     def position_cov(self) -> Array:
         """Covariance (3x3, m^2) of the position p."""

@@ -39,6 +39,7 @@ from companion.control.controller import (
 from companion.control.failsafe import CameraLossFailsafe
 from companion.control.neighbours import NeighbourTable, SharedPrediction
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
+from companion.estimation.mismatch import MismatchMonitor
 from companion.flight.actions import Action, Command, Event, Share
 from companion.flight.config import (
     BOOTING,
@@ -123,6 +124,7 @@ class FlightCore:
         self._queued_since_s: float | None = None  # vehicle time the waiting mission was first queued
         self._armed_by_others = False  # the vehicle was armed (not by the companion) while it waited
         self._in_contact = False
+        self.mismatch = MismatchMonitor()  # the file against the disturbance estimate (model_mismatch)
 
     # ----- the runner's side ------------------------------------------------------------------
     def take_actions(self) -> list[Action]:
@@ -466,6 +468,7 @@ class FlightCore:
         step = self.last_step = controller.step(ekf.x, ekf.P, ekf.time_s, neighbours)
         self._share(step.target, step.waiting)  # before the setpoint: the others plan the next frame with it
         self._watch_contact(controller)
+        self._watch_model()
         if step.fault is not None:
             self._fault("controller", step.fault, "hold")
             return step.u
@@ -539,6 +542,22 @@ class FlightCore:
                 count=log.estimate_contacts,
                 mission_id=log.mission_id,
                 vehicle_time_s=round(ekf.time_s, 3),
+            )
+
+    def _watch_model(self) -> None:
+        """The first time the disturbance estimate and the camera's innovations say the airframe file
+        is wrong (companion.estimation.mismatch): a ``model_mismatch`` event with the estimated vehicle
+        beside the file's."""
+        reasons = self.mismatch.observe(self.ekf)
+        if reasons:
+            self._event(
+                "model_mismatch",
+                level=logging.WARNING,
+                line=f"companion: the airframe file is off: {'; '.join(reasons)}",
+                reasons=reasons,
+                **self.mismatch.estimates(self.ekf),
+                mission_id=self.log.mission_id,
+                vehicle_time_s=round(self.ekf.time_s, 3),
             )
 
     # ----- what the vehicle says ------------------------------------------------------------------

@@ -61,6 +61,7 @@ def state_sample(core: FlightCore) -> dict[str, Any]:
         "goal_reached": log.goal_time_s is not None,
         "mission_id": log.mission_id,
         **wind_fields(ekf),
+        "model": core.mismatch.estimates(ekf),
     }
     if controller is not None:
         state["path_length_m"] = controller.path_length_m
@@ -109,6 +110,8 @@ def flight_summary(core: FlightCore) -> dict[str, Any]:
         "ekf": asdict(ekf.counters) if ekf else None,
         "model_cache": core.controller.cache_stats() if core.controller else None,
         "estimate": core.config.estimate,
+        "model": core.mismatch.estimates(ekf) if ekf else None,
+        "model_mismatch": core.mismatch.reported,
         "neighbours": {
             "heard": [n.vehicle for n in core.neighbours.snapshot()],
             "predictions_received": core.neighbours.received,

@@ -3,7 +3,8 @@
 A campaign is the product of missions x noise scales x winds x turbulence levels x airframes x
 physics backends x the simulated vehicle's mass, drag and rate scales against its airframe file
 (``mass_scales``, ``drag_scales``, ``rate_scales``: the companion flies the file) x start
-headings (``yaws_deg``, degrees counter-clockwise from east) (a *cell*) x seeds 0 to N-1.
+headings (``yaws_deg``, degrees counter-clockwise from east) (a *cell*) x seeds 0 to N-1 (with
+``distinct_seeds = true``, cell k's seeds are k N to k N + N - 1: no two flights share a seed).
 Every flight is the flight loop of ``lqgo batch``
 (:func:`companion.tools.batch.fly_job`, i.e. :func:`~companion.tools.inprocess.fly_in_process`);
 Ray runs them on this machine's cores (a local cluster of ``workers`` CPUs, by default all) or on
@@ -54,7 +55,17 @@ SCALE_AXES = {"mass_scales": "mass_scale", "drag_scales": "drag_scale", "rate_sc
 FLUSH_EVERY_S = 10.0  # the Parquet file is rewritten at most this often while flights finish
 CONFIDENCE = 0.95
 KNOWN_KEYS = frozenset(
-    {"missions", "noise_scales", "seeds", "winds", "turbulence", "airframes", "physics", "yaws_deg"}
+    {
+        "missions",
+        "noise_scales",
+        "seeds",
+        "winds",
+        "turbulence",
+        "airframes",
+        "physics",
+        "yaws_deg",
+        "distinct_seeds",
+    }
     | SCALE_AXES.keys()
 )
 
@@ -78,6 +89,7 @@ class Campaign:
     drag_scales: tuple[float, ...] = (1.0,)
     rate_scales: tuple[float, ...] = (1.0,)
     yaws_deg: tuple[float, ...] = (0.0,)
+    distinct_seeds: bool = False  # cell k flies seeds k N .. k N + N - 1 (N = seeds), not 0 .. N - 1
 
     def flights(self) -> list["FlightSpec"]:
         """Every flight, cell by cell (in the order the lists give them), seeds in order."""
@@ -93,11 +105,14 @@ class Campaign:
             self.rate_scales,
             self.yaws_deg,
         )
-        return [
-            FlightSpec(mission, noise, *wind, turbulence, airframe, physics, seed, mass, drag, rate, yaw)
-            for mission, noise, wind, turbulence, airframe, physics, mass, drag, rate, yaw in cells
-            for seed in range(self.seeds)
-        ]
+        n, flights = self.seeds, []
+        for index, (mission, noise, wind, turbulence, airframe, physics, *vehicle) in enumerate(cells):
+            first = index * n if self.distinct_seeds else 0
+            for seed in range(first, first + n):
+                flights.append(
+                    FlightSpec(mission, noise, *wind, turbulence, airframe, physics, seed, *vehicle)
+                )
+        return flights
 
 
 @dataclass(frozen=True)
@@ -160,6 +175,9 @@ def campaign_from(data: dict[str, Any], where: str = "campaign") -> Campaign:
         for key in SCALE_AXES
     }
     yaws = _list(data, "yaws_deg", problems, lambda v: _number(v) is not None, "numbers (degrees)")
+    distinct = data.get("distinct_seeds", False)
+    if not isinstance(distinct, bool):
+        problems.append(f"distinct_seeds must be true or false, got {distinct!r}")
     for name in missions:
         try:
             resolve_mission(name)
@@ -182,6 +200,7 @@ def campaign_from(data: dict[str, Any], where: str = "campaign") -> Campaign:
             for key, values in scales.items()
         },
         yaws_deg=tuple(float(v) for v in yaws) if "yaws_deg" in data else defaults.yaws_deg,
+        distinct_seeds=distinct is True,
     )
 
 
