@@ -5,17 +5,13 @@ withheld (its personality's ``never_sends``), over real UDP; then flown to the g
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
-import socket
-import threading
-import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
+from daemon_flight import fly, sim_server
 from pymavlink.dialects.v20 import common as mavlink2
 from serving import served
 
@@ -24,7 +20,6 @@ from companion.mavlink.imu_source import WAIT_S, ImuSource
 from companion.mavlink.measurements import imu_of, scaled_imu_of
 from companion.models import quadrotor as quad
 from mission.examples import resolve_mission
-from sim_vehicle import cli as sim_cli
 from sim_vehicle import telemetry
 from sim_vehicle.config import ServerConfig
 from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
@@ -106,69 +101,10 @@ def test_the_link_reads_scaled_imu_once_the_autopilot_refuses_highres_imu(autopi
 MISSION, DATA = resolve_mission("3-window")
 
 
-def _server(world: Path) -> SimVehicleServer:
-    """``lqgo sim --world W --start X Y --autopilot ardupilot --lockstep`` in this process."""
-    parser = argparse.ArgumentParser()
-    sim_cli.add_arguments(parser)
-    start = [f"{MISSION.start[0]:g}", f"{MISSION.start[1]:g}"]
-    args = parser.parse_args(
-        ["--world", str(world), "--port", "0", "--seed", "0", "--start", *start]
-        + ["--autopilot", "ardupilot", "--lockstep"]
-    )
-    return _without_highres_imu(sim_cli.build_server(args))
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_the_companion_flies_3_window_to_the_goal_on_scaled_imu(tmp_path):
-    from companion.daemon import Companion, CompanionConfig
-    from mission.zenoh_config import ZenohSettings
-    from mission.zenoh_io import open_session, subscribe_events, upload_mission
-
     world = tmp_path / "mission.json"
     world.write_text(json.dumps(DATA))
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
-    events: list[dict] = []
-    with served(_server(world)) as server:
-        config = CompanionConfig(
-            link=LinkConfig(vehicle_port=server.address[1]),
-            zenoh=ZenohSettings.server(endpoint),
-            world=MISSION.world,
-        )
-        companion = Companion(config)
-        stop, summary = threading.Event(), {}
-        thread = threading.Thread(target=lambda: summary.update(companion.run(stop)))
-        thread.start()
-        session = open_session(ZenohSettings.client(endpoint))
-        subscriber = subscribe_events(session, MISSION.vehicle, events.append)
-        try:
-            deadline = time.monotonic() + 60.0
-            while not _upload(session, upload_mission):
-                assert time.monotonic() < deadline and thread.is_alive(), "the daemon never took the mission"
-            deadline = time.monotonic() + 180.0
-            while not any(e.get("event") == "goal_reached" for e in list(events)):
-                assert thread.is_alive(), "the daemon's loop ended"
-                assert time.monotonic() < deadline, [e.get("event") for e in events]
-                time.sleep(0.05)
-        finally:
-            subscriber.undeclare()
-            session.close()
-            stop.set()
-            thread.join(30.0)
-            companion.close()
-        collisions = server.sim.collision_count
-    assert collisions == 0 and summary["goal_reached"]
-    assert (
-        summary["link"]["ignored"] > 0
-    )  # the HIGHRES_IMU that never came is not missed: SCALED_IMU was read
-
-
-def _upload(session, upload_mission) -> bool:
-    try:
-        return bool(upload_mission(session, MISSION.vehicle, DATA, timeout_s=2.0)["accepted"])
-    except TimeoutError:
-        return False
+    server = _without_highres_imu(sim_server(world, MISSION, "--autopilot", "ardupilot"))
+    summary, events, collisions = fly(server, MISSION, DATA)
+    assert summary["goal_reached"] and collisions == 0, [e.get("event") for e in events]
+    assert summary["link"]["non_finite"] == 0
