@@ -21,7 +21,7 @@ pytestmark = pytest.mark.slow
 
 def _heavier_airframe(directory: Path) -> Path:
     """The paper's airframe file with 30 % more mass: the simulated vehicle's, never the companion's."""
-    text = Path(load_airframe("paper").path).read_text()
+    text = Path(load_airframe("paper").source).read_text()
     assert "mass_kg = 0.5 " in text
     path = directory / "heavier.toml"
     heavier = text.replace('name = "paper"', 'name = "heavier"').replace("mass_kg = 0.5 ", "mass_kg = 0.65 ")

@@ -227,7 +227,8 @@ def replay_quadrotor(
                     controller.config.horizon_s,
                     controller.config.constraint,
                 )
-                _compare(out, args, dict(dt=controller.config.prediction_dt_s, P0=P))
+                P0 = controller.lqg.model_cov(P)  # the model's states, as the controller's own selection
+                _compare(out, args, dict(dt=controller.config.prediction_dt_s, P0=P0))
         out.cache_misses.append(controller.lqg.misses)
     return out
 
@@ -528,7 +529,7 @@ def _scaling_setup():
     model.prediction(time_grid(4.0, 0.05))
     n_other = layout.n - 6
     P = np.diag(np.r_[np.full(3, 1e-4), np.full(3, 1e-3), np.full(n_other, 1e-4)])
-    return model, controller.lqg.deviation(x_hat, x_bar), P
+    return model, controller.lqg.deviation(x_hat, x_bar), controller.lqg.model_cov(P)
 
 
 def random_boxes(
