@@ -425,16 +425,17 @@ def armed(loop):
         c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 1e6 / 50)
         c.pump(1.0, lambda: c.seen.attitudes > 0)
     assert c.seen.attitudes > 0, "no ATTITUDE stream"
-    assert c.pump(90, lambda: c.seen.origin_boot_s is not None), "no EKF origin within 90 s"
+    # wall-time limits here are give-ups: the origin comes ~18 s, the arm ~24 s of its clock after boot
+    assert c.pump(400, lambda: c.seen.origin_boot_s is not None), "no EKF origin within 400 s"
     c.m.mav.param_set_send(1, 1, b"GUID_OPTIONS", GUID_OPTIONS_THRUST, mavlink2.MAV_PARAM_TYPE_INT32)
     assert c.pump(5, lambda: c.params.get("GUID_OPTIONS") == GUID_OPTIONS_THRUST), "GUID_OPTIONS not set"
     c.command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED_NOGPS)
-    deadline = time.monotonic() + 90
+    deadline = time.monotonic() + 400
     while not c.armed and time.monotonic() < deadline:
         c.command(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED_NOGPS)
         c.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         c.pump(1.0, lambda: c.armed)
-    assert c.armed, f"not armed within 90 s; the firmware said: {c.seen.statustexts[-8:]}"
+    assert c.armed, f"not armed within 400 s; the firmware said: {c.seen.statustexts[-8:]}"
     c.seen.armed_boot_s = c.seen.boot_s
     return c
 
