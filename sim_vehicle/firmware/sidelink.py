@@ -1,4 +1,5 @@
-"""The bridge's own MAVLink link into the firmware, on its SERIAL1 (TCP 5762 + 10 * instance).
+"""The bridge's own MAVLink link into the firmware: ArduCopter's SERIAL1 (TCP 5762 + 10 * instance),
+or PX4's onboard-payload link (UDP, :class:`UdpSideLink`).
 
 The overhead camera speaks here as system 1, component 100 (``CAMERA_COMPONENT_ID``): its
 LANDING_TARGET carries no target, so ArduPilot's MAVLink routing (``MAVLink_routing``) forwards it
