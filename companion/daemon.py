@@ -24,7 +24,6 @@ import math
 import sys
 import threading
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from companion.control.controller import ControllerConfig, LqgObstacleController
 from companion.control.failsafe import clear_columns
 from companion.control.prewarm import PrewarmWorker
 from companion.control.quadrotor_lqg import Key
+from companion.cycles import CycleStats, Overrun
 from companion.flight.actions import Action, Command, Event, Share
 from companion.flight.config import CAMERA_PERIOD_S, FlightConfig
 from companion.flight.core import FlightCore
@@ -50,7 +50,6 @@ from companion.flight.report import flight_summary, state_sample
 from companion.jsonsafe import dumps, printable
 from companion.link import CommandResult, LinkConfig, VehicleLink
 from companion.models import quadrotor as quad
-from companion.overruns import OVERRUN_LOG_SIZE, Overrun
 from companion.scheduling import CollectorPauses, enter_realtime, freeze_long_lived, promote_loop
 from mission.schema import Mission, MissionError
 from mission.world import World, world_problems
@@ -60,7 +59,6 @@ from mission.zenoh_io import MissionServer, PredictionExchange, TelemetryPublish
 # the flight's milestones a ground station is told of as STATUSTEXT, beside WARNING_EVENTS
 GROUND_STATION_EVENTS = frozenset({"autopilot", "armed", "goal_reached", "camera_restored", "link_restored"})
 REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
-_EDGES_MS = np.geomspace(1e-3, 1e4, 1401)  # cycle-time histogram bin edges (ms)
 _LOOP_FAULT_PAUSE_S = 0.01  # after an exception escaped an iteration: no busy loop if it repeats
 _REPEAT_ANSWER_S = 0.5  # wall time after which a waiting vehicle's current frame is answered again
 _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconfigured
@@ -142,48 +140,6 @@ class CompanionConfig:
             warm_wait_s=self.warm_wait_s,
             fault_report_s=self.fault_report_s,
         )
-
-
-@dataclass
-class CycleStats:
-    """Timing of the control cycles (ms) and the deadline counters, in constant memory and time:
-    whole-run percentiles come from log-spaced histograms (bins 1.2 % wide), so a long flight
-    neither grows the daemon nor slows its statistics (docs/faults.md, soak)."""
-
-    overruns: int = 0  # cycles longer than one frame (their setpoint was not sent)
-    skipped_frames: int = 0  # camera frames superseded by a newer one before they were acted on
-    # frames overtaken by the next one within a cycle shorter than a frame: the vehicle's stream came
-    # bunched, not the companion late (their setpoint was not sent either)
-    bunched_frames: int = 0
-    count: int = 0
-    # the newest overruns (companion.overruns; the summary's overrun_log, read by lqgo soak)
-    overrun_log: deque[Overrun] = field(default_factory=lambda: deque(maxlen=OVERRUN_LOG_SIZE))
-    last_ms: float | None = None
-    max_ms: float = float("nan")
-    _cycle_hist: np.ndarray = field(default_factory=lambda: np.zeros(len(_EDGES_MS) + 1, dtype=np.int64))
-    _ekf_hist: np.ndarray = field(default_factory=lambda: np.zeros(len(_EDGES_MS) + 1, dtype=np.int64))
-
-    def add(self, ekf_ms: float, cycle_ms: float) -> None:
-        self.count += 1
-        self.last_ms = cycle_ms
-        self.max_ms = cycle_ms if self.count == 1 else max(self.max_ms, cycle_ms)
-        self._cycle_hist[np.searchsorted(_EDGES_MS, cycle_ms)] += 1
-        self._ekf_hist[np.searchsorted(_EDGES_MS, ekf_ms)] += 1
-
-    def percentile(self, q: float, of_ekf: bool = False) -> float:
-        """The q-th percentile of the cycle (or EKF) times so far: its bin's geometric centre."""
-        if not self.count:
-            return float("nan")
-        hist = self._ekf_hist if of_ekf else self._cycle_hist
-        k = int(np.searchsorted(np.cumsum(hist), q / 100.0 * self.count))
-        value = float(
-            _EDGES_MS[0]
-            if k == 0
-            else _EDGES_MS[-1]
-            if k >= len(_EDGES_MS)
-            else np.sqrt(_EDGES_MS[k - 1] * _EDGES_MS[k])
-        )
-        return value if of_ekf else min(value, self.max_ms)
 
 
 class Companion:
@@ -454,7 +410,7 @@ class Companion:
         self._last_send_wall = time.monotonic()
 
     def _log_overrun(self, since_ms: float, ekf_ms: float, cycle_ms: float, paused_before_ms: float) -> None:
-        """An overrun, logged and kept for the summary (``companion.overruns``). CPU time well short
+        """An overrun, logged and kept for the summary (``companion.cycles``). CPU time well short
         of the wall time: the loop was held off its core (preempted, the hypervisor's steal) or
         waited for the interpreter's lock, rather than computing."""
         step = self.core.last_step

@@ -1,5 +1,5 @@
 """`lqgo soak`'s own accounting (companion.tools.soak): the overruns read back as data from the
-companion's summary (the daemon keeps each one it logs, companion.overruns), and the hypervisor's
+companion's summary (the daemon keeps each one it logs, companion.cycles), and the hypervisor's
 steal put beside them."""
 
 from __future__ import annotations
@@ -8,8 +8,7 @@ import json
 
 import pytest
 
-from companion.daemon import CycleStats
-from companion.overruns import OVERRUN_LOG_SIZE, Overrun
+from companion.cycles import OVERRUN_LOG_SIZE, CycleStats, Overrun
 from companion.tools.soak import (
     SoakConfig,
     SoakReport,

@@ -149,7 +149,7 @@ class StealWatch:
 
 def overruns_in_summary(summary: Path) -> list[dict[str, float]]:
     """The companion's overruns as it kept them in its summary (``overrun_log``: the newest
-    ``companion.overruns.OVERRUN_LOG_SIZE``, each with its UNIX time and where its time went); none
+    ``companion.cycles.OVERRUN_LOG_SIZE``, each with its UNIX time and where its time went); none
     if it wrote no summary."""
     data = json.loads(summary.read_text()) if summary.exists() else {}
     return list(data.get("overrun_log") or [])
