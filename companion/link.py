@@ -8,10 +8,11 @@ flown on) and the overhead camera (system 1, component 100: LANDING_TARGET), and
 requests for the companion's own parameters. Everything else (other systems and components such as
 a ground-truth monitor, malformed bytes, bad CRCs, NaN/inf fields) is dropped and counted.
 
-The link routes; each job has its module in :mod:`companion.mavlink`: the connection and its tlog
-(connection), the decoding into the paper's frames (measurements; world ENU, body FLU, SI), the
-vehicle's clock (stamps, timesync), the streams asked for (streams, imu_source), the autopilot's
-estimate (autopilot_estimate), the one command channel (commands), the autopilot's parameters
+The link routes; each job has its module in :mod:`companion.mavlink`: its configuration
+(link_config), the connection and its tlog (connection), the decoding into the paper's frames
+(measurements; world ENU, body FLU, SI), the vehicle's clock (stamps, timesync), the streams asked
+for (streams, imu_source), the autopilot's estimate (autopilot_estimate), the one command channel
+(commands), what the companion sends of its own accord (presence), the autopilot's parameters
 (param_client) and the companion's own (params).
 
 MAVLink 2 signing (``LinkConfig.signing_key``, :mod:`companion.mavlink.signing`): all outgoing frames
@@ -27,8 +28,6 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -55,9 +54,9 @@ from companion.mavlink.ids import (
     CAMERA_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
     COMPANION_SYSTEM_ID,
-    VEHICLE_SYSTEM_ID,
 )
 from companion.mavlink.imu_source import ImuSource
+from companion.mavlink.link_config import LinkConfig
 from companion.mavlink.measurements import (  # noqa: F401 (re-exported: what the link delivers)
     AttitudeReport,
     CameraMeasurement,
@@ -86,8 +85,6 @@ from companion.mavlink.setpoint import set_attitude_target, wire_setpoint
 from companion.mavlink.signing import SigningMAVLink, SigningState, count_rejection
 from companion.mavlink.stamps import StampFilter
 from companion.mavlink.timesync import ClockSync
-from companion.mavlink.transport import Endpoint, parse_endpoint
-from companion.models.airframe import DEFAULT_AIRFRAME
 
 Array = NDArray[np.float64]
 _log = logging.getLogger(__name__)
@@ -95,54 +92,6 @@ _log = logging.getLogger(__name__)
 
 class _Quaternion:
     """A key for the ATTITUDE_QUATERNION stream, which the link keeps for itself (no item)."""
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    vehicle_host: str = "127.0.0.1"
-    vehicle_port: int = 14560
-    # the connection (companion.mavlink.transport): udpout, udpin, tcp or serial; None: udpout to
-    # vehicle_host:vehicle_port (the default and --vehicle-host/--vehicle-port)
-    vehicle: str | None = None
-    heartbeat_period_s: float = 1.0
-    timesync_period_s: float = 1.0
-    timesync_gain: float = 0.1  # exponential filter gain of the clock offset
-    timesync_max_rtt_s: float = 0.05  # round trips slower than this are not used
-    command_timeout_s: float = 0.5  # per attempt
-    command_retries: int = 3  # attempts after the first
-    # The vehicle's clock. A measurement more than max_time_jump_s ahead of the newest stamp of any
-    # stream is dropped (``time_jump``): one frame with a huge timestamp must not make every later one stale.
-    # Vehicle time more than reboot_backstep_s behind its stream's last is a reboot once
-    # clock_confirm_frames measurements in a row say so (one replayed old frame is only stale); a
-    # forward jump that many frames in a row confirm is the vehicle's new time. Both restart the stamps.
-    max_time_jump_s: float = 2.0
-    reboot_backstep_s: float = 1.0
-    clock_confirm_frames: int = 3
-    tlog_path: Path | None = None
-    tlog_max_bytes: int = 256 * 2**20  # then the tlog rotates: the full one becomes FILE.1 (one kept)
-    signing_key: bytes | None = field(default=None, repr=False)  # 32 bytes: sign and verify everything
-    # what the companion flies on (companion.mavlink.measurements.ESTIMATES): "camera" (the
-    # autopilot's estimate is ignored, and costs nothing), "odometry" (ODOMETRY), "autopilot" (PX4's
-    # ODOMETRY; ArduPilot's LOCAL_POSITION_NED with its ATTITUDE_QUATERNION)
-    estimate: str = "camera"
-    vehicle_system_id: int = VEHICLE_SYSTEM_ID  # the vehicle's MAVLink system (a fleet's vehicle k: k)
-    # where the autopilot's local origin (its home: ODOMETRY's x = y = z = 0) is in the mission's world
-    # (m, ENU; the axes are the same, east north up): the frame change from the autopilot's frame to
-    # the lab's (``--origin``)
-    origin_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # udpin: a vehicle silent this long (wall s) may be found at a new address (its source port changed)
-    readopt_after_s: float = 1.0
-    statustext_per_s: float = 2.0  # the companion's STATUSTEXTs to the ground station, at most
-    imu_rate_hz: float = 60.0  # HIGHRES_IMU's rate to ask for, where it is not sent unasked (the model's)
-    # --airframe as given (a shipped name or a file): the companion's LQGO_AIRFRAME parameter
-    airframe: str = DEFAULT_AIRFRAME
-
-    @property
-    def endpoint(self) -> Endpoint:
-        """The vehicle's connection; EndpointError for a ``vehicle`` string that names none."""
-        if self.vehicle is not None:
-            return parse_endpoint(self.vehicle)
-        return Endpoint("udpout", self.vehicle_host, self.vehicle_port)
 
 
 # ----- the link -----------------------------------------------------------------------------

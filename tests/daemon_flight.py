@@ -1,20 +1,22 @@
-"""A flight of the companion daemon (companion.daemon.Companion, on a thread of the test) against
-a simulator server (tests/serving.py, another thread), over real UDP and a real Zenoh session:
-the mission uploaded as a ground station uploads it, the daemon's events collected."""
+"""A flight of the companion daemon (``lqgo companion``, a process) against a simulator server in
+the test's process (tests/serving.py: its personality and streams within the test's reach), over
+real UDP and a real Zenoh session: the mission uploaded as a ground station uploads it, the
+daemon's events collected."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import signal
 import socket
-import threading
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 from serving import served
 
-from companion.link import LinkConfig
-from companion.models.quadrotor import QuadrotorParams
 from mission.schema import Mission
 from sim_vehicle import cli as sim_cli
 from sim_vehicle.server import SimVehicleServer
@@ -39,48 +41,69 @@ def fly(
     server: SimVehicleServer,
     mission: Mission,
     data: dict[str, Any],
-    params: QuadrotorParams | None = None,
-    tlog: Path | None = None,
+    folder: Path,
+    *flags: str,
     timeout_s: float = 180.0,
 ) -> tuple[dict[str, Any], list[dict[str, Any]], int]:
-    """Fly ``data`` (the mission's JSON) with the daemon (the vehicle model ``params``, default the
-    paper's) until goal_reached or ``timeout_s`` (wall): (its summary, its events, the
-    simulator's collisions)."""
-    from companion.daemon import Companion, CompanionConfig
+    """Fly ``data`` (the mission's JSON) with ``lqgo companion --world W FLAGS`` (a process of its
+    own) until goal_reached or ``timeout_s`` (wall), then stop it (SIGINT): (its summary, its
+    events, the simulator's collisions). ``folder`` holds the world file, its log and summary."""
     from mission.zenoh_config import ZenohSettings
     from mission.zenoh_io import open_session, subscribe_events, upload_mission
 
     endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    world, summary_path = folder / "world.json", folder / "companion-summary.json"
+    world.write_text(json.dumps(data))
     events: list[dict[str, Any]] = []
     with served(server):
-        config = CompanionConfig(
-            link=LinkConfig(vehicle_port=server.address[1], tlog_path=tlog),
-            zenoh=ZenohSettings.server(endpoint),
-            world=mission.world,
-        )
-        companion = Companion(config, params)
-        stop, summary = threading.Event(), {}
-        thread = threading.Thread(target=lambda: summary.update(companion.run(stop)))
-        thread.start()
+        command = [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "companion",
+            "--vehicle-port",
+            str(server.address[1]),
+        ]
+        command += ["--world", str(world), "--listen", endpoint, "--summary-json", str(summary_path), *flags]
+        with (folder / "companion.log").open("w") as log:
+            companion = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
         session = open_session(ZenohSettings.client(endpoint))
         subscriber = subscribe_events(session, mission.vehicle, events.append)
         try:
             deadline = time.monotonic() + 60.0
             while not _uploaded(session, upload_mission, mission, data):
-                assert time.monotonic() < deadline and thread.is_alive(), "the daemon never took the mission"
+                assert time.monotonic() < deadline and companion.poll() is None, (
+                    "the daemon never took the mission"
+                )
             deadline = time.monotonic() + timeout_s
             while not any(e.get("event") == "goal_reached" for e in list(events)):
-                assert thread.is_alive(), "the daemon's loop ended"
+                assert companion.poll() is None, (
+                    f"the companion exited: {(folder / 'companion.log').read_text()[-2000:]}"
+                )
                 if time.monotonic() > deadline:
                     break
                 time.sleep(0.05)
         finally:
             subscriber.undeclare()
             session.close()
-            stop.set()
-            thread.join(30.0)
-            companion.close()
-        return summary, events, server.sim.collision_count
+            _stop(companion, summary_path)
+        return json.loads(summary_path.read_text()), events, server.sim.collision_count
+
+
+def _stop(companion: subprocess.Popen, summary_path: Path) -> None:
+    """SIGINT, then wait for its summary; a process still there 10 s after writing it (its prewarm
+    pool finishing a chunk of models on a loaded machine) is killed: the flight is over."""
+    if companion.poll() is not None:
+        return
+    companion.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + 60.0
+    while not summary_path.exists() and companion.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.1)
+    try:
+        companion.wait(10.0)
+    except subprocess.TimeoutExpired:
+        companion.kill()
+        companion.wait(10.0)
 
 
 def _uploaded(session: Any, upload_mission: Any, mission: Mission, data: dict[str, Any]) -> bool:

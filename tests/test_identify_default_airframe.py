@@ -32,7 +32,9 @@ def test_a_flight_flown_with_the_default_airframe_identifies_the_vehicles_dynami
     world.write_text(json.dumps(DATA))
     tlog = tmp_path / "default.tlog"
     heavy = ("--airframe", str(tmp_path / "heavy.toml"))
-    fly(sim_server(world, MISSION, *heavy), MISSION, DATA, tlog=tlog)  # the companion: paper
+    first, second = tmp_path / "default", tmp_path / "identified"
+    first.mkdir(), second.mkdir()
+    fly(sim_server(world, MISSION, *heavy), MISSION, DATA, first, "--tlog", str(tlog))  # --airframe paper
     out = tmp_path / "identified.toml"
     assert lqgo(["airframe", "identify", str(tlog), "--out", str(out)]) == 0
     identified = load_airframe(out).params
@@ -41,5 +43,6 @@ def test_a_flight_flown_with_the_default_airframe_identifies_the_vehicles_dynami
     per_kg = truth.k_v / truth.mass_kg
     assert identified.k_v / identified.mass_kg == pytest.approx(per_kg, rel=0.10)
     assert default.k_v / default.mass_kg != pytest.approx(per_kg, rel=0.15)  # what it replaced
-    summary, events, collisions = fly(sim_server(world, MISSION, *heavy), MISSION, DATA, params=identified)
+    flown = fly(sim_server(world, MISSION, *heavy), MISSION, DATA, second, "--airframe", str(out))
+    summary, events, collisions = flown
     assert summary["goal_reached"] and collisions == 0, [e.get("event") for e in events]

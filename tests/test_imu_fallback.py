@@ -105,6 +105,6 @@ def test_the_companion_flies_3_window_to_the_goal_on_scaled_imu(tmp_path):
     world = tmp_path / "mission.json"
     world.write_text(json.dumps(DATA))
     server = _without_highres_imu(sim_server(world, MISSION, "--autopilot", "ardupilot"))
-    summary, events, collisions = fly(server, MISSION, DATA)
+    summary, events, collisions = fly(server, MISSION, DATA, tmp_path)
     assert summary["goal_reached"] and collisions == 0, [e.get("event") for e in events]
     assert summary["link"]["non_finite"] == 0
