@@ -65,6 +65,7 @@ STATISTICS_KEYS = (
     "wind_enu_mps",
     "turbulence",
     "yaw_deg",
+    "airframe_scales",
     "estimate_wind",
 )
 

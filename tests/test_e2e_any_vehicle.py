@@ -2,8 +2,10 @@
 the companion as separate processes, MAVLink 2 over UDP in lock-step, Zenoh; the companion with no
 ``--airframe`` (the paper's file) in each: a vehicle 30 % heavier than the file, one that starts
 facing backwards, and one in a 2 m/s wind with light gusts (rotorpy's multirotor, whose drag the
-file does not know). Each reaches the goal with no collision; the heavier one is told
-``model_mismatch``."""
+file does not know). Each reaches the goal with no collision. The heavier vehicle's autopilot says
+its hover thrust (MPC_THR_HOVER 0.65, where the file hovers at 0.5), which the companion takes as
+its thrust scale; the disturbance's thrust scale is then left at 1 (the in-process tests fly the
+same vehicle with nothing told: tests/test_disturbance.py)."""
 
 from __future__ import annotations
 
@@ -44,6 +46,5 @@ def test_the_vehicle_it_meets_flies_to_the_goal_without_an_airframe_file(tmp_pat
     assert summary["goal_reached"] and summary["collisions"] == 0, report
     assert summary["true_distance_at_goal_m"] < 0.3 and summary["min_clearance_m"] > 0.0, report
     companion = json.loads((Path(summary["run_dir"]) / "companion-summary.json").read_text())
-    if flight == "heavier":
-        assert companion["model_mismatch"] and "thrust scale" in companion["model_mismatch"][0], companion
-        assert companion["model"]["mass_kg"] == pytest.approx(0.65, rel=0.05), companion["model"]
+    model = companion["model"]
+    assert model is not None and abs(model["thrust_scale"] - 1.0) < 0.1, model  # the autopilot told it
