@@ -38,7 +38,11 @@ The state is the paper's 13 (slices P, V, R, W, PHI of ``companion.models.quadro
 ``EkfConfig.wind``, the wind (slice WIND of ``companion.models.wind``, 16 in all): drag then acts
 on the airspeed v - wind in the prediction and in the accelerometer's model, so the filter
 estimates the wind (and absorbs a steady force the model lacks) instead of gating the
-accelerometer. All SI units in the paper's
+accelerometer. With ``EkfConfig.disturbance`` four more (``companion.models.disturbance``): an
+external acceleration and a thrust scale, what the airframe file gets wrong, observed by the camera
+and the accelerometer whatever the drag model (held while dead reckoning, unobserved on the floor,
+as the wind; ``docs/estimation.md``, "The disturbance"); on the autopilot's estimate, its velocity
+corrects them before each adoption. All SI units in the paper's
 frames: world ENU, body FLU, magnetic field in gauss.
 """
 
