@@ -3,7 +3,8 @@ around the flight core (:mod:`companion.flight`), which flies the vehicle.
 
 The daemon does the I/O and the wall clock: it polls the link, hands what came to the core, asks
 the core for the input answering the newest frame and sends it, carries out the core's actions
-(commands, events, shared predictions), accepts missions on Zenoh's threads and publishes
+(commands, events, shared predictions), accepts missions on the mission server's worker thread
+(bounded: companion/acceptance.py; one at a time) and publishes
 telemetry. One control cycle per camera frame (30 Hz): only the newest frame is acted on; frames
 that queued up behind a slow cycle are skipped (counted), and a cycle still running when the next
 frame arrives is an overrun: its setpoint, computed from data a frame old, is not sent (the

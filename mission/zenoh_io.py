@@ -15,8 +15,9 @@ imports no Zenoh). Every payload is a JSON object with ``"schema_version": 1``
 
 Sessions are Zenoh peers with multicast scouting off and nothing on non-loopback addresses: the
 companion listens on ``tcp/127.0.0.1:7447`` and clients connect to it (``DEFAULT_ENDPOINT``).
-Zenoh runs query and subscriber callbacks on its own threads; ``on_accept`` and ``current``
-passed to :class:`MissionServer` must be thread-safe.
+Zenoh runs query and subscriber callbacks on its own threads; :class:`MissionServer` calls
+``on_accept`` on a worker thread of its own and ``current`` on Zenoh's: both must be thread-safe.
+A plain endpoint beyond loopback is refused unless ``--insecure`` (:mod:`mission.zenoh_security`).
 """
 
 from __future__ import annotations
