@@ -179,7 +179,10 @@ def test_lqgo_fly_refuses_what_the_firmware_cannot_fly(tmp_path: Path, capsys):
 @pytest.mark.parametrize("mission", ["s-maze"])
 def test_the_real_firmware_flies_the_mission_to_the_goal(tmp_path: Path, mission: str):
     binary, _ = arducopter_binary()  # skips, saying what it needs, without the firmware
-    config = HarnessConfig(out_dir=tmp_path, quiet=True, firmware=str(binary), airframe=FIRMWARE_AIRFRAME)
+    # the timeout is a give-up: a loaded machine ran the firmware lock-step at 0.16x real time
+    config = HarnessConfig(
+        out_dir=tmp_path, quiet=True, firmware=str(binary), airframe=FIRMWARE_AIRFRAME, timeout_s=900.0
+    )
     summary = fly_end_to_end(mission, config)
     run_dir = Path(summary["run_dir"])
     report = "\n".join(
