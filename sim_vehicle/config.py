@@ -65,7 +65,7 @@ class AirframeScales:
     """How far the simulated vehicle is off its airframe file, which the companion flies with
     (``lqgo batch`` / ``lqgo campaign`` ``--mass-scale``, ``--drag-scale``, ``--rate-scale``):
     mass (and inertia), drag and body-rate response times these; applied by
-    :mod:`sim_vehicle.physics.airframe_scales`."""
+    :mod:`sim_vehicle.airframe_scales`."""
 
     mass_scale: float = 1.0
     drag_scale: float = 1.0

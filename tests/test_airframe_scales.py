@@ -1,5 +1,5 @@
 """The simulated vehicle off its airframe file (issue 26): --mass-scale, --drag-scale, --rate-scale on
-both backends, the companion flying the file (sim_vehicle/physics/airframe_scales.py)."""
+both backends, the companion flying the file (sim_vehicle/airframe_scales.py)."""
 
 from __future__ import annotations
 

@@ -11,8 +11,8 @@ from companion.control.controller import ControllerConfig
 from companion.jsonsafe import dumps
 from companion.lqg import CONSTRAINTS
 from mission.fleets import is_fleet
+from sim_vehicle.airframe_scales import add_airframe_scale_arguments, airframe_scales_from
 from sim_vehicle.config import PhysicsConfig, add_physics_arguments, start_yaw_rad, wind_config
-from sim_vehicle.physics.airframe_scales import add_airframe_scale_arguments, airframe_scales_from
 
 
 def run_batch(args: argparse.Namespace) -> int:

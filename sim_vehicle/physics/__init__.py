@@ -21,8 +21,8 @@ import numpy as np
 from companion.models.airframe import load_airframe
 from companion.models.quadrotor import QuadrotorParams
 from mission.world import World
+from sim_vehicle.airframe_scales import scaled_params, scaled_rotorpy
 from sim_vehicle.config import PHYSICS_BACKENDS, PhysicsConfig
-from sim_vehicle.physics.airframe_scales import scaled_params, scaled_rotorpy
 from sim_vehicle.physics.paper import QuadrotorSim
 from sim_vehicle.physics.samples import CameraSample, CollisionEvent, ImuSample, PeriodResult, TruthSample
 
@@ -77,7 +77,7 @@ class Physics(Protocol):
 
 def make_physics(params: QuadrotorParams, world: World, config: PhysicsConfig) -> Physics:
     """The backend ``config.backend`` names, for the vehicle ``params`` in ``world``, that much
-    off them as ``config.airframe_scales`` says (:mod:`sim_vehicle.physics.airframe_scales`; the
+    off them as ``config.airframe_scales`` says (:mod:`sim_vehicle.airframe_scales`; the
     backend's ``params`` are then the vehicle's, not the file's)."""
     error = config.airframe_scales
     if config.backend == "paper":
