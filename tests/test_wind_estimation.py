@@ -18,7 +18,7 @@ import pytest
 from companion.control.controller import ControllerConfig
 from companion.control.quadrotor_lqg import QuadrotorLqgConfig
 from companion.models import quadrotor as quad
-from companion.models.wind import N_STATE, WIND, WindModel
+from companion.models.wind import WIND, WindModel
 from companion.tools.inprocess import (
     CycleRecord,
     FlightStatus,
@@ -76,11 +76,14 @@ class Hover:
         return self.time_s >= SETTLED_S
 
 
-def _hover(backend: str, airframe: str, wind_en: tuple[float, float], seed: int, wind_state: bool) -> Hover:
+def _hover(
+    backend: str, airframe: str, wind_en: tuple[float, float], seed: int, lqg: QuadrotorLqgConfig
+) -> Hover:
     cycles: list[CycleRecord] = []
+    wind_state = lqg.wind is not None
     wind = WindConfig((*wind_en, 0.0), "none")  # no gusts: the true wind is the mean throughout
     physics = mission_physics(HOVER, PhysicsConfig(backend=backend, airframe=airframe, wind=wind))
-    controller = ControllerConfig(lqg=QuadrotorLqgConfig(wind=WindModel() if wind_state else None))
+    controller = ControllerConfig(lqg=lqg)
     result = fly_in_process(
         HOVER,
         physics,
@@ -133,9 +136,10 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     a confident still air there, 10-17 sigma wrong at take-off), and the bound is not met
     trivially. The velocity estimate is
     unbiased (mean error below 0.011 m/s measured, asserted below 0.05 m/s)."""
-    hover = _hover(backend, airframe, wind_en, seed, wind_state=True)
+    lqg = QuadrotorLqgConfig(wind=WindModel())  # and the disturbance, as every airframe flies
+    hover = _hover(backend, airframe, wind_en, seed, lqg)
     assert hover.status is FlightStatus.GOAL_REACHED  # took off and holds the hover in the wind
-    assert hover.state_dim == N_STATE
+    assert hover.state_dim == lqg.states.n == 20
     error_mps = np.linalg.norm(hover.wind_error_mps, axis=1)
     settled = hover.settled
     assert hover.time_s[-1] >= FLIGHT_S - 0.1 and settled.sum() >= 200
@@ -152,17 +156,22 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     assert np.linalg.norm(hover.velocity_error_mps[settled].mean(axis=0)) < 0.05
 
 
-def test_without_the_wind_state_the_velocity_estimate_carries_the_wind():
+def test_without_the_wind_state_the_velocity_estimate_carries_the_wind_unless_the_disturbance_does():
     """The negative: the same hover (paper backend, 1 m/s west and 1.5 m/s south) with the EKF's
     13 states has no wind estimate, and it reads the drag of the wind as velocity: from 3 s after
     take-off its horizontal velocity estimate is biased by more than 0.75 m/s, against the wind
     (measured 1.60-1.70 m/s within 8 degrees of -wind, seeds 0-5; on rotorpy 1.82-1.85 m/s, seeds
     0-2). The same flight with the wind state is unbiased (the test above). In the other wind
     (1.5 m/s east, 1 m/s north) the 13-state filter is erratic, with a bias of 0.07-1.65 m/s over
-    seeds 0-5, so the check flies this one."""
+    seeds 0-5, so the check flies this one. With the disturbance (issue 26, the default for every
+    airframe: 17 states, no wind state) the external acceleration takes the wind's drag instead, and
+    the velocity estimate is unbiased again (below 0.05 m/s)."""
     wind_en = np.array([-1.0, -1.5])
-    hover = _hover("paper", "paper", tuple(wind_en), 1, wind_state=False)
+    hover = _hover("paper", "paper", tuple(wind_en), 1, QuadrotorLqgConfig(disturbance=None))
     assert hover.state_dim == quad.N_STATE and hover.wind_error_mps is None
     bias = hover.velocity_error_mps[hover.settled].mean(axis=0)
     assert np.linalg.norm(bias) > 0.75, bias
     assert bias @ -wind_en / (np.linalg.norm(bias) * np.linalg.norm(wind_en)) > 0.9, bias
+    hover = _hover("paper", "paper", tuple(wind_en), 1, QuadrotorLqgConfig())
+    assert hover.state_dim == 17
+    assert np.linalg.norm(hover.velocity_error_mps[hover.settled].mean(axis=0)) < 0.05

@@ -136,8 +136,12 @@ class QuadrotorLqgConfig:
 
     @cached_property
     def states(self) -> air.States:
-        """The states beyond the paper's 13: the wind's and the disturbance's, as configured."""
-        return air.States(self.wind, self.disturbance)
+        """The states beyond the paper's 13: the wind's and the disturbance's, as configured (the
+        disturbance's horizontal force small beside a wind state: ``DisturbanceModel.beside_wind``)."""
+        disturbance = self.disturbance
+        if disturbance is not None and self.wind is not None:
+            disturbance = disturbance.beside_wind()
+        return air.States(self.wind, disturbance)
 
 
 class QuadrotorLqg:

@@ -137,7 +137,7 @@ class FlightCore:
         self.status, self.dialect = streams.status, streams.status.dialect
         noise_scale = noise_scale_for(self.config.ekf_noise_scale)
         lqg = self.config.controller.lqg
-        config = EkfConfig(wind=lqg.wind, disturbance=lqg.disturbance)  # the controller's model's states
+        config = EkfConfig(wind=lqg.wind, disturbance=lqg.states.disturbance)  # the controller model's
         if streams.odometry is not None:
             self.ekf = EKF.from_odometry(streams.odometry, self.params, noise_scale, config=config)
         else:

@@ -30,13 +30,16 @@ exact, see ``QuadrotorLqg.setpoint``), and the closed-loop prediction of the LQG
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 N_FORCE = 3  # the external acceleration (world ENU, m/s^2)
 N_DISTURBANCE = N_FORCE + 1  # and the thrust scale
+# the horizontal sigma_a beside a wind state (m/s^2): against the wind's (k_v / m) 1 m/s = 0.3 m/s^2
+# on the paper's vehicle, the wind takes 97 % of a steady force
+BESIDE_WIND_STD_MPS2 = 0.05
 
 
 @dataclass(frozen=True)
@@ -70,6 +73,13 @@ class DisturbanceModel:
         )
         if not all(v > 0 for v in values):
             raise ValueError(f"disturbance model needs positive time constants and sigmas, got {self}")
+
+    def beside_wind(self) -> "DisturbanceModel":
+        """The model with a wind state beside it: the horizontal force ``BESIDE_WIND_STD_MPS2``, so
+        that the wind, whose drag is the same column of A and H, takes the steady horizontal force
+        (the filter splits a force the two share by their priors) and its estimate stays the wind's;
+        the external acceleration keeps what the drag model does not explain, slowly."""
+        return replace(self, force_std_mps2=min(self.force_std_mps2, BESIDE_WIND_STD_MPS2))
 
     @property
     def force_std(self) -> NDArray[np.float64]:

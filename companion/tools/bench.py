@@ -185,7 +185,8 @@ def replay_quadrotor(
     out = Timings()
     brute_at = _bruteforce_cycles(len(rec.cycles))
     clock, calibration = time.perf_counter, Calibration()
-    ekf_config = EkfConfig(wind=controller_config.lqg.wind, disturbance=controller_config.lqg.disturbance)
+    lqg = controller_config.lqg
+    ekf_config = EkfConfig(wind=lqg.wind, disturbance=lqg.states.disturbance)  # the flight core's
     noise_scale = noise_scale_for(rec.noise_scale)
     c0 = rec.cycles[0]
     for r in range(repeat):
