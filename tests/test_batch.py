@@ -120,7 +120,7 @@ def test_a_flight_reaching_its_goal_scores_and_serializes():
     assert [c.index for c in cycles] == list(range(len(cycles))) and len(cycles) > 100
     last = cycles[-1]
     assert len(last.measurements) == 3 and last.time_before_s < last.time_s == last.measurements[-1].time_s
-    assert last.step.u.shape == (4,) and last.x_hat.shape == (13,) and last.P.shape == (13, 13)
+    assert last.step.u.shape == (4,) and last.x_hat.shape == (17,) and last.P.shape == (17, 17)  # 13 + 4
     # NEES: at the end of every 30th cycle (t = 1, 2, ... s flown), against the truth at that instant
     take_off_s, once_a_second = cycles[0].time_before_s, cycles[29::30]
     assert len(result.nees_samples) == len(once_a_second) == len(cycles) // 30 > 5
