@@ -586,9 +586,19 @@ class Companion:
         }
 
     def close(self) -> None:
-        self.server.close()  # first: no mission is accepted (and prewarmed) after this; its worker done
-        self.session.close()
-        self._prewarm.close()
-        self.link.close()
-        self.collector.remove()
-        gc.unfreeze()  # what run() froze goes back to the collector (a daemon run in a test's process)
+        """Let go of everything, each part even if one before it fails (logged): the prewarm process
+        first (no later mission is prewarmed, and the one child the interpreter's exit would wait
+        for is gone, in bounded time: PrewarmWorker.close), then the mission server (its worker
+        done), the Zenoh session, the link's socket and tlog, the collector's hooks."""
+        for name, step in (
+            ("prewarm", self._prewarm.close),
+            ("mission server", self.server.close),
+            ("Zenoh session", self.session.close),
+            ("link", self.link.close),
+            ("collector", self.collector.remove),
+            ("collector", gc.unfreeze),  # what run() froze goes back to it (a daemon in a test's process)
+        ):
+            try:
+                step()
+            except Exception as exc:  # the rest is let go all the same
+                _log.warning("companion: closing the %s failed: %s", name, describe_fault(exc))

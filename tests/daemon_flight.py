@@ -6,12 +6,14 @@ daemon's events collected."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +22,8 @@ from serving import served
 from mission.schema import Mission
 from sim_vehicle import cli as sim_cli
 from sim_vehicle.server import SimVehicleServer
+
+SUMMARY = "companion-summary.json"  # the daemon's --summary-json, in the flight's folder
 
 
 def sim_server(world: Path, mission: Mission, *flags: str) -> SimVehicleServer:
@@ -37,36 +41,30 @@ def _free_tcp_port() -> int:
         return s.getsockname()[1]
 
 
-def fly(
-    server: SimVehicleServer,
-    mission: Mission,
-    data: dict[str, Any],
-    folder: Path,
-    *flags: str,
-    timeout_s: float = 180.0,
-) -> tuple[dict[str, Any], list[dict[str, Any]], int]:
-    """Fly ``data`` (the mission's JSON) with ``lqgo companion --world W FLAGS`` (a process of its
-    own) until goal_reached or ``timeout_s`` (wall), then stop it (SIGINT): (its summary, its
-    events, the simulator's collisions). ``folder`` holds the world file, its log and summary."""
+STOP_GIVE_UP_S = 60.0  # wall s from SIGINT to exit before a hung daemon is killed (and the test fails)
+
+
+@contextlib.contextmanager
+def running_companion(
+    server: SimVehicleServer, mission: Mission, data: dict[str, Any], folder: Path, *flags: str
+) -> Iterator[tuple[subprocess.Popen, list[dict[str, Any]]]]:
+    """``lqgo companion --world W FLAGS`` (a process of its own) against ``server``, ``data`` (the
+    mission's JSON) uploaded and accepted: (the process, its events so far, growing) for the
+    block; then stopped (SIGINT: :func:`stop`). ``folder`` holds the world file, its log and its
+    summary (``companion-summary.json``)."""
     from mission.zenoh_config import ZenohSettings
     from mission.zenoh_io import open_session, subscribe_events, upload_mission
 
     endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
-    world, summary_path = folder / "world.json", folder / "companion-summary.json"
+    world = folder / "world.json"
     world.write_text(json.dumps(data))
     events: list[dict[str, Any]] = []
     with served(server):
-        command = [
-            sys.executable,
-            "-m",
-            "companion.cli",
-            "companion",
-            "--vehicle-port",
-            str(server.address[1]),
-        ]
-        command += ["--world", str(world), "--listen", endpoint, "--summary-json", str(summary_path), *flags]
+        command = [sys.executable, "-m", "companion.cli", "companion", "--world", str(world)]
+        command += ["--vehicle-port", str(server.address[1]), "--listen", endpoint]
+        command += ["--summary-json", str(folder / SUMMARY)]
         with (folder / "companion.log").open("w") as log:
-            companion = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+            companion = subprocess.Popen([*command, *flags], stdout=log, stderr=subprocess.STDOUT)
         session = open_session(ZenohSettings.client(endpoint))
         subscriber = subscribe_events(session, mission.vehicle, events.append)
         try:
@@ -75,35 +73,57 @@ def fly(
                 assert time.monotonic() < deadline and companion.poll() is None, (
                     "the daemon never took the mission"
                 )
-            deadline = time.monotonic() + timeout_s
-            while not any(e.get("event") == "goal_reached" for e in list(events)):
-                assert companion.poll() is None, (
-                    f"the companion exited: {(folder / 'companion.log').read_text()[-2000:]}"
-                )
-                if time.monotonic() > deadline:
-                    break
-                time.sleep(0.05)
+            yield companion, events
         finally:
             subscriber.undeclare()
             session.close()
-            _stop(companion, summary_path)
-        return json.loads(summary_path.read_text()), events, server.sim.collision_count
+            stop(companion)
 
 
-def _stop(companion: subprocess.Popen, summary_path: Path) -> None:
-    """SIGINT, then wait for its summary; a process still there 10 s after writing it (its prewarm
-    pool finishing a chunk of models on a loaded machine) is killed: the flight is over."""
+def fly(
+    server: SimVehicleServer,
+    mission: Mission,
+    data: dict[str, Any],
+    folder: Path,
+    *flags: str,
+    timeout_s: float = 180.0,
+) -> tuple[dict[str, Any], list[dict[str, Any]], int]:
+    """Fly ``data`` (the mission's JSON) with ``lqgo companion --world W FLAGS``
+    (:func:`running_companion`) until goal_reached or ``timeout_s`` (wall), then stop it (SIGINT):
+    (its summary, its events, the simulator's collisions)."""
+    with running_companion(server, mission, data, folder, *flags) as (companion, events):
+        deadline = time.monotonic() + timeout_s
+        while not any(e.get("event") == "goal_reached" for e in list(events)):
+            assert companion.poll() is None, (
+                f"the companion exited: {(folder / 'companion.log').read_text()[-2000:]}"
+            )
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+    return json.loads((folder / SUMMARY).read_text()), events, server.sim.collision_count
+
+
+def stop(companion: subprocess.Popen) -> None:
+    """SIGINT, as a service manager or Ctrl-C stops the daemon, and wait for it to exit. A daemon
+    not gone ``STOP_GIVE_UP_S`` later is hung (its stop is bounded: docs/fault-tolerance.md): it
+    is killed and the test fails."""
     if companion.poll() is not None:
         return
     companion.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + 60.0
-    while not summary_path.exists() and companion.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.1)
     try:
-        companion.wait(10.0)
+        companion.wait(STOP_GIVE_UP_S)
     except subprocess.TimeoutExpired:
         companion.kill()
         companion.wait(10.0)
+        raise AssertionError(f"the companion did not exit within {STOP_GIVE_UP_S:.0f} s of SIGINT") from None
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (Linux): a zombie, exited and waiting to be reaped, does not."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def _uploaded(session: Any, upload_mission: Any, mission: Mission, data: dict[str, Any]) -> bool:

@@ -8,9 +8,9 @@ import signal
 import subprocess
 import sys
 import threading
-from pathlib import Path
 
 import numpy as np
+from daemon_flight import alive
 from waiting import wait_until
 
 from companion.control.controller import LqgObstacleController
@@ -64,7 +64,8 @@ def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted()
         assert queued == len(controller.cells_along_path(0.0)) - 1  # the start's is built already
         assert worker.wait(120)  # each task's cells are adopted before the next is submitted
         (pid,) = worker._pool._processes
-        assert os.getpriority(os.PRIO_PROCESS, pid) == PREWARM_NICE
+        own = os.getpriority(os.PRIO_PROCESS, 0)  # the worker's is relative to it (nice -n 10 pytest)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == min(own + PREWARM_NICE, 19)
         assert os.sched_getscheduler(pid) == os.SCHED_OTHER
     finally:
         worker.close()
@@ -130,7 +131,7 @@ def test_a_worker_ended_right_after_a_new_mission_breaks_no_thread(monkeypatch):
         worker.close()
     # the closed executors' result threads see their processes end, and end
     ours = [t for t in threading.enumerate() if isinstance(t, _ExecutorManagerThread) and t not in before]
-    assert wait_until(lambda: not any(t.is_alive() for t in ours), 30)
+    assert wait_until(lambda: not any(t.isalive() for t in ours), 30)
     assert not broken, broken
     assert controllers[2].lqg.prewarmed == queued - 1
 
@@ -147,12 +148,26 @@ def test_the_prewarm_process_dies_with_a_killed_daemon():
     daemon = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert daemon.returncode == -signal.SIGKILL, daemon.stderr
     worker = int(daemon.stdout.split()[-1])
-    assert wait_until(lambda: not _alive(worker), 5.0), f"prewarm process {worker} outlived its daemon"
+    assert wait_until(lambda: not alive(worker), 5.0), f"prewarm process {worker} outlived its daemon"
 
 
-def _alive(pid: int) -> bool:
+def test_close_kills_a_worker_that_sigterm_does_not_end_and_leaves_no_thread():
+    """A worker mid-build that SIGTERM does not end (here: told to ignore it, as a process in
+    uninterruptible sleep holds it off) is killed by close, and when close returns the process is
+    gone and so is the executor's result thread, which the interpreter's exit joins without a
+    bound: nothing is left for a stopping daemon to wait on. (Before, close only sent SIGTERM:
+    this worker outlived it, and the exit waited for it for ever.)"""
+    from companion.control.prewarm import PrewarmWorker
+
+    controller, worker = LqgObstacleController(MISSION, PARAMS), PrewarmWorker()
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return Path(f"/proc/{pid}/stat").exists() and Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+        worker.spawn()
+        worker._pool.submit(signal.signal, signal.SIGTERM, signal.SIG_IGN).result(120)
+        assert worker.start(controller, controller.cells_along_path(0.0)) > 0
+        (pid,) = worker._pool._processes
+        manager = worker._pool._executor_manager_thread
+    finally:
+        worker.close()
+    assert not alive(pid), f"prewarm process {pid} outlived close"
+    assert not manager.is_alive()
+    assert worker.start(controller, controller.cells_along_path(0.0)) == 0  # closed for good

@@ -22,6 +22,8 @@ from __future__ import annotations
 import ctypes
 import logging
 import multiprocessing
+import multiprocessing.connection
+import multiprocessing.process
 import os
 import signal
 import threading
@@ -41,6 +43,13 @@ PREWARM_FIRST_CHUNK = 4  # cells in the first task: they arrive within milliseco
 # (~85 KB each) unpickled in a millisecond or two on the executor's thread, which holds the GIL meanwhile
 PREWARM_MAX_CHUNK = 8
 PREWARM_NICE = 10  # the worker's niceness: the control loop (and, SCHED_FIFO or not, its frames) first
+# Stopping (PrewarmWorker.close): the worker told to go (SIGTERM) has PREWARM_TERM_GRACE_S (wall) to
+# be gone, then is killed (SIGKILL); the executor's result thread, which the interpreter's exit joins
+# without a bound, then has PREWARM_REAP_S to see it gone and end. A close waits at most
+# 2 * PREWARM_TERM_GRACE_S + PREWARM_REAP_S (9 s): the prewarm's part of the daemon's stop
+# (docs/fault-tolerance.md)
+PREWARM_TERM_GRACE_S = 2.0
+PREWARM_REAP_S = 5.0
 
 _log = logging.getLogger(__name__)
 Built = tuple[Key, LinearGaussianModel | None, str | None]  # (cell, its model or None, why it failed)
@@ -51,11 +60,13 @@ _WORKER_LQG: dict[int, QuadrotorLqg] = {}  # in the worker: the newest mission's
 
 def _lower_priority() -> None:
     """The worker's initializer: the normal policy (a SCHED_FIFO daemon's children inherit its),
-    ``PREWARM_NICE``, and, on Linux, death with its daemon: a companion killed (SIGKILL, a crash)
-    leaves no worker behind holding its memory."""
+    ``PREWARM_NICE``, Ctrl-C ignored (a terminal sends SIGINT to the daemon's whole process group:
+    the daemon stops, and it ends the worker) and, on Linux, death with its daemon: a companion
+    killed (SIGKILL, a crash) leaves no worker behind holding its memory."""
     if hasattr(os, "sched_setscheduler"):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     os.nice(PREWARM_NICE)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
 
 
@@ -161,11 +172,17 @@ class PrewarmWorker:
         return self._idle.wait(timeout_s)
 
     def close(self) -> None:
-        """Stop for good: no next task, the process let go (no later :meth:`start` builds)."""
+        """Stop for good (no later :meth:`start` builds), in bounded time: the process ended (a task
+        under way is not waited for: killed if SIGTERM has not ended it within
+        ``PREWARM_TERM_GRACE_S``) and the executor's result thread gone, or at most
+        ``PREWARM_REAP_S`` waited for (a warning says which is left). The waiting is done outside
+        the lock: the result thread's last callbacks take it."""
         with self._lock:
             self._closed = True
             self._generation += 1
-            self._shutdown()
+            pool = self._shutdown()
+        if pool is not None:
+            _reap(pool)
 
     def _submit(self, chain: _Chain, start: int, size: int) -> None:
         """The task of ``chain.keys[start:start + size]`` (the mission's setup pickled with the first
@@ -195,16 +212,46 @@ class PrewarmWorker:
                     pass
             self._idle.set()
 
-    def _shutdown(self) -> None:
-        """End the process now: a task under way is not waited for (the interpreter's exit would wait
-        for it, and a daemon asked to stop must stop)."""
-        if self._pool is not None:
-            processes = list((self._pool._processes or {}).values())  # no public way in Python 3.11
-            for process in processes:
-                process.terminate()  # its task fails (BrokenProcessPool), quietly (_adopt)
-            self._pool.shutdown(wait=False)
-            self._pool = None
+    def _shutdown(self) -> _Stopping | None:
+        """Tell the process to end now (SIGTERM) and let the executor go, without waiting: a task
+        under way is not waited for (the interpreter's exit would wait for it, and a daemon asked to
+        stop must stop). What is left to wait for (:func:`_reap`), if there was a pool."""
+        pool, self._pool = self._pool, None
         self._idle.set()
+        if pool is None:
+            return None
+        # no public way to these in Python 3.11 (shutdown() drops both)
+        stopping = _Stopping(list((pool._processes or {}).values()), pool._executor_manager_thread)
+        for process in stopping.processes:
+            process.terminate()  # its task fails (BrokenProcessPool), quietly (_adopt)
+        pool.shutdown(wait=False)
+        return stopping
+
+
+@dataclass(frozen=True)
+class _Stopping:
+    """An executor let go: its worker processes and its result thread (None if it never started)."""
+
+    processes: list[multiprocessing.process.BaseProcess]
+    manager: threading.Thread | None
+
+
+def _reap(stopping: _Stopping) -> None:
+    """Wait, bounded, for an executor let go to be gone: each process ``PREWARM_TERM_GRACE_S`` after
+    its SIGTERM, then SIGKILL (which a process stopped or starved of CPU cannot hold off) and as
+    long again; then the result thread ``PREWARM_REAP_S`` (it reaps the process and fails the
+    futures it held). Only the process's exit is waited on (its sentinel): the result thread is the
+    one that reaps it. A warning names what is still there after that."""
+    for process in stopping.processes:
+        if not multiprocessing.connection.wait([process.sentinel], PREWARM_TERM_GRACE_S):
+            _log.warning("companion: prewarm process %s still there after SIGTERM: killed", process.pid)
+            process.kill()
+            if not multiprocessing.connection.wait([process.sentinel], PREWARM_TERM_GRACE_S):
+                _log.warning("companion: prewarm process %s still there after SIGKILL", process.pid)
+    if stopping.manager is not None:
+        stopping.manager.join(PREWARM_REAP_S)
+        if stopping.manager.is_alive():
+            _log.warning("companion: the prewarm executor's thread still runs after close")
 
 
 def _adopt(lqg: QuadrotorLqg, future: Future) -> bool:
