@@ -113,11 +113,26 @@ def _scaled_input(u: Array, theta: float) -> Array:
     return scaled
 
 
+def _effective_wind(w: Array | None, a_ext: Array | None, params: quad.QuadrotorParams) -> Array | None:
+    """The wind whose drag -k_v (v - w_eff) / m is the drag of w plus a_ext: w + (m / k_v) a_ext,
+    so the paper's functions compute the external acceleration's terms with the wind's, one rotation
+    for both (None where a_ext is not a state, or the file has no drag: then it is added apart)."""
+    if a_ext is None or params.k_v <= 0.0:
+        return w
+    scaled = (params.mass_kg / params.k_v) * a_ext
+    return scaled if w is None else w + scaled
+
+
+def _folded(params: quad.QuadrotorParams) -> bool:
+    """Whether :func:`_effective_wind` carries a_ext (a file with drag)."""
+    return params.k_v > 0.0
+
+
 def dynamics(x: Array, u: Array, params: quad.QuadrotorParams, model: States | WindModel | None) -> Array:
     """f(x, u) of the augmented state; the paper's f for a 13-D state."""
     s = states(model)
     x_q, w, a_ext, theta = _parts(x, s)
-    f = quad.dynamics(x_q, _scaled_input(u, theta), params, w)
+    f = quad.dynamics(x_q, _scaled_input(u, theta), params, _effective_wind(w, a_ext, params))
     if s.n == quad.N_STATE:
         return f
     out = np.empty(s.n)
@@ -125,7 +140,8 @@ def dynamics(x: Array, u: Array, params: quad.QuadrotorParams, model: States | W
     if s.wind is not None:
         out[WIND] = -w / s.wind.time_constant_s
     if a_ext is not None:
-        out[3:6] += a_ext
+        if not _folded(params):
+            out[3:6] += a_ext
         out[s.force] = -a_ext / s.disturbance.force_time_constant_s
         out[s.scale] = -(theta - 1.0) / s.disturbance.scale_time_constant_s
     return out
@@ -169,8 +185,8 @@ def observe(x: Array, params: quad.QuadrotorParams) -> Array:
     and a_ext (the added states by x's length, :func:`layout_of`)."""
     s = layout_of(x)
     x_q, w, a_ext, _ = _parts(x, s)
-    h = quad.observe(x_q, params, w)
-    if a_ext is not None:
+    h = quad.observe(x_q, params, _effective_wind(w, a_ext, params))
+    if a_ext is not None and not _folded(params):
         h[quad.Z_A] += _accel_force(x_q, a_ext)[0]
     return h
 
@@ -179,18 +195,39 @@ def observation_jacobian(x: Array, params: quad.QuadrotorParams) -> Array:
     """H = dh/dx (13 x n) of the augmented model (Eq. 29 with the added states)."""
     s = layout_of(x)
     x_q, w, a_ext, _ = _parts(x, s)
-    H_q = quad.observation_jacobian(x_q, params, w)
+    H_q = quad.observation_jacobian(x_q, params, _effective_wind(w, a_ext, params))
     if s.n == quad.N_STATE:
         return H_q
     H = np.zeros((quad.N_OBS, s.n))
     H[:, : quad.N_STATE] = H_q
-    if w is not None:
-        H[:, WIND] = quad.wind_jacobians(x_q, params)[1]
-    if a_ext is not None:
-        _, dr, da = _accel_force(x_q, a_ext)
-        H[quad.Z_A, quad.R] += dr
-        H[quad.Z_A, s.force] = da
+    _added_columns(H, quad.Z_A, x_q, w, a_ext, s, params)
     return H
+
+
+def _added_columns(
+    H: Array,
+    rows: slice,
+    x_q: Array,
+    w: Array | None,
+    a_ext: Array | None,
+    s: States,
+    params: quad.QuadrotorParams,
+) -> None:
+    """The accelerometer ``rows`` of H's added columns (and, with a_ext not folded into the wind,
+    its attitude terms): the wind's (k_v / m) exp([r])^T and a_ext's exp([r])^T, both read off the
+    velocity's column -(k_v / m) exp([r])^T where the file has drag."""
+    if w is None and a_ext is None:
+        return
+    if _folded(params):
+        Rt = -(params.mass_kg / params.k_v) * H[rows, quad.V]
+    else:
+        Rt = quad.rotation(x_q[quad.R]).T
+    if w is not None:
+        H[rows, WIND] = (params.k_v / params.mass_kg) * Rt
+    if a_ext is not None:
+        if not _folded(params):
+            H[rows, quad.R] += _accel_force(x_q, a_ext)[1]
+        H[rows, s.force] = Rt
 
 
 def imu_observation(x: Array, params: quad.QuadrotorParams) -> tuple[Array, Array]:
@@ -198,19 +235,15 @@ def imu_observation(x: Array, params: quad.QuadrotorParams) -> tuple[Array, Arra
     (:func:`companion.models.quadrotor.imu_observation`, with the added states' columns)."""
     s = layout_of(x)
     x_q, w, a_ext, _ = _parts(x, s)
-    h, H_q = quad.imu_observation(x_q, params, w)
+    h, H_q = quad.imu_observation(x_q, params, _effective_wind(w, a_ext, params))
     if s.n == quad.N_STATE:
         return h, H_q
     H = np.zeros((len(quad.IMU_COMPONENTS), s.n))
     H[:, : quad.N_STATE] = H_q
-    if w is not None:
-        H[:, WIND] = quad.wind_jacobians(x_q, params)[1][quad.IMU_COMPONENTS]
-    if a_ext is not None:
-        reading, dr, da = _accel_force(x_q, a_ext)
-        rows = slice(quad.Z_A.start - 3, quad.Z_A.stop - 3)
-        h[rows] += reading
-        H[rows, quad.R] += dr
-        H[rows, s.force] = da
+    rows = slice(quad.Z_A.start - 3, quad.Z_A.stop - 3)
+    if a_ext is not None and not _folded(params):
+        h[rows] += _accel_force(x_q, a_ext)[0]
+    _added_columns(H, rows, x_q, w, a_ext, s, params)
     return h, H
 
 
