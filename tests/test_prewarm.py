@@ -8,6 +8,8 @@ import signal
 import subprocess
 import sys
 import threading
+import time
+from pathlib import Path
 
 import numpy as np
 from daemon_flight import alive
@@ -171,3 +173,42 @@ def test_close_kills_a_worker_that_sigterm_does_not_end_and_leaves_no_thread():
     assert not alive(pid), f"prewarm process {pid} outlived close"
     assert not manager.is_alive()
     assert worker.start(controller, controller.cells_along_path(0.0)) == 0  # closed for good
+
+
+def test_close_during_a_result_half_sent_leaves_no_thread_waiting_on_it():
+    """The daemon stopped while the worker sends a task's cells back (a loaded machine: a chunk's
+    models, ~680 KB, go through the 64 KB pipe as fast as a nice-10 process is given CPU): the
+    worker is killed halfway through, and the executor's result thread, blocked reading the rest,
+    must see an end of file, not wait for ever (the interpreter's exit joins it). Here the half-sent
+    result is a large one, the worker stopped (SIGSTOP) once it has written part of it."""
+    from companion.control.prewarm import PrewarmWorker
+
+    size = 400_000_000  # bytes: long enough to write that the worker is caught in the middle
+    worker = PrewarmWorker()
+    try:
+        worker.spawn()
+        (pid,) = worker._pool._processes
+        manager = worker._pool._executor_manager_thread
+        written = _written(pid)
+        worker._pool.submit(bytes, size)  # a zero-filled result, sent back through the pipe
+        deadline = time.monotonic() + 120.0  # a give-up, not a timing claim
+        while not _writing(pid) and time.monotonic() < deadline:
+            pass  # no sleep: the worker is caught in its write (the pipe full for a moment)
+        os.kill(pid, signal.SIGSTOP)  # the write returns what it has sent, and the worker stops
+        assert wait_until(lambda: _written(pid) > written, 30)
+        assert _written(pid) < written + size  # caught halfway
+    finally:
+        worker.close()
+    assert not alive(pid)
+    assert not manager.is_alive(), "the result thread still waits for the rest of a dead worker's result"
+
+
+def _writing(pid: int) -> bool:
+    """Whether process ``pid`` waits in write(2) (Linux x86-64: /proc/PID/syscall, number 1)."""
+    return Path(f"/proc/{pid}/syscall").read_text().split(" ", 1)[0] == "1"
+
+
+def _written(pid: int) -> int:
+    """Bytes process ``pid`` has written so far (Linux: /proc/PID/io, wchar)."""
+    fields = dict(line.split(": ") for line in Path(f"/proc/{pid}/io").read_text().splitlines())
+    return int(fields["wchar"])

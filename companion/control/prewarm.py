@@ -222,6 +222,12 @@ class PrewarmWorker:
             return None
         # no public way to these in Python 3.11 (shutdown() drops both)
         stopping = _Stopping(list((pool._processes or {}).values()), pool._executor_manager_thread)
+        # The result pipe's write end in this process (the executor never writes to it, and spawns
+        # no worker after shutdown): while it is open, a worker killed halfway through sending its
+        # cells (~85 KB each, through a 64 KB pipe) leaves the result thread in recv() for ever,
+        # and the interpreter's exit with it. Closed, the worker's death is an end of file there.
+        if pool._result_queue is not None:
+            pool._result_queue._writer.close()
         for process in stopping.processes:
             process.terminate()  # its task fails (BrokenProcessPool), quietly (_adopt)
         pool.shutdown(wait=False)
