@@ -243,10 +243,18 @@ def add_input_limits_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def controller_config_from(args: argparse.Namespace, **fields: Any) -> Any:
-    """The ControllerConfig of the flags (``fields`` plus the wind state, :func:`estimates_wind`)."""
+    """The ControllerConfig of the flags (``fields`` plus the wind state, :func:`estimates_wind`).
+    On the autopilot's estimate (``--estimate odometry|autopilot``) without the disturbance's states:
+    adopted from each ODOMETRY, their observer on the autopilot's velocity ran away (a 3-Window
+    flight climbed to 7.6 m and fell; docs/estimation.md, "The disturbance"), so that estimate flies
+    as before them, the autopilot's own estimator taking the force."""
     from companion.control.controller import ControllerConfig
     from companion.control.quadrotor_lqg import QuadrotorLqgConfig
     from companion.models.wind import WindModel
 
-    lqg = QuadrotorLqgConfig(wind=WindModel() if estimates_wind(args) else None)
+    wind = WindModel() if estimates_wind(args) else None
+    if getattr(args, "estimate", "camera") == "camera":
+        lqg = QuadrotorLqgConfig(wind=wind)
+    else:
+        lqg = QuadrotorLqgConfig(wind=wind, disturbance=None)
     return ControllerConfig(lqg=lqg, **fields)
