@@ -41,6 +41,7 @@ from companion.control.neighbours import NeighbourTable, SharedPrediction
 from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
 from companion.estimation.mismatch import MismatchMonitor
 from companion.flight.actions import Action, Command, Event, Share
+from companion.flight.altimeter import altimeter_offset_m
 from companion.flight.config import (
     BOOTING,
     CAMERA_PERIOD_S,
@@ -124,6 +125,7 @@ class FlightCore:
         self._queued_since_s: float | None = None  # vehicle time the waiting mission was first queued
         self._armed_by_others = False  # the vehicle was armed (not by the companion) while it waited
         self._in_contact = False
+        self.altimeter_offset_m = 0.0  # what the altimeter reads on the floor (start; altimeter.py)
         self.mismatch = MismatchMonitor()  # the file against the disturbance estimate (model_mismatch)
 
     # ----- the runner's side ------------------------------------------------------------------
@@ -142,7 +144,8 @@ class FlightCore:
             self.ekf = EKF.from_odometry(streams.odometry, self.params, noise_scale, config=config)
         else:
             self.params = self._field_at_start(streams)
-            cam = streams.camera
+            self.altimeter_offset_m = self._altimeter_at_start(streams)
+            cam, altitude_m = streams.camera, streams.imu.altitude_m
             self.ekf = EKF.from_camera(
                 cam.b,
                 cam.rho_rad,
@@ -150,11 +153,20 @@ class FlightCore:
                 self.params,
                 noise_scale,
                 time_s=cam.time_s,
-                altitude_m=streams.imu.altitude_m,
+                altitude_m=None if altitude_m is None else altitude_m - self.altimeter_offset_m,
                 config=config,
             )
         frame = streams.odometry or streams.camera
         self.last_frame_ms, self.last_camera_s = frame.time_boot_ms, frame.time_s
+
+    def _altimeter_at_start(self, streams: Streams) -> float:
+        """The altimeter's offset for the flight (:mod:`companion.flight.altimeter`), with an
+        ``altimeter_zeroed`` event when it reads from another zero than the floor."""
+        offset = altimeter_offset_m(streams, self.params)
+        if offset:
+            altitude_m = round(streams.imu.altitude_m, 3)
+            self._event("altimeter_zeroed", offset_m=round(offset, 3), altitude_m=altitude_m)
+        return offset
 
     def _field_at_start(self, streams: Streams) -> quad.QuadrotorParams:
         """The params the camera EKF flies with: the model's, or with the earth's field calibrated
@@ -669,6 +681,8 @@ class FlightCore:
         """z and its components; flying on the autopilot's estimate, the IMU's accelerometer and gyro
         only (INERTIAL_COMPONENTS)."""
         z, components = item.observation()
+        if isinstance(item, ImuMeasurement) and self.altimeter_offset_m:
+            z = np.where(components == quad.Z_ETA, z - self.altimeter_offset_m, z)
         if isinstance(item, ImuMeasurement) and self.config.on_autopilot:
             keep = np.isin(components, INERTIAL_COMPONENTS)
             return z[keep], components[keep]
