@@ -48,8 +48,9 @@ def run(args: list[str]) -> int:
 
 
 # The suite on two workers (pytest-xdist), each test group that shares a resource on one of them
-# (tests/conftest.py); given pytest arguments of its own (-n 0, a file), the caller decides
-WORKERS = ["-n", "2", "--dist", "loadgroup"]
+# (tests/conftest.py), and the 20 slowest tests named at the end; given pytest arguments of its own
+# (-n 0, a file), the caller decides
+WORKERS = ["-n", "2", "--dist", "loadgroup", "--durations=20"]
 
 
 def test(pytest_args: list[str]) -> int:
