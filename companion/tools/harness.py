@@ -558,9 +558,11 @@ class FlightHarness:
             self.session.close()
         self._subs, self.session = [], None
 
-    def upload(self, data: dict[str, Any] | bytes, wait_s: float = 30.0) -> dict[str, Any]:
+    def upload(self, data: dict[str, Any] | bytes, wait_s: float = 120.0) -> dict[str, Any]:
         """Upload a mission, retrying while the companion starts up (with the firmware, also while
-        it waits for the firmware's streams: up to its --connect-timeout more)."""
+        it waits for the firmware's streams: up to its --connect-timeout more). ``wait_s`` of wall
+        time is a give-up for a companion that never answers, not a speed: a loaded machine took
+        tens of seconds to start one."""
         if self.firmware_files is not None:
             wait_s += self.config.firmware_connect_timeout_s
         deadline = time.monotonic() + wait_s
