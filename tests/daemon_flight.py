@@ -68,7 +68,7 @@ def running_companion(
         session = open_session(ZenohSettings.client(endpoint))
         subscriber = subscribe_events(session, mission.vehicle, events.append)
         try:
-            deadline = time.monotonic() + 60.0
+            deadline = time.monotonic() + 180.0  # a give-up: a loaded machine starts a daemon slowly
             while not _uploaded(session, upload_mission, mission, data):
                 assert time.monotonic() < deadline and companion.poll() is None, (
                     "the daemon never took the mission"
@@ -86,7 +86,7 @@ def fly(
     data: dict[str, Any],
     folder: Path,
     *flags: str,
-    timeout_s: float = 180.0,
+    timeout_s: float = 600.0,  # wall: a give-up (the flight is lock-step, its result the same)
 ) -> tuple[dict[str, Any], list[dict[str, Any]], int]:
     """Fly ``data`` (the mission's JSON) with ``lqgo companion --world W FLAGS``
     (:func:`running_companion`) until goal_reached or ``timeout_s`` (wall), then stop it (SIGINT):
