@@ -19,6 +19,7 @@ from typing import Any
 
 from serving import served
 
+from companion.tools.harness import free_port
 from mission.schema import Mission
 from sim_vehicle import cli as sim_cli
 from sim_vehicle.server import SimVehicleServer
@@ -35,12 +36,6 @@ def sim_server(world: Path, mission: Mission, *flags: str) -> SimVehicleServer:
     return sim_cli.build_server(parser.parse_args(argv))
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 STOP_GIVE_UP_S = 60.0  # wall s from SIGINT to exit before a hung daemon is killed (and the test fails)
 
 
@@ -55,7 +50,7 @@ def running_companion(
     from mission.zenoh_config import ZenohSettings
     from mission.zenoh_io import open_session, subscribe_events, upload_mission
 
-    endpoint = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     world = folder / "world.json"
     world.write_text(json.dumps(data))
     events: list[dict[str, Any]] = []

@@ -16,7 +16,7 @@ import pytest
 
 from companion.cli import main
 from companion.mavlink.transport import Endpoint, EndpointError, parse_endpoint
-from companion.tools.harness import FlightHarness, HarnessConfig
+from companion.tools.harness import FlightHarness, HarnessConfig, free_port
 from mission.examples import resolve_mission
 
 MISSION, DATA = resolve_mission("3-window")
@@ -88,12 +88,6 @@ def pty_pair() -> Iterator[tuple[str, str]]:
             os.close(slave)
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _fly(tmp_path, sim_args: tuple[str, ...], companion_args: tuple[str, ...]) -> dict:
     config = HarnessConfig(out_dir=tmp_path, quiet=True, sim_args=sim_args, companion_args=companion_args)
     with FlightHarness(MISSION, DATA, config) as h:
@@ -115,7 +109,7 @@ def test_3window_flies_over_each_kind_of_link(tmp_path, kind):
                 ("--vehicle", f"serial:{companion_uart}:921600"),
             )
     else:
-        port = _free_port(socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM)
+        port = free_port(socket.SOCK_STREAM if kind == "tcp" else socket.SOCK_DGRAM)
         serve = f"tcp:127.0.0.1:{port}" if kind == "tcp" else f"udpout:127.0.0.1:{port}"
         summary = _fly(tmp_path, ("--serve", serve), ("--vehicle", f"{kind}:127.0.0.1:{port}"))
     assert summary["goal_reached"] and summary["collisions"] == 0, summary

@@ -30,6 +30,7 @@ from companion.control.controller import ControllerConfig, LqgObstacleController
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig
 from companion.control.quadrotor_lqg import LinearizationError, QuadrotorLqg
 from companion.models import quadrotor as quad
+from companion.tools.harness import free_port
 from companion.tools.inprocess import FlightStatus, fly_in_process, params_for
 from mission.examples import resolve_mission
 
@@ -282,12 +283,6 @@ def test_the_cores_cycle_turns_any_exception_into_a_hold_or_idle_or_else_sends_n
         assert fields["reason"] == "RuntimeError: bug in step; then the hold: RuntimeError: bug in hold"
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @dataclass
 class DaemonFlight:
     """``lqgo sim --lockstep`` as a process, the daemon (Companion) on a thread of this process and a
@@ -303,7 +298,7 @@ class DaemonFlight:
         from mission.zenoh_config import ZenohSettings
         from mission.zenoh_io import open_session, subscribe_events
 
-        udp, tcp = _free_port(socket.SOCK_DGRAM), _free_port(socket.SOCK_STREAM)
+        udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         world = self.tmp_path / "mission.json"
         world.write_text(json.dumps(DATA))
         start = [f"{MISSION.start[0]:g}", f"{MISSION.start[1]:g}"]

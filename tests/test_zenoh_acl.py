@@ -16,7 +16,6 @@ import socket
 import subprocess
 import threading
 import time
-from contextlib import closing
 from pathlib import Path
 from typing import Iterator
 
@@ -24,6 +23,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from companion.tools.harness import free_port
 from mission.examples import example_mission
 from mission.schema import Mission
 from mission.zenoh_config import ZenohSettings
@@ -45,9 +45,7 @@ pytestmark = pytest.mark.skipif(
 
 
 def free_tls_endpoint() -> str:
-    with closing(socket.socket()) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tls/127.0.0.1:{s.getsockname()[1]}"
+    return f"tls/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
 
 
 def make_certs(directory: Path, *names: str) -> None:

@@ -253,7 +253,7 @@ def controller_config_from(args: argparse.Namespace, **fields: Any) -> Any:
     from companion.models.wind import WindModel
 
     wind = WindModel() if estimates_wind(args) else None
-    if getattr(args, "estimate", "camera") == "camera":
+    if getattr(args, "estimate", None) in (None, "camera"):  # unset: the companion's default, the camera
         lqg = QuadrotorLqgConfig(wind=wind)
     else:
         lqg = QuadrotorLqgConfig(wind=wind, disturbance=None)

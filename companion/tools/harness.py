@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import random
 import shutil
 import signal
 import socket
@@ -208,10 +209,25 @@ class TruthRecorder:
             self.on_position = None
 
 
-def free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+# Loopback ports a harness hands its children: below Linux's ephemeral range (32768-60999), where the
+# kernel takes the source ports of outgoing connections, so none can take a port between its pick and
+# the child's bind (one did, under two test workers: bind(0)'s ports are ephemeral ones)
+HARNESS_PORTS = range(20000, 32768)
+
+
+def free_port(kind: int, attempts: int = 200) -> int:
+    """A loopback port of socket ``kind`` free now, at random in ``HARNESS_PORTS`` (picked and
+    released: the child binds it)."""
+    pick = random.SystemRandom()
+    for _ in range(attempts):
+        port = pick.choice(HARNESS_PORTS)
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise OSError(f"no free loopback port in {HARNESS_PORTS.start}-{HARNESS_PORTS.stop - 1}")
 
 
 def lqgo_command(*args: str) -> list[str]:
