@@ -489,10 +489,12 @@ def test_packet_loss_and_jitter_3window_completes(tmp_path):
         return proxies[0].port
 
     try:
-        # a lost setpoint stalls a lock-step vehicle until --lockstep-wait; 0.1 s keeps the test short
-        with _harness(tmp_path, proxy=relay, sim_args=("--lockstep-wait", "0.1")) as h:
-            assert h.upload(h.data, wait_s=40)["accepted"]
-            assert h.wait_for_goal(timeout_s=90)
+        # a lost setpoint stalls a lock-step vehicle until --lockstep-wait: 0.3 s of wall time, three
+        # times the 0.1 s that a second test worker's load overran (frames stepped unanswered, the
+        # mission queued for 90 s); the goal's wall-time limit is a give-up
+        with _harness(tmp_path, proxy=relay, sim_args=("--lockstep-wait", "0.3")) as h:
+            assert h.upload(h.data)["accepted"]
+            assert h.wait_for_goal(timeout_s=300)
         s = h.summary({"accepted": True})
     finally:
         for p in proxies:
