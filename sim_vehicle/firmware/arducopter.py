@@ -36,6 +36,7 @@ import socket
 import subprocess
 import tempfile
 import threading
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -304,7 +305,7 @@ class ArduCopterProcess:
             return ""
 
 
-class BridgeLoop:
+class BridgeLoop(ABC):
     """A firmware process and the bridge behind it, as one unit: start, fly, stop (whichever
     firmware: :class:`FirmwareLoop` is ArduCopter's, :class:`~sim_vehicle.firmware.px4.Px4Loop` PX4's).
 
@@ -327,9 +328,9 @@ class BridgeLoop:
     def mavlink_url(self) -> str:
         return self.config.mavlink_url
 
+    @abstractmethod
     def firmware_parameters(self) -> dict[str, float]:
         """What the firmware is told at its start (the bridge's vehicle, the site)."""
-        raise NotImplementedError
 
     def start(self) -> BridgeLoop:
         """Start the firmware and the bridge's thread (OSError, all closed again, if the binary won't run)."""

@@ -26,6 +26,7 @@ import select
 import socket
 import threading
 import time
+from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -117,9 +118,10 @@ class BridgeSummary:
         Path(path).write_text(dumps(asdict(self), indent=2) + "\n")
 
 
-class PhysicsBridge:
+class PhysicsBridge(ABC):
     """rotorpy's vehicle behind a firmware: what every bridge does around the physics steps (truth,
-    camera, collisions, the side link's service, the summary), whatever the firmware's interface."""
+    camera, collisions, the side link's service, the loop, the summary), whatever the firmware's
+    interface."""
 
     def __init__(
         self, sim: RotorpySim, side: SideLink, host: str, truth_port: int | None, duration_s: float | None
@@ -149,9 +151,9 @@ class PhysicsBridge:
         self.stopping = False  # set by whoever stops the firmware on purpose: its exit is no failure
 
     @property
+    @abstractmethod
     def frame(self) -> str:
         """The rotor layout the firmware was told (the summary's ``frame``)."""
-        raise NotImplementedError
 
     @property
     def hover_thrust(self) -> float:
@@ -175,6 +177,26 @@ class PhysicsBridge:
             self._on_truth(TruthSample(self.sim.time_s, self.sim.state, self.sim.wind_enu_mps))
         if index % self._camera_every == 0:
             self._on_camera()
+
+    def _serve(
+        self, stop: threading.Event, alive: Callable[[], bool] | None, exchange: Callable[[], None]
+    ) -> BridgeSummary:
+        """Run ``exchange`` (one pass of the firmware's protocol, waiting at most ``MAX_SELECT_S``)
+        until ``stop`` is set, ``duration_s`` of physics time has passed or the firmware has gone
+        (:meth:`_ended`), the side link serviced every ``SERVICE_S`` of wall time; the summary."""
+        self._wall_start = time.monotonic()
+        next_service = 0.0
+        duration = self.duration_s
+        while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
+            exchange()
+            now = time.monotonic()
+            if now >= next_service:
+                self.service_links(now)
+                next_service = now + SERVICE_S
+                if self._ended(now, alive):
+                    break
+        self._wall_end = time.monotonic()
+        return self.summary()
 
     def _ended(self, now: float, alive: Callable[[], bool] | None) -> bool:
         """Whether the firmware has gone: exited, or never sent a frame. ``failure`` says why,
@@ -291,21 +313,13 @@ class FirmwareBridge(PhysicsBridge):
     def run(self, stop: threading.Event, alive: Callable[[], bool] | None = None) -> BridgeSummary:
         """Answer the firmware until ``stop`` is set, ``duration_s`` of physics time has passed,
         ``alive()`` says the firmware has gone or it never sent a frame (``failure`` says which)."""
-        self._wall_start = time.monotonic()
-        next_service = 0.0
-        duration = self.duration_s
-        while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
-            readable, _, _ = select.select([self.sock], [], [], MAX_SELECT_S)
-            if readable:
-                self.answer_pending()
-            now = time.monotonic()
-            if now >= next_service:
-                self.service_links(now)
-                next_service = now + SERVICE_S
-                if self._ended(now, alive):
-                    break
-        self._wall_end = time.monotonic()
-        return self.summary()
+        return self._serve(stop, alive, self._answer_ready)
+
+    def _answer_ready(self) -> None:
+        """Answer the servo frames that arrive within ``MAX_SELECT_S``."""
+        readable, _, _ = select.select([self.sock], [], [], MAX_SELECT_S)
+        if readable:
+            self.answer_pending()
 
     def answer_pending(self) -> None:
         """Answer every servo frame waiting on the socket."""

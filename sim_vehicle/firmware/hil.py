@@ -45,7 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
 from companion.mavlink.ids import VEHICLE_SYSTEM_ID
-from sim_vehicle.firmware.bridge import MAX_SELECT_S, SERVICE_S, BridgeSummary, PhysicsBridge
+from sim_vehicle.firmware.bridge import MAX_SELECT_S, BridgeSummary, PhysicsBridge
 from sim_vehicle.firmware.jsonlink import ned_frd_quaternion
 from sim_vehicle.firmware.sidelink import UdpSideLink
 from sim_vehicle.link import PacketCounters, Source, new_mavlink, parse_counted
@@ -177,24 +177,17 @@ class HilBridge(PhysicsBridge):
     def run(self, stop: threading.Event, alive: Callable[[], bool] | None = None) -> BridgeSummary:
         """Fly PX4 until ``stop`` is set, ``duration_s`` of physics time has passed, or ``alive()``
         says PX4 has gone or it never connected (``failure`` says which)."""
-        self._wall_start = time.monotonic()
-        next_service = 0.0
-        duration = self.duration_s
-        while not stop.is_set() and (duration is None or self.sim.time_s < duration - 1e-9):
-            if self.conn is None:
-                self._accept()
-            elif self._awaiting:
-                self._receive()
-            else:
-                self._step()
-            now = time.monotonic()
-            if now >= next_service:
-                self.service_links(now)
-                next_service = now + SERVICE_S
-                if self._ended(now, alive):
-                    break
-        self._wall_end = time.monotonic()
-        return self.summary()
+        return self._serve(stop, alive, self._exchange)
+
+    def _exchange(self) -> None:
+        """One pass of the simulator interface: take PX4's connection, wait for its controls, or
+        step and send the sensors."""
+        if self.conn is None:
+            self._accept()
+        elif self._awaiting:
+            self._receive()
+        else:
+            self._step()
 
     def _accept(self) -> None:
         readable, _, _ = select.select([self.server], [], [], MAX_SELECT_S)
