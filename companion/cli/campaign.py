@@ -39,9 +39,6 @@ def run_campaign_command(args: argparse.Namespace) -> int:
     except CampaignError as exc:
         print(f"lqgo campaign: {exc}", file=sys.stderr)
         return 2
-    import ray  # noqa: F401  before any flight: without lqgo[campaign], the command line says so
-    import tqdm  # noqa: F401
-
     out = Path(args.out) if args.out else Path("runs") / f"campaign-{Path(args.file).stem}.parquet"
     where = f"the Ray cluster at {args.address}" if args.address else f"{args.workers or 'all'} local CPUs"
     print(f"lqgo campaign: {len(campaign.flights())} flights on {where}; rows in {out}", file=sys.stderr)
