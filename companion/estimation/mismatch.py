@@ -59,10 +59,11 @@ class MismatchMonitor:
             self._force_dot_v += float(force[:2] @ airspeed)
             self._speed2 += float(airspeed @ airspeed)
             self._samples += 1
-        reasons = self.reasons(ekf)
-        if self.reported is not None or not reasons:
+        if self.reported is not None:  # once a flight: no reasons worked out every cycle after it
             return []
-        self.reported = reasons
+        reasons = self.reasons(ekf)
+        if reasons:
+            self.reported = reasons
         return reasons
 
     def reasons(self, ekf: EKF) -> list[str]:
