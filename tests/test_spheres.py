@@ -11,25 +11,14 @@ import sys
 
 import numpy as np
 import pytest
+import test_moving_obstacles as moving_tests
 
-from companion.control.quadrotor_lqg import QuadrotorLqg
 from companion.geometry import MovingObstacle, MovingSpheres, Sphere
 from companion.lqg import select_target, spheres, spheres_compiled, spheres_numpy
-from companion.models import quadrotor as quad
-from companion.models import wind as air
 
-PARAMS = quad.QuadrotorParams()
-START = np.array([1.0, 2.5, 1.0])
-PATH = np.array([START, START + [3.0, 0.0, 0.0], START + [6.0, 1.0, 0.0]])
+# the paper quadrotor's model at a hover, on the moving obstacles' tests' path: their fixture
+cell, START, PATH = moving_tests.cell, moving_tests.START, moving_tests.PATH
 KERNELS = ("inflated_radii", "moving_sphere_intervals", "sphere_intervals")
-
-
-@pytest.fixture(scope="module")
-def cell():
-    lqg = QuadrotorLqg(PARAMS, 1.0)
-    hover = air.hover_state(START, 0.0, PARAMS, None)
-    model, x_bar = lqg.model_for(hover)
-    return model, lqg.deviation(hover, x_bar)
 
 
 def _scene(seed: int) -> tuple[list[Sphere], list]:
