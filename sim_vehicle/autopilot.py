@@ -11,7 +11,7 @@ OFFBOARD, ArduCopter GUIDED_NOGPS), hold a position and heading on the vehicle's
 off first when told to (PX4 AUTO.TAKEOFF and AUTO.LOITER, "Hold"; ArduCopter GUIDED and LOITER),
 and land: brake, level, descend at ``descent_rate_mps``, disarm on touchdown (PX4 AUTO.LAND,
 ArduCopter LAND). The automatic modes fly :class:`AutoController`. What a lost setpoint stream
-does differs: PX4 switches to its offboard-loss action after COM_OF_LOSS_T (0.5 s); ArduCopter
+does differs: PX4 switches to its no-RC action (NAV_RCL_ACT) after COM_OF_LOSS_T (0.5 s); ArduCopter
 levels and holds its altitude after GUID_TIMEOUT (3 s), and lands once its ground station's
 HEARTBEATs have been missing for FS_GCS_TIMEOUT.
 """
@@ -178,16 +178,30 @@ class RateSetpoint:
 
 
 class OffboardLossAction(enum.IntEnum):
-    """PX4's COM_OBL_RC_ACT values the simulator implements: what an armed vehicle does when the
-    offboard setpoints stop (PX4's default is 0, Position; the simulator's is LAND)."""
+    """PX4's COM_OBL_RC_ACT values the simulator takes: what an armed vehicle does when the
+    offboard setpoints stop while an RC link is there (PX4's default is 0, Position; the
+    simulator's is LAND). The simulated vehicle has no RC link, so it keeps and reports the value
+    and flies :class:`RcLossAction` instead, as PX4 does."""
 
-    POSITION = 0  # PX4: position control; here, as the vehicle has no RC: hold
+    POSITION = 0
     LAND = 4
     HOLD = 5
 
+
+class RcLossAction(enum.IntEnum):
+    """PX4's NAV_RCL_ACT values the simulator implements: what an armed vehicle with no RC link
+    (the simulated one's case) does when the offboard setpoints stop (PX4 v1.17, measured: its
+    offboard loss ends in NAV_RCL_ACT's action). PX4's default is RETURN. Return needs a home
+    position, which the simulated vehicle (no GPS, no home) has not, and PX4 then falls back to
+    Land: so does the simulator."""
+
+    HOLD = 1
+    RETURN = 2
+    LAND = 3
+
     @property
     def mode(self) -> FlightMode:
-        return FlightMode.AUTO_LAND if self is OffboardLossAction.LAND else FlightMode.AUTO_LOITER
+        return FlightMode.AUTO_LOITER if self is RcLossAction.HOLD else FlightMode.AUTO_LAND
 
 
 @dataclass(frozen=True)
@@ -441,8 +455,10 @@ class Autopilot:
 class Px4Autopilot(Autopilot):
     """PX4's behaviour. MANUAL (the boot mode) idles on the floor; OFFBOARD is entered only while
     a setpoint stream is live, and losing it for ``loss_timeout_s`` (COM_OF_LOSS_T) while armed
-    switches to the offboard-loss action (COM_OBL_RC_ACT: land, or hold); AUTO.TAKEOFF climbs to
-    the takeoff altitude (MIS_TAKEOFF_ALT) and then holds in AUTO.LOITER."""
+    switches, as the vehicle has no RC link, to NAV_RCL_ACT's action (``rc_loss_action``: Return,
+    which falls back to land without a home, land, or hold; COM_OBL_RC_ACT, ``loss_action``, is
+    the action with an RC link: kept, not flown); AUTO.TAKEOFF climbs to the takeoff altitude
+    (MIS_TAKEOFF_ALT) and then holds in AUTO.LOITER."""
 
     boot_mode = FlightMode.MANUAL
     rate_mode = FlightMode.OFFBOARD
@@ -456,9 +472,11 @@ class Px4Autopilot(Autopilot):
         auto: AutoController | None = None,
         loss_action: OffboardLossAction = OffboardLossAction.LAND,
         takeoff_altitude_m: float = 1.0,
+        rc_loss_action: RcLossAction = RcLossAction.RETURN,
     ) -> None:
         super().__init__(params, loss_timeout_s, auto)
-        self.loss_action = loss_action  # PX4 COM_OBL_RC_ACT
+        self.loss_action = loss_action  # PX4 COM_OBL_RC_ACT (with an RC link: not flown here)
+        self.rc_loss_action = rc_loss_action  # PX4 NAV_RCL_ACT (no RC link: what an offboard loss flies)
         self.takeoff_altitude_m = takeoff_altitude_m  # PX4 MIS_TAKEOFF_ALT (m above the floor)
 
     def set_mode(self, mode: Mode, now_s: float, landed: bool) -> Outcome:
@@ -488,7 +506,7 @@ class Px4Autopilot(Autopilot):
         if not (self.armed and self.mode is FlightMode.OFFBOARD and not self.stream_live(now_s)):
             return []
         age = math.inf if self.setpoint is None else now_s - self.setpoint.received_s
-        action = self.loss_action.mode
+        action = self.rc_loss_action.mode
         return [self._take_over(action, f"Failsafe: no setpoint for {age:.2f} s, {action.label}")]
 
 

@@ -6,8 +6,10 @@ how they are encoded, what AUTOPILOT_VERSION says, and the autopilot behaviour b
 Parameters, by personality (name, meaning, range, default here, MAVLink type):
 
 px4        COM_OF_LOSS_T    offboard loss timeout (s), 0.05..60, 0.5 (REAL32)
-           COM_OBL_RC_ACT   offboard loss action: 0 position (here: hold), 4 land (default here;
-                            PX4's is 0), 5 hold (INT32)
+           COM_OBL_RC_ACT   offboard loss action with an RC link (kept, not flown: the sim has no
+                            RC): 0 position, 4 land (default here; PX4's is 0), 5 hold (INT32)
+           NAV_RCL_ACT      offboard loss action with no RC link (flown): 1 hold, 2 return (PX4's
+                            default; with no home, land), 3 land (INT32)
            MIS_TAKEOFF_ALT  NAV_TAKEOFF's altitude when the command gives none (m), 0.2..10, 1 (REAL32)
 ardupilot  GUID_TIMEOUT     guided setpoint timeout: then level, hold altitude (s), 0.1..5, 3 (REAL32)
            GUID_OPTIONS     guided options bitmask; bit 3 (8): SET_ATTITUDE_TARGET thrust is thrust,
@@ -49,6 +51,7 @@ from sim_vehicle.autopilot import (
     Mode,
     OffboardLossAction,
     Px4Autopilot,
+    RcLossAction,
 )
 from sim_vehicle.params import Param
 
@@ -108,6 +111,7 @@ def _hover_thrust(name: str, ap: Autopilot) -> Param:
 
 def _px4_parameters(ap: Autopilot) -> list[Param]:
     actions = tuple(int(a) for a in OffboardLossAction)
+    no_rc = tuple(int(a) for a in RcLossAction)
     return [
         _param("COM_OF_LOSS_T", ap, "loss_timeout_s", 0.05, 60.0),
         _param(
@@ -115,6 +119,7 @@ def _px4_parameters(ap: Autopilot) -> list[Param]:
         ),
         _param("MIS_TAKEOFF_ALT", ap, "takeoff_altitude_m", 0.2, 10.0),
         _hover_thrust("MPC_THR_HOVER", ap),
+        _param("NAV_RCL_ACT", ap, "rc_loss_action", 0, 6, RcLossAction, param_type=_INT32, allowed=no_rc),
     ]
 
 

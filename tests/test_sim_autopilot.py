@@ -1,10 +1,11 @@
 """sim_vehicle.autopilot: arming, PX4's modes (OFFBOARD, TAKEOFF, HOLD, LAND), the offboard-loss
-failsafe and its action, the landed state, and the AUTO modes' flight on the vehicle's estimate;
-ArduCopter's (GUIDED_NOGPS and its thrust option, GUID_TIMEOUT, the GCS failsafe, GUIDED takeoff,
-arming, auto-disarm)."""
+failsafe and its action (NAV_RCL_ACT: the vehicle has no RC link), the landed state, and the AUTO
+modes' flight on the vehicle's estimate; ArduCopter's (GUIDED_NOGPS and its thrust option,
+GUID_TIMEOUT, the GCS failsafe, GUIDED takeoff, arming, auto-disarm)."""
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.models import quadrotor as quad
 from sim_vehicle.autopilot import (
@@ -15,8 +16,10 @@ from sim_vehicle.autopilot import (
     GcsFailsafe,
     OffboardLossAction,
     Px4Autopilot,
+    RcLossAction,
 )
 from sim_vehicle.estimator import EstimatorConfig, OnboardEstimator
+from sim_vehicle.personality import PX4_PERSONALITY
 from sim_vehicle.physics import PhysicsConfig, QuadrotorSim
 
 PRM = quad.QuadrotorParams()
@@ -133,18 +136,50 @@ def test_takeoff_climbs_then_holds_then_lands_with_one_landed_state_at_a_time():
     assert runs == [1, 3, 2, 4, 1]  # ON_GROUND, TAKEOFF, IN_AIR, LANDING, ON_GROUND
 
 
-@pytest.mark.parametrize("action", [OffboardLossAction.HOLD, OffboardLossAction.POSITION])
-def test_offboard_loss_holds_where_it_was_when_the_action_says_hold(action):
+@pytest.mark.parametrize("with_rc", [OffboardLossAction.LAND, OffboardLossAction.HOLD])
+def test_offboard_loss_holds_where_it_was_when_nav_rcl_act_says_hold(with_rc):
+    """No RC link: NAV_RCL_ACT's action is flown, whatever COM_OBL_RC_ACT (the RC link's) says."""
     sim, est = _sim_at([3.0, 2.0, 1.0], 0.0, seed=5), _estimator(5)
-    ap = Px4Autopilot(PRM, loss_timeout_s=0.5, loss_action=action)
-    ap.on_setpoint(np.zeros(3), PRM.hover_thrust_n / PRM.max_thrust_n, sim.time_s)
-    ap.set_mode(FlightMode.OFFBOARD, sim.time_s, sim.landed)
-    ap.arm(sim.time_s)
+    ap = Px4Autopilot(PRM, loss_timeout_s=0.5, loss_action=with_rc, rc_loss_action=RcLossAction.HOLD)
+    _lose_the_setpoints(ap, sim)
     log: list[str] = []
     _fly(sim, ap, est, 6.0, log)
     assert ap.mode is FlightMode.AUTO_LOITER and ap.in_failsafe and ap.armed and ap.failsafe_count == 1
     assert any("AUTO.LOITER" in text for text in log)
     assert np.linalg.norm(sim.state[:3] - [3.0, 2.0, 1.0]) < 0.25 and not sim.landed
+
+
+@pytest.mark.parametrize("with_rc", [OffboardLossAction.HOLD, OffboardLossAction.POSITION])
+def test_offboard_loss_returns_by_default_and_lands_with_no_home(with_rc):
+    """PX4's default NAV_RCL_ACT is Return (2); the vehicle has no home (no GPS), so Return falls
+    back to Land, as PX4's does: it lands and disarms, even with COM_OBL_RC_ACT at hold."""
+    sim, est = _sim_at([3.0, 2.0, 1.0], 0.0, seed=6), _estimator(6)
+    ap = Px4Autopilot(PRM, loss_timeout_s=0.5, loss_action=with_rc)
+    assert ap.rc_loss_action is RcLossAction.RETURN and int(ap.rc_loss_action) == 2
+    _lose_the_setpoints(ap, sim)
+    log: list[str] = []
+    _fly(sim, ap, est, 6.0, log)
+    assert ap.mode is FlightMode.AUTO_LAND and not ap.armed and sim.landed and ap.failsafe_count == 1
+    assert any(text.startswith("Failsafe: no setpoint") and "AUTO.LAND" in text for text in log)
+
+
+def test_nav_rcl_act_is_a_px4_parameter_with_px4s_default():
+    """NAV_RCL_ACT as PX4 has it: INT32, default 2 (Return); the actions the simulator flies
+    (1 Hold, 2 Return, 3 Land) are taken, others refused; setting it sets the action flown."""
+    ap = Px4Autopilot(PRM)
+    table = {p.name: p for p in PX4_PERSONALITY.parameters(ap)}
+    param = table["NAV_RCL_ACT"]
+    assert param.param_type == mavlink2.MAV_PARAM_TYPE_INT32 and param.get() == 2
+    assert param.wire_value(PX4_PERSONALITY.dialect) == PX4_PERSONALITY.dialect.param_to_wire(2)
+    assert not param.set(0.0).accepted and not param.set(5.0).accepted and ap.rc_loss_action == 2
+    assert param.set(3.0).accepted and ap.rc_loss_action is RcLossAction.LAND
+
+
+def _lose_the_setpoints(ap: Px4Autopilot, sim: QuadrotorSim) -> None:
+    """Armed in OFFBOARD on one hover setpoint, the last the vehicle gets."""
+    ap.on_setpoint(np.zeros(3), PRM.hover_thrust_n / PRM.max_thrust_n, sim.time_s)
+    assert ap.set_mode(FlightMode.OFFBOARD, sim.time_s, sim.landed).accepted
+    assert ap.arm(sim.time_s).accepted
 
 
 def test_the_estimate_errs_as_it_reports_and_a_bias_is_not_reported():

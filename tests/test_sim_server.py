@@ -289,15 +289,16 @@ def test_set_message_interval_changes_a_stream_rate():
 def test_params_and_timesync():
     with vehicle() as (server, client):
         client.send(client.mav.param_request_list_encode(1, 1))
-        values = [client.wait("PARAM_VALUE") for _ in range(5)]
+        values = [client.wait("PARAM_VALUE") for _ in range(6)]
         assert [v.param_id for v in values] == [
             "COM_OF_LOSS_T",
             "COM_OBL_RC_ACT",
             "MIS_TAKEOFF_ALT",
             "MPC_THR_HOVER",
+            "NAV_RCL_ACT",
             "SIM_NOISE_SCALE",
         ]
-        assert {v.param_count for v in values} == {5} and [v.param_index for v in values] == [0, 1, 2, 3, 4]
+        assert {v.param_count for v in values} == {6} and [v.param_index for v in values] == list(range(6))
         assert values[3].param_value == pytest.approx(0.5)  # the paper airframe hovers at half thrust
         client.send(
             client.mav.param_set_encode(1, 1, b"SIM_NOISE_SCALE", 2.0, mavlink2.MAV_PARAM_TYPE_REAL32)
