@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from sitl import arducopter_binary
+from test_batch import STATISTICS_KEYS
 
 from companion.cli import build_parser, main
 from companion.cli.flights import FIRMWARE_AIRFRAME, harness_config
@@ -42,6 +43,7 @@ from companion.mavlink.measurements import (
 )
 from companion.models import quadrotor as quad
 from companion.models import wind as air
+from companion.tools import harness as harness_module
 from companion.tools.harness import FlightHarness, HarnessConfig, HarnessError, fly_end_to_end
 from mission.examples import resolve_mission
 
@@ -170,6 +172,89 @@ def test_lqgo_fly_refuses_what_the_firmware_cannot_fly(tmp_path: Path, capsys):
     missing = tmp_path / "no-such-arducopter"
     assert main(["fly", "3-window", "--firmware", str(missing), "--out", str(tmp_path)]) == 2
     assert f"{missing}: not an executable file" in capsys.readouterr().err
+
+
+def _flown(config: HarnessConfig, clearance_m: float) -> dict[str, object]:
+    """The keys of `lqgo fly`'s summary a batch reads, for a flight of ``config``'s seed."""
+    collided = clearance_m < 0
+    return {
+        "verdict": "COLLIDED" if collided else "SUCCESS",
+        "verdict_detail": "COLLIDED (1 contact)" if collided else "SUCCESS",
+        "mission": "s-maze",
+        "noise_scale": 1.0,
+        "seed": config.seed,
+        "goal_reached": True,
+        "collisions": int(collided),
+        "min_clearance_m": clearance_m,
+        "time_to_goal_s": 10.0 + config.seed,
+        "ekf_resets": 2 * config.seed,
+        "cycle_ms_median": 4.0,
+        "cycle_ms_p99": 9.0 + config.seed,
+        "wall_time_s": 40.0,
+        "firmware": "ArduCopter V4.6.2",
+    }
+
+
+def test_lqgo_batch_firmware_flies_lqgo_flys_flight_seed_after_seed(
+    tmp_path: Path, fake_firmware: Path, monkeypatch, capsys
+):
+    """`lqgo batch --firmware`: one `lqgo fly --firmware` flight per seed, in seed order, each line as it
+    ends; the statistics are `lqgo batch`'s keys plus `firmware`, saturation and NEES null."""
+    flown: list[HarnessConfig] = []
+    clearances = {7: 0.31, 8: -0.02, 9: 0.36}
+
+    def fly(mission: str, config: HarnessConfig) -> dict[str, object]:
+        assert mission == "s-maze"
+        flown.append(config)
+        return _flown(config, clearances[config.seed])
+
+    monkeypatch.setattr(harness_module, "fly_end_to_end", fly)
+    argv = ["batch", "s-maze", "--firmware", str(fake_firmware), "--runs", "3", "--seed", "7"]
+    assert main([*argv, "--out", str(tmp_path), "--wind", "0", "1", "0", "--json"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert [c.seed for c in flown] == [7, 8, 9]
+    first = flown[0]
+    assert (first.firmware, first.airframe, first.out_dir, first.wind.mean_enu_mps) == (
+        str(fake_firmware),
+        FIRMWARE_AIRFRAME,
+        tmp_path,
+        (0.0, 1.0, 0.0),
+    )
+    assert first.quiet and not first.record and first.timeout_s >= 600.0
+    assert tuple(stats) == (*STATISTICS_KEYS, "firmware")
+    assert stats["firmware"] == "ArduCopter V4.6.2" and (stats["runs"], stats["first_seed"]) == (3, 7)
+    assert stats["verdicts"] == {"SUCCESS": 2, "COLLIDED": 1, "FAILSAFE": 0, "GOAL_NOT_REACHED": 0}
+    assert stats["success_rate"] == pytest.approx(2 / 3) and stats["collisions_total"] == 1
+    assert stats["min_clearance_m"]["min"] == -0.02 and stats["min_clearance_m"]["median"] == 0.31
+    assert stats["ekf_resets_per_flight"] == {"mean": 16.0, "max": 18}
+    assert (stats["time_to_goal_s_median"], stats["cycle_ms_p99_max"]) == (18.0, 18.0)
+    assert (stats["physics"], stats["airframe"], stats["wind_enu_mps"]) == (
+        "rotorpy",
+        "hummingbird",
+        [0, 1, 0],
+    )
+    assert stats["saturated_fraction"] is None and stats["nees"] is None and stats["workers"] == 1
+    # without --json: each seed's line, then the statistics
+    flown.clear()
+    assert main([*argv, "--runs", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("seed    7: SUCCESS") and "clearance" in lines[0] and "wall 40 s" in lines[0]
+    assert "firmware: ArduCopter V4.6.2" in lines and any("NEES: not measured" in line for line in lines)
+
+
+@pytest.mark.parametrize(
+    "flags, said",
+    [
+        (["--workers", "2"], "--workers"),
+        (["--paper"], "--paper"),
+        (["--mass-scale", "1.3"], "--mass-scale"),
+    ],
+)
+def test_lqgo_batch_firmware_refuses_what_it_cannot_fly(fake_firmware: Path, capsys, flags, said):
+    assert main(["batch", "s-maze", "--firmware", str(fake_firmware), *flags]) == 2
+    assert said in capsys.readouterr().out
+    assert main(["batch", "swap-4", "--firmware", str(fake_firmware)]) == 2
+    assert "swap-4" in capsys.readouterr().out
 
 
 # S-Maze: 32-38 cm of clearance in the loop. 3-Window flies too (3 of 3 seeds on the hummingbird

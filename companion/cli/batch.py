@@ -1,4 +1,5 @@
-"""`lqgo batch MISSION --runs N`: Monte-Carlo over seeds, in-process, on every core."""
+"""`lqgo batch MISSION --runs N`: Monte-Carlo over seeds, in-process, on every core; with
+``--firmware``, end to end through the real firmware (`lqgo fly --firmware`), one flight at a time."""
 
 from __future__ import annotations
 
@@ -10,17 +11,24 @@ from companion.cli import add_estimate_wind_argument, add_input_limits_argument,
 from companion.control.controller import ControllerConfig
 from companion.jsonsafe import dumps
 from companion.lqg import CONSTRAINTS
+from companion.models.airframe import DEFAULT_AIRFRAME
 from mission.fleets import is_fleet
 from sim_vehicle.airframe_scales import add_airframe_scale_arguments, airframe_scales_from
 from sim_vehicle.config import PhysicsConfig, add_physics_arguments, start_yaw_rad, wind_config
 
+# a firmware flight's give-up (wall s): a loaded machine ran the firmware lock-step at 0.13x real time
+FIRMWARE_TIMEOUT_S = 900.0
+
 
 def run_batch(args: argparse.Namespace) -> int:
     from companion.models.airframe import AirframeError
-    from companion.tools.batch import flight_verdict, fly_batch, paper_selector
+    from companion.tools.batch import FlightRow, fly_batch, paper_selector
     from mission.examples import resolve_mission
     from mission.schema import MissionError
 
+    if args.firmware is not None:
+        return _run_firmware_batch(args)
+    args = argparse.Namespace(**{**vars(args), "airframe": args.airframe or DEFAULT_AIRFRAME})
     if is_fleet(args.mission):
         return _run_fleet_batch(args)
     try:
@@ -36,7 +44,7 @@ def run_batch(args: argparse.Namespace) -> int:
         if args.paper:
             controller_config = paper_selector(controller_config)
         results, stats = fly_batch(
-            data, args.runs, args.noise_scale, args.seed, args.workers, controller_config, physics=physics
+            data, args.runs, args.noise_scale, args.seed, _workers(args), controller_config, physics=physics
         )
     except AirframeError as exc:
         print(f"lqgo batch: {exc}")
@@ -45,16 +53,89 @@ def run_batch(args: argparse.Namespace) -> int:
         print(dumps(stats))
         return 0
     for r in results:
-        nees = "-" if r.nees_mean is None else f"{r.nees_mean:.2f}"
-        print(
-            f"seed {r.seed:4d}: {flight_verdict(r).detail}  {'goal' if r.goal_reached else 'NO GOAL'}  "
-            f"collisions {r.collisions}  clearance {r.min_clearance_m:.3f} m  t_goal {r.time_to_goal_s}  "
-            f"EKF resets {r.ekf_resets}  NEES mean {nees}"
+        print(_seed_line(FlightRow.of_result(r)))
+    _print_statistics(stats)
+    return 0
+
+
+def _run_firmware_batch(args: argparse.Namespace) -> int:
+    """``lqgo batch MISSION --firmware``: `lqgo fly --firmware`'s flight for each seed, one after
+    another (companion.tools.batch.fly_firmware_batch); each seed's line as its flight ends."""
+    from companion.cli.flights import FIRMWARE_AIRFRAME, harness_config
+    from companion.models.airframe import AirframeError
+    from companion.tools.batch import FlightRow, fly_firmware_batch
+    from companion.tools.harness import HarnessError
+    from mission.schema import MissionError
+    from sim_vehicle.firmware.arducopter import FirmwareNotFound
+
+    refused = _not_with_firmware(args)
+    if refused:
+        print(f"lqgo batch: --firmware flies one vehicle at a time with the shipped selector: not {refused}")
+        return 2
+    args = argparse.Namespace(**{**vars(args), "airframe": args.airframe or FIRMWARE_AIRFRAME})
+    flight = argparse.Namespace(**vars(args), autopilot=None, estimate=None, estimate_bias=(0.0, 0.0, 0.0))
+    config = harness_config(
+        flight, noise_scale=args.noise_scale, timeout_s=FIRMWARE_TIMEOUT_S, quiet=True, record=False
+    )
+
+    def show(summary: dict[str, Any]) -> None:
+        if not args.json:
+            print(
+                f"{_seed_line(FlightRow.of_summary(summary))}  wall {summary['wall_time_s']:.0f} s",
+                flush=True,
+            )
+
+    try:
+        controller_config = controller_config_from(
+            args, constraint=args.constraint, input_limits=args.input_limits
         )
+        _, stats = fly_firmware_batch(args.mission, args.runs, args.seed, config, controller_config, show)
+    except (MissionError, AirframeError, FirmwareNotFound, HarnessError) as exc:
+        print(f"lqgo batch: {exc}")
+        return 2
+    if args.json:
+        print(dumps(stats))
+        return 0
+    print(f"firmware: {stats['firmware']}")
+    _print_statistics(stats)
+    return 0
+
+
+def _not_with_firmware(args: argparse.Namespace) -> str:
+    """The flags a firmware batch cannot fly, as the user wrote them ('' for none): a fleet, more
+    workers, the paper's selector, a vehicle off its airframe (the harness flies the file's)."""
+    scaled = [
+        f"--{name.split('_')[0]}-scale" for name, v in vars(airframe_scales_from(args)).items() if v != 1.0
+    ]
+    wrong = [
+        *([args.mission] if is_fleet(args.mission) else []),
+        *(["--workers"] if args.workers not in (None, 1) else []),
+        *(["--paper"] if args.paper else []),
+        *scaled,
+    ]
+    return ", ".join(wrong)
+
+
+def _workers(args: argparse.Namespace) -> int:
+    return args.workers or max(1, multiprocessing.cpu_count())
+
+
+def _seed_line(r: Any) -> str:
+    """One flight's line: its verdict, goal, collisions, clearance, time to goal, EKF resets, NEES
+    (``r``: a companion.tools.batch.FlightRow; '-' where it was not measured)."""
+    nees = "-" if r.nees_mean is None else f"{r.nees_mean:.2f}"
+    clearance = "-" if r.min_clearance_m is None else f"{r.min_clearance_m:.3f}"
+    return (
+        f"seed {r.seed:4d}: {r.verdict.detail}  {'goal' if r.goal_reached else 'NO GOAL'}  "
+        f"collisions {r.collisions}  clearance {clearance} m  t_goal {r.time_to_goal_s}  "
+        f"EKF resets {r.ekf_resets}  NEES mean {nees}"
+    )
+
+
+def _print_statistics(stats: dict[str, Any]) -> None:
     print(_summary_line(stats))
     print(verdicts_line(stats["verdicts"]))
     print(_estimator_line(stats))
-    return 0
 
 
 def _run_fleet_batch(args: argparse.Namespace) -> int:
@@ -70,7 +151,7 @@ def _run_fleet_batch(args: argparse.Namespace) -> int:
     physics = _physics(args)
     try:
         results, stats = fly_fleet_batch(
-            args.mission, args.runs, args.noise_scale, args.seed, args.workers, controller_config, physics
+            args.mission, args.runs, args.noise_scale, args.seed, _workers(args), controller_config, physics
         )
     except AirframeError as exc:
         print(f"lqgo batch: {exc}")
@@ -121,7 +202,9 @@ def verdicts_line(counts: dict[str, int]) -> str:
 
 
 def _summary_line(stats: dict[str, Any]) -> str:
-    c = stats["min_clearance_m"]
+    c, fraction = stats["min_clearance_m"], stats["saturated_fraction"]
+    clearance = "n/a" if c is None else f"{c['min']:.3f}/{c['p5']:.3f}/{c['median']:.3f} m"
+    saturated = "n/a" if fraction is None else f"{100 * fraction:.2f}%"
     east, north, up = stats["wind_enu_mps"]
     return (
         f"{stats['mission']} x{stats['noise_scale']:g} ({stats['physics']} physics, airframe "
@@ -129,8 +212,7 @@ def _summary_line(stats: dict[str, Any]) -> str:
         f"yaw {stats['yaw_deg']:g} deg{_scales_text(stats['airframe_scales'])}): "
         f"success {100 * stats['success_rate']:.0f}% of "
         f"{stats['runs']} runs, collision rate {100 * stats['collision_rate']:.0f}%, "
-        f"clearance min/p5/median {c['min']:.3f}/{c['p5']:.3f}/{c['median']:.3f} m, "
-        f"setpoints saturated {100 * stats['saturated_fraction']:.2f}%, "
+        f"clearance min/p5/median {clearance}, setpoints saturated {saturated}, "
         f"{stats['wall_time_s']} s on {stats['workers']} workers"
     )
 
@@ -144,7 +226,13 @@ def _scales_text(scales: dict[str, float]) -> str:
 def _estimator_line(stats: dict[str, Any]) -> str:
     """EKF resets and the Monte-Carlo NEES test (``companion.tools.batch.nees_consistency``)."""
     resets, n = stats["ekf_resets_per_flight"], stats["nees"]
-    line = f"EKF resets per flight mean {resets['mean']:.2f}, max {resets['max']}; "
+    line = (
+        "EKF resets per flight n/a; "
+        if resets is None
+        else (f"EKF resets per flight mean {resets['mean']:.2f}, max {resets['max']}; ")
+    )
+    if n is None:
+        return line + "NEES: not measured (flown end to end)"
     if n["mean"] is None:
         return line + "NEES: no sample (every flight shorter than 1 s)"
     lo, hi = n["band_95"]
@@ -155,18 +243,45 @@ def _estimator_line(stats: dict[str, Any]) -> str:
     )
 
 
+DESCRIPTION = """Fly one mission over seeds --seed, --seed + 1, ... and print each flight's line and
+the statistics: success (the goal reached with no contact), the flights by verdict, collisions,
+clearance, time to goal, saturated setpoints, EKF resets and the estimator's NEES test (--json: one
+object; docs/results.md, "Monte-Carlo over seeds"). The flights run in process (the companion's
+flight core against the simulated vehicle, no sockets) on --workers cores. With --firmware each
+flight is `lqgo fly MISSION --firmware`'s instead (the real firmware lock-step in front of rotorpy's
+physics, the companion as its own process), one after another: each seed's line as its flight ends,
+the same statistics plus `firmware` (the version the firmware reported); saturation and the NEES
+are not measured there (null). What a firmware flight costs: docs/results.md, "lqgo batch
+--firmware"."""
+
+
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("batch", help="Monte-Carlo over seeds: many in-process flights on every core")
+    from companion.cli.flights import _airframe_default_follows_firmware
+
+    p = sub.add_parser(
+        "batch",
+        help="Monte-Carlo over seeds: many in-process flights on every core, or through the firmware",
+        description=DESCRIPTION,
+    )
     p.add_argument(
         "mission",
         help="a shipped mission (3-window, s-maze, crossing-traffic), a mission JSON file, or a fleet "
         "(head-on-2, swap-4, crossing-N, windows-4: every vehicle in one process, sharing predictions)",
     )
-    p.add_argument("--runs", type=int, default=50)
-    p.add_argument("--seed", type=int, default=0, help="first seed")
+    p.add_argument("--runs", type=int, default=50, help="how many flights (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="first seed (default %(default)s)")
     p.add_argument("--noise-scale", type=float, help="noise level (default: the mission's)")
-    p.add_argument("--constraint", choices=CONSTRAINTS, default=ControllerConfig().constraint)
-    p.add_argument("--workers", type=int, default=max(1, multiprocessing.cpu_count()))
+    p.add_argument(
+        "--constraint",
+        choices=CONSTRAINTS,
+        default=ControllerConfig().constraint,
+        help="chance constraint (default %(default)s)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="processes flying in parallel (default: one per core; --firmware flies one at a time)",
+    )
     add_estimate_wind_argument(p)
     add_input_limits_argument(p)
     p.add_argument(
@@ -175,6 +290,22 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the paper's selector: no safety margin, whole path, hold at once (for comparison)",
     )
     add_physics_arguments(p)
+    _airframe_default_follows_firmware(p)
     add_airframe_scale_arguments(p)
+    p.add_argument(
+        "--firmware",
+        nargs="?",
+        const="",
+        metavar="FILE|FOLDER",
+        help="fly each seed end to end through the real firmware, as `lqgo fly --firmware` does (see "
+        "its help): ArduCopter SITL's binary (FILE, default $LQGO_ARDUCOPTER) or a PX4 SITL folder; "
+        "rotorpy's physics, one flight at a time",
+    )
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="with --firmware: the folder of the flights' run folders (logs, summaries, figures; "
+        "default runs)",
+    )
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     p.set_defaults(func=run_batch, extras=("sim",))

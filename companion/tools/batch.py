@@ -5,10 +5,16 @@ code as a real flight, no sockets) with its own seed; the statistics summarize s
 reached, truth within tolerance, with no collision), collisions, clearance, cycle times, EKF resets
 and the estimator's consistency: its position-velocity NEES against the truth, tested as Bar-Shalom's
 Monte-Carlo chi-square test (:func:`nees_consistency`).
+
+Through the real firmware (``lqgo batch --firmware``, :func:`fly_firmware_batch`) each run is
+`lqgo fly --firmware`'s end-to-end flight (:func:`companion.tools.harness.fly_end_to_end`), one
+after another: the same statistics from the flights' summaries, which measure neither saturated
+setpoints nor the NEES (None there).
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import time
 from collections.abc import Callable, Sequence
@@ -20,6 +26,7 @@ from scipy.stats import chi2
 
 from companion.control.controller import ControllerConfig
 from companion.flight.verdict import (
+    Outcome,
     Verdict,
     depth_from_clearance,
     fleet_verdict_of,
@@ -31,7 +38,6 @@ from companion.models.airframe import load_airframe
 from companion.tools.inprocess import (
     NEES_DOF,
     FlightResult,
-    FlightStatus,
     InProcessConfig,
     fly_in_process,
     mission_physics,
@@ -41,6 +47,7 @@ from sim_vehicle.config import AirframeScales, PhysicsConfig, WindConfig, run_co
 
 if TYPE_CHECKING:
     from companion.tools.fleet import FleetResult
+    from companion.tools.harness import HarnessConfig
 
 # The paper's selector as published: no safety margin, the whole path, hold as soon as no
 # target is safe. ``lqgo batch --paper`` flies it for comparison (docs/results.md).
@@ -211,8 +218,48 @@ def fly_batch(
         (mission_data, first_seed + k, noise_scale, controller_config, config, physics) for k in range(runs)
     ]
     results, wall_time_s = map_jobs(fly_job, jobs, workers)
-    stats = _statistics(results, first_seed, controller_config, workers, wall_time_s)
+    rows = [FlightRow.of_result(r) for r in results]
+    stats = _statistics(rows, first_seed, controller_config, workers, wall_time_s)
     return results, {**stats, **conditions, "estimate_wind": controller_config.lqg.wind is not None}
+
+
+def fly_firmware_batch(
+    mission: str,
+    runs: int,
+    first_seed: int,
+    harness: HarnessConfig,
+    controller_config: ControllerConfig,
+    on_flight: Callable[[dict[str, Any]], None] = lambda summary: None,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    """``runs`` end-to-end flights of ``mission`` through the firmware ``harness.firmware`` (`lqgo
+    fly --firmware`), seeds ``first_seed``, ``first_seed + 1``, ..., one after another (the firmware
+    runs lock-step on its own ports); ``on_flight`` is given each summary as its flight ends.
+    ``controller_config`` is what the companion flies (its constraint, selector, input limits, wind
+    state: the statistics' keys, as :func:`fly_batch` writes them). The summaries and the
+    statistics, with ``firmware``: the version the firmware reported (None if no flight heard it)."""
+    from companion.tools.harness import FIRMWARE_PHYSICS, fly_end_to_end
+
+    start = time.perf_counter()
+    summaries = []
+    for k in range(runs):
+        summaries.append(fly_end_to_end(mission, replace(harness, seed=first_seed + k)))
+        on_flight(summaries[-1])
+    wall_time_s = time.perf_counter() - start
+    physics = PhysicsConfig(
+        backend=FIRMWARE_PHYSICS,  # what a firmware flight flies (companion.tools.harness.flown_config)
+        airframe=harness.airframe,
+        wind=harness.wind,
+        start_yaw_rad=math.radians(harness.yaw_deg),
+    )
+    rows = [FlightRow.of_summary(s) for s in summaries]
+    stats = _statistics(rows, first_seed, controller_config, 1, wall_time_s)
+    firmware = next((s["firmware"] for s in summaries if s.get("firmware")), None)
+    return summaries, {
+        **stats,
+        **batch_conditions(physics),
+        "estimate_wind": controller_config.lqg.wind is not None,
+        "firmware": firmware,
+    }
 
 
 def batch_conditions(physics: PhysicsConfig) -> dict[str, Any]:
@@ -225,46 +272,136 @@ def batch_conditions(physics: PhysicsConfig) -> dict[str, Any]:
     return {**conditions, "airframe_scales": asdict(physics.airframe_scales)}
 
 
+@dataclass(frozen=True)
+class FlightRow:
+    """What the statistics read of one flight: an in-process one (:meth:`of_result`) or one flown
+    end to end (:meth:`of_summary`: `lqgo fly`'s summary, where None is what it did not measure, or
+    a process that ended before measuring it)."""
+
+    mission: str
+    noise_scale: float
+    seed: int
+    verdict: Verdict
+    goal_reached: bool
+    collisions: int
+    min_clearance_m: float | None
+    time_to_goal_s: float | None
+    ekf_resets: int | None
+    cycle_ms_median: float | None
+    cycle_ms_p99: float | None
+    cycles: int | None  # control cycles, and of them the saturated: in-process only
+    saturated_cycles: int | None
+    nees_samples: tuple[float, ...] | None  # in-process only
+
+    @property
+    def success(self) -> bool:
+        """The goal reached with no collision (FlightStatus.GOAL_REACHED)."""
+        return self.goal_reached and self.collisions == 0
+
+    @property
+    def nees_mean(self) -> float | None:
+        return float(np.mean(self.nees_samples)) if self.nees_samples else None
+
+    @classmethod
+    def of_result(cls, r: FlightResult) -> FlightRow:
+        return cls(
+            r.mission,
+            r.noise_scale,
+            r.seed,
+            flight_verdict(r),
+            r.goal_reached,
+            r.collisions,
+            r.min_clearance_m,
+            r.time_to_goal_s,
+            r.ekf_resets,
+            r.cycle_ms_median,
+            r.cycle_ms_p99,
+            r.cycles,
+            r.saturated_cycles,
+            r.nees_samples,
+        )
+
+    @classmethod
+    def of_summary(cls, s: dict[str, Any]) -> FlightRow:
+        """From the summary of :func:`companion.tools.harness.fly_end_to_end`."""
+        return cls(
+            s["mission"],
+            s["noise_scale"],
+            s["seed"],
+            Verdict(Outcome(s["verdict"]), s["verdict_detail"]),
+            s["goal_reached"],
+            s["collisions"],
+            s["min_clearance_m"],
+            s["time_to_goal_s"],
+            s["ekf_resets"],
+            s["cycle_ms_median"],
+            s["cycle_ms_p99"],
+            None,
+            None,
+            None,
+        )
+
+
 def _statistics(
-    results: list[FlightResult],
+    rows: list[FlightRow],
     first_seed: int,
     controller_config: ControllerConfig,
     workers: int,
     wall_time_s: float,
 ) -> dict[str, Any]:
-    clearance = np.array([r.min_clearance_m for r in results])
-    times = [r.time_to_goal_s for r in results if r.goal_reached]
-    resets = [r.ekf_resets for r in results]
+    times = [r.time_to_goal_s for r in rows if r.goal_reached]
+    resets = [r.ekf_resets for r in rows if r.ekf_resets is not None]
+    in_process = all(r.nees_samples is not None for r in rows)
     return {
-        "mission": results[0].mission,
-        "runs": len(results),
-        "noise_scale": results[0].noise_scale,
+        "mission": rows[0].mission,
+        "runs": len(rows),
+        "noise_scale": rows[0].noise_scale,
         "first_seed": first_seed,
         "constraint": controller_config.constraint,
         "selector": selector_name(controller_config),
-        "success_rate": float(np.mean([r.status is FlightStatus.GOAL_REACHED for r in results])),
-        "verdicts": verdict_counts(flight_verdict(r) for r in results),
-        "goal_rate": float(np.mean([r.goal_reached for r in results])),
-        "collision_rate": float(np.mean([r.collisions > 0 for r in results])),
-        "collisions_total": int(sum(r.collisions for r in results)),
-        "min_clearance_m": {
-            "min": float(clearance.min()),
-            # an empty world's clearance is infinite: no interpolation between infinities there
-            "p5": float(
-                np.percentile(clearance, 5, method="linear" if np.isfinite(clearance).all() else "lower")
-            ),
-            "median": float(np.median(clearance)),
-            "max": float(clearance.max()),
-        },
+        "success_rate": float(np.mean([r.success for r in rows])),
+        "verdicts": verdict_counts(r.verdict for r in rows),
+        "goal_rate": float(np.mean([r.goal_reached for r in rows])),
+        "collision_rate": float(np.mean([r.collisions > 0 for r in rows])),
+        "collisions_total": int(sum(r.collisions for r in rows)),
+        "min_clearance_m": _clearance_spread([r.min_clearance_m for r in rows]),
         "time_to_goal_s_median": float(np.median(times)) if times else None,
         # the setpoints whose u-bar - L dx + E c was clamped to the rate or thrust limits
-        "saturated_fraction": sum(r.saturated_cycles for r in results)
-        / max(1, sum(r.cycles for r in results)),
+        "saturated_fraction": sum(r.saturated_cycles or 0 for r in rows)
+        / max(1, sum(r.cycles or 0 for r in rows))
+        if in_process
+        else None,
         "input_limits": controller_config.input_limits,
-        "cycle_ms_median": float(np.median([r.cycle_ms_median for r in results])),
-        "cycle_ms_p99_max": float(max(r.cycle_ms_p99 for r in results)),
-        "ekf_resets_per_flight": {"mean": float(np.mean(resets)), "max": int(max(resets))},
-        "nees": nees_consistency([r.nees_samples for r in results], NEES_DOF).to_dict(),
+        "cycle_ms_median": _median([r.cycle_ms_median for r in rows]),
+        "cycle_ms_p99_max": max((r.cycle_ms_p99 for r in rows if r.cycle_ms_p99 is not None), default=None),
+        "ekf_resets_per_flight": {"mean": float(np.mean(resets)), "max": int(max(resets))}
+        if resets
+        else None,
+        "nees": nees_consistency([r.nees_samples or () for r in rows], NEES_DOF).to_dict()
+        if in_process
+        else None,
         "wall_time_s": round(wall_time_s, 2),
         "workers": workers,
+    }
+
+
+def _median(values: list[float | None]) -> float | None:
+    """The median of the values measured (None: none was)."""
+    known = [v for v in values if v is not None]
+    return float(np.median(known)) if known else None
+
+
+def _clearance_spread(values: list[float | None]) -> dict[str, float] | None:
+    """min, p5, median, max of the clearances measured (None: none was)."""
+    clearance = np.array([v for v in values if v is not None])
+    if clearance.size == 0:
+        return None
+    return {
+        "min": float(clearance.min()),
+        # an empty world's clearance is infinite: no interpolation between infinities there
+        "p5": float(
+            np.percentile(clearance, 5, method="linear" if np.isfinite(clearance).all() else "lower")
+        ),
+        "median": float(np.median(clearance)),
+        "max": float(clearance.max()),
     }
