@@ -2,14 +2,16 @@
 
 Without the firmware: the motor order against ArduPilot's quad-X mixer and rotorpy's own torques,
 the PWM mapping against ArduPilot's thrust linearization, the JSON line the firmware's strict
-parser takes, the bridge answering servo frames over real UDP, finding the binary.
+parser takes, the bridge answering servo frames over real UDP, the armed idle (the vehicle rests,
+its accelerometer reading the floor's reaction), finding the binary.
 
 With it (``LQGO_ARDUCOPTER``: an ArduCopter SITL binary; its copter.parm from
 ``LQGO_ARDUCOPTER_PARAMS`` or beside it), one boot of ``lqgo sim --firmware`` for the module,
 flown by pymavlink on the firmware's own port: it sets its EKF origin, arms in GUIDED_NOGPS
 (refused for ~25 s of physics after boot: that wait is most of the ~50 s the module costs), climbs,
 holds and lands on SET_ATTITUDE_TARGET with GUID_OPTIONS bit 3 while staying level (a wrong motor
-order flips it on take-off), and the overhead camera's LANDING_TARGET reaches the client.
+order flips it on take-off), it leaves the floor only after its ~2.6 s armed idle, its own
+accelerometer reading +g up until then, and the overhead camera's LANDING_TARGET reaches the client.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ needs_firmware = pytest.mark.skipif(
     f"copter) and {ENV_PARAMS} to its copter.parm unless one lies beside it; .ci/run does when it is there",
 )
 GUIDED_NOGPS = 20
+LIFTOFF_M = 0.05  # the truth this far above the floor: off it
 GUID_OPTIONS_THRUST = 8  # bit 3: SET_ATTITUDE_TARGET's thrust is a thrust, not a climb rate
 
 
@@ -196,6 +199,55 @@ def test_the_bridge_answers_each_frame_over_udp_and_a_repeated_one_unstepped():
     assert last["imu"]["accel_body"] == pytest.approx([0.0, 0.0, -9.81])  # on the floor: -g in FRD
 
 
+ARMED_IDLE_S, SPOOL_S = 2.6, 0.5  # ArduCopter after the arm: 2 s arming delay + spool-up (MOT_SPOOL_TIME)
+MOT_SPIN_ARM = 0.10  # the command the armed motors idle at (ArduCopter's default)
+
+
+def test_the_armed_idle_leaves_the_vehicle_resting_and_its_accelerometer_reads_the_floor():
+    """ArduCopter holds its armed motors at MOT_SPIN_ARM (below MOT_SPIN_MIN) for ~2.6 s after the
+    arm, then spools up to MOT_SPIN_MIN over MOT_SPOOL_TIME, whatever the companion asks: through all
+    of it the Hummingbird `lqgo fly --firmware` flies stays where it rests, level and still, and
+    the accelerometer reads the floor's reaction (+g up: FRD z -g); above the hover thrust it lifts
+    off and reads the rotors' thrust over the mass."""
+    params = load_airframe("hummingbird").params
+    sim = firmware_physics(params, World(), PhysicsConfig(airframe="hummingbird", start_enu_m=(2.0, 3.0)))
+    bridge = FirmwareBridge(sim, BridgeConfig(json_port=0, serial1_port=1))
+    out, rate_hz, g = bridge.motor_output, 1200, sim.gravity_mps2
+    span_us = out.pwm_max_us - out.pwm_min_us
+
+    def pwm_us(command: float) -> int:
+        return round(out.pwm_min_us + span_us * command)
+
+    idle = [pwm_us(MOT_SPIN_ARM)] * round(ARMED_IDLE_S * rate_hz)
+    spool = [pwm_us(c) for c in np.linspace(MOT_SPIN_ARM, out.spin_min, round(SPOOL_S * rate_hz))]
+    try:
+        resting = [
+            bridge.step_frame(ServoFrame(rate_hz, k, (p,) * 4 + (0,) * 12))
+            for k, p in enumerate(idle + spool)
+        ]
+        climb_pwm = pwm_us(ardupilot_actuator(0.7, out))
+        count = len(resting)
+        climbing = [
+            bridge.step_frame(ServoFrame(rate_hz, count + k, (climb_pwm,) * 4 + (0,) * 12))
+            for k in range(120)
+        ]
+    finally:
+        bridge.close()
+    assert resting[-1].timestamp_s == pytest.approx(ARMED_IDLE_S + SPOOL_S, abs=1e-3)
+    for state in resting:
+        assert state.position_ned_m == pytest.approx((3.0, 2.0, 0.0), abs=1e-9)  # north, east: where it rests
+        assert state.velocity_ned_mps == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+        assert state.accel_frd_mps2 == pytest.approx((0.0, 0.0, -g), abs=1e-9)  # the floor's reaction, +g up
+        roll, pitch, _ = frames.euler_from_matrix(
+            frames.matrix_from_quaternion(np.array(state.quaternion_ned_frd))
+        )
+        assert (roll, pitch) == pytest.approx((0.0, 0.0), abs=1e-9)
+    last = climbing[-1]
+    assert last.position_ned_m[2] < -0.01 and last.velocity_ned_mps[2] < -0.2  # 0.1 s later: up (NED z falls)
+    # 0.7 of full thrust (the airframe's max_thrust_n) over the mass, less the drag of the climb (2.5 %)
+    assert -last.accel_frd_mps2[2] == pytest.approx(0.7 * params.max_thrust_n / params.mass_kg, rel=0.05)
+
+
 def test_the_bridge_counts_collisions_with_the_world_and_streams_the_truth():
     """Full throttle from the floor into a box 1 m up: one contact, in the summary and on the truth
     link (LOCAL_POSITION_NED and COLLIDE from component 25, as sim_vehicle.server sends them)."""
@@ -271,6 +323,8 @@ class Seen:
     max_tilt_deg: float = 0.0
     altitudes_m: list[float] = field(default_factory=list)  # the truth's, while flying
     hover_thrusts: list[float] = field(default_factory=list)
+    liftoff_boot_s: float | None = None  # the truth above the floor, once flying
+    floor_accels_frd_mps2: list[tuple[float, float, float]] = field(default_factory=list)  # HIGHRES_IMU
 
 
 class Client:
@@ -324,6 +378,8 @@ class Client:
                     self.z_m, self.vz_mps = -msg.z, -msg.vz
                     if self.flying:
                         self.seen.altitudes_m.append(self.z_m)
+                    if self.flying and self.seen.liftoff_boot_s is None and self.z_m > LIFTOFF_M:
+                        self.seen.liftoff_boot_s = self.seen.boot_s
 
     def _on(self, msg) -> None:
         kind, seen = msg.get_type(), self.seen
@@ -337,6 +393,8 @@ class Client:
             seen.statustexts.append(msg.text)
         elif kind == "LANDING_TARGET":
             seen.landing_targets.append(msg)
+        elif kind == "HIGHRES_IMU" and seen.liftoff_boot_s is None and self.z_m == 0.0:
+            seen.floor_accels_frd_mps2.append((msg.xacc, msg.yacc, msg.zacc))
         elif kind == "GPS_GLOBAL_ORIGIN" and seen.origin_boot_s is None:
             seen.origin_boot_s = seen.boot_s
         elif kind == "PARAM_VALUE":
@@ -425,6 +483,7 @@ def armed(loop):
         c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_ATTITUDE, 1e6 / 50)
         c.pump(1.0, lambda: c.seen.attitudes > 0)
     assert c.seen.attitudes > 0, "no ATTITUDE stream"
+    c.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, 1e6 / 10)
     # wall-time limits here are give-ups: the origin comes ~18 s, the arm ~24 s of its clock after boot
     assert c.pump(400, lambda: c.seen.origin_boot_s is not None), "no EKF origin within 400 s"
     c.m.mav.param_set_send(1, 1, b"GUID_OPTIONS", GUID_OPTIONS_THRUST, mavlink2.MAV_PARAM_TYPE_INT32)
@@ -486,6 +545,18 @@ def test_it_climbs_holds_and_lands_level_on_thrust_setpoints(flight):
     assert flight.max_tilt_deg < 5.0, f"tilted {flight.max_tilt_deg:.1f} deg: a wrong motor order flips it"
     assert len(flight.hover_thrusts) > 10
     assert float(np.mean(flight.hover_thrusts)) == pytest.approx(0.5, abs=0.03)  # measured 0.494
+
+
+@needs_firmware
+def test_the_motors_idle_after_the_arm_with_the_vehicle_on_the_floor_reading_its_reaction(flight):
+    """From the arm the client asks for 0.5 of full thrust and more; ArduCopter holds its motors at
+    idle for its arming delay and spool-up first (~2.6 s): the vehicle lifts off only after, and
+    until then its accelerometer (the firmware's own HIGHRES_IMU) reads the floor's reaction, +g up."""
+    assert flight.liftoff_boot_s is not None, "it never left the floor"
+    assert ARMED_IDLE_S - 0.6 < flight.liftoff_boot_s - flight.armed_boot_s < ARMED_IDLE_S + SPOOL_S + 2.0
+    accels = np.array(flight.floor_accels_frd_mps2)
+    assert len(accels) > 20  # 10 Hz from the arm's wait on
+    np.testing.assert_allclose(np.median(accels, axis=0), [0.0, 0.0, -9.81], atol=0.05)
 
 
 @needs_firmware

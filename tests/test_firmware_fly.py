@@ -4,7 +4,8 @@ end to end, the companion on the camera estimate and on the firmware's own MAVLi
 Without the firmware: the companion's start calibrates the earth's field where the magnetometer
 measures another than its model's (ArduPilot's HIGHRES_IMU sends micro-gauss, its world magnetic
 model's field) and leaves it where it agrees; the harness builds `lqgo sim --firmware` and the
-companion's argv for it; `lqgo fly` refuses what the firmware cannot fly.
+companion's argv for it; `lqgo fly` refuses what the firmware cannot fly; `lqgo batch --firmware`
+flies `lqgo fly`'s flight seed after seed, writing `lqgo batch`'s statistics plus `firmware`.
 
 With it (``LQGO_ARDUCOPTER``, as tests/sitl.py finds it; skipped without), 3-Window and S-Maze to
 the goal with no contact on the airframe `lqgo fly --firmware` flies (the companion's fit of the
@@ -257,11 +258,11 @@ def test_lqgo_batch_firmware_refuses_what_it_cannot_fly(fake_firmware: Path, cap
     assert "swap-4" in capsys.readouterr().out
 
 
-# S-Maze: 32-38 cm of clearance in the loop. 3-Window flies too (3 of 3 seeds on the hummingbird
-# model, 6.8-15.6 cm of clearance, docs/results.md), but the real firmware runs on its own real-time
-# clock, so a seed does not fix the flight, and those margins are too thin to promise every CI run
+# S-Maze: 32-38 cm of clearance in the loop; 3-Window 6.8-15.6 cm (docs/results.md, "The real firmware
+# in the loop"), on the firmware's lock-step clock but the companion's wall clock: a seed does not fix
+# the flight
 @pytest.mark.slow
-@pytest.mark.parametrize("mission", ["s-maze"])
+@pytest.mark.parametrize("mission", ["s-maze", "3-window"])
 def test_the_real_firmware_flies_the_mission_to_the_goal(tmp_path: Path, mission: str):
     binary, _ = arducopter_binary()  # skips, saying what it needs, without the firmware
     # the timeout is a give-up: a loaded machine ran the firmware lock-step at 0.16x real time

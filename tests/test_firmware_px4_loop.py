@@ -9,8 +9,8 @@ With it (``LQGO_PX4``: a PX4 SITL folder, ``bin/px4`` and ``etc/``; skipped, say
 one boot for the module: pymavlink on PX4's offboard link sees PX4 and its version, EKF2's
 estimate at rest where the vehicle is, the camera's LANDING_TARGET forwarded by PX4; it arms in
 OFFBOARD on thrust setpoints and climbs level (PX4's rate loop on the bridge's motors: a wrong
-geometry or spin flips it); and `lqgo fly s-maze --firmware $LQGO_PX4` reaches the goal with no
-contact, the summary naming "PX4 v1.17.0". The setpoint loops run on PX4's clock (time_boot_ms),
+geometry or spin flips it); and `lqgo fly s-maze --firmware $LQGO_PX4` and 3-Window reach the goal
+with no contact, the summary naming "PX4 v1.17.0". The setpoint loops run on PX4's clock (time_boot_ms),
 not the wall's.
 """
 
@@ -334,13 +334,17 @@ def test_when_the_setpoints_stop_px4_leaves_offboard_for_return_as_the_companion
     assert 1.0 <= left_s - last_setpoint_s <= 2.5
 
 
+# 3-Window's margins in the loop are 7-16 cm, on PX4's lock-step clock but the companion's wall clock
+# (a seed does not fix the flight); every 3-Window flight measured reached the goal without contact
+# (docs/results.md, "PX4 in the loop")
 @needs_px4
 @pytest.mark.slow
-def test_lqgo_fly_s_maze_on_px4_reaches_the_goal_without_contact(tmp_path: Path):
+@pytest.mark.parametrize("mission", ["s-maze", "3-window"])
+def test_lqgo_fly_on_px4_reaches_the_goal_without_contact(tmp_path: Path, mission: str):
     config = HarnessConfig(
         out_dir=tmp_path, quiet=True, firmware=PX4, airframe="hummingbird", timeout_s=900.0
     )
-    summary = fly_end_to_end("s-maze", config)
+    summary = fly_end_to_end(mission, config)
     run_dir = Path(summary["run_dir"])
     report = (
         json.dumps(summary, indent=1)
