@@ -23,13 +23,11 @@ that succeeds. The EKF never holds a non-finite estimate; each reset is an ``ekf
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.control.controller import (
     ControlStep,
@@ -37,23 +35,25 @@ from companion.control.controller import (
     describe_fault,
 )
 from companion.control.failsafe import CameraLossFailsafe
-from companion.control.neighbours import NeighbourTable, SharedPrediction
-from companion.estimation.ekf import EKF, EkfConfig, EkfReset, noise_scale_for
+from companion.control.neighbours import NeighbourTable
+from companion.estimation.ekf import EKF, noise_scale_for
 from companion.estimation.mismatch import MismatchMonitor
 from companion.flight.actions import Action, Command, Event, Share
-from companion.flight.altimeter import altimeter_offset_m
 from companion.flight.config import (
     BOOTING,
     CAMERA_PERIOD_S,
-    CONTACT_CHECK_S,
-    INERTIAL_COMPONENTS,
-    MAX_PREDICTION_GAP_S,
-    QUEUE_EXPIRY_S,
     RETRY_AFTER_S,
     FlightConfig,
 )
+from companion.flight.estimate import Observation, feed, observation
+from companion.flight.faults import FaultReports
+from companion.flight.floor import Landed
 from companion.flight.phases import TRANSITIONS, IllegalTransition, Phase
+from companion.flight.queue import MissionQueue
 from companion.flight.records import AcceptedMission, FaultLog, FlightLog
+from companion.flight.sharing import Touchdown, position_estimate, prediction_to_share, refined_touchdown
+from companion.flight.start import start_estimate
+from companion.flight.watch import EstimateWatch
 from companion.mavlink.autopilots import ARM_COMMAND, DISARM_COMMAND, PX4, AutopilotDialect
 from companion.mavlink.measurements import (
     CameraMeasurement,
@@ -67,23 +67,12 @@ from companion.mavlink.measurements import (
     VehicleStatus,
 )
 from companion.mavlink.odometry import OdometryEstimate
+from companion.mavlink.setpoint import answer_ms
 from companion.models import quadrotor as quad
 from mission.schema import Mission
 
 Array = NDArray[np.float64]
 Frame = CameraMeasurement | OdometryEstimate
-# The model's earth field stands unless the first fix measures one further from it than this many
-# of the magnetometer's sigmas, and than this fraction of the field (FlightCore._field_at_start)
-FIELD_TOLERANCE_SIGMA = 4.0
-# at least this fraction of the model's field: a single sample at the missions' highest noise (10x: a
-# sigma near 10 % of the field per axis) never comes near it, a field of another place or in other
-# units does
-FIELD_TOLERANCE = 0.35
-
-
-def _kind_of(reason: str) -> str:
-    """The exception type a ``describe_fault`` reason starts with."""
-    return reason.split(":", 1)[0]
 
 
 class FlightCore:
@@ -97,8 +86,7 @@ class FlightCore:
         self.neighbours = NeighbourTable(config.vehicle_id, config.controller.neighbours)
         self.phase = Phase.IDLE
         self.log = FlightLog()
-        self.faults = FaultLog(config.fault_report_s)  # cycles flown as a hold because they failed
-        self._ekf_resets = FaultLog(config.fault_report_s)  # for rate-limiting their reports
+        self._reports = FaultReports(config.fault_report_s)
         self.ekf: EKF | None = None
         self.status: VehicleStatus | None = None
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE's, where the autopilot sends it
@@ -115,18 +103,24 @@ class FlightCore:
         self._frames_streamed = 0
         self._failsafe: CameraLossFailsafe | None = None  # flying while HOLDING (camera lost)
         # where the failsafe touched down (position m, its covariance m^2), shared while it sits there
-        self._touchdown: tuple[Array, Array] | None = None
+        self._touchdown: Touchdown | None = None
         self._status_suspect = False  # the last HEARTBEAT said not OFFBOARD/armed while flying
-        self._queued: tuple[str, str] | None = None  # (mission id, reason) a mission_queued announced
+        self._queue = MissionQueue()  # a mission waiting to start
         self._actions: list[Action] = []
-        self._contact_checked_s = -float("inf")
         self._retry_at_s = -float("inf")  # a refused start command is asked again from this vehicle time
         self._reset_counter: int | None = None  # the autopilot's estimator resets (ODOMETRY)
-        self._queued_since_s: float | None = None  # vehicle time the waiting mission was first queued
-        self._armed_by_others = False  # the vehicle was armed (not by the companion) while it waited
-        self._in_contact = False
+        self._watch = EstimateWatch()
         self.altimeter_offset_m = 0.0  # what the altimeter reads on the floor (start; altimeter.py)
-        self.mismatch = MismatchMonitor()  # the file against the disturbance estimate (model_mismatch)
+
+    @property
+    def faults(self) -> FaultLog:
+        """Cycles flown as a hold because they failed."""
+        return self._reports.faults
+
+    @property
+    def mismatch(self) -> MismatchMonitor:
+        """The airframe file against the disturbance estimate (model_mismatch)."""
+        return self._watch.mismatch
 
     # ----- the runner's side ------------------------------------------------------------------
     def take_actions(self) -> list[Action]:
@@ -135,76 +129,16 @@ class FlightCore:
         return actions
 
     def start(self, streams: Streams) -> None:
-        """The filter at the first frame: at the camera's fix, or the autopilot's estimate."""
+        """The filter at the first frame: at the camera's fix, or the autopilot's estimate
+        (:mod:`companion.flight.start`)."""
         self.status, self.dialect = streams.status, streams.status.dialect
-        noise_scale = noise_scale_for(self.config.ekf_noise_scale)
-        lqg = self.config.controller.lqg
-        config = EkfConfig(wind=lqg.wind, disturbance=lqg.states.disturbance)  # the controller model's
-        if streams.odometry is not None:
-            self.ekf = EKF.from_odometry(streams.odometry, self.params, noise_scale, config=config)
-        else:
-            self.params = self._field_at_start(streams)
-            self.altimeter_offset_m = self._altimeter_at_start(streams)
-            cam, altitude_m = streams.camera, streams.imu.altitude_m
-            self.ekf = EKF.from_camera(
-                cam.b,
-                cam.rho_rad,
-                streams.attitude.yaw_rad,
-                self.params,
-                noise_scale,
-                time_s=cam.time_s,
-                altitude_m=None if altitude_m is None else altitude_m - self.altimeter_offset_m,
-                config=config,
-            )
+        begun = start_estimate(streams, self.config, self.params)
+        self.ekf, self.params = begun.ekf, begun.params
+        if begun.altimeter_offset_m is not None:
+            self.altimeter_offset_m = begun.altimeter_offset_m
+        self._actions += begun.events
         frame = streams.odometry or streams.camera
         self.last_frame_ms, self.last_camera_s = frame.time_boot_ms, frame.time_s
-
-    def _altimeter_at_start(self, streams: Streams) -> float:
-        """The altimeter's offset for the flight (:mod:`companion.flight.altimeter`), with an
-        ``altimeter_zeroed`` event when it reads from another zero than the floor."""
-        offset = altimeter_offset_m(streams, self.params)
-        if offset:
-            altitude_m = round(streams.imu.altitude_m, 3)
-            self._event("altimeter_zeroed", offset_m=round(offset, 3), altitude_m=altitude_m)
-        return offset
-
-    def _field_at_start(self, streams: Streams) -> quad.QuadrotorParams:
-        """The params the camera EKF flies with: the model's, or with the earth's field calibrated
-        at the first fix when the magnetometer measures one the model's cannot explain.
-
-        The first fix's field (body), turned into the world by the autopilot's attitude
-        (ATTITUDE), is the field the vehicle sits in. If it is further from the model's
-        (``k_d_gauss``) than the magnetometer's noise explains (``FIELD_TOLERANCE_SIGMA`` of its
-        sigma at the planned noise, at least ``FIELD_TOLERANCE`` of the model's field), it becomes
-        the world's field, and the magnetometer's sigma scales with its magnitude (the model's
-        relative noise, so also a field in other units: ArduPilot's HIGHRES_IMU sends micro-gauss).
-        A ``field_calibrated`` event says so. The heading is then the autopilot's, as the EKF's
-        start heading is (the overhead camera sees no heading)."""
-        params = self.params
-        model = params.k_d
-        measured = streams.attitude.R_enu_flu @ np.asarray(streams.imu.mag_flu_gauss, dtype=float)
-        noise = max(self.config.ekf_noise_scale, 1.0)
-        sigma_norm = float(np.linalg.norm(params.sensor_std[quad.Z_D])) * noise
-        model_norm = float(np.linalg.norm(model))
-        tolerance = max(FIELD_TOLERANCE_SIGMA * sigma_norm, FIELD_TOLERANCE * model_norm)
-        off = float(np.linalg.norm(measured - model))
-        scale = float(np.linalg.norm(measured)) / model_norm
-        if not (np.all(np.isfinite(measured)) and scale > 0.0) or off <= tolerance:
-            return params
-        sensor_std = params.sensor_std.copy()
-        sensor_std[quad.Z_D] *= scale
-        east, north, up = measured / np.linalg.norm(measured)
-        self._event(
-            "field_calibrated",
-            field_enu=np.round(measured, 6),
-            model_field_enu=model,
-            magnitude_vs_model=round(scale, 6),
-            declination_deg=round(math.degrees(math.atan2(east, north)), 2),
-            inclination_deg=round(math.degrees(math.atan2(-up, math.hypot(east, north))), 2),
-            attitude_yaw_deg=round(math.degrees(streams.attitude.yaw_rad), 2),
-            vehicle_time_s=round(streams.imu.time_s, 3),
-        )
-        return replace(params, k_d_gauss=tuple(float(c) for c in measured), sensor_std=sensor_std)
 
     def receive(self, items: list[Item]) -> tuple[Frame | None, int]:
         """Take what the link delivered, in order: the newest frame not yet answered (None: none,
@@ -217,7 +151,7 @@ class FlightCore:
                 if not isinstance(item, (ImuMeasurement, frame_type)):
                     continue  # the other source's frames (a LANDING_TARGET while flying on ODOMETRY)
                 self._estimate(item)
-                stamp_ms = -(-item.time_usec // 1000)
+                stamp_ms = answer_ms(item.time_usec)
                 if isinstance(item, ImuMeasurement):
                     self.last_imu_ms = stamp_ms
                 elif stamp_ms > self.answered_ms:  # else answered by dead reckoning (the camera came late)
@@ -234,7 +168,7 @@ class FlightCore:
             elif isinstance(item, VehicleReboot):
                 self._on_vehicle_clock_restart(item)
                 newest = None  # a frame before it is on the old clock
-        self._report_ekf_resets()
+        self._actions += self._reports.ekf_resets(self.ekf, self.log.mission_id)
         if newest is not None:
             self._frame_arrived(newest)
         return newest, skipped
@@ -308,20 +242,21 @@ class FlightCore:
         dropped = self._drop_reason(controller.mission)
         if dropped is not None:
             self._event("mission_dropped", mission_id=controller.mission.mission_id, reason=dropped)
-            self._queued = self._queued_since_s = None
+            self._queue.clear()
             return True
         if self.phase == Phase.AT_GOAL and not pending.warm(now_s, self.config.warm_wait_s):
             return False  # hovering: the next mission starts once its first models are built, not before
         wait = self.start_blocked(controller.mission)
         if wait is not None:
-            self._queue(controller.mission, wait)
+            self._wait(controller.mission, wait)
             return False
         ekf, noise_scale = self.ekf, noise_scale_for(controller.mission.noise_scale)
         if ekf.noise_scale != noise_scale:
             # retuned to the mission's noise, built before anything is committed: a failure leaves
             # the mission pending
             ekf = EKF(ekf.x, ekf.P, ekf.time_s, self.params, noise_scale, ekf.config)
-        self.controller, self.columns, self.ekf, self._queued = controller, columns, ekf, None
+        self.controller, self.columns, self.ekf = controller, columns, ekf
+        self._queue.clear()
         self.log.mission_id = controller.mission.mission_id
         self.log.goal_time_s = None
         if self.phase.waiting:
@@ -344,47 +279,30 @@ class FlightCore:
         return self._floor_problem(take_over)
 
     def _floor_problem(self, take_over: str) -> str | None:
-        """Why the vehicle is not known to be on the floor, or None if it is: the autopilot's land
-        detector, where it sends one, must not say otherwise, and the estimate must have settled
-        (never one early estimate: right after the first fix it is as uncertain as the filter's
-        prior) on the floor. Flying on the camera, the companion's own estimate decides (so a
-        flight is the same whenever the autopilot's once-a-second landed state arrives); flying
-        on the autopilot's estimate, whose floor is the autopilot's, its land detector does."""
-        landed = self.landed_state
-        if landed not in (None, mavlink2.MAV_LANDED_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_ON_GROUND):
-            return f"the autopilot says the vehicle is not on the ground{take_over}"
-        if self.config.on_autopilot and landed == mavlink2.MAV_LANDED_STATE_ON_GROUND:
-            return None  # flying on the autopilot's estimate: its land detector is the authority
-        if not self.failsafe_config.settled(self.ekf.P):
-            return "the estimate is settling after its first fix: it starts once its altitude is known"
-        if not self.failsafe_config.on_floor(self.ekf.x):
-            return f"the vehicle is off the floor: it starts once it has landed and disarmed{take_over}"
-        return None
+        """Why the vehicle is not known to be on the floor, or None if it is (:meth:`Landed.problem`)."""
+        return self._landed().problem(self.config.on_autopilot, take_over)
+
+    def _landed(self) -> Landed:
+        """The one "landed" fact: the autopilot's land detector and the settled estimate
+        (:mod:`companion.flight.floor`)."""
+        return Landed.of(self.landed_state, self.failsafe_config, self.ekf.x, self.ekf.P)
 
     def _waiting_at_rest(self) -> bool:
         """A mission waits while the vehicle sits disarmed (its estimate settling, or not yet on the
         floor): the frames must keep coming (a lock-step vehicle steps when a setpoint answers), so
         the core answers them at rest (a disarmed vehicle flies no setpoint)."""
-        return self._queued is not None and self.status is not None and not self.status.armed
+        return self._queue.waiting and self.status is not None and not self.status.armed
 
     def _drop_reason(self, mission: Mission) -> str | None:
         """Why a queued ``mission`` is dropped now, or None."""
-        if self._queued is None or self._queued[0] != mission.mission_id:
-            return None
-        if self._armed_by_others:
-            return "someone else armed the vehicle while the mission waited: upload it again"
-        if self.ekf.time_s - self._queued_since_s > QUEUE_EXPIRY_S:
-            return f"it waited over {QUEUE_EXPIRY_S:g} s to start: upload it again"
-        return None
+        return self._queue.drop_reason(mission, self.ekf.time_s)
 
-    def _queue(self, mission: Mission, reason: str) -> None:
+    def _wait(self, mission: Mission, reason: str) -> None:
         if self.log.queued_time_s is None:
             self.log.queued_time_s = self.ekf.time_s
-        if self._queued is None or self._queued[0] != mission.mission_id:
-            self._queued_since_s, self._armed_by_others = self.ekf.time_s, False
-        if self._queued != (mission.mission_id, reason):
-            self._queued = (mission.mission_id, reason)
-            self._event("mission_queued", mission_id=mission.mission_id, reason=reason)
+        queued = self._queue.queue(mission, reason, self.ekf.time_s)
+        if queued is not None:
+            self._actions.append(queued)
 
     # ----- the phases -----------------------------------------------------------------------------
     def _enter(self, phase: Phase) -> None:
@@ -441,15 +359,9 @@ class FlightCore:
 
     def _resting_input(self) -> Array:
         """Before the mission flies: motors idle on the floor (and disarmed), level at hover thrust
-        in the air: where the autopilot's land detector says, else the settled estimate, else (just
-        started) wherever the vehicle is armed."""
+        in the air (:meth:`Landed.airborne`)."""
         armed = self.status is None or self.status.armed
-        if self.landed_state not in (None, mavlink2.MAV_LANDED_STATE_UNDEFINED):
-            airborne = self.landed_state != mavlink2.MAV_LANDED_STATE_ON_GROUND
-        elif self.failsafe_config.settled(self.ekf.P):
-            airborne = not self.failsafe_config.on_floor(self.ekf.x)
-        else:
-            airborne = self.status is not None and self.status.armed
+        airborne = self._landed().airborne(self.status is not None and self.status.armed)
         return quad.hover_input(self.params) if airborne and armed else np.zeros(quad.N_INPUT)
 
     def _start_sequence(self) -> Array:
@@ -479,8 +391,9 @@ class FlightCore:
         neighbours = self.neighbours.snapshot(ekf.time_s)
         step = self.last_step = controller.step(ekf.x, ekf.P, ekf.time_s, neighbours)
         self._share(step.target, step.waiting)  # before the setpoint: the others plan the next frame with it
-        self._watch_contact(controller)
-        self._watch_model()
+        log = self.log
+        watched = (self._watch.contact(controller, ekf, log), self._watch.model(ekf, log.mission_id))
+        self._actions += [event for event in watched if event is not None]
         if step.fault is not None:
             self._fault("controller", step.fault, "hold")
             return step.u
@@ -515,7 +428,7 @@ class FlightCore:
         ekf = self.ekf
         step = failsafe.step(ekf.x, ekf.P, ekf.time_s)
         if step.on_floor and self._touchdown is None:
-            self._touchdown = self._position_estimate()
+            self._touchdown = position_estimate(ekf)
         self._share(step.target)  # None on the floor: where it touched down
         if step.fault is not None:
             self._fault("failsafe", step.fault, "hold")
@@ -530,47 +443,6 @@ class FlightCore:
         if step.disarm and self.command is None:  # asked again every disarm_retry_s until accepted
             self._send_command("disarm", DISARM_COMMAND)
         return step.u
-
-    def _watch_contact(self, controller: LqgObstacleController) -> None:
-        """Every CONTACT_CHECK_S: does the estimate say the vehicle is inside an obstacle grown by
-        its radius (it touched what it could not see, or its model is wrong)? Each such episode is an
-        ``estimate_contact`` event and counts in the summary (``estimate_contacts``)."""
-        ekf = self.ekf
-        if ekf.time_s - self._contact_checked_s < CONTACT_CHECK_S:
-            return
-        self._contact_checked_s = ekf.time_s
-        clearance_m = controller.clearance_m(ekf.x[quad.P], ekf.time_s)
-        log = self.log
-        log.estimate_min_clearance_m = min(log.estimate_min_clearance_m, clearance_m)
-        inside, was_inside = clearance_m < 0.0, self._in_contact
-        self._in_contact = inside
-        if inside and not was_inside:
-            log.estimate_contacts += 1
-            self._event(
-                "estimate_contact",
-                level=logging.WARNING,
-                depth_m=round(-clearance_m, 3),
-                position_m=ekf.x[quad.P],
-                count=log.estimate_contacts,
-                mission_id=log.mission_id,
-                vehicle_time_s=round(ekf.time_s, 3),
-            )
-
-    def _watch_model(self) -> None:
-        """The first time the disturbance estimate and the camera's innovations say the airframe file
-        is wrong (companion.estimation.mismatch): a ``model_mismatch`` event with the estimated vehicle
-        beside the file's."""
-        reasons = self.mismatch.observe(self.ekf)
-        if reasons:
-            self._event(
-                "model_mismatch",
-                level=logging.WARNING,
-                line=f"companion: the airframe file is off: {'; '.join(reasons)}",
-                reasons=reasons,
-                **self.mismatch.estimates(self.ekf),
-                mission_id=self.log.mission_id,
-                vehicle_time_s=round(self.ekf.time_s, 3),
-            )
 
     # ----- what the vehicle says ------------------------------------------------------------------
     def _send_command(self, name: str, command: tuple[float, ...]) -> None:
@@ -620,8 +492,7 @@ class FlightCore:
     def _on_status(self, status: VehicleStatus) -> None:
         was = self.status
         self.status = status
-        if self._queued is not None and status.armed and was is not None and not was.armed:
-            self._armed_by_others = True  # armed while a mission waited: not by the companion
+        self._queue.on_status(was, status)
         if status.armed and was is not None and was.armed and self.phase.waiting:
             # armed out of the companion's hands (two HEARTBEATs in a row: one sent before the
             # disarm may come after its ACK): it may be flown off
@@ -661,32 +532,11 @@ class FlightCore:
 
     # ----- the estimate ---------------------------------------------------------------------------
     def _estimate(self, item: ImuMeasurement | CameraMeasurement | OdometryEstimate) -> None:
-        """Feed a measurement to the EKF (the autopilot's estimate is adopted); an exception in it
-        resets the filter (it stays finite)."""
-        gap_s = item.time_s - self.ekf.time_s
-        if gap_s > MAX_PREDICTION_GAP_S:
-            # a gap the IMU did not fill (a clock restart whose new time came later, a spoofed BOOT
-            # HEARTBEAT, a link down): restart there rather than integrate it (at 600 s, 36,000 steps)
-            self.ekf.restart_clock(item.time_s, f"a gap of {gap_s:.3g} s in the measurements")
-        try:
-            if isinstance(item, OdometryEstimate):
-                self._odometry_reset(item)
-                self.ekf.adopt(item, self.u)
-            else:
-                self.ekf.process(item.time_s, *self._observation(item), self.u)
-        except Exception as exc:  # a bug in the filter must not cost the flight
-            self.ekf.reset(f"exception in process: {describe_fault(exc)}")
+        """Feed a measurement to the EKF (:mod:`companion.flight.estimate`)."""
+        feed(self.ekf, item, self.u, self._observation, self._odometry_reset)
 
-    def _observation(self, item: ImuMeasurement | CameraMeasurement) -> tuple[Array, NDArray[np.int_]]:
-        """z and its components; flying on the autopilot's estimate, the IMU's accelerometer and gyro
-        only (INERTIAL_COMPONENTS)."""
-        z, components = item.observation()
-        if isinstance(item, ImuMeasurement) and self.altimeter_offset_m:
-            z = np.where(components == quad.Z_ETA, z - self.altimeter_offset_m, z)
-        if isinstance(item, ImuMeasurement) and self.config.on_autopilot:
-            keep = np.isin(components, INERTIAL_COMPONENTS)
-            return z[keep], components[keep]
-        return z, components
+    def _observation(self, item: ImuMeasurement | CameraMeasurement) -> Observation:
+        return observation(item, self.altimeter_offset_m, self.config.on_autopilot)
 
     def _odometry_reset(self, estimate: OdometryEstimate) -> None:
         """The autopilot's estimator reset (its ``reset_counter`` moved): the estimate may jump. The
@@ -705,63 +555,17 @@ class FlightCore:
             vehicle_time_s=round(estimate.time_s, 3),
         )
 
-    def _report_ekf_resets(self) -> None:
-        """Report (``ekf_reset``) the EKF's resets since the last call, when due."""
-        for reset in self.ekf.take_resets() if self.ekf is not None else ():
-            if self._ekf_resets.fault(f"{reset.group} {reset.cause}", reset.time_s):
-                self._report_ekf_reset(reset)
-
-    def _report_ekf_reset(self, reset: EkfReset) -> None:
-        self._event(
-            "ekf_reset",
-            line=f"companion: {reset.describe()} (reset {self.ekf.counters.resets})",
-            level=logging.WARNING,
-            group=reset.group,
-            cause=reset.cause,
-            gated_in_row=reset.gated_in_row,
-            nis=round(reset.nis, 3),  # NaN (not computed) is published as null
-            nis_mean=round(reset.nis_mean, 3),
-            count=self.ekf.counters.resets,
-            mission_id=self.log.mission_id,
-            vehicle_time_s=round(reset.time_s, 3),
-        )
-
-    def _position_estimate(self) -> tuple[Array, Array]:
-        """The estimate's position (m, world) and its covariance (m^2), copied."""
-        return self.ekf.x[quad.P].copy(), self.ekf.P[quad.P, quad.P].copy()
-
     def _refine_touchdown(self) -> None:
-        """Landed where the failsafe put it, the camera back: the touchdown shared becomes the
-        estimate now whenever that is surer (a smaller trace of the position covariance) than the
-        IMU-coasted one the vehicle touched down with. Disarmed on the floor, it has not moved."""
-        if self._touchdown is None:
-            return
-        now = self._position_estimate()
-        if np.trace(now[1]) < np.trace(self._touchdown[1]):
-            self._touchdown = now
+        if self._touchdown is not None:
+            self._touchdown = refined_touchdown(self._touchdown, self.ekf)
 
     # ----- sharing and reporting ------------------------------------------------------------------
     def _share(self, target: Array | None, waiting: bool = False) -> None:
-        """This cycle's prediction for the other vehicles, before its setpoint (in lock-step the
-        fleet's next frame comes as soon as every setpoint is in, and each vehicle must plan it
-        with the others' predictions of this one).
-
-        Toward ``target``: the one the mission's selection chose, or the camera failsafe's (its
-        covariance grows as the EKF coasts). With none: on the floor after the failsafe landed it
-        the vehicle stays where it touched down, so it shares that (its estimate and covariance
-        then, held: a parked vehicle for the others to go by; refined with the camera back),
-        stamped now; nothing once it has been armed out of the companion's hands, or if it left
-        its failsafe before touching down (the others keep out of a growing sphere)."""
-        ekf, vehicle_id, controller = self.ekf, self.config.vehicle_id, self.controller
+        """This cycle's prediction for the other vehicles, before its setpoint
+        (:func:`companion.flight.sharing.prediction_to_share`)."""
+        ekf, vehicle_id = self.ekf, self.config.vehicle_id
         try:
-            if target is not None:
-                shared = controller.shared_prediction(vehicle_id, ekf.x, ekf.P, target, ekf.time_s, waiting)
-            elif self._touchdown is not None:
-                shared = SharedPrediction.parked(
-                    vehicle_id, ekf.time_s, controller.robot_radius_m, *self._touchdown
-                )
-            else:
-                return
+            shared = prediction_to_share(self.controller, vehicle_id, ekf, target, waiting, self._touchdown)
         except Exception as exc:
             self._event(
                 "share_failed",
@@ -770,45 +574,23 @@ class FlightCore:
                 reason=describe_fault(exc),
             )
             return
-        self._actions.append(Share(shared))
+        if shared is not None:
+            self._actions.append(Share(shared))
 
     def _event(self, name: str, /, line: str | None = None, level: int = logging.INFO, **fields: Any) -> None:
         self._actions.append(Event(name, fields, line, level))
 
     def _fault(self, stage: str, reason: str, action: str) -> None:
         """Count a failed cycle; report it (``controller_fault``) when due (FaultLog)."""
-        time_s, faults = self.ekf.time_s, self.faults
-        if not faults.fault(f"{stage} {_kind_of(reason)}", time_s):
-            return
-        self._event(
-            "controller_fault",
-            line=f"companion: controller fault {faults.count} at t={time_s:.3f} s ({stage}): {reason}; "
-            f"{action}",
-            level=logging.WARNING,
-            stage=stage,
-            reason=reason,
-            action=action,
-            count=faults.count,
-            mission_id=self.log.mission_id,
-            vehicle_time_s=round(time_s, 3),
-        )
+        event = self._reports.fault(stage, reason, action, self.ekf.time_s, self.log.mission_id)
+        if event is not None:
+            self._actions.append(event)
 
     def _recovered(self) -> None:
         """A cycle succeeded: end a fault episode, if one was under way (``controller_recovered``)."""
-        episode = self.faults.recover(self.ekf.time_s)
-        if episode is None:
-            return
-        cycles, after_s = episode
-        self._event(
-            "controller_recovered",
-            line=f"companion: controller recovered after {cycles} faulty cycles ({after_s:.3f} s)",
-            level=logging.WARNING,
-            faulty_cycles=cycles,
-            after_s=round(after_s, 3),
-            count=self.faults.count,
-            mission_id=self.log.mission_id,
-            vehicle_time_s=round(self.ekf.time_s, 3),
-        )
+        event = self._reports.recovered(self.ekf.time_s, self.log.mission_id)
+        if event is not None:
+            self._actions.append(event)
 
     def time_to_goal_s(self) -> float | None:
         log = self.log

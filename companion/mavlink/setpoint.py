@@ -31,8 +31,14 @@ class AnsweredFrame:
 
     @property
     def time_boot_ms(self) -> int:
-        """The frame's vehicle time for a setpoint answering it, rounded up to whole ms."""
-        return -(-self.time_usec // 1000)
+        """The frame's vehicle time for a setpoint answering it (:func:`answer_ms`)."""
+        return answer_ms(self.time_usec)
+
+
+def answer_ms(time_usec: int) -> int:
+    """The vehicle time (SET_ATTITUDE_TARGET's time_boot_ms) of a setpoint answering a measurement
+    stamped ``time_usec``: rounded up to whole ms, so it is never older than what it answers."""
+    return -(-time_usec // 1000)
 
 
 def wire_setpoint(u: NDArray[np.float64], max_thrust_n: float) -> tuple[NDArray[np.float64], float]:
