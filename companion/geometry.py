@@ -190,6 +190,12 @@ class ObstacleUnion:
         return self.signed_distance(points) < 0.0
 
 
+def vehicle_radius_m(world_radius_m: float, airframe_radius_m: float) -> float:
+    """The vehicle's sphere for planning and the collision truth: the larger of the world's
+    ``robot_radius_m`` and the airframe's (docs/airframes.md)."""
+    return max(float(world_radius_m), float(airframe_radius_m))
+
+
 def inflate(obstacles: Sequence[Obstacle], robot_radius: float) -> list[Obstacle]:
     """Workspace obstacles to configuration-space obstacles for a spherical robot.
 

@@ -22,19 +22,12 @@ import numpy as np
 from companion.flight.verdict import Verdict, depth_from_clearance, fleet_verdict_of, verdict_of
 from companion.jsonsafe import dumps
 from companion.models.airframe import load_airframe
-from companion.tools.harness import (
-    HarnessConfig,
-    Progress,
-    TruthRecorder,
-    early_exits,
-    free_port,
-    lqgo_command,
-    read_json,
-    start_process,
-    stop_processes,
-    why_not_reached,
-)
+from companion.tools.flight_summary import why_not_reached
+from companion.tools.harness import HarnessConfig, Progress, with_vehicle_radius
+from companion.tools.launch import CompanionArgs, SimArgs
 from companion.tools.plots import fleet_figures
+from companion.tools.processes import early_exits, free_port, read_json, start_process, stop_processes
+from companion.tools.truth import TruthRecorder
 from mission.fleets import fleet_missions
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import open_session, subscribe_events, upload_mission
@@ -68,11 +61,8 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
     say = (lambda *a: None) if config.quiet else (lambda *a: print(*a, flush=True))
     run_dir = config.out_dir / f"{name}-noise{noise:g}-seed{config.seed}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    radius_m = airframe.vehicle_radius_m(missions[0].world.robot_radius_m)
-    datas = []
-    for m in missions:
-        data = m.to_dict()
-        datas.append({**data, "noise_scale": noise, "world": {**data["world"], "robot_radius_m": radius_m}})
+    datas = [with_vehicle_radius({**m.to_dict(), "noise_scale": noise}, airframe) for m in missions]
+    radius_m = datas[0]["world"]["robot_radius_m"]
     world_file = run_dir / "world.json"
     world_file.write_text(dumps(datas[0]["world"], indent=2))
     base = free_udp_ports(len(missions))
@@ -122,56 +112,36 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
 def _sim_command(
     missions: list, world_file: Path, base: int, noise: float, run_dir: Path, config: HarnessConfig
 ) -> list[str]:
-    starts = [arg for m in missions for arg in ("--start", f"{m.start[0]:g}", f"{m.start[1]:g}")]
-    return lqgo_command(
-        "sim",
-        "--world",
-        str(world_file),
-        "--vehicles",
-        str(len(missions)),
-        *starts,
-        "--port",
-        str(base),
-        "--noise-scale",
-        f"{noise:g}",
-        "--seed",
-        str(config.seed),
-        "--physics",
-        config.physics,
-        "--airframe",
-        config.airframe,
-        "--yaw",
-        repr(float(config.yaw_deg)),
-        "--lockstep",
-        "--summary-json",
-        str(run_dir / "sim-summary.json"),
-    )
+    return SimArgs(
+        world=world_file,
+        vehicles=len(missions),
+        starts=tuple((m.start[0], m.start[1]) for m in missions),
+        port=base,
+        noise_scale=noise,
+        seed=config.seed,
+        physics=config.physics,
+        airframe=config.airframe,
+        yaw_deg=config.yaw_deg,
+        lockstep=True,
+        summary_json=run_dir / "sim-summary.json",
+    ).to_argv()
 
 
 def _companion_command(
     k: int, base: int, zenoh: list[str], world_file: Path, run_dir: Path, config: HarnessConfig
 ) -> list[str]:
-    return lqgo_command(
-        "companion",
-        "--vehicle-port",
-        str(base + k - 1),
-        "--vehicle-id",
-        str(k),
-        "--listen",
-        zenoh[k - 1],
-        *(["--connect", zenoh[0]] if k > 1 else []),
-        "--constraint",
-        config.constraint,
-        "--airframe",
-        config.airframe,
-        "--world",
-        str(world_file),
-        "--summary-json",
-        str(run_dir / f"companion-{k}-summary.json"),
-        "--tlog",
-        str(run_dir / f"flight-{k}.tlog"),
-        *config.companion_args,
-    )
+    return CompanionArgs(
+        world=world_file,
+        vehicle_port=base + k - 1,
+        vehicle_id=k,
+        listen=zenoh[k - 1],
+        connect=zenoh[0] if k > 1 else None,
+        constraint=config.constraint,
+        airframe=config.airframe,
+        summary_json=run_dir / f"companion-{k}-summary.json",
+        tlog=run_dir / f"flight-{k}.tlog",
+        extra=tuple(config.companion_args),
+    ).to_argv()
 
 
 def _upload(
@@ -207,7 +177,7 @@ def _wait_all(progress: list[Progress], procs: list[Any], timeout_s: float, hove
 @dataclass(frozen=True)
 class Ended:
     """How the fleet's flight ended: the exit codes (simulator first), per vehicle what stopped
-    early (:func:`~companion.tools.harness.early_exits`), its events, and the wait's timeout if it
+    early (:func:`~companion.tools.processes.early_exits`), its events, and the wait's timeout if it
     ran out."""
 
     exits: list[int]

@@ -9,15 +9,9 @@ progress, stops both at the goal, and summarizes the flight with figures like th
 
 from __future__ import annotations
 
-import json
-import math
-import os
-import random
 import shutil
-import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field, replace
@@ -25,17 +19,19 @@ from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
-from companion import frames
 from companion.daemon import Phase
-from companion.flight.verdict import depth_from_clearance, verdict_of
+from companion.geometry import vehicle_radius_m
 from companion.jsonsafe import dumps
-from companion.mavlink.ids import GCS_COMPONENT_ID, GCS_SYSTEM_ID, TRUTH_COMPONENT_ID
-from companion.mavlink.signing import SigningMAVLink, SigningState, load_key_file
+from companion.mavlink.signing import load_key_file
 from companion.models.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
+from companion.tools.flight_summary import summarize
+from companion.tools.launch import CompanionArgs, SimArgs, SimFirmware
 from companion.tools.plots import flight_figures, wind_figure
+from companion.tools.processes import early_exits, free_port, start_process, stop_processes
+from companion.tools.processes import read_json as read_json  # the tests read summaries with it
 from companion.tools.rehearsal import SlowCore
+from companion.tools.truth import TruthRecorder
 from mission.examples import resolve_mission
 from mission.schema import Mission
 from mission.view import FlightView
@@ -46,7 +42,7 @@ from mission.zenoh_io import (
     subscribe_telemetry,
     upload_mission,
 )
-from sim_vehicle.config import PhysicsConfig, WindConfig, run_conditions
+from sim_vehicle.config import PhysicsConfig, WindConfig
 
 
 @dataclass(frozen=True)
@@ -123,151 +119,6 @@ def _is_px4(firmware: str) -> bool:
     return bool(firmware) and Path(firmware).expanduser().is_dir()
 
 
-@dataclass
-class TruthRecorder:
-    """A ground-station-style listener: the simulator's truth stream over MAVLink/UDP. With a
-    signing ``key`` it signs its HEARTBEATs (a signed vehicle streams only to verified peers) and
-    verifies what it reads."""
-
-    address: tuple[str, int]
-    key: bytes | None = None
-    times_s: list[float] = field(default_factory=list)
-    positions_m: list[list[float]] = field(default_factory=list)
-    wind_times_s: list[float] = field(default_factory=list)
-    winds_enu_mps: list[list[float]] = field(default_factory=list)  # the true wind at the vehicle
-    collisions: int = 0
-    # called with (vehicle time s, position m, world frame) for each truth sample, on its thread
-    on_position: Callable[[float, list[float]], None] | None = None
-    _stop: threading.Event = field(default_factory=threading.Event)
-
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="truth", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2.0)
-
-    def write_csv(self, path: Path) -> None:
-        """The recorded truth: time_s, x, y, z (paper frame, m)."""
-        rows = [f"{t:.4f},{p[0]:.4f},{p[1]:.4f},{p[2]:.4f}" for t, p in zip(self.times_s, self.positions_m)]
-        path.write_text("time_s,x_m,y_m,z_m\n" + "\n".join(rows) + "\n")
-
-    def wind_series(self) -> tuple[np.ndarray, np.ndarray]:
-        """The true wind: (times_s (n,), winds_enu_mps (n, 3)) in time order."""
-        times_s = np.array(self.wind_times_s)
-        order = np.argsort(times_s, kind="stable")
-        return times_s[order], np.array(self.winds_enu_mps).reshape(-1, 3)[order]
-
-    def _run(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.bind(("127.0.0.1", 0))
-        sock.settimeout(0.2)
-        signing = None if self.key is None else SigningState(self.key)
-        mav = SigningMAVLink(None, GCS_SYSTEM_ID, GCS_COMPONENT_ID, signing)
-        mav.robust_parsing = True
-        next_beat = 0.0
-        while not self._stop.is_set():
-            if time.monotonic() >= next_beat:  # the simulator streams to whoever spoke lately
-                beat = mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                sock.sendto(beat.pack(mav), self.address)
-                next_beat = time.monotonic() + 1.0
-            try:
-                data = sock.recv(65536)
-            except socket.timeout:
-                continue
-            for msg in mav.parse_buffer(data) or []:
-                if msg.get_srcComponent() != TRUTH_COMPONENT_ID:
-                    continue
-                if msg.get_type() == "LOCAL_POSITION_NED":
-                    time_s, position_m = (
-                        msg.time_boot_ms * 1e-3,
-                        frames.ned_to_enu(np.array([msg.x, msg.y, msg.z])),
-                    )
-                    self.times_s.append(time_s)
-                    self.positions_m.append(position_m.tolist())
-                    if self.on_position is not None:
-                        self._report_position(time_s, position_m)
-                elif msg.get_type() == "WIND_COV":
-                    self.wind_times_s.append(msg.time_usec * 1e-6)
-                    wind_ned = np.array([msg.wind_x, msg.wind_y, msg.wind_z])
-                    self.winds_enu_mps.append(frames.ned_to_enu(wind_ned).tolist())
-                elif msg.get_type() == "NAMED_VALUE_INT":
-                    self.collisions = max(self.collisions, int(msg.value))
-        sock.close()
-
-    def _report_position(self, time_s: float, position_m: np.ndarray) -> None:
-        """Hand a sample to ``on_position``; one that raises is dropped for the rest of the flight
-        (said once), and the truth goes on being recorded: the flight's score never depends on it."""
-        try:
-            self.on_position(time_s, position_m)
-        except Exception as exc:
-            print(
-                f"truth: {self.on_position} failed ({type(exc).__name__}: {exc}); not called again",
-                file=sys.stderr,
-            )
-            self.on_position = None
-
-
-# Loopback ports a harness hands its children: below Linux's ephemeral range (32768-60999), where the
-# kernel takes the source ports of outgoing connections, so none can take a port between its pick and
-# the child's bind (one did, under two test workers: bind(0)'s ports are ephemeral ones)
-HARNESS_PORTS = range(20000, 32768)
-
-
-def free_port(kind: int, attempts: int = 200) -> int:
-    """A loopback port of socket ``kind`` free now, at random in ``HARNESS_PORTS`` (picked and
-    released: the child binds it)."""
-    pick = random.SystemRandom()
-    for _ in range(attempts):
-        port = pick.choice(HARNESS_PORTS)
-        with socket.socket(socket.AF_INET, kind) as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return port
-    raise OSError(f"no free loopback port in {HARNESS_PORTS.start}-{HARNESS_PORTS.stop - 1}")
-
-
-def lqgo_command(*args: str) -> list[str]:
-    return [sys.executable, "-m", "companion.cli", *args]
-
-
-def start_process(cmd: list[str], log: Path) -> subprocess.Popen:
-    handle = log.open("w")
-    return subprocess.Popen(
-        cmd,
-        stdout=handle,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-
-
-def stop_processes(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
-    """SIGINT every process at once, then wait for each (killed after ``timeout_s``): the
-    simulator is stopped together with its companion, so it never outlives it long enough to
-    fly the offboard-loss failsafe (0.5 s of vehicle time) on the way out."""
-    for proc in procs:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-    for proc in procs:
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return [proc.returncode for proc in procs]
-
-
-def read_json(path: Path) -> dict[str, Any]:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-
-
 class Progress:
     """Telemetry and events from the companion, gathered on Zenoh threads."""
 
@@ -307,7 +158,7 @@ class Progress:
         )
 
 
-FLIGHT_PHASES = frozenset(p.value for p in (Phase.FLYING, Phase.AT_GOAL, Phase.HOLDING))
+FLIGHT_PHASES = frozenset(p.value for p in Phase if p.airborne)
 
 
 @dataclass
@@ -342,7 +193,7 @@ class FlightHarness:
     ):
         """``vehicle_proxy(vehicle_address) -> port``: the companion connects to that loopback port
         instead of the vehicle's (a fault-injecting relay in the tests). The mission flown (``data``)
-        has the robot radius the airframe makes it (:meth:`Airframe.vehicle_radius_m`); a bad
+        has the robot radius the airframe makes it (:func:`with_vehicle_radius`); a bad
         airframe raises :class:`~companion.models.airframe.AirframeError` here, before any process starts."""
         self.vehicle_proxy = vehicle_proxy
         config = flown_config(config)
@@ -351,7 +202,7 @@ class FlightHarness:
         self.firmware_files = None if config.firmware is None else _firmware_files(config.firmware)
         self.airframe = load_airframe(config.airframe)
         self.noise = float(data["noise_scale"])
-        self.data = _with_vehicle_radius(data, self.airframe)
+        self.data = with_vehicle_radius(data, self.airframe)
         self.run_dir = (
             config.out_dir / f"{mission.name}-noise{self.noise:g}-seed{config.seed}{_conditions(self)}"
         )
@@ -384,12 +235,15 @@ class FlightHarness:
             self._prepare_firmware()
         udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         self.endpoint = f"tcp/127.0.0.1:{tcp}"
-        sim_cmd, comp_cmd = self.sim_command(world_file, udp), self.companion_command(world_file, udp)
-        self.sim = start_process(sim_cmd + list(config.sim_args), run_dir / "sim.log")
+        self.sim = start_process(self.sim_command(world_file, udp), run_dir / "sim.log")
         self.vehicle_port = udp
         if self.vehicle_proxy is not None and self.firmware_files is None:
-            comp_cmd[comp_cmd.index("--vehicle-port") + 1] = str(self.vehicle_proxy(("127.0.0.1", udp)))
-        self._companion_cmd = comp_cmd
+            self._companion_args = replace(
+                self._companion_args_for(world_file, udp), vehicle_port=self.vehicle_proxy(("127.0.0.1", udp))
+            )
+        else:
+            self._companion_args = self._companion_args_for(world_file, udp)
+        comp_cmd = self._companion_args.to_argv()
         key = None if config.signing_key is None else load_key_file(config.signing_key)
         self.truth = TruthRecorder(
             ("127.0.0.1", udp), key, on_position=self.view.truth if self.view else None
@@ -440,97 +294,74 @@ class FlightHarness:
 
     def sim_command(self, world_file: Path, udp: int) -> list[str]:
         """The simulator's argv: ``lqgo sim`` on UDP ``udp`` or, with the firmware, ``lqgo sim
-        --firmware`` (the firmware's MAVLink on its instance's TCP port, the truth on ``udp``)."""
+        --firmware`` (the firmware's MAVLink on its instance's TCP port, the truth on ``udp``);
+        the configuration's ``sim_args`` last."""
         config, mission, run_dir = self.config, self.mission, self.run_dir
-        common = [
-            "--world",
-            str(world_file),
-            "--port",
-            str(udp),
-            "--noise-scale",
-            f"{self.noise:g}",
-            "--seed",
-            str(config.seed),
-            "--start",
-            f"{mission.start[0]:g}",
-            f"{mission.start[1]:g}",
-            "--summary-json",
-            str(run_dir / "sim-summary.json"),
-            "--airframe",
-            config.airframe,
-            "--wind",
-            *(repr(float(c)) for c in config.wind.mean_enu_mps),
-            "--turbulence",
-            config.wind.turbulence,
-            "--yaw",
-            repr(float(config.yaw_deg)),
-        ]
+        common = SimArgs(
+            world=world_file,
+            port=udp,
+            starts=((mission.start[0], mission.start[1]),),
+            noise_scale=self.noise,
+            seed=config.seed,
+            summary_json=run_dir / "sim-summary.json",
+            airframe=config.airframe,
+            yaw_deg=config.yaw_deg,
+            wind_enu_mps=config.wind.mean_enu_mps,
+            turbulence=config.wind.turbulence,
+            extra=tuple(config.sim_args),
+        )
         if self.firmware_files is not None:
             files = self.firmware_files
-            which = (
-                ["--firmware", str(files.folder)]
-                if config.autopilot == PX4_AUTOPILOT
-                else ["--firmware", str(files.binary), "--firmware-params", str(files.defaults)]
+            px4 = config.autopilot == PX4_AUTOPILOT
+            firmware = SimFirmware(
+                firmware=files.folder if px4 else files.binary,
+                firmware_params=None if px4 else files.defaults,
+                instance=self.firmware_instance,
+                # its console, eeprom.bin, DataFlash logs, kept with the flight
+                firmware_dir=self.firmware_dir,
+                truth_csv=run_dir / "sim-truth.csv",  # every IMU period's truth, as the bridge recorded it
             )
-            firmware = [
-                *which,
-                "--instance",
-                str(self.firmware_instance),
-                "--firmware-dir",
-                str(self.firmware_dir),  # its console, eeprom.bin, DataFlash logs, kept with the flight
-                "--truth-csv",
-                str(run_dir / "sim-truth.csv"),  # every IMU period's truth, as the bridge recorded it
-            ]
-            return lqgo_command("sim", *common, *firmware)
-        cmd = lqgo_command(
-            "sim",
-            *common,
-            "--physics",
-            config.physics,
-            "--autopilot",
-            config.autopilot,
-            "--estimate-bias",
-            *(repr(float(c)) for c in config.estimate_bias_enu_m),
-            *(["--lockstep"] if config.lockstep else []),
-        )
-        return cmd + (["--signing-key", str(config.signing_key)] if config.signing_key is not None else [])
+            return replace(common, firmware=firmware).to_argv()
+        return replace(
+            common,
+            physics=config.physics,
+            autopilot=config.autopilot,
+            estimate_bias_enu_m=config.estimate_bias_enu_m,
+            lockstep=config.lockstep,
+            signing_key=config.signing_key,
+        ).to_argv()
 
     def companion_command(self, world_file: Path, udp: int) -> list[str]:
-        """The companion's argv: on the simulator's UDP port ``udp`` or, with the firmware, on the
-        firmware's own MAVLink port (TCP), given the firmware's time to boot, and flying on its
+        """The companion's argv (:meth:`_companion_args_for`)."""
+        return self._companion_args_for(world_file, udp).to_argv()
+
+    def _companion_args_for(self, world_file: Path, udp: int) -> CompanionArgs:
+        """The companion's arguments: on the simulator's UDP port ``udp`` or, with the firmware, on
+        the firmware's own MAVLink port (TCP), given the firmware's time to boot, and flying on its
         estimate from where the firmware booted (its EKF's origin: the mission's start)."""
         config, run_dir = self.config, self.run_dir
         if self.firmware_files is None:
-            vehicle = ["--vehicle-port", str(udp)]
+            vehicle = CompanionArgs(world_file, vehicle_port=udp)
         else:
-            vehicle = ["--vehicle", self.firmware_url]
-            vehicle += ["--connect-timeout", f"{config.firmware_connect_timeout_s:g}"]
-            if config.estimate != "camera":
-                start_x, start_y = self.mission.start[0], self.mission.start[1]
-                vehicle += ["--origin", f"{start_x:g}", f"{start_y:g}", "0"]
-        cmd = lqgo_command(
-            "companion",
-            *vehicle,
-            "--listen",
-            self.endpoint,
-            "--constraint",
-            config.constraint,
-            "--summary-json",
-            str(run_dir / "companion-summary.json"),
-            "--tlog",
-            str(run_dir / "flight.tlog"),
-            "--airframe",
-            config.airframe,
-            "--autopilot",
-            config.autopilot,
-            "--estimate",
-            config.estimate,
-            "--world",
-            str(world_file),  # the vehicle's own map: the one the simulator flies (docs/safety.md)
+            start_x, start_y = self.mission.start[0], self.mission.start[1]
+            vehicle = CompanionArgs(
+                world_file,
+                vehicle=self.firmware_url,
+                connect_timeout_s=config.firmware_connect_timeout_s,
+                origin_enu_m=None if config.estimate == "camera" else (start_x, start_y, 0.0),
+            )
+        return replace(
+            vehicle,
+            listen=self.endpoint,
+            constraint=config.constraint,
+            summary_json=run_dir / "companion-summary.json",
+            tlog=run_dir / "flight.tlog",
+            airframe=config.airframe,
+            autopilot=config.autopilot,
+            estimate=config.estimate,
+            signing_key=config.signing_key,
+            extra=tuple(config.companion_args),
         )
-        if config.signing_key is not None:
-            cmd += ["--signing-key", str(config.signing_key)]
-        return cmd + list(config.companion_args)
 
     def _open_view(self) -> None:
         """The flight's Rerun view (mission.view): recorded to run_dir/flight.rrd unless
@@ -592,14 +423,14 @@ class FlightHarness:
     def restart_companion(self) -> subprocess.Popen:
         """Start another companion process against the same vehicle (after the last one died)."""
         n = len(self.companions)
-        cmd = [
-            a.replace("companion-summary.json", f"companion-summary-{n}.json").replace(
-                "flight.tlog", f"flight-{n}.tlog"
-            )
-            for a in self._companion_cmd
-        ]
+        run_dir = self.run_dir
+        restarted = replace(
+            self._companion_args,
+            summary_json=run_dir / f"companion-summary-{n}.json",
+            tlog=run_dir / f"flight-{n}.tlog",
+        )
         self.companion_log = f"companion-{n}.log"
-        self.companion = start_process(cmd, self.run_dir / self.companion_log)
+        self.companion = start_process(restarted.to_argv(), run_dir / self.companion_log)
         self.companions.append(self.companion)
         if self._slow is not None:
             self._slow.pin(self.companion.pid)
@@ -644,7 +475,7 @@ class FlightHarness:
                 self._slow.stop()
 
     def summary(self, reply: dict[str, Any]) -> dict[str, Any]:
-        s = _summarize(self, reply)
+        s = summarize(self, reply)
         self.truth.write_csv(self.run_dir / "truth.csv")
         s["truth_csv"] = str(self.run_dir / "truth.csv")
         if self.config.record:
@@ -712,120 +543,11 @@ def _firmware_files(firmware: str) -> Any:
     return locate_firmware(firmware or None)
 
 
-def early_exits(procs: list[tuple[str, subprocess.Popen, str]], run_dir: Path) -> list[str]:
-    """For each (name, process, log file in ``run_dir``) that has ended, a line with its exit code
-    and its log's last line (why): called before the harness stops them."""
-    lines = []
-    for name, proc, log in procs:
-        if proc.poll() is None:
-            continue
-        text = (run_dir / log).read_text(errors="replace").strip().splitlines() or ["(no output)"]
-        lines.append(f"the {name} stopped early (exit {proc.returncode}): {text[-1]}")
-    return lines
-
-
-def _summarize(h: FlightHarness, reply: dict[str, Any]) -> dict[str, Any]:
-    mission, truth = h.mission, h.truth
-    sim_s = read_json(h.run_dir / "sim-summary.json")
-    comp_s = read_json(h.run_dir / "companion-summary.json")
-    goal_truth_m = _truth_distance_at_goal(h)
-    reached = (
-        bool(comp_s.get("goal_reached"))
-        and goal_truth_m is not None
-        and goal_truth_m < mission.goal_tolerance_m
-    )
-    why = None if reached else _why_not_reached(h, reply, comp_s, goal_truth_m)
-    collisions = sim_s.get("collisions", truth.collisions)
-    depth_m = depth_from_clearance(sim_s.get("min_clearance_m"))
-    verdict = verdict_of(reached, collisions, depth_m, why, h.progress.failsafes())
-    return {
-        **verdict.to_dict(),
-        "mission": mission.name,
-        "noise_scale": h.noise,
-        "seed": h.config.seed,
-        "lockstep": h.config.lockstep,
-        "constraint": h.config.constraint,
-        "mission_accepted": bool(reply.get("accepted")),
-        "goal_reached": reached,
-        "why_not_reached": why,
-        "true_distance_at_goal_m": goal_truth_m,
-        "time_to_goal_s": comp_s.get("time_to_goal_s"),
-        "collisions": collisions,
-        "min_clearance_m": sim_s.get("min_clearance_m"),
-        "cycle_ms_median": comp_s.get("cycle_ms_median"),
-        "cycle_ms_p99": comp_s.get("cycle_ms_p99"),
-        "cycle_ms_max": comp_s.get("cycle_ms_max"),
-        "overruns": comp_s.get("overruns"),
-        "scheduling": comp_s.get("scheduling"),  # the companion's: SCHED_FIFO <priority> or normal
-        "skipped_frames": comp_s.get("skipped_frames"),
-        "bunched_frames": comp_s.get("bunched_frames"),
-        "failsafes": comp_s.get("failsafes"),
-        "vehicle_failsafes": sim_s.get("failsafes"),
-        "ekf_resets": (comp_s.get("ekf") or {}).get("resets"),
-        "sim_time_s": sim_s.get("sim_time_s"),
-        "wall_time_s": sim_s.get("wall_time_s"),
-        "companion_exit": h.companion_exit,
-        "sim_exit": h.sim_exit,
-        "events": [e.get("event") for e in h.progress.events],
-        "wind_estimate_error_mps": _wind_estimate_error_mps(h),
-        "run_dir": str(h.run_dir),
-        **run_conditions(h.config.physics, h.airframe.name, h.config.wind, math.radians(h.config.yaw_deg)),
-        "autopilot": h.config.autopilot,
-        # the firmware's own words for what it is ("ArduCopter V4.6.2"; None: the project's simulator)
-        "firmware": sim_s.get("firmware"),
-        "estimate": h.config.estimate,
-        "estimate_bias_enu_m": [float(c) for c in h.config.estimate_bias_enu_m],
-    }
-
-
-def _why_not_reached(
-    h: FlightHarness, reply: dict[str, Any], comp_s: dict[str, Any], goal_truth_m: float | None
-) -> str:
-    """The summary's ``why_not_reached`` (:func:`why_not_reached`), the truth checked where the
-    companion declared the goal."""
-    tolerance_m = h.mission.goal_tolerance_m
-    truth = (
-        "no goal_reached event heard, or no ground truth from the simulator to check it by"
-        if goal_truth_m is None
-        else f"declared at the goal {goal_truth_m:g} m from it in truth (tolerance {tolerance_m:g} m)"
-    )
-    return why_not_reached(reply, h.early_exits, h.progress.events, h.timed_out_s, comp_s, truth)
-
-
-def why_not_reached(
-    reply: dict[str, Any],
-    stopped_early: list[str],
-    events: list[dict[str, Any]],
-    timed_out_s: float | None,
-    comp_s: dict[str, Any],
-    truth_problem: str,
-) -> str:
-    """Why a vehicle did not reach its goal, in a line: the first of its mission's rejection (the
-    upload's ``reply``), a process that ended on its own (:func:`early_exits`), the companion's
-    first ``failsafe`` event, the harness's wait timing out, its companion's summary (missing, or
-    not at the goal), else ``truth_problem``: what the ground truth says."""
-    failsafes = [e for e in events if e.get("event") == "failsafe"]
-    if not reply.get("accepted"):
-        problems = reply.get("problems") or ["no reason given"]
-        return "mission not accepted: " + "; ".join(str(p) for p in problems)
-    if stopped_early:
-        return "; ".join(stopped_early)
-    if failsafes:
-        first = failsafes[0]
-        return f"failsafe: {first.get('reason')}" + (f", {first['action']}" if first.get("action") else "")
-    if timed_out_s is not None:
-        return f"no goal_reached within the {timed_out_s:g} s (wall) the harness waited (--timeout)"
-    if not comp_s:
-        return "the companion left no summary: it was killed, or never wrote one"
-    if not comp_s.get("goal_reached"):
-        return f"the companion did not reach the goal (it ended in phase {comp_s.get('phase')})"
-    return truth_problem
-
-
-def _with_vehicle_radius(data: dict[str, Any], airframe: Airframe) -> dict[str, Any]:
-    """The mission ``data`` with the world's robot radius the airframe makes it (the larger of the two)."""
+def with_vehicle_radius(data: dict[str, Any], airframe: Airframe) -> dict[str, Any]:
+    """The mission ``data`` with the world's robot radius the airframe makes it
+    (:func:`companion.geometry.vehicle_radius_m`)."""
     world = data["world"]
-    radius_m = airframe.vehicle_radius_m(world["robot_radius_m"])
+    radius_m = vehicle_radius_m(world["robot_radius_m"], airframe.params.robot_radius_m)
     return {**data, "world": {**world, "robot_radius_m": radius_m}}
 
 
@@ -846,27 +568,3 @@ def _conditions(h: FlightHarness) -> str:
     )
     parts.append(f"yaw{config.yaw_deg:g}" if config.yaw_deg else "")
     return "".join(f"-{part}" for part in parts if part)
-
-
-def _truth_distance_at_goal(h: FlightHarness) -> float | None:
-    """True distance to the goal when the companion declared it reached (m)."""
-    event = next((e for e in h.progress.events if e.get("event") == "goal_reached"), None)
-    if event is None or not h.truth.positions_m:
-        return None
-    t_goal = float(event.get("vehicle_time_s") or 0.0)
-    k = int(np.argmin(np.abs(np.array(h.truth.times_s) - t_goal)))
-    return round(float(np.linalg.norm(np.array(h.truth.positions_m[k]) - h.mission.goal)), 3)
-
-
-def _wind_estimate_error_mps(h: FlightHarness) -> float | None:
-    """RMS (m/s) of the estimated minus the true horizontal wind over the last half of the flight
-    (the vehicle-time span of the estimates), the truth interpolated to each estimate's time;
-    None when the companion did not estimate the wind."""
-    times_s, winds, _ = h.wind_estimates.arrays()
-    if times_s.size == 0 or not h.truth.winds_enu_mps:
-        return None
-    truth_t, truth_w = h.truth.wind_series()
-    late = times_s >= 0.5 * (times_s[0] + times_s[-1])
-    true_xy = np.column_stack([np.interp(times_s[late], truth_t, truth_w[:, k]) for k in (0, 1)])
-    error = winds[late, :2] - true_xy
-    return round(float(np.sqrt(np.mean(np.sum(error**2, axis=1)))), 3)
