@@ -49,7 +49,7 @@ def test_selection_without_the_broad_phase_picks_the_same_target():
 
     from companion.geometry import ObstacleUnion
     from companion.lqg import select_target
-    from companion.tools.bench import _scaling_setup, random_boxes
+    from companion.tools.bench_scaling import _scaling_setup, random_boxes
 
     model, dx, P = _scaling_setup()
     path = np.array([[0.0, 0.0, 1.0], [6.0, 1.0, 1.2], [12.0, -1.0, 1.0]])
@@ -65,7 +65,7 @@ def test_scaling_plots_go_under_runs_unless_told(tmp_path):
     import argparse
 
     from companion.cli.bench import register
-    from companion.tools.bench import plot_scaling
+    from companion.tools.bench_scaling import plot_scaling
 
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers())

@@ -18,7 +18,9 @@ from companion.tools.bench import FIGURES_DIR, REPEAT, SCENARIOS
 
 
 def run_bench(args: argparse.Namespace) -> int:
-    from companion.tools.bench import bench_neighbours, bench_scenario, machine, plot_scaling, scaling
+    from companion.tools.bench import bench_scenario, machine
+    from companion.tools.bench_neighbours import bench_neighbours
+    from companion.tools.bench_scaling import plot_scaling, scaling
     from companion.tools.rehearsal import RehearsalError
 
     controller_config = controller_config_from(args)
@@ -76,7 +78,8 @@ def _on_slow_core(args: argparse.Namespace, work: Callable[[], Any]) -> Any:
 
 def _report_neighbours(args: argparse.Namespace, rows: list[dict[str, Any]]) -> int:
     """``--neighbours N ...``: the 3-Window cycle with 0 and N neighbours, one run, and the plot."""
-    from companion.tools.bench import machine, plot_neighbours
+    from companion.tools.bench import machine
+    from companion.tools.bench_neighbours import plot_neighbours
 
     path = plot_neighbours(rows, Path(args.figures))
     rehearsal = {"slow_core": args.slow_core, "slow_core_by": args.slow_core_by}

@@ -31,7 +31,9 @@ virtual machine's speed changes within milliseconds: on one 2-core EPYC the work
 ``unit_ms`` is the median of the cycles' units.
 
 ``lqgo bench --scaling`` times selection against the number of random boxes and of path
-segments and plots it (``bench-scaling-*.png``, in ``runs/bench`` unless told). Timings are wall
+segments and plots it (``bench-scaling-*.png``, in ``runs/bench`` unless told:
+:mod:`companion.tools.bench_scaling`); ``lqgo bench --neighbours`` times the cycle against other
+vehicles' shared predictions (:mod:`companion.tools.bench_neighbours`). Timings are wall
 clock on whatever else the machine runs: compare medians, and rerun before believing a tail.
 """
 
@@ -176,6 +178,7 @@ def replay_quadrotor(
     in the first replay, unless not ``compare``, against the brute-force selection too."""
     from companion.control.controller import LqgObstacleController
     from companion.estimation.ekf import EKF, EkfConfig, noise_scale_for
+    from companion.mavlink.setpoint import answer_ms
     from companion.tools.inprocess import params_for
     from mission.examples import load_example
 
@@ -206,7 +209,7 @@ def replay_quadrotor(
             x_hat, P = c.x_hat, c.P  # the recorded estimate: every repeat sees the same inputs
             step = controller.step(x_hat, P, c.time_s, others)
             t2 = clock()
-            encode(step.u, int(1000 * c.measurements[-1].time_s) + 1, params.max_thrust_n)
+            encode(step.u, answer_ms(round(1e6 * c.measurements[-1].time_s)), params.max_thrust_n)
             t3 = clock()
             ms = out.ms
             ms["ekf"].append(1e3 * (t1 - t0))
@@ -252,107 +255,6 @@ def neighbour_predictions(count: int, time_s: float, mission: Any, cycle: int) -
         velocity = rng.uniform(-1.0, 1.0, 3) * [1.0, 1.0, 0.2]
         out.append(SharedPrediction(k + 2, time_s, 0.25, times, start + times[:, None] * velocity, cov))
     return tuple(out)
-
-
-# The fleet's cost targets: with 7 neighbours the cycle's median at most 1.5x the single vehicle's,
-# and every count's p99 at most 3x its own median (docs/results.md, "What a neighbour costs")
-TARGET_NEIGHBOURS = 7
-MEDIAN_BOUND_VS_SINGLE = 1.5
-P99_BOUND_VS_OWN_MEDIAN = 3.0
-
-
-def bench_neighbours(counts: list[int], repeat: int, controller_config: Any = None) -> list[dict[str, Any]]:
-    """The 3-Window cycle with 0 and each of ``counts`` neighbours, replayed in one run, round
-    robin (each count once per round, ``repeat`` rounds: a drift in the machine's speed falls on
-    every count alike): the cycle's and the selection's median and p99 (ms), and the ratios to the
-    single vehicle's."""
-    from companion.control.controller import ControllerConfig
-    from mission.examples import load_example
-
-    config = controller_config or ControllerConfig()
-    rec = record("3-window", config)
-    timings = {n: Timings() for n in [0, *counts]}
-    for _ in range(repeat):
-        for n, into in timings.items():
-            t = replay_quadrotor(rec, 1, config, neighbours=n, compare=False)
-            for phase in ("cycle", "select"):
-                into.ms[phase] += t.ms[phase]
-            into.unit_ms += t.unit_ms
-    rows = []
-    for n, t in timings.items():
-        cycle, select = _stats(t.ms["cycle"]), _stats(t.ms["select"])
-        rows.append(
-            {
-                "neighbours": n,
-                "cycle_ms_median": cycle["median"],
-                "cycle_ms_p99": cycle["p99"],
-                "select_ms_median": select["median"],
-                "unit_ms": round(float(np.median(t.unit_ms)), 5),
-            }
-        )
-    base = rows[0]["cycle_ms_median"]
-    decode_ms = _decode_ms(neighbour_predictions(1, 0.0, load_example("3-window"), 0)[0])
-    for row in rows:
-        row["median_vs_single"] = round(row["cycle_ms_median"] / base, 2)
-        row["p99_vs_own_median"] = round(row["cycle_ms_p99"] / row["cycle_ms_median"], 2)
-        # decoding each neighbour's prediction, 30 times a second, on a Zenoh thread (not the loop's)
-        row["decode_core_fraction"] = round(row["neighbours"] * 30 * decode_ms / 1e3, 4)
-    return rows
-
-
-def _decode_ms(prediction: Any, repeat: int = 200) -> float:
-    """The median time to decode and check one shared prediction's wire form (ms)."""
-    from companion.control.neighbours import SharedPrediction
-
-    payload = prediction.to_json()
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        SharedPrediction.from_json(payload)
-        times.append(1e3 * (time.perf_counter() - t0))
-    return float(np.median(times))
-
-
-def plot_neighbours(rows: list[dict[str, Any]], out_dir: Path = FIGURES_DIR) -> Path:
-    """Cycle cost against the number of neighbours, in ms and as ratios beside the fleet's cost
-    targets: ``bench-neighbours.png`` in ``out_dir``."""
-    from companion.tools.plots import pyplot, save
-
-    plt = pyplot()
-    n = np.array([r["neighbours"] for r in rows])
-    fig, (ax, rx) = plt.subplots(1, 2, figsize=(11, 4))
-    ax.plot(n, [r["cycle_ms_median"] for r in rows], "o-", label="cycle, median")
-    ax.plot(n, [r["cycle_ms_p99"] for r in rows], "s--", label="cycle, p99")
-    ax.plot(n, [r["select_ms_median"] for r in rows], "^:", label="selection, median")
-    ax.axhline(33.3, color="tab:red", lw=0.8)
-    ax.text(n[0], 30.5, "33.3 ms camera frame", color="tab:red", fontsize=8)
-    ax.set(
-        xlabel="neighbours (other vehicles' shared predictions)",
-        ylabel="ms",
-        title="3-Window control cycle against neighbours",
-        ylim=(0, max(36.0, 1.1 * max(r["cycle_ms_p99"] for r in rows))),
-    )
-    rx.plot(n, [r["median_vs_single"] for r in rows], "o-", label="median / single vehicle's median")
-    rx.plot(n, [r["p99_vs_own_median"] for r in rows], "s--", label="p99 / own median")
-    rx.axhline(MEDIAN_BOUND_VS_SINGLE, color="tab:blue", lw=0.8, ls=":")
-    rx.axhline(P99_BOUND_VS_OWN_MEDIAN, color="tab:orange", lw=0.8, ls=":")
-    if TARGET_NEIGHBOURS in n:
-        label = f"target: {TARGET_NEIGHBOURS} neighbours, median"
-        rx.plot([TARGET_NEIGHBOURS], [MEDIAN_BOUND_VS_SINGLE], "x", color="tab:red", ms=9, label=label)
-    for bound in (MEDIAN_BOUND_VS_SINGLE, P99_BOUND_VS_OWN_MEDIAN):
-        rx.text(n[-1], bound, f"{bound}x", va="bottom", ha="right", fontsize=8)
-    top = (
-        max(P99_BOUND_VS_OWN_MEDIAN, *(max(r["median_vs_single"], r["p99_vs_own_median"]) for r in rows))
-        + 0.5
-    )
-    rx.set(xlabel="neighbours", ylabel="ratio", title="against the cost targets", ylim=(0, top))
-    for a in (ax, rx):
-        a.grid(alpha=0.3)
-        a.legend(fontsize=8, loc="center right" if a is ax else "lower right")
-    fig.tight_layout()
-    path = save(fig, out_dir / "bench-neighbours.png")
-    plt.close(fig)
-    return path
 
 
 def replay_planar(rec: RecordedFlight, repeat: int) -> Timings:
@@ -434,7 +336,7 @@ def _compare(out: Timings, args: tuple, kwargs: dict[str, Any]) -> None:
     out.further_or_same += (not brute.safe) or (cont.safe and cont.path_param >= brute.path_param - 1e-9)
 
 
-def _stats(values: list[float]) -> dict[str, float]:
+def timing_stats(values: list[float]) -> dict[str, float]:
     v = np.asarray(values, dtype=float)
     return {
         name: round(float(np.percentile(v, q)), 4)
@@ -495,8 +397,8 @@ def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dic
     unit_ms = np.asarray(t.unit_ms)
     result["unit_ms"] = round(float(np.median(unit_ms)), 5)
     for phase in PHASES:
-        result.update({f"{phase}_ms_{stat}": value for stat, value in _stats(t.ms[phase]).items()})
-        units = _stats(list(np.asarray(t.ms[phase]) / unit_ms))
+        result.update({f"{phase}_ms_{stat}": value for stat, value in timing_stats(t.ms[phase]).items()})
+        units = timing_stats(list(np.asarray(t.ms[phase]) / unit_ms))
         result.update({f"{phase}_units_{stat}": round(value, 1) for stat, value in units.items()})
     cont, brute = float(np.median(t.continuous_ms)), float(np.median(t.bruteforce_ms))
     result.update(
@@ -511,126 +413,6 @@ def bench_scenario(name: str, repeat: int, controller_config: Any = None) -> dic
         }
     )
     return result
-
-
-# ----- scaling ---------------------------------------------------------------------------------
-def _scaling_setup():
-    from companion.control.controller import LqgObstacleController
-    from companion.lqg import time_grid
-    from companion.models import quadrotor as quad
-    from companion.models import wind as air
-    from mission.examples import load_example
-
-    params = quad.QuadrotorParams()
-    controller = LqgObstacleController(load_example("3-window"), params)
-    layout = controller.lqg.config.states
-    x_hat = air.hover_state(np.zeros(3), 0.0, params, layout)
-    x_hat[3] = 0.5  # moving east at 0.5 m/s
-    model, x_bar = controller.lqg.model_for(x_hat)
-    model.prediction(time_grid(4.0, 0.05))
-    n_other = layout.n - 6
-    P = np.diag(np.r_[np.full(3, 1e-4), np.full(3, 1e-3), np.full(n_other, 1e-4)])
-    return model, controller.lqg.deviation(x_hat, x_bar), controller.lqg.model_cov(P)
-
-
-def random_boxes(
-    count: int, world_m: float, rng: np.random.Generator, keep_clear: Array | None = None
-) -> list:
-    """``count`` axis-aligned boxes (0.2-1 m a side) uniform in a cube of side ``world_m``
-    centred on the origin, none within 1.5 m of the points ``keep_clear``."""
-    from companion.geometry import Box
-
-    boxes: list = []
-    while len(boxes) < count:
-        centre = rng.uniform(-world_m / 2, world_m / 2, size=(2 * count, 3))
-        if keep_clear is not None:
-            d = np.min(np.linalg.norm(centre[:, None] - keep_clear[None], axis=2), axis=1)
-            centre = centre[d > 1.5]
-        half = rng.uniform(0.1, 0.5, size=(len(centre), 3))
-        boxes += [Box(c - h, c + h) for c, h in zip(centre, half)]
-    return boxes[:count]
-
-
-def _time_select(model, dx, path, union, P, repeat: int, broad_phase: bool = True) -> float:
-    from companion.lqg import select_target
-
-    best = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        select_target(model, dx, path, union, 0.03, 4.0, "halfspace", dt=0.05, P0=P, broad_phase=broad_phase)
-        best.append(1e3 * (time.perf_counter() - t0))
-    return float(np.median(best))
-
-
-SCALING_WORLD_M = 50.0  # side of the cube (centred on the start) the random boxes fill
-SCALING_PATH_M = 20.0  # length of the scaling guiding path (a wave heading east)
-
-
-def scaling(repeat: int = REPEAT, seed: int = 0) -> dict[str, list[dict[str, float]]]:
-    """Selection cost (median ms) as the obstacles grow (10 to 10,000 random boxes in a 50 m
-    cube, a 10-segment 20 m path) and as the path grows (10 to 1,000 segments, 1,000 boxes).
-    ``no_broad_phase`` is the same selection with every obstacle tested (the narrow phase alone)."""
-    from companion.geometry import ObstacleUnion
-
-    model, dx, P = _scaling_setup()
-    rng = np.random.default_rng(seed)
-    out: dict[str, list[dict[str, float]]] = {"obstacles": [], "segments": []}
-
-    def path_of(segments: int, length_m: float) -> Array:
-        t = np.linspace(0.0, 1.0, segments + 1)
-        return np.column_stack([length_m * t, 1.5 * np.sin(6 * np.pi * t), 1.0 + 0.5 * np.sin(4 * np.pi * t)])
-
-    path = path_of(10, SCALING_PATH_M)
-    for count in (10, 100, 1000, 10000):
-        union = ObstacleUnion.of(random_boxes(count, SCALING_WORLD_M, rng, path), dim=3)
-        row = {"size": count, "select_ms": _time_select(model, dx, path, union, P, repeat)}
-        if count <= 1000:
-            row["no_broad_phase_ms"] = _time_select(
-                model, dx, path, union, P, max(1, repeat // 2), broad_phase=False
-            )
-        out["obstacles"].append(row)
-    union = ObstacleUnion.of(random_boxes(1000, SCALING_WORLD_M, rng, path_of(1000, SCALING_PATH_M)), dim=3)
-    for segments in (10, 30, 100, 300, 1000):
-        path = path_of(segments, SCALING_PATH_M)
-        row = {"size": segments, "select_ms": _time_select(model, dx, path, union, P, repeat)}
-        out["segments"].append(row)
-    return out
-
-
-def plot_scaling(results: dict[str, list[dict[str, float]]], out_dir: Path = FIGURES_DIR) -> list[Path]:
-    """The scaling curves, one figure per key of ``results``: ``bench-scaling-{key}.png`` in ``out_dir``."""
-    from companion.tools.plots import pyplot, save
-
-    plt = pyplot()
-    paths = []
-    for key, xlabel, title in (
-        ("obstacles", "random boxes in the world", "Selection cost vs obstacles (10 segments)"),
-        ("segments", "guiding-path segments", "Selection cost vs path length (1,000 boxes)"),
-    ):
-        rows = results[key]
-        x = np.array([r["size"] for r in rows], dtype=float)
-        fig, ax = plt.subplots(figsize=(6, 4))
-        ax.loglog(x, [r["select_ms"] for r in rows], "o-", label="continuous, with broad phase")
-        if any("no_broad_phase_ms" in r for r in rows):
-            sub = [r for r in rows if "no_broad_phase_ms" in r]
-            ax.loglog(
-                [r["size"] for r in sub],
-                [r["no_broad_phase_ms"] for r in sub],
-                "s--",
-                label="continuous, every obstacle tested",
-            )
-        ref = rows[0]["select_ms"] * x / x[0]
-        ax.loglog(x, ref, ":", color="grey", label="linear growth")
-        ax.axhline(33.3, color="tab:red", lw=0.8)
-        ax.text(x[0], 36, "33.3 ms camera frame", color="tab:red", fontsize=8)
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("select_target median (ms)")
-        ax.set_title(title)
-        ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
-        paths.append(save(fig, out_dir / f"bench-scaling-{key}.png"))
-        plt.close(fig)
-    return paths
 
 
 # ----- report ----------------------------------------------------------------------------------
