@@ -323,6 +323,7 @@ class Seen:
     max_tilt_deg: float = 0.0
     altitudes_m: list[float] = field(default_factory=list)  # the truth's, while flying
     hover_thrusts: list[float] = field(default_factory=list)
+    arming_boot_s: float | None = None  # the firmware's "Arming motors"
     liftoff_boot_s: float | None = None  # the truth above the floor, once flying
     floor_accels_frd_mps2: list[tuple[float, float, float]] = field(default_factory=list)  # HIGHRES_IMU
 
@@ -391,6 +392,8 @@ class Client:
                 seen.max_tilt_deg = max(seen.max_tilt_deg, math.degrees(max(abs(msg.roll), abs(msg.pitch))))
         elif kind == "STATUSTEXT":
             seen.statustexts.append(msg.text)
+            if msg.text.startswith("Arming motors") and seen.arming_boot_s is None:
+                seen.arming_boot_s = seen.boot_s
         elif kind == "LANDING_TARGET":
             seen.landing_targets.append(msg)
         elif kind == "HIGHRES_IMU" and seen.liftoff_boot_s is None and self.z_m == 0.0:
@@ -552,8 +555,10 @@ def test_the_motors_idle_after_the_arm_with_the_vehicle_on_the_floor_reading_its
     """From the arm the client asks for 0.5 of full thrust and more; ArduCopter holds its motors at
     idle for its arming delay and spool-up first (~2.6 s): the vehicle lifts off only after, and
     until then its accelerometer (the firmware's own HIGHRES_IMU) reads the floor's reaction, +g up."""
-    assert flight.liftoff_boot_s is not None, "it never left the floor"
-    assert ARMED_IDLE_S - 0.6 < flight.liftoff_boot_s - flight.armed_boot_s < ARMED_IDLE_S + SPOOL_S + 2.0
+    assert flight.arming_boot_s is not None and flight.liftoff_boot_s is not None, (
+        "never armed, or never left"
+    )
+    assert ARMED_IDLE_S - 0.3 < flight.liftoff_boot_s - flight.arming_boot_s < ARMED_IDLE_S + SPOOL_S + 1.0
     accels = np.array(flight.floor_accels_frd_mps2)
     assert len(accels) > 20  # 10 Hz from the arm's wait on
     np.testing.assert_allclose(np.median(accels, axis=0), [0.0, 0.0, -9.81], atol=0.05)
