@@ -42,6 +42,9 @@ from sim_vehicle.config import PhysicsConfig
 from sim_vehicle.firmware.arducopter import (
     ENV_BINARY,
     ENV_PARAMS,
+    ArduCopterProcess,
+    FirmwareConfig,
+    FirmwareFiles,
     FirmwareNotFound,
     firmware_physics,
     free_instance,
@@ -296,6 +299,25 @@ def test_the_firmware_is_found_through_the_environment_or_said_missing(tmp_path)
     other = tmp_path / "mine.parm"
     other.write_text("")
     assert locate_firmware(environ={ENV_BINARY: str(binary), ENV_PARAMS: str(other)}).defaults == other
+
+
+def test_the_firmware_finds_its_defaults_in_a_folder_whose_name_has_commas(tmp_path):
+    """ArduCopter splits --defaults at commas: a run folder named for its wind (``wind1,0,0``) made it
+    look for half a path and panic. Both files are in its working directory, named relative to it."""
+    binary = tmp_path / "arducopter"
+    binary.write_text('#!/bin/sh\nfor a in "$@"; do echo "$a"; done > argv.txt\n')
+    binary.chmod(0o755)
+    stock = tmp_path / "copter, stock.parm"
+    stock.write_text("FRAME_CLASS 1\nMOT_SPIN_ARM 0.1\n")
+    work = tmp_path / "3-window-seed0-wind1,0,0-light"
+    process = ArduCopterProcess(FirmwareConfig(FirmwareFiles(binary, stock), work_dir=work))
+    process.start({"MOT_THST_HOVER": 0.5})
+    assert process.stop() == 0
+    argv = (work / "argv.txt").read_text().splitlines()
+    names = argv[argv.index("--defaults") + 1].split(",")
+    assert [(work / name).is_file() for name in names] == [True, True]
+    assert (work / names[0]).read_text() == stock.read_text()
+    assert "MOT_THST_HOVER 0.5" in (work / names[1]).read_text()  # the bridge's, last: it has the last word
 
 
 def test_lqgo_sim_says_when_the_firmware_is_not_there(tmp_path):

@@ -5,15 +5,18 @@
 (:class:`ArduCopterProcess`) in a temporary working directory of its own (it writes eeprom.bin and
 logs/ there) as
 
-    arducopter --model JSON:127.0.0.1 --speedup 1 --defaults PARM,lqgo-bridge.parm -I I --serial0 tcp:0
-               --home -35.363262,149.165237,0,0
+    arducopter --model JSON:127.0.0.1 --speedup 1 --defaults lqgo-defaults.parm,lqgo-bridge.parm -I I
+               --serial0 tcp:0 --home -35.363262,149.165237,0,0
 
-and answers its servo frames on a thread until stopped. ``lqgo-bridge.parm`` is what the physics
-says the vehicle is (frame, motor output model, hover thrust, physics rate:
-``FirmwareBridge.firmware_parameters``), after the stock defaults so it has the last word;
-``--serial0 tcp:0`` makes SERIAL0 (the companion's port, TCP 5760 + 10 * I) not wait for a client,
-so the firmware boots (and its EKF converges) before the companion connects. Home is the physics'
-origin (world ENU (0, 0, 0) = NED (0, 0, 0)), at sea level (:data:`DEFAULT_HOME`).
+and answers its servo frames on a thread until stopped. ``lqgo-defaults.parm`` is a copy of the
+stock defaults (PARM), ``lqgo-bridge.parm`` what the physics says the vehicle is (frame, motor
+output model, hover thrust, physics rate: ``FirmwareBridge.firmware_parameters``), after them so
+it has the last word; both lie in the working directory and are named relative to it, because the
+firmware splits ``--defaults`` at every comma (a run folder named for its wind, ``...-wind1,0,0``,
+made it look for half a path and panic); ``--serial0 tcp:0`` makes SERIAL0 (the companion's port,
+TCP 5760 + 10 * I) not wait for a client, so the firmware boots (and its EKF converges) before the
+companion connects. Home is the physics' origin (world ENU (0, 0, 0) = NED (0, 0, 0)), at sea
+level (:data:`DEFAULT_HOME`).
 
 Ports of instance I: the companion's MAVLink ``tcp:127.0.0.1:5760+10*I`` (SERIAL0), the camera's
 ``5762+10*I`` (SERIAL1), the physics ``udp 9002+10*I``; the firmware also binds UDP 5501 + 10 * I
@@ -52,6 +55,7 @@ from sim_vehicle.physics.rotorpy_backend import RotorpySim, default_vehicle
 ENV_BINARY = "LQGO_ARDUCOPTER"
 ENV_PARAMS = "LQGO_ARDUCOPTER_PARAMS"
 BRIDGE_PARM = "lqgo-bridge.parm"
+DEFAULTS_PARM = "lqgo-defaults.parm"  # the stock defaults' copy in the working directory
 FIRMWARE_LOG = "firmware.log"
 MAVLINK_BASE_PORT = 5760  # SERIAL0, TCP
 SERIAL1_BASE_PORT = 5762  # SERIAL1, TCP
@@ -245,7 +249,7 @@ class ArduCopterProcess:
             "--speedup",
             f"{c.speedup:g}",
             "--defaults",
-            f"{c.files.defaults},{self.work_dir / BRIDGE_PARM}",
+            f"{DEFAULTS_PARM},{BRIDGE_PARM}",  # in its working directory: no path (it splits at commas)
             "-I",
             str(c.instance),
             "--serial0",
@@ -255,8 +259,10 @@ class ArduCopterProcess:
         ]
 
     def start(self, parameters: Mapping[str, float]) -> None:
-        """Write the bridge's parameters (then the config's own) and start the binary."""
+        """Copy the stock defaults, write the bridge's parameters (then the config's own) and start
+        the binary."""
         self.work_dir.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(self.config.files.defaults, self.work_dir / DEFAULTS_PARM)
         lines = [
             f"{name} {value:g}" for name, value in {**parameters, **dict(self.config.parameters)}.items()
         ]
