@@ -10,7 +10,8 @@ MANUAL, ArduCopter STABILIZE: the sim has no RC), the companion's body rates + t
 OFFBOARD, ArduCopter GUIDED_NOGPS), hold a position and heading on the vehicle's estimate, taking
 off first when told to (PX4 AUTO.TAKEOFF and AUTO.LOITER, "Hold"; ArduCopter GUIDED and LOITER),
 and land: brake, level, descend at ``descent_rate_mps``, disarm on touchdown (PX4 AUTO.LAND,
-ArduCopter LAND). The automatic modes fly :class:`AutoController`. What a lost setpoint stream
+ArduCopter LAND; the modes: :mod:`sim_vehicle.modes`). The automatic modes fly
+:class:`~sim_vehicle.auto_control.AutoController`. What a lost setpoint stream
 does differs: PX4 switches to its no-RC action (NAV_RCL_ACT) after COM_OF_LOSS_T (0.5 s); ArduCopter
 levels and holds its altitude after GUID_TIMEOUT (3 s), and lands once its ground station's
 HEARTBEATs have been missing for FS_GCS_TIMEOUT.
@@ -21,123 +22,37 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Union
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from companion import frames
-from companion.mavlink.autopilots import arducopter_mode_name
-from companion.mavlink.ids import (
-    ARDUCOPTER_GUID_OPTIONS_THRUST,
-    ARDUCOPTER_GUIDED,
-    ARDUCOPTER_GUIDED_NOGPS,
-    ARDUCOPTER_LAND,
-    ARDUCOPTER_LOITER,
-    ARDUCOPTER_STABILIZE,
-    PX4_AUTO_SUB_MODE_LAND,
-    PX4_AUTO_SUB_MODE_LOITER,
-    PX4_AUTO_SUB_MODE_TAKEOFF,
-    PX4_FORCE_DISARM_MAGIC,
-    PX4_MAIN_MODE_AUTO,
-    PX4_MAIN_MODE_MANUAL,
-    PX4_MAIN_MODE_OFFBOARD,
-    px4_custom_mode,
-    px4_mode_name,
-)
+from companion.mavlink.ids import ARDUCOPTER_GUID_OPTIONS_THRUST, PX4_FORCE_DISARM_MAGIC
 from companion.models import quadrotor as quad
 from companion.models.quadrotor import QuadrotorParams
+from sim_vehicle.auto_control import AutoController
+from sim_vehicle.modes import ArduCopterMode, Behaviour, FlightMode, Mode
+
+__all__ = [  # the modes and the AUTO modes' control live beside it; they are imported from here too
+    "ACCEPTED",
+    "ArduCopterAutopilot",
+    "ArduCopterMode",
+    "AutoController",
+    "Autopilot",
+    "Behaviour",
+    "FlightMode",
+    "GcsFailsafe",
+    "Mode",
+    "Notice",
+    "OffboardLossAction",
+    "Outcome",
+    "Px4Autopilot",
+    "RateSetpoint",
+    "RcLossAction",
+    "Severity",
+]
 
 Array = np.ndarray
-
-
-class Behaviour(enum.Enum):
-    """What a mode flies; each personality's modes map onto these."""
-
-    IDLE = "idle"  # on the floor, motors idle (the sim has no RC: no flying by hand)
-    RATES = "rates"  # the companion's SET_ATTITUDE_TARGET body rates + thrust
-    HOLD = "hold"  # hold a position and heading on the vehicle's estimate (and take off)
-    LAND = "land"  # brake, descend, disarm on touchdown
-
-
-class FlightMode(enum.Enum):
-    """PX4 custom modes as (main mode, sub-mode)."""
-
-    MANUAL = (PX4_MAIN_MODE_MANUAL, 0)
-    OFFBOARD = (PX4_MAIN_MODE_OFFBOARD, 0)
-    AUTO_TAKEOFF = (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_TAKEOFF)
-    AUTO_LOITER = (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LOITER)
-    AUTO_LAND = (PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_LAND)
-
-    @property
-    def behaviour(self) -> Behaviour:
-        return _PX4_BEHAVIOURS[self]
-
-    @property
-    def automatic(self) -> bool:
-        """An AUTO mode: the autopilot flies on its own estimate."""
-        return self.value[0] == PX4_MAIN_MODE_AUTO
-
-    @property
-    def custom_mode(self) -> int:
-        """HEARTBEAT custom_mode: main mode in bits 16-23, sub-mode in bits 24-31."""
-        return px4_custom_mode(*self.value)
-
-    @property
-    def label(self) -> str:
-        """PX4's name of the mode, as ground stations show it (e.g. "AUTO.LAND")."""
-        return px4_mode_name(self.custom_mode)
-
-    @classmethod
-    def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
-        """The mode of MAV_CMD_DO_SET_MODE param2 (main) and param3 (sub), None if unsupported."""
-        return next((mode for mode in cls if mode.value == (main, sub)), None)
-
-
-_PX4_BEHAVIOURS = {
-    FlightMode.MANUAL: Behaviour.IDLE,
-    FlightMode.OFFBOARD: Behaviour.RATES,
-    FlightMode.AUTO_TAKEOFF: Behaviour.HOLD,
-    FlightMode.AUTO_LOITER: Behaviour.HOLD,
-    FlightMode.AUTO_LAND: Behaviour.LAND,
-}
-
-
-class ArduCopterMode(enum.IntEnum):
-    """The ArduCopter modes the simulator flies, by their custom_mode number."""
-
-    STABILIZE = ARDUCOPTER_STABILIZE
-    GUIDED = ARDUCOPTER_GUIDED
-    LOITER = ARDUCOPTER_LOITER
-    LAND = ARDUCOPTER_LAND
-    GUIDED_NOGPS = ARDUCOPTER_GUIDED_NOGPS
-
-    @property
-    def behaviour(self) -> Behaviour:
-        return _ARDUCOPTER_BEHAVIOURS[self]
-
-    @property
-    def automatic(self) -> bool:
-        """The autopilot flies on its own estimate (GUIDED, LOITER, LAND)."""
-        return self.behaviour in (Behaviour.HOLD, Behaviour.LAND)
-
-    @property
-    def custom_mode(self) -> int:
-        return int(self)
-
-    @property
-    def label(self) -> str:
-        return arducopter_mode_name(int(self))
-
-
-_ARDUCOPTER_BEHAVIOURS = {
-    ArduCopterMode.STABILIZE: Behaviour.IDLE,
-    ArduCopterMode.GUIDED: Behaviour.HOLD,
-    ArduCopterMode.LOITER: Behaviour.HOLD,
-    ArduCopterMode.LAND: Behaviour.LAND,
-    ArduCopterMode.GUIDED_NOGPS: Behaviour.RATES,
-}
-Mode = Union[FlightMode, ArduCopterMode]
 
 
 class Severity(enum.IntEnum):
@@ -202,76 +117,6 @@ class RcLossAction(enum.IntEnum):
     @property
     def mode(self) -> FlightMode:
         return FlightMode.AUTO_LOITER if self is RcLossAction.HOLD else FlightMode.AUTO_LAND
-
-
-@dataclass(frozen=True)
-class AutoController:
-    """The AUTO modes' flight control on the vehicle's estimate: a velocity loop under a position
-    loop, and the heading held.
-
-    The wanted velocity v* comes from the mode: toward a held position (HOLD, TAKEOFF: k_p times
-    the error, at most ``max_speed_mps`` across and ``climb_rate_mps`` / ``descent_rate_mps`` up and
-    down), or braking to a stop while descending at ``descent_rate_mps`` (LAND, as PX4's land mode:
-    it stops the horizontal motion rather than coast). The commanded acceleration
-    a* = (k_vh (v*_xy - v_xy), k_vz (v*_z - v_z)), its horizontal part limited to ``max_brake_mps2``,
-    sets the wanted thrust direction n* = (a*_xy, g) / |(a*_xy, g)|. Rates w* = k_level (e3 x n*_b),
-    n*_b = exp([r])^T n* (n* seen in the body), turn the body z axis onto n*, and k_yaw times the
-    heading error turns the nose; thrust phi* solves the vertical row of the paper's v' for a*_z.
-    """
-
-    descent_rate_mps: float = 0.5
-    climb_rate_mps: float = 0.7
-    max_speed_mps: float = 1.0
-    k_p_per_s: float = 1.0
-    k_level_per_s: float = 4.0
-    k_vz_per_s: float = 2.0
-    k_vh_per_s: float = 1.5
-    k_yaw_per_s: float = 1.5
-    max_brake_mps2: float = 3.0
-
-    def hold(self, x: Array, params: QuadrotorParams, position_m: Array, yaw_rad: float) -> Array:
-        """u flying the estimate ``x`` to ``position_m`` (world ENU) and heading ``yaw_rad``."""
-        error = np.asarray(position_m, dtype=float) - x[quad.P]
-        across = self.k_p_per_s * error[:2]
-        across *= min(1.0, self.max_speed_mps / max(float(np.linalg.norm(across)), 1e-9))
-        up = float(np.clip(self.k_p_per_s * error[2], -self.descent_rate_mps, self.climb_rate_mps))
-        return self._track(x, params, self._brake(x, across), up, yaw_rad)
-
-    def land(self, x: Array, params: QuadrotorParams, yaw_rad: float) -> Array:
-        """u braking the estimate ``x`` to a stop and descending, at heading ``yaw_rad``."""
-        return self._track(x, params, self._brake(x, np.zeros(2)), -self.descent_rate_mps, yaw_rad)
-
-    def level(self, x: Array, params: QuadrotorParams, yaw_rad: float) -> Array:
-        """u levelling the body and holding the altitude (climb rate 0), free to drift across:
-        ArduCopter's guided mode after its timeout."""
-        return self._track(x, params, np.zeros(2), 0.0, yaw_rad)
-
-    def thrust_for_climb(self, x: Array, params: QuadrotorParams, climb_mps: float) -> float:
-        """phi* (N) making the estimate ``x`` climb at ``climb_mps``: the vertical row of the
-        paper's v' solved for k_vz (climb_mps - v_z), the tilt compensated."""
-        tilt_cos = max(quad.rotation(x[quad.R])[2, 2], 0.5)
-        v_z = x[5]
-        accel_z = self.k_vz_per_s * (climb_mps - v_z)
-        phi = (params.mass_kg * (params.gravity_mps2 + accel_z) + params.k_v * v_z) / tilt_cos
-        return float(np.clip(phi, 0.0, params.max_thrust_n))
-
-    def _brake(self, x: Array, v_wanted_xy: Array) -> Array:
-        """The horizontal acceleration (m/s^2) toward ``v_wanted_xy``, at most ``max_brake_mps2``."""
-        accel = self.k_vh_per_s * (v_wanted_xy - x[3:5])
-        return accel * min(1.0, self.max_brake_mps2 / max(float(np.linalg.norm(accel)), 1e-9))
-
-    def _track(
-        self, x: Array, params: QuadrotorParams, accel_xy: Array, climb_mps: float, yaw_rad: float
-    ) -> Array:
-        Rm = quad.rotation(x[quad.R])
-        wanted = np.array([accel_xy[0], accel_xy[1], params.gravity_mps2])
-        up_b = Rm.T @ (wanted / np.linalg.norm(wanted))
-        yaw_error = math.remainder(yaw_rad - quad.yaw_of(x[quad.R]), 2.0 * math.pi)
-        rates = np.array(
-            [-self.k_level_per_s * up_b[1], self.k_level_per_s * up_b[0], self.k_yaw_per_s * yaw_error]
-        )
-        rates = np.clip(rates, -params.max_rate_radps, params.max_rate_radps)
-        return np.array([*rates, self.thrust_for_climb(x, params, climb_mps)])
 
 
 class Autopilot:

@@ -47,14 +47,14 @@ from sim_vehicle.clock import FrameClock, LockstepGate, RealTimePacer
 from sim_vehicle.config import ServerConfig
 from sim_vehicle.estimator import EstimatorConfig
 from sim_vehicle.link import Address, Source, TransportLink, UdpLink
+from sim_vehicle.parameter_service import ParameterService
 from sim_vehicle.params import Param, ParamTable
 from sim_vehicle.physics import PeriodResult, Physics
-from sim_vehicle.streams import DATA_STREAM_GROUPS, Stream, StreamClock, default_streams, quiet_until_asked
+from sim_vehicle.stream_requests import StreamRequests
+from sim_vehicle.streams import Stream, StreamClock, default_streams, quiet_until_asked
 from sim_vehicle.vehicle import SimulatedVehicle
 
 COLLISION_VALUE_NAME = "COLLIDE"
-FTP_OPCODE_NAK = 129  # MAVFTP's NAK; its first data byte is the error
-FTP_ERROR_UNKNOWN_COMMAND = 7
 MAX_SELECT_S = 0.1  # wake at least this often to notice a stop request
 # With a signing key, the one message accepted unsigned: a ground station without the key may
 # announce itself (the vehicle streams to it, signed) but cannot command anything.
@@ -149,6 +149,23 @@ class SimVehicleServer:
         )
         self.frames = 0
         self._src = _Sources.of_vehicle(self.config.system_id, signing)
+        parameters = ParameterService(
+            self.params,
+            lambda: self.personality.dialect,
+            self._src.vehicle,
+            self._send,
+            self._announce,
+            self.link.counters,
+        )
+        self._stream_requests = StreamRequests(
+            self.streams,
+            lambda: self.personality.never_sends,
+            self._stream_now,
+            self._src.vehicle,
+            self._send,
+            self.link.counters,
+            self._refresh_held_frame,
+        )
         self._collision_events: list[dict[str, object]] = []
         self._last_frame: list[tuple[Source, mavlink2.MAVLink_message]] = []  # messages of the newest frame
         self._last_result: PeriodResult | None = None  # the newest frame's physics
@@ -162,14 +179,14 @@ class SimVehicleServer:
             "SET_ATTITUDE_TARGET": self._on_setpoint,
             "COMMAND_LONG": self._on_command,
             "TIMESYNC": self._on_timesync,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
+            "PARAM_REQUEST_LIST": parameters.on_request_list,
+            "PARAM_REQUEST_READ": parameters.on_request_read,
+            "PARAM_SET": parameters.on_set,
             "SET_MODE": self._on_set_mode,
             "COMMAND_INT": self._on_command_int,
             "HEARTBEAT": self._on_heartbeat,
-            "FILE_TRANSFER_PROTOCOL": self._on_file_transfer,
-            "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "FILE_TRANSFER_PROTOCOL": parameters.on_file_transfer,
+            "REQUEST_DATA_STREAM": self._stream_requests.on_request_data_stream,
         }
 
     def _new_clock(self, now: float) -> FrameClock:
@@ -385,8 +402,8 @@ class SimVehicleServer:
         commands: dict[int, Callable[[mavlink2.MAVLink_message], Outcome | None]] = {
             mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink2.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
-            mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_message_interval,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._stream_requests.set_message_interval,
+            mavlink2.MAV_CMD_GET_MESSAGE_INTERVAL: self._stream_requests.get_message_interval,
             mavlink2.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
             mavlink2.MAV_CMD_NAV_LAND: self._cmd_land,
             mavlink2.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
@@ -500,65 +517,13 @@ class SimVehicleServer:
         heard = self.heartbeats_heard.get(system) if system is not None else None
         return None if heard is None else time.monotonic() - heard
 
-    def _on_file_transfer(self, msg: mavlink2.MAVLink_message) -> None:
-        """FILE_TRANSFER_PROTOCOL: the simulator has no MAVFTP; every request gets a NAK with
-        UnknownCommand, so a client (MAVProxy's parameter download) falls back at once."""
-        self.link.counters.unhandled += 1
-        payload = bytes(msg.payload)
-        if len(payload) < 12 or msg.target_network != 0:
-            return
-        seq, session, opcode = int.from_bytes(payload[0:2], "little"), payload[2], payload[3]
-        nak = (
-            ((seq + 1) & 0xFFFF).to_bytes(2, "little")
-            + bytes([session, FTP_OPCODE_NAK, 1, opcode, 0, 0])
-            + bytes(4)
-            + bytes([FTP_ERROR_UNKNOWN_COMMAND])
-        )
-        vehicle = self._src.vehicle
-        self._send(
-            vehicle,
-            vehicle.mav.file_transfer_protocol_encode(
-                0, msg.get_srcSystem(), msg.get_srcComponent(), list(nak.ljust(251, b"\0"))
-            ),
-        )
-
     def _send_extended_sys_state(self) -> None:
         vehicle = self._src.vehicle
         state = self.vehicle.landed_state()
         self._send(vehicle, vehicle.mav.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, state))
 
-    def _stream_of(self, msg_id: float) -> Stream | None:
-        return self.streams.get(int(msg_id)) if math.isfinite(msg_id) else None
-
     def _stream_now(self, stream: Stream) -> float:
         return self.sim.time_s if stream.clock is StreamClock.SIM else time.monotonic() - self._wall_start
-
-    def _cmd_set_message_interval(self, msg: mavlink2.MAVLink_message) -> Outcome:
-        stream = self._stream_of(msg.param1)
-        if stream is None or stream.msg_id in self.personality.never_sends:
-            return Outcome(False, f"SET_MESSAGE_INTERVAL: {msg.param1:g} not streamed")
-        if not math.isfinite(msg.param2):
-            return self._invalid("SET_MESSAGE_INTERVAL: bad interval")
-        was_on = stream.interval_s is not None
-        outcome = stream.set_interval(msg.param2, self._stream_now(stream))
-        if not was_on and stream.interval_s is not None:
-            self._refresh_held_frame({stream.msg_id})
-        return outcome
-
-    def _on_request_data_stream(self, msg: mavlink2.MAVLink_message) -> None:
-        """REQUEST_DATA_STREAM (66, ArduPilot's older stream request; no ACK): a group's messages at
-        ``req_message_rate`` Hz (start_stop 0: off), as far as the simulator streams them."""
-        if msg.req_stream_id == mavlink2.MAV_DATA_STREAM_ALL:
-            ids = [i for group in DATA_STREAM_GROUPS.values() for i in group]
-        else:
-            ids = list(DATA_STREAM_GROUPS.get(msg.req_stream_id, ()))
-        on = msg.start_stop and msg.req_message_rate > 0
-        enabled = {i for i in ids if self.streams[i].interval_s is None} if on else set()
-        for msg_id in ids:
-            stream = self.streams[msg_id]
-            interval_us = max(1e6 / msg.req_message_rate, 1e6 * stream.min_interval_s) if on else -1
-            stream.set_interval(interval_us, self._stream_now(stream))
-        self._refresh_held_frame(enabled)
 
     def _refresh_held_frame(self, enabled: set[int]) -> None:
         """Streams turned on while a lock-step clock holds the first frame (no setpoint yet, as a
@@ -577,57 +542,12 @@ class SimVehicleServer:
             extra.append((vehicle, telemetry.attitude(vehicle.mav, result.truth[-1])))
         self._last_frame = extra + self._last_frame
 
-    def _cmd_get_message_interval(self, msg: mavlink2.MAVLink_message) -> Outcome:
-        stream = self._stream_of(msg.param1)
-        if stream is None:
-            return Outcome(False, f"GET_MESSAGE_INTERVAL: {msg.param1:g} not streamed")
-        vehicle = self._src.vehicle
-        self._send(vehicle, vehicle.mav.message_interval_encode(stream.msg_id, stream.interval_us))
-        return ACCEPTED
-
     def _on_timesync(self, msg: mavlink2.MAVLink_message) -> None:
         if msg.tc1 != 0:  # someone else's answer
             self.link.counters.unhandled += 1
             return
         vehicle = self._src.vehicle
         self._send(vehicle, vehicle.mav.timesync_encode(int(round(self.sim.time_s * 1e9)), msg.ts1))
-
-    def _send_param(self, index: int, param: Param) -> None:
-        vehicle = self._src.vehicle
-        self._send(
-            vehicle,
-            vehicle.mav.param_value_encode(
-                param.name.encode("ascii"),
-                param.wire_value(self.personality.dialect),
-                param.param_type,
-                len(self.params),
-                index,
-            ),
-        )
-
-    def _on_param_request_list(self, msg: mavlink2.MAVLink_message) -> None:
-        for index, param in enumerate(self.params.params):
-            self._send_param(index, param)
-
-    def _on_param_request_read(self, msg: mavlink2.MAVLink_message) -> None:
-        found = self.params.lookup(msg.param_id, msg.param_index)
-        if found is None:
-            self._announce(
-                Notice(Severity.WARNING, f"no parameter {msg.param_id!r} / index {msg.param_index}")
-            )
-            return
-        self._send_param(*found)
-
-    def _on_param_set(self, msg: mavlink2.MAVLink_message) -> None:
-        found = self.params.lookup(msg.param_id, -1)
-        if found is None:
-            self._announce(Notice(Severity.WARNING, f"PARAM_SET: no parameter {msg.param_id!r}"))
-            return
-        outcome = found[1].set_from_wire(msg.param_value, msg.param_type, self.personality.dialect)
-        if not outcome.accepted:
-            self.link.counters.invalid_field += 1
-            self._announce(Notice(Severity.WARNING, outcome.reason))
-        self._send_param(*found)  # the value now in force, as the parameter protocol acknowledges
 
     # ------------------------------------------------------------------ summary
     def summary(self) -> RunSummary:
