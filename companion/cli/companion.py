@@ -1,7 +1,9 @@
 """`lqgo companion`: the companion daemon (:class:`companion.daemon.Companion`) against a vehicle.
 
 The daemon, Zenoh and the EKF are imported when the command runs. A flag left unset keeps its
-field's default in CompanionConfig (companion.daemon), LinkConfig or ControllerConfig.
+field's default in CompanionConfig (companion.daemon), LinkConfig or ControllerConfig. The
+harnesses start this command from typed arguments, ``companion.tools.launch.CompanionArgs`` and its
+``to_argv()`` (the tools may not import the CLI); tests/test_launch.py parses that argv back here.
 """
 
 from __future__ import annotations
