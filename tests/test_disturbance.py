@@ -85,9 +85,9 @@ def test_the_thrust_scales_feed_forward_is_exact(theta):
 @pytest.mark.parametrize("push_mps2", [0.0, 0.6])
 def test_a_disturbance_observer_on_the_autopilots_estimate(push_mps2):
     """Flying on the autopilot's estimate (ODOMETRY, 30 Hz), the velocity it reports corrects the
-    force: a vehicle at hover thrust drifting east under an unmodelled push a (v' = a - (k_v / m) v,
-    the file's drag) leaves the EKF's force at the push within 0.1 m/s^2 after 5 s, and at zero
-    without one."""
+    force, P a covariance throughout: a vehicle at hover thrust drifting east under an unmodelled
+    push a (v' = a - (k_v / m) v, the file's drag) leaves the EKF's force at the push within 0.1
+    m/s^2 after 5 s, and at zero without one."""
     config = EkfConfig(disturbance=DisturbanceModel())
     x = air.hover_state(np.array([2.0, 2.0, 1.0]), 0.0, PARAMS, air.States(None, config.disturbance))
     ekf = EKF(x, EKF._prior_cov(config), 0.0, PARAMS, 1.0, config)
@@ -97,9 +97,12 @@ def test_a_disturbance_observer_on_the_autopilots_estimate(push_mps2):
         kinematic[quad.P] = [2.0 + push_mps2 / c * (t - (1.0 - math.exp(-c * t)) / c), 2.0, 1.0]
         kinematic[quad.V] = [push_mps2 / c * (1.0 - math.exp(-c * t)), 0.0, 0.0]
         ekf.adopt(OdometryEstimate(round(t * 1e6), kinematic.copy(), cov), quad.hover_input(PARAMS))
-    force, theta, _ = ekf.disturbance()
-    assert force[0] == pytest.approx(push_mps2, abs=0.1) and abs(force[1]) < 0.1
-    assert theta == pytest.approx(1.0, abs=0.05)
+        # a covariance still: the update of the added states alone left P indefinite within five
+        # estimates (the thrust scale's variance negative), and the observer ran away in flight
+        assert np.linalg.eigvalsh(ekf.P)[0] > -1e-9, (k, np.diag(ekf.P))
+    d = ekf.disturbance()
+    assert d.force_mps2[0] == pytest.approx(push_mps2, abs=0.1) and abs(d.force_mps2[1]) < 0.1
+    assert d.thrust_scale == pytest.approx(1.0, abs=0.05)
 
 
 def _fly(backend, scales, lqg=QuadrotorLqgConfig()):
@@ -120,8 +123,7 @@ def test_a_heavier_vehicle_than_its_file_flies_to_the_goal_and_is_told(backend):
     flight = _fly(backend, AirframeScales(mass_scale=1.3))
     result = flight.result([])
     assert result.goal_reached and result.collisions == 0, result
-    _, theta, _ = flight.core.ekf.disturbance()
-    assert theta == pytest.approx(1 / 1.3, rel=0.03)
+    assert flight.core.ekf.disturbance().thrust_scale == pytest.approx(1 / 1.3, rel=0.03)
     (event,) = [e for e in flight.events if e.name == "model_mismatch"]
     assert any("thrust scale" in reason for reason in event.fields["reasons"])
     assert event.fields["mass_kg"] == pytest.approx(0.65, rel=0.04)

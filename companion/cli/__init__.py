@@ -243,18 +243,11 @@ def add_input_limits_argument(parser: argparse.ArgumentParser) -> None:
 
 
 def controller_config_from(args: argparse.Namespace, **fields: Any) -> Any:
-    """The ControllerConfig of the flags (``fields`` plus the wind state, :func:`estimates_wind`).
-    On the autopilot's estimate (``--estimate odometry|autopilot``) without the disturbance's states:
-    adopted from each ODOMETRY, their observer on the autopilot's velocity ran away (a 3-Window
-    flight climbed to 7.6 m and fell; docs/estimation.md, "The disturbance"), so that estimate flies
-    as before them, the autopilot's own estimator taking the force."""
+    """The ControllerConfig of the flags (``fields`` plus the wind state, :func:`estimates_wind`),
+    with the disturbance's states on whatever the estimate (the camera, or the autopilot's)."""
     from companion.control.controller import ControllerConfig
     from companion.control.quadrotor_lqg import QuadrotorLqgConfig
     from companion.models.wind import WindModel
 
     wind = WindModel() if estimates_wind(args) else None
-    if getattr(args, "estimate", None) in (None, "camera"):  # unset: the companion's default, the camera
-        lqg = QuadrotorLqgConfig(wind=wind)
-    else:
-        lqg = QuadrotorLqgConfig(wind=wind, disturbance=None)
-    return ControllerConfig(lqg=lqg, **fields)
+    return ControllerConfig(lqg=QuadrotorLqgConfig(wind=wind), **fields)

@@ -162,6 +162,17 @@ _SENSORS = (CAMERA_COMPONENTS, *(np.arange(N_OBS)[s] for s in (Z_A, Z_D, Z_G)), 
 _RESETS_KEPT = 32  # the newest resets ``take_resets`` can hand over
 
 
+@dataclass(frozen=True)
+class DisturbanceEstimate:
+    """The disturbance's states (:mod:`companion.models.disturbance`) as estimated, with their
+    standard deviations: the external acceleration (world ENU, m/s^2) and the thrust scale theta."""
+
+    force_mps2: Array
+    force_std_mps2: Array
+    thrust_scale: float
+    thrust_scale_std: float
+
+
 class UpdateOutcome(enum.Enum):
     APPLIED = "applied"
     GATED = "gated"  # Mahalanobis distance beyond the chi-square gate: outlier, not applied
@@ -287,6 +298,7 @@ class EKF:
         self._last_fix_s = self.time_s  # of the last camera update applied (dead reckoning since)
         # the states beyond the paper's 13 (the wind, the disturbance): unobserved on the floor
         self._added = np.arange(N_STATE, n)
+        self._unreported = np.arange(N_KINEMATIC, n)  # the states ODOMETRY does not carry
         # the prediction's model and M's diagonal while aided, and while dead reckoning
         held = _held(layout)
         self._held = (held, np.diag(air.motion_noise(params, noise_scale, held)).copy())
@@ -405,24 +417,27 @@ class EKF:
         self._renormalize_attitude()
 
     def _observe_added(self, estimate: OdometryEstimate) -> None:
-        """The Kalman update of the added states alone by the autopilot's velocity v_ap (covariance
-        R its block): K = P[a, V] S^-1 with S = P[V, V] + R, x[a] += K (v_ap - v), P[a, a] -= K S K^T.
-        The velocity and the rest are then the autopilot's (``adopt``), so only these rows are kept;
-        the prediction since the last estimate correlated them with the velocity through the force
-        (and the thrust scale through the thrust)."""
-        added = self._added
-        if not added.size:
+        """The Kalman update, by the autopilot's velocity v_ap (covariance R its block), of the states
+        ODOMETRY does not carry (the thrust and the added states, o): K = P[o, V] S^-1 with
+        S = P[V, V] + R, x[o] += K (v_ap - v), P[o, o] -= K S K^T. The velocity and the rest are then
+        the autopilot's (``adopt``), so only these rows are kept; the prediction since the last
+        estimate correlated them with the velocity through the force (and the thrust scale through
+        the thrust). All of o at once: updating the added states alone, their cross terms with the
+        thrust left as they were, made P indefinite within five estimates (the thrust scale's
+        variance went negative and the observer ran away)."""
+        if not self._added.size:
             return
+        rest = self._unreported
         S = self.P[V, V] + estimate.P[V, V]
         try:
-            gain = np.linalg.solve(S, self.P[V][:, added]).T  # P[a, V] S^-1 (S symmetric)
+            gain = np.linalg.solve(S, self.P[V][:, rest]).T  # P[o, V] S^-1 (S symmetric)
         except np.linalg.LinAlgError:
             return
-        x, P_aa = self.x.copy(), self.P[np.ix_(added, added)] - gain @ self.P[V][:, added]
-        x[added] += gain @ (estimate.x[V] - self.x[V])
-        if _finite(x, P_aa):
+        x, P_oo = self.x.copy(), self.P[np.ix_(rest, rest)] - gain @ self.P[V][:, rest]
+        x[rest] += gain @ (estimate.x[V] - self.x[V])
+        if _finite(x, P_oo):
             self.x = x
-            self.P[np.ix_(added, added)] = 0.5 * (P_aa + P_aa.T)
+            self.P[np.ix_(rest, rest)] = 0.5 * (P_oo + P_oo.T)
 
     # ----- prediction -----------------------------------------------------------------------
     def predict(self, time_s: float, u: Array) -> None:
@@ -728,14 +743,18 @@ class EKF:
         """The estimated wind (world ENU, m/s); None without a wind state."""
         return None if self.config.wind is None else self.x[WIND].copy()
 
-    def disturbance(self) -> tuple[Array, float, Array] | None:
-        """The estimated external acceleration (world ENU, m/s^2), thrust scale, and the standard
-        deviations of the four (m/s^2 and -); None without a disturbance state."""
+    def disturbance(self) -> DisturbanceEstimate | None:
+        """The disturbance's estimate now (:class:`DisturbanceEstimate`); None without its states."""
         layout = self.states
         if layout.force is None:
             return None
-        index = np.r_[layout.force, layout.scale]
-        return self.x[layout.force].copy(), float(self.x[layout.scale]), np.sqrt(np.diag(self.P)[index])
+        sigma = np.sqrt(np.diag(self.P)[np.r_[layout.force, layout.scale]])
+        return DisturbanceEstimate(
+            force_mps2=self.x[layout.force].copy(),
+            force_std_mps2=sigma[:3],
+            thrust_scale=float(self.x[layout.scale]),
+            thrust_scale_std=float(sigma[3]),
+        )
 
     def camera_nis_mean(self) -> float:
         """The camera's mean NIS per component over its last ``nis_window`` updates (1 for a

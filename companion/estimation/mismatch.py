@@ -53,7 +53,7 @@ class MismatchMonitor:
         disturbance = ekf.disturbance()
         if disturbance is None:
             return []
-        force, _, _ = disturbance
+        force = disturbance.force_mps2
         airspeed = _airspeed(ekf)[:2]
         if float(np.hypot(*airspeed)) >= self.config.min_speed_mps:
             self._force_dot_v += float(force[:2] @ airspeed)
@@ -87,23 +87,22 @@ class MismatchMonitor:
 
     def estimates(self, ekf: EKF) -> dict[str, Any] | None:
         """The vehicle as the estimate has it, beside the file's (None without a disturbance state)."""
-        disturbance = ekf.disturbance()
-        if disturbance is None:
+        d = ekf.disturbance()
+        if d is None:
             return None
-        force, scale, sigma = disturbance
-        params = ekf.params
+        params, scale = ekf.params, d.thrust_scale
         drag = None
         if self._samples >= DRAG_SAMPLES_MIN and self._speed2 > 0.0:
             drag = params.k_v - params.mass_kg * self._force_dot_v / self._speed2
         return {
             "thrust_scale": round(scale, 4),
-            "thrust_scale_std": round(float(sigma[3]), 4),
+            "thrust_scale_std": round(d.thrust_scale_std, 4),
             "mass_kg": round(params.mass_kg / scale, 4) if scale > 0 else None,
             "mass_kg_file": params.mass_kg,
             "drag_k_v": None if drag is None else round(drag, 4),
             "drag_k_v_file": params.k_v,
-            "force_mps2": [round(float(f), 4) for f in force],
-            "force_std_mps2": [round(float(s), 4) for s in sigma[:3]],
+            "force_mps2": [round(float(f), 4) for f in d.force_mps2],
+            "force_std_mps2": [round(float(s), 4) for s in d.force_std_mps2],
             "camera_nis_mean": round(ekf.camera_nis_mean(), 3),
         }
 
