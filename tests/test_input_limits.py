@@ -119,13 +119,6 @@ def _open_field():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known regression (issue 26): with the disturbance's states (on by default) the input-limited "
-    "open-field flight saturates the pitch rate in 25 of 183 cycles (3 without them); the cause is not "
-    "found yet (perhaps their covariance in P0 leaves no target whose predicted inputs fit, and the held "
-    "target saturates); strict, so the fix shows",
-)
 def test_the_paper_selector_in_an_open_field_saturates_and_input_limits_stop_it():
     """The paper's selector takes the path's far end as its target when nothing is in the way:
     the commanded rates saturate (the vehicle flies the clamped input, not the LQR's). With input

@@ -58,6 +58,7 @@ from companion.models.disturbance import DisturbanceModel
 Array = NDArray[np.float64]
 Key = tuple[int, int, int, int]  # (heading bin, cell x, cell y, cell z)
 KLEINMAN_COLD_ITERATIONS = 40  # Newton-Kleinman steps from the paper's solution (_cold_kalman)
+SATURATION_TOLERANCE = 1e-9  # of an input's range: beyond its limit by more than rounding (setpoint)
 MIN_THRUST_SCALE = 0.2  # the thrust scale a setpoint divides by is at least this (a wild estimate's)
 PREWARM_HEADROOM = 64  # cache entries prewarm leaves free (a 0.5 m cell's model is ~85 KB)
 
@@ -361,7 +362,10 @@ class QuadrotorLqg:
 
     def setpoint(self, model: LinearGaussianModel, dx: Array, target: Array) -> tuple[Array, bool]:
         """:meth:`control`'s u, and whether it was clamped (u-bar - L dx + E c outside the vehicle's
-        limits: a saturated setpoint).
+        limits: a saturated setpoint). A setpoint on a limit is not beyond it: with input limits the
+        furthest target the selection keeps puts the input commanded now on the limit itself (the
+        boundary of its half-space at t = 0, where the input is known), up to rounding, so the
+        clamp counts only a miss of more than ``SATURATION_TOLERANCE`` of the input's range.
 
         With the thrust scale theta = 1 + dtheta a state, the linear model (about theta = 1) means
         the vehicle to make the thrust phi* + phi-bar dtheta; it makes theta phi*, so the thrust
@@ -373,7 +377,8 @@ class QuadrotorLqg:
         if self.view.scale is not None:
             d_theta = float(dx[self.view.scale])
             u[3] = (u[3] + self.u_bar[3] * d_theta) / max(1.0 + d_theta, MIN_THRUST_SCALE)
-        saturated = bool(np.any((u < self._u_lo) | (u > self._u_hi)))
+        beyond = SATURATION_TOLERANCE * (self._u_hi - self._u_lo)
+        saturated = bool(np.any((u < self._u_lo - beyond) | (u > self._u_hi + beyond)))
         return np.clip(u, self._u_lo, self._u_hi, out=u), saturated
 
     @property
