@@ -45,7 +45,7 @@ from companion.control.neighbours import (
     keep_right_path,
 )
 from companion.control.quadrotor_lqg import QuadrotorLqg, QuadrotorLqgConfig
-from companion.geometry import MovingObstacle, MovingSpheres, ObstacleUnion, inflate
+from companion.geometry import MovingObstacle, MovingSpheres, ObstacleUnion, inflate, vehicle_radius_m
 from companion.lqg import GuidingPath, LinearGaussianModel, Selection, select_target, time_grid
 from companion.lqg.selector import broad_phase
 from companion.models import quadrotor as quad
@@ -130,8 +130,7 @@ class LqgObstacleController:
         self.config = config or ControllerConfig()
         import companion.lqg.spheres  # noqa: F401  compiled: loaded here, not in the first cycle that meets a sphere
 
-        # the vehicle is the larger of the world's sphere and the airframe's (docs/airframes.md)
-        self._robot_radius_m = max(mission.world.robot_radius_m, params.robot_radius_m)
+        self._robot_radius_m = vehicle_radius_m(mission.world.robot_radius_m, params.robot_radius_m)
         grown_m = self._grown_m = self._robot_radius_m + self.config.safety_margin_m
         self.obstacles = ObstacleUnion.of(inflate(mission.world.obstacles, grown_m), dim=3)
         # the world's moving obstacles, grown the same (their trajectories' clock: vehicle time)

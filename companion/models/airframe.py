@@ -40,6 +40,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
+from companion import geometry
 from companion.models.quadrotor import QuadrotorParams
 
 AIRFRAMES_DIR = Path(__file__).with_name("airframes")
@@ -127,7 +128,7 @@ class Airframe:
     def vehicle_radius_m(self, world_radius_m: float) -> float:
         """The vehicle's sphere for planning and the collision truth: the larger of the world's
         ``robot_radius_m`` and the airframe's."""
-        return max(float(world_radius_m), self.params.robot_radius_m)
+        return geometry.vehicle_radius_m(world_radius_m, self.params.robot_radius_m)
 
 
 def shipped_airframes() -> tuple[str, ...]:
