@@ -90,7 +90,7 @@ def test_a_disturbance_observer_on_the_autopilots_estimate(push_mps2):
     m/s^2 after 5 s, and at zero without one."""
     config = EkfConfig(disturbance=DisturbanceModel())
     x = air.hover_state(np.array([2.0, 2.0, 1.0]), 0.0, PARAMS, air.States(None, config.disturbance))
-    ekf = EKF(x, EKF._prior_cov(config), 0.0, PARAMS, 1.0, config)
+    ekf = EKF(x, config.prior_cov(), 0.0, PARAMS, 1.0, config)
     cov, kinematic, c = 1e-4 * np.eye(N_KINEMATIC), x[:N_KINEMATIC].copy(), PARAMS.k_v / PARAMS.mass_kg
     for k in range(1, 151):
         t = k / 30.0

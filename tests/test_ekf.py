@@ -252,7 +252,7 @@ def test_camera_fix_inverts_the_camera_model() -> None:
     for _ in range(20):
         p = np.array([rng.uniform(0, 10), rng.uniform(0, 5), rng.uniform(0, 2.5)])
         z = q.observe(q.hover_state(p, 0.0, PARAMS), PARAMS)
-        np.testing.assert_allclose(E.position_from_camera(z[q.Z_B], z[q.Z_RHO], PARAMS), p, atol=1e-9)
+        np.testing.assert_allclose(q.position_from_camera(z[q.Z_B], z[q.Z_RHO], PARAMS), p, atol=1e-9)
 
 
 def test_camera_fix_covariance_is_consistent() -> None:
@@ -455,7 +455,7 @@ def test_a_non_finite_prediction_keeps_the_last_good_estimate_and_resets() -> No
     filt.predict(t_next, np.array([math.nan, 0.0, 0.0, PARAMS.hover_thrust_n]))
     np.testing.assert_array_equal(filt.x, x_before)
     assert filt.time_s == t_next and np.all(np.isfinite(filt.P))
-    prior = E.EKF._prior_cov(filt.config)
+    prior = filt.config.prior_cov()
     np.testing.assert_array_equal(filt.P[:6, :6], prior[:6, :6])  # position, velocity: the prior
     filt.reset("exception in process: ValueError: test")
     assert [(r.group, r.cause) for r in filt.take_resets()] == [

@@ -48,19 +48,26 @@ frames: world ENU, body FLU, magnetic field in gauss.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections import deque
-from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from companion.estimation.ekf_types import (
+    DisturbanceEstimate,
+    EkfConfig,
+    EkfCounters,
+    EkfReset,
+    UpdateOutcome,
+    held_layout,
+    noise_scale_for,
+)
+from companion.estimation.groups import Group, Health, driven_states, group_name, sensor_rows
 from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
-from companion.models.disturbance import DisturbanceModel
 from companion.models.quadrotor import (
     CAMERA_COMPONENTS,
     IMU_COMPONENTS,
@@ -68,193 +75,30 @@ from companion.models.quadrotor import (
     N_OBS,
     N_STATE,
     PHI,
-    Z_A,
-    Z_D,
     Z_ETA,
-    Z_G,
     P,
     QuadrotorParams,
     R,
     V,
     W,
     camera_observation,
+    position_from_camera,
     rotation,
     wrap_axis_angle,
     yaw_of,
 )
-from companion.models.wind import WIND, States, WindModel
+from companion.models.wind import WIND, States
+
+__all__ = ["EKF", "EkfConfig", "EkfReset", "UpdateOutcome", "noise_scale_for"]  # also from here
 
 Array = NDArray[np.float64]
 Components = Sequence[int] | NDArray[np.bool_] | NDArray[np.int_]
-
-# The filter keeps at least this much assumed noise, even when a mission plans for none (a
-# noise-free model would make it infinitely confident); see :func:`noise_scale_for`.
-MIN_NOISE_SCALE = 0.1
-
-
-def noise_scale_for(planned: float) -> float:
-    """The noise scale the EKF assumes for a mission planning for ``planned``."""
-    return max(planned, MIN_NOISE_SCALE)
-
-
-@dataclass(frozen=True)
-class EkfConfig:
-    """Tuning of the filter (the noise models themselves come from ``QuadrotorParams``)."""
-
-    max_step_s: float = 1.0 / 60.0  # longest RK4 / covariance sub-step of one prediction
-    gate_probability: float = 0.9999  # innovation accepted if its chi-square CDF is below this
-    max_lag_s: float = 0.02  # older measurements than time_s - max_lag_s are dropped (late)
-    # Prior standard deviations for EKF.landed / EKF.from_camera.
-    prior_position_std_m: float = 0.5
-    prior_velocity_std_mps: float = 0.1
-    prior_tilt_std_rad: float = 0.05
-    prior_yaw_std_rad: float = 0.5
-    prior_rate_std_radps: float = 0.05
-    prior_thrust_std_n: float = 5.0  # covers idle (0 N) to hover (m g) on the floor
-    floor_contact: bool = True  # model the floor at p_z = 0 as the vehicle meets it
-    # Gating that never starves the filter. A message whose joint update fails the gate is applied
-    # sensor by sensor, so one inconsistent sensor does not cost the others; the rest holds per
-    # sensor. A sensor's gated update is an outlier until it has been gated ``inflate_after_gated``
-    # times in a row: then the filter, not the sensor, is taken to be over-confident, and each
-    # further gated update multiplies the variance of the states the sensor observes and of those
-    # driving them by ``inflation``, never past the prior (a congruence, so P stays positive
-    # semi-definite), and is tested again. As a last resort, ``reset_after_gated`` gated updates in
-    # a row put position and velocity covariance back to the prior and the update is applied (as
-    # PX4 EKF2 resets after persistent innovation-check failures). A reset records the sensor's
-    # mean NIS per component over its last ``nis_window`` updates (each counted at most at the gate).
-    inflate_after_gated: int = 3
-    inflation: float = 4.0
-    reset_after_gated: int = 15
-    nis_window: int = 30
-    resting_std: float = 1e-4  # std left on the states a resting vehicle pins (m, m/s, rad, rad/s)
-    # The air mass as three more states (companion.models.wind): the wind, whose drag the
-    # accelerometer reads, estimated as EKF2 and EKF3 do; its prior std is the model's sigma.
-    # None: the paper's 13 states alone. The CLI's default is the airframe's (``estimate_wind``);
-    # docs/wind.md measures both and says why the paper's airframe flies without it.
-    wind: WindModel | None = None
-    # What the airframe file gets wrong as four more states (companion.models.disturbance): an
-    # external acceleration (world ENU) and a thrust scale, observed by the camera and the
-    # accelerometer whatever the drag model; their prior stds are the model's sigmas. None: not
-    # estimated. The flight core's default is on (QuadrotorLqgConfig.disturbance), for every airframe.
-    disturbance: DisturbanceModel | None = None
-    # Dead reckoning: without a camera fix for this long (s, vehicle time) the wind and the
-    # disturbance are held, as the air mass (and the vehicle) persist when they are only
-    # unobserved: no decay, no process noise. The
-    # accelerometer reads the airspeed, so the ground velocity then stays known to the wind's
-    # uncertainty at the last fix (else P would grow with the whole wind prior in seconds).
-    wind_held_after_s: float = 0.2
-    # Process noise matched to the camera's innovations (module docstring): M -> s M with
-    # d ln s = noise_adapt_gain (mean NIS per component - 1) per camera update, s in
-    # [1, noise_adapt_max_scale]; a gain of 0 keeps the model's M. A mean NIS in (1, 1 + dead band]
-    # leaves s as it is: the mean over ``nis_window`` updates of a consistent filter spreads by
-    # about 0.1 (chi-square), and growing on that spread made the exact model's P conservative.
-    noise_adapt_gain: float = 0.05
-    noise_adapt_max_scale: float = 10.0
-    noise_adapt_dead_band: float = 0.3
-
 
 # p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
 _RESTING_PINNED = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11])
 _MOVING = np.r_[P, V]  # the states a reset puts back to the prior
 _STILL = np.r_[R, W, PHI]  # the others: a reset caps their variance at the prior
-# The sensors behind z: the camera (b and rho), accelerometer, magnetometer, gyro, altimeter.
-_SENSORS = (CAMERA_COMPONENTS, *(np.arange(N_OBS)[s] for s in (Z_A, Z_D, Z_G)), np.array([Z_ETA]))
 _RESETS_KEPT = 32  # the newest resets ``take_resets`` can hand over
-
-
-@dataclass(frozen=True)
-class DisturbanceEstimate:
-    """The disturbance's states (:mod:`companion.models.disturbance`) as estimated, with their
-    standard deviations: the external acceleration (world ENU, m/s^2) and the thrust scale theta."""
-
-    force_mps2: Array
-    force_std_mps2: Array
-    thrust_scale: float
-    thrust_scale_std: float
-
-
-class UpdateOutcome(enum.Enum):
-    APPLIED = "applied"
-    GATED = "gated"  # Mahalanobis distance beyond the chi-square gate: outlier, not applied
-    REJECTED = "rejected"  # a NaN or inf value: not applied
-    LATE = "late"  # older than the filter time by more than max_lag_s: not applied
-
-
-@dataclass
-class EkfCounters:
-    updates: int = 0
-    gated: int = 0
-    rejected: int = 0
-    late: int = 0
-    resets: int = 0  # position and velocity back to the prior: every reason below together
-    inflations: int = 0  # gated updates that inflated the covariance and were tested again
-    resets_gated: int = 0  # after ``reset_after_gated`` gated updates in a row of one group
-    resets_non_finite: int = 0  # a prediction or update would have made x-hat or P non-finite
-    resets_by_group: dict[str, int] = field(default_factory=dict)  # EkfReset.group -> resets
-
-
-@dataclass(frozen=True)
-class EkfReset:
-    """One reset of the filter and why (``EKF.take_resets``)."""
-
-    time_s: float  # the filter's time (vehicle clock, s)
-    group: str  # the measurement group ("camera", "imu", "z[0, 12]"), "prediction" or "outside"
-    cause: str  # "gated" (a run of gated updates), "non-finite" (x-hat or P would have been) or from outside
-    gated_in_row: int  # the group's gated updates in a row (0 for a non-finite result)
-    nis: float  # the update's normalized innovation squared (NaN when not computed)
-    nis_mean: float  # the group's mean NIS per component over its window (NaN for a prediction)
-
-    def describe(self) -> str:
-        """One line for a log."""
-        gated = self.cause == "gated"
-        detail = (
-            f" ({self.gated_in_row} in a row, NIS {self.nis:.3g}, mean NIS per component {self.nis_mean:.3g})"
-            if gated
-            else ""
-        )
-        return f"EKF reset at t={self.time_s:.3f} s: {self.group} {self.cause}{detail}"
-
-
-@dataclass
-class _Health:
-    """A measurement group's recent innovations: its gated run and its mean NIS per component."""
-
-    gated_in_row: int = 0
-    nis_mean: float = 1.0  # what a consistent filter gives
-
-    def observe(self, nis_per_component: float, window: int) -> None:
-        """Add an update's NIS per component to the mean over about the last ``window`` updates."""
-        self.nis_mean += (nis_per_component - self.nis_mean) / window
-
-
-@dataclass(frozen=True)
-class _Group:
-    """Precomputed per measurement group: indices into z, noise variances, gate threshold."""
-
-    index: NDArray[np.int_]
-    noise_var: Array
-    noise_cov: Array  # diag(noise_var)
-    gate_chi2: float
-    name: str  # "camera", "imu" or the component list
-    inflated: NDArray[np.int_]  # the states it observes and those driving them (one step of A)
-    sensors: tuple[NDArray[np.int_], ...]  # the rows (into index) of each sensor it holds
-    sensor_keys: tuple[bytes, ...]  # the key of each one's own group
-
-    @property
-    def key(self) -> bytes:
-        return self.index.tobytes()
-
-
-def position_from_camera(b: Array, rho_rad: float, params: QuadrotorParams) -> Array:
-    """Invert the camera model of Section V-B-2 for the ball's position p (world, m).
-
-    b = (p_xy - cam_xy) / (cam_z - p_z) gives p - cam = depth [b, -1], and
-    rho = arcsin(r_ball / |p - cam|) gives |p - cam| = r_ball / sin(rho).
-    """
-    b = np.asarray(b, dtype=float)
-    distance_m = params.ball_radius_m / math.sin(rho_rad)
-    ray = np.array([b[0], b[1], -1.0])
-    return params.camera + distance_m / float(np.linalg.norm(ray)) * ray
 
 
 class EKF:
@@ -291,18 +135,18 @@ class EKF:
         self._M_diag = np.diag(air.motion_noise(params, noise_scale, layout)).copy()  # M is diagonal
         self._sensor_var = params.sensor_sigma(noise_scale) ** 2
         self._eye = np.eye(n)
-        self._prior_var = np.diag(self._prior_cov(config)).copy()  # no inflation goes past it
+        self._prior_var = np.diag(config.prior_cov()).copy()  # no inflation goes past it
         self._gate_chi2 = chi2.ppf(config.gate_probability, np.arange(N_OBS + 1))
-        self._groups: dict[bytes, _Group] = {}
+        self._groups: dict[bytes, Group] = {}
         self._resting = False  # on the floor without lift (see _apply_floor)
         self._last_fix_s = self.time_s  # of the last camera update applied (dead reckoning since)
         # the states beyond the paper's 13 (the wind, the disturbance): unobserved on the floor
         self._added = np.arange(N_STATE, n)
         self._unreported = np.arange(N_KINEMATIC, n)  # the states ODOMETRY does not carry
         # the prediction's model and M's diagonal while aided, and while dead reckoning
-        held = _held(layout)
+        held = held_layout(layout)
         self._held = (held, np.diag(air.motion_noise(params, noise_scale, held)).copy())
-        self._health: dict[bytes, _Health] = {}
+        self._health: dict[bytes, Health] = {}
         self.process_noise_scale = 1.0  # s of the adapted M = s M (EkfConfig.noise_adapt_gain)
         self._resets: deque[EkfReset] = deque(maxlen=_RESETS_KEPT)  # not yet taken
         for components in (CAMERA_COMPONENTS, IMU_COMPONENTS):  # the wire's two: set up before the first
@@ -310,23 +154,6 @@ class EKF:
         self._renormalize_attitude()
 
     # ----- initialization -------------------------------------------------------------------
-    @classmethod
-    def _prior_cov(cls, config: EkfConfig) -> Array:
-        c = config
-        d = c.disturbance
-        std = np.concatenate(
-            [
-                np.full(3, c.prior_position_std_m),
-                np.full(3, c.prior_velocity_std_mps),
-                [c.prior_tilt_std_rad, c.prior_tilt_std_rad, c.prior_yaw_std_rad],
-                np.full(3, c.prior_rate_std_radps),
-                [c.prior_thrust_std_n],
-                [] if c.wind is None else np.full(air.N_WIND, c.wind.std_mps),
-                [] if d is None else [*d.force_std, d.scale_std],
-            ]
-        )
-        return np.diag(std**2)
-
     @classmethod
     def landed(
         cls,
@@ -343,8 +170,8 @@ class EKF:
         The prior mean is the model's steady state x-bar (hover thrust); the thrust prior is
         wide enough for motors idling on the floor, which the accelerometer then reveals.
         """
-        x0 = air.hover_state(np.asarray(position_guess_m, dtype=float), yaw_rad, params, _layout(config))
-        return cls(x0, cls._prior_cov(config), time_s, params, noise_scale, config)
+        x0 = air.hover_state(np.asarray(position_guess_m, dtype=float), yaw_rad, params, config.layout)
+        return cls(x0, config.prior_cov(), time_s, params, noise_scale, config)
 
     @classmethod
     def from_camera(
@@ -371,8 +198,8 @@ class EKF:
         if altitude_m is not None:
             depth = params.camera[2] - altitude_m
             p0 = np.array([params.camera[0] + b[0] * depth, params.camera[1] + b[1] * depth, altitude_m])
-        x0 = air.hover_state(p0, yaw_rad, params, _layout(config))
-        P0 = cls._prior_cov(config)
+        x0 = air.hover_state(p0, yaw_rad, params, config.layout)
+        P0 = config.prior_cov()
         H_inv = np.linalg.inv(air.observation_jacobian(x0, params)[rows][:, P])
         var = params.sensor_sigma(noise_scale)[rows] ** 2
         P0[P, P] = H_inv @ np.diag(var) @ H_inv.T
@@ -389,8 +216,8 @@ class EKF:
     ) -> EKF:
         """The autopilot's estimate (ODOMETRY) as x-hat and P, at its time: the thrust (and any
         wind state) from the prior of a vehicle at rest, which the accelerometer then corrects."""
-        x0 = air.hover_state(estimate.x[P], yaw_of(estimate.x[R]), params, _layout(config))
-        ekf = cls(x0, cls._prior_cov(config), estimate.time_s, params, noise_scale, config)
+        x0 = air.hover_state(estimate.x[P], yaw_of(estimate.x[R]), params, config.layout)
+        ekf = cls(x0, config.prior_cov(), estimate.time_s, params, noise_scale, config)
         ekf.adopt(estimate, np.zeros(N_INPUT))
         return ekf
 
@@ -503,7 +330,7 @@ class EKF:
         if self._added.size:  # unobserved on the floor (_observation): nothing ties them to x
             self._decouple(self._added, np.diag(self.P)[self._added])  # a copy: kept as they are
 
-    def _observation(self, group: _Group) -> tuple[Array, Array]:
+    def _observation(self, group: Group) -> tuple[Array, Array]:
         """h(x-hat) and H = dh/dx for the observation components of ``group`` (Eq. 27, 29).
 
         A vehicle resting on the floor reads no drag: the floor holds it against the wind (and any
@@ -573,19 +400,19 @@ class EKF:
             self._last_fix_s = self.time_s
         return UpdateOutcome.APPLIED
 
-    def _update_by_sensor(self, group: _Group, z: Array) -> UpdateOutcome:
+    def _update_by_sensor(self, group: Group, z: Array) -> UpdateOutcome:
         """A message whose joint update failed the gate, one sensor after the other (exact for
         independent noise): the consistent sensors are applied, each other one is gated (inflated
         for, reset by) on its own. APPLIED if any sensor was."""
         outcomes = [self.update(z[rows], group.index[rows]) for rows in group.sensors]
         return UpdateOutcome.APPLIED if UpdateOutcome.APPLIED in outcomes else outcomes[0]
 
-    def _reject_non_finite(self, group: _Group) -> UpdateOutcome:
+    def _reject_non_finite(self, group: Group) -> UpdateOutcome:
         """The update would make x-hat or P non-finite: not applied, the filter resets instead."""
         self._reset(EkfReset(self.time_s, group.name, "non-finite", 0, math.nan, math.nan))
         return UpdateOutcome.REJECTED
 
-    def _gate(self, group: _Group, H: Array, innovation: Array) -> tuple[Array, Array] | None:
+    def _gate(self, group: Group, H: Array, innovation: Array) -> tuple[Array, Array] | None:
         """P H^T and S^-1 for the update if it is to be applied, else None: gated, or for a message
         of several sensors to be applied sensor by sensor. For a single sensor, inflates P, or as
         the last resort resets it, when its innovations say the filter is over-confident
@@ -628,7 +455,7 @@ class EKF:
         s = self.process_noise_scale * math.exp(c.noise_adapt_gain * excess)
         self.process_noise_scale = min(max(s, 1.0), c.noise_adapt_max_scale)
 
-    def _gain_terms(self, group: _Group, H: Array) -> tuple[Array, Array]:
+    def _gain_terms(self, group: Group, H: Array) -> tuple[Array, Array]:
         """P H^T and S^-1, S = H P H^T + diag(sigma^2) the innovation covariance."""
         PHt = self.P @ H.T
         return PHt, np.linalg.inv(H @ PHt + group.noise_cov)
@@ -697,7 +524,7 @@ class EKF:
         self.predict(time_s, u)
         return self.update(z, components)
 
-    def _group(self, components: Components) -> _Group:
+    def _group(self, components: Components) -> Group:
         c = np.asarray(components)
         index = np.flatnonzero(c) if c.dtype == np.bool_ else c.astype(np.int_)
         if c.dtype == np.bool_ and c.shape != (N_OBS,):
@@ -710,23 +537,16 @@ class EKF:
                 raise ValueError(f"components must be distinct indices in 0..{N_OBS - 1}, got {index}")
             noise_var = self._sensor_var[index]
             gate = float(self._gate_chi2[index.size])
-            name, inflated, sensors = _group_name(index), self._driven(index), _sensor_rows(index)
+            name, inflated, sensors = (
+                group_name(index),
+                driven_states(index, self.params, self.states),
+                sensor_rows(index),
+            )
             keys = tuple(index[rows].tobytes() for rows in sensors)
-            group = _Group(index, noise_var, np.diag(noise_var), gate, name, inflated, sensors, keys)
+            group = Group(index, noise_var, np.diag(noise_var), gate, name, inflated, sensors, keys)
             self._groups[key] = group
-            self._health[key] = _Health()
+            self._health[key] = Health()
         return group
-
-    def _driven(self, index: NDArray[np.int_]) -> NDArray[np.int_]:
-        """The states the observation components ``index`` depend on, and those whose derivative
-        drives them (one step of A), from the Jacobians' structure at a generic state."""
-        x, u = (
-            _generic_state(self.params, self.states),
-            np.array([0.1, -0.1, 0.1, self.params.hover_thrust_n]),
-        )
-        seen = np.any(air.observation_jacobian(x, self.params)[index] != 0.0, axis=0)
-        A = air.dynamics_jacobians(x, u, self.params, self.states)[0]
-        return np.flatnonzero(seen | np.any(A[seen] != 0.0, axis=0))
 
     def _renormalize_attitude(self) -> None:
         """Keep |r| <= pi; map P through the chart change r -> r_wrapped."""
@@ -770,41 +590,3 @@ def _finite(x: Array, P: Array) -> bool:
     """Whether x and P are finite: a NaN or inf anywhere makes their sum non-finite (and so does a
     sum beyond 1e308, which no state of this vehicle comes near); a third of np.isfinite's cost."""
     return math.isfinite(float(x.sum()) + float(P.sum()))
-
-
-def _sensor_rows(index: NDArray[np.int_]) -> tuple[NDArray[np.int_], ...]:
-    """The rows of ``index`` that each sensor of z (``_SENSORS``) takes, for the sensors it holds."""
-    rows = (np.flatnonzero(np.isin(index, sensor)) for sensor in _SENSORS)
-    return tuple(r for r in rows if r.size)
-
-
-def _group_name(index: NDArray[np.int_]) -> str:
-    """ "camera" and "imu" for the groups of the wire's two messages, else the component list."""
-    for name, components in (("camera", CAMERA_COMPONENTS), ("imu", IMU_COMPONENTS)):
-        if np.array_equal(np.sort(index), components):
-            return name
-    return f"z{sorted(index.tolist())}"
-
-
-def _generic_state(params: QuadrotorParams, layout: States) -> Array:
-    """A hover state with every component non-zero, so no Jacobian entry vanishes by accident."""
-    x = air.hover_state(np.array([1.0, 2.0, 0.5]), 0.3, params, layout)
-    x[V], x[R], x[W] = [0.3, -0.2, 0.1], [0.1, -0.15, 0.3], [0.2, -0.1, 0.1]
-    if layout.force is not None:
-        x[layout.force], x[layout.scale] = [0.1, -0.2, 0.3], 1.1
-    return x
-
-
-def _layout(config: EkfConfig) -> States:
-    return States(config.wind, config.disturbance)
-
-
-def _held(layout: States) -> States:
-    """``layout`` with the wind and the disturbance held: no decay, no process noise (dead reckoning)."""
-    wind, disturbance = layout.wind, layout.disturbance
-    return States(
-        None if wind is None else replace(wind, time_constant_s=math.inf),
-        None
-        if disturbance is None
-        else replace(disturbance, force_time_constant_s=math.inf, scale_time_constant_s=math.inf),
-    )

@@ -10,9 +10,8 @@ altitude is taken less it (the autopilots zero their own barometers the same way
 
 from __future__ import annotations
 
-from companion.estimation.ekf import position_from_camera
 from companion.mavlink.measurements import Streams
-from companion.models.quadrotor import QuadrotorParams
+from companion.models.quadrotor import QuadrotorParams, position_from_camera
 
 # An altimeter this close to the camera's height reads from the floor (the camera's and the
 # barometer's noise at the missions' highest noise stay well inside it); further, from another zero

@@ -493,6 +493,18 @@ def _camera(x: Array, params: QuadrotorParams) -> tuple[Array, Array]:
     return h, H
 
 
+def position_from_camera(b: Array, rho_rad: float, params: QuadrotorParams) -> Array:
+    """Invert the camera model of Section V-B-2 for the ball's position p (world, m).
+
+    b = (p_xy - cam_xy) / (cam_z - p_z) gives p - cam = depth [b, -1], and
+    rho = arcsin(r_ball / |p - cam|) gives |p - cam| = r_ball / sin(rho).
+    """
+    b = np.asarray(b, dtype=float)
+    distance_m = params.ball_radius_m / math.sin(rho_rad)
+    ray = np.array([b[0], b[1], -1.0])
+    return params.camera + distance_m / float(np.linalg.norm(ray)) * ray
+
+
 def camera_observation(x: Array, params: QuadrotorParams) -> tuple[Array, Array]:
     """h and H (3 x len(x)) of the camera's components alone: they depend on the position only,
     so an estimator's camera update needs none of the attitude's work of :func:`observe` and
