@@ -20,6 +20,7 @@ from companion.mavlink.signing import add_signing_argument, load_key_file
 from companion.mavlink.transport import USAGE, parse_endpoint
 from companion.models.airframe import load_airframe
 from mission.world import World, load_world
+from sim_vehicle.clock import RESEND_S
 from sim_vehicle.config import (
     FLEET_SEED_STRIDE,
     PhysicsConfig,
@@ -81,7 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=positive,
         default=server.lockstep_wait_s,
         metavar="S",
-        help="lock-step: advance anyway after this much wall time (default %(default)s s)",
+        help="lock-step: advance a frame nobody answered after S s of wall time, so the vehicle's own "
+        "failsafe sees a dead companion (default: wait for the answer, repeating the frame every "
+        f"{RESEND_S:g} s)",
     )
     add_autopilot_argument(parser)
     add_estimate_bias_argument(parser)
@@ -181,11 +184,9 @@ def build_server(args: argparse.Namespace, vehicle: int = 1) -> SimVehicleServer
 def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
     host, port = server.address
     sim = server.sim
-    clock = (
-        f"lock-step (advance on setpoint, else after {server.config.lockstep_wait_s:g} s)"
-        if server.config.lockstep
-        else "real time"
-    )
+    wait_s = server.config.lockstep_wait_s
+    waiting = "wait for it" if wait_s is None else f"else after {wait_s:g} s"
+    clock = f"lock-step (advance on setpoint, {waiting})" if server.config.lockstep else "real time"
     where = args.world
     moving = f", {len(sim.world.moving)} moving" if sim.world.moving else ""
     world = f"{where} ({len(sim.world.obstacles)} obstacles{moving})" if where else "empty"

@@ -7,11 +7,16 @@ says ``ready``; the clocks below only decide when.
   falls more than ``max_lag_s`` behind (stopped in a debugger, overloaded), it resynchronises
   instead of racing to catch up, and counts the slip.
 - :class:`LockstepGate`: the next frame is due as soon as a SET_ATTITUDE_TARGET answers the
-  current frame (its time_boot_ms >= the frame's time_boot_ms), or after ``wait_s`` of wall time
-  without one, so a dead companion still triggers the failsafe. Until the first setpoint ever
-  arrives, time does not advance at all: the current frame's messages are sent again every
-  ``wait_s`` (same timestamps) so a client can connect, and a flight then starts at the same
-  simulated time, with the same noise, however long the client took: runs are reproducible.
+  current frame (its time_boot_ms >= the frame's time_boot_ms). By default it waits for that
+  answer however long it takes, so a loaded machine flies the same flight as an idle one; the
+  current frame's messages are sent again every ``RESEND_S`` of wall time without an answer (same
+  timestamps: a frame lost on the way is delivered, a duplicate is the companion's to drop).
+  With ``wait_s`` (``--lockstep-wait S``, for a test of a companion that dies or a link that
+  loses setpoints) the frame is stepped anyway after ``wait_s`` without one, so the vehicle's own
+  failsafe sees a dead companion. Until the first setpoint ever arrives, time does not advance at
+  all: the first frame is sent again every ``RESEND_S`` (or ``wait_s``) so a client can connect, and
+  a flight then starts at the same simulated time, with the same noise, however long the client
+  took: runs are reproducible.
 """
 
 from __future__ import annotations
@@ -81,10 +86,13 @@ class RealTimePacer:
         return {"clock": "realtime", "slips": self.slips}
 
 
-class LockstepGate:
-    """Frames advanced by the companion's answers, or by ``wait_s`` of silence."""
+RESEND_S = 0.25  # wall time between repeats of a frame nobody has answered (LockstepGate)
 
-    def __init__(self, wait_s: float, start: float) -> None:
+
+class LockstepGate:
+    """Frames advanced by the companion's answers; with ``wait_s``, also by ``wait_s`` of silence."""
+
+    def __init__(self, wait_s: float | None, start: float) -> None:
         self.wait_s = wait_s
         self.frames_answered = 0
         self.frames_waited_out = 0
@@ -95,13 +103,14 @@ class LockstepGate:
         self.frames_resent = 0
 
     def deadline(self) -> float:
-        return self._last_step + self.wait_s
+        return self._last_step + (RESEND_S if self.wait_s is None else self.wait_s)
 
     def ready(self, now: float) -> bool:
-        return self._answered or (self._started and now >= self.deadline())
+        waited_out = self.wait_s is not None and self._started and now >= self.deadline()
+        return self._answered or waited_out
 
     def resend_due(self, now: float) -> bool:
-        return not self._started and now >= self.deadline()
+        return (not self._started or self.wait_s is None) and now >= self.deadline()
 
     def frame_resent(self, now: float) -> None:
         self.frames_resent += 1

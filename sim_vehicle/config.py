@@ -120,7 +120,9 @@ class ServerConfig:
     port: int = 14560
     system_id: int = 1  # the vehicle's MAVLink system (a fleet's vehicle k is system k)
     lockstep: bool = False
-    lockstep_wait_s: float = 0.25
+    # lock-step: step a frame nobody answered after this much wall time (s); None: wait for the
+    # answer, repeating the frame (sim_vehicle.clock.LockstepGate)
+    lockstep_wait_s: float | None = None
     peer_timeout_s: float = 5.0
     duration_s: float | None = None
     signing_key: bytes | None = field(default=None, repr=False)

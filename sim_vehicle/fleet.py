@@ -4,7 +4,7 @@ Vehicle k (1-based) is MAVLink system k on UDP port ``--port + k - 1``, a full
 :class:`~sim_vehicle.server.SimVehicleServer` of its own (autopilot, streams, ground truth), flying
 seed ``--seed + FLEET_SEED_STRIDE * (k - 1)``. All step together: a frame is simulated for every
 vehicle at once, when every vehicle's clock is ready (in lock-step: when each vehicle's companion
-has answered the frame, or ``--lockstep-wait`` has passed since), so their times agree and a
+has answered the frame, or, with ``--lockstep-wait``, that long has passed since), so their times agree and a
 vehicle's prediction means the same instant to every other. After each frame the vehicles' true
 positions are checked against each other at every truth sample (python-fcl,
 :class:`~sim_vehicle.physics.collision.VehicleContacts`); a contact is announced to both vehicles

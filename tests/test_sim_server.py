@@ -529,3 +529,26 @@ def test_arducopter_flies_guided_nogps_rates_and_thrust_and_lands():
         assert client.command(mavlink2.MAV_CMD_NAV_LAND).result == mavlink2.MAV_RESULT_ACCEPTED
         fly(client, 5 * 30, altitude_hold(1.0))  # setpoints go on: LAND ignores them
         assert server.sim.landed and not server.autopilot.armed and server.autopilot.failsafe_count == 0
+
+
+def test_the_lockstep_gate_waits_for_the_answer_unless_told_to_step():
+    """By default a frame nobody answers is sent again every RESEND_S, never stepped, however long
+    the companion takes (a loaded machine flies the same flight); with --lockstep-wait S it is
+    stepped after S (a dead companion meets the vehicle's own failsafe). The wall times are the
+    gate's inputs here, not waited for."""
+    from sim_vehicle.clock import RESEND_S, LockstepGate
+
+    waits, steps = LockstepGate(None, 0.0), LockstepGate(0.5, 0.0)
+    for gate in (waits, steps):
+        gate.frame_stepped(0.0, 33)
+        gate.on_setpoint(33)  # the first frame answered: the flight has started
+        assert gate.ready(0.0)
+        gate.frame_stepped(0.0, 66)
+    for now in (0.1, RESEND_S, 10.0, 3600.0):
+        assert not waits.ready(now)
+    assert not waits.resend_due(0.5 * RESEND_S) and waits.resend_due(RESEND_S)
+    waits.frame_resent(RESEND_S)
+    assert not waits.resend_due(1.5 * RESEND_S) and waits.resend_due(2.0 * RESEND_S)
+    waits.on_setpoint(66)
+    assert waits.ready(2.0 * RESEND_S)
+    assert not steps.ready(0.49) and steps.ready(0.5) and not steps.resend_due(10.0)
