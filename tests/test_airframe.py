@@ -224,6 +224,7 @@ def test_lqgo_fly_refuses_a_bad_airframe_before_starting_anything(tmp_path, caps
     assert not any(tmp_path.iterdir())  # no run folder, no process
 
 
+@pytest.mark.slow
 def test_lqgo_batch_flies_the_airframe_and_states_the_conditions(capsys):
     import json
 

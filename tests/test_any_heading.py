@@ -180,6 +180,7 @@ def test_axis_angle_near_picks_the_nearest_equivalent():
     np.testing.assert_array_equal(q.axis_angle_near(np.zeros(3), np.array([0.0, 0.0, math.pi])), np.zeros(3))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("airframe", ["paper", "hummingbird"])
 def test_every_heading_has_a_model_near_the_floor(airframe):
     """No heading bin on the circle without a linearized model, with the wind state (the Hummingbird's
@@ -253,6 +254,7 @@ def test_yaw_is_a_physics_flag_of_sim_fly_sweep_and_batch():
     assert harness_config(parser.parse_args(["fly", "3-window", "--yaw", "180"])).yaw_deg == 180.0
 
 
+@pytest.mark.slow
 def test_a_batch_states_the_heading_it_started_at(capsys):
     from strict_json import strict_loads
 
@@ -294,6 +296,7 @@ FLIGHTS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("mission", "backend", "airframe", "yaw_deg"), FLIGHTS)
 def test_a_vehicle_flies_the_mission_from_any_heading(mission, backend, airframe, yaw_deg):
     result = _fly(mission, backend, airframe, yaw_deg)

@@ -39,6 +39,7 @@ def test_missing_streams_are_asked_for_by_interval_then_by_data_stream_and_again
     assert asker.due(20.0, []) == ([], [])  # all here: nothing more
 
 
+@pytest.mark.slow
 def test_the_link_asks_a_quiet_autopilot_for_its_streams_and_reads_its_parameters():
     with served(_ardupilot()) as server:
         with VehicleLink(LinkConfig(vehicle_port=server.address[1])) as link:
@@ -49,6 +50,7 @@ def test_the_link_asks_a_quiet_autopilot_for_its_streams_and_reads_its_parameter
     assert values["FS_GCS_ENABLE"] == 5 and "NO_SUCH_PARAM" not in values  # left out, not waited for
 
 
+@pytest.mark.slow
 def test_the_simulated_ardupilot_never_sends_odometry():
     """ArduPilot only receives ODOMETRY: asked for it, it refuses, as the real firmware does."""
     with served(_ardupilot()) as server:

@@ -8,6 +8,7 @@ Exactly at pi the rotations of r and -r coincide, so there either is the answer.
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
@@ -56,6 +57,7 @@ def _assert_in_ball(r):
     assert float(np.linalg.norm(r)) <= math.pi * (1.0 + 1e-15)
 
 
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None)
 @given(rotvecs)
 def test_rotation_matches_scipy(r):
@@ -63,6 +65,7 @@ def test_rotation_matches_scipy(r):
     np.testing.assert_allclose(quad.rotation(r), Rotation.from_rotvec(r).as_matrix(), rtol=0, atol=MATRIX_TOL)
 
 
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None)
 @given(rotvecs)
 def test_matrix_to_axis_angle_to_matrix(r0):
@@ -76,6 +79,7 @@ def test_matrix_to_axis_angle_to_matrix(r0):
     assert _same_up_to_pi(r, Rotation.from_matrix(M).as_rotvec()) <= VECTOR_TOL
 
 
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None)
 @given(rotvecs)
 def test_axis_angle_to_matrix_to_axis_angle(r0):
@@ -85,6 +89,7 @@ def test_axis_angle_to_matrix_to_axis_angle(r0):
     assert _same_up_to_pi(r, r0) <= VECTOR_TOL
 
 
+@pytest.mark.slow
 @settings(max_examples=1000, deadline=None)
 @given(rotvecs)
 def test_axis_angle_of_scipys_random_rotations(r0):
@@ -96,6 +101,7 @@ def test_axis_angle_of_scipys_random_rotations(r0):
     assert _same_up_to_pi(r, Rotation.from_matrix(M).as_rotvec()) <= VECTOR_TOL
 
 
+@pytest.mark.slow
 @settings(max_examples=2000, deadline=None)
 @given(
     st.one_of(

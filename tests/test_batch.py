@@ -70,6 +70,7 @@ STATISTICS_KEYS = (
 )
 
 
+@pytest.mark.slow
 def test_batch_cli_reports_success_clearance_resets_and_nees(capsys):
     assert main(["batch", "3-window", "--runs", "4", "--workers", "2", "--json"]) == 0
     stats = strict_loads(capsys.readouterr().out)
@@ -88,6 +89,7 @@ def test_batch_cli_reports_success_clearance_resets_and_nees(capsys):
     assert 0.0 <= nees["time_fraction_in_band"] <= 1.0
 
 
+@pytest.mark.slow
 def test_batch_cli_prints_resets_and_the_nees_test(capsys):
     assert main(["batch", "3-window", "--runs", "1", "--workers", "1"]) == 0
     out = capsys.readouterr().out
@@ -97,6 +99,7 @@ def test_batch_cli_prints_resets_and_the_nees_test(capsys):
     assert "of sample times in their band" in out
 
 
+@pytest.mark.slow
 def test_same_seed_same_flight():
     mission = load_example("s-maze")
     config = InProcessConfig(max_time_s=3.0)
@@ -104,6 +107,7 @@ def test_same_seed_same_flight():
     assert a.final_position_m == b.final_position_m
 
 
+@pytest.mark.slow
 def test_a_flight_reaching_its_goal_scores_and_serializes():
     cycles: list[CycleRecord] = []
     result = fly_in_process(load_example("3-window"), seed=0, observer=cycles.append)
@@ -171,6 +175,7 @@ def test_the_controller_plans_for_the_noise_flown(monkeypatch):
     assert planned == [3.0, 1.0] and mission.noise_scale == 1.0
 
 
+@pytest.mark.slow
 def test_a_path_through_a_wall_makes_the_vehicle_hold_not_crash():
     """Validation refuses such a mission; built directly, the controller must still never fly
     into the wall: no target beyond it is outside the LQG-Obstacle, so the vehicle stops at the
@@ -192,6 +197,7 @@ def test_a_path_through_a_wall_makes_the_vehicle_hold_not_crash():
     assert result.min_clearance_m > 0.0
 
 
+@pytest.mark.slow
 def test_the_tool_commands_load_neither_zenoh_nor_fcl():
     """Lazy CLI: building the batch, bench and soak parsers imports no tool's I/O stack."""
     code = (

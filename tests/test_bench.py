@@ -3,6 +3,7 @@ the benchmark prints, docs/benchmarks.md records."""
 
 import math
 
+import pytest
 from strict_json import strict_loads
 
 from companion.cli import main
@@ -18,6 +19,7 @@ REQUIRED = (
 )
 
 
+@pytest.mark.slow
 def test_bench_json_is_one_object_per_scenario(capsys):
     assert main(["bench", "--repeat", "3", "--json"]) == 0
     lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
@@ -61,6 +63,7 @@ def test_selection_without_the_broad_phase_picks_the_same_target():
     assert np.array_equal(np.sort(with_bp.blocked, axis=0), np.sort(without.blocked, axis=0))
 
 
+@pytest.mark.slow
 def test_scaling_plots_go_under_runs_unless_told(tmp_path):
     import argparse
 
@@ -77,6 +80,7 @@ def test_scaling_plots_go_under_runs_unless_told(tmp_path):
     assert all(p.parent == tmp_path / "figs" and p.stat().st_size > 0 for p in paths)
 
 
+@pytest.mark.slow
 def test_bench_neighbours_json_rows_figure_and_the_slow_core(capsys, tmp_path):
     """`lqgo bench --neighbours`: a row for none and for each count, their ratios to the single
     vehicle's cycle, the figure, and the rehearsal it ran on (--slow-core is honoured, not ignored)."""

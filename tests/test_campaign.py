@@ -33,7 +33,6 @@ from companion.tools.harness import free_port
 from companion.tools.inprocess import FlightResult
 from mission.examples import resolve_mission
 
-pytestmark = pytest.mark.slow
 SMALL = Campaign(missions=("3-window",), noise_scales=(1.0,), seeds=2)
 
 
@@ -72,6 +71,7 @@ def test_a_campaign_that_cannot_be_flown_is_refused_with_its_reason(data, says):
         campaign_from(data)
 
 
+@pytest.mark.slow
 def test_a_flight_that_raises_is_a_failed_row_with_every_column(tmp_path):
     _, data = resolve_mission("3-window")
     mission_file = tmp_path / "mine.json"
@@ -88,6 +88,7 @@ def test_a_flight_that_raises_is_a_failed_row_with_every_column(tmp_path):
     assert result_fields | set(CELL_FIELDS) | {"key", "error", "wall_s"} == set(good)
 
 
+@pytest.mark.slow
 def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     none_of_50, all_of_50 = Rate.of(0, 50), Rate.of(50, 50)
     assert none_of_50.low == 0.0 and none_of_50.high == pytest.approx(1 - 0.025 ** (1 / 50))
@@ -110,6 +111,7 @@ def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     assert not math.isnan(cell.success.low)
 
 
+@pytest.mark.slow
 def test_a_campaign_streams_parquet_rows_on_a_ray_cluster_and_a_local_one_and_resumes(tmp_path):
     """`ray start --head` (a real cluster of one node), the campaign with --address auto (the
     project's code shipped to its workers as py_modules); then a local campaign while that cluster

@@ -42,6 +42,7 @@ def mission_file(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", ["keygen", "mission validate", "--help"])
 def test_light_commands_import_neither_zenoh_nor_fcl_nor_numba(command, tmp_path, mission_file):
     argv = {
@@ -52,6 +53,7 @@ def test_light_commands_import_neither_zenoh_nor_fcl_nor_numba(command, tmp_path
     assert probe(*argv) == {"status": 0, "heavy": []}
 
 
+@pytest.mark.slow
 def test_the_probe_sees_the_heavy_modules_when_they_are_imported(mission_file):
     """The check above would fail if a module on the way imported them."""
     preload = "import mission.zenoh_io, sim_vehicle.physics, companion.lqg.spheres"
@@ -65,6 +67,7 @@ def test_a_module_that_fails_to_import_fails_the_command_line(monkeypatch):
         build_parser()
 
 
+@pytest.mark.slow
 def test_a_reader_that_goes_away_ends_it_quietly(mission_file):
     """`lqgo mission validate ... | head -1`: more than a pipe holds, and the reader leaves after a line."""
     files = [str(mission_file)] * 600  # ~150 kB of output
@@ -192,6 +195,7 @@ def test_fly_flags_left_unset_keep_the_harness_config(monkeypatch, capsys):
     assert json.loads(capsys.readouterr().out.splitlines()[0])["mission"] == "3-window"
 
 
+@pytest.mark.slow
 def test_sweep_flies_each_noise_level_and_draws_them(monkeypatch, tmp_path, capsys):
     from companion.tools import sweep
 

@@ -92,6 +92,7 @@ def _frames(sock: socket.socket, seconds: float) -> list[mavlink2.MAVLink_messag
     return got
 
 
+@pytest.mark.slow
 def test_the_link_answers_a_ground_stations_requests_routed_to_it_over_udp():
     """The autopilot's socket stands in for its router: the ground station's frames (system 255)
     come from the vehicle's address, as ArduPilot forwards them to the companion's link."""

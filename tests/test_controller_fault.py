@@ -202,6 +202,7 @@ def _report(name: str, **figures: Any) -> None:
     print(f"\nCONTROLLER FAULT {name}: " + json.dumps(figures, default=str))
 
 
+@pytest.mark.slow
 def test_an_in_process_flight_survives_failures_mid_flight_and_reaches_the_goal() -> None:
     # 1 s of failed relinearizations between the first and second window at about 1.9 m/s, then
     # 1 s of every other one failing on the way to the third window.

@@ -115,6 +115,7 @@ def _fly(backend, scales, lqg=QuadrotorLqgConfig()):
     return flight
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["paper", "rotorpy"])
 def test_a_heavier_vehicle_than_its_file_flies_to_the_goal_and_is_told(backend):
     """30 % heavier than the file (a payload): the goal, no contact, the thrust scale within 3 % of

@@ -331,6 +331,7 @@ def test_a_consistent_filter_neither_inflates_nor_resets() -> None:
     assert run.filt.process_noise_scale < 1.5  # M is the model's own when it is right
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 2])
 def test_process_noise_grows_to_match_the_innovations_of_an_understated_motion_noise(seed: int) -> None:
     """The truth's motion noise at 3x the model's standard deviation (9x its variance): the camera's
@@ -373,6 +374,7 @@ def _under_heavy_drag(**configs: E.EkfConfig) -> dict[str, Run]:
     }
 
 
+@pytest.mark.slow
 def test_under_model_error_the_filter_inflates_and_keeps_measuring_where_it_used_to_reset() -> None:
     """Four times the drag in the truth (a real airframe differs from the model that much), in
     the 13-state filter: the old rule gates dozens of updates and resets; the new one inflates
@@ -387,6 +389,7 @@ def test_under_model_error_the_filter_inflates_and_keeps_measuring_where_it_used
     assert runs["new"].nees(1.0).mean() < runs["old"].nees(1.0).mean()
 
 
+@pytest.mark.slow
 def test_the_wind_state_absorbs_a_drag_model_error_the_paper_states_gate() -> None:
     """The same four-fold drag error: with the wind as a state the accelerometer's extra drag is
     explained (as a wind) instead of gated, and the position stays as good."""

@@ -56,12 +56,14 @@ def without_extras() -> list[tuple[int, str]]:
     return [tuple(r) for r in json.loads(child.stdout)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(BOARD)), ids=[a[0] for a in BOARD])
 def test_the_boards_commands_need_no_extra(without_extras, index):
     status, stderr = without_extras[index]
     assert status == 0, stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("index", range(len(GROUND)), ids=[a[0][0] for a in GROUND])
 def test_a_command_says_which_extra_it_needs(without_extras, index):
     status, stderr = without_extras[len(BOARD) + index]

@@ -104,3 +104,16 @@ def test_a_head_on_pair_still_passes_through_300_ms_and_30_percent_loss():
     unshaped = fly_fleet_in_process(missions, seed=0)
     assert unshaped.predictions["lost"] == 0
     assert unshaped.min_separation_m != shaped.min_separation_m
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="known (docs/results.md, fleets under delay and loss): with 100 ms of delay windows-4 seed 6 "
+    "locks up at the west window (vehicles 1 and 3 face each other in front of it, 2 behind, 4 back "
+    "down on its start) until the 60 s run out, and vehicle 3, held 0.23 m from the window's frame, "
+    "touches it 0.018 m deep; unshaped, the same seed is clean",
+)
+def test_windows_4_seed_6_through_100_ms_of_delay():
+    result = fly_fleet_in_process(fleet_missions("windows-4"), seed=6, link=LinkShaping(delay_s=0.1))
+    assert result.goal_reached and result.collisions == 0

@@ -137,6 +137,7 @@ def test_the_shipped_router_list_is_the_generated_one():
         )
 
 
+@pytest.mark.slow
 def test_vehicles_hear_each_other_through_the_router(fleet):
     expected = {k: [j for j in (1, 2, 3) if j != k] for k in (1, 2, 3)}
 
@@ -174,12 +175,14 @@ def _heard_after_marker(
     return [(payload, who) for payload, who in listener.heard if payload == b"forged"]
 
 
+@pytest.mark.slow
 def test_a_vehicle_certificate_cannot_put_another_vehicles_prediction(fleet):
     """vehicle-2 may put lqgo/2/prediction (its marker arrives at vehicle 1), never lqgo/3/prediction:
     the router's list drops it, so it cannot hold vehicle 1 for vehicle 3 or hide vehicle 3."""
     assert _heard_after_marker(fleet[1].session, fleet[0], prediction_key(3), prediction_key(2)) == []
 
 
+@pytest.mark.slow
 def test_a_viewer_cannot_put_predictions(lab, router, fleet):
     """A viewer's certificate puts nothing: its forged prediction never reaches vehicle 1. Its
     current-mission query is answered (a viewer reads): answered before the put, the viewer knew
@@ -208,6 +211,7 @@ def _impostor(lab: Path, router_endpoint: str, vehicle: int):
     return _session(lab, ".", str(path), router_endpoint)
 
 
+@pytest.mark.slow
 def test_only_the_operator_uploads_through_the_router(lab, router, fleet):
     """The operator's upload to vehicle 1 is accepted; a session with vehicle 2's key (its put of
     its own prediction reaches vehicle 1: it is connected and routed) is not even told the upload

@@ -340,6 +340,7 @@ def assert_counts(target: SimTarget) -> None:
     assert c.received >= target.sent + target.syncs  # every datagram was counted at least once
 
 
+@pytest.mark.slow
 def test_seeded_fuzz_into_the_simulator(sim_target: SimTarget) -> None:
     d = SeededDraw(20240601 + (sim_target.key is not None))
     started = time.monotonic()
@@ -348,6 +349,7 @@ def test_seeded_fuzz_into_the_simulator(sim_target: SimTarget) -> None:
     assert_counts(sim_target)
 
 
+@pytest.mark.slow
 @FUZZ_SETTINGS
 @given(data=st.data())
 def test_hypothesis_fuzz_into_the_simulator(sim_target: SimTarget, data: st.DataObject) -> None:
@@ -527,12 +529,14 @@ def link_fuzz(target: LinkTarget, d: Draw, n: int) -> None:
     assert_link_counts(target)
 
 
+@pytest.mark.slow
 def test_seeded_fuzz_into_the_companion_link(link_target: LinkTarget) -> None:
     started = time.monotonic()
     link_fuzz(link_target, SeededDraw(7 + (link_target.key is not None)), SEEDED_PER_SIDE // 2)
     assert time.monotonic() - started < 30.0
 
 
+@pytest.mark.slow
 @FUZZ_SETTINGS
 @given(data=st.data())
 def test_hypothesis_fuzz_into_the_companion_link(link_target: LinkTarget, data: st.DataObject) -> None:

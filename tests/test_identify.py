@@ -56,6 +56,7 @@ def _recording(cycles, max_thrust_n: float) -> ident.Recording:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("wind", [(0.0, 0.0), (0.5, -0.3)])
 def test_identifies_a_vehicle_unlike_its_base_from_an_in_process_flight(tmp_path, wind):
     path = tmp_path / "odd.toml"

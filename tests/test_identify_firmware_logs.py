@@ -38,6 +38,7 @@ def _hover(params) -> float:
     return params.mass_kg * params.gravity_mps2 / params.max_thrust_n
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, write", [("bin", write_dataflash), ("ulg", write_ulog)])
 def test_the_heavy_vehicles_hover_thrust_is_identified_from_the_firmwares_log(heavy_flight, kind, write):
     folder, truth, cycles = heavy_flight
@@ -54,6 +55,7 @@ def test_the_heavy_vehicles_hover_thrust_is_identified_from_the_firmwares_log(he
     assert k_v_per_kg == pytest.approx(truth.params.k_v / truth.params.mass_kg, rel=0.15)
 
 
+@pytest.mark.slow
 def test_lqgo_airframe_identify_writes_an_airframe_from_a_dataflash_log(heavy_flight, capsys):
     folder, truth, cycles = heavy_flight
     path = folder / "00000001.BIN"

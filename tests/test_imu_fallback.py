@@ -81,6 +81,7 @@ def test_scaled_imu_carries_highres_imus_sample_in_mg_mrad_s_and_mgauss():
     assert list(components) == list(quad.IMU_COMPONENTS[:-1]) and len(z) == 9  # eta left out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
 def test_the_link_reads_scaled_imu_once_the_autopilot_refuses_highres_imu(autopilot, caplog):
     caplog.set_level(logging.INFO, logger="companion.link")
@@ -101,6 +102,7 @@ def test_the_link_reads_scaled_imu_once_the_autopilot_refuses_highres_imu(autopi
 MISSION, DATA = resolve_mission("3-window")
 
 
+@pytest.mark.slow
 def test_the_companion_flies_3_window_to_the_goal_on_scaled_imu(tmp_path):
     world = tmp_path / "mission.json"
     world.write_text(json.dumps(DATA))

@@ -70,6 +70,7 @@ def test_the_predicted_input_is_the_closed_loops_mean_and_spread(cell):
     assert np.all((0.9 < ratio) & (ratio < 1.1))
 
 
+@pytest.mark.slow
 def test_a_target_kept_within_the_limits_breaks_them_at_most_p_bar_of_the_time(cell):
     """With the vehicle's own limits the binding one is the input commanded now (t = 0, known
     exactly); a tighter limit on the pitch rate's reversal (braking, later in the prediction) makes

@@ -411,6 +411,7 @@ def test_px4_mode_names() -> None:
     assert px4_mode_name(3 << 16) == "POSCTL"
 
 
+@pytest.mark.slow
 def test_tlog_is_readable_by_mavlogdump(tmp_path: Path) -> None:
     tlog = tmp_path / "link.tlog"
     with FakeVehicle() as vehicle, _link(vehicle.port, tlog_path=tlog) as link:
@@ -471,6 +472,7 @@ def test_a_vehicle_reboot_restarts_the_stamps_and_is_reported() -> None:
         assert link.counters.reboots == 1
 
 
+@pytest.mark.slow
 def test_a_camera_back_after_a_long_gap_is_on_time_not_a_clock_jump() -> None:
     """The IMU went on while the camera was off for 3 s: its next frame is 3 s after its last,
     but on the vehicle's clock; it is delivered, and nothing restarts."""
@@ -508,6 +510,7 @@ def test_only_the_vehicles_address_is_read() -> None:
         assert not any(isinstance(i, L.StatusText) for i in items)
 
 
+@pytest.mark.slow
 def test_the_companion_tells_the_ground_station_in_statustext_at_a_bounded_rate() -> None:
     with FakeVehicle() as vehicle, _link(vehicle.port) as link:
         link.connect(2.0)

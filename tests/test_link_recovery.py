@@ -11,6 +11,7 @@ import socket
 import time
 from pathlib import Path
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from serving import served
 
@@ -36,6 +37,7 @@ def _imu_within(link: VehicleLink, timeout_s: float) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_udpin_adopts_the_vehicle_not_the_first_sender() -> None:
     port = free_port(socket.SOCK_DGRAM)
     with VehicleLink(LinkConfig(vehicle=f"udpin:127.0.0.1:{port}")) as link:
@@ -49,6 +51,7 @@ def test_udpin_adopts_the_vehicle_not_the_first_sender() -> None:
     assert link.counters.other_address >= 2
 
 
+@pytest.mark.slow
 def test_udpin_finds_a_vehicle_whose_source_port_changed() -> None:
     port = free_port(socket.SOCK_DGRAM)
     with VehicleLink(LinkConfig(vehicle=f"udpin:127.0.0.1:{port}", readopt_after_s=0.5)) as link:
@@ -58,6 +61,7 @@ def test_udpin_finds_a_vehicle_whose_source_port_changed() -> None:
             assert _imu_within(link, 5.0)  # before: dropped as another address, for good
 
 
+@pytest.mark.slow
 def test_a_tcp_link_reconnects_after_its_peer_closes(caplog) -> None:
     port = free_port(socket.SOCK_STREAM)
     caplog.set_level(logging.WARNING, logger="companion.mavlink.transport")
@@ -72,6 +76,7 @@ def test_a_tcp_link_reconnects_after_its_peer_closes(caplog) -> None:
     assert "lost" in caplog.text and "reconnected (reconnect 1)" in caplog.text
 
 
+@pytest.mark.slow
 def test_a_tlog_that_cannot_be_written_costs_the_log_not_the_link(tmp_path: Path) -> None:
     full = Path("/dev/full")  # every write fails: ENOSPC, as a full disk
     with served(_vehicle("udpout:127.0.0.1:9")) as server:  # (its extra link unused here)

@@ -261,6 +261,7 @@ def test_take_over_airborne_needs_the_operators_certificate(sessions):
 # ----- the daemon's accept lock ------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_two_acceptances_at_once_are_one_after_the_other_in_the_daemon(monkeypatch):
     """--world-from-mission's check-then-act: mission A (the map plus a box) is held inside its
     acceptance, after its world check; mission B (the map without A's box) is accepted meanwhile

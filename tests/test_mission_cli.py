@@ -29,6 +29,7 @@ def test_validate(tmp_path, capsys):
     assert f"{bad}: 6 problem(s):" in out and "  - path[0]: z is NaN" in out
 
 
+@pytest.mark.slow
 def test_the_installed_command_runs():
     """As a newcomer runs it: the console script, an unknown name, exit codes."""
     ok = subprocess.run(

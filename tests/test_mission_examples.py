@@ -88,6 +88,7 @@ def test_l_corridor_is_planar():
     assert len(mission.path) == 3
 
 
+@pytest.mark.slow
 def test_crossing_traffic_crosses_the_path_and_spares_its_ends():
     """Each moving obstacle (grown by the robot radius) blocks the guiding path now and then, and
     never reaches the start or the goal."""

@@ -262,6 +262,7 @@ def test_segments_hit_is_exact():
     np.testing.assert_array_equal(segments_hit(ball, *inside_and_tangent), [True, False])
 
 
+@pytest.mark.slow
 def test_segments_hit_agrees_with_fine_sampling():
     rng = np.random.default_rng(3)
     turn = np.linalg.qr(rng.normal(size=(3, 3)))[0]
@@ -283,6 +284,7 @@ json_values = st.recursive(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(json_values)
 def test_fuzz_any_json_value_never_raises(value):
@@ -305,6 +307,7 @@ def _nodes(value, trail=()):
         yield from _nodes(child, trail + (key,))
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.data())
 def test_fuzz_a_mutated_mission_never_raises(good, data):

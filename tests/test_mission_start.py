@@ -213,6 +213,7 @@ def _armed_at_s(vehicle) -> float | None:
     return vehicle.core.log.started_time_s
 
 
+@pytest.mark.slow
 def test_every_shipped_mission_starts_within_the_bound_over_seeds():
     """A landed, disarmed vehicle's mission starts within START_BOUND_S of vehicle time, whatever
     its first estimate (one seed's can put it above the floor): the start path is the daemon's own
@@ -230,6 +231,7 @@ def test_every_shipped_mission_starts_within_the_bound_over_seeds():
     assert late == []
 
 
+@pytest.mark.slow
 def test_every_shipped_fleet_starts_within_the_bound_over_seeds():
     from companion.tools.fleet import vehicle_physics
     from companion.tools.inprocess import InProcessVehicle

@@ -129,6 +129,7 @@ def test_bad_missions_are_rejected_and_the_flying_one_stays(companion, client):
     assert reply["problems"] == ["vehicle: the mission is for vehicle 7, this is vehicle 1"]
 
 
+@pytest.mark.slow
 def test_a_companion_that_refuses_rejects_with_its_reason(endpoint, client):
     companion = FakeCompanion(endpoint, refuse=True)
     try:
@@ -182,6 +183,7 @@ def test_no_companion_times_out_naming_key_and_endpoint(endpoint, client):
         current_mission(client, 1, timeout_s=0.1)
 
 
+@pytest.mark.slow
 def test_client_started_before_the_companion(endpoint, client):
     result = {}
 
@@ -258,6 +260,7 @@ def mission_file(tmp_path):
     return write
 
 
+@pytest.mark.slow
 def test_cli_upload_and_show(companion, endpoint, mission_file, capsys):
     assert main(["mission", "show", "--connect", endpoint]) == 0
     assert capsys.readouterr().out.strip() == "null"
@@ -322,6 +325,7 @@ def test_cli_monitor_without_telemetry(endpoint, capsys):
     assert "no telemetry on lqgo/1/telemetry/state within 0.2 s" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_payload_over_the_transport_limit_never_reaches_the_validator(companion, client):
     """Zenoh's own limit (transport/link/rx/max_message_size, 1.1 MB) refuses it before it is
     buffered whole: no reply, nothing counted, and the session goes on working."""

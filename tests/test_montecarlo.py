@@ -13,6 +13,7 @@ from companion.tools.planar.montecarlo import MonteCarloConfig, run_trials
 TRIALS = 40_000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("constraint", ["ellipsoid", "halfspace"])
 def test_collision_frequency_stays_below_p_bar(constraint):
     p_bar = 0.02
@@ -46,6 +47,7 @@ def test_seeded_runs_are_reproducible():
     assert run_trials(*args).collision_prob_per_time == run_trials(*args).collision_prob_per_time
 
 
+@pytest.mark.slow
 def test_cli_prints_one_json_object(capsys, tmp_path):
     assert main(["montecarlo", "--trials", "2000", "--duration", "2", "--json", "--out", str(tmp_path)]) == 0
     out = json.loads(capsys.readouterr().out)

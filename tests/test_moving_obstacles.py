@@ -153,6 +153,7 @@ def _sample_positions(model, dx, target, runs, rng):
     return np.stack(out, axis=1)
 
 
+@pytest.mark.slow
 def test_the_chance_constraint_holds_on_the_relative_gaussian(cell):
     """A sphere whose uncertainty is as large as the robot's, crossing in front: the selected
     target's closed loop meets it at most p_bar of the time at each grid time (Monte-Carlo over the
@@ -194,6 +195,7 @@ def test_bad_moving_obstacles_are_refused():
         MovingSpheres([0.0], [[1.0]], np.zeros((1, 1, 3)), np.zeros((1, 1, 3, 3)))
 
 
+@pytest.mark.slow
 def test_crossing_traffic_needs_the_moving_obstacles(monkeypatch):
     """The shipped crossing-traffic flight is a real test of them: flown in process, the companion
     that knows the trajectories reaches the goal without collision; one blind to them collides."""

@@ -113,6 +113,7 @@ def test_quaternions_and_matrices_are_inverse():
         )
 
 
+@pytest.mark.slow
 def test_the_vehicle_publishes_its_estimate_and_the_link_reads_it_when_asked():
     """The simulator's ODOMETRY over UDP: the stated bias shows in the estimate, not in the
     covariance it reports; a link not asked for ODOMETRY ignores it (and decodes nothing)."""

@@ -82,6 +82,7 @@ def test_default_vehicle_is_the_hummingbird_with_the_papers_rate_loop():
         RotorpySim(PRM, vehicle={**vehicle, "num_rotors": 6})
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("yaw", [0.0, 1.0])
 def test_hover_at_hover_thrust_stays_put_in_still_air(yaw):
     x0 = hover_state([3.0, 2.0, 1.5], yaw)
@@ -95,6 +96,7 @@ def test_hover_at_hover_thrust_stays_put_in_still_air(yaw):
     assert imu.altitude_m == pytest.approx(1.5)
 
 
+@pytest.mark.slow
 def test_resting_on_the_floor_the_accelerometer_reads_plus_g_and_it_neither_sinks_nor_slides():
     config = PhysicsConfig(
         backend="rotorpy", noise_scale=5.0, seed=3, start_enu_m=(2.0, 3.0), start_yaw_rad=0.4
@@ -116,6 +118,7 @@ def test_resting_on_the_floor_the_accelerometer_reads_plus_g_and_it_neither_sink
     assert min(s.altitude_m for f in frames for s in f.imu) > -0.5  # altimeter noise only
 
 
+@pytest.mark.slow
 def test_takeoff_and_landing_on_the_floor():
     sim = RotorpySim(PRM, config=PhysicsConfig(backend="rotorpy", noise_scale=0.0))
     run(sim, [0, 0, 0, 1.2 * HOVER_N], 1.0)  # rotors spin up through their 5 ms lag, then it climbs
@@ -133,6 +136,7 @@ def test_hover_thrust_on_the_floor_does_not_lift_off():
     assert not sim.landed and sim.state[2] > 0.0
 
 
+@pytest.mark.slow
 def test_constant_wind_pushes_a_hovering_vehicle_downwind_by_rotor_drag():
     """Level hover in 1 m/s east wind: rotor drag 4 k_d omega_h (v - wind) pulls the vehicle along
     the airspeed, time constant tau = m / (4 k_d omega_h) = 2.24 s: x(2 s) ~ 0.68 m (the parasitic
@@ -155,6 +159,7 @@ def test_constant_wind_pushes_a_hovering_vehicle_downwind_by_rotor_drag():
     assert drifting.state[3] == pytest.approx(1.0, abs=1e-6)  # moving with the air: no drag
 
 
+@pytest.mark.slow
 def test_the_integrator_is_rotorpys_own_dynamics():
     """Our fixed-step RK4 around rotorpy's state derivative against rotorpy's own ``Multirotor.step``
     (solve_ivp at a tight tolerance) through 2 s of thrust and rate steps in wind: the same model."""
@@ -237,6 +242,7 @@ def test_the_same_input_moves_both_backends_alike():
     np.testing.assert_allclose(a[quad.W], b[quad.W], rtol=0.15)  # rotorpy's rate loop: P-only, ~92 %
 
 
+@pytest.mark.slow
 def test_collisions_are_counted_on_entry_against_a_box():
     world = World(obstacles=(Box([2.0, -1.0, 0.0], [2.5, 1.0, 3.0]),))
     x0 = hover_state([0.5, 0.0, 1.0])
@@ -249,6 +255,7 @@ def test_collisions_are_counted_on_entry_against_a_box():
     assert sim.in_collision and sim.min_clearance_m < 0
 
 
+@pytest.mark.slow
 def test_same_seed_same_run_different_seed_different_noise():
     def final(seed, scale=1.0):
         sim = airborne(hover_state([5.0, 2.5, 1.0]), noise_scale=scale, seed=seed)
@@ -260,6 +267,7 @@ def test_same_seed_same_run_different_seed_different_noise():
     np.testing.assert_allclose(final(7, 0.0), final(8, 0.0), atol=0)  # noise-free: seed-independent
 
 
+@pytest.mark.slow
 def test_turbulence_is_seeded_and_stirs_the_vehicle():
     def flight(seed):
         config = PhysicsConfig(
@@ -285,6 +293,7 @@ def test_turbulence_is_seeded_and_stirs_the_vehicle():
     assert abs(state[1] - 2.5) > 1e-4  # a cross-wind gust moved it: drag on the airspeed
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1.0, 3.0])
 def test_sensor_noise_has_sigma_times_scale(scale):
     sim = RotorpySim(PRM, config=PhysicsConfig(backend="rotorpy", noise_scale=scale, seed=1))
@@ -300,6 +309,7 @@ def test_sensor_noise_has_sigma_times_scale(scale):
     np.testing.assert_allclose((b - z[quad.Z_B]).std(axis=0), sigma[quad.Z_B], rtol=0.1)
 
 
+@pytest.mark.slow
 def test_motion_noise_is_a_force_and_torque_with_the_papers_density():
     """Velocity and body-rate kicks of sqrt(M dt) per sub-step: Ornstein-Uhlenbeck processes. The
     horizontal velocity is damped by rotor drag (a = 4 k_d omega_h / m = 0.45 1/s), so after T s
@@ -317,6 +327,7 @@ def test_motion_noise_is_a_force_and_torque_with_the_papers_density():
     assert np.var(finals[:, 9:11]) == pytest.approx(m_w / (2 * (PRM.k_w + 1.7)), rel=0.3)
 
 
+@pytest.mark.slow
 def test_lqgo_sim_starts_on_the_rotorpy_backend():
     proc = subprocess.run(
         [sys.executable, "-m", "sim_vehicle.cli", "--physics", "rotorpy", "--port", "0", "--duration", "0.5"],

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from daemon_flight import alive
 from waiting import wait_until
 
@@ -24,6 +25,7 @@ MISSION = load_example("3-window")
 PARAMS = params_for(MISSION)
 
 
+@pytest.mark.slow
 def test_a_prewarmed_flight_meets_no_cache_miss():
     controller = LqgObstacleController(MISSION, PARAMS)
     built = controller.prewarm()
@@ -36,6 +38,7 @@ def test_a_prewarmed_flight_meets_no_cache_miss():
     assert controller.lqg.misses == misses and len(visited) > 100
 
 
+@pytest.mark.slow
 def test_a_cell_is_the_same_model_whoever_builds_it():
     warm, cold = LqgObstacleController(MISSION, PARAMS), LqgObstacleController(MISSION, PARAMS)
     warm.prewarm()
@@ -53,6 +56,7 @@ def test_a_prewarm_stops_when_told():
     assert controller.prewarm(stop=stop) == 0 and controller.lqg.prewarmed == 0
 
 
+@pytest.mark.slow
 def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted():
     """The daemon's prewarm (companion.control.prewarm): a low-priority process of its own builds
     every cell along the path, and each one adopted is the model the loop would have built."""
@@ -84,6 +88,7 @@ def test_the_prewarm_process_builds_the_cells_bit_for_bit_and_they_are_adopted()
     np.testing.assert_array_equal(pa.CW, pb.CW)
 
 
+@pytest.mark.slow
 def test_a_new_mission_drops_the_cells_not_built_yet():
     """The first mission's chain ends with its task under way (its first, PREWARM_FIRST_CHUNK
     cells at most); the second's cells are all built."""
@@ -101,6 +106,7 @@ def test_a_new_mission_drops_the_cells_not_built_yet():
     assert second.lqg.prewarmed == queued - 1  # all but the start's cell, built with the controller
 
 
+@pytest.mark.slow
 def test_a_worker_ended_right_after_a_new_mission_breaks_no_thread(monkeypatch):
     """A mission replaced and the daemon stopping at once, ten times over; then the prewarm process
     killed (the OOM killer, say): no thread of the daemon dies of it (Python 3.11's executor raised
@@ -138,6 +144,7 @@ def test_a_worker_ended_right_after_a_new_mission_breaks_no_thread(monkeypatch):
     assert controllers[2].lqg.prewarmed == queued - 1
 
 
+@pytest.mark.slow
 def test_the_prewarm_process_dies_with_a_killed_daemon():
     """A daemon killed outright (SIGKILL: no close) leaves no prewarm process behind (Linux)."""
     script = (
@@ -153,6 +160,7 @@ def test_the_prewarm_process_dies_with_a_killed_daemon():
     assert wait_until(lambda: not alive(worker), 5.0), f"prewarm process {worker} outlived its daemon"
 
 
+@pytest.mark.slow
 def test_close_kills_a_worker_that_sigterm_does_not_end_and_leaves_no_thread():
     """A worker mid-build that SIGTERM does not end (here: told to ignore it, as a process in
     uninterruptible sleep holds it off) is killed by close, and when close returns the process is
@@ -175,6 +183,7 @@ def test_close_kills_a_worker_that_sigterm_does_not_end_and_leaves_no_thread():
     assert worker.start(controller, controller.cells_along_path(0.0)) == 0  # closed for good
 
 
+@pytest.mark.slow
 def test_close_during_a_result_half_sent_leaves_no_thread_waiting_on_it():
     """The daemon stopped while the worker sends a task's cells back (a loaded machine: a chunk's
     models, ~680 KB, go through the 64 KB pipe as fast as a nice-10 process is given CPU): the

@@ -174,6 +174,7 @@ def climb(link: VehicleLink, seconds: float) -> None:
                     return
 
 
+@pytest.mark.slow
 def test_signed_companion_arms_and_flies(tmp_path: Path) -> None:
     with (
         signed_vehicle() as server,
@@ -213,6 +214,7 @@ def test_unsigned_or_wrongly_signed_commands_are_rejected_and_counted(key, count
         assert summary.sim_time_s > 0 and server.sim.state[2] == pytest.approx(0.0, abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_captured_signed_arm_command_replayed_is_rejected(tmp_path: Path) -> None:
     """The companion's own signed ARM, read back from its tlog and replayed from another port."""
     tlog = tmp_path / "flight.tlog"
@@ -234,6 +236,7 @@ def test_a_captured_signed_arm_command_replayed_is_rejected(tmp_path: Path) -> N
         assert not server.autopilot.armed
 
 
+@pytest.mark.slow
 def test_a_forged_future_timestamp_does_not_lock_the_companion_out() -> None:
     """pymavlink alone records a frame's timestamp before checking its signature."""
     with signed_vehicle() as server:
@@ -257,6 +260,7 @@ def test_a_forged_future_timestamp_does_not_lock_the_companion_out() -> None:
         assert server.link.counters.replayed == 0
 
 
+@pytest.mark.slow
 def test_a_verified_frame_far_in_the_future_is_refused_and_never_adopted() -> None:
     """A key holder whose clock is a year ahead (or a replayed frame from one) would, if adopted,
     make every correctly clocked frame after it a replay; it is refused as ``future`` instead."""

@@ -7,6 +7,8 @@ import signal
 import subprocess
 import sys
 
+import pytest
+
 from companion.cli import build_parser
 from sim_vehicle.client import SimClient
 
@@ -54,6 +56,7 @@ def test_unset_flags_keep_the_configs_defaults():
         server.close()
 
 
+@pytest.mark.slow
 def test_prints_where_it_listens_and_stops_cleanly_on_ctrl_c(tmp_path):
     summary = tmp_path / "summary.json"
     world = tmp_path / "world.json"
@@ -94,6 +97,7 @@ def test_prints_where_it_listens_and_stops_cleanly_on_ctrl_c(tmp_path):
     assert abs(data["min_clearance_m"] - (math.dist((5, 2.5, 1), (1, 1, 0)) - 0.5 - 0.25)) < 1e-6
 
 
+@pytest.mark.slow
 def test_bad_world_file_is_reported(tmp_path):
     proc = subprocess.run(
         [sys.executable, "-m", "sim_vehicle.cli", "--port", "0", "--world", str(tmp_path / "missing.json")],
@@ -104,6 +108,7 @@ def test_bad_world_file_is_reported(tmp_path):
     assert proc.returncode == 2 and "cannot start" in proc.stderr
 
 
+@pytest.mark.slow
 def test_a_fleet_is_n_vehicles_on_consecutive_ports_with_their_own_seeds(tmp_path):
     """lqgo sim --vehicles 3: systems 1-3 on --port, --port + 1, --port + 2, seeds 0, 1000, 2000,
     starts 1.5 m apart; the fleet summary lists each; a --start count that fits no vehicle count

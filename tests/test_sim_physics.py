@@ -55,6 +55,7 @@ def _vector_form(x, u, wind=np.zeros(3)):
     )
 
 
+@pytest.mark.slow
 @settings(max_examples=300)
 @given(st.lists(st.floats(-5, 5, allow_nan=False), min_size=17, max_size=17))
 def test_simulated_dynamics_is_the_paper_model(values):
@@ -97,6 +98,7 @@ def test_free_fall_with_drag_matches_closed_form():
     assert sim.state[2] == pytest.approx(z0 - vt * t + vt * tau * (1 - math.exp(-t / tau)), abs=1e-8)
 
 
+@pytest.mark.slow
 def test_terminal_velocity_from_drag():
     sim = airborne([0, 0, 5000.0] + [0.0] * 10)
     run(sim, np.zeros(4), 40.0)  # 12 time constants
@@ -152,6 +154,7 @@ def test_sensors_are_the_observation_model_at_their_rates():
     assert frame.camera.rho_rad == pytest.approx(z[quad.Z_RHO])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [1.0, 5.0])
 def test_sensor_noise_has_sigma_times_scale(scale):
     x0 = quad.hover_state(np.array([4.0, 2.0, 1.0]), 0.0, PRM)

@@ -90,6 +90,7 @@ def take_off(client: SimClient, height_m: float = 1.0, seconds: float = 6.0) -> 
     return fly(client, round(seconds * 30), altitude_hold(height_m))
 
 
+@pytest.mark.slow
 def test_pymavlink_sees_a_px4_quadrotor_heartbeat():
     with vehicle(lockstep=False) as (server, _):
         conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{server.address[1]}", source_system=255)
@@ -104,6 +105,7 @@ def test_pymavlink_sees_a_px4_quadrotor_heartbeat():
             conn.close()
 
 
+@pytest.mark.slow
 def test_streams_at_their_rates_in_real_time():
     expected = {
         ("HEARTBEAT", 1): 1.0,
@@ -129,6 +131,7 @@ def test_streams_at_their_rates_in_real_time():
         assert measured == pytest.approx(rate_hz, rel=0.2), key
 
 
+@pytest.mark.slow
 def test_arm_disarm_and_offboard_needs_a_setpoint_stream():
     with vehicle() as (_, client):
         denied = client.set_mode(OFFBOARD)
@@ -144,6 +147,7 @@ def test_arm_disarm_and_offboard_needs_a_setpoint_stream():
         assert client.command(mavlink2.MAV_CMD_DO_REPOSITION).result == mavlink2.MAV_RESULT_UNSUPPORTED
 
 
+@pytest.mark.slow
 def test_hover_thrust_holds_altitude_for_10_s():
     with vehicle() as (_, client):
         take_off(client, 1.0, seconds=8.0)
@@ -181,6 +185,7 @@ def test_rate_step_follows_the_first_order_response():
         np.testing.assert_allclose([att.rollspeed, att.pitchspeed, att.yawspeed], expected, atol=2e-3)
 
 
+@pytest.mark.slow
 def test_stopping_setpoints_triggers_the_failsafe_then_lands_and_disarms():
     with vehicle(wait_s=0.01) as (server, client):
         last_setpoint_ms = take_off(client, 1.0, seconds=3.0)[-1].time_boot_ms
@@ -204,6 +209,7 @@ def test_stopping_setpoints_triggers_the_failsafe_then_lands_and_disarms():
     assert summary.failsafes == 1 and summary.collisions == 0
 
 
+@pytest.mark.slow
 def test_a_box_in_the_path_is_a_counted_collision():
     box = Box([0.5, 0.5, 0.8], [1.5, 1.5, 1.0])  # right above the start point (1, 1)
     with vehicle(World(obstacles=(box,))) as (server, client):
@@ -218,6 +224,7 @@ def test_a_box_in_the_path_is_a_counted_collision():
     )
 
 
+@pytest.mark.slow
 def test_garbage_and_invalid_setpoints_are_dropped_and_counted():
     rogue = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
 
@@ -411,6 +418,7 @@ def test_an_int32_parameter_travels_bytewise_and_a_value_outside_its_set_is_refu
         assert int(server.autopilot.loss_action) == 5
 
 
+@pytest.mark.slow
 def test_autopilot_version_and_the_landed_state_on_request():
     with vehicle() as (_, client):
         state = client.wait("EXTENDED_SYS_STATE", 3.0)  # streamed at 1 Hz
@@ -479,6 +487,7 @@ def _ack_of(client: SimClient, command: int) -> mavlink2.MAVLink_message:
     return client.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == command)
 
 
+@pytest.mark.slow
 def test_the_ardupilot_personality_speaks_as_arducopter():
     """HEARTBEAT (pymavlink names ArduCopter's mode), DO_SET_MODE by mode number, SET_MODE
     acknowledged as "command 11", C-cast integer parameters, AUTOPILOT_VERSION, a NAK for MAVFTP."""

@@ -89,6 +89,7 @@ def test_the_kernels_agree_on_degenerate_covariances():
         )
 
 
+@pytest.mark.slow
 def test_lqgo_numba_0_flies_numpy_without_importing_numba():
     code = (
         "import sys, json; import companion.lqg.spheres as s; "

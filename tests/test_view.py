@@ -21,8 +21,6 @@ from companion.tools.tlog import COMPANION, source, tlog_messages
 from mission.examples import resolve_mission
 from mission.view import TIMELINE, FlightView, covariance_ellipsoid
 
-pytestmark = pytest.mark.slow
-
 WORLD = ("/world/obstacles", "/world/bounds", "/world/path", "/world/goal")
 
 
@@ -91,6 +89,7 @@ def flight(tmp_path_factory):
     return summary, Path(summary["run_dir"]), monitor_rrd, monitor_err
 
 
+@pytest.mark.slow
 def test_a_flight_records_the_world_the_vehicle_and_the_lqg_obstacle(flight):
     summary, run_dir, _, _ = flight
     assert summary["goal_reached"] and summary["collisions"] == 0
@@ -118,6 +117,7 @@ def test_a_flight_records_the_world_the_vehicle_and_the_lqg_obstacle(flight):
     assert rows["/events"] >= 2  # mission accepted, armed, goal reached...
 
 
+@pytest.mark.slow
 def test_the_timeline_is_the_vehicles_clock(flight):
     summary, _, _, _ = flight
     recording = Path(summary["recording"])
@@ -138,6 +138,7 @@ def test_lqgo_monitor_records_the_telemetry_and_draws_the_flying_missions_world(
     assert rows["/vehicle/truth"] == 0  # the monitor sees only what the companion publishes
 
 
+@pytest.mark.slow
 def test_lqgo_replay_turns_the_flights_tlog_into_a_recording(flight, capsys):
     _, run_dir, _, _ = flight
     tlog = run_dir / "flight.tlog"
@@ -189,6 +190,7 @@ def test_malformed_telemetry_is_left_out_of_the_view_never_an_error(tmp_path):
     assert rows["/vehicle/estimate"] == 0 and rows["/vehicle/prediction/mean"] == 1 and rows["/events"] == 1
 
 
+@pytest.mark.slow
 def test_a_covariance_ellipsoid_has_the_sigmas_along_its_principal_axes():
     from scipy.spatial.transform import Rotation
 

@@ -170,6 +170,7 @@ def fly(sim, u, seconds):
     return [sim.step_period(np.asarray(u, dtype=float)) for _ in range(round(seconds * PRM.camera_rate_hz))]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("wind", [(1.0, 0.0, 0.0), (0.6, -0.8, 0.0)])
 def test_a_hovering_vehicle_drifts_downwind_to_the_wind_speed(wind):
     """Hover thrust, level, in a steady wind: m v' = -k_v (v - w), so v = w (1 - e^{-t/tau}),
@@ -186,6 +187,7 @@ def test_a_hovering_vehicle_drifts_downwind_to_the_wind_speed(wind):
     np.testing.assert_array_equal(sim.wind_enu_mps, w)
 
 
+@pytest.mark.slow
 def test_the_accelerometer_reads_the_drag_of_the_airspeed():
     wind, yaw = np.array([1.0, 0.0, 0.0]), 0.5
     sim = windy_sim(WindConfig(tuple(wind)), quad.hover_state(np.array([5.0, 2.5, 1.0]), yaw, PRM))
@@ -236,6 +238,7 @@ def test_still_air_is_the_default_and_has_no_wind():
     np.testing.assert_array_equal(sim.wind_enu_mps, 0.0)
 
 
+@pytest.mark.slow
 def test_gusts_shake_a_hovering_vehicle_reproducibly():
     x0 = quad.hover_state(np.array([5.0, 2.5, 1.0]), 0.0, PRM)
 
@@ -258,6 +261,7 @@ def test_gusts_shake_a_hovering_vehicle_reproducibly():
     assert not np.allclose(winds, other)
 
 
+@pytest.mark.slow
 def test_lqgo_sim_prints_the_wind_in_its_banner():
     proc = subprocess.run(
         [sys.executable, "-m", "companion.cli", "sim", "--wind", "1", "0", "0", "--turbulence", "light"]

@@ -113,6 +113,7 @@ def _hover(
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("wind_en, seed", WINDS)
 @pytest.mark.parametrize("backend, airframe", BACKENDS)
 def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_en, seed):
@@ -156,6 +157,7 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     assert np.linalg.norm(hover.velocity_error_mps[settled].mean(axis=0)) < 0.05
 
 
+@pytest.mark.slow
 def test_without_the_wind_state_the_velocity_estimate_carries_the_wind_unless_the_disturbance_does():
     """The negative: the same hover (paper backend, 1 m/s west and 1.5 m/s south) with the EKF's
     13 states has no wind estimate, and it reads the drag of the wind as velocity: from 3 s after

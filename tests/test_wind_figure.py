@@ -37,6 +37,7 @@ def test_wind_cov_is_the_true_wind_in_ned():
     assert msg.time_usec == 2_500_000 and math.isnan(msg.var_horiz)
 
 
+@pytest.mark.slow
 def test_wind_figure_without_an_estimate(tmp_path):
     """A flight without --estimate-wind still shows the true wind."""
     none = (np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))

@@ -105,6 +105,7 @@ def test_the_companion_with_a_bad_map_says_what_is_wrong(tmp_path, capsys):
     assert err.startswith("companion: cannot start: world ") and "not valid JSON" in err
 
 
+@pytest.mark.slow
 def test_a_valid_mission_with_an_empty_map_is_rejected_by_the_vehicle_and_the_right_one_flies(tmp_path):
     """The finding: ``"obstacles": []`` and a straight path validate, and used to fly the vehicle
     through every wall. The daemon (``--world`` from the harness, the simulator's map) rejects it

@@ -154,6 +154,7 @@ def attempt(lab: Path, endpoint: str, config_file: str, timeout_s: float = 2.0) 
     return outcome
 
 
+@pytest.mark.slow
 def test_operator_uploads_and_reads(lab, companion):
     server, endpoint = companion
     before = len(server.accepted)
@@ -164,6 +165,7 @@ def test_operator_uploads_and_reads(lab, companion):
     assert outcome["telemetry"] > 0
 
 
+@pytest.mark.slow
 def test_viewer_reads_but_cannot_upload(lab, companion):
     server, endpoint = companion
     before_accepted, before_rejected = len(server.accepted), server.server.rejected
@@ -175,6 +177,7 @@ def test_viewer_reads_but_cannot_upload(lab, companion):
     assert outcome["telemetry"] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("who", ["rogue CA", "no certificate"])
 def test_without_a_certificate_of_the_ca_nothing_connects(lab, companion, who):
     """A self-made "operator" certificate (another CA), or none at all: the TLS handshake fails."""
@@ -243,6 +246,7 @@ def test_fuzzed_uploads_through_the_secure_queryable_leave_the_flying_mission(
     assert server.accepted[-1] is flying
 
 
+@pytest.mark.slow
 def test_a_client_certificate_cannot_pose_as_the_companion(lab):
     """make-certs.sh gives the tools client certificates (clientAuth only): a stolen operator key
     listening as the companion fails the operator's TLS handshake (it asks for serverAuth)."""

@@ -62,6 +62,7 @@ def test_insecure_opens_a_plain_listener_beyond_loopback():
     session.close()
 
 
+@pytest.mark.slow
 def test_the_tools_and_the_companion_refuse_and_say_how(capsys):
     assert main(["mission", "show", "--connect", "tcp/10.1.2.3:7447", "--timeout", "0.5"]) != 0
     assert "refusing to connect to tcp/10.1.2.3:7447 without TLS" in capsys.readouterr().err
