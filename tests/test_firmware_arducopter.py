@@ -206,6 +206,7 @@ ARMED_IDLE_S, SPOOL_S = 2.6, 0.5  # ArduCopter after the arm: 2 s arming delay +
 MOT_SPIN_ARM = 0.10  # the command the armed motors idle at (ArduCopter's default)
 
 
+@pytest.mark.slow
 def test_the_armed_idle_leaves_the_vehicle_resting_and_its_accelerometer_reads_the_floor():
     """ArduCopter holds its armed motors at MOT_SPIN_ARM (below MOT_SPIN_MIN) for ~2.6 s after the
     arm, then spools up to MOT_SPIN_MIN over MOT_SPOOL_TIME, whatever the companion asks: through all
@@ -251,6 +252,7 @@ def test_the_armed_idle_leaves_the_vehicle_resting_and_its_accelerometer_reads_t
     assert -last.accel_frd_mps2[2] == pytest.approx(0.7 * params.max_thrust_n / params.mass_kg, rel=0.05)
 
 
+@pytest.mark.slow
 def test_the_bridge_counts_collisions_with_the_world_and_streams_the_truth():
     """Full throttle from the floor into a box 1 m up: one contact, in the summary and on the truth
     link (LOCAL_POSITION_NED and COLLIDE from component 25, as sim_vehicle.server sends them)."""
@@ -312,7 +314,8 @@ def test_the_firmware_finds_its_defaults_in_a_folder_whose_name_has_commas(tmp_p
     work = tmp_path / "3-window-seed0-wind1,0,0-light"
     process = ArduCopterProcess(FirmwareConfig(FirmwareFiles(binary, stock), work_dir=work))
     process.start({"MOT_THST_HOVER": 0.5})
-    assert process.stop() == 0
+    assert process.proc is not None and process.proc.wait(30) == 0  # the stand-in exits by itself
+    process.stop()
     argv = (work / "argv.txt").read_text().splitlines()
     names = argv[argv.index("--defaults") + 1].split(",")
     assert [(work / name).is_file() for name in names] == [True, True]
@@ -320,6 +323,7 @@ def test_the_firmware_finds_its_defaults_in_a_folder_whose_name_has_commas(tmp_p
     assert "MOT_THST_HOVER 0.5" in (work / names[1]).read_text()  # the bridge's, last: it has the last word
 
 
+@pytest.mark.slow
 def test_lqgo_sim_says_when_the_firmware_is_not_there(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "companion.cli", "sim", "--firmware", str(tmp_path / "nothing")],
@@ -554,6 +558,7 @@ def flight(armed):
 
 
 @needs_firmware
+@pytest.mark.slow
 def test_the_firmware_boots_sets_its_ekf_origin_and_arms_in_guided_nogps(armed):
     seen = armed.seen
     assert any(t.startswith("ArduPilot Ready") for t in seen.statustexts)
@@ -563,6 +568,7 @@ def test_the_firmware_boots_sets_its_ekf_origin_and_arms_in_guided_nogps(armed):
 
 
 @needs_firmware
+@pytest.mark.slow
 def test_it_climbs_holds_and_lands_level_on_thrust_setpoints(flight):
     assert max(flight.altitudes_m) > 1.2, "it never climbed: the motors or their mapping are wrong"
     assert flight.altitudes_m[-1] < 0.1
@@ -573,6 +579,7 @@ def test_it_climbs_holds_and_lands_level_on_thrust_setpoints(flight):
 
 
 @needs_firmware
+@pytest.mark.slow
 def test_the_motors_idle_after_the_arm_with_the_vehicle_on_the_floor_reading_its_reaction(flight):
     """From the arm the client asks for 0.5 of full thrust and more; ArduCopter holds its motors at
     idle for its arming delay and spool-up first (~2.6 s): the vehicle lifts off only after, and
@@ -587,6 +594,7 @@ def test_the_motors_idle_after_the_arm_with_the_vehicle_on_the_floor_reading_its
 
 
 @needs_firmware
+@pytest.mark.slow
 def test_the_cameras_landing_target_reaches_a_client_on_the_firmwares_port(flight, loop):
     targets = flight.landing_targets
     assert targets and all(t.get_srcSystem() == 1 and t.get_srcComponent() == 100 for t in targets)
@@ -601,6 +609,7 @@ def test_the_cameras_landing_target_reaches_a_client_on_the_firmwares_port(fligh
 
 
 @needs_firmware
+@pytest.mark.slow
 def test_the_run_ends_with_its_summary_truth_and_no_firmware_left(flight, loop):
     loop.proc.send_signal(signal.SIGINT)
     assert loop.proc.wait(30) == 0, loop.log.read_text()

@@ -273,6 +273,7 @@ def px4_loop(tmp_path_factory):
 
 
 @needs_px4
+@pytest.mark.slow
 def test_px4_boots_on_the_bridge_and_its_ekf2_finds_the_vehicle_where_it_rests(px4_loop):
     loop, c = px4_loop
     assert c.pump(120, lambda: c.heartbeat is not None and c.odometry is not None and c.landing_targets > 0)
@@ -287,6 +288,7 @@ def test_px4_boots_on_the_bridge_and_its_ekf2_finds_the_vehicle_where_it_rests(p
 
 
 @needs_px4
+@pytest.mark.slow
 def test_px4_arms_in_offboard_and_climbs_level_on_thrust_setpoints(px4_loop):
     loop, c = px4_loop
     tilts: list[float] = []
@@ -310,6 +312,7 @@ def test_px4_arms_in_offboard_and_climbs_level_on_thrust_setpoints(px4_loop):
 
 
 @needs_px4
+@pytest.mark.slow
 def test_when_the_setpoints_stop_px4_leaves_offboard_for_return_as_the_companion_says(px4_loop):
     """What the companion's failsafe_settings event says of PX4 (COM_OF_LOSS_T 1 s, no RC:
     NAV_RCL_ACT Return), on PX4's clock: OFFBOARD held while the setpoints come, AUTO.RTL after
