@@ -11,7 +11,6 @@ import json
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 from serving import served
 
 from companion.tools.harness import free_port
+from companion.tools.launch import CompanionArgs
 from mission.schema import Mission
 from sim_vehicle import cli as sim_cli
 from sim_vehicle.server import SimVehicleServer
@@ -55,11 +55,15 @@ def running_companion(
     world.write_text(json.dumps(data))
     events: list[dict[str, Any]] = []
     with served(server):
-        command = [sys.executable, "-m", "companion.cli", "companion", "--world", str(world)]
-        command += ["--vehicle-port", str(server.address[1]), "--listen", endpoint]
-        command += ["--summary-json", str(folder / SUMMARY)]
+        args = CompanionArgs(
+            world=world,
+            vehicle_port=server.address[1],
+            listen=endpoint,
+            summary_json=folder / SUMMARY,
+            extra=tuple(flags),
+        )
         with (folder / "companion.log").open("w") as log:
-            companion = subprocess.Popen([*command, *flags], stdout=log, stderr=subprocess.STDOUT)
+            companion = subprocess.Popen(args.to_argv(), stdout=log, stderr=subprocess.STDOUT)
         session = open_session(ZenohSettings.client(endpoint))
         subscriber = subscribe_events(session, mission.vehicle, events.append)
         try:
