@@ -4,6 +4,8 @@ its own and the same for a seed, and a fleet still flies through it."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from scipy.stats import binomtest
@@ -117,3 +119,18 @@ def test_a_head_on_pair_still_passes_through_300_ms_and_30_percent_loss():
 def test_windows_4_seed_6_through_100_ms_of_delay():
     result = fly_fleet_in_process(fleet_missions("windows-4"), seed=6, link=LinkShaping(delay_s=0.1))
     assert result.goal_reached and result.collisions == 0
+
+
+def test_lqgo_batch_shapes_a_fleets_link_and_refuses_it_for_one_vehicle(capsys):
+    """`lqgo batch FLEET --delay-ms D --loss P`: the statistics carry the shaping and the losses;
+    one vehicle has no predictions to shape, and a loss beyond 1 is no fraction: both refused."""
+    from companion.cli import main
+
+    shaped = ["--workers", "1", "--delay-ms", "100", "--loss", "0.1", "--json"]
+    assert main(["batch", "head-on-2", "--runs", "1", *shaped]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert (stats["delay_ms"], stats["loss"]) == (100.0, 0.1) and stats["predictions"]["lost"] > 0
+    assert main(["batch", "s-maze", "--runs", "1", "--loss", "0.1"]) == 2
+    assert "one vehicle" in capsys.readouterr().out
+    assert main(["batch", "head-on-2", "--runs", "1", "--loss", "2"]) == 2
+    assert "loss must be a fraction" in capsys.readouterr().out

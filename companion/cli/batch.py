@@ -31,6 +31,12 @@ def run_batch(args: argparse.Namespace) -> int:
     args = argparse.Namespace(**{**vars(args), "airframe": args.airframe or DEFAULT_AIRFRAME})
     if is_fleet(args.mission):
         return _run_fleet_batch(args)
+    if args.delay_ms or args.loss:
+        print(
+            "lqgo batch: --delay-ms and --loss shape the predictions a fleet's vehicles share; "
+            f"{args.mission!r} is one vehicle"
+        )
+        return 2
     try:
         _, data = resolve_mission(args.mission)
     except MissionError as exc:
@@ -144,14 +150,27 @@ def _run_fleet_batch(args: argparse.Namespace) -> int:
     from companion.models.airframe import AirframeError
     from companion.tools.batch import fleet_verdict
     from companion.tools.fleet import fly_fleet_batch
+    from companion.tools.fleet_link import link_shaping_from
 
+    try:
+        link = link_shaping_from(args)
+    except ValueError as exc:
+        print(f"lqgo batch: {exc}")
+        return 2
     controller_config = controller_config_from(
         args, constraint=args.constraint, input_limits=args.input_limits
     )
     physics = _physics(args)
     try:
         results, stats = fly_fleet_batch(
-            args.mission, args.runs, args.noise_scale, args.seed, _workers(args), controller_config, physics
+            args.mission,
+            args.runs,
+            args.noise_scale,
+            args.seed,
+            _workers(args),
+            controller_config,
+            physics,
+            link,
         )
     except AirframeError as exc:
         print(f"lqgo batch: {exc}")
@@ -179,10 +198,17 @@ def _run_fleet_batch(args: argparse.Namespace) -> int:
         f"({pct['inter_vehicle_collision_rate']:.0f}% between vehicles), in contact "
         f"{pct['contact_time_fraction']:.3f}% of the time, separation min/p5/median "
         f"{s['min']:.3f}/{s['p5']:.3f}/{s['median']:.3f} m, "
-        f"{stats['wall_time_s']} s on {stats['workers']} workers"
+        f"{stats['wall_time_s']} s on {stats['workers']} workers{_shaping_text(link)}"
     )
     print(verdicts_line(stats["verdicts"]))
     return 0
+
+
+def _shaping_text(link: Any) -> str:
+    """The fleet's link shaping for the summary line ('' unshaped)."""
+    if not (link.delay_s or link.loss):
+        return ""
+    return f", predictions {1e3 * link.delay_s:g} ms late and {100 * link.loss:g}% lost"
 
 
 def _physics(args: argparse.Namespace) -> PhysicsConfig:
@@ -257,6 +283,7 @@ are not measured there (null). What a firmware flight costs: docs/results.md, "l
 
 def register(sub: argparse._SubParsersAction) -> None:
     from companion.cli.flights import _airframe_default_follows_firmware
+    from companion.tools.fleet_link import add_link_shaping_arguments
 
     p = sub.add_parser(
         "batch",
@@ -292,6 +319,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_physics_arguments(p)
     _airframe_default_follows_firmware(p)
     add_airframe_scale_arguments(p)
+    add_link_shaping_arguments(p)
     p.add_argument(
         "--firmware",
         nargs="?",
