@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.jsonsafe import printable
 from mission.limits import MAX_LISTED_PROBLEMS
 
 Array = NDArray[np.float64]
@@ -111,8 +112,8 @@ def matrix(v: Any, where: str, dim: int, problems: Problems) -> None:
 def unknown_keys(obj: dict[str, Any], allowed: tuple[str, ...], where: str, problems: Problems) -> None:
     for key in obj:
         if key not in allowed:
-            at = f"{where}.{key}" if where else str(key)
-            problems.add(at[:80], f"unknown field (expected one of {', '.join(allowed)})")
+            at = printable(f"{where}.{key}" if where else str(key), limit=80)  # a key is the sender's text
+            problems.add(at, f"unknown field (expected one of {', '.join(allowed)})")
 
 
 def fmt(p: Array) -> str:

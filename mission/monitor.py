@@ -15,6 +15,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, TextIO
 
+from companion.jsonsafe import printable
 from mission.zenoh_config import state_key
 
 if TYPE_CHECKING:
@@ -101,13 +102,7 @@ def _value(v: Any) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
     if isinstance(v, list) and v and all(_is_number(x) for x in v):
         return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"
-    return _printable(str(v))
-
-
-def _printable(text: str) -> str:
-    """``text`` with control characters escaped (a mission name or STATUSTEXT with an escape
-    sequence must not move the cursor, clear the screen or retitle the terminal)."""
-    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+    return printable(str(v))
 
 
 def _is_number(v: Any) -> bool:
@@ -119,7 +114,7 @@ def _num(v: Any, fmt: str, unit: str = "") -> str:
 
 
 def _text(v: Any) -> str:
-    return MISSING if v is None else _printable(str(v))[:40]
+    return MISSING if v is None else printable(str(v))[:40]
 
 
 def _yes(v: Any) -> str:

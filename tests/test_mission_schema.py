@@ -342,3 +342,14 @@ def test_a_moving_obstacle_round_trips_and_may_cross_the_path(good):
     assert problems == [] and len(mission.world.moving) == 1 and len(mission.world.obstacles) == 12
     assert mission.to_dict()["world"]["obstacles"][-1] == crossing
     np.testing.assert_allclose(mission.world.moving[0].at([5.0])[0], [[8.0, 2.5, 0.9]])
+
+
+def test_an_unknown_key_with_control_characters_is_named_escaped():
+    """A key is the sender's text: a newline or an escape sequence in it reaches the problem list
+    (and every log that prints it) escaped, on one line (found by the mutation fuzz above)."""
+    data = copy.deepcopy(example_mission("3-window"))
+    data["world"]["\n\x1b[2J"] = 1
+    mission, problems = parse_mission(data)
+    assert mission is None
+    assert problems[0].startswith("world.\\n\\x1b[2J: unknown field"), problems
+    assert all("\n" not in p and "\x1b" not in p for p in problems)
