@@ -183,6 +183,7 @@ class QuadrotorLqg:
         rate = params.max_rate_radps
         self._u_lo = np.array([-rate, -rate, -rate, 0.0])  # body rates FLU (rad/s), thrust (N)
         self._u_hi = np.array([rate, rate, rate, params.max_thrust_n])
+        self._u_beyond = SATURATION_TOLERANCE * (self._u_hi - self._u_lo)  # what setpoint counts as saturated
 
     def steady_state(self, x_hat: Array) -> tuple[Array, Key]:
         """x-bar(p = 0) at the binned heading of x_hat, and the cache key of x_hat's cell."""
@@ -377,7 +378,7 @@ class QuadrotorLqg:
         if self.view.scale is not None:
             d_theta = float(dx[self.view.scale])
             u[3] = (u[3] + self.u_bar[3] * d_theta) / max(1.0 + d_theta, MIN_THRUST_SCALE)
-        beyond = SATURATION_TOLERANCE * (self._u_hi - self._u_lo)
+        beyond = self._u_beyond
         saturated = bool(np.any((u < self._u_lo - beyond) | (u > self._u_hi + beyond)))
         return np.clip(u, self._u_lo, self._u_hi, out=u), saturated
 

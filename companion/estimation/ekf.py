@@ -120,7 +120,7 @@ class EKF:
     ) -> None:
         x0 = np.asarray(x0, dtype=float)
         P0 = np.asarray(P0, dtype=float)
-        self.states = layout = States(config.wind, config.disturbance)
+        self.states = layout = config.layout
         n = layout.n
         if x0.shape != (n,) or P0.shape != (n, n):
             what = f"for {n - N_STATE} states beyond the paper's 13"
