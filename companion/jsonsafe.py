@@ -59,9 +59,9 @@ def _key(key: Any) -> Any:
     return key if key is None or isinstance(key, _PLAIN_KEYS) else str(key)
 
 
-def printable(text: str, limit: int = 400) -> str:
+def printable(text: str, limit: int | None = 400) -> str:
     """``text`` safe for a log line: control characters (newlines, ANSI escapes) and other
-    unprintable ones escaped, at most ``limit`` characters (a forged STATUSTEXT or mission key
-    cannot forge log lines or move a terminal's cursor)."""
+    unprintable ones escaped, at most ``limit`` characters (None: all of it; a forged STATUSTEXT or
+    mission key cannot forge log lines or move a terminal's cursor)."""
     escaped = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
-    return escaped if len(escaped) <= limit else escaped[:limit] + "..."
+    return escaped if limit is None or len(escaped) <= limit else escaped[:limit] + "..."

@@ -102,7 +102,7 @@ def _value(v: Any) -> str:
         return f"{v:.3f}" if isinstance(v, float) else str(v)
     if isinstance(v, list) and v and all(_is_number(x) for x in v):
         return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"
-    return printable(str(v))
+    return printable(str(v), limit=None)
 
 
 def _is_number(v: Any) -> bool:
