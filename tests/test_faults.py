@@ -251,8 +251,9 @@ def test_camera_drop_half_second_coasts_on_imu_covariance_grows(tmp_path):
     strict=True,
     reason="known regression (issue 26): with the disturbance's states (on by default) the camera-loss "
     "failsafe lands 3-Window's vehicle at (4.99, 3.58-3.77), inside the second wall's grown margin, so the "
-    "new mission from there is refused; without them the test passes; letting the force estimate decay "
-    "in dead reckoning did not change it; cause not found; strict, so the fix shows",
+    "new mission from there is refused; without them the test passes. Cause (docs/results.md): the held "
+    "external force's error reads as a velocity through the drag in dead reckoning ((m/k_v) a, 0.50 m/s "
+    "for 0.149 m/s^2); holding, decaying or not updating it did not change it; strict, so the fix shows",
 )
 def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
     with _harness(tmp_path) as h, GroundStation(("127.0.0.1", h.vehicle_port)) as gs:
