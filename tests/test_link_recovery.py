@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from serving import served
 
 from companion.link import ImuMeasurement, LinkConfig, VehicleLink
+from companion.mavlink.transport import TcpClient
 from companion.models import quadrotor as quad
 from companion.tools.harness import free_port
 from sim_vehicle.config import ServerConfig
@@ -85,3 +86,9 @@ def test_a_tlog_that_cannot_be_written_costs_the_log_not_the_link(tmp_path: Path
             link.connect(10.0)
             assert _imu_within(link, 2.0)
     assert link.counters.tlog_errors > 0
+
+
+def test_a_refused_tcp_connect_says_so_after_its_timeout() -> None:
+    port = free_port(socket.SOCK_STREAM)  # nothing listens there
+    with pytest.raises(ConnectionRefusedError, match=rf"TCP 127\.0\.0\.1:{port} refused the connection"):
+        TcpClient("127.0.0.1", port, connect_timeout_s=0.3)  # before: AttributeError from close()

@@ -198,15 +198,18 @@ class TcpClient(_Stream):
         self._address = (host, port)
         self.reconnects = 0
         self._idle_r, self._idle_w = socket.socketpair()  # what select waits on while disconnected
+        self._sock: socket.socket | None = None
         deadline = time.monotonic() + connect_timeout_s
         while True:
             try:
-                self._sock: socket.socket | None = self._connect(connect_timeout_s)
+                self._sock = self._connect(connect_timeout_s)
                 break
-            except ConnectionRefusedError:
+            except ConnectionRefusedError as exc:
                 if time.monotonic() >= deadline:
                     self.close()
-                    raise
+                    raise ConnectionRefusedError(
+                        exc.errno, f"TCP {host}:{port} refused the connection for {connect_timeout_s:g} s"
+                    ) from exc
                 time.sleep(0.1)
         self._retry_at, self._backoff_s = 0.0, RECONNECT_FIRST_S
 
