@@ -466,3 +466,25 @@ def test_a_non_finite_prediction_keeps_the_last_good_estimate_and_resets() -> No
         ("outside", "exception in process: ValueError: test"),
     ]
     assert (filt.counters.resets, filt.counters.resets_non_finite) == (2, 1)
+
+
+def _steps(p0: np.ndarray, period_s: float = 1.5) -> Reference:
+    """A target 1.3 m away, to one side then the other, every ``period_s``: rate steps of 1-3 rad/s."""
+
+    def ref(t: float) -> tuple[np.ndarray, np.ndarray, float]:
+        side = 1.0 if int(t // period_s) % 2 else -1.0
+        return p0 + side * np.array([1.0, -0.8, 0.3]), np.zeros(3), 0.0
+
+    return ref
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_slower_rate_loop_than_the_file_costs_no_gyro_update(seed: int) -> None:
+    """ArduCopter's shaped rates respond at about 13 1/s where the file says k_w = 20: the rate
+    loop's error is in the filter's process noise (EkfConfig.rate_response_rel_std), so the gyro is
+    never gated for it and the filter stays consistent. Without it (0): ~100 gated in 9 s, NEES / n ~4."""
+    x0 = q.hover_state(HOVER_P, 0.0, PARAMS)
+    filt = E.EKF.landed(HOVER_P, 0.0, PARAMS)
+    run = simulate(filt, x0, _steps(HOVER_P), duration_s=9.0, seed=seed, truth=replace(PARAMS, k_w=12.0))
+    assert (run.filt.counters.gated, run.filt.counters.resets) == (0, 0)
+    _assert_consistent(run, after_s=1.0)

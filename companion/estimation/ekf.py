@@ -296,9 +296,16 @@ class EKF:
         Phi = self._eye + A_dt + 0.5 * A_dt2 + (A_dt2 @ A_dt) / 6.0
         G = self._eye + 0.5 * A_dt
         xdot = air.dynamics(self.x, u, self.params, model)
+        q_diag = M_diag * self.process_noise_scale  # and the rate loop's error, from the starting rates:
+        q_diag[W] += self._rate_response_var(u)
         self.x = self.x + dt * (xdot + A_dt @ (xdot / 2.0 + A_dt @ (xdot / 6.0 + A_dt @ xdot / 24.0)))
-        P_new = Phi @ self.P @ Phi.T + (G * M_diag) @ G.T * (self.process_noise_scale * dt)
+        P_new = Phi @ self.P @ Phi.T + (G * q_diag) @ G.T * dt
         self.P = 0.5 * (P_new + P_new.T)
+
+    def _rate_response_var(self, u: Array) -> Array:
+        """sigma^2 k_w (w* - w)^2 per rate (rad^2/s^3): the rate loop's k_w uncertain (``EkfConfig``)."""
+        k_w, sigma = self.params.k_w, self.config.rate_response_rel_std
+        return sigma**2 * k_w * (u[:3] - self.x[W]) ** 2
 
     def _prediction_model(self) -> tuple[States, Array]:
         """The added states' model and M's diagonal of this prediction: the configured ones, or,

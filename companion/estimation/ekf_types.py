@@ -41,6 +41,12 @@ class EkfConfig:
     prior_rate_std_radps: float = 0.05
     prior_thrust_std_n: float = 5.0  # covers idle (0 N) to hover (m g) on the floor
     floor_contact: bool = True  # model the floor at p_z = 0 as the vehicle meets it
+    # The autopilot's rate loop is the model's w' = k_w (w* - w) only to within this fraction of
+    # k_w (its input shaping and tuning, the props: ArduCopter's shaped rates identify at about 13
+    # 1/s where the file says 20). The error in w' it leaves, (sigma k_w (w* - w)), persists about
+    # the loop's time constant 1/k_w: white noise of density sigma^2 k_w (w* - w)^2 on each rate,
+    # so a large rate step is not taken for the gyro's fault (its 15 gated updates were a reset).
+    rate_response_rel_std: float = 0.5
     # Gating that never starves the filter. A message whose joint update fails the gate is applied
     # sensor by sensor, so one inconsistent sensor does not cost the others; the rest holds per
     # sensor. A sensor's gated update is an outlier until it has been gated ``inflate_after_gated``
