@@ -16,7 +16,6 @@ import math
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ from companion.control.quadrotor_lqg import LinearizationError, QuadrotorLqg
 from companion.models import quadrotor as quad
 from companion.tools.harness import free_port
 from companion.tools.inprocess import FlightStatus, fly_in_process, params_for
+from companion.tools.launch import SimArgs
 from mission.examples import resolve_mission
 
 MISSION, DATA = resolve_mission("3-window")
@@ -302,11 +302,16 @@ class DaemonFlight:
         udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         world = self.tmp_path / "mission.json"
         world.write_text(json.dumps(DATA))
-        start = [f"{MISSION.start[0]:g}", f"{MISSION.start[1]:g}"]
-        sim = ["sim", "--world", str(world), "--port", str(udp), "--seed", "0", "--start", *start]
-        sim += ["--summary-json", str(self.tmp_path / "sim-summary.json"), "--lockstep"]
+        sim = SimArgs(
+            world=world,
+            port=udp,
+            starts=((MISSION.start[0], MISSION.start[1]),),
+            seed=0,
+            summary_json=self.tmp_path / "sim-summary.json",
+            lockstep=True,
+        )
         self.sim = subprocess.Popen(
-            [sys.executable, "-m", "companion.cli", *sim],
+            sim.to_argv(),
             stdout=(self.tmp_path / "sim.log").open("w"),
             stderr=subprocess.STDOUT,
         )

@@ -16,6 +16,7 @@ from companion.cli import main
 from companion.cli.companion import EXIT_CANNOT_START
 from companion.tools.fleet_harness import fly_fleet_end_to_end
 from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, free_port, read_json
+from companion.tools.launch import CompanionArgs, SimArgs
 from mission.examples import resolve_mission
 from mission.zenoh_io import current_mission
 from sim_vehicle.config import WindConfig
@@ -223,13 +224,10 @@ def test_flying_on_the_autopilots_odometry(tmp_path, mission):
 
 def test_a_companion_told_px4_refuses_an_ardupilot_vehicle(tmp_path):
     port = free_port(socket.SOCK_DGRAM)
-    lqgo = [sys.executable, "-m", "companion.cli"]
-    sim = subprocess.Popen(
-        [*lqgo, "sim", "--autopilot", "ardupilot", "--port", str(port)], stdout=subprocess.DEVNULL
-    )
+    sim = subprocess.Popen(SimArgs(port=port, autopilot="ardupilot").to_argv(), stdout=subprocess.DEVNULL)
     try:
         companion = subprocess.run(
-            [*lqgo, "companion", "--autopilot", "px4", "--vehicle-port", str(port), "--world-from-mission"],
+            CompanionArgs(None, vehicle_port=port, autopilot="px4", world_from_mission=True).to_argv(),
             capture_output=True,
             text=True,
             timeout=60,

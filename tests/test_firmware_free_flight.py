@@ -20,7 +20,6 @@ import json
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ from sitl import (
 )
 
 from companion.tools.harness import free_port
+from companion.tools.launch import CompanionArgs
 from mission.examples import example_mission
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import open_session, subscribe_events, upload_mission
@@ -95,17 +95,19 @@ def _wait_for(events: list[dict], name: str, timeout_s: float, alive: subprocess
 
 
 def _companion(firmware: Firmware, endpoint: str, out: Path) -> subprocess.Popen:
-    command = [sys.executable, "-m", "companion.cli", "companion", "--vehicle", firmware.vehicle(INSTANCE)]
-    command += ["--vehicle-id", str(firmware.system_id(INSTANCE)), "--estimate", "autopilot"]
-    command += [
-        "--world-from-mission",
-        "--listen",
-        endpoint,
-        "--connect-timeout",
-        str(firmware.ready_within_s),
-    ]
-    command += ["--summary-json", str(out / "companion-summary.json")]
-    return subprocess.Popen(command, stdout=(out / "companion.log").open("w"), stderr=subprocess.STDOUT)
+    args = CompanionArgs(
+        None,
+        vehicle=firmware.vehicle(INSTANCE),
+        vehicle_id=firmware.system_id(INSTANCE),
+        estimate="autopilot",
+        world_from_mission=True,
+        listen=endpoint,
+        connect_timeout_s=firmware.ready_within_s,
+        summary_json=out / "companion-summary.json",
+    )
+    return subprocess.Popen(
+        args.to_argv(), stdout=(out / "companion.log").open("w"), stderr=subprocess.STDOUT
+    )
 
 
 def _upload(session, vehicle: int) -> dict:

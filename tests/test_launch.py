@@ -97,3 +97,20 @@ def test_a_simulator_parses_back(firmware):
     if fw is not None:
         assert (ns.firmware, ns.instance, ns.truth_csv) == (str(fw.firmware), fw.instance, str(fw.truth_csv))
         assert ns.firmware_params == (None if fw.firmware_params is None else str(fw.firmware_params))
+
+
+def test_a_companion_taking_the_missions_world_parses_back_and_needs_one_map():
+    ns = _parsed(CompanionArgs(None, vehicle_port=14600, world_from_mission=True).to_argv())
+    assert ns.world_from_mission and ns.world is None and ns.vehicle_port == 14600
+    assert not _parsed(CompanionArgs(WORLD).to_argv()).world_from_mission
+    for world, from_mission in ((None, False), (WORLD, True)):  # neither, both
+        with pytest.raises(ValueError, match="--world or --world-from-mission"):
+            CompanionArgs(world, world_from_mission=from_mission)
+
+
+def test_a_simulator_given_only_a_port_keeps_every_other_default():
+    argv = SimArgs(port=14600, autopilot="ardupilot").to_argv()
+    assert argv[3:] == ["sim", "--port", "14600", "--autopilot", "ardupilot"]
+    assert SimArgs().to_argv()[3:] == ["sim"]
+    ns = _parsed(argv)
+    assert (ns.port, ns.autopilot) == (14600, "ardupilot")

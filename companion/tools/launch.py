@@ -26,9 +26,10 @@ def _flag(name: str, *values: object) -> list[str]:
 
 @dataclass(frozen=True)
 class CompanionArgs:
-    """``lqgo companion``'s flags as the harnesses give them; ``extra``: more flags, as given."""
+    """``lqgo companion``'s flags as the harnesses give them: the vehicle's map from ``world`` or,
+    with ``world_from_mission`` (a demo's), the first mission's; ``extra``: more flags, as given."""
 
-    world: Path  # the vehicle's own map
+    world: Path | None  # the vehicle's own map; None with world_from_mission
     vehicle_port: int | None = None  # udpout to the loopback's port (the project's simulator)
     vehicle: str | None = None  # a MAVLink connection URL (the firmware's own port)
     connect_timeout_s: float | None = None
@@ -43,7 +44,12 @@ class CompanionArgs:
     autopilot: str | None = None
     estimate: str | None = None
     signing_key: Path | None = None
+    world_from_mission: bool = False
     extra: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if (self.world is None) != self.world_from_mission:
+            raise ValueError("lqgo companion takes its map from --world or --world-from-mission (one)")
 
     def to_argv(self) -> list[str]:
         origin = () if self.origin_enu_m is None else tuple(f"{c:g}" for c in self.origin_enu_m)
@@ -64,6 +70,7 @@ class CompanionArgs:
             *_flag("--autopilot", self.autopilot),
             *_flag("--estimate", self.estimate),
             *_flag("--world", self.world),
+            *(["--world-from-mission"] if self.world_from_mission else []),
             *_flag("--signing-key", self.signing_key),
             *self.extra,
         )
@@ -95,14 +102,14 @@ class SimArgs:
     """``lqgo sim``'s flags as the harnesses give them: one vehicle per start (x, y), or
     ``vehicles`` of them; ``extra``: more flags, as given."""
 
-    world: Path
-    port: int
-    starts: tuple[tuple[float, float], ...]
-    noise_scale: float
-    seed: int
-    summary_json: Path
-    airframe: str
-    yaw_deg: float
+    world: Path | None = None
+    port: int | None = None
+    starts: tuple[tuple[float, float], ...] = ()
+    noise_scale: float | None = None
+    seed: int | None = None
+    summary_json: Path | None = None
+    airframe: str | None = None
+    yaw_deg: float | None = None
     vehicles: int | None = None
     wind_enu_mps: tuple[float, float, float] | None = None
     turbulence: str | None = None
@@ -115,6 +122,8 @@ class SimArgs:
     extra: tuple[str, ...] = ()
 
     def to_argv(self) -> list[str]:
+        noise = None if self.noise_scale is None else f"{self.noise_scale:g}"
+        yaw = None if self.yaw_deg is None else repr(float(self.yaw_deg))
         wind = () if self.wind_enu_mps is None else tuple(repr(float(c)) for c in self.wind_enu_mps)
         bias = (
             ()
@@ -126,14 +135,14 @@ class SimArgs:
             *_flag("--world", self.world),
             *_flag("--vehicles", self.vehicles),
             *_flag("--port", self.port),
-            *_flag("--noise-scale", f"{self.noise_scale:g}"),
+            *_flag("--noise-scale", noise),
             *_flag("--seed", self.seed),
             *(arg for x, y in self.starts for arg in ("--start", f"{x:g}", f"{y:g}")),
             *_flag("--summary-json", self.summary_json),
             *_flag("--airframe", self.airframe),
             *(["--wind", *wind] if wind else []),
             *_flag("--turbulence", self.turbulence),
-            *_flag("--yaw", repr(float(self.yaw_deg))),
+            *_flag("--yaw", yaw),
             *(self.firmware.to_argv() if self.firmware is not None else []),
             *_flag("--physics", self.physics),
             *_flag("--autopilot", self.autopilot),
