@@ -153,7 +153,10 @@ class LqgObstacleController:
         # the guiding path's keep-right lane, narrowed where it would run into a wall
         self._keep_right = keep_right_path(self.guide, self.obstacles, self.config.neighbours.keep_right_m)
         # how far back a vehicle backing off may go along each (the top of its take-off)
-        self._cruise_start_m = {False: cruise_start_m(self.guide), True: cruise_start_m(self._keep_right)}
+        self._cruise_start_m = {
+            False: cruise_start_m(self.guide),
+            True: cruise_start_m(self.guide, self._keep_right),
+        }
         # what the first cycle would build otherwise, here (a daemon builds controllers off its loop)
         self._good[0].prediction(self._times)
         broad_phase(self.obstacles)

@@ -70,6 +70,7 @@ MAX_VARIANCE_M2 = 1e4
 MAX_HORIZON_S = 60.0
 _EYE3 = np.eye(3)
 LANE_SAMPLE_M = 0.05  # keep_right_path tries a shifted segment at points this far apart
+VERTICAL_FLAT = 1e-6  # a segment with less horizontal length than this per metre is vertical (no heading)
 STILL_M = 0.1  # a prediction that keeps within this of its start (m) is of a vehicle going nowhere
 _UPPER = np.triu_indices(3)  # the covariance's 6 upper-triangle entries, row by row
 
@@ -391,18 +392,22 @@ def flat_headings(path: GuidingPath) -> Array:
     return heading
 
 
-def cruise_start_m(path: GuidingPath) -> float:
+def cruise_start_m(path: GuidingPath, lane: GuidingPath | None = None) -> float:
     """The arc length where ``path``'s first segment with a horizontal heading begins (the top of
-    the take-off; 0 if none has one): a vehicle backing off goes no further back than this."""
+    the take-off; 0 if none has one): a vehicle backing off goes no further back than this. With
+    ``lane`` (``path``'s :func:`keep_right_path`), the same vertex's arc length along the lane: the
+    lane keeps each of the take-off's vertical segments as one segment of its own, its top shifted
+    right with the lane, so the lane's take-off slants (it has a horizontal heading of its own, and
+    the lane's first such segment begins on the floor)."""
     flat = np.flatnonzero(_horizontal(path)[1])
-    return float(path.offsets[flat[0]]) if flat.size else 0.0
+    return float((path if lane is None else lane).offsets[flat[0]]) if flat.size else 0.0
 
 
 def _horizontal(path: GuidingPath) -> tuple[Array, NDArray[np.bool_]]:
     """Each segment's horizontal length per metre along it (m,), and whether it has a horizontal
     heading at all (not a vertical take-off or landing)."""
     norm = np.linalg.norm(path.directions[:, :2], axis=1)
-    return norm, norm > 1e-6
+    return norm, norm > VERTICAL_FLAT
 
 
 def keep_right_lane(vertices: Array, offset_m: float | Array) -> Array:
@@ -434,14 +439,15 @@ def keep_right_path(
     """The keep-right lane of the whole of ``path``, narrowed where it would run into the
     configuration-space ``obstacles`` (3-Window's windows): a segment whose shift by ``offset_m``
     stays clear (sampled every ``LANE_SAMPLE_M``) keeps it; another is cut into pieces of at most ``piece_m``,
-    each shifted by the largest of ``offset_m`` x (steps, ..., 1, 0) / steps that keeps it clear.
-    Built once per mission (the path and the walls do not move)."""
+    each shifted by the largest of ``offset_m`` x (steps, ..., 1, 0) / steps that keeps it clear; a
+    vertical one (a take-off) stays one segment (:func:`cruise_start_m` counts on it). Built once
+    per mission (the path and the walls do not move)."""
     vertices, offsets = [path.vertices[0]], []
     for start, direction, length in zip(path.starts, path.directions, path.lengths):
         flat_m = float(np.linalg.norm(direction[:2]))
         right = np.array([direction[1], -direction[0], 0.0]) / max(flat_m, 1e-9)
         clear = _clear_offset(start, direction, length, right, obstacles, offset_m, steps)
-        pieces = 1 if flat_m < 1e-9 or clear == offset_m else int(np.ceil(length / piece_m))
+        pieces = 1 if flat_m <= VERTICAL_FLAT or clear == offset_m else int(np.ceil(length / piece_m))
         for k in range(pieces):
             a, b = length * k / pieces, length * (k + 1) / pieces
             if pieces > 1:
