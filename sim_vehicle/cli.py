@@ -8,6 +8,7 @@ configs of :mod:`sim_vehicle.config`.
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -53,6 +54,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--host", default=server.host, help="address to listen on (default %(default)s)")
     parser.add_argument(
         "--port", type=int, default=server.port, help="UDP port, 0 picks a free one (default %(default)s)"
+    )
+    parser.add_argument(
+        "--port-fd",
+        type=int,
+        metavar="FD",
+        help="once listening, write the UDP port (the one --port 0 picked) and a newline to file "
+        "descriptor FD and close it: a parent that started it waits on that pipe for its port "
+        "(one vehicle, without --firmware)",
     )
     parser.add_argument(
         "--serve",
@@ -209,6 +218,12 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
     )
 
 
+def _say_port(fd: int, port: int) -> None:
+    """``port`` and a newline on file descriptor ``fd``, closed: the parent's wait ends."""
+    with os.fdopen(fd, "w") as pipe:
+        pipe.write(f"{port}\n")
+
+
 def _wind(wind: WindConfig) -> str:
     if wind.calm:
         return "none (still air)"
@@ -217,6 +232,12 @@ def _wind(wind: WindConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.port_fd is not None and (args.firmware is not None or args.vehicles > 1):
+        print(
+            "sim_vehicle: cannot start: --port-fd is one vehicle's port (not --firmware's, not a fleet's)",
+            file=sys.stderr,
+        )
+        return 2
     if args.firmware is not None:
         return run_firmware(args)
     if args.vehicles > 1:
@@ -229,6 +250,8 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     print(_banner(server, args), flush=True)
+    if args.port_fd is not None:
+        _say_port(args.port_fd, server.address[1])
     try:
         summary = server.run(stop)
     finally:

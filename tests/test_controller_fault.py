@@ -15,10 +15,9 @@ import logging
 import math
 import signal
 import socket
-import subprocess
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -32,6 +31,7 @@ from companion.models import quadrotor as quad
 from companion.tools.harness import free_port
 from companion.tools.inprocess import FlightStatus, fly_in_process, params_for
 from companion.tools.launch import SimArgs
+from companion.tools.processes import start_saying_port
 from mission.examples import resolve_mission
 
 MISSION, DATA = resolve_mission("3-window")
@@ -299,23 +299,20 @@ class DaemonFlight:
         from mission.zenoh_config import ZenohSettings
         from mission.zenoh_io import open_session, subscribe_events
 
-        udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
         world = self.tmp_path / "mission.json"
         world.write_text(json.dumps(DATA))
         sim = SimArgs(
             world=world,
-            port=udp,
+            port=0,  # it binds one and says which
             starts=((MISSION.start[0], MISSION.start[1]),),
             seed=0,
             summary_json=self.tmp_path / "sim-summary.json",
             lockstep=True,
         )
-        self.sim = subprocess.Popen(
-            sim.to_argv(),
-            stdout=(self.tmp_path / "sim.log").open("w"),
-            stderr=subprocess.STDOUT,
+        self.sim, udp = start_saying_port(
+            lambda fd: replace(sim, port_fd=fd).to_argv(), self.tmp_path / "sim.log"
         )
-        endpoint = f"tcp/127.0.0.1:{tcp}"
+        endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
         config = CompanionConfig(
             link=LinkConfig(vehicle_port=udp),
             zenoh=ZenohSettings.server(endpoint),

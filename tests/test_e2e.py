@@ -4,9 +4,9 @@ in the one real-time flight."""
 
 import json
 import os
-import socket
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,8 +15,9 @@ from strict_json import strict_files, strict_loads
 from companion.cli import main
 from companion.cli.companion import EXIT_CANNOT_START
 from companion.tools.fleet_harness import fly_fleet_end_to_end
-from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, free_port, read_json
+from companion.tools.harness import FlightHarness, HarnessConfig, fly_end_to_end, read_json
 from companion.tools.launch import CompanionArgs, SimArgs
+from companion.tools.processes import start_saying_port
 from mission.examples import resolve_mission
 from mission.zenoh_io import current_mission
 from sim_vehicle.config import WindConfig
@@ -223,8 +224,8 @@ def test_flying_on_the_autopilots_odometry(tmp_path, mission):
 
 
 def test_a_companion_told_px4_refuses_an_ardupilot_vehicle(tmp_path):
-    port = free_port(socket.SOCK_DGRAM)
-    sim = subprocess.Popen(SimArgs(port=port, autopilot="ardupilot").to_argv(), stdout=subprocess.DEVNULL)
+    ardupilot = SimArgs(port=0, autopilot="ardupilot")
+    sim, port = start_saying_port(lambda fd: replace(ardupilot, port_fd=fd).to_argv(), tmp_path / "sim.log")
     try:
         companion = subprocess.run(
             CompanionArgs(None, vehicle_port=port, autopilot="px4", world_from_mission=True).to_argv(),

@@ -114,3 +114,9 @@ def test_a_simulator_given_only_a_port_keeps_every_other_default():
     assert SimArgs().to_argv()[3:] == ["sim"]
     ns = _parsed(argv)
     assert (ns.port, ns.autopilot) == (14600, "ardupilot")
+
+
+def test_a_simulator_binding_its_own_port_says_it_on_the_descriptor_given():
+    ns = _parsed(SimArgs(port=0, port_fd=7).to_argv())
+    assert (ns.port, ns.port_fd) == (0, 7)
+    assert _parsed(SimArgs(port=14600).to_argv()).port_fd is None

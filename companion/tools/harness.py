@@ -28,7 +28,7 @@ from companion.models.airframe import DEFAULT_AIRFRAME, Airframe, load_airframe
 from companion.tools.flight_summary import summarize
 from companion.tools.launch import CompanionArgs, SimArgs, SimFirmware
 from companion.tools.plots import flight_figures, wind_figure
-from companion.tools.processes import early_exits, free_port, start_process, stop_processes
+from companion.tools.processes import early_exits, free_port, start_process, start_saying_port, stop_processes
 from companion.tools.processes import read_json as read_json  # the tests read summaries with it
 from companion.tools.rehearsal import SlowCore
 from companion.tools.truth import TruthRecorder
@@ -233,9 +233,12 @@ class FlightHarness:
         world_file.write_text(dumps(self.data, indent=2))
         if self.firmware_files is not None:
             self._prepare_firmware()
-        udp, tcp = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
-        self.endpoint = f"tcp/127.0.0.1:{tcp}"
-        self.sim = start_process(self.sim_command(world_file, udp), run_dir / "sim.log")
+        self.endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+        try:
+            self.sim, udp = self._start_sim(world_file)
+        except OSError:  # it never said its port, and is stopped
+            self._release()
+            raise
         self.vehicle_port = udp
         if self.vehicle_proxy is not None and self.firmware_files is None:
             self._companion_args = replace(
@@ -292,14 +295,26 @@ class FlightHarness:
                 return
             time.sleep(0.05)
 
-    def sim_command(self, world_file: Path, udp: int) -> list[str]:
-        """The simulator's argv: ``lqgo sim`` on UDP ``udp`` or, with the firmware, ``lqgo sim
-        --firmware`` (the firmware's MAVLink on its instance's TCP port, the truth on ``udp``);
-        the configuration's ``sim_args`` last."""
+    def _start_sim(self, world_file: Path) -> tuple[subprocess.Popen, int]:
+        """The simulator and its UDP port: the one it bound (``--port 0``) and said on a pipe
+        (:func:`~companion.tools.processes.start_saying_port`) or, with the firmware, one picked
+        free here for its truth stream; OSError if it never said."""
+        log = self.run_dir / "sim.log"
+        if self.firmware_files is not None:
+            udp = free_port(socket.SOCK_DGRAM)
+            return start_process(self.sim_command(world_file, udp), log), udp
+        return start_saying_port(lambda fd: self.sim_command(world_file, 0, port_fd=fd), log)
+
+    def sim_command(self, world_file: Path, udp: int, port_fd: int | None = None) -> list[str]:
+        """The simulator's argv: ``lqgo sim`` on UDP ``udp`` (0: a port it picks and says on
+        file descriptor ``port_fd``) or, with the firmware, ``lqgo sim --firmware`` (the
+        firmware's MAVLink on its instance's TCP port, the truth on ``udp``); the configuration's
+        ``sim_args`` last."""
         config, mission, run_dir = self.config, self.mission, self.run_dir
         common = SimArgs(
             world=world_file,
             port=udp,
+            port_fd=port_fd,
             starts=((mission.start[0], mission.start[1]),),
             noise_scale=self.noise,
             seed=config.seed,
@@ -468,9 +483,15 @@ class FlightHarness:
             self.disconnect_zenoh()
             self.sim_exit, self.companion_exit = stop_processes(self.sim, self.companion)
             self.truth.stop()
+        finally:
+            self._release()
+
+    def _release(self) -> None:
+        """Close the view; the rehearsal's competitors or cgroup go, whatever failed before."""
+        try:
             if self.view is not None:
                 self.view.close()
-        finally:  # the rehearsal's competitors or cgroup go, whatever failed above
+        finally:
             if self._slow is not None:
                 self._slow.stop()
 

@@ -103,7 +103,8 @@ class SimArgs:
     ``vehicles`` of them; ``extra``: more flags, as given."""
 
     world: Path | None = None
-    port: int | None = None
+    port: int | None = None  # 0: it binds a free one (and says which on port_fd)
+    port_fd: int | None = None  # a pipe's file descriptor for its port (processes.start_saying_port)
     starts: tuple[tuple[float, float], ...] = ()
     noise_scale: float | None = None
     seed: int | None = None
@@ -135,6 +136,7 @@ class SimArgs:
             *_flag("--world", self.world),
             *_flag("--vehicles", self.vehicles),
             *_flag("--port", self.port),
+            *_flag("--port-fd", self.port_fd),
             *_flag("--noise-scale", noise),
             *_flag("--seed", self.seed),
             *(arg for x, y in self.starts for arg in ("--start", f"{x:g}", f"{y:g}")),

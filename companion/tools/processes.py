@@ -1,14 +1,17 @@
-"""The harnesses' child processes: loopback ports to hand them, starting each with its log,
-stopping them together, reading the summaries they leave, and saying which ended early and why."""
+"""The harnesses' child processes: loopback ports to hand them (or a child that binds its own and
+says which), starting each with its log, stopping them together, reading the summaries they leave,
+and saying which ended early and why."""
 
 from __future__ import annotations
 
 import json
 import os
 import random
+import select
 import signal
 import socket
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +19,7 @@ from typing import Any
 # kernel takes the source ports of outgoing connections, so none can take a port between its pick and
 # the child's bind (one did, under two test workers: bind(0)'s ports are ephemeral ones)
 HARNESS_PORTS = range(20000, 32768)
+PORT_GIVE_UP_S = 180.0  # wall s for a child to say its port: a give-up (a loaded machine starts one slowly)
 
 
 def free_port(kind: int, attempts: int = 200) -> int:
@@ -33,7 +37,7 @@ def free_port(kind: int, attempts: int = 200) -> int:
     raise OSError(f"no free loopback port in {HARNESS_PORTS.start}-{HARNESS_PORTS.stop - 1}")
 
 
-def start_process(cmd: list[str], log: Path) -> subprocess.Popen:
+def start_process(cmd: list[str], log: Path, pass_fds: tuple[int, ...] = ()) -> subprocess.Popen:
     handle = log.open("w")
     return subprocess.Popen(
         cmd,
@@ -41,7 +45,31 @@ def start_process(cmd: list[str], log: Path) -> subprocess.Popen:
         stderr=subprocess.STDOUT,
         stdin=subprocess.DEVNULL,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        pass_fds=pass_fds,
     )
+
+
+def start_saying_port(
+    cmd_for: Callable[[int], list[str]], log: Path, give_up_s: float = PORT_GIVE_UP_S
+) -> tuple[subprocess.Popen, int]:
+    """Start ``cmd_for(fd)``, a child that binds port 0 and writes the port it got and a newline
+    to file descriptor ``fd`` (``lqgo sim --port 0 --port-fd FD``), and wait on that pipe: the
+    child's line, or its exit (the pipe's end), ends the wait; ``give_up_s`` of wall time is a
+    give-up. (The process, its port); OSError, the child stopped, when it said none."""
+    read_fd, write_fd = os.pipe()
+    with os.fdopen(read_fd) as pipe:
+        try:
+            proc = start_process(cmd_for(write_fd), log, pass_fds=(write_fd,))
+        finally:
+            os.close(write_fd)  # the child's copy is the pipe's only writer: its exit is the end
+        ready = bool(select.select([pipe], [], [], give_up_s)[0])
+        said = pipe.readline().strip() if ready else ""
+    if said.isdigit():
+        return proc, int(said)
+    stop_processes(proc)  # one that closed the pipe unsaid is exiting; one still silent is stopped
+    why = f"exit {proc.returncode}" if ready else f"none in {give_up_s:g} s: stopped"
+    lines = log.read_text(errors="replace").strip().splitlines() or ["(no output)"]
+    raise OSError(f"the child said no port ({why}); its log {log}: {lines[-1]}")
 
 
 def stop_processes(*procs: subprocess.Popen, timeout_s: float = 10.0) -> list[int]:
