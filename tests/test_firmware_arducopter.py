@@ -23,7 +23,6 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,8 @@ from test_firmware_bridge import ARMED_IDLE_S, SPOOL_S
 
 from companion.models import quadrotor as quad
 from companion.models.airframe import load_airframe
+from companion.tools.launch import SimArgs, SimFirmware
+from companion.tools.processes import free_port
 from sim_vehicle.firmware.arducopter import ENV_BINARY, ENV_PARAMS, free_instance
 
 FIRMWARE = os.environ.get(ENV_BINARY)
@@ -188,16 +189,18 @@ def read_banner(log: Path, proc: subprocess.Popen, timeout_s: float = 60.0) -> s
 def loop(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("firmware")
     instance = free_instance(20)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        truth_port = s.getsockname()[1]
+    truth_port = free_port(socket.SOCK_DGRAM)  # lqgo sim --firmware does not say its port: picked here
     log, summary, truth_csv = tmp / "sim.log", tmp / "summary.json", tmp / "truth.csv"
-    cmd = [sys.executable, "-m", "companion.cli", "sim", "--firmware", FIRMWARE, "--instance", str(instance),
-           "--port", str(truth_port), "--start", "1.0", "1.0", "--seed", "3",
-           "--summary-json", str(summary), "--truth-csv", str(truth_csv)]  # fmt: skip
+    args = SimArgs(
+        port=truth_port,
+        starts=((1.0, 1.0),),
+        seed=3,
+        summary_json=summary,
+        firmware=SimFirmware(Path(FIRMWARE), instance, None, truth_csv),  # its own temporary folder
+    )
     with log.open("w") as out:
         proc = subprocess.Popen(
-            cmd, stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"}
+            args.to_argv(), stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"}
         )
     client = None
     try:

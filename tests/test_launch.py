@@ -120,3 +120,9 @@ def test_a_simulator_binding_its_own_port_says_it_on_the_descriptor_given():
     ns = _parsed(SimArgs(port=0, port_fd=7).to_argv())
     assert (ns.port, ns.port_fd) == (0, 7)
     assert _parsed(SimArgs(port=14600).to_argv()).port_fd is None
+
+
+def test_a_firmware_left_its_own_working_directory_gets_no_firmware_dir():
+    firmware = SimFirmware(Path("/fw/arducopter"), 3, None, Path("/tmp/t.csv"))
+    ns = _parsed(SimArgs(port=14600, firmware=firmware).to_argv())
+    assert (ns.firmware, ns.instance, ns.firmware_dir) == ("/fw/arducopter", 3, None)

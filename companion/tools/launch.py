@@ -83,7 +83,7 @@ class SimFirmware:
 
     firmware: Path
     instance: int
-    firmware_dir: Path
+    firmware_dir: Path | None  # None: a temporary one, removed when it stops
     truth_csv: Path
     firmware_params: Path | None = None  # ArduCopter's; PX4's folder has its own
 
