@@ -228,3 +228,11 @@ def test_planar_figures_go_under_runs_by_default():
     for command in ("planar", "montecarlo"):
         assert build_parser().parse_args([command]).out == str(Path("runs") / "planar")
         assert build_parser().parse_args([command, "--out", "figs"]).out == "figs"
+
+
+def test_a_flight_that_cannot_set_up_its_run_folder_says_why(tmp_path, capsys):
+    """--out naming a file, not a folder: a one-line reason and exit 2, no traceback."""
+    not_a_folder = tmp_path / "runs"
+    not_a_folder.write_text("")
+    assert main(["fly", "3-window", "--out", str(not_a_folder), "--json"]) == 2
+    assert f"lqgo fly: cannot fly: [Errno 20] Not a directory: '{not_a_folder}" in capsys.readouterr().err

@@ -82,6 +82,9 @@ def run_fly(args: argparse.Namespace) -> int:
     except (MissionError, SigningKeyError, AirframeError, *_firmware_errors(args)) as exc:
         print(f"lqgo fly: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:  # a process that did not start (the simulator said no port), a run folder
+        print(f"lqgo fly: cannot fly: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     if args.json:
         print(dumps(summary))
     elif fleet:
