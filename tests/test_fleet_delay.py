@@ -109,14 +109,14 @@ def test_a_head_on_pair_still_passes_through_300_ms_and_30_percent_loss():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known (docs/results.md, fleets under delay and loss): with 100 ms of delay windows-4 seed 6 "
-    "locks up at the west window (vehicles 1 and 3 face each other in front of it, 2 behind, 4 back "
-    "down on its start) until the 60 s run out, and vehicle 3, held 0.23 m from the window's frame, "
-    "touches it 0.018 m deep; unshaped, the same seed is clean",
-)
 def test_windows_4_seed_6_through_100_ms_of_delay():
+    """With 100 ms of delay windows-4 seed 6 locked up at 2fc9408 (docs/results.md, fleets under
+    delay and loss): vehicle 4 backed off down its lane's take-off to the floor, vehicle 3 was
+    boxed in at the west window's mouth with vehicle 1 waiting in front of it until the 60 s ran
+    out, and vehicle 3 touched the frame. The rules it broke are tested one by one in
+    tests/test_fleet_backoff.py; this flight is the whole: every vehicle arrives, no contact (at
+    2fc9408 with those rules too; the estimator's changes since moved this flight, and without them
+    it no longer locks up either)."""
     result = fly_fleet_in_process(fleet_missions("windows-4"), seed=6, link=LinkShaping(delay_s=0.1))
     assert result.goal_reached and result.collisions == 0
 

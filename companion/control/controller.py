@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from companion.control.neighbours import (
+    STILL_M,
     NeighbourConfig,
     Neighbours,
     SharedPrediction,
@@ -149,6 +150,10 @@ class LqgObstacleController:
         self._last_x = start  # the last finite estimate, for a hold from a non-finite one
         self._lane_until_s = -math.inf  # keep right until this vehicle time (neighbours.py)
         self._yielding: frozenset[int] = frozenset()  # the vehicles this one backs off for
+        self._still_since: dict[int, float] = {}  # neighbours waiting and still: since when (their stamps)
+        self._waited = False  # whether the cycle before was waiting (ControlStep.waiting)
+        self._no_room_since_s: float | None = None  # backing off with no room behind it since (vehicle time)
+        self._making_room: frozenset[int] = frozenset()  # vehicles of lower id going back for this one
         self._headings = flat_headings(self.guide)  # "ahead" along each segment of the path
         # the guiding path's keep-right lane, narrowed where it would run into a wall
         self._keep_right = keep_right_path(self.guide, self.obstacles, self.config.neighbours.keep_right_m)
@@ -282,16 +287,18 @@ class LqgObstacleController:
         path, along_m, in_lane = self._path(x_hat[quad.P], progress, time_s, near)
         sel = self._select(model, dx, P, path, time_s, others)
         t3 = time.perf_counter()
+        self._room_behind(sel, time_s)
         if sel.safe:
             target = self._fallback(sel.target, x_hat, time_s)
         else:  # at its goal a vehicle holds, parked: the others go by it
             evade = None if self._at_end(progress) else self._evade(model, dx, P, x_hat[quad.P], time_s, near)
             target = evade if evade is not None else self._fallback(None, x_hat, time_s)
         u, saturated = self._control(model, dx, target)
+        self._waited = self._waiting(sel, along_m, in_lane, x_hat[quad.P], time_s, near)
         return ControlStep(
             u=u,
             saturated=saturated,
-            waiting=self._waiting(sel, along_m, in_lane, x_hat[quad.P], time_s, near),
+            waiting=self._waited,
             target=target,
             selection=sel,
             holding=not sel.safe,
@@ -357,10 +364,10 @@ class LqgObstacleController:
         """What this cycle selects along (neighbours.py): the guiding path, or, while another
         vehicle is near ahead (and ``keep_right_hold_s`` after) and this one is not at the path's
         end (:meth:`_at_end`), its keep-right lane; up to ``lookahead_m`` past the estimate's
-        progress along it, or, backing off for vehicles of lower id (``Neighbours.yielding_to``),
-        its way back from where it is to ``back_off_m`` behind (not below the top of the take-off),
-        so that the furthest safe target is the furthest back. With the progress along it (m), and
-        whether in the lane."""
+        progress along it, or, backing off (:meth:`_backing_off_for`: for vehicles of lower id, or,
+        waiting the cycle before, for one of higher id that is boxed in), its way back from where it
+        is to ``back_off_m`` behind (not below the top of the take-off), so that the furthest safe
+        target is the furthest back. With the progress along it (m), and whether in the lane."""
         rule, at_end = self.config.neighbours, self._at_end(progress_m)
         heading = self._headings[self.guide.segment_at(progress_m)]
         ruled = len(neighbours) > 0 and bool(heading.any()) and not at_end
@@ -369,16 +376,42 @@ class LqgObstacleController:
         in_lane = time_s <= self._lane_until_s and not at_end
         path = self._keep_right if in_lane else self.guide
         along_m = path.project(position) if in_lane else progress_m
-        self._yielding = (
-            neighbours.yielding_to(self.mission.vehicle, position, heading, time_s, rule, self._yielding)
-            if ruled
-            else frozenset()
-        )
+        self._yielding = self._backing_off_for(position, heading, time_s, neighbours, ruled)
         if self._yielding:  # the way back, nearest first: the selection takes the furthest back that is safe
             back_m = max(along_m - rule.back_off_m, self._cruise_start_m[in_lane])
             return GuidingPath.of(path.section(along_m, back_m), 3), along_m, in_lane
         lookahead_m = self.config.lookahead_m
         return (path if lookahead_m is None else path.until(along_m + lookahead_m)), along_m, in_lane
+
+    def _backing_off_for(
+        self, position: Array, heading: Array, time_s: float, neighbours: Neighbours, ruled: bool
+    ) -> frozenset[int]:
+        """The vehicles this one backs off for this cycle (``Neighbours.yielding_to``), the rules'
+        memory kept: who has been waiting and still since when, and, once this one has had no room
+        behind it for ``boxed_in_s``, who of lower id goes back to make room for it (and still does).
+        None where the rules do not apply (``ruled`` false), and nothing remembered."""
+        if not ruled:
+            self._still_since, self._making_room = {}, frozenset()
+            return frozenset()
+        rule, vehicle = self.config.neighbours, self.mission.vehicle
+        self._still_since = neighbours.still_waiting(self._still_since)
+        boxed_in = neighbours.boxed_in(vehicle, self._still_since, rule) if self._waited else frozenset()
+        no_room = self._no_room_since_s is not None and time_s - self._no_room_since_s >= rule.boxed_in_s
+        going_back = neighbours.going_back(vehicle, position, heading, time_s, rule)
+        self._making_room = going_back if no_room else going_back & self._making_room
+        return neighbours.yielding_to(
+            vehicle, position, heading, time_s, rule, self._yielding, boxed_in, self._making_room
+        )
+
+    def _room_behind(self, selection: Selection, time_s: float) -> None:
+        """Keep when this vehicle began backing off with no room behind it (no safe target on its
+        way back, or none ``STILL_M`` back of where it is); None while it has room, or is not
+        backing off."""
+        no_room = bool(self._yielding) and (not selection.safe or selection.path_param < STILL_M)
+        if not no_room:
+            self._no_room_since_s = None
+        elif self._no_room_since_s is None:
+            self._no_room_since_s = time_s
 
     def _at_end(self, progress_m: float) -> bool:
         """Whether ``progress_m`` is within the goal tolerance of the guiding path's end: there a

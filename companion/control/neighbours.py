@@ -34,7 +34,14 @@ Three rules share the avoidance between vehicles (docs/how-it-works.md, "Many ve
   (:func:`keep_right_path`); a vehicle held short of its way with another near shares
   ``waiting``, and one of higher id within ``encounter_m`` ahead of it backs along its own path
   (:meth:`Neighbours.yielding_to`, ``back_off_m``), no further back than the top of its take-off,
-  until the other has passed it.
+  until the other has passed it. One that cannot back off (boxed in: a wall or another vehicle
+  behind it) stays waiting where it is; once one of higher id ahead has been waiting and still for
+  ``boxed_in_s`` while this one waits too (:meth:`Neighbours.still_waiting`), this one backs off
+  for it instead, until it has passed; and the one boxed in (itself held for ``boxed_in_s`` with
+  no room behind) no longer backs off for those of lower id that go back, away from it
+  (:meth:`Neighbours.going_back`: they make room), while they do. So the lock-up of two vehicles
+  face to face in a window, the one that should give way having no room to, is broken by the one
+  that has room.
 
 With no safe target and a vehicle within ``evade_m`` of touching, the controller flies up to
 ``evade_m`` straight away from it (:meth:`Neighbours.away`); at its goal a vehicle does none of
@@ -227,6 +234,9 @@ class NeighbourConfig:
     # a vehicle whose target is less than this ahead of it along its path, with another near, waits
     wait_m: float = 0.3
     back_off_m: float = 1.0  # giving way to a waiting vehicle of lower id: target this far back (m)
+    # a vehicle of higher id ahead, waiting and still this long (s, by its predictions' stamps) while
+    # this one waits: it cannot back off (boxed in), and this one backs off for it instead
+    boxed_in_s: float = 2.0
     # with no safe target and vehicles near: a target up to this far straight away from them (m)
     evade_m: float = 0.5
     # giving way to a vehicle of lower id: its prediction's std grows this much per metre it predicts
@@ -282,20 +292,56 @@ class Neighbours:
         now_s: float,
         config: NeighbourConfig,
         held: frozenset[int] = frozenset(),
+        boxed_in: frozenset[int] = frozenset(),
+        making_room: frozenset[int] = frozenset(),
     ) -> frozenset[int]:
-        """The vehicles vehicle ``vehicle`` backs off for: those of lower id, not silent, within
-        ``encounter_m`` ahead, that are ``waiting`` for their way to clear (a one-lane passage, with
-        this one in it) or, backed off for already (``held``: the cycle before's), still coming on
+        """The vehicles vehicle ``vehicle`` backs off for, of those not silent within ``encounter_m``
+        ahead: those of lower id ``waiting`` for their way to clear (a one-lane passage, with this
+        one in it), but for those ``making_room`` for it (:meth:`going_back`); those of higher id
+        in ``boxed_in`` (waiting and still for ``boxed_in_s`` while this one waits: they cannot
+        back off); and those backed off for already (``held``: the cycle before's) still coming on
         toward it (predicted to travel more than ``STILL_M`` against ``heading``). So it backs off
         until they have passed, not only until they move again."""
         ahead = self._ahead(position_m, heading, config.encounter_m)
         out = []
         for p, a in zip(self.predictions, ahead):
-            if not a or p.vehicle >= vehicle or p.silent_at(now_s, config):
+            if not a or p.vehicle == vehicle or p.silent_at(now_s, config):
                 continue
-            if p.waiting or (p.vehicle in held and float(p.travel_xy_m @ heading) < -STILL_M):
+            lower = p.vehicle < vehicle
+            waits_for_it = (p.waiting and p.vehicle not in making_room) if lower else p.vehicle in boxed_in
+            if waits_for_it or (p.vehicle in held and float(p.travel_xy_m @ heading) < -STILL_M):
                 out.append(p.vehicle)
         return frozenset(out)
+
+    def going_back(
+        self, vehicle: int, position_m: Array, heading: Array, now_s: float, config: NeighbourConfig
+    ) -> frozenset[int]:
+        """Those of lower id than ``vehicle``, not silent, within ``encounter_m`` ahead, ``waiting``
+        and predicted to travel more than ``STILL_M`` along ``heading``: going back, away from this
+        vehicle (making room for it)."""
+        ahead = self._ahead(position_m, heading, config.encounter_m)
+        return frozenset(
+            p.vehicle
+            for p, a in zip(self.predictions, ahead)
+            if a and p.vehicle < vehicle and p.waiting and not p.silent_at(now_s, config)
+            if float(p.travel_xy_m @ heading) > STILL_M
+        )
+
+    def still_waiting(self, since: dict[int, float]) -> dict[int, float]:
+        """The neighbours ``waiting`` and :attr:`~SharedPrediction.still` (held short of their way,
+        going neither on nor back), each with the stamp of its first prediction so in a row (from
+        ``since``, the cycle before's answer, or this one's): how long one has been stuck, by its
+        own clock."""
+        return {p.vehicle: since.get(p.vehicle, p.time_s) for p in self.predictions if p.waiting and p.still}
+
+    def boxed_in(self, vehicle: int, since: dict[int, float], config: NeighbourConfig) -> frozenset[int]:
+        """Of the neighbours in ``since`` (:meth:`still_waiting`), those of higher id than ``vehicle``
+        stuck for ``boxed_in_s`` or longer by their newest prediction's stamp."""
+        return frozenset(
+            p.vehicle
+            for p in self.predictions
+            if p.vehicle > vehicle and p.vehicle in since and p.time_s - since[p.vehicle] >= config.boxed_in_s
+        )
 
     def silent_near(self, position_m: Array, now_s: float, config: NeighbourConfig) -> bool:
         """Whether a neighbour silent at ``now_s`` (older than ``silent_after_s``) was last heard within
