@@ -127,7 +127,9 @@ def test_a_heavier_vehicle_than_its_file_flies_to_the_goal_and_is_told(backend):
     assert flight.core.ekf.disturbance().thrust_scale == pytest.approx(1 / 1.3, rel=0.03)
     (event,) = [e for e in flight.events if e.name == "model_mismatch"]
     assert any("thrust scale" in reason for reason in event.fields["reasons"])
-    assert event.fields["mass_kg"] == pytest.approx(0.65, rel=0.04)
+    # told as soon as it is significant (at take-off): the truth within two of its reported sigmas
+    assert abs(event.fields["thrust_scale"] - 1 / 1.3) < 2.0 * event.fields["thrust_scale_std"], event.fields
+    assert event.fields["mass_kg"] == pytest.approx(0.5 / event.fields["thrust_scale"], rel=1e-3)
     if backend == "paper":
         before = _fly(backend, AirframeScales(mass_scale=1.3), lqg=QuadrotorLqgConfig(disturbance=None))
         assert not before.result([]).goal_reached

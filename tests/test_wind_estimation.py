@@ -45,7 +45,7 @@ FLIGHT_S = 10.0  # from take-off; the hover goal is reached after 2.1 s (paper) 
 SETTLED_S = 3.0  # from then on the estimate must be converged
 BOUND_MPS = 0.6  # |estimated - true horizontal wind| at every cycle once settled
 MEAN_BOUND_MPS = 0.15  # |mean of that error| over the settled cycles (a bias)
-SIGMA_BOUND_MPS = 0.2  # each horizontal axis' reported std once settled (the prior is 1 m/s)
+SIGMA_BOUND_MPS = 0.25  # each horizontal axis' reported std once settled (the prior is 1 m/s)
 WITHIN_3_SIGMA = 0.98  # the fraction of settled cycles whose error is within 3 sigma on both axes
 
 BACKENDS = [
@@ -120,10 +120,13 @@ def test_the_wind_estimate_converges_to_a_constant_wind(backend, airframe, wind_
     """Hovering in a constant 1.8 m/s wind (1.5 m/s east and 1 m/s north, or 1 m/s west and 1.5 m/s
     south, no gusts), the estimated horizontal wind is within 0.6 m/s of the truth by 3 s after
     take-off and stays within it to the end of the 10 s flight; its mean error over that time is
-    below 0.15 m/s, and its reported sigma (below 0.2 m/s per axis, from the 1 m/s prior) covers
+    below 0.15 m/s, and its reported sigma (below 0.25 m/s per axis, from the 1 m/s prior) covers
     the error: within 3 sigma on both axes at 98 % of the cycles and at the last one.
 
-    Measured, seeds 0-5 in both winds (the bounds are about twice the worst of these):
+    Measured, seeds 0-5 in both winds (the bounds are about twice the worst of these), before the
+    disturbance states (issue 26) shared the unmodelled horizontal force with the wind; with them
+    (seeds 0-3, 2026-12-25) the settled sigma is 0.19-0.20 m/s on the paper backend and 0.13-0.16
+    m/s on rotorpy, the max error from 3 s 0.26-0.36 and 0.22-0.35 m/s:
 
     | backend | error < 0.6 m/s from | max error from 3 s | mean error | sigma | within 3 sigma (max) |
     |---|---|---|---|---|---|
