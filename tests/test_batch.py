@@ -13,7 +13,7 @@ from companion.cli import main
 from companion.geometry import Box
 from companion.tools import inprocess
 from companion.tools.batch import flight_verdict
-from companion.tools.inprocess import CycleRecord, FlightStatus, InProcessConfig, fly_in_process
+from companion.tools.inprocess import FlightStatus, InProcessConfig, fly_in_process
 from mission.examples import load_example
 from mission.schema import Mission
 from mission.world import World
@@ -108,9 +108,8 @@ def test_same_seed_same_flight():
 
 
 @pytest.mark.slow
-def test_a_flight_reaching_its_goal_scores_and_serializes():
-    cycles: list[CycleRecord] = []
-    result = fly_in_process(load_example("3-window"), seed=0, observer=cycles.append)
+def test_a_flight_reaching_its_goal_scores_and_serializes(three_window_in_process):
+    result, cycles = three_window_in_process  # 3-Window, seed 0, shared (tests/conftest.py)
     assert result.status is FlightStatus.GOAL_REACHED and result.goal_reached and result.collisions == 0
     assert flight_verdict(result).detail == "SUCCESS"
     assert flight_verdict(replace(result, collisions=3, min_clearance_m=-0.02)).detail == (

@@ -59,8 +59,9 @@ def _assert_standard_json(run_dir: Path) -> dict:
     return files
 
 
-def test_3window_reaches_the_goal_without_collision(tmp_path):
-    summary = fly_end_to_end("3-window", HarnessConfig(out_dir=tmp_path, quiet=True))
+def test_3window_reaches_the_goal_without_collision(three_window_flight):
+    """`lqgo fly 3-window` (tests/conftest.py's flight, which test_view and test_identify read too)."""
+    summary = three_window_flight.summary
     _assert_safe_arrival(summary)
     files = _assert_standard_json(Path(summary["run_dir"]))
     assert files["summary.json"] == strict_loads(json.dumps(summary)) and "companion-summary.json" in files
@@ -273,20 +274,20 @@ def test_rejected_mission_leaves_the_flying_one(tmp_path):
     ],
 )
 @pytest.mark.parametrize("mission", ["3-window", "s-maze"])
-def test_rotorpy_hummingbird_with_the_wind_state(tmp_path, mission, wind):
+def test_rotorpy_hummingbird_with_the_wind_state(end_to_end, mission, wind):
     """An independent physics model (rotorpy's Hummingbird, aerodynamics on), in still air and in
     a 1 m/s east wind with light gusts: the daemon estimates the wind (--estimate-wind) and flies
     both missions to the goal clean; the companion process is the one a user runs. In still air
-    the wind state, with no wind to find, must not cost the flight its goal or its clearance."""
+    the wind state, with no wind to find, must not cost the flight its goal or its clearance.
+    3-Window in the wind is the flight test_wind_figure reads (conftest's ``end_to_end``)."""
     config = HarnessConfig(
-        out_dir=tmp_path,
         quiet=True,
         physics="rotorpy",
         airframe="hummingbird",
         wind=wind,
         companion_args=("--estimate-wind",),
     )
-    summary = fly_end_to_end(mission, config)
+    summary = end_to_end(mission, config)
     _assert_safe_arrival(summary)
     assert summary["physics"] == "rotorpy" and summary["airframe"] == "hummingbird"
     assert summary["wind_enu_mps"] == list(wind.mean_enu_mps)

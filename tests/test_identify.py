@@ -107,8 +107,8 @@ def test_a_file_without_a_flight_is_refused_with_the_reason(tmp_path):
 
 # ----- recorded flights: the processes, MAVLink 2 over UDP, the companion's tlog ------------------
 @pytest.mark.slow
-def test_identifies_the_paper_vehicle_from_the_tlog_of_lqgo_fly(tmp_path, capsys):
-    summary = fly_end_to_end("3-window", HarnessConfig(out_dir=tmp_path, quiet=True))
+def test_identifies_the_paper_vehicle_from_the_tlog_of_lqgo_fly(three_window_flight, tmp_path, capsys):
+    summary = three_window_flight.summary  # `lqgo fly 3-window`, shared (tests/conftest.py)
     assert (summary["physics"], summary["airframe"], summary["turbulence"]) == ("paper", "paper", "none")
     tlog = Path(summary["run_dir"]) / "flight.tlog"
     recording = ident.read_tlog(tlog)

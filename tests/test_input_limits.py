@@ -137,11 +137,11 @@ def test_the_paper_selector_in_an_open_field_saturates_and_input_limits_stop_it(
 
 
 @pytest.mark.slow
-def test_3window_flies_the_same_with_input_limits_its_setpoints_never_saturate():
+def test_3window_flies_the_same_with_input_limits_its_setpoints_never_saturate(three_window_in_process):
     """3-Window's windows keep every target within 2 m: no setpoint reaches the limits, and the
     limits (never binding) change nothing (docs/results.md)."""
     mission = load_example("3-window")
-    plain = fly_in_process(mission, seed=0)
+    plain, _ = three_window_in_process  # seed 0 with the default controller, shared (tests/conftest.py)
     limited = fly_in_process(mission, controller_config=ControllerConfig(input_limits=True), seed=0)
     assert plain.saturated_cycles == limited.saturated_cycles == 0 and plain.cycles > 100
     assert limited.min_clearance_m == plain.min_clearance_m and limited.goal_reached

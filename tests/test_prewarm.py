@@ -18,7 +18,7 @@ from waiting import wait_until
 
 from companion.control.controller import LqgObstacleController
 from companion.models import wind as air
-from companion.tools.inprocess import fly_in_process, params_for
+from companion.tools.inprocess import params_for
 from mission.examples import load_example
 
 MISSION = load_example("3-window")
@@ -26,12 +26,12 @@ PARAMS = params_for(MISSION)
 
 
 @pytest.mark.slow
-def test_a_prewarmed_flight_meets_no_cache_miss():
+def test_a_prewarmed_flight_meets_no_cache_miss(three_window_in_process):
     controller = LqgObstacleController(MISSION, PARAMS)
     built = controller.prewarm()
     assert built == len(controller.cells_along_path(0.0)) - 1  # all but the start's, built at once
-    visited = []
-    fly_in_process(MISSION, seed=0, observer=lambda c: visited.append(c.x_hat))
+    _, cycles = three_window_in_process  # MISSION flown with seed 0, shared (tests/conftest.py)
+    visited = [c.x_hat for c in cycles]
     misses = controller.lqg.misses
     for x_hat in visited:
         controller.lqg.model_for(x_hat)

@@ -1,24 +1,19 @@
 """The 3-D view (mission.view, Rerun): what a flight records, read back from its .rrd with Rerun's
-own reader; `lqgo monitor --record` beside a flight; `lqgo replay` of the flight's tlog."""
+own reader; `lqgo monitor --record` beside a flight; `lqgo replay` of the flight's tlog. The flight
+is 3-Window end to end, the one test_e2e and test_identify read too (tests/conftest.py's
+``three_window_flight``)."""
 
 from __future__ import annotations
 
-import signal
-import subprocess
-import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import pytest
-from waiting import wait_until
 
 from companion.cli import main
 from companion.mavlink.ids import TYPE_MASK_ATTITUDE_IGNORED
-from companion.tools.harness import FlightHarness, HarnessConfig
 from companion.tools.tlog import COMPANION, source, tlog_messages
-from mission.examples import resolve_mission
 from mission.view import TIMELINE, FlightView, covariance_ellipsoid
 
 WORLD = ("/world/obstacles", "/world/bounds", "/world/path", "/world/goal")
@@ -59,39 +54,9 @@ def vehicle_times(path: Path, entity: str) -> np.ndarray:
     return np.sort(np.array(stamps))
 
 
-@pytest.fixture(scope="module")
-def flight(tmp_path_factory):
-    """3-Window flown end to end with its recording on, and `lqgo monitor --record` beside it."""
-    out = tmp_path_factory.mktemp("view")
-    mission, data = resolve_mission("3-window")
-    harness = FlightHarness(mission, {**data, "noise_scale": 1.0}, HarnessConfig(out_dir=out, quiet=True))
-    monitor_rrd = out / "monitor.rrd"
-    with harness:
-        monitor = subprocess.Popen(
-            [sys.executable, "-m", "companion.cli", "monitor", "--connect", harness.endpoint, "--record"]
-            + [str(monitor_rrd), "--timeout", "60"],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        try:
-            # the monitor is up (its recording open) before the flight starts: a fresh venv's first
-            # import of Rerun takes seconds, longer than a lock-step flight
-            assert wait_until(monitor_rrd.exists, 60.0), monitor.stderr
-            time.sleep(1.0)  # and subscribed
-            reply = harness.upload(harness.data)
-            assert harness.wait_for_goal(120.0), "no goal"
-            monitor.send_signal(signal.SIGTERM)  # as a service manager stops it (Ctrl-C: the same)
-            _, monitor_err = monitor.communicate(timeout=30)
-        finally:
-            monitor.kill()
-    summary = harness.summary(reply)
-    return summary, Path(summary["run_dir"]), monitor_rrd, monitor_err
-
-
 @pytest.mark.slow
-def test_a_flight_records_the_world_the_vehicle_and_the_lqg_obstacle(flight):
-    summary, run_dir, _, _ = flight
+def test_a_flight_records_the_world_the_vehicle_and_the_lqg_obstacle(three_window_flight):
+    summary, run_dir, _, _ = three_window_flight
     assert summary["goal_reached"] and summary["collisions"] == 0
     recording = Path(summary["recording"])
     assert recording == run_dir / "flight.rrd"
@@ -118,8 +83,8 @@ def test_a_flight_records_the_world_the_vehicle_and_the_lqg_obstacle(flight):
 
 
 @pytest.mark.slow
-def test_the_timeline_is_the_vehicles_clock(flight):
-    summary, _, _, _ = flight
+def test_the_timeline_is_the_vehicles_clock(three_window_flight):
+    summary, _, _, _ = three_window_flight
     recording = Path(summary["recording"])
     truth = vehicle_times(recording, "/vehicle/truth")
     estimate = vehicle_times(recording, "/vehicle/estimate")
@@ -129,8 +94,8 @@ def test_the_timeline_is_the_vehicles_clock(flight):
     assert truth[-1] == pytest.approx(summary["sim_time_s"], abs=1.0)
 
 
-def test_lqgo_monitor_records_the_telemetry_and_draws_the_flying_missions_world(flight):
-    _, _, monitor_rrd, monitor_err = flight
+def test_lqgo_monitor_records_the_telemetry_and_draws_the_flying_missions_world(three_window_flight):
+    _, _, monitor_rrd, monitor_err = three_window_flight
     assert monitor_rrd.exists(), monitor_err
     rows = rows_per_entity(monitor_rrd)
     assert rows["/world/path"] >= 1 and rows["/world/obstacles"] >= 1  # asked of mission/current
@@ -139,8 +104,8 @@ def test_lqgo_monitor_records_the_telemetry_and_draws_the_flying_missions_world(
 
 
 @pytest.mark.slow
-def test_lqgo_replay_turns_the_flights_tlog_into_a_recording(flight, capsys):
-    _, run_dir, _, _ = flight
+def test_lqgo_replay_turns_the_flights_tlog_into_a_recording(three_window_flight, capsys):
+    _, run_dir, _, _ = three_window_flight
     tlog = run_dir / "flight.tlog"
     out = run_dir / "replayed.rrd"
     assert main(["replay", str(tlog), "--out", str(out)]) == 0

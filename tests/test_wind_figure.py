@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from companion.mavlink.ids import TRUTH_COMPONENT_ID
 from companion.models import quadrotor as quad
-from companion.tools.harness import HarnessConfig, fly_end_to_end
+from companion.tools.harness import HarnessConfig
 from companion.tools.plots import wind_figure
 from sim_vehicle import telemetry
 from sim_vehicle.config import WindConfig
@@ -56,18 +56,18 @@ def _true_winds_ned(tlog: Path) -> np.ndarray:
 
 
 @pytest.mark.slow
-def test_the_wind_estimate_against_the_true_wind(tmp_path):
-    """One real flight (rotorpy's Hummingbird, 1 m/s east wind, light gusts, --estimate-wind): wind.png
-    is drawn, the estimate is close to the truth, and the truth on the wire is NED."""
+def test_the_wind_estimate_against_the_true_wind(end_to_end):
+    """One real flight (rotorpy's Hummingbird, 1 m/s east wind, light gusts, --estimate-wind; the
+    flight test_e2e's wind-state test flies too, shared: conftest's ``end_to_end``): wind.png is
+    drawn, the estimate is close to the truth, and the truth on the wire is NED."""
     config = HarnessConfig(
-        out_dir=tmp_path,
         quiet=True,
         physics="rotorpy",
         airframe="hummingbird",
         wind=WindConfig(MEAN_WIND_ENU_MPS, "light"),
         companion_args=("--estimate-wind",),
     )
-    summary = fly_end_to_end("3-window", config)
+    summary = end_to_end("3-window", config)
     assert summary["goal_reached"] and summary["collisions"] == 0, summary
     assert "wind.png" in {Path(p).name for p in summary["figures"]}
     assert summary["wind_estimate_error_mps"] < WIND_ERROR_BOUND_MPS, summary
