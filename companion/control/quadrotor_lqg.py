@@ -27,6 +27,18 @@ A new cell's Kalman gain is refined from the first one built (the path's start; 
 few Lyapunov solves), which is exact and several times cheaper than a fresh Riccati solve, and
 makes a cell's model a function of its key alone, whichever order or thread builds it.
 
+A vehicle leaning into a force its file lacks (several times the file's drag in a 2 m/s wind leans
+it 30-50 degrees) is far from that level hover: there its thrust phi holds its weight with phi cos
+(tilt), and its thrust's horizontal part is g tan(tilt) per unit of lift, where the level model has
+phi and g tilt. With the thrust scale a state, ``deviation`` takes the estimate in those terms: the
+thrust and the scale times cos(tilt) (the tilt's loss of lift is a thrust scale, so ``setpoint``
+divides it out exactly, as it does a payload's), and the attitude deviation changed, least, so that
+the model's horizontal thrust per unit of lift is the vehicle's (:func:`_tilt_correction`). Before,
+the model took a vehicle leaning still at 35 degrees for one climbing at 2.2 m/s^2, cut its thrust,
+and it sank; and fed a force forward with a tilt that made 1.2-1.4 times that force. What is still
+the level hover's: the rates' effect on that tilt (sec^2(tilt) along it) and the covariance
+(``model_cov`` maps P as at the level hover).
+
 ``prewarm(keys)`` builds cells ahead of need (the controller's cells along its guiding path, in a
 background worker when a mission is accepted): the cache is shared under a lock with the control
 thread, and each build runs outside it, so neither waits for the other's solve.
@@ -59,6 +71,7 @@ Array = NDArray[np.float64]
 Key = tuple[int, int, int, int]  # (heading bin, cell x, cell y, cell z)
 KLEINMAN_COLD_ITERATIONS = 40  # Newton-Kleinman steps from the paper's solution (_cold_kalman)
 SATURATION_TOLERANCE = 1e-9  # of an input's range: beyond its limit by more than rounding (setpoint)
+MIN_TILT_COS = 0.25  # beyond this tilt (75 degrees) the deviation takes no tilt correction (_tilt_correction)
 MIN_THRUST_SCALE = 0.2  # the thrust scale a setpoint divides by is at least this (a wild estimate's)
 PREWARM_HEADROOM = 64  # cache entries prewarm leaves free (a 0.5 m cell's model is ~85 KB)
 
@@ -184,6 +197,7 @@ class QuadrotorLqg:
         self._u_lo = np.array([-rate, -rate, -rate, 0.0])  # body rates FLU (rad/s), thrust (N)
         self._u_hi = np.array([rate, rate, rate, params.max_thrust_n])
         self._u_beyond = SATURATION_TOLERANCE * (self._u_hi - self._u_lo)  # what setpoint counts as saturated
+        self._thrust_scale = 1.0  # theta of the last deviation, the tilt's loss of lift in it (input_limits)
 
     def steady_state(self, x_hat: Array) -> tuple[Array, Key]:
         """x-bar(p = 0) at the binned heading of x_hat, and the cache key of x_hat's cell."""
@@ -331,10 +345,21 @@ class QuadrotorLqg:
         to x-bar's (0, 0, psi) with psi in (-pi, pi]; subtracting across branches gives a deviation
         of about 2 pi in yaw and tilts of the wrong sign. So dx[R] = r* - r-bar with r* = r + 2 pi k
         r_hat, k in {-1, 0, 1}, nearest r-bar (:func:`~companion.models.quadrotor.axis_angle_near`):
-        the deviation in the chart the model is linearized in (Eq. 28 about x-bar).
+        the deviation in the chart the model is linearized in (Eq. 28 about x-bar). With the thrust
+        scale a state, the thrust, the scale and the tilt are taken in the level model's terms (the
+        tilt's loss of lift, :func:`_tilt_correction`; the module's docs).
         """
-        dx = self.view.T @ self.full_state(x_hat) - x_bar
+        x_full = self.full_state(x_hat)
+        dx = self.view.T @ x_full - x_bar
         dx[quad.R] = quad.axis_angle_near(x_hat[quad.R], x_bar[quad.R]) - x_bar[quad.R]
+        scale = self.view.scale
+        if scale is not None:  # the tilt's loss of lift, as a thrust scale (:meth:`setpoint`)
+            b = quad.rotation(x_hat[quad.R])[:, 2]  # the thrust's direction, world ENU
+            loss = float(b[2]) - 1.0
+            dx[quad.PHI] += loss * float(x_full[quad.PHI])
+            dx[scale] += loss * float(x_full[self.config.states.scale])
+            dx[quad.R] += _tilt_correction(x_bar[quad.R], dx[quad.R], b)
+            self._thrust_scale = max(1.0 + float(dx[scale]), MIN_THRUST_SCALE)
         return dx
 
     def full_state(self, x_hat: Array) -> Array:
@@ -376,7 +401,7 @@ class QuadrotorLqg:
         is off by phi-bar dtheta^2 (5 % of the hover thrust for a vehicle 30 % heavier)."""
         u = self.u_bar + model.control(dx, target)
         if self.view.scale is not None:
-            d_theta = float(dx[self.view.scale])
+            d_theta = float(dx[self.view.scale])  # the thrust sent: u-bar + (u - u-bar) / theta
             u[3] = (u[3] + self.u_bar[3] * d_theta) / max(1.0 + d_theta, MIN_THRUST_SCALE)
         beyond = self._u_beyond
         saturated = bool(np.any((u < self._u_lo - beyond) | (u > self._u_hi + beyond)))
@@ -385,8 +410,26 @@ class QuadrotorLqg:
     @property
     def input_limits(self) -> InputLimits:
         """The vehicle's rate and thrust limits about u-bar, in the models' input coordinates
-        (select_target's ``input_limits``): rates within +-max_rate_radps, thrust 0 to max_thrust_n."""
-        return InputLimits(self._u_lo - self.u_bar, self._u_hi - self.u_bar)
+        (select_target's ``input_limits``): rates within +-max_rate_radps, thrust 0 to max_thrust_n.
+        With the thrust scale a state, the thrust sent is u-bar + (u - u-bar) / theta (``setpoint``),
+        so the model's thrust is within theta times the thrust's limits about u-bar, theta that of
+        the last :meth:`deviation` (this cycle's estimate's, the tilt's loss of lift included)."""
+        lo, hi = self._u_lo - self.u_bar, self._u_hi - self.u_bar
+        lo[3], hi[3] = lo[3] * self._thrust_scale, hi[3] * self._thrust_scale
+        return InputLimits(lo, hi)
+
+
+def _tilt_correction(r_bar: Array, dr: Array, b: Array) -> Array:
+    """The least change of the attitude deviation ``dr`` about ``r_bar`` that makes the model's
+    horizontal thrust per unit of vertical thrust the vehicle's: J (dr + d) = b_xy / b_z, with J the
+    linearization's d b_xy / d dr at r_bar (b = exp([r_bar + dr]) e3 ~ R-bar (e3 - [e3] J_r dr)).
+    The linear model's is J dr, b_xy / b_z to first order: it misses tan(tilt) / tilt (14 % at 34
+    degrees) of the force a tilted vehicle makes. Zero beyond 75 degrees of tilt."""
+    if b[2] < MIN_TILT_COS:
+        return np.zeros(3)
+    J = (-quad.rotation(r_bar) @ quad.skew(np.array([0.0, 0.0, 1.0])) @ quad.right_jacobian(r_bar))[:2]
+    miss = b[:2] / b[2] - J @ dr
+    return J.T @ np.linalg.solve(J @ J.T, miss)
 
 
 def _remember(table: OrderedDict, key: Key, value: object, size: int) -> None:
