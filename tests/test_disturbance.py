@@ -118,15 +118,13 @@ def _fly(backend, scales, lqg=QuadrotorLqgConfig()):
 @pytest.mark.slow
 @pytest.mark.parametrize("backend", ["paper", "rotorpy"])
 def test_a_heavier_vehicle_than_its_file_flies_to_the_goal_and_is_told(backend):
-    """30 % heavier than the file (a payload): the goal, no contact, the thrust scale within two of
-    its sigmas of 1 / 1.3 (0.740 +- 0.023 and 0.767 +- 0.023 on rotorpy, flown with and without the
-    spool-up's hold), and a model_mismatch event naming it; without the disturbance the paper airframe on its
+    """30 % heavier than the file (a payload): the goal, no contact, the thrust scale within 3 % of
+    1 / 1.3, and a model_mismatch event naming it; without the disturbance the paper airframe on its
     own backend sags and never gets there."""
     flight = _fly(backend, AirframeScales(mass_scale=1.3))
     result = flight.result([])
     assert result.goal_reached and result.collisions == 0, result
-    learnt = flight.core.ekf.disturbance()  # the truth within two of its own sigmas (0.02-0.025)
-    assert abs(learnt.thrust_scale - 1 / 1.3) < 2.0 * learnt.thrust_scale_std, learnt
+    assert flight.core.ekf.disturbance().thrust_scale == pytest.approx(1 / 1.3, rel=0.03)
     (event,) = [e for e in flight.events if e.name == "model_mismatch"]
     assert any("thrust scale" in reason for reason in event.fields["reasons"])
     # told as soon as it is significant (at take-off): the truth within two of its reported sigmas

@@ -488,29 +488,3 @@ def test_a_slower_rate_loop_than_the_file_costs_no_gyro_update(seed: int) -> Non
     run = simulate(filt, x0, _steps(HOVER_P), duration_s=9.0, seed=seed, truth=replace(PARAMS, k_w=12.0))
     assert (run.filt.counters.gated, run.filt.counters.resets) == (0, 0)
     _assert_consistent(run, after_s=1.0)
-
-
-def test_an_armed_idle_on_the_floor_teaches_the_thrust_scale_nothing() -> None:
-    """On the floor the accelerometer reads the floor's reaction (+g up), not the thrust: before
-    the arm (motors off) and through ArduCopter's 2.6 s idle after it, while the companion already
-    asks for more than the hover. At the arm (EKF.armed, as the flight core calls it) the added
-    states go back to their prior and stay there through the spool-up; before, the filter took the
-    floor's g for the thrust: scales of 0.04-0.87 at the arm of every ArduCopter flight in the
-    loop, and a 15 cm wall contact (3-Window seed 18)."""
-    from companion.models.disturbance import DisturbanceModel
-
-    config = E.EkfConfig(disturbance=DisturbanceModel())
-    spot = np.array([2.0, 1.0, 0.0])
-    ekf = E.EKF.landed(spot, 0.3, PARAMS, time_s=0.0, config=config)
-    z = q.observe(q.hover_state(spot, 0.3, PARAMS), PARAMS)  # at rest the accelerometer reads +g
-    steps = {"disarmed": (np.zeros(4), 5.0), "idle": (np.array([0, 0, 0, 1.1 * PARAMS.hover_thrust_n]), 2.6)}
-    k = 0
-    for phase, (u, duration_s) in steps.items():
-        if phase == "idle":
-            ekf.armed()
-        for _ in range(round(duration_s * 60)):
-            k += 1
-            ekf.process(k / 60.0, z[3:], np.arange(3, 13), u)
-    d = ekf.disturbance()
-    assert d.thrust_scale == pytest.approx(1.0, abs=1e-6) and np.allclose(d.force_mps2, 0.0, atol=1e-6)
-    assert d.thrust_scale_std == pytest.approx(config.disturbance.scale_std, rel=1e-6)  # the prior's

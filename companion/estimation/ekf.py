@@ -65,7 +65,6 @@ from companion.estimation.ekf_types import (
     held_layout,
     noise_scale_for,
 )
-from companion.estimation.floor import FloorContact
 from companion.estimation.groups import Group, Health, driven_states, group_name, sensor_rows
 from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
@@ -84,6 +83,7 @@ from companion.models.quadrotor import (
     W,
     camera_observation,
     position_from_camera,
+    rotation,
     wrap_axis_angle,
     yaw_of,
 )
@@ -94,12 +94,14 @@ __all__ = ["EKF", "EkfConfig", "EkfReset", "UpdateOutcome", "noise_scale_for"]  
 Array = NDArray[np.float64]
 Components = Sequence[int] | NDArray[np.bool_] | NDArray[np.int_]
 
+# p_z, v, roll/pitch, w: the states a vehicle resting on the floor pins.
+_RESTING_PINNED = np.array([2, 3, 4, 5, 6, 7, 9, 10, 11])
 _MOVING = np.r_[P, V]  # the states a reset puts back to the prior
 _STILL = np.r_[R, W, PHI]  # the others: a reset caps their variance at the prior
 _RESETS_KEPT = 32  # the newest resets ``take_resets`` can hand over
 
 
-class EKF(FloorContact):
+class EKF:
     """Extended Kalman filter of the 13-D quadrotor state x-hat with covariance P (Eqs. 16-18, 26-29).
 
     Time ``time_s`` is the vehicle's clock (s). Feed it, in time order, ``predict`` to each
@@ -136,6 +138,7 @@ class EKF(FloorContact):
         self._prior_var = np.diag(config.prior_cov()).copy()  # no inflation goes past it
         self._gate_chi2 = chi2.ppf(config.gate_probability, np.arange(N_OBS + 1))
         self._groups: dict[bytes, Group] = {}
+        self._resting = False  # on the floor without lift (see _apply_floor)
         self._last_fix_s = self.time_s  # of the last camera update applied (dead reckoning since)
         # the states beyond the paper's 13 (the wind, the disturbance): unobserved on the floor
         self._added = np.arange(N_STATE, n)
@@ -311,6 +314,29 @@ class EKF(FloorContact):
         dead_reckoning = self.time_s - self._last_fix_s > self.config.wind_held_after_s
         return self._held if dead_reckoning else (self.states, self._M_diag)
 
+    def _apply_floor(self) -> None:
+        """The floor (p_z = 0), which the paper's f does not know: as the vehicle meets it.
+
+        Below the floor with net lift, only the downward motion stops. Without lift the vehicle
+        rests: still, level at its heading, on the floor; those states are pinned in P (a
+        resting vehicle neither slides nor tips), so only x, y, heading and thrust are estimated.
+        """
+        x = self.x
+        self._resting = False
+        if x[2] > 0.0:
+            return
+        lift_n = rotation(x[R])[2, 2] * x[PHI] - self.params.hover_thrust_n
+        x[2] = 0.0
+        if lift_n > 0.0:
+            x[5] = max(x[5], 0.0)
+            return
+        self._resting = True
+        x[V], x[W] = 0.0, 0.0
+        x[R] = [0.0, 0.0, yaw_of(x[R])]
+        self._decouple(_RESTING_PINNED, self.config.resting_std**2)
+        if self._added.size:  # unobserved on the floor (_observation): nothing ties them to x
+            self._decouple(self._added, np.diag(self.P)[self._added])  # a copy: kept as they are
+
     def _observation(self, group: Group) -> tuple[Array, Array]:
         """h(x-hat) and H = dh/dx for the observation components of ``group`` (Eq. 27, 29).
 
@@ -322,7 +348,7 @@ class EKF(FloorContact):
             return camera_observation(self.x, self.params)
         index = group.index
         layout = self.states
-        floor_holds = self._floor_holds()
+        floor_holds = self._resting and self._added.size > 0
         x = self.x.copy() if floor_holds else self.x
         if floor_holds:  # with v = 0: no drag in h, and no external force
             if layout.wind is not None:

@@ -41,11 +41,6 @@ class EkfConfig:
     prior_rate_std_radps: float = 0.05
     prior_thrust_std_n: float = 5.0  # covers idle (0 N) to hover (m g) on the floor
     floor_contact: bool = True  # model the floor at p_z = 0 as the vehicle meets it
-    # After the arm, on the floor (below floor_band_m: an estimate a hair above it counts), the
-    # wind, the external acceleration and the thrust scale are held at their prior for spool_hold_s:
-    # the motors idle whatever they are asked (ArduCopter 2.6 s; companion.estimation.floor).
-    floor_band_m: float = 0.02
-    spool_hold_s: float = 3.0
     # The autopilot's rate loop is the model's w' = k_w (w* - w) only to within this fraction of
     # k_w (its input shaping and tuning, the props: ArduCopter's shaped rates identify at about 13
     # 1/s where the file says 20). The error in w' it leaves, (sigma k_w (w* - w)), persists about

@@ -471,10 +471,10 @@ class FlightCore:
 
     def _armed(self) -> None:
         self._enter(Phase.FLYING)
-        self.ekf.armed()  # on the floor: what it taught the disturbance is forgotten (estimation/floor.py)
-        self.frame_owed, self.log.started_time_s = True, self.ekf.time_s
+        self.frame_owed = True
         if self.status is not None:  # both ACKs accepted: known before the next 1 Hz HEARTBEAT says so
             self.status = replace(self.status, armed=True, mode=self.status.dialect.rate_mode)
+        self.log.started_time_s = self.ekf.time_s
         self._event("armed", mission_id=self.log.mission_id)
 
     def _landed_and_disarmed(self) -> None:
