@@ -19,6 +19,7 @@ from scipy.stats import chi2
 
 from companion.estimation import ekf as E
 from companion.models import quadrotor as q
+from companion.models.disturbance import DisturbanceModel
 from companion.models.wind import WindModel
 
 PARAMS = q.QuadrotorParams()
@@ -302,18 +303,40 @@ def test_prediction_matches_fine_rk4() -> None:
 
 
 def test_floor_contact_keeps_a_landed_vehicle_at_rest():
-    """On the floor with idle motors the filter neither falls through the floor nor drifts."""
+    """On the floor with idle motors the filter neither falls through the floor nor drifts: its
+    accelerometer reads the floor's reaction (+g up, as a real IMU on the pad), not the thrust."""
     params = q.QuadrotorParams()
     ekf = E.EKF.landed(np.array([2.0, 1.0, 0.0]), 0.3, params, time_s=0.0)
     idle = np.zeros(4)
-    for k in range(1, 61):  # 1 s at 60 Hz with idle-motor accelerometer readings (a = 0)
-        t = k / 60.0
-        z = q.observe(q.hover_state(np.array([2.0, 1.0, 0.0]), 0.3, params), params)
-        z[3:6] = 0.0  # no thrust: the model's specific force is zero
-        ekf.process(t, z[3:], np.arange(3, 13), idle)
+    z = q.observe(q.hover_state(np.array([2.0, 1.0, 0.0]), 0.3, params), params)  # a = (0, 0, g)
+    for k in range(1, 61):  # 1 s at 60 Hz
+        ekf.process(k / 60.0, z[3:], np.arange(3, 13), idle)
     assert ekf.x[2] == 0.0 and np.allclose(ekf.x[3:6], 0.0)
-    assert abs(ekf.x[12]) < 0.5  # idle thrust found from the accelerometer
+    assert abs(ekf.x[12]) < 0.5  # the idle thrust: the model's, which the floor's reaction does not move
+    assert (ekf.counters.gated, ekf.counters.resets) == (0, 0)
     assert np.all(np.linalg.eigvalsh(ekf.P) > 0)
+
+
+def test_the_floor_teaches_no_thrust_scale():
+    """20 s on the floor, idle and then spooled up to 80 % of the hover thrust (an autopilot's
+    arming and spool-up): the accelerometer reads +g throughout, which says nothing of the thrust
+    or of how heavy the vehicle is. The filter rests (no gated update, no reset) and its thrust
+    scale is still the prior's, mean and spread: a heavier vehicle is found in the air, not
+    guessed from the floor (where the thrust it read as the weight taught scales of 0.04-0.87 on
+    the real ArduCopter, and a contact at the first window)."""
+    config = E.EkfConfig(disturbance=DisturbanceModel())
+    ekf = E.EKF.landed(np.array([2.0, 1.0, 0.0]), 0.3, PARAMS, time_s=0.0, config=config)
+    scale = config.layout.scale
+    z = q.observe(q.hover_state(np.array([2.0, 1.0, 0.0]), 0.3, PARAMS), PARAMS)
+    spooled = np.array([0.0, 0.0, 0.0, 0.8 * PARAMS.hover_thrust_n])
+    for k in range(1, 1201):
+        u = np.zeros(4) if k <= 600 else spooled
+        ekf.process(k / 60.0, z[3:], np.arange(3, 13), u)
+    assert (ekf.counters.gated, ekf.counters.resets) == (0, 0)
+    assert ekf.x[2] == 0.0 and np.allclose(ekf.x[3:6], 0.0)
+    assert ekf.x[12] == pytest.approx(0.8 * PARAMS.hover_thrust_n, abs=0.05)  # the model's thrust
+    assert ekf.x[scale] == pytest.approx(1.0, abs=1e-6)
+    assert ekf.P[scale, scale] == pytest.approx(DisturbanceModel().scale_std**2, rel=1e-6)
 
 
 # ----- gating that never starves the filter (issue 10, item 4) ---------------------------------

@@ -374,11 +374,16 @@ class QuadrotorLqg:
 
     def model_cov(self, P: Array) -> Array:
         """The estimate's covariance P in the model's states (T P T^T, :func:`model_view`), the
-        states :meth:`full_state` adds known exactly (zero variance)."""
+        states :meth:`full_state` adds known exactly (zero variance). A noise-free plan (the
+        paper's maximum-likelihood runs) knows the added states (the wind, the disturbance) as it
+        knows their motion (no process noise, ``motion_noise``): their variance is zero there too,
+        or a thrust scale not yet learnt (on the floor, which cannot teach it) would spread its
+        prediction, which no Kalman gain of a noise-free model narrows, into every obstacle."""
         n, T = self.config.states.n, self.view.T
-        if len(P) < n:
+        if len(P) < n or self.noise_scale == 0.0:
             full = np.zeros((n, n))
-            full[: len(P), : len(P)] = P
+            known = min(len(P), quad.N_STATE if self.noise_scale == 0.0 else n)
+            full[:known, :known] = P[:known, :known]
             P = full
         return P if self.view.scale is None else T @ P @ T.T
 

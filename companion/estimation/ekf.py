@@ -23,12 +23,10 @@ the companion runs the discrete-time extended form of that filter on the same mo
   sensor passes again; a reset of position and velocity to the prior is the last resort, counted
   and recorded with its reason (:class:`EkfReset`);
 * process noise matched to the innovations (covariance matching, as Mehra's adaptive filters
-  do): the camera's mean NIS per component, over its recent updates, is 1 for a filter whose P
-  tracks its error; the motion noise M is scaled by s, an integral controller on that mean,
-  d ln s = gain (mean NIS - 1) per camera update, held in [1, max_scale], with no growth while
-  the mean is within a dead band above 1 (its spread for a consistent filter): model error the filter
-  does not know of (drag, wind, an airframe file that is off) grows s until the camera's
-  innovations are consistent again, and s relaxes back to the model's own M when they shrink;
+  do): M scaled by s, an integral controller on the camera's mean NIS per component, so model
+  error the filter does not know of grows s until the innovations are consistent again
+  (``docs/estimation.md``); and the rate loop's own error (``EkfConfig.rate_response_rel_std``);
+* the floor: a vehicle resting on it is pinned there, its accelerometer reads the floor's reaction;
 * the estimate stays finite: a prediction or update that would make x-hat or P non-finite is
   not taken, and the filter resets from its last good estimate (the next camera fix corrects it);
 * after every step the attitude r (axis-angle) is kept in |r| <= pi (same rotation as
@@ -75,6 +73,7 @@ from companion.models.quadrotor import (
     N_OBS,
     N_STATE,
     PHI,
+    Z_A,
     Z_ETA,
     P,
     QuadrotorParams,
@@ -83,6 +82,7 @@ from companion.models.quadrotor import (
     W,
     camera_observation,
     position_from_camera,
+    resting_accelerometer,
     rotation,
     wrap_axis_angle,
     yaw_of,
@@ -340,29 +340,24 @@ class EKF:
     def _observation(self, group: Group) -> tuple[Array, Array]:
         """h(x-hat) and H = dh/dx for the observation components of ``group`` (Eq. 27, 29).
 
-        A vehicle resting on the floor reads no drag: the floor holds it against the wind (and any
-        other force), so its accelerometer sees neither the wind nor the external acceleration, and
-        they are not observed there (else the filter would learn still air, confidently, before
-        every take-off); nor is the thrust scale (``_apply_floor`` keeps it apart)."""
+        A vehicle resting on the floor: its accelerometer reads the floor's reaction to its weight
+        (``resting_accelerometer``), no drag, no thrust: no state moves it, so the wind, the external
+        acceleration and the thrust are not observed there (else the filter would learn still air,
+        confidently, before every take-off; ``_apply_floor`` keeps the added states apart)."""
         if group.name == "camera":  # the camera's rows alone: the position's (camera_observation)
             return camera_observation(self.x, self.params)
         index = group.index
-        layout = self.states
-        floor_holds = self._resting and self._added.size > 0
-        x = self.x.copy() if floor_holds else self.x
-        if floor_holds:  # with v = 0: no drag in h, and no external force
-            if layout.wind is not None:
-                x[WIND] = 0.0
-            if layout.force is not None:
-                x[layout.force] = 0.0
         if group.name == "imu":  # the IMU's rows alone (imu_observation), in the message's order
-            rows = index - IMU_COMPONENTS[0]
-            h, H = air.imu_observation(x, self.params)
-            h, H = h[rows], H[rows]
+            h, H = air.imu_observation(self.x, self.params)
+            h, H = h[index - IMU_COMPONENTS[0]], H[index - IMU_COMPONENTS[0]]
         else:
-            h, H = air.observe(x, self.params)[index], air.observation_jacobian(x, self.params)[index]
-        if floor_holds:
-            H[:, self._added] = 0.0
+            h, H = (
+                air.observe(self.x, self.params)[index],
+                air.observation_jacobian(self.x, self.params)[index],
+            )
+        if self._resting:
+            rows = np.flatnonzero((index >= Z_A.start) & (index < Z_A.stop))
+            h[rows], H[rows] = resting_accelerometer(self.x, self.params)[index[rows] - Z_A.start], 0.0
         return h, H
 
     # ----- update ---------------------------------------------------------------------------

@@ -554,6 +554,13 @@ def hover_input(params: QuadrotorParams) -> Array:
     return np.array([0.0, 0.0, 0.0, params.hover_thrust_n])
 
 
+def resting_accelerometer(x: Array, params: QuadrotorParams) -> Array:
+    """The accelerometer (3,) of a vehicle resting on the floor, FLU: the floor's reaction to its
+    weight, exp([r])^T (0, 0, g), whatever its thrust below the hover's (a real IMU on the pad;
+    the paper's h, phi / m e3, knows no floor)."""
+    return rotation(x[R]).T @ np.array([0.0, 0.0, params.gravity_mps2])
+
+
 def yaw_of(r: Array) -> float:
     """Heading (rad, about world z, counter-clockwise from east) of the attitude r."""
     rx, ry, rz, a, b = _so3_coefficients(r)

@@ -21,9 +21,11 @@ One camera period (1/30 s) is made of ``substeps_per_period`` RK4 sub-steps
 Sensors sample z = h(x) + sensor_sigma * n (h = companion.models.quadrotor.observe): the IMU
 part (a, d, g, eta) at params.imu_rate_hz, the camera part (b, rho) at params.camera_rate_hz.
 The accelerometer reads the drag of the airspeed v - w (w: the last sub-step's wind), except on the
-floor, where friction holds the vehicle against the wind. In still air (the default WindConfig)
-no wind is passed at all, so runs are those of the paper's model exactly; the wind draws from a
-seed stream of its own (``wind_seed_sequence``), so turning it on changes no motion or sensor noise.
+floor, where friction holds the vehicle against the wind and the accelerometer reads the floor's
+reaction to the weight (+g up: ``companion.models.quadrotor.resting_accelerometer``), as a real
+one. In still air (the default WindConfig) no wind is passed at all, so flights are those of the
+paper's model (off the floor) exactly; the wind draws from a seed stream of its own
+(``wind_seed_sequence``), so turning it on changes no motion or sensor noise.
 """
 
 from __future__ import annotations
@@ -131,6 +133,10 @@ class QuadrotorSim(SteppedPhysics):
         return x
 
     def _noisy_observation(self, x: Array, components: NDArray[np.int_]) -> Array:
-        """h(x) (13,) with sensor noise drawn for, and added to, ``components`` only."""
+        """h(x) (13,) with sensor noise drawn for, and added to, ``components`` only; resting on the
+        floor, the accelerometer reads the floor's reaction (+g up), as a real IMU on the pad."""
         wind = None if self._floor.landed else self._wind  # on the floor, friction holds it in the wind
-        return self._noise(quad.observe(x, self.params, wind), components)
+        h = quad.observe(x, self.params, wind)
+        if self._floor.landed:
+            h[quad.Z_A] = quad.resting_accelerometer(x, self.params)
+        return self._noise(h, components)
