@@ -74,9 +74,8 @@ def test_the_input_limits_thrust_is_the_vehicles_at_the_tilt():
     model's thrust limits about u-bar are theta times the vehicle's (cos(tilt) of them here)."""
     lqg = QuadrotorLqg(PARAMS, 1.0)
     x_hat = _leaning(lqg, 0.0, math.radians(40.0), 1.0)
-    level = lqg.input_limits
-    lqg.deviation(x_hat, lqg.steady_state(x_hat)[0])
-    leaning = lqg.input_limits
+    level = lqg.input_limits()
+    leaning = lqg.input_limits(lqg.deviation(x_hat, lqg.steady_state(x_hat)[0]))
     c = math.cos(math.radians(40.0))
     np.testing.assert_allclose([leaning.lo[3], leaning.hi[3]], [c * level.lo[3], c * level.hi[3]], rtol=1e-9)
     np.testing.assert_array_equal(leaning.lo[:3], level.lo[:3])

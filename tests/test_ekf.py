@@ -336,7 +336,7 @@ def test_the_floor_teaches_no_thrust_scale():
     assert ekf.x[2] == 0.0 and np.allclose(ekf.x[3:6], 0.0)
     assert ekf.x[12] == pytest.approx(0.8 * PARAMS.hover_thrust_n, abs=0.05)  # the model's thrust
     assert ekf.x[scale] == pytest.approx(1.0, abs=1e-6)
-    assert ekf.P[scale, scale] == pytest.approx(DisturbanceModel().scale_std**2, rel=1e-6)
+    assert ekf.P[scale, scale] == pytest.approx(DisturbanceModel().scale_std ** 2, rel=1e-6)
 
 
 # ----- gating that never starves the filter (issue 10, item 4) ---------------------------------

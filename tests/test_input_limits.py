@@ -76,16 +76,16 @@ def test_a_target_kept_within_the_limits_breaks_them_at_most_p_bar_of_the_time(c
     exactly); a tighter limit on the pitch rate's reversal (braking, later in the prediction) makes
     a chance constraint bind, where the Monte-Carlo must break it about p_bar of the time, no more."""
     lqg, model, dx = cell
-    own = select_target(model, dx, PATH, [], P_BAR, dt=TIMES[0], input_limits=lqg.input_limits)
+    own = select_target(model, dx, PATH, [], P_BAR, dt=TIMES[0], input_limits=lqg.input_limits(dx))
     free = select_target(model, dx, PATH, [], P_BAR, dt=TIMES[0])
     assert free.path_param == pytest.approx(6.0)  # nothing in the way: the end of the path
     assert own.safe and 1.0 < own.path_param < 5.0  # the limits hold the target back
-    braking = InputLimits(lqg.input_limits.lo * [1.0, 0.1, 1.0, 1.0], lqg.input_limits.hi)
+    braking = InputLimits(lqg.input_limits(dx).lo * [1.0, 0.1, 1.0, 1.0], lqg.input_limits(dx).hi)
     kept = select_target(model, dx, PATH, [], P_BAR, dt=TIMES[0], input_limits=braking)
     assert 0.2 < kept.path_param < own.path_param
     runs = 20000
     tolerance = 4 * np.sqrt(P_BAR / runs)
-    for selection, limits in ((free, lqg.input_limits), (own, lqg.input_limits), (kept, braking)):
+    for selection, limits in ((free, lqg.input_limits(dx)), (own, lqg.input_limits(dx)), (kept, braking)):
         u = _sample_inputs(model, dx, selection.target, runs, seed=5)
         broken = ((u > limits.hi) | (u < limits.lo)).mean(axis=0)  # (T + 1, m): how often, when
         worst = broken.max()
@@ -101,7 +101,7 @@ def test_continuous_and_brute_force_selection_agree_with_input_limits(cell):
     lqg, model, dx = cell
     for end in ([6.0, 0.0, 0.0], [2.0, 3.0, 0.5], [0.5, -0.5, 1.5]):
         path = np.array([START, START + end])
-        kwargs = dict(dt=TIMES[0], input_limits=lqg.input_limits)
+        kwargs = dict(dt=TIMES[0], input_limits=lqg.input_limits(dx))
         exact = select_target(model, dx, path, [], P_BAR, **kwargs)
         brute = select_target(model, dx, path, [], P_BAR, mode="bruteforce", spacing=0.005, **kwargs)
         assert exact.path_param == pytest.approx(brute.path_param, abs=0.006)

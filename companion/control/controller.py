@@ -474,7 +474,7 @@ class LqgObstacleController:
             config.constraint,
             dt=config.prediction_dt_s,
             P0=self.lqg.model_cov(P),
-            input_limits=self.lqg.input_limits if config.input_limits else None,
+            input_limits=self.lqg.input_limits(dx) if config.input_limits else None,
             moving=self.moving + others,
             time_s=time_s,
         )

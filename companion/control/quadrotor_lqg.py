@@ -197,7 +197,6 @@ class QuadrotorLqg:
         self._u_lo = np.array([-rate, -rate, -rate, 0.0])  # body rates FLU (rad/s), thrust (N)
         self._u_hi = np.array([rate, rate, rate, params.max_thrust_n])
         self._u_beyond = SATURATION_TOLERANCE * (self._u_hi - self._u_lo)  # what setpoint counts as saturated
-        self._thrust_scale = 1.0  # theta of the last deviation, the tilt's loss of lift in it (input_limits)
 
     def steady_state(self, x_hat: Array) -> tuple[Array, Key]:
         """x-bar(p = 0) at the binned heading of x_hat, and the cache key of x_hat's cell."""
@@ -359,7 +358,6 @@ class QuadrotorLqg:
             dx[quad.PHI] += loss * float(x_full[quad.PHI])
             dx[scale] += loss * float(x_full[self.config.states.scale])
             dx[quad.R] += _tilt_correction(x_bar[quad.R], dx[quad.R], b)
-            self._thrust_scale = max(1.0 + float(dx[scale]), MIN_THRUST_SCALE)
         return dx
 
     def full_state(self, x_hat: Array) -> Array:
@@ -412,15 +410,17 @@ class QuadrotorLqg:
         saturated = bool(np.any((u < self._u_lo - beyond) | (u > self._u_hi + beyond)))
         return np.clip(u, self._u_lo, self._u_hi, out=u), saturated
 
-    @property
-    def input_limits(self) -> InputLimits:
+    def input_limits(self, dx: Array | None = None) -> InputLimits:
         """The vehicle's rate and thrust limits about u-bar, in the models' input coordinates
         (select_target's ``input_limits``): rates within +-max_rate_radps, thrust 0 to max_thrust_n.
         With the thrust scale a state, the thrust sent is u-bar + (u - u-bar) / theta (``setpoint``),
         so the model's thrust is within theta times the thrust's limits about u-bar, theta that of
-        the last :meth:`deviation` (this cycle's estimate's, the tilt's loss of lift included)."""
+        the deviation ``dx`` (:meth:`deviation`: the tilt's loss of lift included; None: 1)."""
         lo, hi = self._u_lo - self.u_bar, self._u_hi - self.u_bar
-        lo[3], hi[3] = lo[3] * self._thrust_scale, hi[3] * self._thrust_scale
+        scale = self.view.scale
+        if dx is not None and scale is not None:
+            theta = max(1.0 + float(dx[scale]), MIN_THRUST_SCALE)
+            lo[3], hi[3] = lo[3] * theta, hi[3] * theta
         return InputLimits(lo, hi)
 
 
