@@ -65,6 +65,8 @@ class CycleStats:
     # frames overtaken by the next one within a cycle shorter than a frame: the vehicle's stream came
     # bunched, not the companion late (their setpoint was not sent either)
     bunched_frames: int = 0
+    # setpoints sent again for a frame the vehicle repeated (a lock-step vehicle whose answer was lost)
+    frames_answered_again: int = 0
     count: int = 0
     # the newest overruns (companion.cycles; the summary's overrun_log, read by lqgo soak)
     overrun_log: deque[Overrun] = field(default_factory=lambda: deque(maxlen=OVERRUN_LOG_SIZE))

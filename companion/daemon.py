@@ -280,6 +280,7 @@ class Companion:
         core = self.core
         timeout_s = 0.0 if self._backlog else self._poll_timeout_s()
         backlog, backlog_wall = self._backlog, self._backlog_wall
+        stale = self.link.counters.stale
         items, self._backlog = backlog + self.link.poll(timeout_s), []
         # when what the loop works on was received: a backlog at the end of the last cycle's poll,
         # else now, when the poll returned with it (not before the poll's wait for it)
@@ -308,6 +309,8 @@ class Companion:
             self._cycle(ekf_ms)
         elif self._camera_overdue(now):
             self._cycle(ekf_ms, dead_reckoning=True)
+        elif self.link.counters.stale > stale:
+            self._answer_again(now)
         if now >= self._next_telemetry:
             self._next_telemetry = now + 1.0 / self.config.telemetry_hz
             self.link.state = _mav_state(core.phase)  # the companion's HEARTBEAT says what it does
@@ -347,6 +350,18 @@ class Companion:
             return
         if u is not None:
             self._send(u, time_boot_ms)
+
+    def _answer_again(self, now: float) -> None:
+        """The vehicle repeated a frame already answered (its stamps stale): a lock-step vehicle
+        does so while no answer reached it, so the setpoint was the datagram lost. The same
+        setpoint again, at most once a frame period (a real-time vehicle's odd repeat costs one)."""
+        core = self.core
+        if core.u is None or core.last_frame_ms is None or core.answered_ms < core.last_frame_ms:
+            return
+        if now - self._last_send_wall < CAMERA_PERIOD_S:
+            return
+        self.stats.frames_answered_again += 1
+        self._send(core.u, core.answered_ms)
 
     def _send(self, u: np.ndarray, time_boot_ms: int) -> None:
         self.link.send_input(u, time_boot_ms, self._wire_max_thrust_n)
@@ -516,6 +531,7 @@ class Companion:
             "overrun_log": [o.record() for o in s.overrun_log],  # the newest OVERRUN_LOG_SIZE
             "skipped_frames": s.skipped_frames,
             "bunched_frames": s.bunched_frames,
+            "frames_answered_again": s.frames_answered_again,
             "loop_faults": self.loop_faults.count,
             "missions_accepted": self.server.accepted,
             "missions_rejected": self.server.rejected,

@@ -21,7 +21,7 @@ from companion.mavlink.signing import add_signing_argument, load_key_file
 from companion.mavlink.transport import USAGE, parse_endpoint
 from companion.models.airframe import load_airframe
 from mission.world import World, load_world
-from sim_vehicle.clock import RESEND_S
+from sim_vehicle.clock import RESEND_S, SILENT_S
 from sim_vehicle.config import (
     FLEET_SEED_STRIDE,
     PhysicsConfig,
@@ -91,8 +91,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=positive,
         default=server.lockstep_wait_s,
         metavar="S",
-        help="lock-step: advance a frame nobody answered after S s of wall time, so the vehicle's own "
-        "failsafe sees a dead companion (default: wait for the answer, repeating the frame every "
+        help=f"lock-step: once no setpoint at all has come for {SILENT_S:g} s of wall time (a dead "
+        "companion, not a slow one), advance a frame every S s until one comes, so the vehicle's own "
+        "failsafe sees it (default: wait for the answer however long, repeating the frame every "
         f"{RESEND_S:g} s)",
     )
     add_autopilot_argument(parser)

@@ -11,10 +11,13 @@ says ``ready``; the clocks below only decide when.
   answer however long it takes, so a loaded machine flies the same flight as an idle one; the
   current frame's messages are sent again every ``RESEND_S`` of wall time without an answer (same
   timestamps: a frame lost on the way is delivered, a duplicate is the companion's to drop).
-  With ``wait_s`` (``--lockstep-wait S``, for a test of a companion that dies or a link that
-  loses setpoints) the frame is stepped anyway after ``wait_s`` without one, so the vehicle's own
-  failsafe sees a dead companion. Until the first setpoint ever arrives, time does not advance at
-  all: the first frame is sent again every ``RESEND_S`` (or ``wait_s``) so a client can connect, and
+  A companion answers a repeated frame again (its setpoint may have been the datagram lost).
+  With ``wait_s`` (``--lockstep-wait S``, for a test of a companion that dies) the gate gives the
+  companion up once no setpoint at all has come for ``SILENT_S`` of wall time, and then steps a
+  frame every ``wait_s``, so the vehicle's own failsafe sees a dead companion; a companion that is
+  alive but slow (a loaded machine) answers within that and flies the same flight as on an idle
+  one. Any setpoint ends the give-up. Until the first setpoint ever arrives, time does not advance
+  at all: the first frame is sent again every ``RESEND_S`` so a client can connect, and
   a flight then starts at the same simulated time, with the same noise, however long the client
   took: runs are reproducible.
 """
@@ -33,7 +36,8 @@ class FrameClock(Protocol):
     def frame_stepped(self, now: float, frame_time_boot_ms: int) -> None:
         """A frame was simulated; its last messages carry ``frame_time_boot_ms``."""
 
-    def on_setpoint(self, time_boot_ms: int) -> None: ...
+    def on_setpoint(self, time_boot_ms: int, now: float) -> None:
+        """A setpoint answering the frame at ``time_boot_ms`` arrived at wall time ``now``."""
 
     def resend_due(self, now: float) -> bool:
         """True when the current frame should be sent again instead of stepping a new one."""
@@ -69,7 +73,7 @@ class RealTimePacer:
             self.slips += 1
             self._next = now + self.period_s
 
-    def on_setpoint(self, time_boot_ms: int) -> None:
+    def on_setpoint(self, time_boot_ms: int, now: float) -> None:
         """Setpoints do not pace a real-time vehicle."""
 
     def resend_due(self, now: float) -> bool:
@@ -87,10 +91,14 @@ class RealTimePacer:
 
 
 RESEND_S = 0.25  # wall time between repeats of a frame nobody has answered (LockstepGate)
+# wall time without any setpoint after which a gate with ``wait_s`` gives the companion up: far
+# beyond a loaded machine's answer (a 2-core machine at a load of 10 answers within 0.2 s)
+SILENT_S = 1.0
 
 
 class LockstepGate:
-    """Frames advanced by the companion's answers; with ``wait_s``, also by ``wait_s`` of silence."""
+    """Frames advanced by the companion's answers; with ``wait_s``, also every ``wait_s`` once the
+    companion has been silent for ``SILENT_S`` (module docstring)."""
 
     def __init__(self, wait_s: float | None, start: float) -> None:
         self.wait_s = wait_s
@@ -100,17 +108,26 @@ class LockstepGate:
         self._answered = False
         self._started = False  # no setpoint yet: hold time, repeat the current frame
         self._last_step = start
+        self._last_setpoint = start  # wall time of the newest setpoint, answering or not
         self.frames_resent = 0
 
     def deadline(self) -> float:
-        return self._last_step + (RESEND_S if self.wait_s is None else self.wait_s)
+        resend = self._last_step + RESEND_S
+        if self.wait_s is None or not self._started:
+            return resend
+        return min(resend, max(self._last_step + self.wait_s, self._last_setpoint + SILENT_S))
 
     def ready(self, now: float) -> bool:
-        waited_out = self.wait_s is not None and self._started and now >= self.deadline()
-        return self._answered or waited_out
+        return self._answered or self._given_up(now)
+
+    def _given_up(self, now: float) -> bool:
+        """The companion silent for SILENT_S (with ``wait_s``), and ``wait_s`` since the last step."""
+        if self.wait_s is None or not self._started:
+            return False
+        return now >= self._last_setpoint + SILENT_S and now >= self._last_step + self.wait_s
 
     def resend_due(self, now: float) -> bool:
-        return (not self._started or self.wait_s is None) and now >= self.deadline()
+        return not self._answered and not self._given_up(now) and now >= self._last_step + RESEND_S
 
     def frame_resent(self, now: float) -> None:
         self.frames_resent += 1
@@ -129,8 +146,9 @@ class LockstepGate:
         self._answered = False
         self._last_step = now
 
-    def on_setpoint(self, time_boot_ms: int) -> None:
+    def on_setpoint(self, time_boot_ms: int, now: float) -> None:
         self._started = True
+        self._last_setpoint = now
         if time_boot_ms >= self._frame_ms:
             self._answered = True
 

@@ -396,7 +396,7 @@ class SimVehicleServer:
         if not (usable_mask and self.vehicle.setpoint(np.array(rates), msg.thrust)):
             self.link.counters.invalid_field += 1
             return
-        self._clock.on_setpoint(msg.time_boot_ms)
+        self._clock.on_setpoint(msg.time_boot_ms, time.monotonic())
 
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
         commands: dict[int, Callable[[mavlink2.MAVLink_message], Outcome | None]] = {

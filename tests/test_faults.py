@@ -402,7 +402,8 @@ def test_a_ground_station_beside_the_companion_each_sees_only_its_own_acks(tmp_p
 
 
 def test_companion_killed_vehicle_lands_and_new_companion_waits_for_a_mission(tmp_path):
-    # --lockstep-wait 0.02: a dead companion answers no frame; 20 ms of wall per frame keeps the test short
+    # --lockstep-wait 0.02: a dead companion answers no frame; silent for SILENT_S it is given up, and
+    # 20 ms of wall per frame from there keeps the test short (a live one, however slow, is waited for)
     with (
         _harness(tmp_path, sim_args=("--lockstep-wait", "0.02")) as h,
         GroundStation(("127.0.0.1", h.vehicle_port)) as gs,
@@ -490,13 +491,14 @@ def test_packet_loss_and_jitter_3window_completes(tmp_path):
         return proxies[0].port
 
     try:
-        # a lost setpoint stalls a lock-step vehicle until --lockstep-wait: 0.3 s of wall time, three
-        # times the 0.1 s that a second test worker's load overran (frames stepped unanswered, the
-        # mission queued for 90 s); the goal's wall-time limit is a give-up
-        with _harness(tmp_path, proxy=relay, sim_args=("--lockstep-wait", "0.3")) as h:
+        # a lost setpoint stalls a lock-step vehicle until it repeats the frame (0.25 s of wall
+        # time) and the companion answers it again: no frame is stepped unanswered, so the flight
+        # is the same on a loaded machine; the goal's wall-time limit is a give-up
+        with _harness(tmp_path, proxy=relay) as h:
             assert h.upload(h.data)["accepted"]
             assert h.wait_for_goal(timeout_s=300)
-        s = h.summary({"accepted": True})
+        s, clock = h.summary({"accepted": True}), _sim_summary(h)["clock"]
+        again = json.loads((h.run_dir / "companion-summary.json").read_text())["frames_answered_again"]
     finally:
         for p in proxies:
             p.__exit__()
@@ -510,8 +512,12 @@ def test_packet_loss_and_jitter_3window_completes(tmp_path):
         min_clearance_m=s["min_clearance_m"],
         collisions=s["collisions"],
         companion_failsafes=s["failsafes"],
+        frames_resent=clock["frames_resent"],
+        frames_answered_again=again,
     )
     assert c.dropped > 0.07 * (c.forwarded + c.dropped) and c.reordered > 50, c
+    # every lost answer recovered by a repeat and an answer again, none by stepping on without one
+    assert clock["frames_resent"] > 0 and again > 0 and clock["frames_waited_out"] <= 1, (clock, again)
     assert s["collisions"] == 0 and s["goal_reached"] and s["vehicle_failsafes"] == 0, s
     assert s["min_clearance_m"] > 0.0
 

@@ -540,17 +540,18 @@ def test_arducopter_flies_guided_nogps_rates_and_thrust_and_lands():
         assert server.sim.landed and not server.autopilot.armed and server.autopilot.failsafe_count == 0
 
 
-def test_the_lockstep_gate_waits_for_the_answer_unless_told_to_step():
+def test_the_lockstep_gate_waits_for_the_answer_and_gives_up_only_a_silent_companion():
     """By default a frame nobody answers is sent again every RESEND_S, never stepped, however long
-    the companion takes (a loaded machine flies the same flight); with --lockstep-wait S it is
-    stepped after S (a dead companion meets the vehicle's own failsafe). The wall times are the
-    gate's inputs here, not waited for."""
-    from sim_vehicle.clock import RESEND_S, LockstepGate
+    the companion takes (a loaded machine flies the same flight). With --lockstep-wait S a companion
+    that answers late is still waited for; one silent for SILENT_S (no setpoint at all: dead) is
+    given up, and a frame is then stepped every S (its vehicle's own failsafe meets it) until any
+    setpoint comes again. The wall times are the gate's inputs here, not waited for."""
+    from sim_vehicle.clock import RESEND_S, SILENT_S, LockstepGate
 
-    waits, steps = LockstepGate(None, 0.0), LockstepGate(0.5, 0.0)
+    waits, steps = LockstepGate(None, 0.0), LockstepGate(0.02, 0.0)
     for gate in (waits, steps):
         gate.frame_stepped(0.0, 33)
-        gate.on_setpoint(33)  # the first frame answered: the flight has started
+        gate.on_setpoint(33, 0.0)  # the first frame answered: the flight has started
         assert gate.ready(0.0)
         gate.frame_stepped(0.0, 66)
     for now in (0.1, RESEND_S, 10.0, 3600.0):
@@ -558,6 +559,20 @@ def test_the_lockstep_gate_waits_for_the_answer_unless_told_to_step():
     assert not waits.resend_due(0.5 * RESEND_S) and waits.resend_due(RESEND_S)
     waits.frame_resent(RESEND_S)
     assert not waits.resend_due(1.5 * RESEND_S) and waits.resend_due(2.0 * RESEND_S)
-    waits.on_setpoint(66)
+    waits.on_setpoint(66, 2.0 * RESEND_S)
     assert waits.ready(2.0 * RESEND_S)
-    assert not steps.ready(0.49) and steps.ready(0.5) and not steps.resend_due(10.0)
+    # late, not dead: 0.9 s for an answer (45 times S) and the frame is still waited for
+    assert not steps.ready(0.9) and steps.resend_due(RESEND_S)
+    steps.on_setpoint(66, 0.9)
+    assert steps.ready(0.9)
+    steps.frame_stepped(0.9, 99)
+    # then silent: given up SILENT_S after its last setpoint, a frame every S from there
+    assert not steps.ready(0.9 + SILENT_S - 0.01) and steps.deadline() == pytest.approx(
+        min(0.9 + RESEND_S, 0.9 + SILENT_S)
+    )
+    assert steps.ready(0.9 + SILENT_S) and not steps.resend_due(0.9 + SILENT_S)
+    steps.frame_stepped(0.9 + SILENT_S, 132)
+    assert not steps.ready(0.9 + SILENT_S + 0.01) and steps.ready(0.9 + SILENT_S + 0.02)
+    steps.on_setpoint(99, 2.0)  # back (a new companion's first answer, to an older frame): waited for again
+    assert not steps.ready(2.5) and steps.resend_due(2.5)
+    assert (steps.frames_answered, steps.frames_waited_out) == (2, 2)  # the first frame: sent unasked
