@@ -10,6 +10,7 @@ ground truth (its collision counter, its HEARTBEAT's mode and armed flag, its ru
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
@@ -247,16 +248,34 @@ def test_camera_drop_half_second_coasts_on_imu_covariance_grows(tmp_path):
     assert all(x["phase"] != "holding" for x in tel.samples)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known regression (issue 26): with the disturbance's states (on by default) the camera-loss "
-    "failsafe lands 3-Window's vehicle at (4.99, 3.58-3.77), inside the second wall's grown margin, so the "
-    "new mission from there is refused; without them the test passes. Cause (docs/results.md): the held "
-    "external force's error reads as a velocity through the drag in dead reckoning ((m/k_v) a, 0.50 m/s "
-    "for 0.149 m/s^2); holding, decaying or not updating it did not change it; strict, so the fix shows",
-)
-def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
-    with _harness(tmp_path) as h, GroundStation(("127.0.0.1", h.vehicle_port)) as gs:
+@dataclass
+class CameraLossFlight:
+    """What the camera-loss flight measured (one flight for the two tests below)."""
+
+    event: dict
+    hb_modes: set
+    landed_at: np.ndarray
+    landed_time: float
+    t_off: float
+    holding_seen: bool
+    in_failsafe: list
+    parked: list
+    refined: SharedPrediction | None
+    reply: dict | None
+    goal_again: bool
+    summary: dict
+    failsafe_events: list
+
+
+@pytest.fixture(scope="module")
+def camera_loss_flight(tmp_path_factory) -> CameraLossFlight:
+    """3-Window's vehicle loses its camera past the first window: the companion holds, descends and
+    disarms; on the floor it shares where it sits; the camera back, it places it again; then a
+    new mission from there."""
+    with (
+        _harness(tmp_path_factory.mktemp("camera-loss")) as h,
+        GroundStation(("127.0.0.1", h.vehicle_port)) as gs,
+    ):
         tel, shared = Telemetry(h), Predictions(h)
         assert h.upload(h.data)["accepted"]
         _wait(lambda: _truth_x(h) < 6.6, 60, "the vehicle past the first window", h)
@@ -272,6 +291,7 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
         in_failsafe, parked = shared.since(failsafe_wall), shared.since(disarmed_wall)
         hb_modes = {mode for _, armed, mode in gs.heartbeats if armed}
         # the camera back: the spot shared is the camera's fix of it now, surer than the touchdown's
+        # (the landed vehicle's frames are answered at rest, so a lock-step vehicle's time runs)
         camera_wall = time.monotonic()
         gs.camera(True)
         touchdown_trace = np.trace(parked[0].cov_m2[0])
@@ -285,48 +305,86 @@ def test_camera_lost_holds_then_descends_and_disarms(tmp_path):
         # from where it landed (next to the second wall, east of it), up and away from the wall: a
         # straight climb so close to it is not safe at p_bar, and the vehicle would rightly stay down
         below = landed_at[:2].round(2).tolist()
-        again = {**h.data, "path": [[*below, 0.0], [below[0] + 0.5, below[1], 1.0]]}
-        reply = h.upload(again)
-        assert reply["accepted"], (reply, landed_at, h.progress.events)
-        _wait(lambda: len(_events(h, "goal_reached")) >= 1, 40, "the vehicle back in the air at its goal", h)
-    s = h.summary({"accepted": True})
-    descend = _events(h, "failsafe")[1]
+        reply = h.upload({**h.data, "path": [[*below, 0.0], [below[0] + 0.5, below[1], 1.0]]})
+        goal_again = False
+        if reply["accepted"]:
+            with contextlib.suppress(AssertionError):
+                _wait(lambda: len(_events(h, "goal_reached")) >= 1, 40, "the vehicle at its goal again", h)
+                goal_again = True
+        holding_seen = any(x["phase"] == "holding" for x in tel.samples)
+    return CameraLossFlight(
+        event=event,
+        hb_modes=hb_modes,
+        landed_at=landed_at,
+        landed_time=landed_time,
+        t_off=t_off,
+        holding_seen=holding_seen,
+        in_failsafe=in_failsafe,
+        parked=parked,
+        refined=refined,
+        reply=reply,
+        goal_again=goal_again,
+        summary=h.summary({"accepted": True}),
+        failsafe_events=_events(h, "failsafe"),
+    )
+
+
+def test_camera_lost_holds_then_descends_and_disarms(camera_loss_flight):
+    f = camera_loss_flight
+    descend = f.failsafe_events[1]
     _report(
         "camera lost",
-        failsafe_after_s=event["after_s"],
-        hold_at_m=event["position_m"],
+        failsafe_after_s=f.event["after_s"],
+        hold_at_m=f.event["position_m"],
         descend_from_m=descend.get("from_m"),
-        landed_at_m=landed_at,
-        disarmed_vehicle_time_s=landed_time - t_off,
-        parked_sigma_m=[np.sqrt(np.linalg.eigvalsh(p.cov_m2[0])[-1]) for p in (parked[0], refined)],
-        parked_error_m=[np.linalg.norm(p.position_m - landed_at) for p in (parked[0], refined)],
-        min_clearance_m=s["min_clearance_m"],
-        collisions=s["collisions"],
-        vehicle_failsafes=s["vehicle_failsafes"],
+        landed_at_m=f.landed_at,
+        disarmed_vehicle_time_s=f.landed_time - f.t_off,
+        parked_sigma_m=[np.sqrt(np.linalg.eigvalsh(p.cov_m2[0])[-1]) for p in (f.parked[0], f.refined)],
+        parked_error_m=[np.linalg.norm(p.position_m - f.landed_at) for p in (f.parked[0], f.refined)],
+        min_clearance_m=f.summary["min_clearance_m"],
+        collisions=f.summary["collisions"],
+        vehicle_failsafes=f.summary["vehicle_failsafes"],
     )
-    assert event["reason"] == "camera lost" and 1.0 <= event["after_s"] <= 1.1, event
-    assert AUTO_LAND not in hb_modes  # landed by the companion, in OFFBOARD: the vehicle's failsafe idle
-    assert s["vehicle_failsafes"] == 0 and s["collisions"] == 0, s
-    assert landed_at[2] < 0.05
-    assert any(x["phase"] == "holding" for x in tel.samples)
+    assert f.event["reason"] == "camera lost" and 1.0 <= f.event["after_s"] <= 1.1, f.event
+    assert AUTO_LAND not in f.hb_modes  # landed by the companion, in OFFBOARD: the vehicle's failsafe idle
+    assert f.summary["vehicle_failsafes"] == 0, f.summary
+    assert f.landed_at[2] < 0.05
+    assert f.holding_seen
     # the failsafe's flight shared as it went, its covariance growing as the EKF coasts on the IMU
-    flying = [p for p in in_failsafe if len(p.times_s) > 1]
+    flying = [p for p in f.in_failsafe if len(p.times_s) > 1]
     assert len(flying) > 30, len(flying)
     assert np.trace(flying[-1].cov_m2[0]) > 4 * np.trace(flying[0].cov_m2[0]), (
         flying[0].cov_m2[0],
         flying[-1].cov_m2[0],
     )
     # landed: one point, where it touched down, as sure as the estimate was then (truth within 3 sigma)
+    parked, refined = f.parked, f.refined
     assert all(len(p.times_s) == 1 and p.still for p in parked)
     assert all(np.array_equal(p.mean_m, parked[0].mean_m) for p in parked)  # the same place, stamped anew
     assert parked[-1].time_s > parked[0].time_s
     for spot in (parked[0], refined):
         sigma_m = np.sqrt(np.linalg.eigvalsh(spot.cov_m2[0])[-1])
-        assert np.linalg.norm(spot.position_m - landed_at) < 3 * sigma_m + 0.02, (spot, landed_at)
+        assert np.linalg.norm(spot.position_m - f.landed_at) < 3 * sigma_m + 0.02, (spot, f.landed_at)
     assert len(refined.times_s) == 1 and refined.still
-    actions = [e.get("action") for e in _events(h, "failsafe")]
+    actions = [e.get("action") for e in f.failsafe_events]
     assert actions[:3] == ["hold, then descend", "descend", "landed and disarmed"], actions
-    assert s["events"].count("armed") == 2, s["events"]  # re-armed for the new mission only
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="known defect (issue 26): in the 1 s the camera is gone before the failsafe, and the hold and "
+    "descent after it, the vehicle flies on IMU dead reckoning whose velocity comes from the drag, and the "
+    "estimated external force's error reads as a velocity through it ((m/k_v) a: 0.5 m/s for 0.15 m/s^2): "
+    "the truth drifts from the estimate (0.16 m 2.3 s after the loss, 1.3 sigma, and growing), the vehicle "
+    "touches the second wall 0.30 m deep 5.4 s after the loss, on its descent, and lands inside the wall's "
+    "grown margin, so the new mission from there is refused; strict, so the fix shows",
+)
+def test_camera_lost_flight_is_clean_and_flies_again(camera_loss_flight):
+    f = camera_loss_flight
+    assert f.summary["collisions"] == 0, f.summary
+    assert f.reply["accepted"], (f.reply, f.landed_at)
+    assert f.goal_again
+    assert f.summary["events"].count("armed") == 2, f.summary["events"]  # re-armed for the new mission only
 
 
 def test_a_landed_vehicle_armed_by_someone_else_is_no_longer_shared_as_parked(tmp_path):

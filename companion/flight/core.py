@@ -29,22 +29,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.control.controller import (
-    ControlStep,
-    LqgObstacleController,
-    describe_fault,
-)
+from companion.control.controller import ControlStep, LqgObstacleController, describe_fault
 from companion.control.failsafe import CameraLossFailsafe
 from companion.control.neighbours import NeighbourTable
 from companion.estimation.ekf import EKF, noise_scale_for
 from companion.estimation.mismatch import MismatchMonitor
 from companion.flight.actions import Action, Command, Event, Share
-from companion.flight.config import (
-    BOOTING,
-    CAMERA_PERIOD_S,
-    RETRY_AFTER_S,
-    FlightConfig,
-)
+from companion.flight.config import BOOTING, CAMERA_PERIOD_S, RETRY_AFTER_S, FlightConfig
 from companion.flight.estimate import Observation, feed, observation
 from companion.flight.faults import FaultReports
 from companion.flight.floor import Landed
@@ -177,14 +168,15 @@ class FlightCore:
         """A lock-step vehicle holds its time until a setpoint answers its current frame: while
         starting (a mission waits or its commands are under way), and the frame the arming ACK
         came in, once FLYING."""
-        waiting = self.phase == Phase.STARTING or self.frame_owed or self._waiting_at_rest()
+        waiting = self.phase == Phase.STARTING or self.frame_owed or self._answers_at_rest()
         return waiting and self.last_frame_ms is not None and self.answered_ms < self.last_frame_ms
 
     def camera_less_frame(self) -> bool:
-        """Flying, and an unanswered IMU sample a whole frame newer than the last camera frame."""
+        """Flying (or answering at rest), and an unanswered IMU sample a whole frame newer than the
+        last camera frame."""
         imu_ms, frame_ms = self.last_imu_ms, self.last_frame_ms
         return (
-            self.phase.airborne
+            (self.phase.airborne or self._answers_at_rest())
             and imu_ms is not None
             and frame_ms is not None
             and imu_ms > self.answered_ms
@@ -323,8 +315,8 @@ class FlightCore:
         """Answering an IMU sample, the camera late: HOLDING once it has been gone for
         ``camera_timeout_s`` (the EKF coasts meanwhile, its P grows, and so does the LQG-Obstacle)."""
         gap_s = self.ekf.time_s - self.last_camera_s
-        if self.phase == Phase.HOLDING or gap_s <= self.config.camera_timeout_s:
-            return
+        if self.phase in (Phase.HOLDING, Phase.LANDED) or gap_s <= self.config.camera_timeout_s:
+            return  # holding already, or landed by it: answered at rest
         self._enter(Phase.HOLDING)
         self._failsafe = CameraLossFailsafe(self.controller, self.failsafe_config, self.columns)
         self.log.failsafes += 1
@@ -353,9 +345,16 @@ class FlightCore:
         return self._mission_input(controller)
 
     def _settling_input(self) -> Array | None:
-        """No mission flying: nothing, except while a mission waits with the vehicle disarmed (the
-        frames are answered at rest, so that a lock-step vehicle's clock runs)."""
-        return self._resting_input() if self._waiting_at_rest() else None
+        """No mission flying: nothing, except at rest with the vehicle disarmed while a mission
+        waits or after the camera-loss failsafe landed it (the frames are answered at rest, so that
+        a lock-step vehicle's clock runs: the camera, back, then places it, and a lock-step fleet
+        flies on around it). Never after a take-over: the vehicle is someone else's."""
+        return self._resting_input() if self._answers_at_rest() else None
+
+    def _answers_at_rest(self) -> bool:
+        """Disarmed, and a mission waits or the camera-loss failsafe landed the vehicle."""
+        landed_here = self.phase == Phase.LANDED and self.status is not None and not self.status.armed
+        return landed_here or self._waiting_at_rest()
 
     def _resting_input(self) -> Array:
         """Before the mission flies: motors idle on the floor (and disarmed), level at hover thrust
