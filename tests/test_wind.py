@@ -214,7 +214,8 @@ def test_landed_in_wind_it_neither_slides_nor_reads_drag():
     frames = fly(sim, [0, 0, 0, 0.5 * PRM.hover_thrust_n], 2.0)
     assert sim.landed
     np.testing.assert_array_equal(sim.state[0:3], [2.0, 3.0, 0.0])
-    np.testing.assert_allclose(frames[-1].imu[-1].accel_flu_mps2, [0, 0, 0.5 * PRM.gravity_mps2], atol=1e-12)
+    # the floor's reaction to the weight, +g up, whatever the thrust below the hover's (a real IMU on the pad)
+    np.testing.assert_allclose(frames[-1].imu[-1].accel_flu_mps2, [0, 0, PRM.gravity_mps2], atol=1e-12)
 
 
 def test_wind_draws_from_its_own_stream():
