@@ -24,6 +24,7 @@ from companion.tools.campaign import (
     Rate,
     campaign_from,
     campaign_report,
+    factor_report,
     fly_spec,
     load_campaign,
     read_rows,
@@ -109,6 +110,47 @@ def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     assert "verdicts: SUCCESS 1, COLLIDED 1, FAILSAFE 0, GOAL_NOT_REACHED 0" in said
     assert Path(said.split("figure: ")[1].strip()).exists()
     assert not math.isnan(cell.success.low)
+
+
+def _row(mission: str, drag: float, yaw: float, seed: int, collided: bool) -> dict:
+    """A flown row as the campaign writes it (the fields the report reads)."""
+    cell = dict(
+        zip(CELL_FIELDS, (mission, 1.0, 0.0, 0.0, 0.0, "light", "paper", "rotorpy", 1.0, drag, 1.0, yaw))
+    )
+    return {
+        **cell,
+        "seed": seed,
+        "status": "collided" if collided else "goal_reached",
+        "goal_reached": not collided,
+        "collisions": int(collided),
+        "min_clearance_m": -0.01 if collided else 0.1,
+        "true_distance_at_goal_m": None if collided else 0.05,
+    }
+
+
+def test_a_campaign_of_many_cells_is_drawn_by_factor(tmp_path, capsys):
+    """One flight in each of 2 x 2 x 10 = 40 cells (more than a figure can name one by one): the
+    figure pools the flights by each field that varies, each value's rates with their intervals."""
+    rows = [
+        _row(mission, drag, yaw, seed=k, collided=(drag == 3.0 and yaw == 0.0 and mission == "s-maze"))
+        for k, (mission, drag, yaw) in enumerate(
+            (m, d, y) for m in ("3-window", "s-maze") for d in (0.5, 3.0) for y in range(0, 360, 36)
+        )
+    ]
+    rows = [{**r, "yaw_deg": float(r["yaw_deg"])} for r in rows]
+    factors = dict(factor_report(rows))
+    assert list(factors)[:4] == ["mission 3-window", "mission s-maze", "drag_scale 0.5", "drag_scale 3"]
+    assert len(factors) == 2 + 2 + 10  # the fields that vary, each value once
+    assert (factors["mission s-maze"].collision.count, factors["mission s-maze"].collision.runs) == (1, 20)
+    assert (factors["drag_scale 0.5"].success.count, factors["yaw_deg 0"].success.count) == (20, 3)
+    from companion.tools.campaign import write_rows
+
+    path = tmp_path / "many.parquet"
+    write_rows(path, rows)
+    assert main(["campaign", "--report", str(path)]) == 0
+    said = capsys.readouterr().out
+    assert "(by factor: 40 cells, over 24 to draw one by one)" in said
+    assert Path(said.split("figure: ")[1].split(" (by factor")[0]).stat().st_size > 10_000
 
 
 @pytest.mark.slow

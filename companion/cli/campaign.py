@@ -61,7 +61,15 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 def _report(path: Path, figure: Path | None) -> int:
     from companion.cli.batch import verdicts_line
-    from companion.tools.campaign import campaign_report, cell_name, pooled_report, read_rows, report_figure
+    from companion.tools.campaign import (
+        MAX_FIGURE_CELLS,
+        campaign_report,
+        cell_name,
+        factor_report,
+        pooled_report,
+        read_rows,
+        report_figure,
+    )
 
     if not path.exists():
         print(f"lqgo campaign: no such file {path}", file=sys.stderr)
@@ -80,7 +88,12 @@ def _report(path: Path, figure: Path | None) -> int:
             f"  {verdicts_line(cell.verdicts)}"
         )
     figure = figure or path.with_suffix(".png")
-    print(f"figure: {report_figure(report, figure)}")
+    if len(report) <= MAX_FIGURE_CELLS:
+        print(f"figure: {report_figure(report, figure)}")
+        return 0
+    factors = [("all flights", pooled_report(rows)), *factor_report(rows)]
+    drawn = report_figure([cell for _, cell in factors], figure, [name for name, _ in factors])
+    print(f"figure: {drawn} (by factor: {len(report)} cells, over {MAX_FIGURE_CELLS} to draw one by one)")
     return 0
 
 

@@ -54,6 +54,7 @@ CELL_FIELDS: tuple[str, ...] = (
 SCALE_AXES = {"mass_scales": "mass_scale", "drag_scales": "drag_scale", "rate_scales": "rate_scale"}
 FLUSH_EVERY_S = 10.0  # the Parquet file is rewritten at most this often while flights finish
 CONFIDENCE = 0.95
+MAX_FIGURE_CELLS = 24  # beyond this many cells the figure pools the flights by factor (factor_report)
 KNOWN_KEYS = frozenset(
     {
         "missions",
@@ -472,15 +473,36 @@ class CellReport:
     verdicts: dict[str, int]
 
 
+# a file written before a field was a cell's reads as its default: scale 1, heading 0
+_CELL_DEFAULTS = {"mass_scale": 1.0, "drag_scale": 1.0, "rate_scale": 1.0, "yaw_deg": 0.0}
+
+
 def campaign_report(rows: list[dict[str, Any]]) -> list[CellReport]:
-    """Per cell (``CELL_FIELDS``, in the order first met), over its flights that ran (a file written
-    before a field was a cell's reads as its default: scale 1, heading 0)."""
+    """Per cell (``CELL_FIELDS``, in the order first met), over its flights that ran."""
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
-    defaults = {"mass_scale": 1.0, "drag_scale": 1.0, "rate_scale": 1.0, "yaw_deg": 0.0}
     for row in rows:
-        cell = tuple(row.get(name, defaults.get(name)) for name in CELL_FIELDS)
+        cell = tuple(row.get(name, _CELL_DEFAULTS.get(name)) for name in CELL_FIELDS)
         cells.setdefault(cell, []).append(row)
     return [_cell_report(cell, flights) for cell, flights in cells.items()]
+
+
+def factor_report(rows: list[dict[str, Any]]) -> list[tuple[str, CellReport]]:
+    """For each cell field that varies over ``rows``, each of its values with every flight that
+    has it pooled (``"drag_scale 3"``: the campaign's rates along that factor), in ``CELL_FIELDS``'
+    order and each field's values in the order first met: the figure of a campaign of more cells
+    than ``MAX_FIGURE_CELLS``."""
+    factors: list[tuple[str, CellReport]] = []
+    for name in CELL_FIELDS:
+        groups: dict[Any, list[dict[str, Any]]] = {}
+        for row in rows:
+            groups.setdefault(row.get(name, _CELL_DEFAULTS.get(name)), []).append(row)
+        if len(groups) > 1:
+            factors += [(f"{name} {_shown(value)}", _cell_report((), g)) for value, g in groups.items()]
+    return factors
+
+
+def _shown(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def pooled_report(rows: list[dict[str, Any]]) -> CellReport:
@@ -524,11 +546,13 @@ def cell_name(cell: tuple[Any, ...]) -> str:
     )
 
 
-def report_figure(report: list[CellReport], path: Path) -> Path:
+def report_figure(report: list[CellReport], path: Path, names: list[str] | None = None) -> Path:
     """Success and collision rates per cell with their 95 % intervals (in %), each labelled with its
-    count and interval; each axis spans the intervals, so a thousand flights' narrow ones show."""
+    count and interval; each axis spans the intervals, so a thousand flights' narrow ones show. Each
+    row is named ``names`` (default: the cell's name, :func:`cell_name`)."""
     from companion.tools.plots import pyplot, save
 
+    names = names or [cell_name(r.cell) for r in report]
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(12, 0.6 * len(report) + 2.0), sharey=True)
     y = list(range(len(report)))
@@ -552,7 +576,7 @@ def report_figure(report: list[CellReport], path: Path) -> Path:
                 label, (middle, yk), textcoords="offset points", xytext=(0, 8), ha="center", fontsize=8
             )
         ax.grid(alpha=0.3)
-    axes[0].set_yticks(y, [f"{cell_name(r.cell)}\n{r.success.runs} flights" for r in report], fontsize=8)
+    axes[0].set_yticks(y, [f"{name}\n{r.success.runs} flights" for name, r in zip(names, report)], fontsize=8)
     axes[0].set_ylim(len(report) - 0.5, -0.7)
     save(fig, path)
     plt.close(fig)
