@@ -356,7 +356,7 @@ class Companion:
         does so while no answer reached it, so the setpoint was the datagram lost. The same
         setpoint again, at most once a frame period (a real-time vehicle's odd repeat costs one)."""
         core = self.core
-        if core.u is None or core.last_frame_ms is None or core.answered_ms < core.last_frame_ms:
+        if core.last_frame_ms is None or core.answered_ms < core.last_frame_ms:
             return
         if now - self._last_send_wall < CAMERA_PERIOD_S:
             return

@@ -347,8 +347,8 @@ class FlightCore:
     def _settling_input(self) -> Array | None:
         """No mission flying: nothing, except at rest with the vehicle disarmed while a mission
         waits or after the camera-loss failsafe landed it (the frames are answered at rest, so that
-        a lock-step vehicle's clock runs: the camera, back, then places it, and a lock-step fleet
-        flies on around it). Never after a take-over: the vehicle is someone else's."""
+        a lock-step vehicle's clock runs: the camera, back, then places it). Never after a
+        take-over: the vehicle is someone else's."""
         return self._resting_input() if self._answers_at_rest() else None
 
     def _answers_at_rest(self) -> bool:
