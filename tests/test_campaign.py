@@ -4,13 +4,17 @@ intervals."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import queue
 import socket
 import subprocess
 import sys
+import threading
 from pathlib import Path
+from typing import Iterator
 
 import pytest
 
@@ -153,26 +157,41 @@ def test_a_campaign_of_many_cells_is_drawn_by_factor(tmp_path, capsys):
     assert Path(said.split("figure: ")[1].split(" (by factor")[0]).stat().st_size > 10_000
 
 
+@contextlib.contextmanager
+def _ray_head() -> Iterator[str]:
+    """A real Ray cluster of one node (`ray start --head --block`), its GCS address given; ended by
+    ending that command, which takes its own processes with it: never `ray stop`, which ends every
+    Ray on the machine (another campaign beside the suite). Token authentication, as Ray asks, set
+    the same on the cluster and its clients (RAY_AUTH_MODE, the caller's)."""
+    port = free_port(socket.SOCK_STREAM)
+    argv = [sys.executable, "-m", "ray.scripts.scripts", "start", "--head", "--block", "--num-cpus", "2"]
+    argv += ["--port", str(port), "--include-dashboard=false"]
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+    head = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    lines: queue.Queue[str | None] = queue.Queue()
+    threading.Thread(target=lambda: [*map(lines.put, head.stdout), lines.put(None)], daemon=True).start()
+    said: list[str] = []
+    try:
+        while not said or "Ray runtime started" not in said[-1]:
+            line = lines.get(timeout=300)  # a deadline for a head that hangs, not a timing
+            assert line is not None, "ray start ended:\n" + "".join(said)
+            said.append(line)
+        yield f"127.0.0.1:{port}"
+    finally:
+        head.terminate()
+        head.wait(timeout=300)
+
+
 @pytest.mark.slow
-def test_a_campaign_streams_parquet_rows_on_a_ray_cluster_and_a_local_one_and_resumes(tmp_path):
-    """`ray start --head` (a real cluster of one node), the campaign with --address auto (the
+def test_a_campaign_streams_parquet_rows_on_a_ray_cluster_and_a_local_one_and_resumes(tmp_path, monkeypatch):
+    """`ray start --head` (a real cluster of one node), the campaign with its address (the
     project's code shipped to its workers as py_modules); then a local campaign while that cluster
     still runs: it starts one of its own, as asked, and flies the same rows as the cluster and as
     `lqgo batch`; run again it flies nothing; with one more seed, on the cluster, only that one."""
-    ray = [sys.executable, "-m", "ray.scripts.scripts"]
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    port = free_port(socket.SOCK_STREAM)
-    started = subprocess.run(
-        ray + ["start", "--head", "--num-cpus", "2", "--port", str(port), "--include-dashboard=false"],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
-    assert started.returncode == 0, started.stderr
-    try:
+    monkeypatch.setenv("RAY_AUTH_MODE", "token")
+    with _ray_head() as address:
         on_cluster = tmp_path / "cluster.parquet"
-        cluster = run_campaign(SMALL, on_cluster, address="auto", progress=False)
+        cluster = run_campaign(SMALL, on_cluster, address=address, progress=False)
         assert (cluster.flown, cluster.failed) == (2, 0) and len(read_rows(on_cluster)) == 2
         out = tmp_path / "local.parquet"
         local = run_campaign(SMALL, out, workers=1, progress=False)
@@ -191,8 +210,6 @@ def test_a_campaign_streams_parquet_rows_on_a_ray_cluster_and_a_local_one_and_re
             )
         again = run_campaign(SMALL, out, workers=2, progress=False)
         assert (again.flown, again.skipped) == (0, 2)  # nothing flown twice
-        more = run_campaign(Campaign(("3-window",), (1.0,), 3), out, address="auto", progress=False)
+        more = run_campaign(Campaign(("3-window",), (1.0,), 3), out, address=address, progress=False)
         assert (more.flown, more.skipped) == (1, 2)
         assert [r["seed"] for r in read_rows(out)] == [0, 1, 2]  # the flights' order, not the finishing one
-    finally:
-        subprocess.run(ray + ["stop", "--force"], capture_output=True, env=env, timeout=120)
