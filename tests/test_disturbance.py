@@ -17,7 +17,7 @@ from companion.models import wind as air
 from companion.models.disturbance import DisturbanceModel
 from companion.tools.inprocess import InProcessConfig, InProcessVehicle, mission_physics
 from mission.examples import load_example
-from sim_vehicle.config import AirframeScales, PhysicsConfig, WindConfig
+from sim_vehicle.config import AirframeScales, PhysicsConfig
 
 PARAMS = quad.QuadrotorParams()
 BOTH = air.States(air.WindModel(), DisturbanceModel())
@@ -105,15 +105,13 @@ def test_a_disturbance_observer_on_the_autopilots_estimate(push_mps2):
     assert d.thrust_scale == pytest.approx(1.0, abs=0.05)
 
 
-def _fly(backend, scales, lqg=QuadrotorLqgConfig(), wind=WindConfig(), each_cycle=lambda flight: None):
-    """3-Window in process (30 s at most) on ``backend`` in ``wind``, the vehicle ``scales`` off the
-    file; ``each_cycle(flight)`` after every cycle."""
+def _fly(backend, scales, lqg=QuadrotorLqgConfig()):
+    """3-Window in process (30 s at most) on ``backend``, the vehicle ``scales`` off the file."""
     mission = load_example("3-window")
-    physics = mission_physics(mission, PhysicsConfig(backend=backend, airframe_scales=scales, wind=wind))
+    physics = mission_physics(mission, PhysicsConfig(backend=backend, airframe_scales=scales))
     flight = InProcessVehicle(mission, physics, ControllerConfig(lqg=lqg))
     while not flight.done(InProcessConfig(max_time_s=30.0)):
         flight.cycle()
-        each_cycle(flight)
     return flight
 
 
@@ -135,22 +133,3 @@ def test_a_heavier_vehicle_than_its_file_flies_to_the_goal_and_is_told(backend):
     if backend == "paper":
         before = _fly(backend, AirframeScales(mass_scale=1.3), lqg=QuadrotorLqgConfig(disturbance=None))
         assert not before.result([]).goal_reached
-
-
-@pytest.mark.slow
-def test_the_take_offs_transient_is_not_read_as_motion_noise():
-    """rotorpy, the file's vehicle in 1 m/s wind from the west with light turbulence: the camera's
-    innovations of the lift-off (the thrust scale learnt in the first second in the air) are left out
-    of the covariance matching (EkfConfig.noise_adapt_hold_s), so M stays the model's. Matched on
-    them, as before, s grew to 3.75 by 2 s and was 1.9 at the goal: P 10 % larger than the error it
-    covers over the any-vehicle campaign (NEES below its band)."""
-    scales = []
-    flight = _fly(
-        "rotorpy",
-        AirframeScales(),
-        wind=WindConfig((1.0, 0.0, 0.0), "light"),
-        each_cycle=lambda flight: scales.append(flight.core.ekf.process_noise_scale),
-    )
-    result = flight.result([])
-    assert result.goal_reached and result.collisions == 0, result
-    assert max(scales) < 1.5, max(scales)

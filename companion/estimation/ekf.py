@@ -24,8 +24,7 @@ the companion runs the discrete-time extended form of that filter on the same mo
   and recorded with its reason (:class:`EkfReset`);
 * process noise matched to the innovations (covariance matching, as Mehra's adaptive filters
   do): M scaled by s, an integral controller on the camera's mean NIS per component, so model
-  error the filter does not know of grows s until the innovations are consistent again, counted
-  from a second after the start or the last rest on the floor, not on a take-off's transient
+  error the filter does not know of grows s until the innovations are consistent again
   (``docs/estimation.md``); and the rate loop's own error (``EkfConfig.rate_response_rel_std``);
 * the floor: a vehicle resting on it is pinned there, its accelerometer reads the floor's reaction;
 * the estimate stays finite: a prediction or update that would make x-hat or P non-finite is
@@ -149,8 +148,6 @@ class EKF:
         self._held = (held, np.diag(air.motion_noise(params, noise_scale, held)).copy())
         self._health: dict[bytes, Health] = {}
         self.process_noise_scale = 1.0  # s of the adapted M = s M (EkfConfig.noise_adapt_gain)
-        self._matching = Health()  # the camera's innovations that s is matched to
-        self._match_from_s = self.time_s + config.noise_adapt_hold_s
         self._resets: deque[EkfReset] = deque(maxlen=_RESETS_KEPT)  # not yet taken
         for components in (CAMERA_COMPONENTS, IMU_COMPONENTS):  # the wire's two: set up before the first
             self._group(components)
@@ -334,8 +331,6 @@ class EKF:
             x[5] = max(x[5], 0.0)
             return
         self._resting = True
-        self._matching.nis_mean = 1.0  # the flight's innovations start afresh after the take-off
-        self._match_from_s = self.time_s + self.config.noise_adapt_hold_s
         x[V], x[W] = 0.0, 0.0
         x[R] = [0.0, 0.0, yaw_of(x[R])]
         self._decouple(_RESTING_PINNED, self.config.resting_std**2)
@@ -427,11 +422,9 @@ class EKF:
         config, health = self.config, self._health[group.key]
         _, S_inv = terms = self._gain_terms(group, H)
         nis = float(innovation @ S_inv @ innovation)
-        nis_per_component = min(nis, group.gate_chi2) / group.index.size
-        health.observe(nis_per_component, config.nis_window)
-        if group.name == "camera" and self.time_s >= self._match_from_s:
-            self._matching.observe(nis_per_component, config.nis_window)
-            self._match_process_noise(self._matching.nis_mean)
+        health.observe(min(nis, group.gate_chi2) / group.index.size, config.nis_window)
+        if group.name == "camera":
+            self._match_process_noise(health.nis_mean)
         if nis <= group.gate_chi2:
             for key in group.sensor_keys:  # a run of gated updates is broken for each of its sensors
                 if key in self._health:

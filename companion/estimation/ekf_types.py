@@ -86,12 +86,6 @@ class EkfConfig:
     noise_adapt_gain: float = 0.05
     noise_adapt_max_scale: float = 10.0
     noise_adapt_dead_band: float = 0.3
-    # The matching counts only the camera updates from this long (s, vehicle time) after the
-    # filter's start or the vehicle's last rest on the floor, with a mean of its own: a start's and
-    # a take-off's transient (the thrust scale learnt in the first second in the air, a lift-off
-    # the model does not know) is not motion noise, and a window's mean of it grew s from 1 to 3.6,
-    # which then took 10 s to relax (docs/estimation.md).
-    noise_adapt_hold_s: float = 1.0
 
     @property
     def layout(self) -> States:
