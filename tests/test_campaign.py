@@ -16,6 +16,7 @@ import threading
 from pathlib import Path
 from typing import Iterator
 
+import numpy as np
 import pytest
 
 from companion.cli import main
@@ -112,6 +113,11 @@ def test_the_report_gives_exact_intervals_per_cell(tmp_path, capsys):
     said = capsys.readouterr().out
     assert "3-window x1" in said and "1 failed to run" in said and "95% [" in said
     assert "verdicts: SUCCESS 1, COLLIDED 1, FAILSAFE 0, GOAL_NOT_REACHED 0" in said
+    # the estimator over the flights that ran: their NEES samples pooled as lqgo batch pools them
+    assert cell.nees.samples == 2 * len(row["nees_samples"]) > 0 and cell.nees.dof == 6
+    assert cell.nees.mean == pytest.approx(np.mean(row["nees_samples"]))
+    assert cell.ekf_resets == 2 * row["ekf_resets"]
+    assert f"estimator: EKF resets {cell.ekf_resets}; NEES (6 DOF, {cell.nees.samples} samples)" in said
     assert Path(said.split("figure: ")[1].strip()).exists()
     assert not math.isnan(cell.success.low)
 

@@ -257,12 +257,17 @@ def _estimator_line(stats: dict[str, Any]) -> str:
         if resets is None
         else (f"EKF resets per flight mean {resets['mean']:.2f}, max {resets['max']}; ")
     )
+    return line + nees_line(n)
+
+
+def nees_line(n: dict[str, Any] | None) -> str:
+    """The Monte-Carlo NEES test (``NeesConsistency.to_dict()``; None: not measured) in words."""
     if n is None:
-        return line + "NEES: not measured (flown end to end)"
+        return "NEES: not measured (flown end to end)"
     if n["mean"] is None:
-        return line + "NEES: no sample (every flight shorter than 1 s)"
+        return "NEES: no sample (no flight of 1 s or more, or none recorded)"
     lo, hi = n["band_95"]
-    return line + (
+    return (
         f"NEES ({n['dof']} DOF, {n['samples']} samples) mean {n['mean']:.2f}, 95% band "
         f"[{lo:.2f}, {hi:.2f}] (samples taken as independent): in band {'yes' if n['in_band'] else 'NO'}; "
         f"{100 * n['time_fraction_in_band']:.0f}% of sample times in their band (consistent: about 95%)"

@@ -60,7 +60,7 @@ def run_campaign_command(args: argparse.Namespace) -> int:
 
 
 def _report(path: Path, figure: Path | None) -> int:
-    from companion.cli.batch import verdicts_line
+    from companion.cli.batch import nees_line, verdicts_line
     from companion.tools.campaign import (
         MAX_FIGURE_CELLS,
         campaign_report,
@@ -85,7 +85,8 @@ def _report(path: Path, figure: Path | None) -> int:
             f"  success   {s.count:5d}  {100 * s.rate:6.2f}%  95% [{100 * s.low:.2f}, {100 * s.high:.2f}]%\n"
             f"  collision {c.count:5d}  {100 * c.rate:6.2f}%  95% [{100 * c.low:.2f}, {100 * c.high:.2f}]%"
             f"   minimum clearance {clearance}\n"
-            f"  {verdicts_line(cell.verdicts)}"
+            f"  {verdicts_line(cell.verdicts)}\n"
+            f"  estimator: EKF resets {cell.ekf_resets}; {nees_line(cell.nees.to_dict())}"
         )
     figure = figure or path.with_suffix(".png")
     if len(report) <= MAX_FIGURE_CELLS:

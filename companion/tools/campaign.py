@@ -30,11 +30,14 @@ import time
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable
 
 from companion.flight.verdict import Verdict, in_process_verdict, verdict_counts
 from companion.models.airframe import DEFAULT_AIRFRAME
 from mission.examples import resolve_mission
+
+if TYPE_CHECKING:
+    from companion.tools.batch import NeesConsistency
 
 CELL_FIELDS: tuple[str, ...] = (
     "mission",
@@ -463,7 +466,9 @@ class Rate:
 class CellReport:
     """One cell's flights: success (goal reached, truth within tolerance, no collision), collision
     (any true collision), the flights that ran by verdict (:data:`~companion.flight.verdict.VERDICTS`,
-    judged from each row's fields), and the flights that failed to run."""
+    judged from each row's fields), the flights that failed to run, and the estimator over the
+    flights that ran: the Monte-Carlo NEES test of their samples (``lqgo batch``'s,
+    :func:`companion.tools.batch.nees_consistency`) and the EKF resets."""
 
     cell: tuple[Any, ...]
     success: Rate
@@ -471,6 +476,8 @@ class CellReport:
     errors: int
     min_clearance_m: float | None
     verdicts: dict[str, int]
+    nees: NeesConsistency
+    ekf_resets: int
 
 
 # a file written before a field was a cell's reads as its default: scale 1, heading 0
@@ -511,6 +518,9 @@ def pooled_report(rows: list[dict[str, Any]]) -> CellReport:
 
 
 def _cell_report(cell: tuple[Any, ...], flights: list[dict[str, Any]]) -> CellReport:
+    from companion.tools.batch import nees_consistency
+    from companion.tools.inprocess import NEES_DOF
+
     ran = [r for r in flights if r["status"] != "error"]
     clearance = [r["min_clearance_m"] for r in ran if r["min_clearance_m"] is not None]
     return CellReport(
@@ -520,6 +530,8 @@ def _cell_report(cell: tuple[Any, ...], flights: list[dict[str, Any]]) -> CellRe
         len(flights) - len(ran),
         min(clearance) if clearance else None,
         verdict_counts(row_verdict(r) for r in ran),
+        nees_consistency([list(r.get("nees_samples") or ()) for r in ran], NEES_DOF),
+        sum(int(r.get("ekf_resets") or 0) for r in ran),
     )
 
 
