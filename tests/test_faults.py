@@ -10,6 +10,7 @@ ground truth (its collision counter, its HEARTBEAT's mode and armed flag, its ru
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import json
 import math
@@ -168,6 +169,15 @@ def _wait(predicate, timeout_s: float, what: str, h: FlightHarness | None = None
 
 def _truth_x(h: FlightHarness) -> float:
     return h.truth.positions_m[-1][0] if h.truth.positions_m else math.nan
+
+
+def _truth_at(h: FlightHarness, time_s: float) -> np.ndarray:
+    """The true position at vehicle time ``time_s`` (the first sample at or after it), once the
+    truth stream has got there: it runs behind the companion's events on a loaded machine (a goal
+    declared at 26.6 s was read 2 m short, the stream still at the vehicle's position of a second
+    before)."""
+    _wait(lambda: h.truth.times_s and h.truth.times_s[-1] >= time_s, 20, f"the truth at {time_s:.2f} s", h)
+    return np.array(h.truth.positions_m[bisect.bisect_left(h.truth.times_s, time_s)])
 
 
 def _sim_summary(h: FlightHarness) -> dict:
@@ -488,7 +498,7 @@ def test_companion_killed_vehicle_lands_and_new_companion_waits_for_a_mission(tm
         reply = h.upload({**h.data, "name": "3-window-back", "path": back})
         assert reply["accepted"], reply
         _wait(lambda: len(_events(h, "goal_reached")) >= 2, 40, "the second companion's goal", h)
-        at_goal = np.array(h.truth.positions_m[-1])
+        at_goal = _truth_at(h, _events(h, "goal_reached")[1]["vehicle_time_s"])
     sim = _sim_summary(h)
     _report(
         "companion killed",
@@ -644,7 +654,7 @@ def test_zenoh_client_gone_and_back_flight_continues(tmp_path):
         resumed_at = h.progress.state["time"]
         # the goal_reached event may fall in the gap (events are not stored); the state says it too
         _wait(lambda: h.progress.state.get("goal_reached"), 60, "the goal (telemetry on the new session)", h)
-        final_m = np.array(h.truth.positions_m[-1])
+        final_m = _truth_at(h, h.progress.state["time"])
     s = h.summary(reply)
     miss_m = float(np.linalg.norm(final_m - h.mission.goal))
     _report(
