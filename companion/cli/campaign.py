@@ -75,8 +75,8 @@ def _report(path: Path, figure: Path | None) -> int:
         print(f"lqgo campaign: no such file {path}", file=sys.stderr)
         return 2
     rows = read_rows(path)
-    report = campaign_report(rows)
-    for cell in report + ([pooled_report(rows)] if len(report) > 1 else []):
+    report, pooled = campaign_report(rows), pooled_report(rows)
+    for cell in report + ([pooled] if len(report) > 1 else []):
         s, c = cell.success, cell.collision
         errors = f", {cell.errors} failed to run" if cell.errors else ""
         clearance = "-" if cell.min_clearance_m is None else f"{cell.min_clearance_m:.3f} m"
@@ -92,7 +92,7 @@ def _report(path: Path, figure: Path | None) -> int:
     if len(report) <= MAX_FIGURE_CELLS:
         print(f"figure: {report_figure(report, figure)}")
         return 0
-    factors = [("all flights", pooled_report(rows)), *factor_report(rows)]
+    factors = [("all flights", pooled), *factor_report(rows)]
     drawn = report_figure([cell for _, cell in factors], figure, [name for name, _ in factors])
     print(f"figure: {drawn} (by factor: {len(report)} cells, over {MAX_FIGURE_CELLS} to draw one by one)")
     return 0

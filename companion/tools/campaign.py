@@ -484,12 +484,16 @@ class CellReport:
 _CELL_DEFAULTS = {"mass_scale": 1.0, "drag_scale": 1.0, "rate_scale": 1.0, "yaw_deg": 0.0}
 
 
+def _cell_value(row: dict[str, Any], name: str) -> Any:
+    """``row``'s value of the cell field ``name``, its default where the file predates the field."""
+    return row.get(name, _CELL_DEFAULTS.get(name))
+
+
 def campaign_report(rows: list[dict[str, Any]]) -> list[CellReport]:
     """Per cell (``CELL_FIELDS``, in the order first met), over its flights that ran."""
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for row in rows:
-        cell = tuple(row.get(name, _CELL_DEFAULTS.get(name)) for name in CELL_FIELDS)
-        cells.setdefault(cell, []).append(row)
+        cells.setdefault(tuple(_cell_value(row, name) for name in CELL_FIELDS), []).append(row)
     return [_cell_report(cell, flights) for cell, flights in cells.items()]
 
 
@@ -502,7 +506,7 @@ def factor_report(rows: list[dict[str, Any]]) -> list[tuple[str, CellReport]]:
     for name in CELL_FIELDS:
         groups: dict[Any, list[dict[str, Any]]] = {}
         for row in rows:
-            groups.setdefault(row.get(name, _CELL_DEFAULTS.get(name)), []).append(row)
+            groups.setdefault(_cell_value(row, name), []).append(row)
         if len(groups) > 1:
             factors += [(f"{name} {_shown(value)}", _cell_report((), g)) for value, g in groups.items()]
     return factors
