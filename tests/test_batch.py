@@ -38,6 +38,7 @@ RUN_KEYS = (
     "cycle_ms_p99",
 )
 ESTIMATOR_RUN_KEYS = ("ekf_resets", "nees_samples", "nees_mean")
+FAILSAFE_RUN_KEYS = ("failsafes", "landed_from_hold_m", "touchdown_error_m")
 STATISTICS_KEYS = (
     "mission",
     "runs",
@@ -90,6 +91,23 @@ def test_batch_cli_reports_success_clearance_resets_and_nees(capsys):
 
 
 @pytest.mark.slow
+def test_batch_cli_flies_the_camera_loss_failsafe(capsys):
+    """--camera-lost-after: each flight's camera stops for good that long after take-off; the
+    failsafe lands it (verdict FAILSAFE) and the statistics say where, against where it held."""
+    args = ["batch", "3-window", "--runs", "1", "--seed", "2", "--workers", "1", "--camera-lost-after", "2"]
+    assert main([*args, "--json"]) == 0
+    stats = strict_loads(capsys.readouterr().out)
+    assert stats["camera_lost_after_s"] == 2.0 and stats["collision_rate"] == 0.0
+    assert stats["verdicts"] == {"SUCCESS": 0, "COLLIDED": 0, "FAILSAFE": 1, "GOAL_NOT_REACHED": 0}
+    landing = stats["failsafe_landing"]
+    assert landing["landed"] == 1 and tuple(landing["landed_from_hold_m"]) == ("min", "median", "p95", "max")
+    assert 0.0 < landing["landed_from_hold_m"]["max"] < 1.0
+    assert 0.0 < landing["touchdown_error_m"]["max"] < 1.0
+    assert main(["batch", "windows-4", "--camera-lost-after", "2"]) == 2
+    assert "--camera-lost-after flies one vehicle's failsafe" in capsys.readouterr().out
+
+
+@pytest.mark.slow
 def test_batch_cli_prints_resets_and_the_nees_test(capsys):
     assert main(["batch", "3-window", "--runs", "1", "--workers", "1"]) == 0
     out = capsys.readouterr().out
@@ -116,7 +134,8 @@ def test_a_flight_reaching_its_goal_scores_and_serializes(three_window_in_proces
         "COLLIDED (3 contacts, 0.020 m deep)"
     )
     body = json.loads(json.dumps(result.to_dict(), allow_nan=False))
-    assert tuple(body) == RUN_KEYS + ("status",) + ESTIMATOR_RUN_KEYS and body["status"] == "goal_reached"
+    assert tuple(body) == RUN_KEYS + ("status",) + ESTIMATOR_RUN_KEYS + FAILSAFE_RUN_KEYS
+    assert body["status"] == "goal_reached" and body["failsafes"] == 0 and body["landed_from_hold_m"] is None
     assert body["nees_samples"] == list(result.nees_samples) and body["ekf_resets"] == result.ekf_resets
     assert len(body["final_position_m"]) == 3 and body["hold_cycles"] == result.hold_cycles
     # the observer sees every cycle: the EKF before, this period's measurements (2 IMU, 1 camera), after

@@ -7,12 +7,16 @@ are set by hand (level hover states) to put the vehicle where each phase is deci
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from companion.control.controller import LqgObstacleController
 from companion.control.failsafe import CameraLossFailsafe, FailsafeConfig
 from companion.models import quadrotor as quad
+from companion.tools.inprocess import FlightStatus, InProcessConfig, fly_in_process
+from mission.examples import resolve_mission
 from mission.schema import parse_mission
 
 PARAMS = quad.QuadrotorParams()
@@ -117,9 +121,10 @@ def test_on_the_floor_the_motors_idle_and_a_disarm_is_requested_every_retry_peri
     assert not still_falling.on_floor and not still_falling.disarm
 
 
-def test_in_its_column_the_descent_goes_on_when_no_target_is_safe(controller, failsafe) -> None:
-    """A dead-reckoned P only grows: in the column (cleared when the descent began) the descent
-    goes on down rather than hold in the air for ever; off the column it keeps its last safe target."""
+def test_the_descent_goes_on_when_no_target_is_safe(controller, failsafe) -> None:
+    """A dead-reckoned P only grows: with no safe target the descent goes on along its way (the
+    flown path back to the column cleared when it began, then down) rather than hold in the air
+    for ever, drifting as the estimate does."""
     top = failsafe.step(estimate(LOST_AT), P_SMALL, 13.01).descent_from_m
     lost = 1e2 * np.eye(quad.N_STATE)  # a covariance no target is safe with
     in_column = failsafe.step(estimate(top - [0.0, 0.0, 0.5]), lost, 20.0)
@@ -127,4 +132,37 @@ def test_in_its_column_the_descent_goes_on_when_no_target_is_safe(controller, fa
     np.testing.assert_allclose(in_column.target, lower, atol=1e-6)
     assert in_column.descending and not in_column.on_floor
     beside = failsafe.step(estimate(top + [0.0, 0.5, -0.5]), lost, 20.1)  # 0.5 m off the column
-    np.testing.assert_allclose(beside.target, lower, atol=1e-6)  # the last safe one: no new descent
+    np.testing.assert_allclose(beside.target, lower, atol=1e-6)  # on down from its height
+    backing_off = failsafe.step(estimate(LOST_AT + [-0.5, 0.3, 0.0]), lost, 20.2)  # beside the way back
+    np.testing.assert_allclose(backing_off.target, LOST_AT - [0.5 + CONFIG.descent_lookahead_m, 0.0, 0.0])
+
+
+def test_within_its_reach_the_descent_takes_the_column_clearest_of_the_obstacles(controller) -> None:
+    """Dead reckoning drifts: within ``column_reach_m`` behind the hold the column whose clearance
+    is largest (from ``column_wide_m`` up, all alike: the nearest of those), not the nearest clear
+    one (``CONFIG``'s reach, 1 m, ends before the table's first clear column, 1.45 m back)."""
+    config = replace(CONFIG, column_reach_m=2.0)
+    failsafe = CameraLossFailsafe(controller, config)
+    failsafe.step(estimate(LOST_AT, (1.0, 0.0, 0.0)), P_SMALL, 10.0)
+    top = failsafe.step(estimate(LOST_AT), P_SMALL, 13.01).descent_from_m
+    wide_m = config.column_wide_m - 1e-9  # the one found clears by column_wide_m, to rounding
+    assert column_clear(controller, top, wide_m)
+    assert not column_clear(controller, top + [config.search_step_m + 1e-6, 0.0, 0.0], wide_m)
+    nearest = CameraLossFailsafe(controller, CONFIG)
+    nearest.step(estimate(LOST_AT, (1.0, 0.0, 0.0)), P_SMALL, 10.0)
+    assert nearest.step(estimate(LOST_AT), P_SMALL, 13.01).descent_from_m[0] > top[0] + 0.2
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_camera_lost_at_the_second_window_lands_clear_of_it(seed) -> None:
+    """3-Window flown in process through the daemon's flight core; its camera frames stop for
+    good 2.7 s after take-off (the vehicle at 1.5 m/s past the first window, heading into the
+    second): the failsafe lands it clear of every wall, near where it held. With the old failsafe
+    (3 s of hold, the nearest clear column, a descent target 0.3 m ahead, a hold off the column
+    when no target was safe) both seeds touched the second wall on the descent."""
+    mission, _ = resolve_mission("3-window")
+    result = fly_in_process(mission, seed=seed, config=InProcessConfig(camera_lost_after_s=2.7))
+    assert result.status is FlightStatus.LANDED and result.failsafes == 1, result
+    assert result.collisions == 0 and result.min_clearance_m > 0.0, result
+    assert result.final_position_m[2] < 0.05 and result.landed_from_hold_m < 1.0, result
+    assert result.touchdown_error_m < 1.0, result

@@ -380,15 +380,6 @@ def test_camera_lost_holds_then_descends_and_disarms(camera_loss_flight):
     assert actions[:3] == ["hold, then descend", "descend", "landed and disarmed"], actions
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known defect (issue 26): in the 1 s the camera is gone before the failsafe, and the hold and "
-    "descent after it, the vehicle flies on IMU dead reckoning whose velocity comes from the drag, and the "
-    "estimated external force's error reads as a velocity through it ((m/k_v) a: 0.5 m/s for 0.15 m/s^2): "
-    "the truth drifts from the estimate (0.16 m 2.3 s after the loss, 1.3 sigma, and growing), the vehicle "
-    "touches the second wall 0.30 m deep 5.4 s after the loss, on its descent, and lands inside the wall's "
-    "grown margin, so the new mission from there is refused; strict, so the fix shows",
-)
 def test_camera_lost_flight_is_clean_and_flies_again(camera_loss_flight):
     f = camera_loss_flight
     assert f.summary["collisions"] == 0, f.summary

@@ -23,12 +23,16 @@ FIRMWARE_TIMEOUT_S = 900.0
 def run_batch(args: argparse.Namespace) -> int:
     from companion.models.airframe import AirframeError
     from companion.tools.batch import FlightRow, fly_batch, paper_selector
+    from companion.tools.inprocess import InProcessConfig
     from mission.examples import resolve_mission
     from mission.schema import MissionError
 
     if args.firmware is not None:
         return _run_firmware_batch(args)
     args = argparse.Namespace(**{**vars(args), "airframe": args.airframe or DEFAULT_AIRFRAME})
+    if is_fleet(args.mission) and args.camera_lost_after is not None:
+        print("lqgo batch: --camera-lost-after flies one vehicle's failsafe; a fleet's is not measured")
+        return 2
     if is_fleet(args.mission):
         return _run_fleet_batch(args)
     if args.delay_ms or args.loss:
@@ -49,8 +53,9 @@ def run_batch(args: argparse.Namespace) -> int:
         )
         if args.paper:
             controller_config = paper_selector(controller_config)
+        config = InProcessConfig(camera_lost_after_s=args.camera_lost_after)
         results, stats = fly_batch(
-            data, args.runs, args.noise_scale, args.seed, _workers(args), controller_config, physics=physics
+            data, args.runs, args.noise_scale, args.seed, _workers(args), controller_config, config, physics
         )
     except AirframeError as exc:
         print(f"lqgo batch: {exc}")
@@ -117,6 +122,7 @@ def _not_with_firmware(args: argparse.Namespace) -> str:
         *([args.mission] if is_fleet(args.mission) else []),
         *(["--workers"] if args.workers not in (None, 1) else []),
         *(["--paper"] if args.paper else []),
+        *(["--camera-lost-after"] if args.camera_lost_after is not None else []),
         *scaled,
     ]
     return ", ".join(wrong)
@@ -141,7 +147,24 @@ def _seed_line(r: Any) -> str:
 def _print_statistics(stats: dict[str, Any]) -> None:
     print(_summary_line(stats))
     print(verdicts_line(stats["verdicts"]))
+    if "failsafe_landing" in stats:
+        print(_landing_line(stats["failsafe_landing"], stats["runs"], stats["camera_lost_after_s"]))
     print(_estimator_line(stats))
+
+
+def _landing_line(landing: dict[str, Any], runs: int, after_s: float) -> str:
+    """The camera-loss failsafe's landings (``companion.tools.batch.failsafe_landing``) in words."""
+    line = f"camera lost {after_s:g} s after take-off: the failsafe landed {landing['landed']} of {runs}"
+    if not landing["landed"]:
+        return line
+
+    def spread(d: dict[str, float]) -> str:
+        return f"{d['min']:.2f}/{d['median']:.2f}/{d['p95']:.2f}/{d['max']:.2f} m"
+
+    return (
+        f"{line}; touchdown from where it held min/median/p95/max {spread(landing['landed_from_hold_m'])}, "
+        f"the estimate off the truth there {spread(landing['touchdown_error_m'])}"
+    )
 
 
 def _run_fleet_batch(args: argparse.Namespace) -> int:
@@ -339,6 +362,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="DIR",
         help="with --firmware: the folder of the flights' run folders (logs, summaries, figures; "
         "default runs)",
+    )
+    p.add_argument(
+        "--camera-lost-after",
+        type=float,
+        metavar="S",
+        help="the camera's frames stop for good this long (vehicle s) after take-off: the camera-loss "
+        "failsafe's Monte-Carlo; each flight ends landed and disarmed (verdict FAILSAFE) or not, and "
+        "the statistics gain failsafe_landing (one vehicle, in process)",
     )
     p.add_argument("--json", action="store_true", help="print the statistics as one JSON object")
     p.set_defaults(func=run_batch, extras=("sim",))

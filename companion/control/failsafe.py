@@ -7,9 +7,11 @@ controller's LQG-Obstacle selector with the EKF's growing P, so the vehicle slow
 (keeping its last safe target) rather than risk an obstacle:
 
 1. hold: fly the path flown so far, ending where the camera was lost (the vehicle stops there);
-2. after ``descend_after_s`` more: back along the flown path to the nearest point whose column
-   down to the floor clears the grown obstacles by ``column_margin_m``, then down to the floor,
-   the target at most ``descent_lookahead_m`` past the estimate's progress (a slow descent);
+2. after ``descend_after_s`` more: back along the flown path to the point, at most
+   ``column_reach_m`` behind the hold, whose column down to the floor clears the grown obstacles
+   the most (every clearance from ``column_wide_m`` up counted the same, the nearest of those
+   first; none in reach: the nearest that clears them by ``column_margin_m``), then down to the
+   floor, the target at most ``descent_lookahead_m`` past the estimate's progress;
 3. on the floor (the altimeter sees it): motors idle, as a land detector does, and a disarm
    request every ``disarm_retry_s`` until the daemon's disarm is accepted.
 
@@ -32,6 +34,7 @@ from companion.control.controller import (
     describe_fault,
 )
 from companion.lqg import Selection
+from companion.lqg.path import GuidingPath
 from companion.models import quadrotor as quad
 
 Array = NDArray[np.float64]
@@ -43,8 +46,12 @@ class FailsafeConfig:
 
     descend_after_s: float  # vehicle time holding before the descent begins
     descent_lookahead_m: float  # the descent's target at most this far past the estimate's progress
-    column_margin_m: float = 0.2  # clearance of a descent column from the grown obstacles
-    column_capture_m: float = 0.15  # the estimate this close (horizontally) to the column is in it
+    column_margin_m: float = 0.2  # least clearance of a descent column from the grown obstacles
+    # Dead reckoning drifts (its velocity comes from the drag and the held external force, whose
+    # error reads as a velocity): so within this reach behind the hold the descent takes the column
+    # that clears the obstacles the most, each clearance up to column_wide_m worth the back-off
+    column_reach_m: float = 1.0
+    column_wide_m: float = 0.5
     search_step_m: float = 0.05  # spacing of the points tried along the flown path and down a column
     floor_altitude_m: float = 0.05  # below this altitude ...
     floor_speed_mps: float = 0.2  # ... and this vertical speed, the vehicle is on the floor
@@ -81,6 +88,29 @@ class FailsafeStep:
 
 
 @dataclass(frozen=True)
+class DescentColumns:
+    """Where a camera-loss descent may go down: the arc lengths (m) along the guiding path of the
+    points whose column clears the grown obstacles by ``column_margin_m``, and by how much (m)."""
+
+    arc_m: Array
+    clearance_m: Array
+
+    def choose(self, s_hold_m: float, config: FailsafeConfig) -> float:
+        """The arc length of the descent's column for a hold at ``s_hold_m``: within
+        ``column_reach_m`` behind it the clearest (clearances from ``column_wide_m`` up alike, the
+        nearest among equals), else the nearest behind it, else the path's start."""
+        behind = self.arc_m <= s_hold_m + 1e-9
+        if not behind.any():
+            return 0.0
+        in_reach = behind & (self.arc_m >= s_hold_m - config.column_reach_m)
+        if not in_reach.any():
+            return float(self.arc_m[behind][-1])
+        worth = np.minimum(self.clearance_m[in_reach], config.column_wide_m)
+        best = np.flatnonzero(worth >= worth.max() - 1e-9)[-1]  # the nearest of the clearest
+        return float(self.arc_m[in_reach][best])
+
+
+@dataclass(frozen=True)
 class _Hold:
     """When and where the camera was lost, and the path flown until then."""
 
@@ -97,12 +127,15 @@ class CameraLossFailsafe:
     """
 
     def __init__(
-        self, controller: LqgObstacleController, config: FailsafeConfig, columns: Array | None = None
+        self,
+        controller: LqgObstacleController,
+        config: FailsafeConfig,
+        columns: DescentColumns | None = None,
     ) -> None:
         self.controller = controller
         self.config = config
-        # arc lengths (m) of the guiding path's points above a clear column: :func:`clear_columns`,
-        # computed here unless given (the daemon computes them when it accepts the mission)
+        # the guiding path's points above a clear column: :func:`clear_columns`, computed here
+        # unless given (the daemon computes them when it accepts the mission)
         self.columns = clear_columns(controller, config) if columns is None else columns
         self._hold: _Hold | None = None
         self._descent: Array | None = None  # the descent's polyline, once it has begun
@@ -174,26 +207,26 @@ class CameraLossFailsafe:
         return self._last_safe
 
     def _descent_target(self, x_hat: Array, P: Array, time_s: float) -> Array:
-        """The descent's target: the furthest safe one along the descent (``_target``); once in
-        the column, on down it even when no target is safe. The column was cleared of the grown
-        obstacles when the descent began; a dead-reckoned P only grows, so a hold there would last
-        forever, and it is no safer in the air than on the way down (the horizontal hold is the
-        same at every height)."""
+        """The descent's target: the furthest safe one along the descent (``_target``); when none
+        is safe, on along the descent all the same, at most ``descent_lookahead_m`` past the
+        estimate's progress. The column was cleared of the grown obstacles when the descent began,
+        and the way back to it is the path flown with the camera; a dead-reckoned P only grows, so
+        a hold would last for ever, drifting as the estimate does (a hold off the column hovered
+        until it drifted into a wall, 40 s later), and it is no safer than going on down."""
         lookahead_m = self.config.descent_lookahead_m
         sel = self.controller.select_along(x_hat, P, time_s, self._descent, lookahead_m)
-        column_xy = self._descent[-1][:2]
-        in_column = np.linalg.norm(x_hat[quad.P][:2] - column_xy) < self.config.column_capture_m
-        if sel.safe or not in_column:
+        if sel.safe:
             return self._target(x_hat, P, time_s, self._descent, lookahead_m, sel)
-        self._last_safe = np.array([*column_xy, max(float(x_hat[quad.P][2]) - lookahead_m, 0.0)])
+        descent = GuidingPath.of(self._descent, 3)
+        progress_m = descent.project(x_hat[quad.P])
+        self._last_safe = descent.point_at(min(progress_m + lookahead_m, descent.length))
         return self._last_safe
 
     def _descent_path(self, s_hold_m: float) -> Array:
-        """From the hold point back along the flown path to the nearest clear column, then down
-        (a look-up in the precomputed ``columns``: no geometry in the control cycle)."""
+        """From the hold point back along the flown path to its column (``DescentColumns.choose``),
+        then down (a look-up in the precomputed ``columns``: no geometry in the control cycle)."""
         controller = self.controller
-        behind = self.columns[self.columns <= s_hold_m + 1e-9]
-        s_clear = float(behind[-1]) if behind.size else 0.0
+        s_clear = self.columns.choose(s_hold_m, self.config)
         top = controller.path_point(s_clear)
         return np.vstack([controller.path_section(s_hold_m, s_clear), [top[0], top[1], 0.0]])
 
@@ -205,15 +238,15 @@ class CameraLossFailsafe:
         return True
 
 
-def clear_columns(controller: LqgObstacleController, config: FailsafeConfig) -> Array:
-    """The arc lengths (m), every ``search_step_m`` along the mission's guiding path, of the points
-    whose column, sampled every ``search_step_m`` down to the robot's radius above the floor,
-    clears the grown obstacles by ``column_margin_m``: where a camera-loss descent may go down.
+def clear_columns(controller: LqgObstacleController, config: FailsafeConfig) -> DescentColumns:
+    """The points, every ``search_step_m`` along the mission's guiding path, whose column, sampled
+    every ``search_step_m`` down to the robot's radius above the floor, clears the grown obstacles
+    by ``column_margin_m``, and each one's clearance: where a camera-loss descent may go down.
     One vectorized distance query over every column of the path (a few ms; the daemon computes it
     when it accepts the mission, not in the control cycle)."""
     steps = np.arange(0.0, controller.path_length_m + 1e-9, config.search_step_m)
     if not len(controller.obstacles):
-        return steps
+        return DescentColumns(steps, np.full(steps.size, np.inf))
     tops = np.array([controller.path_point(s) for s in steps])
     floor_m = controller.robot_radius_m
     columns, points = [], []
@@ -223,5 +256,7 @@ def clear_columns(controller: LqgObstacleController, config: FailsafeConfig) -> 
         columns.append(np.full(heights.size, k))
         points.append(np.column_stack([np.full(heights.size, x), np.full(heights.size, y), heights]))
     column = np.concatenate(columns)
-    blocked = controller.obstacles.signed_distance(np.vstack(points)) <= config.column_margin_m
-    return steps[~np.isin(np.arange(steps.size), column[blocked])]
+    clearance = np.full(steps.size, np.inf)
+    np.minimum.at(clearance, column, controller.obstacles.signed_distance(np.vstack(points)))
+    clear = clearance > config.column_margin_m
+    return DescentColumns(steps[clear], clearance[clear])

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.controller import ControlStep, LqgObstacleController, describe_fault
-from companion.control.failsafe import CameraLossFailsafe
+from companion.control.failsafe import CameraLossFailsafe, DescentColumns
 from companion.control.neighbours import NeighbourTable
 from companion.estimation.ekf import EKF, noise_scale_for
 from companion.estimation.mismatch import MismatchMonitor
@@ -82,7 +82,7 @@ class FlightCore:
         self.status: VehicleStatus | None = None
         self.landed_state: int | None = None  # EXTENDED_SYS_STATE's, where the autopilot sends it
         self.controller: LqgObstacleController | None = None
-        self.columns: Array | None = None
+        self.columns: DescentColumns | None = None
         self.last_step: ControlStep | None = None
         self.u = np.zeros(quad.N_INPUT)  # the input in force (what the vehicle was last sent)
         self.last_frame_ms: int | None = None  # vehicle time of the newest frame

@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.control.controller import LqgObstacleController
+from companion.control.failsafe import DescentColumns
 from companion.control.quadrotor_lqg import Key
 
 Array = NDArray[np.float64]
@@ -23,7 +24,7 @@ class AcceptedMission:
     runner's clock (the daemon's: wall monotonic)."""
 
     controller: LqgObstacleController
-    columns: Array
+    columns: DescentColumns
     first_cells: tuple[Key, ...] = ()  # the models its first stretch needs (queued first to prewarm)
     accepted_s: float = 0.0
 

@@ -105,17 +105,21 @@ def in_process_verdict(
     min_clearance_m: float | None,
     status: str,
     true_distance_at_goal_m: float | None = None,
+    failsafes: int = 0,
 ) -> Verdict:
     """The verdict of an in-process flight's score (FlightResult's fields, ``status`` as its
-    string value): no failsafe flies in process."""
+    string value); ``failsafes``: the companion's failsafe episodes (a camera lost on purpose,
+    ``lqgo batch --camera-lost-after``)."""
     why = in_process_why(status, true_distance_at_goal_m)
-    return verdict_of(goal_reached, collisions, depth_from_clearance(min_clearance_m), why)
+    return verdict_of(goal_reached, collisions, depth_from_clearance(min_clearance_m), why, failsafes)
 
 
 def in_process_why(status: str, true_distance_at_goal_m: float | None) -> str | None:
     """Why an in-process flight of ``status`` (FlightStatus's value) did not reach its goal."""
     if status == "timeout":
         return "the controller did not declare the goal before the flight's time ran out"
+    if status == "landed":
+        return "the camera-loss failsafe landed and disarmed the vehicle"
     if status == "goal_missed":
         off = "" if true_distance_at_goal_m is None else f" {true_distance_at_goal_m:.3f} m from it"
         return f"declared at the goal{off} in truth, outside its tolerance"

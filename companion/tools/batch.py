@@ -66,6 +66,7 @@ def flight_verdict(result: FlightResult) -> Verdict:
         result.min_clearance_m,
         result.status.value,
         result.true_distance_at_goal_m,
+        result.failsafes,
     )
 
 
@@ -220,7 +221,29 @@ def fly_batch(
     results, wall_time_s = map_jobs(fly_job, jobs, workers)
     rows = [FlightRow.of_result(r) for r in results]
     stats = _statistics(rows, first_seed, controller_config, workers, wall_time_s)
+    if config.camera_lost_after_s is not None:
+        landing = failsafe_landing(rows)
+        stats |= {"camera_lost_after_s": config.camera_lost_after_s, "failsafe_landing": landing}
     return results, {**stats, **conditions, "estimate_wind": controller_config.lqg.wind is not None}
+
+
+def failsafe_landing(rows: list[FlightRow]) -> dict[str, Any]:
+    """The camera-loss failsafe's landings (``--camera-lost-after``): how many of the flights it
+    landed and disarmed, and over those the true touchdown's distance from where it held and the
+    estimate's error there (m, horizontal: min, median, p95, max; None: none landed)."""
+    landed = [r for r in rows if r.landed_from_hold_m is not None]
+
+    def spread(values: list[float]) -> dict[str, float] | None:
+        if not values:
+            return None
+        q = np.percentile(values, [0, 50, 95, 100])
+        return dict(zip(("min", "median", "p95", "max"), map(float, q)))
+
+    return {
+        "landed": len(landed),
+        "landed_from_hold_m": spread([r.landed_from_hold_m for r in landed]),
+        "touchdown_error_m": spread([r.touchdown_error_m for r in landed]),
+    }
 
 
 def fly_firmware_batch(
@@ -292,6 +315,10 @@ class FlightRow:
     cycles: int | None  # control cycles, and of them the saturated: in-process only
     saturated_cycles: int | None
     nees_samples: tuple[float, ...] | None  # in-process only
+    # landed by the camera-loss failsafe (in-process, --camera-lost-after): the true touchdown's
+    # distance from where it held, and the estimate's error there (m, horizontal)
+    landed_from_hold_m: float | None = None
+    touchdown_error_m: float | None = None
 
     @property
     def success(self) -> bool:
@@ -319,6 +346,8 @@ class FlightRow:
             r.cycles,
             r.saturated_cycles,
             r.nees_samples,
+            r.landed_from_hold_m,
+            r.touchdown_error_m,
         )
 
     @classmethod

@@ -85,6 +85,9 @@ class InProcessConfig:
 
     max_time_s: float = 60.0  # from take-off; a flight still going then ends as it stands
     hover_after_goal_s: float = 1.0  # flying on after the controller declares the goal
+    # from take-off: the camera's frames stop for good (the camera-loss failsafe's Monte-Carlo,
+    # ``lqgo batch --camera-lost-after``); the flight ends when the failsafe has landed and disarmed
+    camera_lost_after_s: float | None = None
 
 
 class FlightStatus(enum.Enum):
@@ -93,6 +96,7 @@ class FlightStatus(enum.Enum):
     COLLIDED = "collided"  # the vehicle touched an obstacle, whatever happened after
     GOAL_REACHED = "goal_reached"  # the controller declared the goal with the truth within its tolerance
     GOAL_MISSED = "goal_missed"  # the controller declared the goal; the truth was outside the tolerance
+    LANDED = "landed"  # the camera-loss failsafe landed and disarmed the vehicle (camera_lost_after_s)
     TIMEOUT = "timeout"  # max_time_s passed without the controller declaring the goal (e.g. holding)
 
 
@@ -120,6 +124,11 @@ class FlightResult:
     ekf_resets: int  # EKF resets over the whole flight, on the floor included (EkfCounters.resets)
     nees_samples: tuple[float, ...]  # position-velocity NEES (:func:`nees`) at t = 1, 2, ... s flown
     nees_mean: float | None  # their mean; None for a flight shorter than NEES_PERIOD_S
+    failsafes: int = 0  # the companion's failsafe episodes (camera lost)
+    # landed by the camera-loss failsafe (else None): the true touchdown's horizontal distance (m)
+    # from where the failsafe held (its estimate then), and the estimate's horizontal error there
+    landed_from_hold_m: float | None = None
+    touchdown_error_m: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """As JSON: one key per field, ``status`` as its string value, tuples as lists."""
@@ -280,6 +289,7 @@ class InProcessVehicle:
         *,
         vehicle_id: int = 1,
         flight: FlightConfig = FlightConfig(),
+        camera_lost_after_s: float | None = None,
     ) -> None:
         params = params_for(mission, load_airframe(physics.airframe))
         world = replace(mission.world, robot_radius_m=params.robot_radius_m)
@@ -303,6 +313,9 @@ class InProcessVehicle:
         self.goal: tuple[float, float] | None = None  # (time to goal, true distance to it) when declared
         self.events: list[Event] = []
         self.unanswered = 0  # frames left unanswered while a mission waited to start
+        self.camera_lost_after_s = camera_lost_after_s  # from take-off, the camera's frames stop
+        self.hold_m: Array | None = None  # where the camera-loss failsafe held (its estimate then)
+        self.touchdown: tuple[Array, Array] | None = None  # (truth, estimate) once landed and disarmed
 
     @property
     def flying_s(self) -> float:
@@ -315,16 +328,20 @@ class InProcessVehicle:
         the period, the mission step flown through it (None: not the mission's), the estimate before
         the period's messages and the messages."""
         t0 = time.perf_counter()
-        u, step = self._answer()
+        dead_reckoning = self.core.camera_less_frame()  # the frame came without its camera message
+        u, step = self._answer(dead_reckoning)
         work_s = time.perf_counter() - t0
         if u is not None:
-            self.wire.setpoint(self.vehicle, u, self.core.frame_ms())
-            self.core.answered(u, self.core.frame_ms())
+            time_boot_ms = self.core.frame_ms(dead_reckoning)
+            self.wire.setpoint(self.vehicle, u, time_boot_ms)
+            self.core.answered(u, time_boot_ms)
         elif self.pending is not None:
             self.unanswered += 1  # a lock-step vehicle would wait here for ever: a deadlock
         period, notices = self.vehicle.step_period()
         self.periods += 1
         items: list[Item] = self.wire.frame(period)
+        if self._camera_lost():
+            items = [item for item in items if not isinstance(item, CameraMeasurement)]
         if self.periods % STATUS_PERIODS == 0:
             items = self.wire.status(self.vehicle) + items
         items += [StatusText(int(n.severity), n.text) for n in notices]
@@ -333,7 +350,10 @@ class InProcessVehicle:
         t1 = time.perf_counter()
         self.core.receive(items)
         work_s += time.perf_counter() - t1
-        self._carry_out()
+        results = self._carry_out()
+        while results:
+            self.core.receive(results)
+            results = self._carry_out()
         if step is not None:
             self.cycle_ms.append(1e3 * work_s)
             self.holds += step.holding
@@ -343,22 +363,31 @@ class InProcessVehicle:
             self.goal = (self.core.time_to_goal_s(), truth_m)
         return period, step, before, items
 
-    def _answer(self) -> tuple[Array | None, ControlStep | None]:
+    def _camera_lost(self) -> bool:
+        lost_after_s = self.camera_lost_after_s
+        return (
+            lost_after_s is not None
+            and self.core.log.started_time_s is not None
+            and (self.flying_s >= lost_after_s)
+        )
+
+    def _answer(self, dead_reckoning: bool) -> tuple[Array | None, ControlStep | None]:
         """The input answering the current frame, as the daemon's loop gets it: the mission taken
-        when it may start, then the core's input; a command's result comes back before the frame
+        when it may start, then the core's input (dead reckoning: a frame without its camera
+        message, answered at its newest IMU sample); a command's result comes back before the frame
         is answered (a lock-step vehicle holds its time for it)."""
         core = self.core
         if core.take_pending(self.pending, 0.0):
             self.pending = None
         self._carry_out()
         steps_before = core.last_step
-        u = core.input()
+        u = core.input(dead_reckoning)
         results = self._carry_out()
-        while u is None and results:
+        while results:  # every command's result goes back to the core, as the link's ACKs do
             core.receive(results)
             results = self._carry_out()
-            if core.owes_answer():
-                u = core.input()
+            if u is None and core.owes_answer():
+                u = core.input(dead_reckoning)
                 results += self._carry_out()
         step = core.last_step if core.phase.airborne and core.last_step is not steps_before else None
         return u, step
@@ -373,13 +402,24 @@ class InProcessVehicle:
             elif isinstance(action, Share):
                 self.shares.append(action.prediction)
             else:
-                self.events.append(action)
+                self._keep(action)
         return results
+
+    def _keep(self, event: Event) -> None:
+        """An event kept; the camera-loss failsafe's hold and touchdown noted."""
+        self.events.append(event)
+        action = event.fields.get("action") if event.name == "failsafe" else None
+        if action == "hold, then descend" and self.hold_m is None:
+            self.hold_m = np.array(event.fields["position_m"], dtype=float)
+        elif action == "landed and disarmed" and self.touchdown is None:
+            self.touchdown = (self.sim.state[quad.P].copy(), self.core.ekf.x[quad.P].copy())
 
     def done(self, config: InProcessConfig) -> bool:
         """At the goal for ``hover_after_goal_s``, or ``max_time_s`` flown (or waited, never started)."""
         if self.goal is not None:
             return self.core.ekf.time_s - self.core.log.goal_time_s >= config.hover_after_goal_s
+        if self.touchdown is not None:
+            return True
         return self.flying_s >= config.max_time_s or self.periods * self.sim.camera_period_s > (
             config.max_time_s + MAX_START_S
         )
@@ -387,8 +427,18 @@ class InProcessVehicle:
     def result(self, nees_samples: list[float]) -> FlightResult:
         counts = (self.holds, self.saturated)
         constraint = self.core.config.controller.constraint
-        return flight_result(
+        result = flight_result(
             self.mission, self.sim, self.core.ekf, constraint, self.goal, counts, self.cycle_ms, nees_samples
+        )
+        result = replace(result, failsafes=self.core.log.failsafes)
+        if self.touchdown is None or self.hold_m is None:
+            return result
+        truth_m, estimate_m = self.touchdown
+        return replace(
+            result,
+            status=FlightStatus.COLLIDED if result.collisions else FlightStatus.LANDED,
+            landed_from_hold_m=float(np.linalg.norm(truth_m[:2] - self.hold_m[:2])),
+            touchdown_error_m=float(np.linalg.norm(estimate_m[:2] - truth_m[:2])),
         )
 
 
@@ -415,7 +465,12 @@ def fly_in_process(
     position-velocity NEES against the simulator's truth is sampled (:func:`nees`). ``observer``, if
     given, sees every mission cycle (:class:`CycleRecord`), outside the timed part of the cycle.
     """
-    flight = InProcessVehicle(mission, flight_physics(mission, physics, seed, noise_scale), controller_config)
+    flight = InProcessVehicle(
+        mission,
+        flight_physics(mission, physics, seed, noise_scale),
+        controller_config,
+        camera_lost_after_s=config.camera_lost_after_s,
+    )
     nees_samples: list[float] = []
     cycles_per_nees = round(NEES_PERIOD_S / flight.sim.camera_period_s)
     while not flight.done(config):
