@@ -51,7 +51,7 @@ class FailsafeConfig:
     # error reads as a velocity): so within this reach behind the hold the descent takes the column
     # that clears the obstacles the most, each clearance up to column_wide_m worth the back-off
     column_reach_m: float = 1.0
-    column_wide_m: float = 0.5
+    column_wide_m: float = 0.7
     search_step_m: float = 0.05  # spacing of the points tried along the flown path and down a column
     floor_altitude_m: float = 0.05  # below this altitude ...
     floor_speed_mps: float = 0.2  # ... and this vertical speed, the vehicle is on the floor
@@ -95,19 +95,18 @@ class DescentColumns:
     arc_m: Array
     clearance_m: Array
 
-    def choose(self, s_hold_m: float, config: FailsafeConfig) -> float:
-        """The arc length of the descent's column for a hold at ``s_hold_m``: within
-        ``column_reach_m`` behind it the clearest (clearances from ``column_wide_m`` up alike, the
-        nearest among equals), else the nearest behind it, else the path's start."""
-        behind = self.arc_m <= s_hold_m + 1e-9
-        if not behind.any():
-            return 0.0
-        in_reach = behind & (self.arc_m >= s_hold_m - config.column_reach_m)
-        if not in_reach.any():
-            return float(self.arc_m[behind][-1])
-        worth = np.minimum(self.clearance_m[in_reach], config.column_wide_m)
-        best = np.flatnonzero(worth >= worth.max() - 1e-9)[-1]  # the nearest of the clearest
-        return float(self.arc_m[in_reach][best])
+    def choose(self, s_m: float, config: FailsafeConfig) -> float:
+        """The arc length of the descent's column for a vehicle at ``s_m`` along the path: within
+        ``column_reach_m`` of it, either way, the clearest (clearances from ``column_wide_m`` up
+        alike, the nearest among equals), else the nearest behind it, else the path's start."""
+        away = np.abs(self.arc_m - s_m)
+        in_reach = away <= config.column_reach_m + 1e-9
+        if in_reach.any():
+            worth = np.minimum(self.clearance_m, config.column_wide_m)
+            best = in_reach & (worth >= worth[in_reach].max() - 1e-9)
+            return float(self.arc_m[best][np.argmin(away[best])])  # the nearest of the clearest
+        behind = self.arc_m[self.arc_m <= s_m + 1e-9]
+        return float(behind[-1]) if behind.size else 0.0
 
 
 @dataclass(frozen=True)
@@ -162,7 +161,7 @@ class CameraLossFailsafe:
             self._hold = self._latch(x_hat, time_s)
         hold = self._hold
         if self._descent is None and time_s - hold.since_s > self.config.descend_after_s:
-            self._descent = self._descent_path(hold.progress_m)
+            self._descent = self._descent_path(self._progress_near(x_hat[quad.P], hold.progress_m))
             self._descent_began = self._descent[-2]
         descending = self._descent is not None
         if descending and self.config.on_floor(x_hat):
@@ -222,13 +221,23 @@ class CameraLossFailsafe:
         self._last_safe = descent.point_at(min(progress_m + lookahead_m, descent.length))
         return self._last_safe
 
-    def _descent_path(self, s_hold_m: float) -> Array:
-        """From the hold point back along the flown path to its column (``DescentColumns.choose``),
-        then down (a look-up in the precomputed ``columns``: no geometry in the control cycle)."""
+    def _progress_near(self, position: Array, s_hold_m: float) -> float:
+        """The arc length of the path's point nearest ``position`` within twice the column's reach
+        of the hold (a vehicle that overshot its hold is nearer a column ahead; never a leg of the
+        path beyond a wall)."""
+        reach_m = 2.0 * self.config.column_reach_m
+        lo_m = max(s_hold_m - reach_m, 0.0)
+        near = GuidingPath.of(self.controller.path_section(lo_m, s_hold_m + reach_m), 3)
+        return lo_m + near.project(position)
+
+    def _descent_path(self, s_m: float) -> Array:
+        """From the vehicle's point ``s_m`` of the path along it to its column
+        (``DescentColumns.choose``), then down (a look-up in the precomputed ``columns``: no
+        geometry in the control cycle)."""
         controller = self.controller
-        s_clear = self.columns.choose(s_hold_m, self.config)
+        s_clear = self.columns.choose(s_m, self.config)
         top = controller.path_point(s_clear)
-        return np.vstack([controller.path_section(s_hold_m, s_clear), [top[0], top[1], 0.0]])
+        return np.vstack([controller.path_section(s_m, s_clear), [top[0], top[1], 0.0]])
 
     def _disarm_due(self, time_s: float) -> bool:
         """A disarm request now, at most one every ``disarm_retry_s``."""

@@ -37,7 +37,7 @@ class FlightConfig:
     estimate: str = "camera"  # one of companion.mavlink.measurements.ESTIMATES
     camera_timeout_s: float = 1.0  # vehicle time without a camera frame before HOLDING (+ failsafe event)
     camera_descend_s: float = 0.5  # vehicle time HOLDING without the camera before descending to the floor
-    descent_lookahead_m: float = 0.7  # the descent's target at most this far (m) ahead of the estimate
+    descent_lookahead_m: float = 1.0  # the descent's target at most this far (m) ahead of the estimate
     start_frames: int = 10  # setpoint frames streamed before asking for OFFBOARD
     ekf_noise_scale: float = 1.0  # until a mission says what noise to expect
     warm_wait_s: float = 1.0  # a mission swapped in at a hover waits at most this (runner's clock)
