@@ -22,6 +22,7 @@ from __future__ import annotations
 import gc
 import logging
 import math
+import queue
 import sys
 import threading
 import time
@@ -39,6 +40,7 @@ import companion.lqg.spheres  # noqa: F401
 from companion.acceptance import check_acceptance_budget
 from companion.control.controller import LqgObstacleController, describe_fault
 from companion.control.failsafe import clear_columns
+from companion.control.link_shaping import ShapedInbox
 from companion.control.prewarm import PrewarmWorker
 from companion.control.quadrotor_lqg import Key
 from companion.cycles import CycleStats, Overrun
@@ -114,8 +116,13 @@ class Companion:
         self.link = VehicleLink(link)
         self.session = open_session(config.zenoh)
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
-        # the other vehicles' predictions (neighbours.py), and this one's shared every cycle
-        self.predictions = PredictionExchange(self.session, config.vehicle_id, self.core.neighbours.offer)
+        # the other vehicles' predictions (neighbours.py), shaped if asked (_deliver_shaped), and this
+        # one's shared every cycle
+        self._arrivals: queue.SimpleQueue[tuple[bytes, int | None]] = queue.SimpleQueue()
+        shaped = config.prediction_link.shaped
+        self._inbox = ShapedInbox(config.prediction_link, config.vehicle_id, seed=0) if shaped else None
+        on_prediction = self._arrive if shaped else self.core.neighbours.offer
+        self.predictions = PredictionExchange(self.session, config.vehicle_id, on_prediction)
         self._lock = threading.Lock()  # _pending and the known world, between the loop and acceptance
         # one acceptance at a time, check to act: the world a mission is checked against is the one it
         # replaces (--world-from-mission), and _pending and the prewarm belong to the same mission
@@ -291,6 +298,7 @@ class Companion:
         imu_ms = core.last_imu_ms
         newest, skipped = core.receive(items)
         ekf_ms = 1e3 * (time.perf_counter() - ekf_start)
+        self._deliver_shaped()
         self.stats.skipped_frames += skipped
         if core.last_imu_ms != imu_ms:  # an IMU sample came (the core keeps the newest's time)
             self._last_imu_wall = time.monotonic()
@@ -433,6 +441,24 @@ class Companion:
             self._link_lost_at = now
             self._event("link_lost", endpoint=self.link.endpoint, phase=self.core.phase.value)
 
+    # ----- the other vehicles' predictions, shaped (--delay-ms, --loss) --------------------------
+    def _arrive(self, payload: bytes, sender: int | None) -> None:
+        """A prediction heard (on a Zenoh thread): queued for the loop, which shapes it."""
+        self._arrivals.put((payload, sender))
+
+    def _deliver_shaped(self) -> None:
+        """The predictions heard since the last iteration put on their way at the vehicle's clock
+        (or lost), and those due by it handed to the neighbours (``companion.control.link_shaping``)."""
+        inbox, ekf = self._inbox, self.core.ekf
+        if inbox is None or ekf is None:
+            return
+        now_s = ekf.time_s
+        while not self._arrivals.empty():
+            payload, sender = self._arrivals.get_nowait()
+            inbox.put(sender, payload, now_s)
+        for delivery in inbox.due(now_s):
+            self.core.neighbours.offer(delivery.payload, delivery.sender)
+
     # ----- camera loss (docs/faults.md) -----------------------------------------------------
     def _poll_timeout_s(self) -> float:
         """Wait for messages, but wake when a frame's camera message is overdue."""
@@ -539,6 +565,10 @@ class Companion:
             "missions_rate_limited": self.server.rate_limited,
             "missions_busy": self.server.busy,
             "link": asdict(self.link.counters),
+            # --delay-ms / --loss: the shaping and what it did to the predictions heard (None: unshaped)
+            "prediction_link": None
+            if self._inbox is None
+            else {**self._inbox.shaping.to_dict(), **self._inbox.counts()},
             "scheduling": self.scheduling,
             "autopilot": self.link.dialect.name,
             "collector": self.collector.summary(),

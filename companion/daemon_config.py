@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.control.controller import ControllerConfig
+from companion.control.link_shaping import LinkShaping
 from companion.flight.config import FlightConfig
 from companion.link import LinkConfig
 from mission.world import World
@@ -53,6 +54,9 @@ class CompanionConfig:
     # SCHED_FIFO priority (2-99) of the loop, its other threads one lower (companion.scheduling); None:
     # the default policy
     realtime_priority: int | None = None
+    # The other vehicles' predictions as a slow, lossy radio would bring them (``--delay-ms``,
+    # ``--loss``: netem's delay and loss, receiver side, in vehicle time; a rehearsal, default none)
+    prediction_link: LinkShaping = field(default_factory=LinkShaping)
 
     @property
     def flight(self) -> FlightConfig:

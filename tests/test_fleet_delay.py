@@ -5,6 +5,7 @@ its own and the same for a seed, and a fleet still flies through it."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -134,3 +135,25 @@ def test_lqgo_batch_shapes_a_fleets_link_and_refuses_it_for_one_vehicle(capsys):
     assert "one vehicle" in capsys.readouterr().out
     assert main(["batch", "head-on-2", "--runs", "1", "--loss", "2"]) == 2
     assert "loss must be a fraction" in capsys.readouterr().out
+
+
+def test_companions_over_zenoh_fly_swap_4_through_100_ms_and_10_percent_loss(tmp_path):
+    """The shaping on the real path: four companions sharing their predictions over Zenoh, each
+    taking what it hears as a 100 ms, 10 %-lossy radio would bring it (``lqgo companion --delay-ms
+    100 --loss 0.1``, receiver side, in vehicle time): every vehicle at its goal, no contact, and
+    each companion lost about a tenth of what it heard."""
+    from companion.tools.fleet_harness import fly_fleet_end_to_end
+    from companion.tools.harness import HarnessConfig
+
+    config = HarnessConfig(
+        out_dir=tmp_path, quiet=True, timeout_s=150.0, companion_args=("--delay-ms", "100", "--loss", "0.1")
+    )
+    summary = fly_fleet_end_to_end("swap-4", config)
+    assert summary["verdict"] == "SUCCESS", summary["vehicles"]
+    assert summary["collisions"] == 0 and summary["inter_vehicle_collisions"] == 0
+    for k in range(1, 5):
+        companion = json.loads((Path(summary["run_dir"]) / f"companion-{k}-summary.json").read_text())
+        link = companion["prediction_link"]
+        assert link["delay_ms"] == 100.0 and link["loss"] == 0.1, link
+        assert link["sent"] > 300 and binomtest(link["lost"], link["sent"], 0.1).pvalue > 1e-3, link
+        assert link["delivered"] > 0.8 * link["sent"] and companion["neighbours"]["predictions_rejected"] == 0

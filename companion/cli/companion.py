@@ -26,6 +26,7 @@ from companion.cli import (
     shows_default,
 )
 from companion.control.controller import ControllerConfig
+from companion.control.link_shaping import LinkShapingError
 from companion.jsonsafe import dumps
 from companion.link import LinkConfig
 from companion.lqg import CONSTRAINTS
@@ -34,6 +35,7 @@ from companion.mavlink.measurements import ESTIMATES
 from companion.mavlink.signing import SigningKeyError, add_signing_argument, load_key_file
 from companion.mavlink.transport import USAGE, EndpointError, parse_endpoint
 from companion.models.airframe import Airframe, AirframeError, add_airframe_argument, load_airframe
+from companion.tools.fleet_link import add_link_shaping_arguments, link_shaping_from
 from mission.schema import MissionError, load_world_file
 from mission.zenoh_config import ZenohSetupError, add_zenoh_arguments, mission_key, settings_from_args
 
@@ -84,7 +86,15 @@ def run_companion(args: argparse.Namespace) -> int:
         config = companion_config(args)
         airframe = load_airframe(args.airframe)
         companion = Companion(config, airframe.params)
-    except (SigningKeyError, AirframeError, MissionError, EndpointError, ZenohSetupError, OSError) as exc:
+    except (
+        SigningKeyError,
+        AirframeError,
+        MissionError,
+        EndpointError,
+        ZenohSetupError,
+        LinkShapingError,
+        OSError,
+    ) as exc:
         print(f"companion: cannot start: {exc}", file=sys.stderr)
         return EXIT_CANNOT_START
     stop = threading.Event()
@@ -140,6 +150,7 @@ def companion_config(args: argparse.Namespace) -> CompanionConfig:
         summary_path=Path(args.summary_json) if args.summary_json else None,
         world=load_world_file(args.world) if args.world else None,
         world_from_mission=args.world_from_mission,
+        prediction_link=link_shaping_from(args),
         **given(
             vehicle_id=args.vehicle_id,
             connect_timeout_s=args.connect_timeout,
@@ -278,4 +289,5 @@ def register(subparsers: Any) -> None:
     add_airframe_argument(c)
     add_signing_argument(c)
     add_zenoh_arguments(c, "server")
+    add_link_shaping_arguments(c, daemon=True)
     c.set_defaults(func=run_companion)
