@@ -7,11 +7,12 @@ controller's LQG-Obstacle selector with the EKF's growing P, so the vehicle slow
 (keeping its last safe target) rather than risk an obstacle:
 
 1. hold: fly the path flown so far, ending where the camera was lost (the vehicle stops there);
-2. after ``descend_after_s`` more: back along the flown path to the point, at most
-   ``column_reach_m`` behind the hold, whose column down to the floor clears the grown obstacles
-   the most (every clearance from ``column_wide_m`` up counted the same, the nearest of those
-   first; none in reach: the nearest that clears them by ``column_margin_m``), then down to the
-   floor, the target at most ``descent_lookahead_m`` past the estimate's progress;
+2. after ``descend_after_s`` more: along the guiding path to the point, at most ``column_reach_m``
+   either way from where the vehicle is then (back along the flown path, or on if it overshot its
+   hold), whose column down to the floor clears the grown obstacles the most (every clearance from
+   ``column_wide_m`` up counted the same, the nearest of those first; none in reach: the nearest
+   behind that clears them by ``column_margin_m``), then down to the floor, the target at most
+   ``descent_lookahead_m`` past the estimate's progress (on along the descent when none is safe);
 3. on the floor (the altimeter sees it): motors idle, as a land detector does, and a disarm
    request every ``disarm_retry_s`` until the daemon's disarm is accepted.
 
@@ -48,8 +49,9 @@ class FailsafeConfig:
     descent_lookahead_m: float  # the descent's target at most this far past the estimate's progress
     column_margin_m: float = 0.2  # least clearance of a descent column from the grown obstacles
     # Dead reckoning drifts (its velocity comes from the drag and the held external force, whose
-    # error reads as a velocity): so within this reach behind the hold the descent takes the column
-    # that clears the obstacles the most, each clearance up to column_wide_m worth the back-off
+    # error reads as a velocity): so within this reach of the vehicle, either way along the path,
+    # the descent takes the column that clears the obstacles the most, each clearance up to
+    # column_wide_m worth the way there
     column_reach_m: float = 1.0
     column_wide_m: float = 0.7
     search_step_m: float = 0.05  # spacing of the points tried along the flown path and down a column
@@ -208,8 +210,8 @@ class CameraLossFailsafe:
     def _descent_target(self, x_hat: Array, P: Array, time_s: float) -> Array:
         """The descent's target: the furthest safe one along the descent (``_target``); when none
         is safe, on along the descent all the same, at most ``descent_lookahead_m`` past the
-        estimate's progress. The column was cleared of the grown obstacles when the descent began,
-        and the way back to it is the path flown with the camera; a dead-reckoned P only grows, so
+        estimate's progress. The column was cleared of the grown obstacles when the mission was
+        accepted, and the way to it is the mission's guiding path; a dead-reckoned P only grows, so
         a hold would last for ever, drifting as the estimate does (a hold off the column hovered
         until it drifted into a wall, 40 s later), and it is no safer than going on down."""
         lookahead_m = self.config.descent_lookahead_m
