@@ -233,14 +233,12 @@ def _wind(wind: WindConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.port_fd is not None and (args.firmware is not None or args.vehicles > 1):
-        print(
-            "sim_vehicle: cannot start: --port-fd is one vehicle's port (not --firmware's, not a fleet's)",
-            file=sys.stderr,
-        )
+    if args.port_fd is not None and args.vehicles > 1:
+        print("sim_vehicle: cannot start: --port-fd is one vehicle's port (not a fleet's)", file=sys.stderr)
         return 2
     if args.firmware is not None:
-        return run_firmware(args)
+        fd = args.port_fd
+        return run_firmware(args, None if fd is None else lambda port: _say_port(fd, port))
     if args.vehicles > 1:
         return run_fleet(args)
     try:

@@ -55,7 +55,7 @@ def test_the_simulator_binds_a_free_port_and_says_which(tmp_path: Path) -> None:
     ("flags", "said"),
     [
         (("--world", "/nonexistent/world.json"), "sim_vehicle: cannot start:"),
-        (("--vehicles", "2"), "--port-fd is one vehicle's port (not --firmware's, not a fleet's)"),
+        (("--vehicles", "2"), "--port-fd is one vehicle's port (not a fleet's)"),
     ],
     ids=["no world", "a fleet"],
 )

@@ -296,13 +296,10 @@ class FlightHarness:
             time.sleep(0.05)
 
     def _start_sim(self, world_file: Path) -> tuple[subprocess.Popen, int]:
-        """The simulator and its UDP port: the one it bound (``--port 0``) and said on a pipe
-        (:func:`~companion.tools.processes.start_saying_port`) or, with the firmware, one picked
-        free here for its truth stream; OSError if it never said."""
+        """The simulator and its UDP port (with the firmware, its truth stream's): the one it
+        bound (``--port 0``) and said on a pipe (:func:`~companion.tools.processes.start_saying_port`);
+        OSError if it never said."""
         log = self.run_dir / "sim.log"
-        if self.firmware_files is not None:
-            udp = free_port(socket.SOCK_DGRAM)
-            return start_process(self.sim_command(world_file, udp), log), udp
         return start_saying_port(lambda fd: self.sim_command(world_file, 0, port_fd=fd), log)
 
     def sim_command(self, world_file: Path, udp: int, port_fd: int | None = None) -> list[str]:

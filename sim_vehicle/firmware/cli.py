@@ -16,7 +16,7 @@ import sys
 import threading
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from companion.argtypes import positive
 from companion.mavlink.ids import CAMERA_COMPONENT_ID, TRUTH_COMPONENT_ID
@@ -209,7 +209,9 @@ def _px4_lines(loop: BridgeLoop) -> list[str]:
     ]
 
 
-def run_firmware(args: argparse.Namespace) -> int:
+def run_firmware(args: argparse.Namespace, say_truth_port: Callable[[int], None] | None = None) -> int:
+    """``lqgo sim --firmware``; ``say_truth_port``, if given, hears the truth stream's UDP port once
+    it is bound (``--port 0 --port-fd FD``: the port the child bound, not one picked for it)."""
     problem = firmware_problem(args)
     if problem is not None:
         print(f"sim_vehicle: cannot start: {problem}", file=sys.stderr)
@@ -221,6 +223,8 @@ def run_firmware(args: argparse.Namespace) -> int:
     except (FirmwareNotFound, OSError, ValueError, KeyError) as exc:
         print(f"sim_vehicle: cannot start: {exc}", file=sys.stderr)
         return 2
+    if say_truth_port is not None and loop.bridge.truth_address is not None:
+        say_truth_port(loop.bridge.truth_address[1])
     try:
         loop.start()
     except OSError as exc:
