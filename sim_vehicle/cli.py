@@ -219,10 +219,11 @@ def _banner(server: SimVehicleServer, args: argparse.Namespace) -> str:
     )
 
 
-def _say_port(fd: int, port: int) -> None:
-    """``port`` and a newline on file descriptor ``fd``, closed: the parent's wait ends."""
+def _say_ports(fd: int, ports: list[int]) -> None:
+    """``ports`` (one per vehicle, spaced) and a newline on file descriptor ``fd``, closed: the
+    parent's wait ends."""
     with os.fdopen(fd, "w") as pipe:
-        pipe.write(f"{port}\n")
+        pipe.write(" ".join(map(str, ports)) + "\n")
 
 
 def _wind(wind: WindConfig) -> str:
@@ -233,12 +234,9 @@ def _wind(wind: WindConfig) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.port_fd is not None and args.vehicles > 1:
-        print("sim_vehicle: cannot start: --port-fd is one vehicle's port (not a fleet's)", file=sys.stderr)
-        return 2
     if args.firmware is not None:
         fd = args.port_fd
-        return run_firmware(args, None if fd is None else lambda port: _say_port(fd, port))
+        return run_firmware(args, None if fd is None else lambda port: _say_ports(fd, [port]))
     if args.vehicles > 1:
         return run_fleet(args)
     try:
@@ -250,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     print(_banner(server, args), flush=True)
     if args.port_fd is not None:
-        _say_port(args.port_fd, server.address[1])
+        _say_ports(args.port_fd, [server.address[1]])
     try:
         summary = server.run(stop)
     finally:
@@ -287,6 +285,8 @@ def run_fleet(args: argparse.Namespace) -> int:
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     print(_banner(fleet.servers[0], args), flush=True)
+    if args.port_fd is not None:
+        _say_ports(args.port_fd, [server.address[1] for server in fleet.servers])
     for server in fleet.servers[1:]:
         host, port = server.address
         x, y = server.sim.config.start_enu_m

@@ -51,19 +51,11 @@ def test_the_simulator_binds_a_free_port_and_says_which(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    ("flags", "said"),
-    [
-        (("--world", "/nonexistent/world.json"), "sim_vehicle: cannot start:"),
-        (("--vehicles", "2"), "--port-fd is one vehicle's port (not a fleet's)"),
-    ],
-    ids=["no world", "a fleet"],
-)
-def test_a_simulator_that_cannot_start_says_why_instead_of_a_port(tmp_path: Path, flags, said) -> None:
-    args = SimArgs(port=0, extra=flags)
+def test_a_simulator_that_cannot_start_says_why_instead_of_a_port(tmp_path: Path) -> None:
+    args = SimArgs(port=0, extra=("--world", "/nonexistent/world.json"))
     with pytest.raises(OSError, match="said no port \\(exit 2\\)") as raised:
         start_saying_port(lambda fd: replace(args, port_fd=fd).to_argv(), tmp_path / "sim.log")
-    assert said in str(raised.value)
+    assert "sim_vehicle: cannot start:" in str(raised.value)
 
 
 def test_a_child_that_never_says_is_stopped_at_the_give_up(tmp_path: Path) -> None:

@@ -109,23 +109,22 @@ def test_bad_world_file_is_reported(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_fleet_is_n_vehicles_on_consecutive_ports_with_their_own_seeds(tmp_path):
-    """lqgo sim --vehicles 3: systems 1-3 on --port, --port + 1, --port + 2, seeds 0, 1000, 2000,
-    starts 1.5 m apart; the fleet summary lists each; a --start count that fits no vehicle count
-    is refused with the reason."""
-    from companion.tools.fleet_harness import free_udp_ports
+def test_a_fleet_is_n_vehicles_on_the_ports_they_bound_with_their_own_seeds(tmp_path):
+    """lqgo sim --vehicles 3 --port 0 --port-fd FD: systems 1-3, each on a port it bound and said
+    (as the fleet harness starts it; with --port P they are P, P + 1, P + 2), seeds 0, 1000, 2000,
+    starts 1.5 m apart; the fleet summary lists each; a --start count that fits no vehicle count is
+    refused with the reason."""
+    from companion.tools.processes import start_saying_ports, stop_processes
 
-    base, out = free_udp_ports(3), tmp_path / "fleet.json"
-    cmd = [sys.executable, "-m", "companion.cli", "sim", "--vehicles", "3", "--port", str(base)]
-    proc = subprocess.run(
-        [*cmd, "--start", "1", "1", "--duration", "0.2", "--summary-json", str(out)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert f"udp 127.0.0.1:{base}  (system 1:" in proc.stdout
-    assert f"vehicle 3: udp 127.0.0.1:{base + 2}, seed 2000, landed at (4, 1) m" in proc.stdout
+    out = tmp_path / "fleet.json"
+    cmd = [sys.executable, "-m", "companion.cli", "sim", "--vehicles", "3", "--port", "0"]
+    flags = ["--start", "1", "1", "--duration", "0.2", "--summary-json", str(out)]
+    sim, ports = start_saying_ports(lambda fd: [*cmd, *flags, "--port-fd", str(fd)], tmp_path / "sim.log")
+    assert stop_processes(sim) == [0] or sim.returncode == 0
+    stdout = (tmp_path / "sim.log").read_text()
+    assert len(set(ports)) == 3 and all(port > 0 for port in ports)
+    assert f"udp 127.0.0.1:{ports[0]}  (system 1:" in stdout
+    assert f"vehicle 3: udp 127.0.0.1:{ports[2]}, seed 2000, landed at (4, 1) m" in stdout
     summary = json.loads(out.read_text())
     assert [v["vehicle"] for v in summary["vehicles"]] == [1, 2, 3]
     assert [v["seed"] for v in summary["vehicles"]] == [0, 1000, 2000]

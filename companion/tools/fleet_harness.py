@@ -26,31 +26,19 @@ from companion.tools.flight_summary import why_not_reached
 from companion.tools.harness import HarnessConfig, Progress, with_vehicle_radius
 from companion.tools.launch import CompanionArgs, SimArgs
 from companion.tools.plots import fleet_figures
-from companion.tools.processes import early_exits, free_port, read_json, start_process, stop_processes
+from companion.tools.processes import (
+    early_exits,
+    free_port,
+    read_json,
+    start_process,
+    start_saying_ports,
+    stop_processes,
+)
 from companion.tools.truth import TruthRecorder
 from mission.fleets import fleet_missions
 from mission.zenoh_config import ZenohSettings
 from mission.zenoh_io import open_session, subscribe_events, upload_mission
 from sim_vehicle.physics.collision import surface_gaps
-
-
-def free_udp_ports(count: int, attempts: int = 50) -> int:
-    """The first of ``count`` consecutive free loopback UDP ports."""
-    for _ in range(attempts):
-        base = free_port(socket.SOCK_DGRAM)
-        socks = []
-        try:
-            for port in range(base, base + count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise OSError(f"no {count} consecutive free UDP ports found")
 
 
 def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
@@ -65,20 +53,22 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
     radius_m = datas[0]["world"]["robot_radius_m"]
     world_file = run_dir / "world.json"
     world_file.write_text(dumps(datas[0]["world"], indent=2))
-    base = free_udp_ports(len(missions))
     zenoh = [f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}" for _ in missions]
     say(
         f"lqgo fly {name}: {len(missions)} vehicles, noise x{noise:g}, seed {config.seed}, lock-step; "
         f"logs and figures in {run_dir}/"
     )
-    sim_cmd = _sim_command(missions, world_file, base, noise, run_dir, config)
-    sim = start_process(sim_cmd, run_dir / "sim.log")
-    truths = [TruthRecorder(("127.0.0.1", base + k)) for k in range(len(missions))]
+    # the simulator binds a port per vehicle (--port 0) and says them: none picked and released
+    sim, ports = start_saying_ports(
+        lambda fd: _sim_command(missions, world_file, fd, noise, run_dir, config), run_dir / "sim.log"
+    )
+    truths = [TruthRecorder(("127.0.0.1", port)) for port in ports]
     for truth in truths:
         truth.start()
     companions = [
         start_process(
-            _companion_command(k, base, zenoh, world_file, run_dir, config), run_dir / f"companion-{k}.log"
+            _companion_command(k, ports[k - 1], zenoh, world_file, run_dir, config),
+            run_dir / f"companion-{k}.log",
         )
         for k in range(1, len(missions) + 1)
     ]
@@ -110,13 +100,14 @@ def fly_fleet_end_to_end(name: str, config: HarnessConfig) -> dict[str, Any]:
 
 
 def _sim_command(
-    missions: list, world_file: Path, base: int, noise: float, run_dir: Path, config: HarnessConfig
+    missions: list, world_file: Path, port_fd: int, noise: float, run_dir: Path, config: HarnessConfig
 ) -> list[str]:
     return SimArgs(
         world=world_file,
         vehicles=len(missions),
         starts=tuple((m.start[0], m.start[1]) for m in missions),
-        port=base,
+        port=0,
+        port_fd=port_fd,
         noise_scale=noise,
         seed=config.seed,
         physics=config.physics,
@@ -128,11 +119,11 @@ def _sim_command(
 
 
 def _companion_command(
-    k: int, base: int, zenoh: list[str], world_file: Path, run_dir: Path, config: HarnessConfig
+    k: int, vehicle_port: int, zenoh: list[str], world_file: Path, run_dir: Path, config: HarnessConfig
 ) -> list[str]:
     return CompanionArgs(
         world=world_file,
-        vehicle_port=base + k - 1,
+        vehicle_port=vehicle_port,
         vehicle_id=k,
         listen=zenoh[k - 1],
         connect=zenoh[0] if k > 1 else None,

@@ -52,10 +52,22 @@ def start_process(cmd: list[str], log: Path, pass_fds: tuple[int, ...] = ()) -> 
 def start_saying_port(
     cmd_for: Callable[[int], list[str]], log: Path, give_up_s: float = PORT_GIVE_UP_S
 ) -> tuple[subprocess.Popen, int]:
-    """Start ``cmd_for(fd)``, a child that binds port 0 and writes the port it got and a newline
-    to file descriptor ``fd`` (``lqgo sim --port 0 --port-fd FD``), and wait on that pipe: the
-    child's line, or its exit (the pipe's end), ends the wait; ``give_up_s`` of wall time is a
-    give-up. (The process, its port); OSError, the child stopped, when it said none."""
+    """:func:`start_saying_ports` for a child of one port: (the process, its port)."""
+    proc, ports = start_saying_ports(cmd_for, log, give_up_s)
+    if len(ports) == 1:
+        return proc, ports[0]
+    stop_processes(proc)
+    raise OSError(f"the child said {len(ports)} ports, not one; its log {log}")
+
+
+def start_saying_ports(
+    cmd_for: Callable[[int], list[str]], log: Path, give_up_s: float = PORT_GIVE_UP_S
+) -> tuple[subprocess.Popen, list[int]]:
+    """Start ``cmd_for(fd)``, a child that binds port 0 (one per vehicle) and writes the ports it
+    got, spaced, and a newline to file descriptor ``fd`` (``lqgo sim --port 0 --port-fd FD``),
+    and wait on that pipe: the child's line, or its exit (the pipe's end), ends the wait;
+    ``give_up_s`` of wall time is a give-up. (The process, its ports); OSError, the child
+    stopped, when it said none."""
     read_fd, write_fd = os.pipe()
     with os.fdopen(read_fd) as pipe:
         try:
@@ -64,8 +76,8 @@ def start_saying_port(
             os.close(write_fd)  # the child's copy is the pipe's only writer: its exit is the end
         ready = bool(select.select([pipe], [], [], give_up_s)[0])
         said = pipe.readline().strip() if ready else ""
-    if said.isdigit():
-        return proc, int(said)
+    if said and all(word.isdigit() for word in said.split()):
+        return proc, [int(word) for word in said.split()]
     stop_processes(proc)  # one that closed the pipe unsaid is exiting; one still silent is stopped
     why = f"exit {proc.returncode}" if ready else f"none in {give_up_s:g} s: stopped"
     lines = log.read_text(errors="replace").strip().splitlines() or ["(no output)"]
