@@ -415,7 +415,8 @@ class InProcessVehicle:
             self.touchdown = (self.sim.state[quad.P].copy(), self.core.ekf.x[quad.P].copy())
 
     def done(self, config: InProcessConfig) -> bool:
-        """At the goal for ``hover_after_goal_s``, or ``max_time_s`` flown (or waited, never started)."""
+        """At the goal for ``hover_after_goal_s``, landed and disarmed by the camera-loss failsafe, or
+        ``max_time_s`` flown (or waited, never started)."""
         if self.goal is not None:
             return self.core.ekf.time_s - self.core.log.goal_time_s >= config.hover_after_goal_s
         if self.touchdown is not None:
