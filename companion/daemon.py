@@ -19,6 +19,7 @@ stage ``loop``). No exception ends the loop but KeyboardInterrupt and SystemExit
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import logging
 import math
@@ -65,6 +66,7 @@ GROUND_STATION_EVENTS = frozenset({"autopilot", "armed", "goal_reached", "camera
 REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
 _LOOP_FAULT_PAUSE_S = 0.01  # after an exception escaped an iteration: no busy loop if it repeats
 _REPEAT_ANSWER_S = 0.5  # wall time after which a waiting vehicle's current frame is answered again
+_ARRIVALS_KEPT = 4096  # predictions heard and not yet shaped (--delay-ms, --loss): a flood beyond is dropped
 _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconfigured
 
 
@@ -118,7 +120,7 @@ class Companion:
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         # the other vehicles' predictions (neighbours.py), shaped if asked (_deliver_shaped), and this
         # one's shared every cycle
-        self._arrivals: queue.SimpleQueue[tuple[bytes, int | None]] = queue.SimpleQueue()
+        self._arrivals: queue.Queue[tuple[bytes, int | None]] = queue.Queue(maxsize=_ARRIVALS_KEPT)
         shaped = config.prediction_link.shaped
         self._inbox = ShapedInbox(config.prediction_link, config.vehicle_id, seed=0) if shaped else None
         on_prediction = self._arrive if shaped else self.core.neighbours.offer
@@ -443,20 +445,21 @@ class Companion:
 
     # ----- the other vehicles' predictions, shaped (--delay-ms, --loss) --------------------------
     def _arrive(self, payload: bytes, sender: int | None) -> None:
-        """A prediction heard (on a Zenoh thread): queued for the loop, which shapes it."""
-        self._arrivals.put((payload, sender))
+        """A prediction heard (on a Zenoh thread): queued for the loop, which shapes it; dropped
+        when ``_ARRIVALS_KEPT`` wait already (a flood, or a loop that stalled: a radio drops them too)."""
+        with contextlib.suppress(queue.Full):
+            self._arrivals.put_nowait((payload, sender))
 
     def _deliver_shaped(self) -> None:
         """The predictions heard since the last iteration put on their way at the vehicle's clock
-        (or lost), and those due by it handed to the neighbours (``companion.control.link_shaping``)."""
+        (or lost), and those due by it handed to the neighbours (``companion.control.link_shaping``);
+        before the estimate has a clock, dropped (the next cycle's are as good)."""
         inbox, ekf = self._inbox, self.core.ekf
-        if inbox is None or ekf is None:
-            return
-        now_s = ekf.time_s
-        while not self._arrivals.empty():
+        while inbox is not None and not self._arrivals.empty():
             payload, sender = self._arrivals.get_nowait()
-            inbox.put(sender, payload, now_s)
-        for delivery in inbox.due(now_s):
+            if ekf is not None:
+                inbox.put(sender, payload, ekf.time_s)
+        for delivery in inbox.due(ekf.time_s) if inbox is not None and ekf is not None else ():
             self.core.neighbours.offer(delivery.payload, delivery.sender)
 
     # ----- camera loss (docs/faults.md) -----------------------------------------------------
