@@ -114,13 +114,13 @@ def test_a_fleet_is_n_vehicles_on_the_ports_they_bound_with_their_own_seeds(tmp_
     (as the fleet harness starts it; with --port P they are P, P + 1, P + 2), seeds 0, 1000, 2000,
     starts 1.5 m apart; the fleet summary lists each; a --start count that fits no vehicle count is
     refused with the reason."""
-    from companion.tools.processes import start_saying_ports, stop_processes
+    from companion.tools.processes import start_saying_ports
 
     out = tmp_path / "fleet.json"
     cmd = [sys.executable, "-m", "companion.cli", "sim", "--vehicles", "3", "--port", "0"]
     flags = ["--start", "1", "1", "--duration", "0.2", "--summary-json", str(out)]
     sim, ports = start_saying_ports(lambda fd: [*cmd, *flags, "--port-fd", str(fd)], tmp_path / "sim.log")
-    assert stop_processes(sim) == [0] or sim.returncode == 0
+    assert sim.wait(timeout=60) == 0  # it stops itself after its --duration (a give-up here)
     stdout = (tmp_path / "sim.log").read_text()
     assert len(set(ports)) == 3 and all(port > 0 for port in ports)
     assert f"udp 127.0.0.1:{ports[0]}  (system 1:" in stdout
