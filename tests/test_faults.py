@@ -230,7 +230,14 @@ def test_camera_drop_half_second_coasts_on_imu_covariance_grows(tmp_path):
         before_us = gs.camera_us[-1]
         gs.camera(False)
         gs.wait_vehicle_time(0.5)
-        gs.camera(True)
+        # the camera back with the lock-step vehicle's time held: the companion stopped, no frame is
+        # answered, so the command's round trip (0.67 s of vehicle time once, on a loaded machine)
+        # adds nothing to the drop
+        h.companion.send_signal(signal.SIGSTOP)
+        try:
+            gs.camera(True)
+        finally:
+            h.companion.send_signal(signal.SIGCONT)
         t_on = h.truth.times_s[-1]
         assert h.wait_for_goal(timeout_s=60)
     s = h.summary({"accepted": True})
