@@ -455,11 +455,13 @@ class Companion:
         (or lost), and those due by it handed to the neighbours (``companion.control.link_shaping``);
         before the estimate has a clock, dropped (the next cycle's are as good)."""
         inbox, ekf = self._inbox, self.core.ekf
-        while inbox is not None and not self._arrivals.empty():
+        if inbox is None:
+            return
+        while not self._arrivals.empty():
             payload, sender = self._arrivals.get_nowait()
             if ekf is not None:
                 inbox.put(sender, payload, ekf.time_s)
-        for delivery in inbox.due(ekf.time_s) if inbox is not None and ekf is not None else ():
+        for delivery in inbox.due(ekf.time_s) if ekf is not None else ():
             self.core.neighbours.offer(delivery.payload, delivery.sender)
 
     # ----- camera loss (docs/faults.md) -----------------------------------------------------

@@ -140,6 +140,7 @@ class CameraLossFailsafe:
         self.columns = clear_columns(controller, config) if columns is None else columns
         self._hold: _Hold | None = None
         self._descent: Array | None = None  # the descent's polyline, once it has begun
+        self._descent_guide: GuidingPath | None = None  # the same, to project onto (built once)
         self._descent_began: Array | None = None  # the top of its column, until a step has reported it
         self._last_safe: Array | None = None  # the last safe target picked
         self._disarm_requested_s = -np.inf
@@ -164,6 +165,7 @@ class CameraLossFailsafe:
         hold = self._hold
         if self._descent is None and time_s - hold.since_s > self.config.descend_after_s:
             self._descent = self._descent_path(self._progress_near(x_hat[quad.P], hold.progress_m))
+            self._descent_guide = GuidingPath.of(self._descent, 3)
             self._descent_began = self._descent[-2]
         descending = self._descent is not None
         if descending and self.config.on_floor(x_hat):
@@ -218,7 +220,7 @@ class CameraLossFailsafe:
         sel = self.controller.select_along(x_hat, P, time_s, self._descent, lookahead_m)
         if sel.safe:
             return self._target(x_hat, P, time_s, self._descent, lookahead_m, sel)
-        descent = GuidingPath.of(self._descent, 3)
+        descent = self._descent_guide
         progress_m = descent.project(x_hat[quad.P])
         self._last_safe = descent.point_at(min(progress_m + lookahead_m, descent.length))
         return self._last_safe

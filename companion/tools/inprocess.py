@@ -431,16 +431,15 @@ class InProcessVehicle:
         result = flight_result(
             self.mission, self.sim, self.core.ekf, constraint, self.goal, counts, self.cycle_ms, nees_samples
         )
-        result = replace(result, failsafes=self.core.log.failsafes)
-        if self.touchdown is None or self.hold_m is None:
-            return result
-        truth_m, estimate_m = self.touchdown
-        return replace(
-            result,
-            status=FlightStatus.COLLIDED if result.collisions else FlightStatus.LANDED,
-            landed_from_hold_m=float(np.linalg.norm(truth_m[:2] - self.hold_m[:2])),
-            touchdown_error_m=float(np.linalg.norm(estimate_m[:2] - truth_m[:2])),
-        )
+        landing: dict[str, Any] = {}
+        if self.touchdown is not None and self.hold_m is not None:
+            truth_m, estimate_m = self.touchdown
+            landing = dict(
+                status=FlightStatus.COLLIDED if result.collisions else FlightStatus.LANDED,
+                landed_from_hold_m=float(np.linalg.norm(truth_m[:2] - self.hold_m[:2])),
+                touchdown_error_m=float(np.linalg.norm(estimate_m[:2] - truth_m[:2])),
+            )
+        return replace(result, failsafes=self.core.log.failsafes, **landing)
 
 
 def fly_in_process(
