@@ -54,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from companion.estimation import kalman
 from companion.estimation.ekf_types import (
     DisturbanceEstimate,
     EkfConfig,
@@ -134,7 +135,6 @@ class EKF:
         self.counters = EkfCounters()
         self._M_diag = np.diag(air.motion_noise(params, noise_scale, layout)).copy()  # M is diagonal
         self._sensor_var = params.sensor_sigma(noise_scale) ** 2
-        self._eye = np.eye(n)
         self._prior_var = np.diag(config.prior_cov()).copy()  # no inflation goes past it
         self._gate_chi2 = chi2.ppf(config.gate_probability, np.arange(N_OBS + 1))
         self._groups: dict[bytes, Group] = {}
@@ -291,16 +291,11 @@ class EKF:
 
     def _predict_step(self, u: Array, dt: float) -> None:
         model, M_diag = self._prediction_model()
-        A_dt = air.dynamics_jacobians(self.x, u, self.params, model)[0] * dt
-        A_dt2 = A_dt @ A_dt
-        Phi = self._eye + A_dt + 0.5 * A_dt2 + (A_dt2 @ A_dt) / 6.0
-        G = self._eye + 0.5 * A_dt
+        A = air.dynamics_jacobians(self.x, u, self.params, model)[0]
         xdot = air.dynamics(self.x, u, self.params, model)
         q_diag = M_diag * self.process_noise_scale  # and the rate loop's error, from the starting rates:
         q_diag[W] += self._rate_response_var(u)
-        self.x = self.x + dt * (xdot + A_dt @ (xdot / 2.0 + A_dt @ (xdot / 6.0 + A_dt @ xdot / 24.0)))
-        P_new = Phi @ self.P @ Phi.T + (G * q_diag) @ G.T * dt
-        self.P = 0.5 * (P_new + P_new.T)
+        self.x, self.P = kalman.propagate(self.x, self.P, xdot, A, dt, q_diag)
 
     def _rate_response_var(self, u: Array) -> Array:
         """sigma^2 k_w (w* - w)^2 per rate (rad^2/s^3): the rate loop's k_w uncertain (``EkfConfig``)."""
@@ -388,14 +383,10 @@ class EKF:
             self.counters.gated += 1
             return UpdateOutcome.GATED
         PHt, S_inv = terms
-        K = PHt @ S_inv
-        I_KH = self._eye - K @ H
-        P_new = I_KH @ self.P @ I_KH.T + (K * group.noise_var) @ K.T  # Joseph form
-        x_new = self.x + K @ innovation
+        x_new, P_new = kalman.joseph_update(self.x, self.P, H, PHt, S_inv, group.noise_var, innovation)
         if not _finite(x_new, P_new):
             return self._reject_non_finite(group)
-        self.P = 0.5 * (P_new + P_new.T)
-        self.x = x_new
+        self.x, self.P = x_new, P_new
         self._renormalize_attitude()
         self.counters.updates += 1
         if group.name == "camera":
@@ -420,8 +411,8 @@ class EKF:
         the last resort resets it, when its innovations say the filter is over-confident
         (``EkfConfig``, gating)."""
         config, health = self.config, self._health[group.key]
-        _, S_inv = terms = self._gain_terms(group, H)
-        nis = float(innovation @ S_inv @ innovation)
+        PHt, S_inv, nis = kalman.gain_terms(self.P, H, group.noise_cov, innovation)
+        terms = PHt, S_inv
         health.observe(min(nis, group.gate_chi2) / group.index.size, config.nis_window)
         if group.name == "camera":
             self._match_process_noise(health.nis_mean)
@@ -436,16 +427,16 @@ class EKF:
         if health.gated_in_row >= config.reset_after_gated:
             self._reset(EkfReset(self.time_s, group.name, "gated", health.gated_in_row, nis, health.nis_mean))
             health.gated_in_row = 0
-            return self._gain_terms(group, H)
+            return kalman.gain_terms(self.P, H, group.noise_cov, innovation)[:2]
         if health.gated_in_row < config.inflate_after_gated:
             return None  # an outlier, as far as anyone can tell yet
         self._inflate(group.inflated, config.inflation)
         self.counters.inflations += 1
-        _, S_inv = terms = self._gain_terms(group, H)
-        if float(innovation @ S_inv @ innovation) > group.gate_chi2:
+        PHt, S_inv, nis = kalman.gain_terms(self.P, H, group.noise_cov, innovation)
+        if nis > group.gate_chi2:
             return None
         health.gated_in_row = 0
-        return terms
+        return PHt, S_inv
 
     def _match_process_noise(self, nis_mean: float) -> None:
         """One step of the integral controller that scales M until the camera's mean NIS per
@@ -456,11 +447,6 @@ class EKF:
             return
         s = self.process_noise_scale * math.exp(c.noise_adapt_gain * excess)
         self.process_noise_scale = min(max(s, 1.0), c.noise_adapt_max_scale)
-
-    def _gain_terms(self, group: Group, H: Array) -> tuple[Array, Array]:
-        """P H^T and S^-1, S = H P H^T + diag(sigma^2) the innovation covariance."""
-        PHt = self.P @ H.T
-        return PHt, np.linalg.inv(H @ PHt + group.noise_cov)
 
     def _inflate(self, states: NDArray[np.int_], factor: float) -> None:
         """Multiply the variance of ``states`` by ``factor``, but never past the prior's (what a

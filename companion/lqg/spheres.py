@@ -3,23 +3,15 @@ radius): numba's compiled kernels (:mod:`companion.lqg.spheres_compiled`) where 
 the same arithmetic as numpy array operations (:mod:`companion.lqg.spheres_numpy`), which select
 the same targets (tests/test_spheres.py) at a higher cost per neighbour (docs/benchmarks.md).
 
-``LQGO_NUMBA=0`` in the environment chooses numpy: a board where numba's LLVM does not fit (it
-holds about 100 MB of a flying process's memory) or has no wheel. The selector imports this
-module at its first sphere; the controller when it is built, so that no cycle pays for it.
+``LQGO_NUMBA=0`` in the environment chooses numpy (:mod:`companion.compiled`). The selector imports
+this module at its first sphere; the controller when it is built, so that no cycle pays for it.
 """
 
 from __future__ import annotations
 
-import os
+from companion.compiled import NUMBA_ENV, compiled_wanted
 
-NUMBA_ENV = "LQGO_NUMBA"  # "0": the numpy kernels even where numba imports
-
-
-def _compiled_wanted() -> bool:
-    return os.environ.get(NUMBA_ENV, "1") != "0"
-
-
-if _compiled_wanted():
+if compiled_wanted():
     try:
         from companion.lqg.spheres_compiled import inflated_radii, moving_sphere_intervals, sphere_intervals
 
