@@ -56,7 +56,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -72,6 +72,7 @@ Key = tuple[int, int, int, int]  # (heading bin, cell x, cell y, cell z)
 KLEINMAN_COLD_ITERATIONS = 40  # Newton-Kleinman steps from the paper's solution (_cold_kalman)
 SATURATION_TOLERANCE = 1e-9  # of an input's range: beyond its limit by more than rounding (setpoint)
 MIN_TILT_COS = 0.25  # beyond this tilt (75 degrees) the deviation takes no tilt correction (_tilt_correction)
+TILT_JACOBIANS_KEPT = 256  # steady states whose tilt Jacobian is kept (one per heading bin flown)
 MIN_THRUST_SCALE = 0.2  # the thrust scale a setpoint divides by is at least this (a wild estimate's)
 PREWARM_HEADROOM = 64  # cache entries prewarm leaves free (a 0.5 m cell's model is ~85 KB)
 
@@ -432,9 +433,18 @@ def _tilt_correction(r_bar: Array, dr: Array, b: Array) -> Array:
     degrees) of the force a tilted vehicle makes. Zero beyond 75 degrees of tilt."""
     if b[2] < MIN_TILT_COS:
         return np.zeros(3)
-    J = (-quad.rotation(r_bar) @ quad.skew(np.array([0.0, 0.0, 1.0])) @ quad.right_jacobian(r_bar))[:2]
+    J, JJt = _tilt_jacobian(r_bar.tobytes())
     miss = b[:2] / b[2] - J @ dr
-    return J.T @ np.linalg.solve(J @ J.T, miss)
+    return J.T @ np.linalg.solve(JJt, miss)
+
+
+@lru_cache(maxsize=TILT_JACOBIANS_KEPT)
+def _tilt_jacobian(r_bar_bytes: bytes) -> tuple[Array, Array]:
+    """J = d b_xy / d dr at r-bar (its bytes: a few steady states, one per heading bin) and J J^T,
+    for :func:`_tilt_correction` (read-only: cached)."""
+    r_bar = np.frombuffer(r_bar_bytes)
+    J = (-quad.rotation(r_bar) @ quad.skew(np.array([0.0, 0.0, 1.0])) @ quad.right_jacobian(r_bar))[:2]
+    return J, J @ J.T
 
 
 def _remember(table: OrderedDict, key: Key, value: object, size: int) -> None:

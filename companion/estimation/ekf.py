@@ -291,7 +291,7 @@ class EKF:
 
     def _predict_step(self, u: Array, dt: float) -> None:
         model, M_diag = self._prediction_model()
-        A = air.dynamics_jacobians(self.x, u, self.params, model)[0]
+        A = air.state_jacobian(self.x, u, self.params, model)
         xdot = air.dynamics(self.x, u, self.params, model)
         q_diag = M_diag * self.process_noise_scale  # and the rate loop's error, from the starting rates:
         q_diag[W] += self._rate_response_var(u)

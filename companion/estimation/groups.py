@@ -83,7 +83,7 @@ def driven_states(index: NDArray[np.int_], params: QuadrotorParams, layout: Stat
         np.array([0.1, -0.1, 0.1, params.hover_thrust_n]),
     )
     seen = np.any(air.observation_jacobian(x, params)[index] != 0.0, axis=0)
-    A = air.dynamics_jacobians(x, u, params, layout)[0]
+    A = air.state_jacobian(x, u, params, layout)
     return np.flatnonzero(seen | np.any(A[seen] != 0.0, axis=0))
 
 

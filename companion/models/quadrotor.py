@@ -399,8 +399,14 @@ def dynamics_jacobians(
 
     The drag is linear in the airspeed and acts in the world frame, so the wind changes neither
     A nor B; ``wind_enu_mps`` is taken for symmetry with :func:`dynamics` (df/dwind is in
-    :func:`wind_jacobians`).
+    :func:`wind_jacobians`). Neither depends on u: A is :func:`state_jacobian`, B
+    :func:`input_jacobian`.
     """
+    return state_jacobian(x, params), input_jacobian(params)
+
+
+def state_jacobian(x: Array, params: QuadrotorParams) -> Array:
+    """A = df/dx (13x13) at x (Eq. 28; the thrust's and the rates' responses are linear in u)."""
     r, phi = x[R], float(x[PHI])
     m = params.mass_kg
     Rm = rotation(r)
@@ -415,10 +421,15 @@ def dynamics_jacobians(
     A[R, 6:12] = _kinematics_blocks(r, x[W])  # A[R, R] = d(J_r(r)^-1 w)/dr, A[R, W] = J_r(r)^-1
     A[9, 9] = A[10, 10] = A[11, 11] = -params.k_w
     A[PHI, PHI] = -params.k_phi
+    return A
+
+
+def input_jacobian(params: QuadrotorParams) -> Array:
+    """B = df/du (13x4): the rate loop's k_w on the rates, k_phi on the thrust."""
     B = np.zeros((N_STATE, N_INPUT))
     B[9, 0] = B[10, 1] = B[11, 2] = params.k_w
     B[PHI, 3] = params.k_phi
-    return A, B
+    return B
 
 
 def observe(x: Array, params: QuadrotorParams, wind_enu_mps: Array | None = None) -> Array:

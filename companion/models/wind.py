@@ -26,7 +26,7 @@ Every function takes the augmentation as ``model``: a :class:`States`, or a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -152,25 +152,50 @@ def dynamics_jacobians(
 ) -> tuple[Array, Array]:
     """A = df/dx and B = df/du (n x 4) of the augmented model (Eq. 28 with the added states)."""
     s = states(model)
-    x_q, _, a_ext, theta = _parts(x, s)
-    A_q, B_q = quad.dynamics_jacobians(x_q, u, params)
+    B_q = quad.input_jacobian(params)
     if s.n == quad.N_STATE:
-        return A_q, B_q
-    A = np.zeros((s.n, s.n))
-    A[: quad.N_STATE, : quad.N_STATE] = A_q
+        return state_jacobian(x, u, params, s), B_q
     B = np.zeros((s.n, quad.N_INPUT))
     B[: quad.N_STATE] = B_q
+    if s.disturbance is not None:
+        B[quad.PHI, 3] *= float(x[s.scale])
+    return state_jacobian(x, u, params, s), B
+
+
+def state_jacobian(
+    x: Array, u: Array, params: quad.QuadrotorParams, model: States | WindModel | None
+) -> Array:
+    """A = df/dx of the augmented model alone (what the EKF's prediction needs of
+    :func:`dynamics_jacobians`): the paper's 13 x 13 block, the added states' constant rows and
+    columns (:func:`_added_block`), and the two that move, the wind's drag on the paper's states
+    and the thrust scale's k_phi phi*."""
+    s = states(model)
+    x_q = x[: quad.N_STATE]
+    A_q = quad.state_jacobian(x_q, params)
+    if s.n == quad.N_STATE:
+        return A_q
+    A = _added_block(s).copy()
+    A[: quad.N_STATE, : quad.N_STATE] = A_q
     if s.wind is not None:
         A[: quad.N_STATE, WIND] = quad.wind_jacobians(x_q, params)[0]
+    if s.disturbance is not None:
+        A[quad.PHI, s.scale] = params.k_phi * float(u[3])
+    return A
+
+
+@lru_cache(maxsize=16)
+def _added_block(s: States) -> Array:
+    """The part of A that depends on the layout alone: the wind's and the disturbance's decay, and
+    a_ext's unit column in v' (read-only: cached)."""
+    A = np.zeros((s.n, s.n))
+    if s.wind is not None:
         A[WIND, WIND] = -np.eye(N_WIND) / s.wind.time_constant_s
-    if a_ext is not None:
+    if s.disturbance is not None:
         d = s.disturbance
         A[quad.V, s.force] = np.eye(N_FORCE)
         A[s.force, s.force] = -np.eye(N_FORCE) / d.force_time_constant_s
-        A[quad.PHI, s.scale] = params.k_phi * float(u[3])
         A[s.scale, s.scale] = -1.0 / d.scale_time_constant_s
-        B[quad.PHI, 3] *= theta
-    return A, B
+    return A
 
 
 def _accel_force(x_q: Array, a_ext: Array) -> tuple[Array, Array, Array]:
@@ -250,13 +275,17 @@ def imu_observation(x: Array, params: quad.QuadrotorParams) -> tuple[Array, Arra
 def layout_of(x: Array) -> States:
     """The layout of a state by its length (13, 16, 17 or 20; the observations depend on the
     layout alone, not on the added states' time constants)."""
-    n = len(x)
-    wind = WindModel() if n in (N_STATE, N_STATE + N_DISTURBANCE) else None
-    disturbance = DisturbanceModel() if n in (quad.N_STATE + N_DISTURBANCE, N_STATE + N_DISTURBANCE) else None
-    layout = States(wind, disturbance)
-    if layout.n != n:
-        raise ValueError(f"a state has 13, 16, 17 or 20 components, got {n}")
+    layout = _LAYOUTS.get(len(x))
+    if layout is None:
+        raise ValueError(f"a state has 13, 16, 17 or 20 components, got {len(x)}")
     return layout
+
+
+# each length's layout, made once (layout_of is on every observation's path)
+_LAYOUTS = {
+    layout.n: layout
+    for layout in (States(w, d) for w in (None, WindModel()) for d in (None, DisturbanceModel()))
+}
 
 
 def motion_noise(params: quad.QuadrotorParams, noise_scale: float, model: States | WindModel | None) -> Array:
