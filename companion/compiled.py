@@ -1,5 +1,5 @@
-"""Whether the companion runs numba's compiled kernels (the selection's spheres, the EKF's Kalman
-steps) or their numpy forms, which give the same numbers.
+"""Whether the companion runs numba's compiled kernels (the selection's spheres and boxes, the EKF's
+Kalman steps) or their numpy forms, which give the same numbers bit for bit.
 
 ``LQGO_NUMBA=0`` in the environment chooses numpy: a board where numba's LLVM does not fit (it
 holds about 100 MB of a flying process's memory) or has no wheel. Where numba does not import
@@ -8,7 +8,9 @@ holds about 100 MB of a flying process's memory) or has no wheel. Where numba do
 
 from __future__ import annotations
 
+import importlib
 import os
+from types import ModuleType
 
 NUMBA_ENV = "LQGO_NUMBA"  # "0": the numpy kernels even where numba imports
 
@@ -16,3 +18,14 @@ NUMBA_ENV = "LQGO_NUMBA"  # "0": the numpy kernels even where numba imports
 def compiled_wanted() -> bool:
     """Whether the environment asks for the compiled kernels (the default)."""
     return os.environ.get(NUMBA_ENV, "1") != "0"
+
+
+def kernels(compiled: str, numpy: str) -> tuple[ModuleType, bool]:
+    """The module of kernels to run, the ``compiled`` one (numba's) or the ``numpy`` one (named
+    by their import paths), and whether it is the compiled one."""
+    if compiled_wanted():
+        try:
+            return importlib.import_module(compiled), True
+        except ImportError:  # no numba, or one built for another numpy: the numpy kernels
+            pass
+    return importlib.import_module(numpy), False

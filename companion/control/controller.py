@@ -129,7 +129,8 @@ class LqgObstacleController:
             raise ValueError(f"the quadrotor flies 3-D missions; {mission.name!r} is {mission.dim}-D")
         self.mission = mission
         self.config = config or ControllerConfig()
-        import companion.lqg.spheres  # noqa: F401  compiled: loaded here, not in the first cycle that meets a sphere
+        import companion.lqg.boxes  # noqa: F401  compiled: loaded here, not in the first cycle
+        import companion.lqg.spheres  # noqa: F401  nor in the first that meets a sphere
 
         self._robot_radius_m = vehicle_radius_m(mission.world.robot_radius_m, params.robot_radius_m)
         grown_m = self._grown_m = self._robot_radius_m + self.config.safety_margin_m

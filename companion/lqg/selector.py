@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2, norm
 
 from companion.geometry import Obstacle, ObstacleUnion
+from companion.lqg.boxes_numpy import overlaps, slab
 from companion.lqg.closed_loop import ClosedLoopPrediction, LinearGaussianModel
 from companion.lqg.input_limits import InputBounds, InputLimits
 from companion.lqg.moving import Moving, MovingSet, validated_moving
@@ -269,7 +270,7 @@ class ChanceInputs:
             Nrm = moving.box_normals.transpose(0, 2, 1)  # (nb, c, f)
             n_alpha = np.einsum("tjc,bcf->tbjf", start_t, Nrm)  # (T, nb, m, f)
             p = np.einsum("tjc,bcf->tbjf", step_t, Nrm)
-            b_lo, b_hi = _slab(margin[:, :, None] - n_alpha, p)
+            b_lo, b_hi = slab(margin[:, :, None] - n_alpha, p)
             parts.append(
                 (b_lo.reshape(-1), b_hi.reshape(-1), np.broadcast_to(np.arange(m), b_lo.shape).reshape(-1))
             )
@@ -305,17 +306,14 @@ class ChanceInputs:
         parts = []
         if len(bp.box_center):
             ext = bp.box_extent[:, None] + grow[None, :, None] * bp.box_growth[:, None]  # (nb, K, c)
-            b, k, j = self._overlaps(bp.box_center, ext, tube_lo, tube_hi, prune)
-            if b.size:
-                parts.append((self._box_intervals(b, k, j, start, step, pad), j))
+            parts.append(self._box_intervals(start, step, (tube_lo, tube_hi), bp.box_center, ext, prune))
         if len(bp.sphere_center):
             ext = (bp.sphere_extent[:, None] + grow[None, :])[:, :, None]  # (ns, K, 1)
-            b, k, j = self._overlaps(bp.sphere_center, ext, tube_lo, tube_hi, prune)
-            if b.size:
-                parts.append((self._sphere_intervals(b, k, j, start, step, pad), j))
-        lo = [p[0][0].reshape(-1) for p in parts]  # flattened (P Tc,), with each one's segment
-        hi = [p[0][1].reshape(-1) for p in parts]
-        seg = [np.repeat(p[1], p[0][0].shape[1]) for p in parts]
+            b, k, j = overlaps(bp.sphere_center, ext, tube_lo, tube_hi, prune)
+            if b.size:  # flattened (P Tc,), with each one's segment
+                s_lo, s_hi = self._sphere_intervals(b, k, j, start, step, pad)
+                parts.append((s_lo.reshape(-1), s_hi.reshape(-1), np.repeat(j, s_lo.shape[1])))
+        lo, hi, seg = (list(column) for column in zip(*parts)) if parts else ([], [], [])
         extra = []
         if self.moving:
             extra.append(self.moving_intervals(start, step, (tube_lo, tube_hi), prune))
@@ -327,42 +325,17 @@ class ChanceInputs:
             return np.zeros((0, 2))
         return _arc_intervals(path, np.concatenate(lo), np.concatenate(hi), np.concatenate(seg))
 
-    @staticmethod
-    def _overlaps(
-        center: Array, ext: Array, tube_lo: Array, tube_hi: Array, prune: bool
-    ) -> tuple[Array, Array, Array]:
-        """(obstacle, chunk, segment) triples whose bounds center +- ext (n, K, c) meet the tube boxes
-        (K, m, c); without ``prune``, all of them."""
-        if not prune:
-            return tuple(np.indices((len(center), *tube_lo.shape[:2]), dtype=np.int64).reshape(3, -1))
-        lo, hi = center[:, None, :] - ext, center[:, None, :] + ext  # (n, K, c)
-        # First against the box around the whole tube (O(n)), then per chunk and segment.
-        near = np.flatnonzero(
-            np.all(
-                (lo.min(axis=1) < tube_hi.max(axis=(0, 1))) & (hi.max(axis=1) > tube_lo.min(axis=(0, 1))),
-                axis=1,
-            )
-        )
-        lo, hi = lo[near], hi[near]
-        meet = np.all((lo[:, :, None] < tube_hi[None]) & (hi[:, :, None] > tube_lo[None]), axis=3)
-        b, k, j = np.nonzero(meet)  # over (near, K, m)
-        return near[b], k, j
-
     def _box_intervals(
-        self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array | slice
-    ) -> tuple[Array, Array]:
+        self, start: Array, step: Array, tube: tuple[Array, Array], center: Array, ext: Array, prune: bool
+    ) -> tuple[Array, Array, Array]:
         """Slab test: mean(s) = alpha + s beta is inside the inflated box iff n_i . mean < b_i
-        for every face i; each face bounds s from one side. Per triple and time (P, Tc)."""
-        used_mask = np.zeros(len(self.obstacles.box_offsets), dtype=bool)
-        used_mask[b] = True
-        used = np.flatnonzero(used_mask)  # the boxes met, and where each triple's is among them
-        which = np.cumsum(used_mask)[b] - 1
-        K = start.shape[0]
-        margin = self.face_margin(used)[pad].reshape(K, _CHUNK, len(used), -1)  # (K, Tc, nu, f)
-        margin = margin[k, :, which]  # (P, Tc, f)
-        NrmT = self.obstacles.box_normals[b].transpose(0, 2, 1)  # (P, c, f)
-        n_alpha = start[k, :, j] @ NrmT  # (P, Tc, f)
-        return _slab(margin - n_alpha, step[k, :, j] @ NrmT)
+        for every face i; each face bounds s from one side. The non-empty intervals (lo, hi,
+        segment) of the boxes whose bounds center +- ext meet the segments' ``tube`` boxes
+        (compiled: :func:`companion.lqg.boxes.box_intervals`)."""
+        from companion.lqg import boxes  # compiled: loaded when the controller is built
+
+        faces = self.obstacles.box_normals, self.obstacles.box_offsets
+        return boxes.box_intervals(start, step, *tube, center, ext, *faces, self.S, self.k, prune)
 
     def _sphere_intervals(
         self, b: Array, k: Array, j: Array, start: Array, step: Array, pad: Array | slice
@@ -376,17 +349,6 @@ class ChanceInputs:
             self.obstacles.sphere_radii[b][:, None] + self.sphere_inflation[pad].reshape(K, _CHUNK)[k]
         )  # (P, Tc)
         return spheres.sphere_intervals(start, step, k, j, self.obstacles.sphere_centers[b], radius)
-
-
-def _slab(q: Array, p: Array) -> tuple[Array, Array]:
-    """The open interval of s where p_i s < q_i for every face i (the last axis): inside a box
-    whose faces are n_i . mean(s) < margin_i, with q = margin - n . alpha and p = n . beta."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = q / p
-    lo = np.max(np.where(p < 0, ratio, -np.inf), axis=-1)
-    hi = np.min(np.where(p > 0, ratio, np.inf), axis=-1)
-    never = np.any((p == 0) & (q <= 0), axis=-1)
-    return np.where(never, np.inf, lo), np.where(never, -np.inf, hi)
 
 
 def _arc_intervals(path: GuidingPath, lo: Array, hi: Array, seg: NDArray[np.int_]) -> Array:

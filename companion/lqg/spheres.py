@@ -9,20 +9,11 @@ this module at its first sphere; the controller when it is built, so that no cyc
 
 from __future__ import annotations
 
-from companion.compiled import NUMBA_ENV, compiled_wanted
+from companion.compiled import NUMBA_ENV, kernels
 
-if compiled_wanted():
-    try:
-        from companion.lqg.spheres_compiled import inflated_radii, moving_sphere_intervals, sphere_intervals
-
-        COMPILED = True
-    except ImportError:  # no numba, or one built for another numpy: the numpy kernels
-        from companion.lqg.spheres_numpy import inflated_radii, moving_sphere_intervals, sphere_intervals
-
-        COMPILED = False
-else:
-    from companion.lqg.spheres_numpy import inflated_radii, moving_sphere_intervals, sphere_intervals
-
-    COMPILED = False
+_kernels, COMPILED = kernels("companion.lqg.spheres_compiled", "companion.lqg.spheres_numpy")
+inflated_radii = _kernels.inflated_radii
+moving_sphere_intervals = _kernels.moving_sphere_intervals
+sphere_intervals = _kernels.sphere_intervals
 
 __all__ = ["COMPILED", "NUMBA_ENV", "inflated_radii", "moving_sphere_intervals", "sphere_intervals"]
