@@ -36,11 +36,11 @@ def ensure_venv() -> None:
     print("installing lqgo and its dependencies into .venv", flush=True)
     pip = [str(BIN / "python"), "-m", "pip", "install", "--disable-pip-version-check", "-q"]
     subprocess.run([*pip, "-e", f"{ROOT}[test]"], check=True)
-    # numba compiles the selection's sphere and box kernels and the EKF's Kalman steps once, into
-    # its on-disk cache: seconds, here, rather than in the first processes that fly
-    # (companion/lqg/spheres.py, companion/lqg/boxes.py, companion/estimation/kalman.py)
+    # numba compiles the selection's sphere and box kernels and the EKF's Kalman steps and model
+    # terms once, into its on-disk cache: a minute, here, rather than in the first processes that
+    # fly (companion/lqg/spheres.py, boxes.py; companion/estimation/kalman.py, model_terms.py)
     print("compiling the selection's and the EKF's kernels (numba)", flush=True)
-    kernels = "import companion.lqg.spheres, companion.lqg.boxes, companion.estimation.kalman"
+    kernels = "import companion.lqg.spheres, companion.lqg.boxes, companion.estimation.ekf"
     subprocess.run([str(BIN / "python"), "-c", kernels], check=True, cwd=ROOT)
     STAMP.touch()
 

@@ -91,14 +91,14 @@ def test_the_kernels_agree_on_degenerate_covariances():
 
 @pytest.mark.slow
 def test_lqgo_numba_0_flies_numpy_without_importing_numba():
-    """The selection's spheres and boxes and the EKF's Kalman steps (companion/estimation/kalman.py)
-    alike."""
+    """The selection's spheres and boxes, the EKF's Kalman steps and model terms alike
+    (companion/estimation/kalman.py, model_terms.py)."""
     code = (
         "import sys, json; import companion.lqg.spheres as s, companion.lqg.boxes as b, "
-        "companion.estimation.ekf, companion.estimation.kalman as k; "
-        "compiled = [s.COMPILED, b.COMPILED, k.COMPILED]; "
+        "companion.estimation.ekf, companion.estimation.kalman as k, companion.estimation.model_terms as m; "
+        "compiled = [s.COMPILED, b.COMPILED, k.COMPILED, m.COMPILED]; "
         "print(json.dumps({'compiled': compiled, 'numba': 'numba' in sys.modules}))"
     )
     env = {**os.environ, spheres.NUMBA_ENV: "0"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout) == {"compiled": [False, False, False], "numba": False}
+    assert json.loads(out.stdout) == {"compiled": [False, False, False, False], "numba": False}

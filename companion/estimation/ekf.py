@@ -65,6 +65,7 @@ from companion.estimation.ekf_types import (
     noise_scale_for,
 )
 from companion.estimation.groups import Group, Health, driven_states, group_name, sensor_rows
+from companion.estimation.model_terms import ModelTerms
 from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
 from companion.models.quadrotor import (
@@ -133,6 +134,7 @@ class EKF:
         self.noise_scale = float(noise_scale)
         self.config = config
         self.counters = EkfCounters()
+        self._terms = ModelTerms(params)  # f, A and the IMU's h, H: compiled where they can be
         self._M_diag = np.diag(air.motion_noise(params, noise_scale, layout)).copy()  # M is diagonal
         self._sensor_var = params.sensor_sigma(noise_scale) ** 2
         self._prior_var = np.diag(config.prior_cov()).copy()  # no inflation goes past it
@@ -291,8 +293,7 @@ class EKF:
 
     def _predict_step(self, u: Array, dt: float) -> None:
         model, M_diag = self._prediction_model()
-        A = air.state_jacobian(self.x, u, self.params, model)
-        xdot = air.dynamics(self.x, u, self.params, model)
+        xdot, A = self._terms.predict(self.x, u, model)
         q_diag = M_diag * self.process_noise_scale  # and the rate loop's error, from the starting rates:
         q_diag[W] += self._rate_response_var(u)
         self.x, self.P = kalman.propagate(self.x, self.P, xdot, A, dt, q_diag)
@@ -343,7 +344,7 @@ class EKF:
             return camera_observation(self.x, self.params)
         index = group.index
         if group.name == "imu":  # the IMU's rows alone (imu_observation), in the message's order
-            h, H = air.imu_observation(self.x, self.params)
+            h, H = self._terms.imu(self.x)
             h, H = h[index - IMU_COMPONENTS[0]], H[index - IMU_COMPONENTS[0]]
         else:
             h, H = (
