@@ -64,7 +64,7 @@ from companion.estimation.ekf_types import (
     held_layout,
     noise_scale_for,
 )
-from companion.estimation.groups import Group, Health, driven_states, group_name, sensor_rows
+from companion.estimation.groups import Group, Health, driven_states, group_name, imu_rows, sensor_rows
 from companion.estimation.model_terms import ModelTerms
 from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
@@ -345,7 +345,8 @@ class EKF:
         index = group.index
         if group.name == "imu":  # the IMU's rows alone (imu_observation), in the message's order
             h, H = self._terms.imu(self.x)
-            h, H = h[index - IMU_COMPONENTS[0]], H[index - IMU_COMPONENTS[0]]
+            if group.imu_rows is not None:
+                h, H = h[group.imu_rows], H[group.imu_rows]
         else:
             h, H = (
                 air.observe(self.x, self.params)[index],
@@ -532,7 +533,8 @@ class EKF:
                 sensor_rows(index),
             )
             keys = tuple(index[rows].tobytes() for rows in sensors)
-            group = Group(index, noise_var, np.diag(noise_var), gate, name, inflated, sensors, keys)
+            rows = imu_rows(index) if name == "imu" else None
+            group = Group(index, noise_var, np.diag(noise_var), gate, name, inflated, sensors, keys, rows)
             self._groups[key] = group
             self._health[key] = Health()
         return group

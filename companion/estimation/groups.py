@@ -55,6 +55,8 @@ class Group:
     inflated: NDArray[np.int_]  # the states it observes and those driving them (one step of A)
     sensors: tuple[NDArray[np.int_], ...]  # the rows (into index) of each sensor it holds
     sensor_keys: tuple[bytes, ...]  # the key of each one's own group
+    # an "imu" group's rows among the IMU's observation (imu_observation), None in its own order
+    imu_rows: NDArray[np.int_] | None = None
 
     @property
     def key(self) -> bytes:
@@ -65,6 +67,13 @@ def sensor_rows(index: NDArray[np.int_]) -> tuple[NDArray[np.int_], ...]:
     """The rows of ``index`` that each sensor of z (``_SENSORS``) takes, for the sensors it holds."""
     rows = (np.flatnonzero(np.isin(index, sensor)) for sensor in _SENSORS)
     return tuple(r for r in rows if r.size)
+
+
+def imu_rows(index: NDArray[np.int_]) -> NDArray[np.int_] | None:
+    """Where the components ``index`` of an "imu" group sit among the IMU's rows alone
+    (``imu_observation``); None when they are those rows in their order (nothing to pick)."""
+    rows = index - IMU_COMPONENTS[0]
+    return None if np.array_equal(rows, np.arange(len(IMU_COMPONENTS))) else rows
 
 
 def group_name(index: NDArray[np.int_]) -> str:

@@ -40,7 +40,7 @@ def packed(params: QuadrotorParams) -> Array:
 
 
 @lru_cache(maxsize=16)
-def _layout_vector(layout: States) -> Array:
+def layout_vector(layout: States) -> Array:
     """(wind, force, scale time constants) of ``layout``, 0 for a state it does not have."""
     wind, disturbance = layout.wind, layout.disturbance
     taus = (
@@ -58,15 +58,22 @@ class ModelTerms:
         self.params = params
         self.compiled = COMPILED and params.k_v > 0.0
         self._packed = packed(params)
+        self._layouts: dict[int, tuple[States, Array]] = {}  # by id: hashing a layout costs microseconds
+
+    def _layout(self, layout: States) -> Array:
+        entry = self._layouts.get(id(layout))
+        if entry is None or entry[0] is not layout:
+            entry = self._layouts[id(layout)] = (layout, layout_vector(layout))
+        return entry[1]
 
     def predict(self, x: Array, u: Array, layout: States) -> tuple[Array, Array]:
         """(f(x, u), A = df/dx) of the augmented model ``layout`` (wind.dynamics, wind.state_jacobian)."""
         if self.compiled:
-            return _KERNELS.predict_terms(x, np.ascontiguousarray(u), self._packed, _layout_vector(layout))
+            return _KERNELS.predict_terms(x, np.ascontiguousarray(u), self._packed, self._layout(layout))
         return air.dynamics(x, u, self.params, layout), air.state_jacobian(x, u, self.params, layout)
 
     def imu(self, x: Array) -> tuple[Array, Array]:
         """h (10,) and H (10 x n) of the IMU's components (wind.imu_observation)."""
         if self.compiled:
-            return _KERNELS.imu_terms(x, self._packed, _layout_vector(air.layout_of(x)))
+            return _KERNELS.imu_terms(x, self._packed, self._layout(air.layout_of(x)))
         return air.imu_observation(x, self.params)
