@@ -26,23 +26,34 @@ _A4, _A3, _A2 = _f8[:, :, :, :], _f8[:, :, :], _f8[:, :]
 
 
 @numba.njit
-def _interval(start, step, kk, t, jj, normals, offsets, box, S, g, kappa):
+def _margins(margin, normals, offsets, box, S, kk, kappa):
+    """Box ``box``'s faces inflated at chunk kk's times: margin[t, f] = b_f + kappa sqrt(n_f^T S n_f)
+    at grid time min(kk Tc + t, T - 1)."""
+    Tc, F, c, T = margin.shape[0], normals.shape[1], normals.shape[2], S.shape[0]
+    for t in range(Tc):
+        g = min(kk * Tc + t, T - 1)
+        for f in range(F):
+            var = 0.0
+            for r in range(c):
+                acc = 0.0
+                for q in range(c):
+                    acc += normals[box, f, q] * S[g, q, r]
+                var += acc * normals[box, f, r]
+            margin[t, f] = offsets[box, f] + kappa * math.sqrt(max(var, 0.0))
+
+
+@numba.njit
+def _interval(start, step, kk, t, jj, normals, box, margin):
     """The open interval of s where start[kk, t, jj] + s step[kk, t, jj] is inside box ``box``
-    inflated by S[g]: the tightest of its faces' one-sided bounds, (inf, -inf) for none."""
+    inflated to ``margin[t]``: the tightest of its faces' one-sided bounds, (inf, -inf) for none."""
     c = start.shape[3]
     s_lo, s_hi = -np.inf, np.inf
     for f in range(normals.shape[1]):
-        var = 0.0
-        for r in range(c):
-            acc = 0.0
-            for q in range(c):
-                acc += normals[box, f, q] * S[g, q, r]
-            var += acc * normals[box, f, r]
         n_alpha, n_beta = 0.0, 0.0
         for q in range(c):
             n_alpha += start[kk, t, jj, q] * normals[box, f, q]
             n_beta += step[kk, t, jj, q] * normals[box, f, q]
-        bound = offsets[box, f] + kappa * math.sqrt(max(var, 0.0)) - n_alpha
+        bound = margin[t, f] - n_alpha
         if n_beta < 0.0:
             s_lo = max(s_lo, bound / n_beta)
         elif n_beta > 0.0:
@@ -63,12 +74,14 @@ def box_intervals(start, step, tube_lo, tube_hi, center, ext, normals, offsets, 
     faces' inflation over chunk k) miss segment j's tube box (tube_lo, tube_hi: K, m, c) blocks
     nothing there. In the order box, chunk, segment, time."""
     K, Tc, m, c = start.shape
-    nb, T = center.shape[0], S.shape[0]
+    nb = center.shape[0]
     size = nb * K * m * Tc
     lo, hi, seg = np.empty(size), np.empty(size), np.empty(size, np.int64)
+    margin = np.empty((Tc, normals.shape[1]))
     q = 0
     for n in range(nb):
         for kk in range(K):
+            inflated = False  # the box's faces at this chunk's times, once for all its segments
             for jj in range(m):
                 if prune:
                     meet = True
@@ -77,9 +90,11 @@ def box_intervals(start, step, tube_lo, tube_hi, center, ext, normals, offsets, 
                         meet &= box_lo < tube_hi[kk, jj, i] and box_hi > tube_lo[kk, jj, i]
                     if not meet:
                         continue
+                if not inflated:
+                    _margins(margin, normals, offsets, n, S, kk, kappa)
+                    inflated = True
                 for t in range(Tc):
-                    g = min(kk * Tc + t, T - 1)
-                    lo[q], hi[q] = _interval(start, step, kk, t, jj, normals, offsets, n, S, g, kappa)
+                    lo[q], hi[q] = _interval(start, step, kk, t, jj, normals, n, margin)
                     if lo[q] < hi[q]:
                         seg[q] = jj
                         q += 1
