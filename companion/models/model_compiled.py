@@ -3,10 +3,12 @@ step, and the IMU's h and H for an update, in one call each, for a file with dra
 
 Why compiled: the EKF evaluates them three and two times a camera period, and in numpy each is a
 chain of a few dozen small array constructions and slice assignments at a microsecond apiece
-(``companion.models.quadrotor`` and ``companion.models.wind``), more than the arithmetic. These
-kernels are those functions' arithmetic in the same order of operations (the same scalar
-formulas, the same 3 x 3 products), so they give the same numbers bit for bit
-(tests/test_model_compiled.py); the numpy functions remain the model's definition, which the
+(``companion.models.quadrotor`` and ``companion.models.wind``), more than the arithmetic. The
+rotation, the right Jacobian, the kinematics' blocks and their coefficients are the model
+module's own functions compiled as they are (:func:`_compiled`); f and the assembly of A, h and H
+are those functions' arithmetic in the same order of operations (the same scalar formulas, the
+same 3 x 3 products), so the kernels give the same numbers bit for bit
+(tests/test_model_compiled.py). The numpy functions remain the model's definition, which the
 simulator integrates, and what runs where numba cannot (:mod:`companion.estimation.model_terms`
 picks). The added states are those of ``companion.models.wind.States``: the wind (3, after the
 paper's 13) if any, then the external acceleration (3) and the thrust scale if any; ``layout`` is
@@ -18,101 +20,33 @@ k_d east, north, up): :func:`companion.estimation.model_terms.packed`.
 from __future__ import annotations
 
 import math
+import types
 
 import numba
 import numpy as np
 from numba import types as nt
 
-from companion.models.quadrotor import _C0, _C1, _C2, _C3, _C4, _C5, _C6, _D0, _D1, _D2, _D3, _D4, _D5
+from companion.models import quadrotor as quad
 
 _jit = numba.njit(cache=True, nogil=True)
 _v, _m = nt.float64[::1], nt.float64[:, ::1]
 
 
-@_jit
-def _kinematics_coefficients(th2):
-    """quadrotor._kinematics_coefficients."""
-    if th2 < 0.25:
-        t = th2
-        c = _C0 + t * (_C1 + t * (_C2 + t * (_C3 + t * (_C4 + t * (_C5 + t * _C6)))))
-        d = _D0 + t * (_D1 + t * (_D2 + t * (_D3 + t * (_D4 + t * _D5))))
-        return c, d
-    th = math.sqrt(th2)
-    s, co = math.sin(0.5 * th), math.cos(0.5 * th)
-    cot_half = co / s
-    c = 1.0 / th2 - cot_half / (2.0 * th)
-    d = -2.0 / (th2 * th2) + 1.0 / (4.0 * th2 * s * s) + cot_half / (2.0 * th2 * th)
-    return c, d
+def _compiled(function, **callees):
+    """``function`` of companion.models.quadrotor compiled as it is, its calls to ``callees`` (by
+    name) going to their compiled forms: one home for each formula, the model module's."""
+    names = dict(function.__globals__, **callees)
+    copy = types.FunctionType(function.__code__, names, function.__name__, function.__defaults__)
+    return _jit(copy)
 
 
-@_jit
-def _i_plus(rx, ry, rz, a, b):
-    """quadrotor._i_plus: I + a [r] + b [r]^2."""
-    th2 = rx * rx + ry * ry + rz * rz
-    out = np.empty((3, 3))
-    out[0, 0], out[0, 1], out[0, 2] = 1.0 + b * (rx * rx - th2), -a * rz + b * rx * ry, a * ry + b * rx * rz
-    out[1, 0], out[1, 1], out[1, 2] = a * rz + b * rx * ry, 1.0 + b * (ry * ry - th2), -a * rx + b * ry * rz
-    out[2, 0], out[2, 1], out[2, 2] = -a * ry + b * rx * rz, a * rx + b * ry * rz, 1.0 + b * (rz * rz - th2)
-    return out
-
-
-@_jit
-def _rotation(rx, ry, rz):
-    """quadrotor.rotation (through _so3_coefficients)."""
-    th2 = rx * rx + ry * ry + rz * rz
-    if th2 < 1e-16:
-        return _i_plus(rx, ry, rz, 1.0, 0.5)
-    th = math.sqrt(th2)
-    return _i_plus(rx, ry, rz, math.sin(th) / th, (1.0 - math.cos(th)) / th2)
-
-
-@_jit
-def _right_jacobian(rx, ry, rz):
-    """quadrotor.right_jacobian."""
-    th2 = rx * rx + ry * ry + rz * rz
-    if th2 < 1e-12:
-        return _i_plus(rx, ry, rz, -0.5, 1.0 / 6.0)
-    th = math.sqrt(th2)
-    return _i_plus(rx, ry, rz, -(1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th))
-
-
-@_jit
-def _skew(x, y, z):
-    """quadrotor.skew."""
-    out = np.zeros((3, 3))
-    out[0, 1], out[0, 2], out[1, 0], out[1, 2], out[2, 0], out[2, 1] = -z, y, z, -x, -y, x
-    return out
-
-
-@_jit
-def _kinematics_blocks(A, rx, ry, rz, wx, wy, wz):
-    """quadrotor._kinematics_blocks, written into A's rows R, columns R and W."""
-    th2, rw = rx * rx + ry * ry + rz * rz, rx * wx + ry * wy + rz * wz
-    c, d = _kinematics_coefficients(th2)
-    ex = d * (rx * rw - th2 * wx) - 2.0 * c * wx
-    ey = d * (ry * rw - th2 * wy) - 2.0 * c * wy
-    ez = d * (rz * rw - th2 * wz) - 2.0 * c * wz
-    crw, cx, cy, cz = c * rw, c * rx, c * ry, c * rz
-    hx, hy, hz = 0.5 * rx, 0.5 * ry, 0.5 * rz
-    diag = 1.0 - c * th2
-    A[6, 6], A[6, 7], A[6, 8] = (
-        crw + cx * wx + ex * rx,
-        0.5 * wz + cx * wy + ex * ry,
-        -0.5 * wy + cx * wz + ex * rz,
-    )
-    A[6, 9], A[6, 10], A[6, 11] = diag + cx * rx, -hz + cx * ry, hy + cx * rz
-    A[7, 6], A[7, 7], A[7, 8] = (
-        -0.5 * wz + cy * wx + ey * rx,
-        crw + cy * wy + ey * ry,
-        0.5 * wx + cy * wz + ey * rz,
-    )
-    A[7, 9], A[7, 10], A[7, 11] = hz + cy * rx, diag + cy * ry, -hx + cy * rz
-    A[8, 6], A[8, 7], A[8, 8] = (
-        0.5 * wy + cz * wx + ez * rx,
-        -0.5 * wx + cz * wy + ez * ry,
-        crw + cz * wz + ez * rz,
-    )
-    A[8, 9], A[8, 10], A[8, 11] = -hy + cz * rx, hx + cz * ry, diag + cz * rz
+_i_plus = _jit(quad._i_plus)
+_so3_coefficients = _jit(quad._so3_coefficients)
+_kinematics_coefficients = _jit(quad._kinematics_coefficients)
+_rotation = _compiled(quad.rotation, _i_plus=_i_plus, _so3_coefficients=_so3_coefficients)
+_right_jacobian = _compiled(quad.right_jacobian, _i_plus=_i_plus)
+_kinematics_blocks = _compiled(quad._kinematics_blocks, _kinematics_coefficients=_kinematics_coefficients)
+_skew = _jit(quad.skew)
 
 
 @_jit
@@ -164,14 +98,14 @@ def predict_terms(x, u, params, layout):
     A = np.zeros((n, n))
     A[0, 3] = A[1, 4] = A[2, 5] = 1.0
     A[3, 3] = A[4, 4] = A[5, 5] = -k_v / mass
-    Rm = _rotation(rx, ry, rz)
+    Rm = _rotation(x[6:9])
     Rm_skew = np.zeros((3, 3))
     for i in range(3):
         Rm_skew[i, 0], Rm_skew[i, 1] = Rm[i, 1], -Rm[i, 0]
-    A[3:6, 6:9] = (-phi / mass) * (Rm_skew @ _right_jacobian(rx, ry, rz))
+    A[3:6, 6:9] = (-phi / mass) * (Rm_skew @ _right_jacobian(x[6:9]))
     for i in range(3):
         A[3 + i, 12] = Rm[i, 2] / mass
-    _kinematics_blocks(A, rx, ry, rz, wx, wy, wz)
+    A[6:9, 6:12] = _kinematics_blocks(x[6:9], x[9:12])
     A[9, 9] = A[10, 10] = A[11, 11] = -k_w
     A[12, 12] = -k_phi
     if has_wind:
@@ -201,8 +135,7 @@ def imu_terms(x, params, layout):
     mass, k_v = params[0], params[2]
     has_wind, has_force = layout[0] != 0.0, layout[1] != 0.0
     wind = _effective_wind(x, params, layout)
-    rx, ry, rz = x[6], x[7], x[8]
-    Rt = _rotation(rx, ry, rz).T
+    Rt = _rotation(x[6:9]).T
     airspeed = np.empty(3)
     for i in range(3):
         airspeed[i] = x[3 + i] - wind[i]
@@ -212,12 +145,12 @@ def imu_terms(x, params, layout):
     h[2] += x[12] * inv_m
     h[3:6] = Rt @ params[5:8]
     h[6], h[7], h[8], h[9] = x[9], x[10], x[11], x[2]
-    Jl = _right_jacobian(-rx, -ry, -rz)
+    Jl = _right_jacobian(-x[6:9])
     H = np.zeros((10, n))
     H[0:3, 3:6] = (-k_v / mass) * Rt
-    H[0:3, 6:9] = (-k_v / mass) * (Rt @ _skew(airspeed[0], airspeed[1], airspeed[2]) @ Jl)
+    H[0:3, 6:9] = (-k_v / mass) * (Rt @ _skew(airspeed) @ Jl)
     H[2, 12] = 1.0 / mass
-    H[3:6, 6:9] = Rt @ _skew(params[5], params[6], params[7]) @ Jl
+    H[3:6, 6:9] = Rt @ _skew(params[5:8]) @ Jl
     H[6, 9] = H[7, 10] = H[8, 11] = 1.0
     H[9, 2] = 1.0
     if has_wind or has_force:
