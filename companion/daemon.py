@@ -19,11 +19,9 @@ stage ``loop``). No exception ends the loop but KeyboardInterrupt and SystemExit
 
 from __future__ import annotations
 
-import contextlib
 import gc
 import logging
 import math
-import queue
 import sys
 import threading
 import time
@@ -41,7 +39,7 @@ import companion.lqg.spheres  # noqa: F401
 from companion.acceptance import check_acceptance_budget
 from companion.control.controller import LqgObstacleController, describe_fault
 from companion.control.failsafe import clear_columns
-from companion.control.link_shaping import ShapedInbox
+from companion.control.link_shaping import HeardPredictions
 from companion.control.prewarm import PrewarmWorker
 from companion.control.quadrotor_lqg import Key
 from companion.cycles import CycleStats, Overrun
@@ -66,7 +64,6 @@ GROUND_STATION_EVENTS = frozenset({"autopilot", "armed", "goal_reached", "camera
 REALTIME_SWITCH_INTERVAL_S = 0.001  # sys.setswitchinterval under --realtime-priority (Python's: 5 ms)
 _LOOP_FAULT_PAUSE_S = 0.01  # after an exception escaped an iteration: no busy loop if it repeats
 _REPEAT_ANSWER_S = 0.5  # wall time after which a waiting vehicle's current frame is answered again
-_ARRIVALS_KEPT = 4096  # predictions heard and not yet shaped (--delay-ms, --loss): a flood beyond is dropped
 _log = logging.getLogger(__name__)  # WARNING and above reach stderr even unconfigured
 
 
@@ -120,10 +117,9 @@ class Companion:
         self.telemetry = TelemetryPublisher(self.session, config.vehicle_id)
         # the other vehicles' predictions (neighbours.py), shaped if asked (_deliver_shaped), and this
         # one's shared every cycle
-        self._arrivals: queue.Queue[tuple[bytes, int | None]] = queue.Queue(maxsize=_ARRIVALS_KEPT)
         shaped = config.prediction_link.shaped
-        self._inbox = ShapedInbox(config.prediction_link, config.vehicle_id, seed=0) if shaped else None
-        on_prediction = self._arrive if shaped else self.core.neighbours.offer
+        self._heard = HeardPredictions(config.prediction_link, config.vehicle_id) if shaped else None
+        on_prediction = self._heard.hear if self._heard is not None else self.core.neighbours.offer
         self.predictions = PredictionExchange(self.session, config.vehicle_id, on_prediction)
         self._lock = threading.Lock()  # _pending and the known world, between the loop and acceptance
         # one acceptance at a time, check to act: the world a mission is checked against is the one it
@@ -444,24 +440,13 @@ class Companion:
             self._event("link_lost", endpoint=self.link.endpoint, phase=self.core.phase.value)
 
     # ----- the other vehicles' predictions, shaped (--delay-ms, --loss) --------------------------
-    def _arrive(self, payload: bytes, sender: int | None) -> None:
-        """A prediction heard (on a Zenoh thread): queued for the loop, which shapes it; dropped
-        when ``_ARRIVALS_KEPT`` wait already (a flood, or a loop that stalled: a radio drops them too)."""
-        with contextlib.suppress(queue.Full):
-            self._arrivals.put_nowait((payload, sender))
-
     def _deliver_shaped(self) -> None:
         """The predictions heard since the last iteration put on their way at the vehicle's clock
-        (or lost), and those due by it handed to the neighbours (``companion.control.link_shaping``);
-        before the estimate has a clock, dropped (the next cycle's are as good)."""
-        inbox, ekf = self._inbox, self.core.ekf
-        if inbox is None:
+        (or lost), and those due by it handed to the neighbours (``companion.control.link_shaping``)."""
+        if self._heard is None:
             return
-        while not self._arrivals.empty():
-            payload, sender = self._arrivals.get_nowait()
-            if ekf is not None:
-                inbox.put(sender, payload, ekf.time_s)
-        for delivery in inbox.due(ekf.time_s) if ekf is not None else ():
+        ekf = self.core.ekf
+        for delivery in self._heard.deliver(None if ekf is None else ekf.time_s):
             self.core.neighbours.offer(delivery.payload, delivery.sender)
 
     # ----- camera loss (docs/faults.md) -----------------------------------------------------
@@ -572,8 +557,8 @@ class Companion:
             "link": asdict(self.link.counters),
             # --delay-ms / --loss: the shaping and what it did to the predictions heard (None: unshaped)
             "prediction_link": None
-            if self._inbox is None
-            else {**self._inbox.shaping.to_dict(), **self._inbox.counts()},
+            if self._heard is None
+            else {**self._heard.inbox.shaping.to_dict(), **self._heard.inbox.counts()},
             "scheduling": self.scheduling,
             "autopilot": self.link.dialect.name,
             "collector": self.collector.summary(),

@@ -17,6 +17,8 @@ rehearsal of a slow, lossy radio on the real path; docs/zenoh.md).
 
 from __future__ import annotations
 
+import contextlib
+import queue
 from collections import deque
 from dataclasses import dataclass
 from typing import Iterator
@@ -25,6 +27,7 @@ import numpy as np
 
 LOSS_SEED_TAG = 0x4C4F5353  # "LOSS": keeps the loss draws apart from every other stream of the seed
 TIME_TOLERANCE_S = 1e-9  # a prediction due "now" within float rounding of the lock-step clock is due
+HEARD_KEPT = 4096  # predictions heard and not yet shaped (HeardPredictions): a flood beyond is dropped
 
 
 class LinkShapingError(ValueError):
@@ -94,3 +97,28 @@ class ShapedInbox:
     def counts(self) -> dict[str, int]:
         """``sent``, ``lost`` and ``delivered`` (what is still on its way at the end is neither)."""
         return {"sent": self.sent, "lost": self.lost, "delivered": self.delivered}
+
+
+class HeardPredictions:
+    """A :class:`ShapedInbox` fed from a transport's thread (``lqgo companion --delay-ms --loss``):
+    ``hear`` queues a prediction from any thread (dropped when ``HEARD_KEPT`` wait already: a
+    flood, or a loop that stalled, as a radio drops them too); the receiver's loop ``deliver``s,
+    putting those heard on their way at its vehicle clock and handing what is due. Before the
+    receiver has a clock (None) those heard are dropped (the next cycle's are as good)."""
+
+    def __init__(self, shaping: LinkShaping, receiver: int, seed: int = 0) -> None:
+        self.inbox = ShapedInbox(shaping, receiver, seed)
+        self._heard: queue.Queue[tuple[bytes, int | None]] = queue.Queue(maxsize=HEARD_KEPT)
+
+    def hear(self, payload: bytes, sender: int | None) -> None:
+        with contextlib.suppress(queue.Full):
+            self._heard.put_nowait((payload, sender))
+
+    def deliver(self, now_s: float | None) -> Iterator[Delivery]:
+        """The predictions due by vehicle time ``now_s``, after those heard since are put on their way."""
+        while not self._heard.empty():
+            payload, sender = self._heard.get_nowait()
+            if now_s is not None:
+                self.inbox.put(sender, payload, now_s)
+        if now_s is not None:
+            yield from self.inbox.due(now_s)
