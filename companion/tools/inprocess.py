@@ -28,7 +28,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass, fields, replace
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, Iterator, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -350,10 +350,8 @@ class InProcessVehicle:
         t1 = time.perf_counter()
         self.core.receive(items)
         work_s += time.perf_counter() - t1
-        results = self._carry_out()
-        while results:
-            self.core.receive(results)
-            results = self._carry_out()
+        for _ in self._handing_back():
+            pass
         if step is not None:
             self.cycle_ms.append(1e3 * work_s)
             self.holds += step.holding
@@ -382,15 +380,20 @@ class InProcessVehicle:
         self._carry_out()
         steps_before = core.last_step
         u = core.input(dead_reckoning)
-        results = self._carry_out()
-        while results:  # every command's result goes back to the core, as the link's ACKs do
-            core.receive(results)
-            results = self._carry_out()
+        for _ in self._handing_back():
             if u is None and core.owes_answer():
                 u = core.input(dead_reckoning)
-                results += self._carry_out()
         step = core.last_step if core.phase.airborne and core.last_step is not steps_before else None
         return u, step
+
+    def _handing_back(self) -> Iterator[None]:
+        """Every command's result back to the core, as the link's ACKs come, round by round (after
+        each the caller may act) until the core's actions return none."""
+        results = self._carry_out()
+        while results:
+            self.core.receive(results)
+            yield
+            results = self._carry_out()
 
     def _carry_out(self) -> list[CommandResult]:
         """The core's actions: commands carried out by the vehicle (their results returned),
