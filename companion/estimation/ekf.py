@@ -52,7 +52,6 @@ from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
 
 from companion.estimation import kalman
 from companion.estimation.ekf_types import (
@@ -66,6 +65,7 @@ from companion.estimation.ekf_types import (
 )
 from companion.estimation.groups import Group, Health, driven_states, group_name, imu_rows, sensor_rows
 from companion.estimation.model_terms import ModelTerms
+from companion.lqg.quantiles import chi2_quantile
 from companion.mavlink.odometry import N_KINEMATIC, OdometryEstimate
 from companion.models import wind as air
 from companion.models.quadrotor import (
@@ -138,7 +138,7 @@ class EKF:
         self._M_diag = np.diag(air.motion_noise(params, noise_scale, layout)).copy()  # M is diagonal
         self._sensor_var = params.sensor_sigma(noise_scale) ** 2
         self._prior_var = np.diag(config.prior_cov()).copy()  # no inflation goes past it
-        self._gate_chi2 = chi2.ppf(config.gate_probability, np.arange(N_OBS + 1))
+        self._gate_chi2 = chi2_quantile(config.gate_probability, np.arange(N_OBS + 1))
         self._groups: dict[bytes, Group] = {}
         self._resting = False  # on the floor without lift (see _apply_floor)
         self._last_fix_s = self.time_s  # of the last camera update applied (dead reckoning since)

@@ -32,7 +32,6 @@ from typing import Iterable, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2, norm
 
 from companion.geometry import Obstacle, ObstacleUnion
 from companion.lqg.boxes_numpy import overlaps, slab
@@ -40,6 +39,7 @@ from companion.lqg.closed_loop import ClosedLoopPrediction, LinearGaussianModel
 from companion.lqg.input_limits import InputBounds, InputLimits
 from companion.lqg.moving import Moving, MovingSet, validated_moving
 from companion.lqg.path import GuidingPath
+from companion.lqg.quantiles import chi2_quantile, normal_quantile
 
 Array = NDArray[np.float64]
 Constraint = Literal["halfspace", "ellipsoid"]
@@ -55,9 +55,9 @@ _SEAM = 1e-9
 def kappa(p_bar: float, constraint: str, dim: int) -> float:
     """The number of standard deviations an obstacle is inflated by for ``p_bar``."""
     if constraint == "ellipsoid":
-        return float(np.sqrt(chi2.ppf(1.0 - p_bar, df=dim)))
+        return float(np.sqrt(chi2_quantile(1.0 - p_bar, dim)))
     if constraint == "halfspace":
-        return float(max(0.0, norm.ppf(1.0 - p_bar)))
+        return float(max(0.0, normal_quantile(1.0 - p_bar)))
     raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {constraint!r}")
 
 
