@@ -2,7 +2,7 @@
 imports (signatures given: compiled at import, once per install, ``python3 tasks.py`` does it at
 set-up, then loaded from numba's on-disk cache), else those functions as they are. ``LQGO_NUMBA=0``
 chooses the numpy ones (:mod:`companion.compiled`); both give the same numbers bit for bit
-(tests/test_ekf.py)."""
+(tests/test_kalman_steps.py)."""
 
 from __future__ import annotations
 
