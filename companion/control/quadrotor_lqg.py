@@ -51,7 +51,6 @@ lookups raise at once: a vehicle held in such a cell does not pay for a cold Ric
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections import OrderedDict
@@ -203,9 +202,8 @@ class QuadrotorLqg:
     def steady_state(self, x_hat: Array) -> tuple[Array, Key]:
         """x-bar(p = 0) at the binned heading of x_hat, and the cache key of x_hat's cell."""
         c = self.config
-        yaw_bin = round(quad.yaw_of(x_hat[quad.R]) / c.yaw_step_rad)  # half to even, as np.round
-        step = c.position_step_m
-        cell = tuple(math.floor(v / step) for v in x_hat[quad.P].tolist())
+        yaw_bin = int(np.round(quad.yaw_of(x_hat[quad.R]) / c.yaw_step_rad))
+        cell = tuple(int(v) for v in np.floor(x_hat[quad.P] / c.position_step_m))
         x_bar = self._hover(yaw_bin * c.yaw_step_rad)[self.view.keep]
         return x_bar, (yaw_bin, *cell)
 

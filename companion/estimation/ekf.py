@@ -281,24 +281,22 @@ class EKF:
         good_x, good_P = self.x, self.P  # every step below makes new arrays before changing them
         steps = math.ceil(total_s / self.config.max_step_s - 1e-9)
         dt = total_s / steps
-        for _ in range(steps):  # a step's NaN or inf stays in the next: the last one tells
-            finite = self._predict_step(u, dt)
+        for _ in range(steps):
+            self._predict_step(u, dt)
             if self.config.floor_contact:
                 self._apply_floor()
         self.time_s = float(time_s)
-        if not finite:
+        if not _finite(self.x, self.P):
             self.x, self.P = good_x, good_P
             self._reset(EkfReset(self.time_s, "prediction", "non-finite", 0, math.nan, math.nan))
         self._renormalize_attitude()
 
-    def _predict_step(self, u: Array, dt: float) -> bool:
-        """One sub-step of x-hat and P; whether they are finite after it."""
+    def _predict_step(self, u: Array, dt: float) -> None:
         model, M_diag = self._prediction_model()
         xdot, A = self._terms.predict(self.x, u, model)
         q_diag = M_diag * self.process_noise_scale  # and the rate loop's error, from the starting rates:
         q_diag[W] += self._rate_response_var(u)
-        self.x, self.P, finite = kalman.propagate(self.x, self.P, xdot, A, dt, q_diag)
-        return finite
+        self.x, self.P = kalman.propagate(self.x, self.P, xdot, A, dt, q_diag)
 
     def _rate_response_var(self, u: Array) -> Array:
         """sigma^2 k_w (w* - w)^2 per rate (rad^2/s^3): the rate loop's k_w uncertain (``EkfConfig``)."""
@@ -386,8 +384,9 @@ class EKF:
         if terms is None:
             self.counters.gated += 1
             return UpdateOutcome.GATED
-        x_new, P_new, finite = kalman.joseph_update(self.x, self.P, H, *terms, group.noise_var, innovation)
-        if not finite:
+        PHt, S_inv = terms
+        x_new, P_new = kalman.joseph_update(self.x, self.P, H, PHt, S_inv, group.noise_var, innovation)
+        if not _finite(x_new, P_new):
             return self._reject_non_finite(group)
         self.x, self.P = x_new, P_new
         self._renormalize_attitude()

@@ -19,11 +19,10 @@ def _compiled() -> tuple:
     def jit(signature, function):
         return numba.njit(signature, cache=True, nogil=True)(function)
 
-    ok = nt.boolean
     return (
-        jit(nt.Tuple((v, m, ok))(v, m, v, m, f8, v), kalman_steps.propagate),
+        jit(nt.Tuple((v, m))(v, m, v, m, f8, v), kalman_steps.propagate),
         jit(nt.Tuple((m, m, f8))(m, m, m, v), kalman_steps.gain_terms),
-        jit(nt.Tuple((v, m, ok))(v, m, m, m, m, v, v), kalman_steps.joseph_update),
+        jit(nt.Tuple((v, m))(v, m, m, m, m, v, v), kalman_steps.joseph_update),
     )
 
 
