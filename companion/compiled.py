@@ -1,5 +1,5 @@
 """Whether the companion runs numba's compiled kernels (the selection's spheres and boxes, the EKF's
-Kalman steps) or their numpy forms, which give the same numbers bit for bit.
+Kalman steps and model terms) or their numpy forms, which give the same numbers bit for bit.
 
 ``LQGO_NUMBA=0`` in the environment chooses numpy: a board where numba's LLVM does not fit (it
 holds about 100 MB of a flying process's memory) or has no wheel. Where numba does not import
@@ -20,12 +20,21 @@ def compiled_wanted() -> bool:
     return os.environ.get(NUMBA_ENV, "1") != "0"
 
 
+def compiled_module(name: str) -> ModuleType | None:
+    """The module of numba's kernels ``name`` (its import path, which imports numba), or None where
+    they are not to run: not wanted (``LQGO_NUMBA=0``), or numba does not import."""
+    if not compiled_wanted():
+        return None
+    try:
+        return importlib.import_module(name)
+    except ImportError:  # no numba, or one built for another numpy
+        return None
+
+
 def kernels(compiled: str, numpy: str) -> tuple[ModuleType, bool]:
     """The module of kernels to run, the ``compiled`` one (numba's) or the ``numpy`` one (named
     by their import paths), and whether it is the compiled one."""
-    if compiled_wanted():
-        try:
-            return importlib.import_module(compiled), True
-        except ImportError:  # no numba, or one built for another numpy: the numpy kernels
-            pass
+    module = compiled_module(compiled)
+    if module is not None:
+        return module, True
     return importlib.import_module(numpy), False

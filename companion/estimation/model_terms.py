@@ -11,7 +11,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.compiled import compiled_wanted
+from companion.compiled import compiled_module
 from companion.models import wind as air
 from companion.models.quadrotor import QuadrotorParams
 from companion.models.wind import States
@@ -19,17 +19,7 @@ from companion.models.wind import States
 Array = NDArray[np.float64]
 
 
-def _compiled_kernels():
-    if not compiled_wanted():
-        return None
-    try:
-        from companion.models import model_compiled
-    except ImportError:  # no numba, or one built for another numpy: the numpy functions
-        return None
-    return model_compiled
-
-
-_KERNELS = _compiled_kernels()
+_KERNELS = compiled_module("companion.models.model_compiled")  # None: the numpy functions
 COMPILED = _KERNELS is not None
 
 

@@ -152,14 +152,14 @@ def dynamics_jacobians(
 ) -> tuple[Array, Array]:
     """A = df/dx and B = df/du (n x 4) of the augmented model (Eq. 28 with the added states)."""
     s = states(model)
-    B_q = quad.input_jacobian(params)
+    A, B_q = state_jacobian(x, u, params, s), quad.input_jacobian(params)
     if s.n == quad.N_STATE:
-        return state_jacobian(x, u, params, s), B_q
+        return A, B_q
     B = np.zeros((s.n, quad.N_INPUT))
     B[: quad.N_STATE] = B_q
     if s.disturbance is not None:
         B[quad.PHI, 3] *= float(x[s.scale])
-    return state_jacobian(x, u, params, s), B
+    return A, B
 
 
 def state_jacobian(
